@@ -1,0 +1,152 @@
+//! What the binaries share: common flags, the rayon pool, progress bars and logging on stderr,
+//! and the one exit path (0 success or broken pipe, 1 runtime error, 2 usage error).
+
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::io::IsTerminal;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::OnceLock;
+
+/// Flags every tool has.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CommonArgs {
+    /// Worker threads for the parallel parts (default: all cores).
+    #[arg(long, value_name = "N", global = true, help_heading = "Common")]
+    pub threads: Option<usize>,
+    /// Seed for every random choice; the same inputs, seed and thread count give the same bytes.
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 0,
+        global = true,
+        help_heading = "Common"
+    )]
+    pub seed: u64,
+    /// No progress bars and no summary on stderr (errors are still printed).
+    #[arg(long, short = 'q', global = true, help_heading = "Common")]
+    pub quiet: bool,
+}
+
+/// The `--vtk` flag of tools that write data.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct VtkArgs {
+    /// Also write what ParaView opens: .vtp for points, .vti for grids, .pvd for series.
+    #[arg(long, global = true, help_heading = "Common")]
+    pub vtk: bool,
+}
+
+/// An error in how the tool was called (exit code 2), found after argument parsing.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct UsageError(pub String);
+
+/// Returns a [`UsageError`] as an `anyhow::Error`.
+pub fn usage(msg: impl Into<String>) -> anyhow::Error {
+    UsageError(msg.into()).into()
+}
+
+/// A capability that this version does not have yet (exit code 1).
+pub fn not_built_yet(tool: &str, capability: &str) -> anyhow::Error {
+    anyhow::anyhow!(
+        "{capability} is not built yet in {tool} {}; see README.md, section 'Status'",
+        env!("CARGO_PKG_VERSION")
+    )
+}
+
+static QUIET: AtomicBool = AtomicBool::new(false);
+
+fn multi() -> &'static MultiProgress {
+    static MULTI: OnceLock<MultiProgress> = OnceLock::new();
+    MULTI.get_or_init(|| {
+        let target = if std::io::stderr().is_terminal() {
+            ProgressDrawTarget::stderr()
+        } else {
+            ProgressDrawTarget::hidden()
+        };
+        MultiProgress::with_draw_target(target)
+    })
+}
+
+struct StderrLogger {
+    tool: &'static str,
+}
+
+impl log::Log for StderrLogger {
+    fn enabled(&self, m: &log::Metadata) -> bool {
+        m.level() <= log::Level::Warn || !QUIET.load(Ordering::Relaxed)
+    }
+    fn log(&self, r: &log::Record) {
+        if !self.enabled(r.metadata()) {
+            return;
+        }
+        let line = match r.level() {
+            log::Level::Error => format!("{}: error: {}", self.tool, r.args()),
+            log::Level::Warn => format!("{}: warning: {}", self.tool, r.args()),
+            _ => format!("{}: {}", self.tool, r.args()),
+        };
+        multi().suspend(|| eprintln!("{line}"));
+    }
+    fn flush(&self) {}
+}
+
+/// Applies the common flags: logger, quiet mode, rayon pool. Call once at the start of `run`.
+pub fn setup(tool: &'static str, common: &CommonArgs) -> anyhow::Result<()> {
+    QUIET.store(common.quiet, Ordering::Relaxed);
+    let logger = Box::leak(Box::new(StderrLogger { tool }));
+    if log::set_logger(logger).is_ok() {
+        log::set_max_level(log::LevelFilter::Info);
+    }
+    if let Some(n) = common.threads {
+        if n == 0 {
+            return Err(usage("--threads must be at least 1"));
+        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .map_err(|e| anyhow::anyhow!("cannot set up {n} worker threads: {e}"))?;
+    }
+    Ok(())
+}
+
+/// A progress bar on stderr for `len` steps of `what` ("frames", "epochs"); hidden with
+/// `--quiet` or when stderr is not a terminal.
+pub fn progress(len: u64, what: &str) -> ProgressBar {
+    if QUIET.load(Ordering::Relaxed) {
+        return ProgressBar::hidden();
+    }
+    let bar = multi().add(ProgressBar::new(len));
+    let style = ProgressStyle::with_template(&format!(
+        "{{spinner}} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} {what} (eta {{eta}}) {{msg}}"
+    ))
+    .unwrap_or_else(|_| ProgressStyle::default_bar());
+    bar.set_style(style);
+    bar
+}
+
+/// Whether `--quiet` is in force.
+pub fn is_quiet() -> bool {
+    QUIET.load(Ordering::Relaxed)
+}
+
+/// Runs a tool's `run` and turns its result into the exit code: 0 on success or a broken pipe,
+/// 2 for a [`UsageError`], 1 for anything else, printed as `tool: error: …` on one line.
+pub fn main(tool: &str, run: impl FnOnce() -> anyhow::Result<()>) -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            let broken_pipe = err.chain().any(|c| {
+                c.downcast_ref::<std::io::Error>()
+                    .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe)
+            });
+            if broken_pipe {
+                return ExitCode::SUCCESS;
+            }
+            multi().suspend(|| eprintln!("{tool}: error: {err:#}"));
+            if err.chain().any(|c| c.is::<UsageError>()) {
+                ExitCode::from(2)
+            } else {
+                ExitCode::from(1)
+            }
+        }
+    }
+}

@@ -1,0 +1,179 @@
+//! Particle frames: NPZ (`pos`, `vel`, optional `rho`, `p`, `id`, `source`), a bare NPY of
+//! positions, PLY, and VTP on output. The format is chosen by the file extension.
+
+use super::npy::{check_shape, AnyArray, NpzIn, NpzOut};
+use super::{extension, IoError, Result};
+use crate::particles::{Cloud, Particles};
+use ndarray::{Array1, Array2, ArrayD};
+use std::path::Path;
+
+const POS_SHAPE: &str = "[N, 2] or [N, 3]";
+
+/// Reads a particle frame (`.npz`, `.npy` or `.ply`). Rejects empty clouds, NaN/infinity in
+/// positions and velocities, and per-particle arrays whose length differs from `pos`.
+pub fn read_frame(path: &Path) -> Result<Cloud> {
+    let cloud = match extension(path).as_str() {
+        "npz" => read_npz_frame(path)?,
+        "npy" => read_npy_frame(path)?,
+        "ply" => super::ply::read_ply(path)?,
+        other => {
+            return Err(IoError::format(
+                path,
+                format!("unknown particle file type '.{other}' (expected .npz, .npy or .ply)"),
+            ))
+        }
+    };
+    if cloud.is_empty() {
+        return Err(IoError::format(path, "frame has no particles"));
+    }
+    crate::with_cloud!(&cloud, p => p.check().map_err(|m| IoError::format(path, m)))?;
+    Ok(cloud)
+}
+
+/// Writes a particle frame as `.npz`, `.ply` (binary) or `.vtp`, chosen by extension.
+pub fn write_frame<const D: usize>(path: &Path, p: &Particles<D>) -> Result<()> {
+    match extension(path).as_str() {
+        "npz" => write_npz_frame(path, p),
+        "ply" => super::ply::write_ply(path, p, false),
+        "vtp" => super::vtk::write_particles_vtp(path, p),
+        other => Err(IoError::format(
+            path,
+            format!("unknown particle output type '.{other}' (expected .npz, .ply or .vtp)"),
+        )),
+    }
+}
+
+/// Writes a frame whose dimension is known at run time.
+pub fn write_cloud(path: &Path, cloud: &Cloud) -> Result<()> {
+    crate::with_cloud!(cloud, p => write_frame(path, p))
+}
+
+fn rows<const D: usize>(a: &ArrayD<f32>) -> Vec<[f32; D]> {
+    let s = a.as_slice().expect("standard layout");
+    s.chunks_exact(D)
+        .map(|c| std::array::from_fn(|i| c[i]))
+        .collect()
+}
+
+fn vectors_as<const D: usize>(
+    path: &Path,
+    name: &str,
+    a: &ArrayD<f32>,
+    n: usize,
+) -> Result<Vec<[f32; D]>> {
+    check_shape(
+        path,
+        name,
+        a.shape(),
+        &[Some(n), Some(D)],
+        &format!("[{n}, {D}] like 'pos'"),
+    )?;
+    Ok(rows::<D>(a))
+}
+
+fn per_particle<T: Clone>(path: &Path, name: &str, a: ArrayD<T>, n: usize) -> Result<Vec<T>> {
+    check_shape(
+        path,
+        name,
+        a.shape(),
+        &[Some(n)],
+        &format!("[{n}] (one value per particle)"),
+    )?;
+    Ok(a.into_iter().collect())
+}
+
+fn read_npz_frame(path: &Path) -> Result<Cloud> {
+    let mut z = NpzIn::open(path)?;
+    let pos = z.read_f32_finite("pos")?;
+    check_shape(path, "pos", pos.shape(), &[None, None], POS_SHAPE)?;
+    let (n, d) = (pos.shape()[0], pos.shape()[1]);
+    fn build<const D: usize>(z: &mut NpzIn, pos: &ArrayD<f32>, n: usize) -> Result<Particles<D>> {
+        let path = z.path().to_path_buf();
+        let vel = match z.has("vel") {
+            true => vectors_as::<D>(&path, "vel", &z.read_f32_finite("vel")?, n)?,
+            false => vec![[0.0; D]; n],
+        };
+        let mut scalar = |name: &str| -> Result<Option<Vec<f32>>> {
+            match z.has(name) {
+                true => Ok(Some(per_particle(
+                    &path,
+                    name,
+                    z.read_f32_finite(name)?,
+                    n,
+                )?)),
+                false => Ok(None),
+            }
+        };
+        let rho = scalar("rho")?;
+        let p = scalar("p")?;
+        let mut index = |name: &str| -> Result<Option<Vec<i64>>> {
+            match z.has(name) {
+                true => Ok(Some(per_particle(&path, name, z.read_i64(name)?, n)?)),
+                false => Ok(None),
+            }
+        };
+        let id = index("id")?;
+        let source = index("source")?;
+        Ok(Particles {
+            pos: rows::<D>(pos),
+            vel,
+            rho,
+            p,
+            id,
+            source,
+        })
+    }
+    match d {
+        2 => Ok(Cloud::D2(build::<2>(&mut z, &pos, n)?)),
+        3 => Ok(Cloud::D3(build::<3>(&mut z, &pos, n)?)),
+        _ => Err(pos_shape_error(path, pos.shape())),
+    }
+}
+
+fn read_npy_frame(path: &Path) -> Result<Cloud> {
+    let a = super::npy::read_npy(path)?;
+    super::npy::check_finite(path, "pos", &a)?;
+    let shape = a.shape().to_vec();
+    let pos = a.into_f32();
+    match shape.as_slice() {
+        [_, 2] => Ok(Cloud::D2(Particles::at_rest(rows::<2>(&pos)))),
+        [_, 3] => Ok(Cloud::D3(Particles::at_rest(rows::<3>(&pos)))),
+        _ => Err(pos_shape_error(path, &shape)),
+    }
+}
+
+fn pos_shape_error(path: &Path, shape: &[usize]) -> IoError {
+    IoError::Shape {
+        path: path.to_path_buf(),
+        name: "pos".into(),
+        found: shape.to_vec(),
+        expected: POS_SHAPE.into(),
+    }
+}
+
+fn flat<const D: usize>(v: &[[f32; D]]) -> Array2<f32> {
+    Array2::from_shape_vec((v.len(), D), v.iter().flatten().copied().collect()).expect("rows of D")
+}
+
+fn write_npz_frame<const D: usize>(path: &Path, p: &Particles<D>) -> Result<()> {
+    p.check().map_err(|m| {
+        IoError::format(
+            path,
+            format!("refusing to write an inconsistent frame: {m}"),
+        )
+    })?;
+    let mut z = NpzOut::create(path, false)?;
+    z.add_f32("pos", &flat(&p.pos))?;
+    z.add_f32("vel", &flat(&p.vel))?;
+    for (name, v) in [("rho", &p.rho), ("p", &p.p)] {
+        if let Some(v) = v {
+            z.add_f32(name, &Array1::from(v.clone()))?;
+        }
+    }
+    for (name, v) in [("id", &p.id), ("source", &p.source)] {
+        if let Some(v) = v {
+            z.add(name, &AnyArray::I64(Array1::from(v.clone()).into_dyn()))?;
+        }
+    }
+    z.finish()
+}

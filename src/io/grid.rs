@@ -1,0 +1,189 @@
+//! Grids as NPZ (`values`, `origin`, `spacing`, optional `alpha`) and as VTK for ParaView.
+//!
+//! The dimension D is the length of `origin`; `values` has D axes for a scalar grid or D + 1
+//! for C components per node, listed slowest first (`[nt?, nz?, ny, nx(, C)]`).
+
+use super::npy::{check_shape, NpzIn, NpzOut};
+use super::{IoError, Result};
+use crate::grid::{AnyGrid, Grid};
+use ndarray::{Array1, ArrayD, IxDyn};
+use std::path::{Path, PathBuf};
+
+/// A grid with the simulation parameters it came from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GridFile {
+    pub grid: AnyGrid,
+    /// The normalised parameters α of the simulation it came from, if recorded.
+    pub alpha: Option<Vec<f64>>,
+}
+
+/// Reads a grid NPZ, checking that `values`, `origin` and `spacing` agree.
+pub fn read_grid(path: &Path) -> Result<GridFile> {
+    let mut z = NpzIn::open(path)?;
+    let origin = z.read_f64_finite("origin")?;
+    check_shape(
+        path,
+        "origin",
+        origin.shape(),
+        &[None],
+        "[D] with D = 2, 3 or 4",
+    )?;
+    let d = origin.len();
+    if !(2..=4).contains(&d) {
+        return Err(IoError::Shape {
+            path: path.to_path_buf(),
+            name: "origin".into(),
+            found: origin.shape().to_vec(),
+            expected: "[D] with D = 2, 3 or 4".into(),
+        });
+    }
+    let spacing = z.read_f64_finite("spacing")?;
+    check_shape(
+        path,
+        "spacing",
+        spacing.shape(),
+        &[Some(d)],
+        &format!("[{d}] like 'origin'"),
+    )?;
+    let values = z.read_f32_finite("values")?;
+    let alpha = match z.has("alpha") {
+        true => {
+            let a = z.read_f64_finite("alpha")?;
+            check_shape(path, "alpha", a.shape(), &[None], "[N_alpha]")?;
+            Some(a.into_iter().collect())
+        }
+        false => None,
+    };
+    let origin: Vec<f64> = origin.into_iter().collect();
+    let spacing: Vec<f64> = spacing.into_iter().collect();
+    let grid = match d {
+        2 => AnyGrid::D2(grid_from_values::<2>(path, &origin, &spacing, values)?),
+        3 => AnyGrid::D3(grid_from_values::<3>(path, &origin, &spacing, values)?),
+        _ => AnyGrid::D4(grid_from_values::<4>(path, &origin, &spacing, values)?),
+    };
+    Ok(GridFile { grid, alpha })
+}
+
+fn grid_from_values<const D: usize>(
+    path: &Path,
+    origin: &[f64],
+    spacing: &[f64],
+    values: ArrayD<f32>,
+) -> Result<Grid<D>> {
+    let shape = values.shape().to_vec();
+    let ncomp = match shape.len() {
+        n if n == D => 1,
+        n if n == D + 1 => shape[D],
+        _ => {
+            return Err(IoError::Shape {
+                path: path.to_path_buf(),
+                name: "values".into(),
+                found: shape,
+                expected: format!(
+                    "{D} axes (scalar) or {} axes (vector), since 'origin' has {D} entries",
+                    D + 1
+                ),
+            })
+        }
+    };
+    let dims: [usize; D] = std::array::from_fn(|a| shape[D - 1 - a]);
+    let data = values.into_raw_vec_and_offset().0;
+    Grid::from_vec(
+        dims,
+        origin.try_into().unwrap(),
+        spacing.try_into().unwrap(),
+        ncomp,
+        data,
+    )
+    .map_err(|e| IoError::format(path, e.to_string()))
+}
+
+/// Writes a grid NPZ atomically.
+pub fn write_grid<const D: usize>(path: &Path, g: &Grid<D>, alpha: Option<&[f64]>) -> Result<()> {
+    let mut shape: Vec<usize> = g.dims().iter().rev().copied().collect();
+    if g.ncomp() > 1 {
+        shape.push(g.ncomp());
+    }
+    let values = ArrayD::from_shape_vec(IxDyn(&shape), g.data().to_vec()).expect("grid layout");
+    let mut z = NpzOut::create(path, false)?;
+    z.add_f32("values", &values)?;
+    z.add_f64("origin", &Array1::from(g.origin().to_vec()))?;
+    z.add_f64("spacing", &Array1::from(g.spacing().to_vec()))?;
+    if let Some(a) = alpha {
+        z.add_f64("alpha", &Array1::from(a.to_vec()))?;
+    }
+    z.finish()
+}
+
+/// Writes any grid for ParaView next to `stem` and returns the file ParaView should open:
+/// 2D/3D grids become `stem.vti`; a 4D grid becomes `stem_t00000.vti`, … (one 3D slice per
+/// time node, at time `origin_t + k·spacing_t`) plus `stem.pvd`. For 4D vector grids the
+/// spatial components form `name` and the time component becomes `name_t`.
+pub fn write_grid_vtk(stem: &Path, grid: &AnyGrid, name: &str) -> Result<PathBuf> {
+    let with_ext = |ext: &str| -> PathBuf {
+        let mut s = stem.as_os_str().to_owned();
+        s.push(ext);
+        PathBuf::from(s)
+    };
+    match grid {
+        AnyGrid::D2(g) => {
+            let p = with_ext(".vti");
+            super::vtk::write_grid_vti(&p, g, name)?;
+            Ok(p)
+        }
+        AnyGrid::D3(g) => {
+            let p = with_ext(".vti");
+            super::vtk::write_grid_vti(&p, g, name)?;
+            Ok(p)
+        }
+        AnyGrid::D4(g) => {
+            let mut entries = Vec::new();
+            for k in 0..g.dims()[3] {
+                let p = with_ext(&format!("_t{k:05}.vti"));
+                let slices = time_slice(g, k);
+                match slices.as_slice() {
+                    [s] => super::vtk::write_grid_vti(&p, s, name)?,
+                    [s, t] => {
+                        super::vtk::write_grid_vti_pair(&p, s, name, t, &format!("{name}_t"))?
+                    }
+                    _ => unreachable!(),
+                }
+                entries.push((g.origin()[3] + k as f64 * g.spacing()[3], p));
+            }
+            let pvd = with_ext(".pvd");
+            super::vtk::write_pvd(&pvd, &entries)?;
+            Ok(pvd)
+        }
+    }
+}
+
+/// The 3D slice of a 4D grid at time node `k`: one grid, or for 4-component vectors the
+/// spatial 3-vector and the time component.
+fn time_slice(g: &Grid<4>, k: usize) -> Vec<Grid<3>> {
+    let [nx, ny, nz, _] = g.dims();
+    let nc = g.ncomp();
+    let n3 = nx * ny * nz;
+    let block = &g.data()[k * n3 * nc..(k + 1) * n3 * nc];
+    let o = g.origin();
+    let h = g.spacing();
+    let make = |nc: usize, data: Vec<f32>| {
+        Grid::from_vec(
+            [nx, ny, nz],
+            [o[0], o[1], o[2]],
+            [h[0], h[1], h[2]],
+            nc,
+            data,
+        )
+        .expect("slice of a valid grid")
+    };
+    if nc == 4 {
+        let spatial = block
+            .chunks_exact(4)
+            .flat_map(|c| [c[0], c[1], c[2]])
+            .collect();
+        let temporal = block.chunks_exact(4).map(|c| c[3]).collect();
+        vec![make(3, spatial), make(1, temporal)]
+    } else {
+        vec![make(nc, block.to_vec())]
+    }
+}

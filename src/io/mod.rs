@@ -1,0 +1,278 @@
+//! File formats: the only module that touches the file system.
+//!
+//! - [`npy`]: NPY and NPZ arrays (float32, float64, int32, int64) with dtype and shape checks.
+//! - [`frame`]: particle frames in NPZ, NPY (positions only), PLY and VTP, chosen by extension.
+//! - [`ply`]: binary little-endian and ASCII PLY point clouds.
+//! - [`vtk`]: XML PolyData (`.vtp`), XML ImageData (`.vti`) and `.pvd` time series for ParaView.
+//! - [`grid`]: regular grids as NPZ (`values`, `origin`, `spacing`, optional `alpha`) and VTI.
+//! - [`sequence`]: a directory of `frame_%05d.npz` plus `meta.json`.
+//!
+//! Every writer is atomic ([`AtomicFile`]): data goes to a hidden temporary file in the target
+//! directory and is renamed onto the final name only once complete, so a failure never leaves a
+//! half-written file under the final name.
+
+pub mod frame;
+pub mod grid;
+pub mod npy;
+pub mod ply;
+pub mod sequence;
+pub mod vtk;
+
+use std::fs::File;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+
+/// Everything that can go wrong reading or writing a file. Every message starts with the path.
+#[derive(Debug, thiserror::Error)]
+pub enum IoError {
+    /// The file or directory could not be opened, created or read.
+    #[error("{}: {}", path.display(), describe_os_error(source))]
+    Os {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file exists but its content is not what the format requires.
+    #[error("{}: {msg}", path.display())]
+    Format { path: PathBuf, msg: String },
+    /// A named array is missing from an NPZ file.
+    #[error("{}: no array '{name}' (the file has: {})", path.display(), list_or_none(found))]
+    MissingArray {
+        path: PathBuf,
+        name: String,
+        found: Vec<String>,
+    },
+    /// An array has the wrong dtype.
+    #[error("{}: array '{name}' has dtype {found}, expected {expected}", path.display())]
+    Dtype {
+        path: PathBuf,
+        name: String,
+        found: String,
+        expected: String,
+    },
+    /// An array has the wrong shape.
+    #[error("{}: array '{name}' has shape {found:?}, expected {expected}", path.display())]
+    Shape {
+        path: PathBuf,
+        name: String,
+        found: Vec<usize>,
+        expected: String,
+    },
+    /// An array holds NaN or infinity where finite numbers are required.
+    #[error("{}: array '{name}' has a non-finite value ({value}) at flat index {index}", path.display())]
+    NonFinite {
+        path: PathBuf,
+        name: String,
+        index: usize,
+        value: f64,
+    },
+}
+
+fn list_or_none(names: &[String]) -> String {
+    if names.is_empty() {
+        "no arrays".to_string()
+    } else {
+        names.join(", ")
+    }
+}
+
+/// `std::io::Error`'s Display adds "(os error 2)"; keep the words only.
+fn describe_os_error(e: &std::io::Error) -> String {
+    match e.kind() {
+        std::io::ErrorKind::NotFound => "no such file or directory".to_string(),
+        std::io::ErrorKind::PermissionDenied => "permission denied".to_string(),
+        std::io::ErrorKind::UnexpectedEof => "file is truncated (unexpected end of file)".into(),
+        _ => {
+            let s = e.to_string();
+            match s.find(" (os error") {
+                Some(i) => s[..i].to_string(),
+                None => s,
+            }
+        }
+    }
+}
+
+impl IoError {
+    pub(crate) fn os(path: &Path, source: std::io::Error) -> Self {
+        IoError::Os {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+    pub(crate) fn format(path: &Path, msg: impl Into<String>) -> Self {
+        IoError::Format {
+            path: path.to_path_buf(),
+            msg: msg.into(),
+        }
+    }
+}
+
+pub type Result<T, E = IoError> = std::result::Result<T, E>;
+
+/// A file being written under a temporary name; [`AtomicFile::commit`] renames it onto the final
+/// path. Dropping it without commit deletes the temporary file.
+pub struct AtomicFile {
+    target: PathBuf,
+    tmp: PathBuf,
+    writer: Option<BufWriter<File>>,
+}
+
+impl AtomicFile {
+    /// Creates the temporary file beside `target`. The parent directory must exist.
+    pub fn create(target: &Path) -> Result<Self> {
+        let dir = match target.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        if !dir.is_dir() {
+            return Err(IoError::format(
+                target,
+                format!("cannot write: directory {} does not exist", dir.display()),
+            ));
+        }
+        let name = target
+            .file_name()
+            .ok_or_else(|| IoError::format(target, "not a file name"))?
+            .to_string_lossy()
+            .into_owned();
+        let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+        let file = File::create(&tmp).map_err(|e| IoError::os(&tmp, e))?;
+        Ok(AtomicFile {
+            target: target.to_path_buf(),
+            tmp,
+            writer: Some(BufWriter::with_capacity(1 << 20, file)),
+        })
+    }
+
+    /// The final path this file will have.
+    pub fn target(&self) -> &Path {
+        &self.target
+    }
+
+    /// Flushes, syncs the data and renames the temporary file onto the target.
+    pub fn commit(mut self) -> Result<()> {
+        let writer = self.writer.take().expect("writer present until commit");
+        let file = writer
+            .into_inner()
+            .map_err(|e| IoError::os(&self.target, e.into_error()))?;
+        file.sync_data().map_err(|e| IoError::os(&self.target, e))?;
+        drop(file);
+        std::fs::rename(&self.tmp, &self.target).map_err(|e| IoError::os(&self.target, e))
+    }
+
+    fn writer(&mut self) -> &mut BufWriter<File> {
+        self.writer.as_mut().expect("writer present until commit")
+    }
+}
+
+impl Write for AtomicFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.writer().write(buf)
+    }
+    fn write_all(&mut self, buf: &[u8]) -> std::io::Result<()> {
+        self.writer().write_all(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.writer().flush()
+    }
+}
+
+impl Seek for AtomicFile {
+    fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
+        self.writer().seek(pos)
+    }
+}
+
+impl Drop for AtomicFile {
+    fn drop(&mut self) {
+        if self.writer.is_some() {
+            self.writer = None;
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
+}
+
+/// Writes a whole file atomically from a closure that fills the writer.
+pub fn write_atomic<F>(target: &Path, fill: F) -> Result<()>
+where
+    F: FnOnce(&mut AtomicFile) -> std::io::Result<()>,
+{
+    let mut file = AtomicFile::create(target)?;
+    fill(&mut file).map_err(|e| IoError::os(target, e))?;
+    file.commit()
+}
+
+/// Creates a directory (and its parents) for outputs.
+pub fn create_dir_all(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| IoError::os(dir, e))
+}
+
+/// Reads a whole text file (JSON side files, sweep files).
+pub fn read_to_string(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))
+}
+
+/// Writes a value as pretty JSON, atomically.
+pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)
+        .map_err(|e| IoError::format(path, format!("cannot encode JSON: {e}")))?;
+    write_atomic(path, |w| {
+        w.write_all(text.as_bytes())?;
+        w.write_all(b"\n")
+    })
+}
+
+/// Reads a JSON file into a typed value; errors name the file, line and column.
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = read_to_string(path)?;
+    serde_json::from_str(&text).map_err(|e| IoError::format(path, format!("invalid JSON: {e}")))
+}
+
+/// The lower-case extension of a path ("npz", "ply", …), or "" if none.
+pub(crate) fn extension(path: &Path) -> String {
+    path.extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tmpdir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("liquid-io-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn atomic_file_leaves_nothing_on_failure() {
+        let d = tmpdir("atomic");
+        let target = d.join("out.bin");
+        let r = write_atomic(&target, |w| {
+            w.write_all(b"partial")?;
+            Err(std::io::Error::other("simulated failure"))
+        });
+        assert!(r.is_err());
+        assert!(!target.exists());
+        assert_eq!(
+            std::fs::read_dir(&d).unwrap().count(),
+            0,
+            "temporary file left behind"
+        );
+        write_atomic(&target, |w| w.write_all(b"complete")).unwrap();
+        assert_eq!(std::fs::read(&target).unwrap(), b"complete");
+        assert_eq!(std::fs::read_dir(&d).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn missing_directory_is_a_clear_error() {
+        let e = AtomicFile::create(Path::new("/nonexistent-dir-xyz/out.npz"))
+            .err()
+            .unwrap();
+        let msg = e.to_string();
+        assert!(msg.starts_with("/nonexistent-dir-xyz/out.npz: "), "{msg}");
+        assert!(msg.contains("does not exist"), "{msg}");
+    }
+}

@@ -1,0 +1,615 @@
+//! NPY and NPZ arrays through ndarray-npy, with dtype and shape checks that name the file.
+//!
+//! Reading accepts float32, float64, int32 and int64 in either byte order and in C or Fortran
+//! order (Fortran input is converted to C order). Conversions between dtypes are explicit:
+//! [`AnyArray::into_f32`] accepts any float or integer array, [`AnyArray::into_i64`] only
+//! integer arrays. Writing produces little-endian C-order arrays that `numpy.load` opens as is;
+//! NPZ archives are stored uncompressed like `np.savez` unless compression is asked for.
+
+use super::{AtomicFile, IoError, Result};
+use ndarray::{ArrayD, IxDyn};
+use ndarray_npy::{NpzReader, NpzWriter, ReadNpyError, ReadNpyExt, ReadNpzError, WriteNpyExt};
+use std::fs::File;
+use std::io::{BufReader, Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+
+/// An array of one of the dtypes the file contracts use.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AnyArray {
+    F32(ArrayD<f32>),
+    F64(ArrayD<f64>),
+    I32(ArrayD<i32>),
+    I64(ArrayD<i64>),
+}
+
+impl AnyArray {
+    pub fn dtype(&self) -> &'static str {
+        match self {
+            AnyArray::F32(_) => "float32",
+            AnyArray::F64(_) => "float64",
+            AnyArray::I32(_) => "int32",
+            AnyArray::I64(_) => "int64",
+        }
+    }
+
+    pub fn shape(&self) -> &[usize] {
+        match self {
+            AnyArray::F32(a) => a.shape(),
+            AnyArray::F64(a) => a.shape(),
+            AnyArray::I32(a) => a.shape(),
+            AnyArray::I64(a) => a.shape(),
+        }
+    }
+
+    /// As float32; float64 and integer arrays are converted.
+    pub fn into_f32(self) -> ArrayD<f32> {
+        match self {
+            AnyArray::F32(a) => a,
+            AnyArray::F64(a) => a.mapv(|v| v as f32),
+            AnyArray::I32(a) => a.mapv(|v| v as f32),
+            AnyArray::I64(a) => a.mapv(|v| v as f32),
+        }
+    }
+
+    /// As float64; any numeric array is converted.
+    pub fn into_f64(self) -> ArrayD<f64> {
+        match self {
+            AnyArray::F32(a) => a.mapv(f64::from),
+            AnyArray::F64(a) => a,
+            AnyArray::I32(a) => a.mapv(f64::from),
+            AnyArray::I64(a) => a.mapv(|v| v as f64),
+        }
+    }
+
+    /// As int64; `None` for float arrays (a float is never silently truncated to an index).
+    pub fn into_i64(self) -> Option<ArrayD<i64>> {
+        match self {
+            AnyArray::I32(a) => Some(a.mapv(i64::from)),
+            AnyArray::I64(a) => Some(a),
+            _ => None,
+        }
+    }
+
+    /// As int32; `None` for float arrays and for int64 values out of range.
+    pub fn into_i32(self) -> Option<ArrayD<i32>> {
+        match self {
+            AnyArray::I32(a) => Some(a),
+            AnyArray::I64(a) => {
+                if a.iter().all(|&v| i32::try_from(v).is_ok()) {
+                    Some(a.mapv(|v| v as i32))
+                } else {
+                    None
+                }
+            }
+            _ => None,
+        }
+    }
+
+    /// The first NaN or infinity (flat index and value), for float arrays.
+    pub fn first_non_finite(&self) -> Option<(usize, f64)> {
+        match self {
+            AnyArray::F32(a) => a
+                .iter()
+                .enumerate()
+                .find(|(_, v)| !v.is_finite())
+                .map(|(i, v)| (i, *v as f64)),
+            AnyArray::F64(a) => a
+                .iter()
+                .enumerate()
+                .find(|(_, v)| !v.is_finite())
+                .map(|(i, v)| (i, *v)),
+            _ => None,
+        }
+    }
+}
+
+/// numpy's name for a descriptor string such as `<f4`.
+fn dtype_name(descr: &str) -> String {
+    let code = descr.trim_start_matches(['<', '>', '|', '=']);
+    let name = match code {
+        "f2" => "float16",
+        "f4" => "float32",
+        "f8" => "float64",
+        "i1" => "int8",
+        "i2" => "int16",
+        "i4" => "int32",
+        "i8" => "int64",
+        "u1" => "uint8",
+        "u2" => "uint16",
+        "u4" => "uint32",
+        "u8" => "uint64",
+        "b1" => "bool",
+        "c8" => "complex64",
+        "c16" => "complex128",
+        _ => return format!("'{descr}'"),
+    };
+    name.to_string()
+}
+
+/// Reads one array of any supported dtype with `read(dtype attempt)`; a wrong-descriptor error
+/// moves on to the next dtype, anything else is final.
+fn read_any<F>(path: &Path, name: &str, mut read: F) -> Result<AnyArray>
+where
+    F: FnMut(Attempt) -> std::result::Result<AnyArray, ReadNpyError>,
+{
+    let mut descr = String::new();
+    for attempt in [Attempt::F32, Attempt::F64, Attempt::I32, Attempt::I64] {
+        match read(attempt) {
+            Ok(a) => return Ok(a),
+            Err(ReadNpyError::WrongDescriptor(d)) => descr = d.to_string(),
+            Err(e) => return Err(npy_error(path, name, e)),
+        }
+    }
+    let descr = descr.trim_matches(['\'', '"']).to_string();
+    Err(IoError::Dtype {
+        path: path.to_path_buf(),
+        name: name.to_string(),
+        found: dtype_name(&descr),
+        expected: "float32, float64, int32 or int64".into(),
+    })
+}
+
+#[derive(Clone, Copy)]
+enum Attempt {
+    F32,
+    F64,
+    I32,
+    I64,
+}
+
+fn read_attempt<R: Read>(r: R, attempt: Attempt) -> std::result::Result<AnyArray, ReadNpyError> {
+    // Fortran-order files arrive in F layout; every reader downstream wants C order.
+    fn std<T: Clone>(a: ArrayD<T>) -> ArrayD<T> {
+        if a.is_standard_layout() {
+            a
+        } else {
+            a.as_standard_layout().into_owned()
+        }
+    }
+    Ok(match attempt {
+        Attempt::F32 => AnyArray::F32(std(ArrayD::<f32>::read_npy(r)?)),
+        Attempt::F64 => AnyArray::F64(std(ArrayD::<f64>::read_npy(r)?)),
+        Attempt::I32 => AnyArray::I32(std(ArrayD::<i32>::read_npy(r)?)),
+        Attempt::I64 => AnyArray::I64(std(ArrayD::<i64>::read_npy(r)?)),
+    })
+}
+
+fn npy_error(path: &Path, name: &str, e: ReadNpyError) -> IoError {
+    let what = if name.is_empty() {
+        String::new()
+    } else {
+        format!("array '{name}': ")
+    };
+    let msg = match e {
+        ReadNpyError::Io(ref io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
+            format!("{what}file is truncated (the NPY header or data ends early)")
+        }
+        ReadNpyError::MissingData => {
+            format!("{what}file is truncated (fewer values than the header's shape)")
+        }
+        ReadNpyError::ExtraBytes(n) => format!("{what}{n} unexpected bytes after the array data"),
+        ReadNpyError::ParseHeader(h) => format!("{what}not a valid NPY file ({h})"),
+        other => format!("{what}{other}"),
+    };
+    IoError::format(path, msg)
+}
+
+/// Reads a single-array `.npy` file.
+pub fn read_npy(path: &Path) -> Result<AnyArray> {
+    let file = File::open(path).map_err(|e| IoError::os(path, e))?;
+    if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
+        return Err(IoError::format(path, "file is empty"));
+    }
+    let mut r = BufReader::new(file);
+    read_any(path, "", |attempt| {
+        r.seek(SeekFrom::Start(0)).map_err(ReadNpyError::Io)?;
+        read_attempt(&mut r, attempt)
+    })
+}
+
+/// Writes a single-array `.npy` file atomically.
+pub fn write_npy(path: &Path, array: &AnyArray) -> Result<()> {
+    let mut f = AtomicFile::create(path)?;
+    let r = match array {
+        AnyArray::F32(a) => a.write_npy(&mut f),
+        AnyArray::F64(a) => a.write_npy(&mut f),
+        AnyArray::I32(a) => a.write_npy(&mut f),
+        AnyArray::I64(a) => a.write_npy(&mut f),
+    };
+    r.map_err(|e| IoError::format(path, format!("cannot write NPY: {e}")))?;
+    f.commit()
+}
+
+/// An open NPZ archive.
+pub struct NpzIn {
+    path: PathBuf,
+    zip: NpzReader<BufReader<File>>,
+    names: Vec<String>,
+}
+
+impl NpzIn {
+    pub fn open(path: &Path) -> Result<Self> {
+        let file = File::open(path).map_err(|e| IoError::os(path, e))?;
+        if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
+            return Err(IoError::format(path, "file is empty"));
+        }
+        let mut zip = NpzReader::new(BufReader::new(file)).map_err(|e| {
+            IoError::format(
+                path,
+                format!("not a valid NPZ archive ({})", zip_message(&e)),
+            )
+        })?;
+        let names = zip
+            .names()
+            .map_err(|e| IoError::format(path, format!("cannot list NPZ archive ({e})")))?;
+        Ok(NpzIn {
+            path: path.to_path_buf(),
+            zip,
+            names,
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Array names, without the `.npy` suffix.
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    pub fn has(&self, name: &str) -> bool {
+        self.names.iter().any(|n| n == name)
+    }
+
+    /// Reads array `name` of any supported dtype.
+    pub fn read(&mut self, name: &str) -> Result<AnyArray> {
+        if !self.has(name) {
+            return Err(IoError::MissingArray {
+                path: self.path.clone(),
+                name: name.to_string(),
+                found: self.names.clone(),
+            });
+        }
+        let path = self.path.clone();
+        let zip = &mut self.zip;
+        read_any(&path, name, |attempt| {
+            let r = match attempt {
+                Attempt::F32 => zip
+                    .by_name::<ndarray::OwnedRepr<f32>, IxDyn>(name)
+                    .map(AnyArray::F32),
+                Attempt::F64 => zip
+                    .by_name::<ndarray::OwnedRepr<f64>, IxDyn>(name)
+                    .map(AnyArray::F64),
+                Attempt::I32 => zip
+                    .by_name::<ndarray::OwnedRepr<i32>, IxDyn>(name)
+                    .map(AnyArray::I32),
+                Attempt::I64 => zip
+                    .by_name::<ndarray::OwnedRepr<i64>, IxDyn>(name)
+                    .map(AnyArray::I64),
+            };
+            match r {
+                Ok(a) => Ok(standard(a)),
+                Err(ReadNpzError::Npy(e)) => Err(e),
+                Err(e) => Err(ReadNpyError::Io(std::io::Error::other(zip_message(&e)))),
+            }
+        })
+    }
+
+    /// Reads array `name` if present.
+    pub fn read_opt(&mut self, name: &str) -> Result<Option<AnyArray>> {
+        if self.has(name) {
+            self.read(name).map(Some)
+        } else {
+            Ok(None)
+        }
+    }
+
+    /// Reads a float array as float32 and rejects NaN/infinity.
+    pub fn read_f32_finite(&mut self, name: &str) -> Result<ArrayD<f32>> {
+        let a = self.read(name)?;
+        check_finite(&self.path, name, &a)?;
+        Ok(a.into_f32())
+    }
+
+    /// Reads a float array as float64 and rejects NaN/infinity.
+    pub fn read_f64_finite(&mut self, name: &str) -> Result<ArrayD<f64>> {
+        let a = self.read(name)?;
+        check_finite(&self.path, name, &a)?;
+        Ok(a.into_f64())
+    }
+
+    /// Reads an integer array as int64; float arrays are rejected.
+    pub fn read_i64(&mut self, name: &str) -> Result<ArrayD<i64>> {
+        let a = self.read(name)?;
+        let found = a.dtype();
+        a.into_i64().ok_or_else(|| IoError::Dtype {
+            path: self.path.clone(),
+            name: name.to_string(),
+            found: found.to_string(),
+            expected: "int32 or int64".into(),
+        })
+    }
+
+    /// Reads an integer array as int32; float arrays and out-of-range int64 are rejected.
+    pub fn read_i32(&mut self, name: &str) -> Result<ArrayD<i32>> {
+        let a = self.read(name)?;
+        let found = a.dtype();
+        a.into_i32().ok_or_else(|| IoError::Dtype {
+            path: self.path.clone(),
+            name: name.to_string(),
+            found: found.to_string(),
+            expected: "int32 (or int64 within int32 range)".into(),
+        })
+    }
+}
+
+fn standard(a: AnyArray) -> AnyArray {
+    fn s<T: Clone>(a: ArrayD<T>) -> ArrayD<T> {
+        if a.is_standard_layout() {
+            a
+        } else {
+            a.as_standard_layout().into_owned()
+        }
+    }
+    match a {
+        AnyArray::F32(a) => AnyArray::F32(s(a)),
+        AnyArray::F64(a) => AnyArray::F64(s(a)),
+        AnyArray::I32(a) => AnyArray::I32(s(a)),
+        AnyArray::I64(a) => AnyArray::I64(s(a)),
+    }
+}
+
+fn zip_message(e: &ReadNpzError) -> String {
+    match e {
+        ReadNpzError::Zip(z) => z.to_string(),
+        other => other.to_string(),
+    }
+}
+
+/// Rejects NaN and infinity in a float array.
+pub fn check_finite(path: &Path, name: &str, a: &AnyArray) -> Result<()> {
+    match a.first_non_finite() {
+        Some((index, value)) => Err(IoError::NonFinite {
+            path: path.to_path_buf(),
+            name: name.to_string(),
+            index,
+            value,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// An NPZ archive being written; [`NpzOut::finish`] makes it appear under its final name.
+pub struct NpzOut {
+    path: PathBuf,
+    zip: NpzWriter<AtomicFile>,
+}
+
+impl NpzOut {
+    /// Uncompressed (like `np.savez`); `compress` gives deflate (like `np.savez_compressed`).
+    pub fn create(path: &Path, compress: bool) -> Result<Self> {
+        let f = AtomicFile::create(path)?;
+        let zip = if compress {
+            NpzWriter::new_compressed(f)
+        } else {
+            NpzWriter::new(f)
+        };
+        Ok(NpzOut {
+            path: path.to_path_buf(),
+            zip,
+        })
+    }
+
+    pub fn add(&mut self, name: &str, array: &AnyArray) -> Result<()> {
+        let r = match array {
+            AnyArray::F32(a) => self.zip.add_array(name, a),
+            AnyArray::F64(a) => self.zip.add_array(name, a),
+            AnyArray::I32(a) => self.zip.add_array(name, a),
+            AnyArray::I64(a) => self.zip.add_array(name, a),
+        };
+        r.map_err(|e| IoError::format(&self.path, format!("cannot write array '{name}': {e}")))
+    }
+
+    pub fn add_f32<D: ndarray::Dimension>(
+        &mut self,
+        name: &str,
+        a: &ndarray::Array<f32, D>,
+    ) -> Result<()> {
+        self.zip
+            .add_array(name, a)
+            .map_err(|e| IoError::format(&self.path, format!("cannot write array '{name}': {e}")))
+    }
+
+    pub fn add_f64<D: ndarray::Dimension>(
+        &mut self,
+        name: &str,
+        a: &ndarray::Array<f64, D>,
+    ) -> Result<()> {
+        self.zip
+            .add_array(name, a)
+            .map_err(|e| IoError::format(&self.path, format!("cannot write array '{name}': {e}")))
+    }
+
+    pub fn add_i32<D: ndarray::Dimension>(
+        &mut self,
+        name: &str,
+        a: &ndarray::Array<i32, D>,
+    ) -> Result<()> {
+        self.zip
+            .add_array(name, a)
+            .map_err(|e| IoError::format(&self.path, format!("cannot write array '{name}': {e}")))
+    }
+
+    pub fn add_i64<D: ndarray::Dimension>(
+        &mut self,
+        name: &str,
+        a: &ndarray::Array<i64, D>,
+    ) -> Result<()> {
+        self.zip
+            .add_array(name, a)
+            .map_err(|e| IoError::format(&self.path, format!("cannot write array '{name}': {e}")))
+    }
+
+    pub fn finish(self) -> Result<()> {
+        let f = self
+            .zip
+            .finish()
+            .map_err(|e| IoError::format(&self.path, format!("cannot finish NPZ archive: {e}")))?;
+        f.commit()
+    }
+}
+
+/// Checks that an array has `ndim` axes and, where `expected[i]` is `Some(n)`, that axis `i`
+/// has length `n`; `describe` is how the expectation reads in the error ("[N, 2] or [N, 3]").
+pub fn check_shape(
+    path: &Path,
+    name: &str,
+    shape: &[usize],
+    expected: &[Option<usize>],
+    describe: &str,
+) -> Result<()> {
+    let ok = shape.len() == expected.len()
+        && shape
+            .iter()
+            .zip(expected)
+            .all(|(s, e)| e.is_none_or(|e| e == *s));
+    if ok {
+        Ok(())
+    } else {
+        Err(IoError::Shape {
+            path: path.to_path_buf(),
+            name: name.to_string(),
+            found: shape.to_vec(),
+            expected: describe.to_string(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::{Array2, Array3};
+
+    fn tmp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("liquid-npy-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d.join(name)
+    }
+
+    #[test]
+    fn npz_round_trip_every_dtype() {
+        let p = tmp("all.npz");
+        let f32a =
+            Array3::from_shape_fn((2, 3, 4), |(i, j, k)| (i * 100 + j * 10 + k) as f32 * 0.5)
+                .into_dyn();
+        let f64a = Array2::from_shape_fn((3, 2), |(i, j)| (i as f64 - j as f64) * 1e-9).into_dyn();
+        let i32a = ndarray::arr1(&[-7i32, 0, 2147483647]).into_dyn();
+        let i64a = ndarray::arr1(&[i64::MIN, 5, i64::MAX]).into_dyn();
+        let mut w = NpzOut::create(&p, false).unwrap();
+        w.add("a", &AnyArray::F32(f32a.clone())).unwrap();
+        w.add("b", &AnyArray::F64(f64a.clone())).unwrap();
+        w.add("c", &AnyArray::I32(i32a.clone())).unwrap();
+        w.add("d", &AnyArray::I64(i64a.clone())).unwrap();
+        w.finish().unwrap();
+        let mut r = NpzIn::open(&p).unwrap();
+        assert_eq!(r.names(), &["a", "b", "c", "d"]);
+        assert_eq!(r.read("a").unwrap(), AnyArray::F32(f32a));
+        assert_eq!(r.read("b").unwrap(), AnyArray::F64(f64a));
+        assert_eq!(r.read("c").unwrap(), AnyArray::I32(i32a));
+        assert_eq!(r.read("d").unwrap(), AnyArray::I64(i64a));
+    }
+
+    #[test]
+    fn compressed_npz_round_trip() {
+        let p = tmp("c.npz");
+        let a = Array2::from_shape_fn((100, 3), |(i, j)| (i * 3 + j) as f32).into_dyn();
+        let mut w = NpzOut::create(&p, true).unwrap();
+        w.add("pos", &AnyArray::F32(a.clone())).unwrap();
+        w.finish().unwrap();
+        assert_eq!(
+            NpzIn::open(&p).unwrap().read("pos").unwrap(),
+            AnyArray::F32(a)
+        );
+    }
+
+    #[test]
+    fn npy_round_trip_and_truncation() {
+        let p = tmp("x.npy");
+        let a = Array2::from_shape_fn((50, 2), |(i, j)| i as f64 + 0.25 * j as f64).into_dyn();
+        write_npy(&p, &AnyArray::F64(a.clone())).unwrap();
+        assert_eq!(read_npy(&p).unwrap(), AnyArray::F64(a));
+        let bytes = std::fs::read(&p).unwrap();
+        let t = tmp("trunc.npy");
+        std::fs::write(&t, &bytes[..bytes.len() - 10]).unwrap();
+        let msg = read_npy(&t).unwrap_err().to_string();
+        assert!(
+            msg.contains("trunc.npy: ") && msg.contains("truncated"),
+            "{msg}"
+        );
+        std::fs::write(&t, &bytes[..30]).unwrap();
+        let msg = read_npy(&t).unwrap_err().to_string();
+        assert!(
+            msg.contains("truncated") || msg.contains("not a valid NPY"),
+            "{msg}"
+        );
+        std::fs::write(&t, b"").unwrap();
+        assert!(read_npy(&t)
+            .unwrap_err()
+            .to_string()
+            .ends_with("file is empty"));
+    }
+
+    #[test]
+    fn unsupported_dtype_is_named() {
+        // A hand-made uint8 NPY: magic, version 1.0, header length, header, data.
+        let header = "{'descr': '|u1', 'fortran_order': False, 'shape': (3,), }";
+        let mut h = header.to_string();
+        while (10 + h.len() + 1) % 64 != 0 {
+            h.push(' ');
+        }
+        h.push('\n');
+        let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+        bytes.extend_from_slice(&(h.len() as u16).to_le_bytes());
+        bytes.extend_from_slice(h.as_bytes());
+        bytes.extend_from_slice(&[1, 2, 3]);
+        let p = tmp("u8.npy");
+        std::fs::write(&p, bytes).unwrap();
+        let msg = read_npy(&p).unwrap_err().to_string();
+        assert!(
+            msg.ends_with("has dtype uint8, expected float32, float64, int32 or int64"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn missing_array_and_nan_are_reported() {
+        let p = tmp("nan.npz");
+        let mut a = Array2::<f32>::zeros((4, 3));
+        a[[2, 1]] = f32::NAN;
+        let mut w = NpzOut::create(&p, false).unwrap();
+        w.add_f32("pos", &a).unwrap();
+        w.finish().unwrap();
+        let mut r = NpzIn::open(&p).unwrap();
+        let msg = r.read("vel").unwrap_err().to_string();
+        assert!(msg.ends_with("no array 'vel' (the file has: pos)"), "{msg}");
+        let msg = r.read_f32_finite("pos").unwrap_err().to_string();
+        assert!(
+            msg.contains("array 'pos' has a non-finite value (NaN) at flat index 7"),
+            "{msg}"
+        );
+        let msg = r.read_i64("pos").unwrap_err().to_string();
+        assert!(
+            msg.ends_with("has dtype float32, expected int32 or int64"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn not_a_zip_is_reported() {
+        let p = tmp("bad.npz");
+        std::fs::write(&p, b"this is not a zip archive at all").unwrap();
+        let msg = NpzIn::open(&p).err().unwrap().to_string();
+        assert!(msg.contains("bad.npz: not a valid NPZ archive"), "{msg}");
+    }
+}

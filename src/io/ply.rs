@@ -1,0 +1,209 @@
+//! PLY point clouds through ply-rs-bw: vertex `x y z` plus optional float properties
+//! `vx vy vz rho p`. Binary little-endian or ASCII on output; any PLY encoding on input.
+//!
+//! PLY has no notion of a 2D cloud: we write 2D clouds with z = 0 and a header comment
+//! `liquid-dim 2`, and read a file back as 2D only when it carries that comment.
+
+use super::{AtomicFile, IoError, Result};
+use crate::particles::{Cloud, Particles};
+use ply_rs_bw::parser::Parser;
+use ply_rs_bw::ply::{
+    DefaultElement, ElementDef, Encoding, Header, PropertyAccess, PropertyDef, PropertyType,
+    ScalarType,
+};
+use ply_rs_bw::writer::Writer;
+use std::io::BufReader;
+use std::path::Path;
+
+/// The properties we read and write, in file order.
+const NAMES: [&str; 8] = ["x", "y", "z", "vx", "vy", "vz", "rho", "p"];
+const DIM_COMMENT: &str = "liquid-dim 2";
+
+/// One vertex; `vals` follows [`NAMES`], `seen` records which properties the file had.
+#[derive(Debug, Clone, Copy)]
+struct Vertex {
+    vals: [f32; 8],
+    seen: u8,
+}
+
+fn slot(name: &str) -> Option<usize> {
+    NAMES.iter().position(|n| *n == name)
+}
+
+impl PropertyAccess for Vertex {
+    fn new() -> Self {
+        Vertex {
+            vals: [0.0; 8],
+            seen: 0,
+        }
+    }
+    fn set_float(&mut self, name: &str, v: f32) -> ply_rs_bw::ply::PropertyAccessResult {
+        if let Some(i) = slot(name) {
+            self.vals[i] = v;
+            self.seen |= 1 << i;
+            return ply_rs_bw::ply::PropertyAccessResult::Set;
+        }
+        ply_rs_bw::ply::PropertyAccessResult::Ignored
+    }
+    fn set_double(&mut self, name: &str, v: f64) -> ply_rs_bw::ply::PropertyAccessResult {
+        self.set_float(name, v as f32)
+    }
+    fn set_property(
+        &mut self,
+        name: &str,
+        property: ply_rs_bw::ply::Property,
+    ) -> ply_rs_bw::ply::PropertyAccessResult {
+        // integer-typed coordinates and colours: keep what we know, ignore the rest
+        if let (Some(_), Some(v)) = (slot(name), property.to_f32_lossy()) {
+            return self.set_float(name, v);
+        }
+        ply_rs_bw::ply::PropertyAccessResult::Ignored
+    }
+    fn get_float(&self, name: &str) -> Option<f32> {
+        slot(name).map(|i| self.vals[i])
+    }
+}
+
+/// Reads a PLY point cloud (the `vertex` element; other elements are ignored).
+pub fn read_ply(path: &Path) -> Result<Cloud> {
+    let file = std::fs::File::open(path).map_err(|e| IoError::os(path, e))?;
+    let mut reader = ply_rs_bw::parser::Reader::new(BufReader::new(file));
+    let parser = Parser::<Vertex>::new();
+    let header = parser
+        .read_header(&mut reader)
+        .map_err(|e| IoError::format(path, format!("not a valid PLY header ({e})")))?;
+    let vertex_def = header
+        .elements
+        .get("vertex")
+        .ok_or_else(|| IoError::format(path, "PLY file has no 'vertex' element"))?
+        .clone();
+    for axis in ["x", "y", "z"] {
+        if !vertex_def.properties.contains_key(axis) {
+            return Err(IoError::format(
+                path,
+                format!("PLY vertex element has no '{axis}' property"),
+            ));
+        }
+    }
+    let skip = Parser::<DefaultElement>::new();
+    let mut vertices = Vec::new();
+    for (name, def) in &header.elements {
+        if name == "vertex" {
+            vertices = parser
+                .read_payload_for_element(&mut reader, def, &header)
+                .map_err(|e| {
+                    IoError::format(
+                        path,
+                        format!("PLY vertex data is truncated or malformed ({e})"),
+                    )
+                })?;
+            break;
+        }
+        skip.read_payload_for_element(&mut reader, def, &header)
+            .map_err(|e| {
+                IoError::format(path, format!("PLY element '{name}' is malformed ({e})"))
+            })?;
+    }
+    if vertices.len() != vertex_def.count {
+        return Err(IoError::format(
+            path,
+            format!(
+                "PLY file is truncated: {} of {} vertices",
+                vertices.len(),
+                vertex_def.count
+            ),
+        ));
+    }
+    let has = |n: &str| vertex_def.properties.contains_key(n);
+    let is_2d = header.comments.iter().any(|c| c.trim() == DIM_COMMENT);
+    let cloud = if is_2d {
+        Cloud::D2(particles_from_vertices::<2>(&vertices, has))
+    } else {
+        Cloud::D3(particles_from_vertices::<3>(&vertices, has))
+    };
+    Ok(cloud)
+}
+
+fn particles_from_vertices<const D: usize>(
+    v: &[Vertex],
+    has: impl Fn(&str) -> bool,
+) -> Particles<D> {
+    let pos = v
+        .iter()
+        .map(|x| std::array::from_fn(|a| x.vals[a]))
+        .collect();
+    let vel = v
+        .iter()
+        .map(|x| std::array::from_fn(|a| x.vals[3 + a]))
+        .collect();
+    let scalar = |i: usize| has(NAMES[i]).then(|| v.iter().map(|x| x.vals[i]).collect());
+    Particles {
+        pos,
+        vel,
+        rho: scalar(6),
+        p: scalar(7),
+        id: None,
+        source: None,
+    }
+}
+
+/// Writes a point cloud as PLY (binary little-endian unless `ascii`), atomically.
+pub fn write_ply<const D: usize>(path: &Path, p: &Particles<D>, ascii: bool) -> Result<()> {
+    assert!(D == 2 || D == 3, "PLY clouds are 2D or 3D");
+    let mut header = Header::new();
+    header.encoding = if ascii {
+        Encoding::Ascii
+    } else {
+        Encoding::BinaryLittleEndian
+    };
+    header.comments.push(format!(
+        "written by liquid-dl {}",
+        env!("CARGO_PKG_VERSION")
+    ));
+    if D == 2 {
+        header.comments.push(DIM_COMMENT.to_string());
+    }
+    let mut def = ElementDef::new("vertex".to_string());
+    def.count = p.len();
+    let mut used: Vec<usize> = (0..6).collect();
+    if p.rho.is_some() {
+        used.push(6);
+    }
+    if p.p.is_some() {
+        used.push(7);
+    }
+    for &i in &used {
+        let name = NAMES[i].to_string();
+        def.properties.insert(
+            name.clone(),
+            PropertyDef::new(name, PropertyType::Scalar(ScalarType::Float)),
+        );
+    }
+    header.elements.insert("vertex".to_string(), def.clone());
+
+    let writer = Writer::<Vertex>::new();
+    let mut f = AtomicFile::create(path)?;
+    let werr = |e: std::io::Error| IoError::os(path, e);
+    writer.write_header(&mut f, &header).map_err(werr)?;
+    for i in 0..p.len() {
+        let mut v = Vertex::new();
+        for a in 0..D {
+            v.vals[a] = p.pos[i][a];
+            v.vals[3 + a] = p.vel[i][a];
+        }
+        if let Some(r) = &p.rho {
+            v.vals[6] = r[i];
+        }
+        if let Some(pr) = &p.p {
+            v.vals[7] = pr[i];
+        }
+        if ascii {
+            writer.write_ascii_element(&mut f, &v, &def).map_err(werr)?;
+        } else {
+            writer
+                .write_little_endian_element(&mut f, &v, &def)
+                .map_err(werr)?;
+        }
+    }
+    f.commit()
+}

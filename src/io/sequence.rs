@@ -1,0 +1,286 @@
+//! Sequences: a directory of `frame_%05d.npz` (numbered from 0 without gaps) plus `meta.json`;
+//! with `--vtk` also `frame_%05d.vtp` and a `frames.pvd` time series.
+
+use super::{IoError, Result};
+use crate::particles::{Cloud, Particles};
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
+use std::path::{Path, PathBuf};
+
+/// `meta.json`: what produced a sequence and how to place it in space and time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Meta {
+    /// The tool that wrote the sequence.
+    pub tool: String,
+    /// That tool's version.
+    pub version: String,
+    /// Its command line.
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// Spatial dimension, 2 or 3.
+    pub dim: usize,
+    /// Time between frames (seconds).
+    pub dt_frame: f64,
+    /// Particle spacing (world units).
+    pub spacing: f64,
+    /// Domain corners (world units), `dim` entries each.
+    pub domain_min: Vec<f64>,
+    pub domain_max: Vec<f64>,
+    /// Normalised scene parameters α, if the run is part of a sweep.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alpha: Option<Vec<f64>>,
+    /// Scene description and physical parameters (free form).
+    #[serde(default, skip_serializing_if = "Map::is_empty")]
+    pub scene: Map<String, Value>,
+}
+
+impl Meta {
+    /// A meta record for `tool` with this crate's version and the process's arguments.
+    pub fn new(
+        tool: &str,
+        dim: usize,
+        dt_frame: f64,
+        spacing: f64,
+        domain_min: Vec<f64>,
+        domain_max: Vec<f64>,
+    ) -> Self {
+        Meta {
+            tool: tool.to_string(),
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            args: std::env::args().collect(),
+            dim,
+            dt_frame,
+            spacing,
+            domain_min,
+            domain_max,
+            alpha: None,
+            scene: Map::new(),
+        }
+    }
+
+    fn validate(&self, path: &Path) -> Result<()> {
+        let bad = |m: String| Err(IoError::format(path, m));
+        if self.dim != 2 && self.dim != 3 {
+            return bad(format!("'dim' is {}, expected 2 or 3", self.dim));
+        }
+        if !(self.dt_frame.is_finite() && self.dt_frame > 0.0) {
+            return bad(format!(
+                "'dt_frame' is {}, expected a positive number",
+                self.dt_frame
+            ));
+        }
+        if !(self.spacing.is_finite() && self.spacing > 0.0) {
+            return bad(format!(
+                "'spacing' is {}, expected a positive number",
+                self.spacing
+            ));
+        }
+        for (name, v) in [
+            ("domain_min", &self.domain_min),
+            ("domain_max", &self.domain_max),
+        ] {
+            if v.len() != self.dim || v.iter().any(|x| !x.is_finite()) {
+                return bad(format!(
+                    "'{name}' is {v:?}, expected {} finite numbers",
+                    self.dim
+                ));
+            }
+        }
+        if self
+            .domain_min
+            .iter()
+            .zip(&self.domain_max)
+            .any(|(a, b)| a >= b)
+        {
+            return bad(format!(
+                "empty domain: {:?} to {:?}",
+                self.domain_min, self.domain_max
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// File name of frame `i`.
+pub fn frame_name(i: usize) -> String {
+    format!("frame_{i:05}.npz")
+}
+
+fn frame_index(name: &str) -> Option<usize> {
+    let digits = name.strip_prefix("frame_")?.strip_suffix(".npz")?;
+    if digits.len() >= 5 && digits.bytes().all(|b| b.is_ascii_digit()) {
+        digits.parse().ok()
+    } else {
+        None
+    }
+}
+
+/// The frame files of a sequence directory in order; errors on a missing directory, no
+/// frames, or a gap in the numbering.
+pub fn list_frames(dir: &Path) -> Result<Vec<PathBuf>> {
+    if !dir.is_dir() {
+        let msg = if dir.exists() {
+            "not a directory (expected a sequence directory)"
+        } else {
+            "no such directory"
+        };
+        return Err(IoError::format(dir, msg));
+    }
+    let mut idx = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(|e| IoError::os(dir, e))? {
+        let entry = entry.map_err(|e| IoError::os(dir, e))?;
+        if let Some(i) = entry.file_name().to_str().and_then(frame_index) {
+            idx.push(i);
+        }
+    }
+    idx.sort_unstable();
+    if idx.is_empty() {
+        return Err(IoError::format(
+            dir,
+            "no frame_NNNNN.npz files in this directory",
+        ));
+    }
+    if let Some(dup) = idx.windows(2).find(|w| w[0] == w[1]) {
+        return Err(IoError::format(
+            dir,
+            format!("frame {} appears twice (different digit counts)", dup[0]),
+        ));
+    }
+    if let Some(missing) = (0..idx.len()).find(|&k| idx[k] != k) {
+        return Err(IoError::format(
+            dir,
+            format!(
+                "{} is missing: frames must be numbered from 0 without gaps (found {} frames, numbers {} to {})",
+                frame_name(missing),
+                idx.len(),
+                idx[0],
+                idx[idx.len() - 1]
+            ),
+        ));
+    }
+    Ok(idx.into_iter().map(|i| dir.join(frame_name(i))).collect())
+}
+
+/// An existing sequence on disk.
+#[derive(Debug, Clone)]
+pub struct Sequence {
+    dir: PathBuf,
+    meta: Meta,
+    frames: Vec<PathBuf>,
+}
+
+impl Sequence {
+    /// Opens a sequence directory: reads and validates `meta.json` and lists the frames.
+    pub fn open(dir: &Path) -> Result<Self> {
+        let frames = list_frames(dir)?;
+        let meta_path = dir.join("meta.json");
+        if !meta_path.is_file() {
+            return Err(IoError::format(
+                &meta_path,
+                "missing: a sequence directory needs its meta.json",
+            ));
+        }
+        let meta: Meta = super::read_json(&meta_path)?;
+        meta.validate(&meta_path)?;
+        Ok(Sequence {
+            dir: dir.to_path_buf(),
+            meta,
+            frames,
+        })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+    pub fn meta(&self) -> &Meta {
+        &self.meta
+    }
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+    pub fn frame_path(&self, i: usize) -> &Path {
+        &self.frames[i]
+    }
+
+    /// Reads frame `i`, checking its dimension against `meta.json`.
+    pub fn read(&self, i: usize) -> Result<Cloud> {
+        let path = &self.frames[i];
+        let c = super::frame::read_frame(path)?;
+        if c.dim() != self.meta.dim {
+            return Err(IoError::format(
+                path,
+                format!(
+                    "frame is {}D but meta.json says dim = {}",
+                    c.dim(),
+                    self.meta.dim
+                ),
+            ));
+        }
+        Ok(c)
+    }
+}
+
+/// Writes a sequence frame by frame. `meta.json` is written first; with `vtk`, each frame also
+/// gets a `.vtp` and `frames.pvd` is rewritten after each frame, so a partial run already plays
+/// in ParaView.
+pub struct SequenceWriter {
+    dir: PathBuf,
+    meta: Meta,
+    vtk: bool,
+    pvd: Vec<(f64, PathBuf)>,
+}
+
+impl SequenceWriter {
+    pub fn create(dir: &Path, meta: Meta, vtk: bool) -> Result<Self> {
+        meta.validate(&dir.join("meta.json"))?;
+        super::create_dir_all(dir)?;
+        super::write_json(&dir.join("meta.json"), &meta)?;
+        Ok(SequenceWriter {
+            dir: dir.to_path_buf(),
+            meta,
+            vtk,
+            pvd: Vec::new(),
+        })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Writes frame `i` (and its `.vtp` with `vtk`).
+    pub fn write<const D: usize>(&mut self, i: usize, p: &Particles<D>) -> Result<PathBuf> {
+        let path = self.dir.join(frame_name(i));
+        if D != self.meta.dim {
+            return Err(IoError::format(
+                &path,
+                format!("frame is {D}D but the sequence is {}D", self.meta.dim),
+            ));
+        }
+        super::frame::write_frame(&path, p)?;
+        if self.vtk {
+            let vtp = path.with_extension("vtp");
+            super::vtk::write_particles_vtp(&vtp, p)?;
+            self.pvd.retain(|(t, _)| *t < i as f64 * self.meta.dt_frame);
+            self.pvd.push((i as f64 * self.meta.dt_frame, vtp));
+            super::vtk::write_pvd(&self.dir.join("frames.pvd"), &self.pvd)?;
+        }
+        Ok(path)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_names_parse() {
+        assert_eq!(frame_name(3), "frame_00003.npz");
+        assert_eq!(frame_index("frame_00003.npz"), Some(3));
+        assert_eq!(frame_index("frame_123456.npz"), Some(123456));
+        assert_eq!(frame_index("frame_3.npz"), None);
+        assert_eq!(frame_index("frame_00003.vtp"), None);
+    }
+}

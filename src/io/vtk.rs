@@ -1,0 +1,416 @@
+//! What ParaView opens: XML PolyData (`.vtp`) for particles, XML ImageData (`.vti`) for 2D and
+//! 3D grids, and `.pvd` collections for time series (hand-written; vtkio has no writer).
+//!
+//! Points always get one `verts` cell each, otherwise ParaView draws nothing. 2D data is
+//! written with z = 0; 2-component vectors are padded to 3 components so that ParaView's glyph
+//! and stream filters accept them.
+
+use super::{write_atomic, AtomicFile, IoError, Result};
+use crate::grid::Grid;
+use crate::particles::Particles;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use vtkio::model::{
+    Attribute, Attributes, ByteOrder, DataArray, DataSet, ElementType, Extent, IOBuffer,
+    ImageDataPiece, Piece, PolyDataPiece, Version, VertexNumbers, Vtk,
+};
+
+/// One named point-data array.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PointArray {
+    pub name: String,
+    pub ncomp: usize,
+    pub data: ArrayData,
+}
+
+/// The values of a [`PointArray`].
+#[derive(Debug, Clone, PartialEq)]
+pub enum ArrayData {
+    F32(Vec<f32>),
+    F64(Vec<f64>),
+    I64(Vec<i64>),
+}
+
+impl ArrayData {
+    fn len(&self) -> usize {
+        match self {
+            ArrayData::F32(v) => v.len(),
+            ArrayData::F64(v) => v.len(),
+            ArrayData::I64(v) => v.len(),
+        }
+    }
+    /// The values as f64 (for checks and tests).
+    pub fn to_f64(&self) -> Vec<f64> {
+        match self {
+            ArrayData::F32(v) => v.iter().map(|&x| x as f64).collect(),
+            ArrayData::F64(v) => v.clone(),
+            ArrayData::I64(v) => v.iter().map(|&x| x as f64).collect(),
+        }
+    }
+}
+
+impl PointArray {
+    pub fn f32(name: &str, ncomp: usize, data: Vec<f32>) -> Self {
+        PointArray {
+            name: name.to_string(),
+            ncomp,
+            data: ArrayData::F32(data),
+        }
+    }
+
+    fn into_attribute(self) -> Attribute {
+        let elem = if self.ncomp == 3 {
+            ElementType::Vectors
+        } else {
+            ElementType::Scalars {
+                num_comp: self.ncomp as u32,
+                lookup_table: None,
+            }
+        };
+        let data = match self.data {
+            ArrayData::F32(v) => IOBuffer::F32(v),
+            ArrayData::F64(v) => IOBuffer::F64(v),
+            ArrayData::I64(v) => IOBuffer::I64(v),
+        };
+        Attribute::DataArray(DataArray {
+            name: self.name,
+            elem,
+            data,
+        })
+    }
+}
+
+/// Pads `D`-vectors to 3 components (z = 0 for 2D).
+pub fn pad3<const D: usize>(v: &[[f32; D]]) -> Vec<f32> {
+    let mut out = Vec::with_capacity(v.len() * 3);
+    for x in v {
+        for a in 0..3 {
+            out.push(if a < D { x[a] } else { 0.0 });
+        }
+    }
+    out
+}
+
+fn serialise(path: &Path, vtk: Vtk) -> Result<()> {
+    let mut f = AtomicFile::create(path)?;
+    vtk.write_xml(&mut f)
+        .map_err(|e| IoError::format(path, format!("cannot write VTK XML: {e}")))?;
+    f.commit()
+}
+
+/// Writes points (flat x, y, z triples) with point-data arrays as `.vtp`.
+pub fn write_points_vtp(path: &Path, points_xyz: Vec<f32>, arrays: Vec<PointArray>) -> Result<()> {
+    let n = points_xyz.len() / 3;
+    for a in &arrays {
+        if a.data.len() != n * a.ncomp {
+            return Err(IoError::format(
+                path,
+                format!(
+                    "point array '{}' has {} values, expected {} × {}",
+                    a.name,
+                    a.data.len(),
+                    n,
+                    a.ncomp
+                ),
+            ));
+        }
+    }
+    let verts = VertexNumbers::XML {
+        connectivity: (0..n as u64).collect(),
+        offsets: (1..=n as u64).collect(),
+    };
+    let piece = PolyDataPiece {
+        points: IOBuffer::F32(points_xyz),
+        verts: Some(verts),
+        lines: None,
+        polys: None,
+        strips: None,
+        data: Attributes {
+            point: arrays.into_iter().map(PointArray::into_attribute).collect(),
+            cell: vec![],
+        },
+    };
+    serialise(
+        path,
+        Vtk {
+            version: Version::Auto,
+            title: String::new(),
+            byte_order: ByteOrder::LittleEndian,
+            file_path: None,
+            data: DataSet::inline(piece),
+        },
+    )
+}
+
+/// Writes a particle frame as `.vtp`: `velocity` (3-vector) and whichever of `density`,
+/// `pressure`, `id`, `source` the frame has.
+pub fn write_particles_vtp<const D: usize>(path: &Path, p: &Particles<D>) -> Result<()> {
+    let mut arrays = vec![PointArray::f32("velocity", 3, pad3(&p.vel))];
+    if let Some(r) = &p.rho {
+        arrays.push(PointArray::f32("density", 1, r.clone()));
+    }
+    if let Some(pr) = &p.p {
+        arrays.push(PointArray::f32("pressure", 1, pr.clone()));
+    }
+    for (name, v) in [("id", &p.id), ("source", &p.source)] {
+        if let Some(v) = v {
+            arrays.push(PointArray {
+                name: name.into(),
+                ncomp: 1,
+                data: ArrayData::I64(v.clone()),
+            });
+        }
+    }
+    write_points_vtp(path, pad3(&p.pos), arrays)
+}
+
+/// Writes a 2D or 3D grid as `.vti` with its values as point data named `name` (vectors of a
+/// 2D grid padded to 3 components).
+pub fn write_grid_vti<const D: usize>(path: &Path, g: &Grid<D>, name: &str) -> Result<()> {
+    write_grids_vti(path, &[(name, g)])
+}
+
+/// Writes two grids of the same placement into one `.vti` as two point-data arrays.
+pub fn write_grid_vti_pair<const D: usize>(
+    path: &Path,
+    a: &Grid<D>,
+    name_a: &str,
+    b: &Grid<D>,
+    name_b: &str,
+) -> Result<()> {
+    write_grids_vti(path, &[(name_a, a), (name_b, b)])
+}
+
+/// Writes grids of one placement as point-data arrays of one `.vti`.
+pub fn write_grids_vti<const D: usize>(path: &Path, grids: &[(&str, &Grid<D>)]) -> Result<()> {
+    assert!(
+        D == 2 || D == 3,
+        "VTI holds 2D or 3D grids; 4D grids go through io::grid"
+    );
+    let g = grids.first().expect("at least one grid").1;
+    if let Some((name, _)) = grids.iter().find(|(_, o)| {
+        o.dims() != g.dims() || o.origin() != g.origin() || o.spacing() != g.spacing()
+    }) {
+        return Err(IoError::format(
+            path,
+            format!("grid '{name}' has a different placement from the first grid"),
+        ));
+    }
+    let dims = g.dims();
+    let ext: [std::ops::RangeInclusive<i32>; 3] =
+        std::array::from_fn(|a| 0..=(if a < D { dims[a] as i32 - 1 } else { 0 }));
+    let origin: [f32; 3] = std::array::from_fn(|a| if a < D { g.origin()[a] as f32 } else { 0.0 });
+    let spacing: [f32; 3] =
+        std::array::from_fn(|a| if a < D { g.spacing()[a] as f32 } else { 1.0 });
+    let point = grids
+        .iter()
+        .map(|(name, g)| {
+            let (ncomp, values) = if D == 2 && g.ncomp() == 2 {
+                let v: Vec<[f32; 2]> = g.data().chunks_exact(2).map(|c| [c[0], c[1]]).collect();
+                (3, pad3(&v))
+            } else {
+                (g.ncomp(), g.data().to_vec())
+            };
+            PointArray::f32(name, ncomp, values).into_attribute()
+        })
+        .collect();
+    let piece = ImageDataPiece {
+        extent: Extent::Ranges(ext.clone()),
+        data: Attributes {
+            point,
+            cell: vec![],
+        },
+    };
+    serialise(
+        path,
+        Vtk {
+            version: Version::Auto,
+            title: String::new(),
+            byte_order: ByteOrder::LittleEndian,
+            file_path: None,
+            data: DataSet::ImageData {
+                extent: Extent::Ranges(ext),
+                origin,
+                spacing,
+                meta: None,
+                pieces: vec![Piece::Inline(Box::new(piece))],
+            },
+        },
+    )
+}
+
+/// Writes a `.pvd` collection: `(time, file)` pairs, files stored relative to the `.pvd`'s
+/// directory (ParaView resolves them from there).
+pub fn write_pvd(path: &Path, entries: &[(f64, PathBuf)]) -> Result<()> {
+    let base = path.parent().unwrap_or(Path::new(""));
+    let mut xml = String::from(
+        "<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\" byte_order=\"LittleEndian\">\n  <Collection>\n",
+    );
+    for (t, file) in entries {
+        let rel = file.strip_prefix(base).unwrap_or(file);
+        let rel = rel
+            .to_string_lossy()
+            .replace('&', "&amp;")
+            .replace('"', "&quot;")
+            .replace('<', "&lt;");
+        xml.push_str(&format!(
+            "    <DataSet timestep=\"{t}\" group=\"\" part=\"0\" file=\"{rel}\"/>\n"
+        ));
+    }
+    xml.push_str("  </Collection>\n</VTKFile>\n");
+    write_atomic(path, |w| w.write_all(xml.as_bytes()))
+}
+
+/// Reads the `(time, file)` entries of a `.pvd` written by [`write_pvd`] (files resolved
+/// against the `.pvd`'s directory).
+pub fn read_pvd(path: &Path) -> Result<Vec<(f64, PathBuf)>> {
+    let text = super::read_to_string(path)?;
+    let base = path.parent().unwrap_or(Path::new(""));
+    let attr = |tag: &str, key: &str| -> Option<String> {
+        let start = tag.find(&format!("{key}=\""))? + key.len() + 2;
+        let end = tag[start..].find('"')? + start;
+        Some(
+            tag[start..end]
+                .replace("&quot;", "\"")
+                .replace("&lt;", "<")
+                .replace("&amp;", "&"),
+        )
+    };
+    let mut out = Vec::new();
+    for tag in text.split("<DataSet").skip(1) {
+        let t = attr(tag, "timestep")
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| IoError::format(path, "DataSet entry without a numeric timestep"))?;
+        let file = attr(tag, "file")
+            .ok_or_else(|| IoError::format(path, "DataSet entry without a file"))?;
+        out.push((t, base.join(file)));
+    }
+    Ok(out)
+}
+
+/// Points and point-data arrays of a `.vtp` (for checks, tests and inspection).
+#[derive(Debug, Clone, PartialEq)]
+pub struct VtpContent {
+    pub points: Vec<[f32; 3]>,
+    pub verts: usize,
+    pub arrays: Vec<PointArray>,
+}
+
+fn buffer_data(path: &Path, name: &str, b: IOBuffer) -> Result<ArrayData> {
+    Ok(match b {
+        IOBuffer::F32(v) => ArrayData::F32(v),
+        IOBuffer::F64(v) => ArrayData::F64(v),
+        IOBuffer::I64(v) => ArrayData::I64(v),
+        IOBuffer::I32(v) => ArrayData::I64(v.into_iter().map(i64::from).collect()),
+        IOBuffer::U64(v) => ArrayData::I64(v.into_iter().map(|x| x as i64).collect()),
+        other => {
+            return Err(IoError::format(
+                path,
+                format!("array '{name}' has an unsupported type ({other:?})"),
+            ))
+        }
+    })
+}
+
+fn import(path: &Path) -> Result<Vtk> {
+    // vtkio's reader can panic on some inputs (inline LZ4): turn that into an error.
+    let owned = path.to_path_buf();
+    match std::panic::catch_unwind(move || Vtk::import(&owned)) {
+        Ok(Ok(v)) => Ok(v),
+        Ok(Err(e)) => Err(IoError::format(path, format!("cannot read VTK file ({e})"))),
+        Err(_) => Err(IoError::format(
+            path,
+            "cannot read VTK file (the reader failed on its content)",
+        )),
+    }
+}
+
+fn attributes(path: &Path, attrs: Vec<Attribute>) -> Result<Vec<PointArray>> {
+    let mut arrays = Vec::new();
+    for a in attrs {
+        if let Attribute::DataArray(d) = a {
+            let ncomp = match d.elem {
+                ElementType::Vectors | ElementType::Normals => 3,
+                ElementType::Scalars { num_comp, .. } => num_comp as usize,
+                ElementType::Generic(n) => n as usize,
+                _ => 1,
+            };
+            let data = buffer_data(path, &d.name, d.data)?;
+            arrays.push(PointArray {
+                name: d.name,
+                ncomp,
+                data,
+            });
+        }
+    }
+    Ok(arrays)
+}
+
+/// Reads a `.vtp` point cloud with its point data.
+pub fn read_vtp(path: &Path) -> Result<VtpContent> {
+    let vtk = import(path)?;
+    let piece = match vtk.data {
+        DataSet::PolyData { mut pieces, .. } if pieces.len() == 1 => match pieces.remove(0) {
+            Piece::Inline(p) => *p,
+            _ => {
+                return Err(IoError::format(
+                    path,
+                    "only inline VTP pieces are supported",
+                ))
+            }
+        },
+        _ => return Err(IoError::format(path, "not a single-piece PolyData file")),
+    };
+    let pts = piece
+        .points
+        .cast_into::<f32>()
+        .ok_or_else(|| IoError::format(path, "points are not numeric"))?;
+    let points = pts.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let verts = piece.verts.map_or(0, |v| v.num_cells());
+    Ok(VtpContent {
+        points,
+        verts,
+        arrays: attributes(path, piece.data.point)?,
+    })
+}
+
+/// Node counts, origin, spacing and point-data arrays of a `.vti`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VtiContent {
+    pub dims: [usize; 3],
+    pub origin: [f32; 3],
+    pub spacing: [f32; 3],
+    pub arrays: Vec<PointArray>,
+}
+
+/// Reads a single-piece `.vti`.
+pub fn read_vti(path: &Path) -> Result<VtiContent> {
+    let vtk = import(path)?;
+    match vtk.data {
+        DataSet::ImageData {
+            extent,
+            origin,
+            spacing,
+            mut pieces,
+            ..
+        } if pieces.len() == 1 => {
+            let piece = match pieces.remove(0) {
+                Piece::Inline(p) => *p,
+                _ => {
+                    return Err(IoError::format(
+                        path,
+                        "only inline VTI pieces are supported",
+                    ))
+                }
+            };
+            let d = extent.into_dims();
+            Ok(VtiContent {
+                dims: [d[0] as usize, d[1] as usize, d[2] as usize],
+                origin,
+                spacing,
+                arrays: attributes(path, piece.data.point)?,
+            })
+        }
+        _ => Err(IoError::format(path, "not a single-piece ImageData file")),
+    }
+}

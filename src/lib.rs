@@ -1,0 +1,24 @@
+//! # liquid: deep-learning methods for liquid simulations as a Unix toolchain
+//!
+//! The library behind the seven tools of this package (`sph-sim`, `sdf-from-particles`,
+//! `optical-flow-defo`, `defo-train`, `pc-patch`, `pc-upsample`, `eval-metrics`), which
+//! implement the two methods of Prantl's dissertation "Deep Learning Methods for Simulation of
+//! Liquids" (TUM 2023): deformation-aware networks for 4D liquid surfaces (paper A) and
+//! temporally coherent point-cloud super-resolution (paper B). The tools talk only through
+//! files; see `docs/FORMATS.md` for the contracts and `docs/ARCHITECTURE.md` for this map.
+//!
+//! Modules:
+//! - [`io`]: every file format (NPY/NPZ, PLY, VTP/VTI/PVD, sequences); the only module that
+//!   touches the file system. All writes are atomic.
+//! - [`particles`]: particle frames in 2D and 3D ([`Particles<D>`], [`Cloud`]).
+//! - [`grid`]: regular grids in 2, 3 and 4 dimensions ([`Grid<D>`], [`AnyGrid`]) with
+//!   multilinear sampling and central-difference gradients.
+//! - [`cli`]: what the binaries share: common flags, thread pool, progress, exit codes.
+
+pub mod cli;
+pub mod grid;
+pub mod io;
+pub mod particles;
+
+pub use grid::{AnyGrid, Grid, Grid2, Grid3, Grid4, GridError};
+pub use particles::{Cloud, Particles};
