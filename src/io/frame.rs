@@ -32,6 +32,12 @@ pub fn read_frame(path: &Path) -> Result<Cloud> {
 
 /// Writes a particle frame as `.npz`, `.ply` (binary) or `.vtp`, chosen by extension.
 pub fn write_frame<const D: usize>(path: &Path, p: &Particles<D>) -> Result<()> {
+    p.check().map_err(|m| {
+        IoError::format(
+            path,
+            format!("refusing to write an inconsistent frame: {m}"),
+        )
+    })?;
     match extension(path).as_str() {
         "npz" => write_npz_frame(path, p),
         "ply" => super::ply::write_ply(path, p, false),

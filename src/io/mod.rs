@@ -43,7 +43,7 @@ pub enum IoError {
         found: Vec<String>,
     },
     /// An array has the wrong dtype.
-    #[error("{}: array '{name}' has dtype {found}, expected {expected}", path.display())]
+    #[error("{}: {}has dtype {found}, expected {expected}", path.display(), label(name))]
     Dtype {
         path: PathBuf,
         name: String,
@@ -51,7 +51,7 @@ pub enum IoError {
         expected: String,
     },
     /// An array has the wrong shape.
-    #[error("{}: array '{name}' has shape {found:?}, expected {expected}", path.display())]
+    #[error("{}: {}has shape {found:?}, expected {expected}", path.display(), label(name))]
     Shape {
         path: PathBuf,
         name: String,
@@ -59,13 +59,22 @@ pub enum IoError {
         expected: String,
     },
     /// An array holds NaN or infinity where finite numbers are required.
-    #[error("{}: array '{name}' has a non-finite value ({value}) at flat index {index}", path.display())]
+    #[error("{}: {}has a non-finite value ({value}) at flat index {index}", path.display(), label(name))]
     NonFinite {
         path: PathBuf,
         name: String,
         index: usize,
         value: f64,
     },
+}
+
+/// "array 'pos' " for a named array, "array " for the single array of an NPY file.
+fn label(name: &str) -> String {
+    if name.is_empty() {
+        "array ".to_string()
+    } else {
+        format!("array '{name}' ")
+    }
 }
 
 fn list_or_none(names: &[String]) -> String {
@@ -100,9 +109,12 @@ impl IoError {
         }
     }
     pub(crate) fn format(path: &Path, msg: impl Into<String>) -> Self {
+        // messages from parsers may span lines; errors are printed on one line
+        let msg: String = msg.into();
+        let msg = msg.split_whitespace().collect::<Vec<_>>().join(" ");
         IoError::Format {
             path: path.to_path_buf(),
-            msg: msg.into(),
+            msg,
         }
     }
 }

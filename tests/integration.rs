@@ -1,0 +1,2 @@
+//! One integration-test binary: each `test_<topic>.rs` under tests/integration_tests/.
+mod integration_tests;

@@ -1,0 +1,58 @@
+//! Shared helpers for the integration tests.
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+mod test_cli;
+mod test_formats;
+mod test_numpy_interop;
+mod test_paraview;
+
+/// A fresh, empty directory for one test.
+pub fn workdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("liquid-it-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Path of a built binary of this package.
+pub fn bin(tool: &str) -> PathBuf {
+    let exe = match tool {
+        "sph-sim" => env!("CARGO_BIN_EXE_sph-sim"),
+        "sdf-from-particles" => env!("CARGO_BIN_EXE_sdf-from-particles"),
+        "optical-flow-defo" => env!("CARGO_BIN_EXE_optical-flow-defo"),
+        "defo-train" => env!("CARGO_BIN_EXE_defo-train"),
+        "pc-patch" => env!("CARGO_BIN_EXE_pc-patch"),
+        "pc-upsample" => env!("CARGO_BIN_EXE_pc-upsample"),
+        "eval-metrics" => env!("CARGO_BIN_EXE_eval-metrics"),
+        other => panic!("unknown tool {other}"),
+    };
+    PathBuf::from(exe)
+}
+
+/// Runs a tool in `dir` with `args`.
+pub fn run_tool(tool: &str, dir: &Path, args: &[&str]) -> Output {
+    Command::new(bin(tool))
+        .current_dir(dir)
+        .args(args)
+        .output()
+        .expect("tool starts")
+}
+
+/// Whether an external program is required (env var set to 1) rather than optional.
+pub fn required(var: &str) -> bool {
+    std::env::var(var).is_ok_and(|v| v == "1")
+}
+
+/// Whether `program` can be started.
+pub fn have(program: &str, probe: &[&str]) -> bool {
+    Command::new(program)
+        .args(probe)
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+/// The 0.5·k ramp both interop sides compute.
+pub fn ramp_f32(n: usize) -> Vec<f32> {
+    (0..n).map(|k| 0.5 * k as f32).collect()
+}

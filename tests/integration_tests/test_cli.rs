@@ -1,0 +1,73 @@
+//! Every binary answers --help and --version truthfully and refuses work it cannot do yet.
+use super::{run_tool, workdir};
+
+const TOOLS: [&str; 7] = [
+    "sph-sim",
+    "sdf-from-particles",
+    "optical-flow-defo",
+    "defo-train",
+    "pc-patch",
+    "pc-upsample",
+    "eval-metrics",
+];
+
+/// Tools that are still stubs in this version.
+const STUBS: [&str; 7] = TOOLS;
+
+#[test]
+fn help_and_version() {
+    let d = workdir("help");
+    for tool in TOOLS {
+        let out = run_tool(tool, &d, &["--help"]);
+        assert!(out.status.success(), "{tool} --help failed");
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            text.contains("Example"),
+            "{tool} --help has no example:\n{text}"
+        );
+        assert!(text.contains("--threads") && text.contains("--seed") && text.contains("--quiet"));
+        let out = run_tool(tool, &d, &["--version"]);
+        assert!(out.status.success());
+        assert_eq!(
+            String::from_utf8_lossy(&out.stdout).trim(),
+            format!("{tool} {}", env!("CARGO_PKG_VERSION"))
+        );
+    }
+}
+
+#[test]
+fn stubs_say_what_is_missing_and_write_nothing() {
+    let d = workdir("stubs");
+    for tool in STUBS {
+        let help = String::from_utf8_lossy(&run_tool(tool, &d, &["--help"]).stdout).to_string();
+        assert!(
+            help.contains("not built yet"),
+            "{tool} --help hides that it is a stub"
+        );
+        let out = run_tool(tool, &d, &[]);
+        assert_eq!(out.status.code(), Some(1), "{tool}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.starts_with(&format!("{tool}: error: ")) && err.contains("is not built yet"),
+            "{err}"
+        );
+        assert_eq!(err.lines().count(), 1, "one-line error expected: {err}");
+    }
+    assert_eq!(
+        std::fs::read_dir(&d).unwrap().count(),
+        0,
+        "a stub wrote something"
+    );
+}
+
+#[test]
+fn usage_errors_exit_2() {
+    let d = workdir("usage");
+    for tool in TOOLS {
+        let out = run_tool(tool, &d, &["--no-such-flag"]);
+        assert_eq!(out.status.code(), Some(2), "{tool}");
+        let out = run_tool(tool, &d, &["--threads", "0"]);
+        assert_eq!(out.status.code(), Some(2), "{tool} --threads 0");
+        assert!(String::from_utf8_lossy(&out.stderr).contains("--threads must be at least 1"));
+    }
+}
