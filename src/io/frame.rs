@@ -54,17 +54,22 @@ pub fn write_cloud(path: &Path, cloud: &Cloud) -> Result<()> {
     crate::with_cloud!(cloud, p => write_frame(path, p))
 }
 
-fn rows<const D: usize>(a: &ArrayD<f32>) -> Vec<[f32; D]> {
-    let s = a.as_slice().expect("standard layout");
-    s.chunks_exact(D)
-        .map(|c| std::array::from_fn(|i| c[i]))
-        .collect()
+/// `[N, D]` values as N rows of D, reusing the allocation when possible (no copy).
+fn rows<const D: usize>(a: ArrayD<f32>) -> Vec<[f32; D]> {
+    let flat = super::npy::into_flat(a);
+    match bytemuck::allocation::try_cast_vec::<f32, [f32; D]>(flat) {
+        Ok(v) => v,
+        Err((_, flat)) => flat
+            .chunks_exact(D)
+            .map(|c| std::array::from_fn(|i| c[i]))
+            .collect(),
+    }
 }
 
 fn vectors_as<const D: usize>(
     path: &Path,
     name: &str,
-    a: &ArrayD<f32>,
+    a: ArrayD<f32>,
     n: usize,
 ) -> Result<Vec<[f32; D]>> {
     check_shape(
@@ -85,54 +90,59 @@ fn per_particle<T: Clone>(path: &Path, name: &str, a: ArrayD<T>, n: usize) -> Re
         &[Some(n)],
         &format!("[{n}] (one value per particle)"),
     )?;
-    Ok(a.into_iter().collect())
+    Ok(super::npy::into_flat(a))
 }
 
 fn read_npz_frame(path: &Path) -> Result<Cloud> {
-    let mut z = NpzIn::open(path)?;
-    let pos = z.read_f32_finite("pos")?;
+    let z = NpzIn::open(path)?;
+    if !z.has("pos") {
+        z.read("pos")?; // the missing-array error, listing what the file has
+    }
+    // decode all per-particle arrays in parallel; finiteness is checked once on the result
+    let mut arrays = z
+        .read_many(&["pos", "vel", "rho", "p", "id", "source"])?
+        .into_iter();
+    let mut next = || arrays.next().flatten();
+    let pos = next().expect("pos present");
     check_shape(path, "pos", pos.shape(), &[None, None], POS_SHAPE)?;
     let (n, d) = (pos.shape()[0], pos.shape()[1]);
-    fn build<const D: usize>(z: &mut NpzIn, pos: &ArrayD<f32>, n: usize) -> Result<Particles<D>> {
-        let path = z.path().to_path_buf();
-        let vel = match z.has("vel") {
-            true => vectors_as::<D>(&path, "vel", &z.read_f32_finite("vel")?, n)?,
-            false => vec![[0.0; D]; n],
+    let (vel, rho, p, id, source) = (next(), next(), next(), next(), next());
+    fn build<const D: usize>(
+        path: &Path,
+        n: usize,
+        a: [Option<AnyArray>; 6],
+    ) -> Result<Particles<D>> {
+        let [pos, vel, rho, p, id, source] = a;
+        let pos = rows::<D>(pos.expect("pos present").into_f32());
+        let vel = match vel {
+            Some(v) => vectors_as::<D>(path, "vel", v.into_f32(), n)?,
+            None => vec![[0.0; D]; n],
         };
-        let mut scalar = |name: &str| -> Result<Option<Vec<f32>>> {
-            match z.has(name) {
-                true => Ok(Some(per_particle(
-                    &path,
-                    name,
-                    z.read_f32_finite(name)?,
-                    n,
-                )?)),
-                false => Ok(None),
-            }
+        let scalar = |name: &str, a: Option<AnyArray>| -> Result<Option<Vec<f32>>> {
+            a.map(|a| {
+                super::npy::check_finite(path, name, &a)?;
+                per_particle(path, name, a.into_f32(), n)
+            })
+            .transpose()
         };
-        let rho = scalar("rho")?;
-        let p = scalar("p")?;
-        let mut index = |name: &str| -> Result<Option<Vec<i64>>> {
-            match z.has(name) {
-                true => Ok(Some(per_particle(&path, name, z.read_i64(name)?, n)?)),
-                false => Ok(None),
-            }
+        let index = |name: &str, a: Option<AnyArray>| -> Result<Option<Vec<i64>>> {
+            a.map(|a| per_particle(path, name, super::npy::integer_i64(path, name, a)?, n))
+                .transpose()
         };
-        let id = index("id")?;
-        let source = index("source")?;
         Ok(Particles {
-            pos: rows::<D>(pos),
+            pos,
             vel,
-            rho,
-            p,
-            id,
-            source,
+            rho: scalar("rho", rho)?,
+            p: scalar("p", p)?,
+            id: index("id", id)?,
+            source: index("source", source)?,
         })
     }
+    let all = [Some(pos), vel, rho, p, id, source];
     match d {
-        2 => Ok(Cloud::D2(build::<2>(&mut z, &pos, n)?)),
-        3 => Ok(Cloud::D3(build::<3>(&mut z, &pos, n)?)),
-        _ => Err(pos_shape_error(path, pos.shape())),
+        2 => Ok(Cloud::D2(build::<2>(path, n, all)?)),
+        3 => Ok(Cloud::D3(build::<3>(path, n, all)?)),
+        _ => Err(pos_shape_error(path, &[n, d])),
     }
 }
 
@@ -142,8 +152,8 @@ fn read_npy_frame(path: &Path) -> Result<Cloud> {
     let shape = a.shape().to_vec();
     let pos = a.into_f32();
     match shape.as_slice() {
-        [_, 2] => Ok(Cloud::D2(Particles::at_rest(rows::<2>(&pos)))),
-        [_, 3] => Ok(Cloud::D3(Particles::at_rest(rows::<3>(&pos)))),
+        [_, 2] => Ok(Cloud::D2(Particles::at_rest(rows::<2>(pos)))),
+        [_, 3] => Ok(Cloud::D3(Particles::at_rest(rows::<3>(pos)))),
         _ => Err(pos_shape_error(path, &shape)),
     }
 }

@@ -19,7 +19,7 @@ pub struct GridFile {
 
 /// Reads a grid NPZ, checking that `values`, `origin` and `spacing` agree.
 pub fn read_grid(path: &Path) -> Result<GridFile> {
-    let mut z = NpzIn::open(path)?;
+    let z = NpzIn::open(path)?;
     let origin = z.read_f64_finite("origin")?;
     check_shape(
         path,
@@ -50,12 +50,12 @@ pub fn read_grid(path: &Path) -> Result<GridFile> {
         true => {
             let a = z.read_f64_finite("alpha")?;
             check_shape(path, "alpha", a.shape(), &[None], "[N_alpha]")?;
-            Some(a.into_iter().collect())
+            Some(super::npy::into_flat(a))
         }
         false => None,
     };
-    let origin: Vec<f64> = origin.into_iter().collect();
-    let spacing: Vec<f64> = spacing.into_iter().collect();
+    let origin = super::npy::into_flat(origin);
+    let spacing = super::npy::into_flat(spacing);
     let grid = match d {
         2 => AnyGrid::D2(grid_from_values::<2>(path, &origin, &spacing, values)?),
         3 => AnyGrid::D3(grid_from_values::<3>(path, &origin, &spacing, values)?),
@@ -87,7 +87,7 @@ fn grid_from_values<const D: usize>(
         }
     };
     let dims: [usize; D] = std::array::from_fn(|a| shape[D - 1 - a]);
-    let data = values.into_raw_vec_and_offset().0;
+    let data = super::npy::into_flat(values);
     Grid::from_vec(
         dims,
         origin.try_into().unwrap(),

@@ -161,13 +161,14 @@ impl AtomicFile {
         &self.target
     }
 
-    /// Flushes, syncs the data and renames the temporary file onto the target.
+    /// Flushes and renames the temporary file onto the target. Atomic against a failing or
+    /// killed process; not fsynced (durability across power loss is not a goal: it would cost
+    /// more than the write itself on long sequences).
     pub fn commit(mut self) -> Result<()> {
         let writer = self.writer.take().expect("writer present until commit");
         let file = writer
             .into_inner()
             .map_err(|e| IoError::os(&self.target, e.into_error()))?;
-        file.sync_data().map_err(|e| IoError::os(&self.target, e))?;
         drop(file);
         std::fs::rename(&self.tmp, &self.target).map_err(|e| IoError::os(&self.target, e))
     }

@@ -87,19 +87,33 @@ impl AnyArray {
 
     /// The first NaN or infinity (flat index and value), for float arrays.
     pub fn first_non_finite(&self) -> Option<(usize, f64)> {
+        fn find<T: Copy + Into<f64>>(a: &ArrayD<T>) -> Option<(usize, f64)> {
+            // contiguous arrays (all arrays read here) scan as a slice; IxDyn iteration is slow
+            let bad = |(i, v): (usize, &T)| {
+                let v: f64 = (*v).into();
+                (!v.is_finite()).then_some((i, v))
+            };
+            match a.as_slice() {
+                Some(s) => s.iter().enumerate().find_map(bad),
+                None => a.iter().enumerate().find_map(bad),
+            }
+        }
         match self {
-            AnyArray::F32(a) => a
-                .iter()
-                .enumerate()
-                .find(|(_, v)| !v.is_finite())
-                .map(|(i, v)| (i, *v as f64)),
-            AnyArray::F64(a) => a
-                .iter()
-                .enumerate()
-                .find(|(_, v)| !v.is_finite())
-                .map(|(i, v)| (i, *v)),
+            AnyArray::F32(a) => find(a),
+            AnyArray::F64(a) => find(a),
             _ => None,
         }
+    }
+}
+
+/// The values of an array in C order, without copying when it is already contiguous.
+pub fn into_flat<T: Clone>(a: ArrayD<T>) -> Vec<T> {
+    if a.is_standard_layout() {
+        let (v, off) = a.into_raw_vec_and_offset();
+        debug_assert!(off.unwrap_or(0) == 0);
+        v
+    } else {
+        a.iter().cloned().collect()
     }
 }
 
@@ -220,10 +234,11 @@ pub fn write_npy(path: &Path, array: &AnyArray) -> Result<()> {
     f.commit()
 }
 
-/// An open NPZ archive.
+/// An open NPZ archive. The file is memory-mapped and each array is decoded straight from the
+/// mapping; [`NpzIn::read_many`] decodes several arrays in parallel.
 pub struct NpzIn {
     path: PathBuf,
-    zip: NpzReader<BufReader<File>>,
+    map: memmap2::Mmap,
     names: Vec<String>,
 }
 
@@ -233,7 +248,10 @@ impl NpzIn {
         if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
             return Err(IoError::format(path, "file is empty"));
         }
-        let mut zip = NpzReader::new(BufReader::new(file)).map_err(|e| {
+        // SAFETY: the mapping is read-only; a file truncated by another process while we read
+        // it is outside what this tool supports (as for every mmap-based reader).
+        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| IoError::os(path, e))?;
+        let mut zip = NpzReader::new(std::io::Cursor::new(&map[..])).map_err(|e| {
             IoError::format(
                 path,
                 format!("not a valid NPZ archive ({})", zip_message(&e)),
@@ -244,7 +262,7 @@ impl NpzIn {
             .map_err(|e| IoError::format(path, format!("cannot list NPZ archive ({e})")))?;
         Ok(NpzIn {
             path: path.to_path_buf(),
-            zip,
+            map,
             names,
         })
     }
@@ -263,7 +281,7 @@ impl NpzIn {
     }
 
     /// Reads array `name` of any supported dtype.
-    pub fn read(&mut self, name: &str) -> Result<AnyArray> {
+    pub fn read(&self, name: &str) -> Result<AnyArray> {
         if !self.has(name) {
             return Err(IoError::MissingArray {
                 path: self.path.clone(),
@@ -271,9 +289,13 @@ impl NpzIn {
                 found: self.names.clone(),
             });
         }
-        let path = self.path.clone();
-        let zip = &mut self.zip;
-        read_any(&path, name, |attempt| {
+        let mut zip = NpzReader::new(std::io::Cursor::new(&self.map[..])).map_err(|e| {
+            IoError::format(
+                &self.path,
+                format!("not a valid NPZ archive ({})", zip_message(&e)),
+            )
+        })?;
+        read_any(&self.path, name, |attempt| {
             let r = match attempt {
                 Attempt::F32 => zip
                     .by_name::<ndarray::OwnedRepr<f32>, IxDyn>(name)
@@ -296,8 +318,23 @@ impl NpzIn {
         })
     }
 
+    /// Reads the named arrays that are present, in parallel; absent ones are `None`.
+    pub fn read_many(&self, names: &[&str]) -> Result<Vec<Option<AnyArray>>> {
+        use rayon::prelude::*;
+        names
+            .par_iter()
+            .map(|n| {
+                if self.has(n) {
+                    self.read(n).map(Some)
+                } else {
+                    Ok(None)
+                }
+            })
+            .collect()
+    }
+
     /// Reads array `name` if present.
-    pub fn read_opt(&mut self, name: &str) -> Result<Option<AnyArray>> {
+    pub fn read_opt(&self, name: &str) -> Result<Option<AnyArray>> {
         if self.has(name) {
             self.read(name).map(Some)
         } else {
@@ -306,33 +343,26 @@ impl NpzIn {
     }
 
     /// Reads a float array as float32 and rejects NaN/infinity.
-    pub fn read_f32_finite(&mut self, name: &str) -> Result<ArrayD<f32>> {
+    pub fn read_f32_finite(&self, name: &str) -> Result<ArrayD<f32>> {
         let a = self.read(name)?;
         check_finite(&self.path, name, &a)?;
         Ok(a.into_f32())
     }
 
     /// Reads a float array as float64 and rejects NaN/infinity.
-    pub fn read_f64_finite(&mut self, name: &str) -> Result<ArrayD<f64>> {
+    pub fn read_f64_finite(&self, name: &str) -> Result<ArrayD<f64>> {
         let a = self.read(name)?;
         check_finite(&self.path, name, &a)?;
         Ok(a.into_f64())
     }
 
     /// Reads an integer array as int64; float arrays are rejected.
-    pub fn read_i64(&mut self, name: &str) -> Result<ArrayD<i64>> {
-        let a = self.read(name)?;
-        let found = a.dtype();
-        a.into_i64().ok_or_else(|| IoError::Dtype {
-            path: self.path.clone(),
-            name: name.to_string(),
-            found: found.to_string(),
-            expected: "int32 or int64".into(),
-        })
+    pub fn read_i64(&self, name: &str) -> Result<ArrayD<i64>> {
+        integer_i64(&self.path, name, self.read(name)?)
     }
 
     /// Reads an integer array as int32; float arrays and out-of-range int64 are rejected.
-    pub fn read_i32(&mut self, name: &str) -> Result<ArrayD<i32>> {
+    pub fn read_i32(&self, name: &str) -> Result<ArrayD<i32>> {
         let a = self.read(name)?;
         let found = a.dtype();
         a.into_i32().ok_or_else(|| IoError::Dtype {
@@ -342,6 +372,17 @@ impl NpzIn {
             expected: "int32 (or int64 within int32 range)".into(),
         })
     }
+}
+
+/// An integer array as int64; float arrays are rejected with a dtype error.
+pub fn integer_i64(path: &Path, name: &str, a: AnyArray) -> Result<ArrayD<i64>> {
+    let found = a.dtype();
+    a.into_i64().ok_or_else(|| IoError::Dtype {
+        path: path.to_path_buf(),
+        name: name.to_string(),
+        found: found.to_string(),
+        expected: "int32 or int64".into(),
+    })
 }
 
 fn standard(a: AnyArray) -> AnyArray {

@@ -309,8 +309,11 @@ fn bad_frames_give_one_line_errors() {
     let mut nan = ndarray::ArrayD::<f32>::zeros(ndarray::IxDyn(&[4, 2]));
     nan[[3, 1]] = f32::NAN;
     npz_with(&p, &[("pos", AnyArray::F32(nan))]);
-    assert!(err_of(read_frame(&p))
-        .ends_with("array 'pos' has a non-finite value (NaN) at flat index 7"));
+    let msg = err_of(read_frame(&p));
+    assert!(
+        msg.ends_with("frame_00003.npz: 'pos' of particle 3 is not finite: [0.0, NaN]"),
+        "{msg}"
+    );
 
     npz_with(&p, &[("pos", f32a(&[0, 3]))]);
     assert!(err_of(read_frame(&p)).ends_with("frame_00003.npz: frame has no particles"));
