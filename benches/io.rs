@@ -3,7 +3,7 @@
 //!
 //!     cargo bench --bench io            # or: make bench-io
 //!
-//! Prints a Markdown table for BENCHMARKS.md. Each figure is the median of 5 runs; files go to
+//! Prints a Markdown table for BENCHMARKS.md. Each figure is the median of 9 runs; files go to
 //! a temporary directory. numpy's read touches every array (`np.load` alone is lazy).
 
 use liquid::io::frame::{read_frame, write_frame};
@@ -13,7 +13,7 @@ use std::process::Command;
 use std::time::Instant;
 
 const N: usize = 1_000_000;
-const RUNS: usize = 5;
+const RUNS: usize = 9;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.partial_cmp(b).unwrap());
