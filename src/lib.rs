@@ -22,3 +22,6 @@ pub mod particles;
 
 pub use grid::{AnyGrid, Grid, Grid2, Grid3, Grid4, GridError};
 pub use particles::{Cloud, Particles};
+pub mod spatial;
+pub mod sph;
+pub mod vecn;

@@ -1,25 +1,289 @@
-//! `sph-sim`: An IISPH liquid simulator (dam break, drop into a basin, parameter sweeps) in 2D and 3D that writes particle sequences (frame_%05d.npz + meta.json, with --vtk .vtp/.pvd).
+//! `sph-sim`: an IISPH liquid simulator writing particle sequences.
 
-use clap::Parser;
-use liquid::cli::{self, CommonArgs};
+use anyhow::Context;
+use clap::{Args as ClapArgs, Parser, Subcommand};
+use liquid::cli::{self, CommonArgs, VtkArgs};
+use liquid::sph::{self, sweep::Sweep, OutputOptions, Scene, SimOptions, StepStats};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 const TOOL: &str = "sph-sim";
 
-/// An IISPH liquid simulator (dam break, drop into a basin, parameter sweeps) in 2D and 3D that writes particle sequences (frame_%05d.npz + meta.json, with --vtk .vtp/.pvd).
+/// An IISPH liquid simulator (Ihmsen et al. 2014, Akinci et al. 2012 boundaries) in 2D and 3D.
 ///
-/// STATUS: not built yet in this version. Running it exits with an error (code 1) that names
-/// the missing capability; nothing is written.
+/// Runs a built-in scene (see `sph-sim scenes`) or a JSON scene file and writes a sequence
+/// directory: frame_%05d.npz (pos, vel, rho, p, id) at exact times k/fps plus meta.json; with
+/// --vtk also .vtp frames and frames.pvd for ParaView, with --ply binary PLY frames. Scene
+/// parameters are normalised α ∈ [0, 1] (`--param drop_x=0.3`), mapped to the documented
+/// physical ranges. A run that blows up stops with the time and the cause, keeping its frames.
 #[derive(Debug, Parser)]
-#[command(name = "sph-sim", version, after_help = concat!("Example (once built):\n  ", "sph-sim --scene dam-break --dim 2 --spacing 0.02 --frames 100 -o runs/dam --vtk"))]
+#[command(name = "sph-sim", version, args_conflicts_with_subcommands = true, after_help = EXAMPLES)]
 struct Args {
+    #[command(subcommand)]
+    cmd: Option<Cmd>,
+    #[command(flatten)]
+    run: RunArgs,
+    #[command(flatten)]
+    solver: SolverArgs,
     #[command(flatten)]
     common: CommonArgs,
 }
 
+const EXAMPLES: &str = "Examples:
+  sph-sim --scene dam-break-2d --spacing 0.002 --duration 0.5 --fps 100 -o runs/db2d
+  sph-sim --scene drop-3d --param drop_x=0.3 --param drop_size=0.7 --spacing 0.02 -o runs/drop
+  sph-sim --scene-file my_scene.json -o runs/mine --vtk
+  sph-sim sweep sweep.json --index 17 -o runs/sweep
+  sph-sim scenes";
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Run entry --index of a parameter sweep (all entries, one after the other, without it)
+    /// into OUT/run_%05d.
+    Sweep {
+        /// The sweep file (preset, spacing, duration, fps, parameter grid).
+        sweep: PathBuf,
+        /// The entry to run (0-based; entries enumerate the grid, first parameter slowest).
+        #[arg(long)]
+        index: Option<usize>,
+        #[command(flatten)]
+        out: OutArgs,
+        #[command(flatten)]
+        solver: SolverArgs,
+    },
+    /// List the built-in scenes and their parameters.
+    Scenes,
+}
+
+#[derive(Debug, ClapArgs)]
+struct OutArgs {
+    /// Output sequence directory.
+    #[arg(short, long, value_name = "DIR")]
+    output: Option<PathBuf>,
+    #[command(flatten)]
+    vtk: VtkArgs,
+    /// Also write each frame as binary PLY.
+    #[arg(long)]
+    ply: bool,
+    /// Continue the run in OUT from its last complete frame.
+    #[arg(long)]
+    resume: bool,
+}
+
+#[derive(Debug, ClapArgs)]
+struct RunArgs {
+    /// Built-in scene (see `sph-sim scenes`).
+    #[arg(long, conflicts_with = "scene_file", help_heading = "Scene")]
+    scene: Option<String>,
+    /// JSON scene file (schema: docs/sph-sim.md).
+    #[arg(long, value_name = "FILE", help_heading = "Scene")]
+    scene_file: Option<PathBuf>,
+    /// Scene parameter as NAME=ALPHA with ALPHA in [0, 1] (repeatable).
+    #[arg(long = "param", value_name = "NAME=ALPHA", value_parser = parse_param, help_heading = "Scene")]
+    params: Vec<(String, f64)>,
+    /// Particle spacing 2r in metres (default: the preset's).
+    #[arg(long, value_name = "M", help_heading = "Scene")]
+    spacing: Option<f64>,
+    /// Simulated time in seconds (default: the scene's).
+    #[arg(long, value_name = "S", help_heading = "Scene")]
+    duration: Option<f64>,
+    /// Output frames per second (default: the scene's).
+    #[arg(long, help_heading = "Scene")]
+    fps: Option<f64>,
+    #[command(flatten)]
+    out: OutArgs,
+}
+
+#[derive(Debug, Clone, ClapArgs)]
+struct SolverArgs {
+    /// Iterate the pressure solve until the mean density error is below this many percent.
+    #[arg(
+        long,
+        default_value_t = 0.1,
+        value_name = "PERCENT",
+        help_heading = "Solver"
+    )]
+    max_density_error: f64,
+    /// CFL factor λ in Δt = λ·2r/v_max.
+    #[arg(long, default_value_t = 0.4, help_heading = "Solver")]
+    cfl: f64,
+    /// Largest time step (s).
+    #[arg(
+        long,
+        default_value_t = 5e-3,
+        value_name = "S",
+        help_heading = "Solver"
+    )]
+    dt_max: f64,
+    /// Maximum pressure iterations per step.
+    #[arg(long, default_value_t = 100, help_heading = "Solver")]
+    max_iterations: usize,
+    /// A particle faster than this (m/s) means the run blew up.
+    #[arg(
+        long,
+        default_value_t = 100.0,
+        value_name = "M/S",
+        help_heading = "Solver"
+    )]
+    max_speed: f64,
+}
+
+fn parse_param(s: &str) -> Result<(String, f64), String> {
+    let (k, v) = s
+        .split_once('=')
+        .ok_or_else(|| format!("'{s}' is not NAME=ALPHA"))?;
+    let v: f64 = v
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{v}' in '{s}' is not a number"))?;
+    Ok((k.trim().to_string(), v))
+}
+
+impl SolverArgs {
+    fn options(&self) -> anyhow::Result<SimOptions> {
+        if !(self.max_density_error > 0.0
+            && self.cfl > 0.0
+            && self.dt_max > 0.0
+            && self.max_speed > 0.0)
+        {
+            return Err(cli::usage(
+                "--max-density-error, --cfl, --dt-max and --max-speed must be positive",
+            ));
+        }
+        let mut o = SimOptions {
+            max_density_error: self.max_density_error / 100.0,
+            cfl: self.cfl,
+            dt_max: self.dt_max,
+            max_speed: self.max_speed,
+            ..Default::default()
+        };
+        o.max_iterations = self.max_iterations.max(o.min_iterations);
+        o.dt_min = o.dt_min.min(self.dt_max);
+        Ok(o)
+    }
+}
+
+/// Progress bar over frames with time, speed, iterations and density error.
+struct Progress {
+    bar: indicatif::ProgressBar,
+    steps: u64,
+    clock: std::time::Instant,
+}
+
+impl sph::Observer for Progress {
+    fn step(&mut self, time: f64, st: &StepStats) {
+        self.steps += 1;
+        if self.steps % 10 == 0 {
+            let sps = self.steps as f64 / self.clock.elapsed().as_secs_f64().max(1e-9);
+            self.bar.set_message(format!(
+                "t={time:.3}s {sps:.0} steps/s {} it, err {:.3}%",
+                st.iterations,
+                100.0 * st.density_error
+            ));
+        }
+    }
+    fn frame(&mut self, k: usize) {
+        self.bar.set_position(k as u64 + 1);
+    }
+}
+
+fn run_one(scene: &Scene, opts: &SimOptions, out: &OutArgs) -> anyhow::Result<()> {
+    let dir = out
+        .output
+        .as_ref()
+        .ok_or_else(|| cli::usage("an output directory is required: -o DIR"))?;
+    let mut obs = Progress {
+        bar: cli::progress(sph::frame_count(scene) as u64, "frames"),
+        steps: 0,
+        clock: std::time::Instant::now(),
+    };
+    let output = OutputOptions {
+        vtk: out.vtk.vtk,
+        ply: out.ply,
+        resume: out.resume,
+    };
+    let s = sph::run_to_dir(scene, opts, dir, output, &mut obs)?;
+    obs.bar.finish_and_clear();
+    log::info!(
+        "{}: {} fluid + {} boundary particles, {} frames, {} steps ({:.1} ms/step), {:.2} iterations/step, mean density error {:.4}%",
+        dir.display(), s.fluid, s.boundary, s.frames_written, s.steps, s.ms_per_step(), s.mean_iterations, 100.0 * s.mean_density_error
+    );
+    Ok(())
+}
+
 fn run(args: Args) -> anyhow::Result<()> {
     cli::setup(TOOL, &args.common)?;
-    Err(cli::not_built_yet(TOOL, "the IISPH liquid solver"))
+    match args.cmd {
+        Some(Cmd::Scenes) => {
+            for p in sph::PRESETS {
+                println!("{:<20} {} (default spacing {} m)", p.name, p.doc, p.spacing);
+                for q in p.params {
+                    println!(
+                        "    --param {}=ALPHA   {}: α 0 → {}, α 1 → {} (default α = {})",
+                        q.name, q.doc, q.lo, q.hi, q.default_alpha
+                    );
+                }
+            }
+            Ok(())
+        }
+        Some(Cmd::Sweep {
+            sweep,
+            index,
+            out,
+            solver,
+        }) => {
+            let sw: Sweep = liquid::io::read_json(&sweep)?;
+            let n = sw.len().with_context(|| sweep.display().to_string())?;
+            let base = out
+                .output
+                .clone()
+                .ok_or_else(|| cli::usage("an output directory is required: -o DIR"))?;
+            let opts = solver.options()?;
+            let indices: Vec<usize> = match index {
+                Some(i) => vec![i],
+                None => (0..n).collect(),
+            };
+            for i in indices {
+                let scene = sw.scene(i).with_context(|| sweep.display().to_string())?;
+                liquid::io::create_dir_all(&base)?;
+                let o = OutArgs {
+                    output: Some(base.join(Sweep::run_name(i))),
+                    vtk: out.vtk,
+                    ply: out.ply,
+                    resume: out.resume,
+                };
+                run_one(&scene, &opts, &o)?;
+            }
+            Ok(())
+        }
+        None => {
+            let r = args.run;
+            let mut scene =
+                match (&r.scene, &r.scene_file) {
+                    (Some(name), None) => sph::preset(name)?.scene(&r.params, r.spacing)?,
+                    (None, Some(f)) => {
+                        if !r.params.is_empty() {
+                            return Err(cli::usage("--param applies to built-in scenes only"));
+                        }
+                        let mut s: Scene = liquid::io::read_json(f)?;
+                        if let Some(sp) = r.spacing {
+                            s.particle_radius = sp / 2.0;
+                        }
+                        s
+                    }
+                    _ => return Err(cli::usage(
+                        "give a scene: --scene NAME (see `sph-sim scenes`) or --scene-file FILE",
+                    )),
+                };
+            if let Some(d) = r.duration {
+                scene.duration = d;
+            }
+            if let Some(f) = r.fps {
+                scene.fps = f;
+            }
+            run_one(&scene, &args.solver.options()?, &r.out)
+        }
+    }
 }
 
 fn main() -> ExitCode {

@@ -230,7 +230,29 @@ pub struct SequenceWriter {
     dir: PathBuf,
     meta: Meta,
     vtk: bool,
+    ply: bool,
     pvd: Vec<(f64, PathBuf)>,
+}
+
+/// Removes what a previous run left in `dir` (frame files of every kind, `frames.pvd`), so a
+/// fresh run never mixes with stale frames. Other files are left alone.
+pub fn remove_sequence_files(dir: &Path) -> Result<()> {
+    if !dir.is_dir() {
+        return Ok(());
+    }
+    for entry in std::fs::read_dir(dir).map_err(|e| IoError::os(dir, e))? {
+        let entry = entry.map_err(|e| IoError::os(dir, e))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let stem_ok = |ext: &str| {
+            name.strip_suffix(ext)
+                .and_then(|s| s.strip_prefix("frame_"))
+                .is_some_and(|d| d.len() >= 5 && d.bytes().all(|b| b.is_ascii_digit()))
+        };
+        if name == "frames.pvd" || stem_ok(".npz") || stem_ok(".vtp") || stem_ok(".ply") {
+            std::fs::remove_file(entry.path()).map_err(|e| IoError::os(&entry.path(), e))?;
+        }
+    }
+    Ok(())
 }
 
 impl SequenceWriter {
@@ -242,8 +264,31 @@ impl SequenceWriter {
             dir: dir.to_path_buf(),
             meta,
             vtk,
+            ply: false,
             pvd: Vec::new(),
         })
+    }
+
+    /// Also write each frame as binary PLY.
+    pub fn with_ply(mut self, ply: bool) -> Self {
+        self.ply = ply;
+        self
+    }
+
+    /// Continues a sequence whose frames 0..=k exist: the `.pvd` lists them again.
+    pub fn resume_from(&mut self, k: usize) -> Result<()> {
+        if self.vtk {
+            self.pvd = (0..=k)
+                .map(|i| {
+                    (
+                        i as f64 * self.meta.dt_frame,
+                        self.dir.join(frame_name(i)).with_extension("vtp"),
+                    )
+                })
+                .filter(|(_, p)| p.is_file())
+                .collect();
+        }
+        Ok(())
     }
 
     pub fn dir(&self) -> &Path {
@@ -260,6 +305,9 @@ impl SequenceWriter {
             ));
         }
         super::frame::write_frame(&path, p)?;
+        if self.ply {
+            super::ply::write_ply(&path.with_extension("ply"), p, false)?;
+        }
         if self.vtk {
             let vtp = path.with_extension("vtp");
             super::vtk::write_particles_vtp(&vtp, p)?;

@@ -1,0 +1,262 @@
+//! Neighbour search on a uniform cell grid, and z-order (Morton) sorting for memory locality.
+
+use rayon::prelude::*;
+
+/// Points binned into cubic cells of a fixed size by a counting sort. Rebuilding reuses the
+/// buffers, so a per-step rebuild allocates nothing once the sizes have settled.
+#[derive(Debug, Clone)]
+pub struct CellGrid<const D: usize> {
+    cell: f32,
+    inv_cell: f32,
+    lo: [f32; D],
+    dims: [usize; D],
+    cell_start: Vec<u32>,
+    order: Vec<u32>,
+    cell_of: Vec<u32>,
+}
+
+impl<const D: usize> CellGrid<D> {
+    /// An empty grid with cells of edge `cell` (normally the kernel support).
+    pub fn new(cell: f32) -> Self {
+        assert!(cell > 0.0 && cell.is_finite());
+        CellGrid {
+            cell,
+            inv_cell: 1.0 / cell,
+            lo: [0.0; D],
+            dims: [1; D],
+            cell_start: vec![0, 0],
+            order: Vec::new(),
+            cell_of: Vec::new(),
+        }
+    }
+
+    /// A grid holding `pts`.
+    pub fn build(cell: f32, pts: &[[f32; D]]) -> Self {
+        let mut g = Self::new(cell);
+        g.rebuild(pts);
+        g
+    }
+
+    #[inline(always)]
+    fn cell_coord(&self, x: [f32; D]) -> [usize; D] {
+        std::array::from_fn(|a| {
+            let c = ((x[a] - self.lo[a]) * self.inv_cell).floor();
+            (c.max(0.0) as usize).min(self.dims[a] - 1)
+        })
+    }
+
+    #[inline(always)]
+    fn linear(&self, c: [usize; D]) -> usize {
+        let mut l = 0;
+        for a in (0..D).rev() {
+            l = l * self.dims[a] + c[a];
+        }
+        l
+    }
+
+    /// Re-bins `pts` (bounds taken from the points).
+    pub fn rebuild(&mut self, pts: &[[f32; D]]) {
+        let mut lo = [f32::INFINITY; D];
+        let mut hi = [f32::NEG_INFINITY; D];
+        for x in pts {
+            for a in 0..D {
+                lo[a] = lo[a].min(x[a]);
+                hi[a] = hi[a].max(x[a]);
+            }
+        }
+        if pts.is_empty() {
+            lo = [0.0; D];
+            hi = [0.0; D];
+        }
+        self.lo = lo;
+        self.dims = std::array::from_fn(|a| {
+            (((hi[a] - lo[a]) * self.inv_cell).floor() as usize + 1).max(1)
+        });
+        let ncells: usize = self.dims.iter().product();
+        self.cell_of.resize(pts.len(), 0);
+        let mut cell_of = std::mem::take(&mut self.cell_of);
+        let this = &*self;
+        cell_of
+            .par_iter_mut()
+            .zip(pts.par_iter())
+            .for_each(|(c, x)| *c = this.linear(this.cell_coord(*x)) as u32);
+        self.cell_start.clear();
+        self.cell_start.resize(ncells + 1, 0);
+        for &c in &cell_of {
+            self.cell_start[c as usize + 1] += 1;
+        }
+        for i in 0..ncells {
+            self.cell_start[i + 1] += self.cell_start[i];
+        }
+        self.order.resize(pts.len(), 0);
+        // stable scatter: within a cell, points keep their index order (determinism)
+        let mut fill: Vec<u32> = self.cell_start[..ncells].to_vec();
+        for (i, &c) in cell_of.iter().enumerate() {
+            let slot = &mut fill[c as usize];
+            self.order[*slot as usize] = i as u32;
+            *slot += 1;
+        }
+        self.cell_of = cell_of;
+    }
+
+    /// Calls `f(j, x − pts[j], |x − pts[j]|²)` for every binned point `j` within `radius` of
+    /// `x` (radius at most the cell size), in a fixed order.
+    #[inline]
+    pub fn for_each_neighbor<F: FnMut(u32, [f32; D], f32)>(
+        &self,
+        pts: &[[f32; D]],
+        x: [f32; D],
+        radius: f32,
+        mut f: F,
+    ) {
+        debug_assert!(radius <= self.cell * 1.0001);
+        let r2 = radius * radius;
+        let mut lo = [0usize; D];
+        let mut hi = [0usize; D];
+        for a in 0..D {
+            // cells c−1 ..= c+1 hold every point within one cell size; clamp to the grid
+            let c = ((x[a] - self.lo[a]) * self.inv_cell)
+                .floor()
+                .clamp(-2.0, self.dims[a] as f32 + 1.0) as isize;
+            let (l, h) = ((c - 1).max(0), (c + 1).min(self.dims[a] as isize - 1));
+            if l > h {
+                return; // farther than one cell outside the occupied box: no neighbours
+            }
+            lo[a] = l as usize;
+            hi[a] = h as usize;
+        }
+        let mut c = lo;
+        loop {
+            // contiguous run along x
+            let l0 = self.linear(c);
+            let l1 = l0 + (hi[0] - lo[0]);
+            let (s, e) = (
+                self.cell_start[l0] as usize,
+                self.cell_start[l1 + 1] as usize,
+            );
+            for &j in &self.order[s..e] {
+                let p = pts[j as usize];
+                let d: [f32; D] = std::array::from_fn(|a| x[a] - p[a]);
+                let d2 = crate::vecn::norm2(d);
+                if d2 < r2 {
+                    f(j, d, d2);
+                }
+            }
+            // next cell row
+            let mut a = 1;
+            loop {
+                if a >= D {
+                    return;
+                }
+                if c[a] < hi[a] {
+                    c[a] += 1;
+                    break;
+                }
+                c[a] = lo[a];
+                a += 1;
+            }
+        }
+    }
+}
+
+/// Spreads the low 64/d bits of `v` to every d-th bit, for interleaving.
+fn spread(v: u32, d: usize) -> u64 {
+    let mut out = 0u64;
+    for b in 0..(64 / d).min(32) {
+        out |= (((v >> b) & 1) as u64) << (b * d);
+    }
+    out
+}
+
+/// Z-order (Morton) code of a cell coordinate.
+pub fn morton<const D: usize>(c: [u32; D]) -> u64 {
+    let mut code = 0;
+    for (a, &v) in c.iter().enumerate() {
+        code |= spread(v, D) << a;
+    }
+    code
+}
+
+/// The permutation that sorts `pts` along a z-order curve of cells of edge `cell` (ties keep
+/// index order, so the result is deterministic).
+pub fn z_order<const D: usize>(pts: &[[f32; D]], cell: f32) -> Vec<u32> {
+    let mut lo = [f32::INFINITY; D];
+    for x in pts {
+        for a in 0..D {
+            lo[a] = lo[a].min(x[a]);
+        }
+    }
+    let mut keys: Vec<(u64, u32)> = pts
+        .par_iter()
+        .enumerate()
+        .map(|(i, x)| {
+            let c: [u32; D] = std::array::from_fn(|a| ((x[a] - lo[a]) / cell).max(0.0) as u32);
+            (morton(c), i as u32)
+        })
+        .collect();
+    keys.par_sort_unstable();
+    keys.into_iter().map(|(_, i)| i).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f32 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 40) as f32 / (1u64 << 24) as f32
+        }
+    }
+
+    fn brute_force_matches<const D: usize>() {
+        let mut r = Lcg(7);
+        let pts: Vec<[f32; D]> = (0..600)
+            .map(|_| std::array::from_fn(|_| r.next() * 2.0 - 0.5))
+            .collect();
+        let h = 0.3;
+        let g = CellGrid::build(h, &pts);
+        let queries: Vec<[f32; D]> = (0..100)
+            .map(|_| std::array::from_fn(|_| r.next() * 3.0 - 1.0))
+            .collect();
+        for q in queries.iter().chain(pts.iter().take(50)) {
+            let mut found = Vec::new();
+            g.for_each_neighbor(&pts, *q, h, |j, d, d2| {
+                assert!((crate::vecn::norm2(d) - d2).abs() < 1e-6);
+                found.push(j);
+            });
+            found.sort();
+            let want: Vec<u32> = (0..pts.len() as u32)
+                .filter(|&j| crate::vecn::norm2(crate::vecn::sub(*q, pts[j as usize])) < h * h)
+                .collect();
+            assert_eq!(found, want, "query {q:?}");
+        }
+    }
+
+    #[test]
+    fn neighbours_equal_brute_force_2d_3d() {
+        brute_force_matches::<2>();
+        brute_force_matches::<3>();
+    }
+
+    #[test]
+    fn z_order_is_a_permutation_and_local() {
+        let pts: Vec<[f32; 2]> = (0..64).map(|i| [(i % 8) as f32, (i / 8) as f32]).collect();
+        let p = z_order(&pts, 1.0);
+        let mut s = p.clone();
+        s.sort();
+        assert_eq!(s, (0..64).collect::<Vec<u32>>());
+        // the first four in z-order form the 2×2 block at the origin
+        let mut first: Vec<[f32; 2]> = p[..4].iter().map(|&i| pts[i as usize]).collect();
+        first.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        assert_eq!(first, vec![[0.0, 0.0], [0.0, 1.0], [1.0, 0.0], [1.0, 1.0]]);
+        assert_eq!(morton([1u32, 0, 0]), 1);
+        assert_eq!(morton([0u32, 1, 0]), 2);
+        assert_eq!(morton([0u32, 0, 1]), 4);
+        assert_eq!(morton([3u32, 0, 0]), 9);
+    }
+}

@@ -1,0 +1,722 @@
+//! Implicit incompressible SPH (Ihmsen et al. 2014, "Implicit Incompressible SPH", IEEE TVCG)
+//! with Akinci et al. 2012 boundary particles, in 2D and 3D from one implementation.
+//!
+//! Per step: neighbour lists on a cell grid (with W and ∇W stored per pair), density by
+//! summation over fluid and boundary neighbours, non-pressure accelerations (gravity and the
+//! standard SPH Laplacian viscosity), an adaptive CFL time step, the predicted advection
+//! (v_adv, ρ_adv, d_ii, a_ii), relaxed Jacobi on the pressure Poisson equation
+//! `Σ_j m_j (dt²a^p_i − dt²a^p_j)·∇W_ij + Σ_b Ψ_b dt²a^p_i·∇W_ib = ρ0 − ρ_adv_i` with ω = 0.5,
+//! pressures clamped at 0 and warm-started from half the previous step's, then symplectic
+//! Euler with the pressure accelerations.
+
+use super::kernel::CubicSpline;
+use crate::spatial::CellGrid;
+use crate::vecn::{axpy, dot, norm, norm2, scale, sub};
+use rayon::prelude::*;
+
+/// Solver settings (SI units).
+#[derive(Debug, Clone)]
+pub struct SolverParams<const D: usize> {
+    /// Particle radius r; spacing 2r, kernel support h = 4r.
+    pub r: f32,
+    pub rho0: f32,
+    /// Kinematic viscosity ν (m²/s).
+    pub nu: f32,
+    /// XSPH factor (0 = off).
+    pub xsph: f32,
+    pub gravity: [f32; D],
+    /// Stop iterating when the mean compression is below this fraction of ρ0 (0.001 = 0.1%).
+    pub max_density_error: f32,
+    pub min_iterations: usize,
+    pub max_iterations: usize,
+    /// Relaxation factor ω of the Jacobi iteration.
+    pub omega: f32,
+    /// CFL factor λ: Δt = λ·2r/v_max.
+    pub cfl: f32,
+    pub dt_min: f32,
+    pub dt_max: f32,
+    /// A speed no particle may exceed (a blow-up bound).
+    pub v_limit: f32,
+    /// Domain (fluid stays inside, with a tolerance of one kernel support).
+    pub domain: ([f32; D], [f32; D]),
+}
+
+/// Why a simulation stopped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SolverError {
+    #[error("simulation blew up at t = {time:.5} s: particle {id} has a non-finite position or velocity")]
+    NonFinite { time: f64, id: i64 },
+    #[error("simulation blew up at t = {time:.5} s: particle {id} moves at {speed:.3} m/s, above the limit of {limit} m/s")]
+    TooFast {
+        time: f64,
+        id: i64,
+        speed: f32,
+        limit: f32,
+    },
+    #[error("pressure solve did not converge at t = {time:.5} s: density error {error:.3}% after {iterations} iterations")]
+    Diverged {
+        time: f64,
+        error: f32,
+        iterations: usize,
+    },
+    #[error("particle {id} left the tank at t = {time:.5} s (position {pos:?})")]
+    Escaped { time: f64, id: i64, pos: Vec<f32> },
+}
+
+/// Neighbour pairs in compressed rows: the neighbours of particle i are `start[i]..start[i+1]`.
+#[derive(Debug, Clone, Default)]
+struct Pairs<const D: usize> {
+    start: Vec<u32>,
+    j: Vec<u32>,
+    w: Vec<f32>,
+    grad: Vec<[f32; D]>,
+    count: Vec<u32>,
+}
+
+const BLOCK: usize = 256;
+/// Fraction of the previous step's pressure the Jacobi iteration starts from.
+const WARM_START: f32 = 0.5;
+/// Boundary pressure by mirroring (p_b = p_i, ρ_b = ρ_i): the boundary term of a^p_i is
+/// −Ψ_b (p_i/ρ_i² + p_b/ρ_b²) ∇W_ib = −2 Ψ_b p_i/ρ_i² ∇W_ib.
+const MIRROR: f32 = 1.0;
+/// The iteration also continues while any particle's compression exceeds this multiple of the
+/// mean-error target (the mean alone lets a few particles stay compressed step after step).
+const MAX_ERROR_FACTOR: f32 = 10.0;
+/// λ_a of the acceleration time-step bound Δt ≤ λ_a·sqrt(2r/a_max). Measured on the
+/// hydrostatic column: stable at 0.063, unstable at 0.157 (in units of sqrt(2r/g)).
+const ACCEL_CFL: f32 = 0.08;
+
+impl<const D: usize> Pairs<D> {
+    fn range(&self, i: usize) -> std::ops::Range<usize> {
+        self.start[i] as usize..self.start[i + 1] as usize
+    }
+
+    /// Rebuilds the pairs of every query point with the `targets` binned in `grid`.
+    fn build(
+        &mut self,
+        queries: &[[f32; D]],
+        targets: &[[f32; D]],
+        grid: &CellGrid<D>,
+        k: &CubicSpline<D>,
+        skip_self: bool,
+    ) {
+        let n = queries.len();
+        let h = k.support();
+        self.count.resize(n, 0);
+        self.count.par_iter_mut().enumerate().for_each(|(i, c)| {
+            let mut m = 0;
+            grid.for_each_neighbor(targets, queries[i], h, |j, _, _| {
+                m += (!(skip_self && j as usize == i)) as u32
+            });
+            *c = m;
+        });
+        self.start.resize(n + 1, 0);
+        self.start[0] = 0;
+        for i in 0..n {
+            self.start[i + 1] = self.start[i] + self.count[i];
+        }
+        let total = self.start[n] as usize;
+        self.j.resize(total, 0);
+        self.w.resize(total, 0.0);
+        self.grad.resize(total, [0.0; D]);
+        // split the pair arrays into one slice per block of particles, then fill in parallel
+        let mut blocks = Vec::with_capacity(n.div_ceil(BLOCK));
+        let (mut js, mut ws, mut gs) = (&mut self.j[..], &mut self.w[..], &mut self.grad[..]);
+        for b in 0..n.div_ceil(BLOCK) {
+            let (i0, i1) = (b * BLOCK, ((b + 1) * BLOCK).min(n));
+            let len = (self.start[i1] - self.start[i0]) as usize;
+            let (j0, j1) = std::mem::take(&mut js).split_at_mut(len);
+            let (w0, w1) = std::mem::take(&mut ws).split_at_mut(len);
+            let (g0, g1) = std::mem::take(&mut gs).split_at_mut(len);
+            blocks.push((i0, i1, j0, w0, g0));
+            (js, ws, gs) = (j1, w1, g1);
+        }
+        blocks.into_par_iter().for_each(|(i0, i1, js, ws, gs)| {
+            let mut m = 0;
+            for i in i0..i1 {
+                grid.for_each_neighbor(targets, queries[i], h, |j, d, d2| {
+                    if skip_self && j as usize == i {
+                        return;
+                    }
+                    let r = d2.sqrt();
+                    js[m] = j;
+                    ws[m] = k.w(r);
+                    gs[m] = k.grad(d, r);
+                    m += 1;
+                });
+            }
+        });
+    }
+}
+
+/// What one step did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepStats {
+    pub dt: f64,
+    pub iterations: usize,
+    /// Mean compression of the last iteration, as a fraction of ρ0.
+    pub density_error: f32,
+}
+
+/// The IISPH solver state.
+pub struct Iisph<const D: usize> {
+    prm: SolverParams<D>,
+    kernel: CubicSpline<D>,
+    mass: f32,
+    /// Fluid state (in the solver's internal, z-sorted order).
+    pos: Vec<[f32; D]>,
+    vel: Vec<[f32; D]>,
+    id: Vec<i64>,
+    press: Vec<f32>,
+    rho: Vec<f32>,
+    /// Boundary particles and their Ψ_b = ρ0·V_b.
+    bpos: Vec<[f32; D]>,
+    bpsi: Vec<f32>,
+    bgrid: CellGrid<D>,
+    grid: CellGrid<D>,
+    ff: Pairs<D>,
+    fb: Pairs<D>,
+    vadv: Vec<[f32; D]>,
+    dii: Vec<[f32; D]>,
+    aii: Vec<f32>,
+    rho_adv: Vec<f32>,
+    disp: Vec<[f32; D]>,
+    time: f64,
+    steps: u64,
+}
+
+/// Deterministic sum (fixed chunking, independent of the thread count).
+fn det_sum(v: &[f64]) -> f64 {
+    v.par_chunks(4096)
+        .map(|c| c.iter().sum::<f64>())
+        .collect::<Vec<f64>>()
+        .iter()
+        .sum()
+}
+
+impl<const D: usize> Iisph<D> {
+    /// A solver for fluid particles `pos`, `vel` with ids `id` (pressures `press` for a warm
+    /// start, or zeros) and static boundary particles `boundary`, at time `time`.
+    pub fn new(
+        prm: SolverParams<D>,
+        pos: Vec<[f32; D]>,
+        vel: Vec<[f32; D]>,
+        id: Vec<i64>,
+        press: Vec<f32>,
+        boundary: Vec<[f32; D]>,
+        time: f64,
+    ) -> Self {
+        let h = 4.0 * prm.r;
+        let kernel = CubicSpline::<D>::new(h);
+        let mass = prm.rho0 * (2.0 * prm.r).powi(D as i32);
+        let bgrid = CellGrid::build(h, &boundary);
+        // Akinci et al. 2012: V_b = 1 / Σ_b' W_bb' (self included)
+        let bpsi: Vec<f32> = boundary
+            .par_iter()
+            .map(|&x| {
+                let mut s = 0.0;
+                bgrid.for_each_neighbor(&boundary, x, h, |_, _, d2| s += kernel.w(d2.sqrt()));
+                prm.rho0 / s.max(kernel.w_zero())
+            })
+            .collect();
+        let n = pos.len();
+        Iisph {
+            kernel,
+            mass,
+            pos,
+            vel,
+            id,
+            press,
+            rho: vec![prm.rho0; n],
+            bpos: boundary,
+            bpsi,
+            bgrid,
+            grid: CellGrid::new(h),
+            ff: Pairs::default(),
+            fb: Pairs::default(),
+            vadv: vec![[0.0; D]; n],
+            dii: vec![[0.0; D]; n],
+            aii: vec![0.0; n],
+            rho_adv: vec![0.0; n],
+            disp: vec![[0.0; D]; n],
+            time,
+            steps: 0,
+            prm,
+        }
+    }
+
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    pub fn len(&self) -> usize {
+        self.pos.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.pos.is_empty()
+    }
+
+    pub fn num_boundary(&self) -> usize {
+        self.bpos.len()
+    }
+
+    /// Reorders the fluid arrays along a z-order curve for memory locality.
+    fn z_sort(&mut self) {
+        let perm = crate::spatial::z_order(&self.pos, self.kernel.support());
+        fn apply<T: Copy + Send + Sync>(v: &mut Vec<T>, perm: &[u32]) {
+            *v = perm.par_iter().map(|&i| v[i as usize]).collect();
+        }
+        apply(&mut self.pos, &perm);
+        apply(&mut self.vel, &perm);
+        apply(&mut self.id, &perm);
+        apply(&mut self.press, &perm);
+    }
+
+    fn neighbours(&mut self) {
+        self.grid.rebuild(&self.pos);
+        self.ff
+            .build(&self.pos, &self.pos, &self.grid, &self.kernel, true);
+        self.fb
+            .build(&self.pos, &self.bpos, &self.bgrid, &self.kernel, false);
+    }
+
+    fn density(&mut self) {
+        let (ff, fb, m, w0, bpsi) = (
+            &self.ff,
+            &self.fb,
+            self.mass,
+            self.kernel.w_zero(),
+            &self.bpsi,
+        );
+        self.rho.par_iter_mut().enumerate().for_each(|(i, rho)| {
+            let mut s = m * w0;
+            for k in ff.range(i) {
+                s += m * ff.w[k];
+            }
+            for k in fb.range(i) {
+                s += bpsi[fb.j[k] as usize] * fb.w[k];
+            }
+            *rho = s;
+        });
+    }
+
+    /// One time step of at most `dt_limit` seconds.
+    pub fn step(&mut self, dt_limit: f64) -> Result<StepStats, SolverError> {
+        if self.steps % 16 == 0 {
+            self.z_sort();
+        }
+        self.steps += 1;
+        self.neighbours();
+        self.density();
+        let h = self.kernel.support();
+        let m = self.mass;
+        let prm = self.prm.clone();
+
+        // non-pressure accelerations (gravity, viscosity)
+        {
+            let (pos, vel, rho, ff) = (&self.pos, &self.vel, &self.rho, &self.ff);
+            let visc = 2.0 * (D as f32 + 2.0) * prm.nu;
+            let eta2 = 0.01 * h * h;
+            let g = prm.gravity;
+            self.vadv.par_iter_mut().enumerate().for_each(|(i, acc)| {
+                let mut a = g;
+                if visc > 0.0 {
+                    for k in ff.range(i) {
+                        let j = ff.j[k] as usize;
+                        let xij = sub(pos[i], pos[j]);
+                        let vij = sub(vel[i], vel[j]);
+                        let f = visc * (m / rho[j]) * dot(vij, xij) / (norm2(xij) + eta2);
+                        a = axpy(a, f, ff.grad[k]);
+                    }
+                }
+                *acc = a;
+            });
+        }
+        // time step: CFL on the speeds, Δt ≤ λ·2r/v_max, and on the accelerations,
+        // Δt ≤ λ_a·sqrt(2r/a_max) (IISPH's linearised density prediction goes unstable when
+        // gravity moves particles too far per step relative to the spacing), aligned with the
+        // output time
+        let vmax = self
+            .vel
+            .par_iter()
+            .map(|v| norm(*v))
+            .reduce(|| 0.0, f32::max);
+        let amax = self
+            .vadv
+            .par_iter()
+            .map(|a| norm(*a))
+            .reduce(|| 0.0, f32::max);
+        let dt_v = prm.cfl * 2.0 * prm.r / vmax.max(1e-6);
+        let dt_a = ACCEL_CFL * (2.0 * prm.r / amax.max(1e-6)).sqrt();
+        let dt_cfl = dt_v.min(dt_a).clamp(prm.dt_min, prm.dt_max) as f64;
+        let dt = if dt_cfl >= dt_limit {
+            dt_limit
+        } else if 2.0 * dt_cfl > dt_limit {
+            0.5 * dt_limit
+        } else {
+            dt_cfl
+        };
+        let dtf = dt as f32;
+        {
+            let vel = &self.vel;
+            self.vadv
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(i, va)| *va = axpy(vel[i], dtf, *va));
+        }
+        self.predict(dtf);
+        // relaxed Jacobi, warm-started
+        self.press.par_iter_mut().for_each(|p| *p *= WARM_START);
+        let rho0 = prm.rho0;
+        let n = self.pos.len();
+        let mut err_buf = vec![0f64; n];
+        let mut iterations = 0;
+        let mut error;
+        loop {
+            self.pressure_displacements(dtf);
+            {
+                let (ff, fb, bpsi, disp, aii, rho_adv) = (
+                    &self.ff,
+                    &self.fb,
+                    &self.bpsi,
+                    &self.disp,
+                    &self.aii,
+                    &self.rho_adv,
+                );
+                let omega = prm.omega;
+                self.press
+                    .par_iter_mut()
+                    .zip(err_buf.par_iter_mut())
+                    .enumerate()
+                    .for_each(|(i, (p, e))| {
+                        let mut ap = 0.0;
+                        for k in ff.range(i) {
+                            ap += m * dot(sub(disp[i], disp[ff.j[k] as usize]), ff.grad[k]);
+                        }
+                        for k in fb.range(i) {
+                            ap += bpsi[fb.j[k] as usize] * dot(disp[i], fb.grad[k]);
+                        }
+                        let s = rho0 - rho_adv[i];
+                        // predicted density minus ρ0 with the current pressures
+                        *e = ((ap - s) / rho0).max(0.0) as f64;
+                        let a = aii[i];
+                        *p = if a.abs() > 1e-9 {
+                            (*p + omega * (s - ap) / a).max(0.0)
+                        } else {
+                            0.0
+                        };
+                    });
+            }
+            iterations += 1;
+            if std::env::var("LIQ_DBG").is_ok() {
+                let (imax, emax) =
+                    err_buf
+                        .iter()
+                        .enumerate()
+                        .fold((0, 0.0), |a, (i, &e)| if e > a.1 { (i, e) } else { a });
+                eprintln!("  it {iterations} max err {:.4} at {:?} p {:.0} aii {:.3e} rho {:.1} rho_adv {:.1}", emax, self.pos[imax], self.press[imax], self.aii[imax], self.rho[imax], self.rho_adv[imax]);
+            }
+            error = if n > 0 {
+                (det_sum(&err_buf) / n as f64) as f32
+            } else {
+                0.0
+            };
+            let emax = err_buf.par_iter().cloned().reduce(|| 0.0, f64::max) as f32;
+            if (iterations >= prm.min_iterations
+                && error <= prm.max_density_error
+                && emax <= MAX_ERROR_FACTOR * prm.max_density_error)
+                || iterations >= prm.max_iterations
+            {
+                break;
+            }
+        }
+        if iterations >= prm.max_iterations && error > 10.0 * prm.max_density_error {
+            return Err(SolverError::Diverged {
+                time: self.time,
+                error: 100.0 * error,
+                iterations,
+            });
+        }
+        // integrate with the final pressures (symplectic Euler)
+        self.pressure_displacements(dtf);
+        {
+            let disp = &self.disp;
+            let vadv = &self.vadv;
+            self.vel
+                .par_iter_mut()
+                .zip(self.pos.par_iter_mut())
+                .enumerate()
+                .for_each(|(i, (v, x))| {
+                    *v = axpy(vadv[i], 1.0 / dtf, disp[i]);
+                    *x = axpy(*x, dtf, *v);
+                });
+        }
+        if prm.xsph > 0.0 {
+            self.apply_xsph();
+        }
+        self.time += dt;
+        self.check()?;
+        Ok(StepStats {
+            dt,
+            iterations,
+            density_error: error,
+        })
+    }
+
+    /// d_ii, ρ_adv and a_ii for a step of `dtf` (IISPH's predict-advection stage).
+    fn predict(&mut self, dtf: f32) {
+        let m = self.mass;
+        {
+            let (rho, vadv, ff, fb, bpsi) = (&self.rho, &self.vadv, &self.ff, &self.fb, &self.bpsi);
+            let dt2 = dtf * dtf;
+            self.dii
+                .par_iter_mut()
+                .zip(self.rho_adv.par_iter_mut())
+                .zip(self.aii.par_iter_mut())
+                .enumerate()
+                .for_each(|(i, ((dii, rho_adv), aii))| {
+                    let ri2 = rho[i] * rho[i];
+                    let mut sgrad = [0.0; D];
+                    let mut div = 0.0;
+                    for k in ff.range(i) {
+                        let j = ff.j[k] as usize;
+                        sgrad = axpy(sgrad, m, ff.grad[k]);
+                        div += m * dot(sub(vadv[i], vadv[j]), ff.grad[k]);
+                    }
+                    for k in fb.range(i) {
+                        let psi = bpsi[fb.j[k] as usize];
+                        sgrad = axpy(sgrad, MIRROR * psi, fb.grad[k]);
+                        div += psi * dot(vadv[i], fb.grad[k]);
+                    }
+                    let d = scale(sgrad, -dt2 / ri2);
+                    *dii = d;
+                    *rho_adv = rho[i] + dtf * div;
+                    let mut a = 0.0;
+                    for k in ff.range(i) {
+                        let dji = scale(ff.grad[k], dt2 * m / ri2);
+                        a += m * dot(sub(d, dji), ff.grad[k]);
+                    }
+                    for k in fb.range(i) {
+                        a += bpsi[fb.j[k] as usize] * dot(d, fb.grad[k]);
+                    }
+                    *aii = a;
+                });
+        }
+    }
+
+    #[cfg(test)]
+    fn step_prepare_for_test(&mut self, dt: f32) {
+        self.vadv = self.vel.clone();
+        self.predict(dt);
+    }
+
+    /// disp_i = dt²·a^p_i = −dt² Σ_j m (p_i/ρ_i² + p_j/ρ_j²) ∇W_ij − dt² Σ_b Ψ_b (p_i/ρ_i²) ∇W_ib
+    fn pressure_displacements(&mut self, dt: f32) {
+        let (ff, fb, bpsi, press, rho, m) = (
+            &self.ff,
+            &self.fb,
+            &self.bpsi,
+            &self.press,
+            &self.rho,
+            self.mass,
+        );
+        let dt2 = dt * dt;
+        self.disp.par_iter_mut().enumerate().for_each(|(i, d)| {
+            let pi = press[i] / (rho[i] * rho[i]);
+            let mut a = [0.0; D];
+            for k in ff.range(i) {
+                let j = ff.j[k] as usize;
+                let pj = press[j] / (rho[j] * rho[j]);
+                a = axpy(a, -m * (pi + pj), ff.grad[k]);
+            }
+            for k in fb.range(i) {
+                a = axpy(a, -MIRROR * bpsi[fb.j[k] as usize] * pi, fb.grad[k]);
+            }
+            *d = scale(a, dt2);
+        });
+    }
+
+    fn apply_xsph(&mut self) {
+        let (ff, vel, rho, m, eps) = (&self.ff, &self.vel, &self.rho, self.mass, self.prm.xsph);
+        let smoothed: Vec<[f32; D]> = (0..vel.len())
+            .into_par_iter()
+            .map(|i| {
+                let mut dv = [0.0; D];
+                for k in ff.range(i) {
+                    let j = ff.j[k] as usize;
+                    dv = axpy(dv, m / rho[j] * ff.w[k], sub(vel[j], vel[i]));
+                }
+                axpy(vel[i], eps, dv)
+            })
+            .collect();
+        self.vel = smoothed;
+    }
+
+    fn check(&self) -> Result<(), SolverError> {
+        let (lo, hi) = self.prm.domain;
+        let tol = self.kernel.support();
+        let bad = self
+            .pos
+            .par_iter()
+            .zip(self.vel.par_iter())
+            .enumerate()
+            .find_first(|(_, (x, v))| {
+                let finite = x.iter().chain(v.iter()).all(|c| c.is_finite());
+                let inside = (0..D).all(|a| x[a] >= lo[a] - tol && x[a] <= hi[a] + tol);
+                !finite || !inside || norm(**v) > self.prm.v_limit
+            });
+        if let Some((i, (x, v))) = bad {
+            let id = self.id[i];
+            let time = self.time;
+            if !x.iter().chain(v.iter()).all(|c| c.is_finite()) {
+                return Err(SolverError::NonFinite { time, id });
+            }
+            if norm(*v) > self.prm.v_limit {
+                return Err(SolverError::TooFast {
+                    time,
+                    id,
+                    speed: norm(*v),
+                    limit: self.prm.v_limit,
+                });
+            }
+            return Err(SolverError::Escaped {
+                time,
+                id,
+                pos: x.to_vec(),
+            });
+        }
+        Ok(())
+    }
+
+    /// The current state as a frame in id order, with density recomputed at the current
+    /// positions and the last pressures.
+    pub fn frame(&mut self) -> crate::particles::Particles<D> {
+        self.neighbours();
+        self.density();
+        let mut order: Vec<usize> = (0..self.pos.len()).collect();
+        order.sort_unstable_by_key(|&i| self.id[i]);
+        crate::particles::Particles {
+            pos: order.iter().map(|&i| self.pos[i]).collect(),
+            vel: order.iter().map(|&i| self.vel[i]).collect(),
+            rho: Some(order.iter().map(|&i| self.rho[i]).collect()),
+            p: Some(order.iter().map(|&i| self.press[i]).collect()),
+            id: Some(order.iter().map(|&i| self.id[i]).collect()),
+            source: None,
+        }
+    }
+
+    /// Mean of max(0, ρ_i/ρ0 − 1) over the fluid at the current positions (summation density).
+    pub fn mean_compression(&mut self) -> f32 {
+        self.neighbours();
+        self.density();
+        let rho0 = self.prm.rho0;
+        let v: Vec<f64> = self
+            .rho
+            .iter()
+            .map(|r| ((r / rho0 - 1.0).max(0.0)) as f64)
+            .collect();
+        (det_sum(&v) / v.len().max(1) as f64) as f32
+    }
+
+    /// Positions of the boundary particles (for inspection).
+    pub fn boundary(&self) -> &[[f32; D]] {
+        &self.bpos
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn solver() -> Iisph<2> {
+        let r = 0.01f32;
+        let mut pos = Vec::new();
+        for i in 0..8 {
+            for j in 0..6 {
+                let jit = ((i * 7 + j * 3) % 5) as f32 * 0.1 * r;
+                pos.push([
+                    r + 2.0 * r * i as f32 + jit,
+                    r + 2.0 * r * j as f32 - 0.5 * jit,
+                ]);
+            }
+        }
+        let boundary: Vec<[f32; 2]> = (0..40)
+            .map(|i| [-0.01 + 0.5 * r * i as f32, -1.2 * r])
+            .collect();
+        let n = pos.len();
+        let prm = SolverParams {
+            r,
+            rho0: 1000.0,
+            nu: 0.0,
+            xsph: 0.0,
+            gravity: [0.0, -9.81],
+            max_density_error: 0.001,
+            min_iterations: 2,
+            max_iterations: 100,
+            omega: 0.5,
+            cfl: 0.4,
+            dt_min: 1e-5,
+            dt_max: 5e-3,
+            v_limit: 100.0,
+            domain: ([0.0, 0.0], [1.0, 1.0]),
+        };
+        Iisph::new(
+            prm,
+            pos,
+            vec![[0.0; 2]; n],
+            (0..n as i64).collect(),
+            vec![0.0; n],
+            boundary,
+            0.0,
+        )
+    }
+
+    /// (Ap)_i for the current pressures, through the same code as the solver.
+    fn apply(s: &mut Iisph<2>, dt: f32) -> Vec<f32> {
+        s.pressure_displacements(dt);
+        (0..s.len())
+            .map(|i| {
+                let mut ap = 0.0;
+                for k in s.ff.range(i) {
+                    ap += s.mass * dot(sub(s.disp[i], s.disp[s.ff.j[k] as usize]), s.ff.grad[k]);
+                }
+                for k in s.fb.range(i) {
+                    ap += s.bpsi[s.fb.j[k] as usize] * dot(s.disp[i], s.fb.grad[k]);
+                }
+                ap
+            })
+            .collect()
+    }
+
+    #[test]
+    fn diagonal_matches_the_operator() {
+        let mut s = solver();
+        s.step(1e-3).unwrap(); // fills neighbours, rho, a_ii for dt = 1e-3
+        let dt = 1e-3f32;
+        // the step moved the particles; rebuild pairs and a_ii at the current state
+        s.neighbours();
+        s.density();
+        let aii_step = {
+            // recompute a_ii exactly as step() does
+            let mut t = solver();
+            t.pos = s.pos.clone();
+            t.neighbours();
+            t.density();
+            t.step_prepare_for_test(dt);
+            t.aii.clone()
+        };
+        for i in [0usize, 5, 17, 30, 47] {
+            let mut p = vec![0.0; s.len()];
+            p[i] = 1000.0;
+            s.press = p;
+            let ap = apply(&mut s, dt);
+            let want = aii_step[i] * 1000.0;
+            assert!(
+                (ap[i] - want).abs() <= 1e-3 * want.abs(),
+                "particle {i}: (Ap)_i = {} vs a_ii·p_i = {want}",
+                ap[i]
+            );
+        }
+    }
+}
