@@ -125,7 +125,17 @@ pub fn simulate<const D: usize>(
     obs: &mut dyn Observer,
     out: &mut dyn FnMut(usize, &Particles<D>) -> Result<(), IoError>,
 ) -> Result<RunSummary, SimError> {
-    let sampled = scene.sample::<D>()?;
+    simulate_sampled(scene, scene.sample::<D>()?, opts, start, obs, out)
+}
+
+fn simulate_sampled<const D: usize>(
+    scene: &Scene,
+    sampled: scene::Sampled<D>,
+    opts: &SimOptions,
+    start: Option<(usize, Particles<D>)>,
+    obs: &mut dyn Observer,
+    out: &mut dyn FnMut(usize, &Particles<D>) -> Result<(), IoError>,
+) -> Result<RunSummary, SimError> {
     let prm = solver_params::<D>(scene, opts);
     let (first, mut solver) = match start {
         None => {
@@ -229,10 +239,25 @@ fn run_dim<const D: usize>(
     output: OutputOptions,
     obs: &mut dyn Observer,
 ) -> Result<RunSummary, SimError> {
+    // sample first: an invalid scene fails before anything is written
+    let sampled = scene.sample::<D>()?;
     let start = if output.resume && dir.join("meta.json").is_file() && list_frames(dir).is_ok() {
         let seq = Sequence::open(dir)?;
-        let stored = seq.meta().scene.get("scene").cloned();
-        if stored != Some(scene_json(scene)) {
+        // the same scene, except that a resumed run may be longer
+        let stored = seq
+            .meta()
+            .scene
+            .get("scene")
+            .cloned()
+            .and_then(|v| serde_json::from_value::<Scene>(v).ok());
+        if stored
+            .map(|s| Scene {
+                duration: scene.duration,
+                ..s
+            })
+            .as_ref()
+            != Some(scene)
+        {
             return Err(SimError::Resume(format!(
                 "{}: the run there was made with a different scene or spacing; remove it or drop --resume",
                 dir.display()
@@ -269,7 +294,7 @@ fn run_dim<const D: usize>(
         w.resume_from(*k)?;
     }
     let mut out = |k: usize, p: &Particles<D>| w.write(k, p).map(|_| ());
-    simulate::<D>(scene, opts, start, obs, &mut out)
+    simulate_sampled::<D>(scene, sampled, opts, start, obs, &mut out)
 }
 
 /// Reinterprets `Particles<A>` as `Particles<B>` when A == B (checked at run time).

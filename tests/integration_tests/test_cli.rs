@@ -12,7 +12,14 @@ const TOOLS: [&str; 7] = [
 ];
 
 /// Tools that are still stubs in this version.
-const STUBS: [&str; 7] = TOOLS;
+const STUBS: [&str; 6] = [
+    "sdf-from-particles",
+    "optical-flow-defo",
+    "defo-train",
+    "pc-patch",
+    "pc-upsample",
+    "eval-metrics",
+];
 
 #[test]
 fn help_and_version() {

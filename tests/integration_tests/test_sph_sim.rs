@@ -1,0 +1,518 @@
+//! sph-sim: physics against analytic and experimental references, invariants, and the CLI.
+use super::{run_tool, workdir};
+use liquid::io::sequence::Sequence;
+use liquid::{Cloud, Particles};
+use std::path::Path;
+
+fn frames2(dir: &Path) -> Vec<Particles<2>> {
+    let s = Sequence::open(dir).unwrap();
+    (0..s.len())
+        .map(|i| match s.read(i).unwrap() {
+            Cloud::D2(p) => p,
+            _ => panic!("2D expected"),
+        })
+        .collect()
+}
+
+fn sim(dir: &Path, args: &[&str]) {
+    let out = run_tool("sph-sim", dir, args);
+    assert!(
+        out.status.success(),
+        "sph-sim {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn hydrostatic_column_settles_to_the_hydrostatic_pressure() {
+    let d = workdir("sph-hydro");
+    sim(
+        &d,
+        &[
+            "--scene",
+            "hydrostatic-2d",
+            "--spacing",
+            "0.01",
+            "--duration",
+            "2",
+            "--fps",
+            "2",
+            "-o",
+            "run",
+            "-q",
+        ],
+    );
+    let f = frames2(&d.join("run"));
+    let last = f.last().unwrap();
+    let (rho, p) = (last.rho.as_ref().unwrap(), last.p.as_ref().unwrap());
+    // at rest: mean compression within the solver's 0.1% target, small residual speeds
+    let n = last.len() as f64;
+    let compression = rho
+        .iter()
+        .map(|r| (*r as f64 / 1000.0 - 1.0).max(0.0))
+        .sum::<f64>()
+        / n;
+    assert!(compression <= 0.001, "mean compression {compression}");
+    let vmax = last
+        .vel
+        .iter()
+        .map(|v| (v[0] * v[0] + v[1] * v[1]).sqrt())
+        .fold(0.0f32, f32::max);
+    assert!(vmax < 0.15, "column not at rest: v_max = {vmax}");
+    // pressure per horizontal slab of height 2h against ρ0 g (H − y), with H the settled
+    // column's free surface (top particle + r; the initial 0.4 m less the compression)
+    let h = 0.04f64; // slabs of 2h (h = 4r = 0.02)
+    let big_h = last.pos.iter().map(|x| x[1] as f64).fold(0.0, f64::max) + 0.005;
+    assert!((big_h - 0.4).abs() < 0.01, "column height {big_h}");
+    let g = 9.81f64;
+    let mut y0 = 0.0f64;
+    while y0 + h <= big_h - h + 1e-9 {
+        let sel: Vec<usize> = (0..last.len())
+            .filter(|&i| (last.pos[i][1] as f64) >= y0 && (last.pos[i][1] as f64) < y0 + h)
+            .collect();
+        let pm = sel.iter().map(|&i| p[i] as f64).sum::<f64>() / sel.len() as f64;
+        let ym = sel.iter().map(|&i| last.pos[i][1] as f64).sum::<f64>() / sel.len() as f64;
+        let want = 1000.0 * g * (big_h - ym);
+        // the slab on the floor carries the wall's non-mirrored boundary pressure (see docs)
+        let tol = if y0 == 0.0 { 0.25 } else { 0.05 };
+        assert!(
+            (pm / want - 1.0).abs() <= tol,
+            "slab at y = {y0}: p = {pm:.0}, expected {want:.0}"
+        );
+        y0 += h;
+    }
+}
+
+/// Largest x among particles with at least 3 neighbours within 1.5 spacings.
+fn front(p: &Particles<2>, s: f32) -> f32 {
+    let r2 = (1.5 * s) * (1.5 * s);
+    (0..p.len())
+        .filter(|&i| {
+            let x = p.pos[i];
+            p.pos
+                .iter()
+                .filter(|y| (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) < r2)
+                .count()
+                > 3
+        })
+        .map(|i| p.pos[i][0])
+        .fold(f32::NEG_INFINITY, f32::max)
+}
+
+#[test]
+fn dam_break_front_follows_martin_and_moyce() {
+    let d = workdir("sph-dam");
+    let a = 0.05715f64;
+    sim(
+        &d,
+        &[
+            "--scene",
+            "dam-break-2d",
+            "--duration",
+            "0.18",
+            "--fps",
+            "200",
+            "-o",
+            "run",
+            "-q",
+        ],
+    );
+    let f = frames2(&d.join("run"));
+    let s = a / 20.0;
+    let t_scale = (2.0 * 9.81 / a).sqrt();
+    let sim_t: Vec<f64> = (0..f.len()).map(|k| k as f64 / 200.0 * t_scale).collect();
+    let sim_z: Vec<f64> = f.iter().map(|p| front(p, s as f32) as f64 / a).collect();
+    let interp = |t: f64| {
+        let k = sim_t.iter().position(|&x| x > t).unwrap().max(1);
+        let w = (t - sim_t[k - 1]) / (sim_t[k] - sim_t[k - 1]);
+        sim_z[k - 1] * (1.0 - w) + sim_z[k] * w
+    };
+    let tm = [
+        0.41, 0.84, 1.19, 1.43, 1.63, 1.83, 1.98, 2.20, 2.32, 2.51, 2.65, 2.83, 2.98, 3.11, 3.33,
+    ];
+    let zm = [
+        1.11, 1.22, 1.44, 1.67, 1.89, 2.11, 2.33, 2.56, 2.78, 3.00, 3.22, 3.44, 3.67, 3.89, 4.11,
+    ];
+    let err = |shift: f64| {
+        tm.iter()
+            .zip(zm)
+            .filter(|(t, _)| (1.0..=3.0).contains(*t))
+            .map(|(t, z)| (interp(t - shift) / z - 1.0).abs())
+            .fold(0.0, f64::max)
+    };
+    let (shift, e) = (0..=30)
+        .map(|k| k as f64 * 0.01)
+        .map(|s| (s, err(s)))
+        .fold((0.0, f64::INFINITY), |b, x| if x.1 < b.1 { x } else { b });
+    assert!(
+        e <= 0.10,
+        "front off by {:.1}% at best shift ΔT = {shift}",
+        100.0 * e
+    );
+}
+
+fn check_invariants<const D: usize>(
+    frames: &[Particles<D>],
+    lo: &[f64],
+    hi: &[f64],
+    r: f64,
+    obstacles: &[(Vec<f64>, Vec<f64>)],
+) {
+    let n = frames[0].len();
+    for (k, f) in frames.iter().enumerate() {
+        assert_eq!(f.len(), n, "particle count changed at frame {k}");
+        assert_eq!(
+            f.id.as_deref().unwrap(),
+            &(0..n as i64).collect::<Vec<_>>()[..],
+            "ids at frame {k}"
+        );
+        for x in &f.pos {
+            for a in 0..D {
+                assert!(x[a].is_finite());
+                assert!(
+                    (x[a] as f64) >= lo[a] - r && (x[a] as f64) <= hi[a] + r,
+                    "frame {k}: particle at {x:?} outside the tank"
+                );
+            }
+            for (omin, omax) in obstacles {
+                let inside =
+                    (0..D).all(|a| (x[a] as f64) > omin[a] + r && (x[a] as f64) < omax[a] - r);
+                assert!(!inside, "frame {k}: particle at {x:?} inside an obstacle");
+            }
+        }
+    }
+}
+
+#[test]
+fn mass_containment_ids_with_obstacles_2d_and_3d() {
+    let d = workdir("sph-contain");
+    let scene = r#"{"dim": 2, "domain": {"min": [0, 0], "max": [0.6, 0.4]}, "particle_radius": 0.005,
+        "fluid_boxes": [{"min": [0, 0], "max": [0.15, 0.3], "velocity": [1.0, 0]}],
+        "obstacles": [{"min": [0.3, 0], "max": [0.36, 0.08]}], "duration": 0.4, "fps": 25}"#;
+    std::fs::write(d.join("scene.json"), scene).unwrap();
+    sim(&d, &["--scene-file", "scene.json", "-o", "run2", "-q"]);
+    let f = frames2(&d.join("run2"));
+    assert_eq!(f.len(), 11);
+    check_invariants(
+        &f,
+        &[0.0, 0.0],
+        &[0.6, 0.4],
+        0.005,
+        &[(vec![0.3, 0.0], vec![0.36, 0.08])],
+    );
+
+    sim(
+        &d,
+        &[
+            "--scene",
+            "stairs-3d",
+            "--spacing",
+            "0.04",
+            "--duration",
+            "0.3",
+            "--fps",
+            "10",
+            "-o",
+            "run3",
+            "-q",
+        ],
+    );
+    let s = Sequence::open(&d.join("run3")).unwrap();
+    let f3: Vec<Particles<3>> = (0..s.len())
+        .map(|i| match s.read(i).unwrap() {
+            Cloud::D3(p) => p,
+            _ => panic!(),
+        })
+        .collect();
+    let st = liquid::sph::preset("stairs-3d")
+        .unwrap()
+        .scene(&[], Some(0.04))
+        .unwrap();
+    let obstacles: Vec<_> = st
+        .obstacles
+        .iter()
+        .map(|o| (o.min.clone(), o.max.clone()))
+        .collect();
+    check_invariants(&f3, &st.domain.min, &st.domain.max, 0.02, &obstacles);
+}
+
+#[test]
+fn same_scene_gives_identical_bytes_for_any_thread_count() {
+    let d = workdir("sph-det");
+    let args = |t: &'static str, o: &'static str| {
+        [
+            "--scene",
+            "drop-2d",
+            "--spacing",
+            "0.02",
+            "--duration",
+            "0.2",
+            "--fps",
+            "10",
+            "--threads",
+            t,
+            "-o",
+            o,
+            "-q",
+        ]
+    };
+    sim(&d, &args("2", "a"));
+    sim(&d, &args("2", "b"));
+    sim(&d, &args("1", "c"));
+    for k in 0..3 {
+        let name = format!("frame_{k:05}.npz");
+        let a = std::fs::read(d.join("a").join(&name)).unwrap();
+        assert_eq!(
+            a,
+            std::fs::read(d.join("b").join(&name)).unwrap(),
+            "{name} differs between runs"
+        );
+        assert_eq!(
+            a,
+            std::fs::read(d.join("c").join(&name)).unwrap(),
+            "{name} differs between thread counts"
+        );
+    }
+}
+
+#[test]
+fn low_and_high_resolution_start_from_the_same_geometry() {
+    for (name, params) in [
+        ("dam-break-2d", vec![]),
+        ("drop-2d", vec![("drop_size".to_string(), 0.8)]),
+    ] {
+        let p = liquid::sph::preset(name).unwrap();
+        let lo = p.scene(&params, Some(0.02)).unwrap();
+        let hi = p.scene(&params, Some(0.01)).unwrap();
+        let (nl, nh) = (
+            lo.sample::<2>().unwrap().pos.len() as f64,
+            hi.sample::<2>().unwrap().pos.len() as f64,
+        );
+        let (vl, vh) = (nl * 0.02 * 0.02, nh * 0.01 * 0.01);
+        // within one low-res particle layer around the fluid's outline
+        let perimeter = if name == "drop-2d" {
+            2.0 * std::f64::consts::PI * lo.fluid_spheres[0].radius + 2.0
+        } else {
+            6.0 * 0.05715
+        };
+        assert!(
+            (vl - vh).abs() <= perimeter * 0.02,
+            "{name}: volumes {vl} vs {vh}"
+        );
+    }
+}
+
+#[test]
+fn outputs_vtk_ply_and_meta() {
+    let d = workdir("sph-out");
+    sim(
+        &d,
+        &[
+            "--scene",
+            "drop-2d",
+            "--param",
+            "drop_x=0.25",
+            "--spacing",
+            "0.02",
+            "--duration",
+            "0.1",
+            "--fps",
+            "20",
+            "-o",
+            "run",
+            "--vtk",
+            "--ply",
+            "-q",
+        ],
+    );
+    let run = d.join("run");
+    for name in [
+        "frame_00002.npz",
+        "frame_00002.vtp",
+        "frame_00002.ply",
+        "frames.pvd",
+        "meta.json",
+    ] {
+        assert!(run.join(name).is_file(), "{name} missing");
+    }
+    let s = Sequence::open(&run).unwrap();
+    assert_eq!(s.meta().alpha, Some(vec![0.25, 0.5]));
+    assert_eq!(s.meta().dt_frame, 0.05);
+    assert_eq!(
+        liquid::io::vtk::read_pvd(&run.join("frames.pvd"))
+            .unwrap()
+            .len(),
+        3
+    );
+}
+
+#[test]
+fn resume_continues_from_the_last_frame() {
+    let d = workdir("sph-resume");
+    let base = [
+        "--scene",
+        "drop-2d",
+        "--spacing",
+        "0.02",
+        "--fps",
+        "10",
+        "-q",
+    ];
+    let with = |extra: &[&'static str]| {
+        base.iter()
+            .copied()
+            .chain(extra.iter().copied())
+            .collect::<Vec<_>>()
+    };
+    sim(&d, &with(&["--duration", "0.5", "-o", "full"]));
+    sim(&d, &with(&["--duration", "0.2", "-o", "part"]));
+    let before = std::fs::read(d.join("part/frame_00002.npz")).unwrap();
+    sim(&d, &with(&["--duration", "0.5", "-o", "part", "--resume"]));
+    assert_eq!(
+        std::fs::read(d.join("part/frame_00002.npz")).unwrap(),
+        before,
+        "resume rewrote an old frame"
+    );
+    let (full, part) = (frames2(&d.join("full")), frames2(&d.join("part")));
+    assert_eq!(part.len(), 6);
+    // the continued run follows the uninterrupted one closely (not bit-exact: particle order
+    // and so summation order restart)
+    let dev = full[5]
+        .pos
+        .iter()
+        .zip(&part[5].pos)
+        .map(|(a, b)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt())
+        .fold(0.0f32, f32::max);
+    assert!(dev < 0.02, "resumed run deviates by {dev} m");
+    // a different scene cannot be resumed
+    let out = run_tool(
+        "sph-sim",
+        &d,
+        &with(&[
+            "--duration",
+            "0.5",
+            "-o",
+            "part",
+            "--resume",
+            "--param",
+            "drop_x=0.9",
+        ]),
+    );
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("different scene"));
+}
+
+#[test]
+fn sweep_entries_by_index() {
+    let d = workdir("sph-sweep");
+    std::fs::write(
+        d.join("sweep.json"),
+        r#"{"scene": "drop-2d", "spacing": 0.02, "duration": 0.1, "fps": 10, "params": [{"name": "drop_x", "steps": 2}, {"name": "drop_size", "values": [0.0, 1.0]}]}"#,
+    )
+    .unwrap();
+    sim(
+        &d,
+        &["sweep", "sweep.json", "--index", "3", "-o", "sw", "-q"],
+    );
+    let s = Sequence::open(&d.join("sw/run_00003")).unwrap();
+    assert_eq!(s.meta().alpha, Some(vec![1.0, 1.0]));
+    assert!(!d.join("sw/run_00000").exists());
+    let out = run_tool(
+        "sph-sim",
+        &d,
+        &["sweep", "sweep.json", "--index", "4", "-o", "sw"],
+    );
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr)
+        .contains("index 4 is out of range: the sweep has 4 entries"));
+}
+
+#[test]
+fn bad_scenes_and_blow_ups_are_clear_errors() {
+    let d = workdir("sph-bad");
+    let cases: &[(&[&str], i32, &str)] = &[
+        (
+            &["--scene", "nope", "-o", "x"],
+            1,
+            "unknown scene preset 'nope'",
+        ),
+        (
+            &["--scene", "drop-2d", "--param", "drop_z=0.5", "-o", "x"],
+            1,
+            "has no parameter 'drop_z' (its parameters: drop_x, drop_size)",
+        ),
+        (
+            &["--scene", "drop-2d", "--param", "drop_x=1.5", "-o", "x"],
+            1,
+            "outside [0, 1]",
+        ),
+        (
+            &["--scene", "drop-2d", "--param", "drop_x", "-o", "x"],
+            2,
+            "is not NAME=ALPHA",
+        ),
+        (
+            &["--scene", "drop-2d"],
+            2,
+            "an output directory is required",
+        ),
+        (&["-o", "x"], 2, "give a scene"),
+        (
+            &["--scene-file", "missing.json", "-o", "x"],
+            1,
+            "missing.json: no such file or directory",
+        ),
+    ];
+    for (args, code, msg) in cases {
+        let out = run_tool("sph-sim", &d, args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(*code), "{args:?}: {err}");
+        assert!(err.contains(msg), "{args:?}: {err}");
+        if *code == 1 {
+            assert_eq!(err.lines().count(), 1, "{err}");
+        }
+    }
+    std::fs::write(
+        d.join("overlap.json"),
+        r#"{"dim": 2, "domain": {"min": [0, 0], "max": [1, 1]}, "particle_radius": 0.01, "fluid_boxes": [{"min": [0, 0], "max": [0.5, 0.5]}], "obstacles": [{"min": [0.4, 0], "max": [0.6, 0.2]}]}"#,
+    )
+    .unwrap();
+    let out = run_tool("sph-sim", &d, &["--scene-file", "overlap.json", "-o", "x"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("fluid_boxes[0] overlaps obstacles[0]"));
+    std::fs::write(d.join("r0.json"), r#"{"dim": 2, "domain": {"min": [0, 0], "max": [1, 1]}, "particle_radius": -1, "fluid_boxes": []}"#).unwrap();
+    let out = run_tool("sph-sim", &d, &["--scene-file", "r0.json", "-o", "x"]);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("particle radius r = -1 must be positive")
+    );
+    std::fs::write(d.join("typo.json"), r#"{"dim": 2, "domian": {}}"#).unwrap();
+    let out = run_tool("sph-sim", &d, &["--scene-file", "typo.json", "-o", "x"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown field `domian`"));
+    assert!(!d.join("x").exists(), "an invalid scene created output");
+    // a blow-up (speed bound) stops with the time and cause, keeps the frames so far
+    let out = run_tool(
+        "sph-sim",
+        &d,
+        &[
+            "--scene",
+            "dam-break-2d",
+            "--spacing",
+            "0.01",
+            "--fps",
+            "100",
+            "--max-speed",
+            "0.8",
+            "-o",
+            "boom",
+        ],
+    );
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("simulation blew up at t = ") && err.contains("above the limit of 0.8 m/s"),
+        "{err}"
+    );
+    let kept = liquid::io::sequence::list_frames(&d.join("boom"))
+        .unwrap()
+        .len();
+    assert!(kept >= 2, "frames before the blow-up are kept ({kept})");
+}
