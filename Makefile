@@ -1,13 +1,14 @@
 # The liquid toolchain's pipeline. `make demo` runs the main job on a small embedded default,
 # `make test` runs the tests. Every stage is a target whose prerequisites are its input files.
 
+SHELL      := /bin/bash
 CARGO      ?= cargo
 TARGET_DIR ?= $(or $(CARGO_TARGET_DIR),target)
 BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build test demo bench bench-io clean help
+.PHONY: all build test demo bench bench-io bench-sph clean help
 
 all: build
 
@@ -15,7 +16,8 @@ help:
 	@echo "make build      release build of the seven tools ($(BIN)/)"
 	@echo "make test       the test suite (needs python3 + numpy; uses pvpython if present)"
 	@echo "make demo       the main job on a small embedded default (outputs in $(OUT)/)"
-	@echo "make bench-io   I/O throughput against numpy (writes to BENCHMARKS.md by hand)"
+	@echo "make bench-io   I/O throughput against numpy"
+	@echo "make bench-sph  sph-sim on SPlisHSPlasH's dam-break scene (two sizes, about 5 minutes)"
 
 build:
 	$(CARGO) build --release --bins
@@ -24,14 +26,36 @@ test:
 	@python3 -c "import numpy" 2>/dev/null || { echo "make test: python3 with numpy is required (pip install numpy)"; exit 1; }
 	LIQUID_REQUIRE_NUMPY=1 $(CARGO) test --release
 
-# The demo grows with each tool. In this version only the foundation (file formats, grids,
-# command-line conventions) exists; the seven tools are stubs that say so when run.
-demo: build
-	@echo "make demo: this version has the foundation only (file formats, grids, CLI conventions)."
-	@echo "make demo: none of the seven tools is built yet, so there is no pipeline to run; each stub says so:"
-	@for t in $(TOOLS); do $(BIN)/$$t --quiet 2>&1 | sed 's/^/  /'; done; true
+# The demo grows with each tool. This version has sph-sim; the other six tools are not built
+# yet, so the demo runs the simulations both method chains start from and says what is missing.
+SRC        := $(shell find src -name '*.rs') Cargo.toml
+DEMO_SWEEP := testdata/demo_drop2d_sweep.json
+DEMO_RUNS  := $(foreach i,0 1 2 3,$(OUT)/drop2d/run_0000$(i)/frames.pvd)
 
-bench: bench-io
+$(BIN)/sph-sim: $(SRC)
+	$(CARGO) build --release --bins
+
+# paper A's data: one run per sweep entry (make -j2 runs two at a time)
+$(OUT)/drop2d/run_%/frames.pvd: $(DEMO_SWEEP) $(BIN)/sph-sim
+	$(BIN)/sph-sim sweep $(DEMO_SWEEP) --index $$((10#$*)) -o $(OUT)/drop2d --vtk --quiet
+
+# paper B's data: low- and high-resolution runs of one 3D scene
+$(OUT)/dam3d-low/frames.pvd: $(BIN)/sph-sim
+	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.01143 --duration 0.2 --fps 50 -o $(@D) --vtk --quiet
+$(OUT)/dam3d-high/frames.pvd: $(BIN)/sph-sim
+	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.005715 --duration 0.2 --fps 50 -o $(@D) --vtk --quiet
+
+demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd
+	@echo
+	@echo "make demo: simulations done (open the .pvd files in ParaView):"
+	@for f in $^; do echo "  $$f"; done
+	@echo "make demo: not built yet, so not run: sdf-from-particles, optical-flow-defo, defo-train (paper A chain),"
+	@echo "           pc-patch, pc-upsample, eval-metrics (paper B chain)."
+
+bench: bench-io bench-sph
+
+bench-sph: $(BIN)/sph-sim
+	scripts/bench_sph.sh $(BIN)/sph-sim
 
 bench-io:
 	$(CARGO) bench --bench io

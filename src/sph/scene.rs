@@ -653,12 +653,6 @@ impl Scene {
         let dlo = arr::<D>(&self.domain.min);
         let dhi = arr::<D>(&self.domain.max);
         let eps = 1e-9 * s;
-        // one global lattice: cell centres dlo + r + k·2r
-        let lattice_range = |lo: f64, hi: f64, a: usize| -> std::ops::Range<i64> {
-            let k0 = ((lo - dlo[a] - r) / s - eps).ceil() as i64;
-            let k1 = ((hi - dlo[a] - r) / s + eps).floor() as i64;
-            k0..(k1 + 1).max(k0)
-        };
         let mut pos: Vec<[f32; D]> = Vec::new();
         let mut vel: Vec<[f32; D]> = Vec::new();
         let mut owner: Vec<String> = Vec::new();
@@ -667,18 +661,18 @@ impl Scene {
                                hi: [f64; D],
                                inside: &dyn Fn([f64; D]) -> bool,
                                v: [f64; D]| {
-            let ranges: [std::ops::Range<i64>; D] =
-                std::array::from_fn(|a| lattice_range(lo[a] + r, hi[a] - r, a));
+            // each region has its own lattice of cells of edge 2r starting at its lower corner
+            // (as SPlisHSPlasH fills its fluid blocks): centres lo + r + k·2r
             let n: [usize; D] =
-                std::array::from_fn(|a| (ranges[a].end - ranges[a].start).max(0) as usize);
+                std::array::from_fn(|a| ((hi[a] - lo[a]) / s + eps).floor().max(0.0) as usize);
             let total: usize = n.iter().product();
             let mut count = 0;
             for lin in 0..total {
                 let mut l = lin;
                 let x: [f64; D] = std::array::from_fn(|a| {
-                    let k = ranges[a].start + (l % n[a]) as i64;
+                    let k = l % n[a];
                     l /= n[a];
-                    dlo[a] + r + k as f64 * s
+                    lo[a] + r + k as f64 * s
                 });
                 if inside(x) {
                     pos.push(std::array::from_fn(|a| x[a] as f32));
@@ -706,8 +700,8 @@ impl Scene {
             let rad = f.radius;
             let inside =
                 move |x: [f64; D]| (0..D).map(|a| (x[a] - c[a]).powi(2)).sum::<f64>() < rad * rad;
-            let lo = std::array::from_fn(|a| c[a] - rad - r);
-            let hi = std::array::from_fn(|a| c[a] + rad + r);
+            let lo = std::array::from_fn(|a| c[a] - rad);
+            let hi = std::array::from_fn(|a| c[a] + rad);
             let n = push_region(format!("fluid_spheres[{i}]"), lo, hi, &inside, v);
             if n == 0 {
                 return Err(SceneError::Invalid(format!(
@@ -738,24 +732,23 @@ impl Scene {
                 }
             }
         }
-        let mut keys: Vec<(Vec<i64>, usize)> = pos
-            .iter()
-            .enumerate()
-            .map(|(k, x)| {
-                (
-                    (0..D)
-                        .map(|a| ((x[a] as f64 - dlo[a] - r) / s).round() as i64)
-                        .collect(),
-                    k,
-                )
-            })
-            .collect();
-        keys.sort();
-        if let Some(w) = keys.windows(2).find(|w| w[0].0 == w[1].0) {
-            return Err(SceneError::Invalid(format!(
-                "{} overlaps {}",
-                owner[w[0].1], owner[w[1].1]
-            )));
+        // fluid regions must not overlap: no two particles closer than the spacing 2r (regions
+        // that merely touch keep 2r between their outer layers)
+        let pts: Vec<[f32; D]> = pos.clone();
+        let grid = crate::spatial::CellGrid::build((2.0 * r) as f32, &pts);
+        for (k, x) in pts.iter().enumerate() {
+            let mut clash = None;
+            grid.for_each_neighbor(&pts, *x, (1.98 * r) as f32, |j, _, _| {
+                if j as usize != k && clash.is_none() {
+                    clash = Some(j as usize);
+                }
+            });
+            if let Some(j) = clash {
+                return Err(SceneError::Invalid(format!(
+                    "{} overlaps {} (particles at {x:?} and {:?})",
+                    owner[k], owner[j], pts[j]
+                )));
+            }
         }
         // boundary: one layer of samples at spacing 2r, the tank walls `off` outside the
         // domain and obstacles `off` inside their faces, where `off` makes a lattice at rest
