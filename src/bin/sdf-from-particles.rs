@@ -1,28 +1,153 @@
-//! `sdf-from-particles`: Signed distance fields of liquid surfaces from particle frames or whole sequences (2D, 3D and stacked space-time 3D/4D grids), negative inside, in world units.
+//! `sdf-from-particles`: signed distance fields of liquid surfaces from particles.
 
 use clap::Parser;
-use liquid::cli::{self, CommonArgs};
+use liquid::cli::{self, CommonArgs, VtkArgs};
+use liquid::sdf::run::{self as sdfrun, RunError, SdfOptions};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 const TOOL: &str = "sdf-from-particles";
 
-/// Signed distance fields of liquid surfaces from particle frames or whole sequences (2D, 3D and stacked space-time 3D/4D grids), negative inside, in world units.
+/// Signed distance fields (negative inside the liquid, world units) from particle frames.
 ///
-/// STATUS: not built yet in this version. Running it exits with an error (code 1) that names
-/// the missing capability; nothing is written.
+/// A Zhu & Bridson (2005) particle level set (kernel-weighted mean position, calibrated particle
+/// radius), redistanced to the exact distance to its zero level set. INPUT is a frame (.npz,
+/// .npy, .ply; OUT is a grid .npz), a sequence directory (OUT is a directory of sdf_%05d.npz, or
+/// with --stack one space-time grid with time as the last axis), or a directory of sequences
+/// such as a sweep's run_%05d (one output per run, in parallel). The grid covers --bounds, else
+/// the sequence's meta.json domain, else the particles' bounds plus two spacings.
 #[derive(Debug, Parser)]
-#[command(name = "sdf-from-particles", version, after_help = concat!("Example (once built):\n  ", "sdf-from-particles runs/drop --stack -o drop4d.npz --res 64 --vtk"))]
+#[command(name = "sdf-from-particles", version, after_help = EXAMPLES)]
 struct Args {
+    /// A particle frame, a sequence directory, or a directory of sequences.
+    input: PathBuf,
+    /// Output grid (.npz) or directory.
+    #[arg(short, long, value_name = "OUT")]
+    output: PathBuf,
+    /// Cells along the longest axis (default 64 unless --dx is given).
+    #[arg(long, value_name = "N", conflicts_with = "dx", help_heading = "Grid")]
+    res: Option<usize>,
+    /// Grid spacing in world units.
+    #[arg(long, value_name = "H", help_heading = "Grid")]
+    dx: Option<f64>,
+    /// Grid bounds: x0,y0[,z0],x1,y1[,z1].
+    #[arg(
+        long,
+        value_name = "LIST",
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        help_heading = "Grid"
+    )]
+    bounds: Option<Vec<f64>>,
+    /// Clamp distances to ±W (world units).
+    #[arg(long, value_name = "W", help_heading = "Grid")]
+    band: Option<f64>,
+    /// Compute at K times the resolution and down-sample with a tent filter.
+    #[arg(long, value_name = "K", default_value_t = 1, help_heading = "Grid")]
+    supersample: usize,
+    /// Particle spacing (default: meta.json's, else the median nearest-neighbour distance).
+    #[arg(long, value_name = "S", help_heading = "Surface")]
+    spacing: Option<f64>,
+    /// Scale of the calibrated particle radius (>1 thickens the liquid).
+    #[arg(
+        long,
+        value_name = "F",
+        default_value_t = 1.0,
+        help_heading = "Surface"
+    )]
+    radius_scale: f64,
+    /// Kernel radius of the weighted averages, in particle spacings (Zhu & Bridson use 2;
+    /// 3 gives a smoother surface whose distance field has |∇φ| within 5% of 1).
+    #[arg(
+        long,
+        value_name = "R",
+        default_value_t = 3.0,
+        help_heading = "Surface"
+    )]
+    kernel_radius: f64,
+    /// Stack a sequence's frames into one grid with time as the last axis.
+    #[arg(long, help_heading = "Space-time")]
+    stack: bool,
+    /// Frames A:B:S of a sequence (B exclusive; default all).
+    #[arg(long, value_name = "A:B:S", value_parser = parse_frames, help_heading = "Space-time")]
+    frames: Option<(usize, Option<usize>, usize)>,
+    /// Time nodes of the stacked grid (resampled with a tent filter).
+    #[arg(
+        long,
+        value_name = "N",
+        requires = "stack",
+        help_heading = "Space-time"
+    )]
+    res_t: Option<usize>,
+    /// Also extract the zero level set of a single frame (surface nets) to .ply or .vtp.
+    #[arg(long, value_name = "FILE", help_heading = "Output")]
+    mesh: Option<PathBuf>,
+    #[command(flatten)]
+    vtk: VtkArgs,
     #[command(flatten)]
     common: CommonArgs,
 }
 
+const EXAMPLES: &str = "Examples:
+  sdf-from-particles frame.npz -o sdf.npz --res 64 --bounds 0,0,0,1,1,1 --vtk
+  sdf-from-particles runs/drop -o sdfs/drop              # a sequence: one grid per frame
+  sdf-from-particles runs/drop --stack -o drop4d.npz     # one space-time grid
+  sdf-from-particles runs/sweep --stack --res 40 --res-t 40 -o sdfs   # every run of a sweep
+  sdf-from-particles frame.npz -o sdf.npz --mesh surface.ply";
+
+fn parse_frames(s: &str) -> Result<(usize, Option<usize>, usize), String> {
+    let parts: Vec<&str> = s.split(':').collect();
+    let num = |p: &str| {
+        if p.is_empty() {
+            Ok(None)
+        } else {
+            p.parse::<usize>()
+                .map(Some)
+                .map_err(|_| format!("'{p}' in '{s}' is not a frame number"))
+        }
+    };
+    match parts.as_slice() {
+        [a, b] | [a, b, ""] => Ok((num(a)?.unwrap_or(0), num(b)?, 1)),
+        [a, b, c] => Ok((num(a)?.unwrap_or(0), num(b)?, num(c)?.unwrap_or(1))),
+        _ => Err(format!("'{s}' is not A:B or A:B:S")),
+    }
+}
+
 fn run(args: Args) -> anyhow::Result<()> {
     cli::setup(TOOL, &args.common)?;
-    Err(cli::not_built_yet(
-        TOOL,
-        "the particle level set and redistancing",
-    ))
+    if args.supersample == 0 || !(args.radius_scale > 0.0) || !(args.kernel_radius >= 1.0) {
+        return Err(cli::usage(
+            "--supersample must be ≥ 1, --radius-scale > 0 and --kernel-radius ≥ 1",
+        ));
+    }
+    let opts = SdfOptions {
+        res: args.res,
+        dx: args.dx,
+        bounds: args.bounds,
+        spacing: args.spacing,
+        radius_scale: args.radius_scale,
+        kernel_radius: args.kernel_radius,
+        band: args.band,
+        supersample: args.supersample,
+        stack: args.stack,
+        frames: args.frames.unwrap_or((0, None, 1)),
+        res_t: args.res_t,
+        vtk: args.vtk.vtk,
+        mesh: args.mesh,
+    };
+    let clock = std::time::Instant::now();
+    let s = sdfrun::run(&args.input, &args.output, &opts).map_err(|e| match e {
+        RunError::Usage(m) => cli::usage(m),
+        other => other.into(),
+    })?;
+    log::info!(
+        "{} grid(s) of {:?} nodes in {:.2} s -> {}",
+        s.grids,
+        s.dims,
+        clock.elapsed().as_secs_f64(),
+        args.output.display()
+    );
+    Ok(())
 }
 
 fn main() -> ExitCode {

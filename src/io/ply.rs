@@ -207,3 +207,36 @@ pub fn write_ply<const D: usize>(path: &Path, p: &Particles<D>, ascii: bool) -> 
     }
     f.commit()
 }
+
+/// Writes a triangle mesh as binary little-endian PLY (`vertex` x y z, `face` vertex_indices).
+pub fn write_mesh_ply(path: &Path, m: &crate::sdf::mesh::Mesh) -> Result<()> {
+    use std::io::Write;
+    if m.cell_size != 3 {
+        return Err(IoError::format(
+            path,
+            "PLY meshes hold triangles; write a 2D zero level set (segments) as .vtp",
+        ));
+    }
+    let mut f = AtomicFile::create(path)?;
+    let header = format!(
+        "ply\nformat binary_little_endian 1.0\ncomment written by liquid-dl {}\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nelement face {}\nproperty list uchar int vertex_indices\nend_header\n",
+        env!("CARGO_PKG_VERSION"),
+        m.vertices.len(),
+        m.cells.len()
+    );
+    let mut buf = Vec::with_capacity(header.len() + m.vertices.len() * 12 + m.cells.len() * 13);
+    buf.extend_from_slice(header.as_bytes());
+    for v in &m.vertices {
+        for c in v {
+            buf.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    for t in &m.cells {
+        buf.push(3);
+        for &i in t {
+            buf.extend_from_slice(&(i as i32).to_le_bytes());
+        }
+    }
+    f.write_all(&buf).map_err(|e| IoError::os(path, e))?;
+    f.commit()
+}

@@ -414,3 +414,41 @@ pub fn read_vti(path: &Path) -> Result<VtiContent> {
         _ => Err(IoError::format(path, "not a single-piece ImageData file")),
     }
 }
+
+/// Writes a mesh as `.vtp`: triangles as `polys` (cell size 3) or segments as `lines` (2).
+pub fn write_mesh_vtp(path: &Path, m: &crate::sdf::mesh::Mesh) -> Result<()> {
+    let n = m.cells.len() as u64;
+    let k = m.cell_size as u64;
+    let connectivity: Vec<u64> = m
+        .cells
+        .iter()
+        .flat_map(|c| c[..m.cell_size].iter().map(|&i| i as u64))
+        .collect();
+    let cells = VertexNumbers::XML {
+        connectivity,
+        offsets: (1..=n).map(|i| i * k).collect(),
+    };
+    let (lines, polys) = if m.cell_size == 2 {
+        (Some(cells), None)
+    } else {
+        (None, Some(cells))
+    };
+    let piece = PolyDataPiece {
+        points: IOBuffer::F32(m.vertices.iter().flatten().copied().collect()),
+        verts: None,
+        lines,
+        polys,
+        strips: None,
+        data: Attributes::new(),
+    };
+    serialise(
+        path,
+        Vtk {
+            version: Version::Auto,
+            title: String::new(),
+            byte_order: ByteOrder::LittleEndian,
+            file_path: None,
+            data: DataSet::inline(piece),
+        },
+    )
+}

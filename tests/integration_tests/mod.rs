@@ -6,6 +6,7 @@ mod test_cli;
 mod test_formats;
 mod test_numpy_interop;
 mod test_paraview;
+mod test_sdf;
 mod test_sph_sim;
 
 /// A fresh, empty directory for one test.

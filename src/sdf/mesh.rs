@@ -1,0 +1,196 @@
+//! Zero-level-set extraction for inspection: naive surface nets (Gibson 1998), the dual variant of
+//! marching cubes. One vertex per grid cell that the surface crosses, at the mean of that cell's
+//! edge crossings; one quad (3D, as two triangles) or one segment (2D) per grid edge with a sign
+//! change, joining the cells around it. The result is watertight and needs no case tables.
+
+use crate::grid::Grid;
+use std::collections::HashMap;
+
+/// A triangle mesh (3D) or a set of line segments (2D) with vertices padded to 3D.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Mesh {
+    pub vertices: Vec<[f32; 3]>,
+    /// Triangles (3D) or segments (2D, third index unused and equal to the second).
+    pub cells: Vec<[u32; 3]>,
+    /// 2 for segments, 3 for triangles.
+    pub cell_size: usize,
+}
+
+/// Extracts the zero level set of a 2D or 3D scalar grid.
+pub fn zero_level_set<const D: usize>(phi: &Grid<D>) -> Mesh {
+    assert!(D == 2 || D == 3, "surface nets for 2D and 3D grids");
+    let dims = phi.dims();
+    let h = phi.spacing();
+    let o = phi.origin();
+    let inside = |idx: [usize; D]| phi.get(idx, 0) < 0.0;
+    // cells are indexed by their lowest corner
+    let ncell: [usize; D] = std::array::from_fn(|a| dims[a].saturating_sub(1));
+    let mut vertex_of: HashMap<[usize; D], u32> = HashMap::new();
+    let mut vertices = Vec::new();
+    let total: usize = ncell.iter().product();
+    for lin in 0..total {
+        let mut l = lin;
+        let c: [usize; D] = std::array::from_fn(|a| {
+            let v = l % ncell[a];
+            l /= ncell[a];
+            v
+        });
+        // edges of the cell: along axis a, from corner bits with bit a = 0
+        let mut sum = [0f64; D];
+        let mut count = 0;
+        for corner in 0..(1usize << D) {
+            let p0: [usize; D] = std::array::from_fn(|b| c[b] + ((corner >> b) & 1));
+            for a in 0..D {
+                if (corner >> a) & 1 == 1 {
+                    continue;
+                }
+                let mut p1 = p0;
+                p1[a] += 1;
+                let (f0, f1) = (phi.get(p0, 0), phi.get(p1, 0));
+                if (f0 < 0.0) != (f1 < 0.0) {
+                    let t = (f0 / (f0 - f1)) as f64;
+                    for b in 0..D {
+                        sum[b] += o[b] + (p0[b] as f64 + if b == a { t } else { 0.0 }) * h[b];
+                    }
+                    count += 1;
+                }
+            }
+        }
+        if count > 0 {
+            vertex_of.insert(c, vertices.len() as u32);
+            vertices.push(std::array::from_fn(|b| {
+                if b < D {
+                    (sum[b] / count as f64) as f32
+                } else {
+                    0.0
+                }
+            }));
+        }
+    }
+    let mut cells = Vec::new();
+    // every grid edge with a sign change whose surrounding cells all exist
+    for lin in 0..phi.num_nodes() {
+        let p0 = phi.unlinear(lin);
+        for a in 0..D {
+            if p0[a] + 1 >= dims[a] {
+                continue;
+            }
+            let mut p1 = p0;
+            p1[a] += 1;
+            let (i0, i1) = (inside(p0), inside(p1));
+            if i0 == i1 {
+                continue;
+            }
+            let others: Vec<usize> = (0..D).filter(|&b| b != a).collect();
+            if others.iter().any(|&b| p0[b] == 0 || p0[b] + 1 >= dims[b]) {
+                continue;
+            }
+            // the 2^(D−1) cells sharing this edge (lowest corners p0 − e_b or p0 along the
+            // other axes), in counter-clockwise order in the plane of the other axes
+            let cell = |d1: usize, d2: usize| -> [usize; D] {
+                let mut c = p0;
+                c[others[0]] = p0[others[0]] - 1 + d1;
+                if D == 3 {
+                    c[others[1]] = p0[others[1]] - 1 + d2;
+                }
+                c
+            };
+            let ring = if D == 2 {
+                vec![cell(0, 0), cell(1, 0)]
+            } else {
+                vec![cell(0, 0), cell(1, 0), cell(1, 1), cell(0, 1)]
+            };
+            let ids: Option<Vec<u32>> = ring.iter().map(|c| vertex_of.get(c).copied()).collect();
+            let Some(mut ids) = ids else { continue };
+            // orient the normals from inside to outside: the ring's normal is e_b1 × e_b2, which
+            // is +e_a for a = 0, 2 and −e_a for a = 1; outside lies along +e_a when p0 is inside
+            let flip = D == 3 && (i0 != (a != 1));
+            if flip {
+                ids.reverse();
+            }
+            match D {
+                2 => cells.push([ids[0], ids[1], ids[1]]),
+                _ => {
+                    cells.push([ids[0], ids[1], ids[2]]);
+                    cells.push([ids[0], ids[2], ids[3]]);
+                }
+            }
+        }
+    }
+    Mesh {
+        vertices,
+        cells,
+        cell_size: if D == 2 { 2 } else { 3 },
+    }
+}
+
+impl Mesh {
+    /// Total length (2D) or area (3D) of the extracted set.
+    pub fn measure(&self) -> f64 {
+        let v = |i: u32| self.vertices[i as usize].map(|x| x as f64);
+        self.cells
+            .iter()
+            .map(|c| {
+                let (a, b, d) = (v(c[0]), v(c[1]), v(c[2]));
+                if self.cell_size == 2 {
+                    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+                } else {
+                    let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+                    let w = [d[0] - a[0], d[1] - a[1], d[2] - a[2]];
+                    let n = [
+                        u[1] * w[2] - u[2] * w[1],
+                        u[2] * w[0] - u[0] * w[2],
+                        u[0] * w[1] - u[1] * w[0],
+                    ];
+                    0.5 * (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt()
+                }
+            })
+            .sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn circle_and_sphere_have_the_right_length_and_area() {
+        let c = Grid::<2>::from_fn([41, 41], [-1.0; 2], [0.05; 2], |p| {
+            ((p[0] * p[0] + p[1] * p[1]).sqrt() - 0.6) as f32
+        })
+        .unwrap();
+        let m = zero_level_set(&c);
+        let want = 2.0 * std::f64::consts::PI * 0.6;
+        assert!(
+            (m.measure() / want - 1.0).abs() < 0.03,
+            "length {} vs {want}",
+            m.measure()
+        );
+        // closed: every vertex is used by exactly two segments
+        let mut uses = vec![0; m.vertices.len()];
+        for s in &m.cells {
+            uses[s[0] as usize] += 1;
+            uses[s[1] as usize] += 1;
+        }
+        assert!(uses.iter().all(|&u| u == 2));
+        let s = Grid::<3>::from_fn([31, 31, 31], [-1.0; 3], [1.0 / 15.0; 3], |p| {
+            ((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - 0.7) as f32
+        })
+        .unwrap();
+        let m = zero_level_set(&s);
+        let want = 4.0 * std::f64::consts::PI * 0.49;
+        assert!(
+            (m.measure() / want - 1.0).abs() < 0.05,
+            "area {} vs {want}",
+            m.measure()
+        );
+        // watertight: every edge is shared by exactly two triangles
+        let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
+        for t in &m.cells {
+            for (a, b) in [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])] {
+                *edges.entry((a.min(b), a.max(b))).or_default() += 1;
+            }
+        }
+        assert!(edges.values().all(|&n| n == 2), "mesh is not closed");
+    }
+}

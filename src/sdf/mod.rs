@@ -1,0 +1,522 @@
+//! Signed distance fields of liquid surfaces from particles: a Zhu & Bridson (2005) particle
+//! level set, redistancing to a true signed distance, resampling with proper filtering, space-time
+//! stacking, and zero-level-set extraction.
+//!
+//! Sign convention (docs/FORMATS.md): negative inside the liquid, positive outside, world units.
+
+pub mod mesh;
+pub mod run;
+
+use crate::grid::{Grid, GridError};
+use crate::spatial::CellGrid;
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use rayon::prelude::*;
+
+/// Why an SDF could not be made.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SdfError {
+    #[error("no particles to build a surface from")]
+    Empty,
+    #[error("the grid bounds {lo:?} to {hi:?} contain none of the particles (their bounds: {plo:?} to {phi:?})")]
+    NoParticlesInBounds {
+        lo: Vec<f64>,
+        hi: Vec<f64>,
+        plo: Vec<f32>,
+        phi: Vec<f32>,
+    },
+    #[error("no surface inside the grid: every node is {0} the liquid")]
+    NoSurface(&'static str),
+    #[error("invalid grid: {0}")]
+    Grid(#[from] GridError),
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Where the grid lies: node 0 at `lo`, uniform spacing, covering `hi`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Placement<const D: usize> {
+    pub origin: [f64; D],
+    pub spacing: f64,
+    pub dims: [usize; D],
+}
+
+impl<const D: usize> Placement<D> {
+    /// A grid over `[lo, hi]` with `res` cells along the longest axis, or spacing `dx`.
+    pub fn new(
+        lo: [f64; D],
+        hi: [f64; D],
+        res: Option<usize>,
+        dx: Option<f64>,
+    ) -> Result<Self, SdfError> {
+        if (0..D).any(|a| !(hi[a] > lo[a]) || !lo[a].is_finite() || !hi[a].is_finite()) {
+            return Err(SdfError::Invalid(format!(
+                "empty or invalid bounds {lo:?} to {hi:?}"
+            )));
+        }
+        let longest = (0..D).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
+        let spacing = match (res, dx) {
+            (_, Some(dx)) if dx > 0.0 && dx.is_finite() => dx,
+            (Some(n), None) if n >= 1 => longest / n as f64,
+            _ => {
+                return Err(SdfError::Invalid(
+                    "give a positive --res N or --dx H".into(),
+                ))
+            }
+        };
+        let dims = std::array::from_fn(|a| {
+            ((hi[a] - lo[a]) / spacing - 1e-9).ceil().max(1.0) as usize + 1
+        });
+        Ok(Placement {
+            origin: lo,
+            spacing,
+            dims,
+        })
+    }
+
+    pub fn spacing_vec(&self) -> [f64; D] {
+        [self.spacing; D]
+    }
+}
+
+/// Parameters of the particle level set.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LevelSetParams {
+    /// Particle spacing s of the input (world units).
+    pub spacing: f64,
+    /// Kernel radius R of the weighted averages, in units of s (Zhu & Bridson: 2; default 3,
+    /// smoother on lattice-sampled liquids).
+    pub kernel_radius: f64,
+    /// Multiplies the calibrated particle radius r̄.
+    pub radius_scale: f64,
+}
+
+impl LevelSetParams {
+    pub fn new(spacing: f64) -> Self {
+        LevelSetParams {
+            spacing,
+            kernel_radius: 3.0,
+            radius_scale: 1.0,
+        }
+    }
+}
+
+/// k(s) = max(0, 1 − s²)³, Zhu & Bridson's kernel on s = |x − x_i|/R.
+#[inline(always)]
+fn zb_kernel(d2_over_r2: f32) -> f32 {
+    let t = 1.0 - d2_over_r2;
+    if t > 0.0 {
+        t * t * t
+    } else {
+        0.0
+    }
+}
+
+/// The particle radius r̄ that puts the zero level set of a flat, lattice-sampled liquid at its
+/// volume boundary (half a spacing beyond the outermost particle centres): the weighted mean x̄
+/// lies inside the last layer, so r̄ = |x − x̄| for nodes on that boundary, averaged over lateral
+/// offsets. (≈ 0.67 s in 2D and 3D for R = 2s.)
+pub fn calibrated_radius<const D: usize>(s: f64, kernel_radius: f64) -> f64 {
+    let rk = kernel_radius * s;
+    let n = kernel_radius.ceil() as i64 + 1;
+    let lat_n = (2 * n + 1) as usize;
+    let offsets = [0.0, 0.25, 0.5];
+    let mut total = 0.0;
+    for &off in &offsets {
+        // node at lateral (off·s, …) and height s/2 above the top layer (height 0)
+        let node: [f64; D] = std::array::from_fn(|a| if a + 1 < D { off * s } else { 0.5 * s });
+        let mut sw = 0.0;
+        let mut sx = [0.0; D];
+        for l in 0..lat_n.pow(D as u32 - 1) {
+            for k in 0..=n {
+                let mut ll = l;
+                let p: [f64; D] = std::array::from_fn(|a| {
+                    if a + 1 < D {
+                        let c = ((ll % lat_n) as i64 - n) as f64 * s;
+                        ll /= lat_n;
+                        c
+                    } else {
+                        -(k as f64) * s
+                    }
+                });
+                let d2: f64 = (0..D).map(|a| (p[a] - node[a]).powi(2)).sum();
+                let w = zb_kernel((d2 / (rk * rk)) as f32) as f64;
+                sw += w;
+                for a in 0..D {
+                    sx[a] += w * p[a];
+                }
+            }
+        }
+        total += (0..D)
+            .map(|a| (node[a] - sx[a] / sw).powi(2))
+            .sum::<f64>()
+            .sqrt();
+    }
+    total / offsets.len() as f64
+}
+
+/// The Zhu & Bridson particle level set φ(x) = |x − x̄(x)| − r̄ on the grid, where x̄ is the
+/// k-weighted mean of the particles within R; nodes with no particle within R get +R.
+pub fn particle_level_set<const D: usize>(
+    pos: &[[f32; D]],
+    prm: &LevelSetParams,
+    at: &Placement<D>,
+) -> Result<Grid<D>, SdfError> {
+    if pos.is_empty() {
+        return Err(SdfError::Empty);
+    }
+    let s = prm.spacing;
+    let rk = (prm.kernel_radius * s) as f32;
+    let rbar = (calibrated_radius::<D>(s, prm.kernel_radius) * prm.radius_scale) as f32;
+    let cells = CellGrid::build(rk, pos);
+    let mut g = Grid::zeros(at.dims, at.origin, at.spacing_vec(), 1)?;
+    let inv_r2 = 1.0 / (rk * rk);
+    let meta = g.zeros_like(1);
+    g.data_mut()
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(lin, v)| {
+            let p64 = meta.position(meta.unlinear(lin));
+            let x: [f32; D] = std::array::from_fn(|a| p64[a] as f32);
+            let mut sw = 0.0f32;
+            let mut sx = [0.0f32; D];
+            cells.for_each_neighbor(pos, x, rk, |j, _, d2| {
+                let w = zb_kernel(d2 * inv_r2);
+                sw += w;
+                let pj = pos[j as usize];
+                for a in 0..D {
+                    sx[a] += w * pj[a];
+                }
+            });
+            *v = if sw > 0.0 {
+                let d2: f32 = (0..D).map(|a| (x[a] - sx[a] / sw).powi(2)).sum();
+                d2.sqrt() - rbar
+            } else {
+                rk
+            };
+        });
+    Ok(g)
+}
+
+/// Points where the linear interpolant of φ crosses zero along grid edges.
+pub fn interface_points<const D: usize>(phi: &Grid<D>) -> Vec<[f32; D]> {
+    let dims = phi.dims();
+    let h = phi.spacing();
+    (0..phi.num_nodes())
+        .into_par_iter()
+        .flat_map_iter(|lin| {
+            let idx = phi.unlinear(lin);
+            let a0 = phi.get(idx, 0);
+            let x = phi.position(idx);
+            (0..D).filter_map(move |a| {
+                if idx[a] + 1 >= dims[a] {
+                    return None;
+                }
+                let mut j = idx;
+                j[a] += 1;
+                let b = phi.get(j, 0);
+                if (a0 < 0.0) == (b < 0.0) {
+                    return None;
+                }
+                let t = (a0 / (a0 - b)) as f64;
+                Some(std::array::from_fn(|c| {
+                    (x[c] + if c == a { t * h[a] } else { 0.0 }) as f32
+                }))
+            })
+        })
+        .collect()
+}
+
+/// Replaces φ by the signed distance to its zero level set, clamped to ±`band` if given. The
+/// interface is sampled at every grid-edge crossing with its normal (∇φ there); a node's
+/// distance is the distance to the tangent planes of its 4 nearest samples whose foot points lie
+/// within one cell of them, blended by 1/(lateral² + cell²/4) (exact for flat pieces, second
+/// order on curved ones, and without the jumps of a single nearest plane), else the distance to
+/// the nearest sample. Errors if φ has no zero crossing.
+pub fn redistance<const D: usize>(phi: &mut Grid<D>, band: Option<f64>) -> Result<(), SdfError> {
+    let pts = interface_points(phi);
+    if pts.is_empty() {
+        let all_in = phi.data().iter().all(|&v| v < 0.0);
+        return Err(SdfError::NoSurface(if all_in {
+            "inside"
+        } else {
+            "outside"
+        }));
+    }
+    let grad = phi.gradient();
+    let normals: Vec<[f32; D]> = pts
+        .par_iter()
+        .map(|p| {
+            let mut n = [0f32; D];
+            grad.sample_into(std::array::from_fn(|a| p[a] as f64), &mut n);
+            let len = n.iter().map(|x| x * x).sum::<f32>().sqrt();
+            if len > 0.0 {
+                n.map(|x| x / len)
+            } else {
+                [0.0; D]
+            }
+        })
+        .collect();
+    let tree: ImmutableKdTree<f32, D> = ImmutableKdTree::new_from_slice(&pts)
+        .map_err(|e| SdfError::Invalid(format!("kd-tree: {e:?}")))?;
+    let band = band.map(|b| b as f32);
+    let cell = phi.spacing().iter().cloned().fold(0.0, f64::max) as f32;
+    let meta = phi.zeros_like(1);
+    phi.data_mut()
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(lin, v)| {
+            let p = meta.position(meta.unlinear(lin));
+            let q: [f32; D] = std::array::from_fn(|a| p[a] as f32);
+            // the tangent planes of the nearest samples, blended by closeness of their foot points
+            let near = tree
+                .query(&q)
+                .nearest_n::<SquaredEuclidean<f32>>(std::num::NonZero::new(4).unwrap())
+                .execute();
+            let (mut sw, mut sd) = (0.0f32, 0.0f32);
+            for hit in &near {
+                let (c, n) = (pts[hit.item as usize], normals[hit.item as usize]);
+                let along: f32 = (0..D).map(|a| (q[a] - c[a]) * n[a]).sum();
+                let lateral2 = (hit.distance - along * along).max(0.0);
+                if lateral2 <= cell * cell {
+                    let w = 1.0 / (lateral2 + 0.25 * cell * cell);
+                    sw += w;
+                    sd += w * along.abs();
+                }
+            }
+            let d = if sw > 0.0 {
+                sd / sw
+            } else {
+                near[0].distance.sqrt()
+            };
+            let d = band.map_or(d, |b| d.min(b));
+            *v = if *v < 0.0 { -d } else { d };
+        });
+    Ok(())
+}
+
+/// A frame's signed distance field: particle level set, then redistancing.
+pub fn sdf_from_particles<const D: usize>(
+    pos: &[[f32; D]],
+    prm: &LevelSetParams,
+    at: &Placement<D>,
+    band: Option<f64>,
+) -> Result<Grid<D>, SdfError> {
+    if pos.is_empty() {
+        return Err(SdfError::Empty);
+    }
+    let hi: [f64; D] = std::array::from_fn(|a| at.origin[a] + (at.dims[a] - 1) as f64 * at.spacing);
+    let inside = pos
+        .iter()
+        .any(|x| (0..D).all(|a| (x[a] as f64) >= at.origin[a] && (x[a] as f64) <= hi[a]));
+    if !inside {
+        let (plo, phi) = bounds(pos);
+        return Err(SdfError::NoParticlesInBounds {
+            lo: at.origin.to_vec(),
+            hi: hi.to_vec(),
+            plo: plo.to_vec(),
+            phi: phi.to_vec(),
+        });
+    }
+    let mut g = particle_level_set(pos, prm, at)?;
+    redistance(&mut g, band)?;
+    Ok(g)
+}
+
+/// Bounds of a point set.
+pub fn bounds<const D: usize>(pos: &[[f32; D]]) -> ([f32; D], [f32; D]) {
+    let mut lo = [f32::INFINITY; D];
+    let mut hi = [f32::NEG_INFINITY; D];
+    for x in pos {
+        for a in 0..D {
+            lo[a] = lo[a].min(x[a]);
+            hi[a] = hi[a].max(x[a]);
+        }
+    }
+    (lo, hi)
+}
+
+/// Median nearest-neighbour distance of (up to 2000 of) the points: the spacing of a frame whose
+/// producer is unknown.
+pub fn estimate_spacing<const D: usize>(pos: &[[f32; D]]) -> Option<f64> {
+    if pos.len() < 2 {
+        return None;
+    }
+    let tree: ImmutableKdTree<f32, D> = ImmutableKdTree::new_from_slice(pos).ok()?;
+    let step = (pos.len() / 2000).max(1);
+    let mut d: Vec<f32> = pos
+        .iter()
+        .step_by(step)
+        .map(|q| {
+            let r = tree
+                .query(q)
+                .nearest_n::<SquaredEuclidean<f32>>(std::num::NonZero::new(2).unwrap())
+                .execute();
+            r.get(1).map_or(0.0, |x| x.distance.sqrt())
+        })
+        .filter(|&x| x > 0.0)
+        .collect();
+    if d.is_empty() {
+        return None;
+    }
+    d.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    Some(d[d.len() / 2] as f64)
+}
+
+/// Resamples `g` along `axis` to `n` nodes spanning the same extent. Down-sampling filters with a
+/// tent of half-width ceil(max(1, step)) input nodes (step = old/new node spacing); values beyond the
+/// ends are extended antisymmetrically (f(−j) = 2f(0) − f(j)), so linear fields are reproduced
+/// exactly everywhere, the ends included.
+pub fn resample_axis<const D: usize>(
+    g: &Grid<D>,
+    axis: usize,
+    n: usize,
+) -> Result<Grid<D>, SdfError> {
+    let dims = g.dims();
+    let m = dims[axis];
+    if n == 0 || m == 0 {
+        return Err(SdfError::Invalid("cannot resample to zero nodes".into()));
+    }
+    let mut nd = dims;
+    nd[axis] = n;
+    let step = if n > 1 {
+        (m - 1) as f64 / (n - 1) as f64
+    } else {
+        0.0
+    };
+    let mut sp = g.spacing();
+    if n > 1 {
+        sp[axis] *= step;
+    }
+    let nc = g.ncomp();
+    let mut out = Grid::zeros(nd, g.origin(), sp, nc)?;
+    // an integer half-width keeps the knots on input nodes, which gives linear precision
+    let k = step.max(1.0).ceil();
+    let meta = out.zeros_like(1);
+    let fetch = |idx: [usize; D], j: i64, c: usize| -> f64 {
+        let last = (m - 1) as i64;
+        let at = |jj: i64| {
+            let mut i = idx;
+            i[axis] = jj as usize;
+            g.get(i, c) as f64
+        };
+        if m == 1 {
+            at(0)
+        } else if j < 0 {
+            2.0 * at(0) - at((-j).min(last))
+        } else if j > last {
+            2.0 * at(last) - at((2 * last - j).max(0))
+        } else {
+            at(j)
+        }
+    };
+    out.data_mut()
+        .par_chunks_mut(nc)
+        .enumerate()
+        .for_each(|(lin, o)| {
+            let idx = meta.unlinear(lin);
+            let center = idx[axis] as f64 * step;
+            let j0 = (center - k).floor() as i64;
+            let j1 = (center + k).ceil() as i64;
+            for (c, oc) in o.iter_mut().enumerate() {
+                let (mut sw, mut s) = (0.0, 0.0);
+                for j in j0..=j1 {
+                    let w = 1.0 - ((j as f64 - center).abs() / k);
+                    if w > 0.0 {
+                        sw += w;
+                        s += w * fetch(idx, j, c);
+                    }
+                }
+                *oc = (s / sw) as f32;
+            }
+        });
+    Ok(out)
+}
+
+/// Stacks equally placed grids of dimension `D` (frames) into one grid of dimension `E = D + 1`
+/// with time as the last axis: node (…, k) is frame k at time `t0 + k·dt`. In the x-fastest
+/// layout this is the concatenation of the frames' data.
+pub fn stack<const D: usize, const E: usize>(
+    frames: &[Grid<D>],
+    t0: f64,
+    dt: f64,
+) -> Result<Grid<E>, SdfError> {
+    assert_eq!(E, D + 1, "stacking adds one axis");
+    let first = frames
+        .first()
+        .ok_or_else(|| SdfError::Invalid("no frames to stack".into()))?;
+    for (k, f) in frames.iter().enumerate() {
+        if f.dims() != first.dims()
+            || f.origin() != first.origin()
+            || f.spacing() != first.spacing()
+            || f.ncomp() != first.ncomp()
+        {
+            return Err(SdfError::Invalid(format!(
+                "frame {k} has a different grid placement from frame 0"
+            )));
+        }
+    }
+    let dims: [usize; E] =
+        std::array::from_fn(|a| if a < D { first.dims()[a] } else { frames.len() });
+    let origin: [f64; E] = std::array::from_fn(|a| if a < D { first.origin()[a] } else { t0 });
+    let spacing: [f64; E] = std::array::from_fn(|a| if a < D { first.spacing()[a] } else { dt });
+    let mut data = Vec::with_capacity(first.data().len() * frames.len());
+    for f in frames {
+        data.extend_from_slice(f.data());
+    }
+    Ok(Grid::from_vec(dims, origin, spacing, first.ncomp(), data)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resampling_reproduces_linear_fields() {
+        let g = Grid::<3>::from_fn([21, 9, 5], [0.0, 1.0, -1.0], [0.1, 0.2, 0.3], |p| {
+            (2.0 * p[0] - 3.0 * p[1] + 0.5 * p[2] + 1.0) as f32
+        })
+        .unwrap();
+        for (axis, n) in [(0, 6), (0, 8), (1, 4), (2, 3), (0, 41)] {
+            let r = resample_axis(&g, axis, n).unwrap();
+            assert_eq!(r.dims()[axis], n);
+            assert!((r.max_corner()[axis] - g.max_corner()[axis]).abs() < 1e-9);
+            for lin in 0..r.num_nodes() {
+                let idx = r.unlinear(lin);
+                let p = r.position(idx);
+                let want = 2.0 * p[0] - 3.0 * p[1] + 0.5 * p[2] + 1.0;
+                assert!(
+                    (r.get(idx, 0) as f64 - want).abs() < 1e-4,
+                    "axis {axis} n {n} at {p:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn stacking_concatenates_frames() {
+        let f: Vec<Grid<2>> = (0..3)
+            .map(|k| {
+                Grid::from_fn([4, 3], [0.0; 2], [0.5; 2], move |p| {
+                    (p[0] + 10.0 * k as f64) as f32
+                })
+                .unwrap()
+            })
+            .collect();
+        let s: Grid<3> = stack(&f, 0.2, 0.1).unwrap();
+        assert_eq!(s.dims(), [4, 3, 3]);
+        assert_eq!(s.origin()[2], 0.2);
+        for k in 0..3 {
+            assert_eq!(s.get([2, 1, k], 0), f[k].get([2, 1], 0));
+        }
+    }
+
+    #[test]
+    fn calibrated_radius_is_plausible() {
+        let r2 = calibrated_radius::<2>(1.0, 2.0);
+        let r3 = calibrated_radius::<3>(1.0, 2.0);
+        assert!(
+            (0.5..1.2).contains(&r2) && (0.5..1.2).contains(&r3),
+            "{r2} {r3}"
+        );
+    }
+}

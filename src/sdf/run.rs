@@ -1,0 +1,393 @@
+//! The sdf-from-particles pipeline over files: single frames, sequences (one grid per frame or a
+//! stacked space-time grid) and sweeps (a directory of sequences), with grid placement from
+//! `--bounds`, the sequence's `meta.json` domain, or the particles' bounds.
+
+use super::{resample_axis, sdf_from_particles, stack, LevelSetParams, Placement, SdfError};
+use crate::grid::{AnyGrid, Grid};
+use crate::io::sequence::{list_frames, Sequence};
+use crate::io::{self, IoError};
+use crate::particles::Cloud;
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Io(#[from] IoError),
+    #[error("{0}: {1}")]
+    Sdf(String, SdfError),
+    #[error("{0}")]
+    Usage(String),
+}
+
+fn at(path: &Path) -> impl Fn(SdfError) -> RunError + '_ {
+    move |e| RunError::Sdf(path.display().to_string(), e)
+}
+
+/// Everything the command line decides.
+#[derive(Debug, Clone, Default)]
+pub struct SdfOptions {
+    pub res: Option<usize>,
+    pub dx: Option<f64>,
+    /// Explicit bounds (2·D numbers: min then max).
+    pub bounds: Option<Vec<f64>>,
+    /// Particle spacing override.
+    pub spacing: Option<f64>,
+    pub radius_scale: f64,
+    pub kernel_radius: f64,
+    pub band: Option<f64>,
+    /// Compute at this many times the resolution, then down-sample with a tent filter.
+    pub supersample: usize,
+    pub stack: bool,
+    /// Frame selection start:end:step (end exclusive).
+    pub frames: (usize, Option<usize>, usize),
+    /// Number of time nodes of a stacked grid (resampled with filtering).
+    pub res_t: Option<usize>,
+    pub vtk: bool,
+    pub mesh: Option<PathBuf>,
+}
+
+/// What was written.
+#[derive(Debug, Clone, Default)]
+pub struct Summary {
+    pub grids: usize,
+    pub dims: Vec<usize>,
+    pub outputs: Vec<PathBuf>,
+}
+
+fn placement<const D: usize>(
+    opts: &SdfOptions,
+    domain: Option<(&[f64], &[f64])>,
+    pos: &[[f32; D]],
+    s: f64,
+) -> Result<Placement<D>, RunError> {
+    let (lo, hi): ([f64; D], [f64; D]) = match (&opts.bounds, domain) {
+        (Some(b), _) => {
+            if b.len() != 2 * D {
+                return Err(RunError::Usage(format!(
+                    "--bounds needs {} numbers for {D}D data (min then max), got {}",
+                    2 * D,
+                    b.len()
+                )));
+            }
+            (
+                std::array::from_fn(|a| b[a]),
+                std::array::from_fn(|a| b[D + a]),
+            )
+        }
+        (None, Some((lo, hi))) => (
+            std::array::from_fn(|a| lo[a]),
+            std::array::from_fn(|a| hi[a]),
+        ),
+        (None, None) => {
+            let (plo, phi) = super::bounds(pos);
+            // the particles' bounds plus two spacings, so the surface lies inside
+            (
+                std::array::from_fn(|a| plo[a] as f64 - 2.0 * s),
+                std::array::from_fn(|a| phi[a] as f64 + 2.0 * s),
+            )
+        }
+    };
+    let res = if opts.res.is_none() && opts.dx.is_none() {
+        Some(64)
+    } else {
+        opts.res
+    };
+    Placement::new(lo, hi, res, opts.dx).map_err(|e| RunError::Usage(e.to_string()))
+}
+
+/// One frame's SDF with optional supersampling.
+fn frame_grid<const D: usize>(
+    pos: &[[f32; D]],
+    s: f64,
+    opts: &SdfOptions,
+    pl: &Placement<D>,
+) -> Result<Grid<D>, SdfError> {
+    let prm = LevelSetParams {
+        spacing: s,
+        kernel_radius: opts.kernel_radius,
+        radius_scale: opts.radius_scale,
+    };
+    let k = opts.supersample.max(1);
+    if k == 1 {
+        return sdf_from_particles(pos, &prm, pl, opts.band);
+    }
+    let fine = Placement {
+        origin: pl.origin,
+        spacing: pl.spacing / k as f64,
+        dims: std::array::from_fn(|a| (pl.dims[a] - 1) * k + 1),
+    };
+    let mut g = sdf_from_particles(pos, &prm, &fine, opts.band)?;
+    for a in 0..D {
+        g = resample_axis(&g, a, pl.dims[a])?;
+    }
+    Ok(g)
+}
+
+fn spacing_of<const D: usize>(
+    opts: &SdfOptions,
+    meta_spacing: Option<f64>,
+    pos: &[[f32; D]],
+    path: &Path,
+) -> Result<f64, RunError> {
+    opts.spacing
+        .or(meta_spacing)
+        .or_else(|| super::estimate_spacing(pos))
+        .ok_or_else(|| {
+            RunError::Usage(format!(
+                "{}: cannot tell the particle spacing; give --spacing",
+                path.display()
+            ))
+        })
+}
+
+fn vtk_stem(out: &Path) -> PathBuf {
+    out.with_extension("")
+}
+
+fn write_any(
+    out: &Path,
+    g: AnyGrid,
+    alpha: Option<&[f64]>,
+    vtk: bool,
+) -> Result<Vec<PathBuf>, RunError> {
+    crate::with_grid!(&g, x => io::grid::write_grid(out, x, alpha))?;
+    let mut files = vec![out.to_path_buf()];
+    if vtk {
+        files.push(io::grid::write_grid_vtk(&vtk_stem(out), &g, "phi")?);
+    }
+    Ok(files)
+}
+
+/// Runs the pipeline from `input` (a frame file, a sequence directory, or a directory of
+/// sequences `run_*`) into `out`.
+pub fn run(input: &Path, out: &Path, opts: &SdfOptions) -> Result<Summary, RunError> {
+    if input.is_file() {
+        if opts.stack {
+            return Err(RunError::Usage(
+                "--stack needs a sequence directory, not a single frame".into(),
+            ));
+        }
+        return run_frame(input, out, opts);
+    }
+    if opts.mesh.is_some() {
+        return Err(RunError::Usage("--mesh applies to a single frame".into()));
+    }
+    if input.is_dir() && !input.join("meta.json").exists() {
+        let mut runs: Vec<PathBuf> = std::fs::read_dir(input)
+            .map_err(|e| IoError::Os {
+                path: input.to_path_buf(),
+                source: e,
+            })?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_dir() && p.join("meta.json").is_file())
+            .collect();
+        runs.sort();
+        if runs.is_empty() {
+            // let the sequence reader give its precise error (no frames, no meta.json)
+            Sequence::open(input)?;
+        }
+        io::create_dir_all(out)?;
+        let results: Vec<Result<Summary, RunError>> = runs
+            .par_iter()
+            .map(|r| {
+                let name = r.file_name().unwrap_or_default();
+                let target = if opts.stack {
+                    out.join(name).with_extension("npz")
+                } else {
+                    out.join(name)
+                };
+                run_sequence(r, &target, opts)
+            })
+            .collect();
+        let mut total = Summary::default();
+        for r in results {
+            let s = r?;
+            total.grids += s.grids;
+            total.dims = s.dims;
+            total.outputs.extend(s.outputs);
+        }
+        return Ok(total);
+    }
+    run_sequence(input, out, opts)
+}
+
+fn run_frame(input: &Path, out: &Path, opts: &SdfOptions) -> Result<Summary, RunError> {
+    let cloud = io::frame::read_frame(input)?;
+    let (g, files) = match cloud {
+        Cloud::D2(p) => frame_to_file::<2>(&p.pos, input, out, opts, None, None)?,
+        Cloud::D3(p) => frame_to_file::<3>(&p.pos, input, out, opts, None, None)?,
+    };
+    Ok(Summary {
+        grids: 1,
+        dims: g,
+        outputs: files,
+    })
+}
+
+fn frame_to_file<const D: usize>(
+    pos: &[[f32; D]],
+    input: &Path,
+    out: &Path,
+    opts: &SdfOptions,
+    meta: Option<&crate::io::sequence::Meta>,
+    pl: Option<Placement<D>>,
+) -> Result<(Vec<usize>, Vec<PathBuf>), RunError> {
+    let s = spacing_of(opts, meta.map(|m| m.spacing), pos, input)?;
+    let pl = match pl {
+        Some(p) => p,
+        None => placement(
+            opts,
+            meta.map(|m| (&m.domain_min[..], &m.domain_max[..])),
+            pos,
+            s,
+        )?,
+    };
+    let g = frame_grid(pos, s, opts, &pl).map_err(at(input))?;
+    let dims = g.dims().to_vec();
+    let mut files = Vec::new();
+    if let Some(mesh_path) = &opts.mesh {
+        let m = super::mesh::zero_level_set(&g);
+        match io::extension(mesh_path).as_str() {
+            "ply" => io::ply::write_mesh_ply(mesh_path, &m)?,
+            "vtp" => io::vtk::write_mesh_vtp(mesh_path, &m)?,
+            other => {
+                return Err(RunError::Usage(format!(
+                    "--mesh {}: unknown mesh type '.{other}' (expected .ply or .vtp)",
+                    mesh_path.display()
+                )))
+            }
+        }
+        files.push(mesh_path.clone());
+    }
+    let any = if D == 2 {
+        AnyGrid::D2(cast::<D, 2>(g))
+    } else {
+        AnyGrid::D3(cast::<D, 3>(g))
+    };
+    files.extend(write_any(
+        out,
+        any,
+        meta.and_then(|m| m.alpha.as_deref()),
+        opts.vtk,
+    )?);
+    Ok((dims, files))
+}
+
+/// `Grid<A>` as `Grid<B>` when A == B (checked at run time).
+fn cast<const A: usize, const B: usize>(g: Grid<A>) -> Grid<B> {
+    assert_eq!(A, B);
+    let (dims, o, h, nc) = (g.dims(), g.origin(), g.spacing(), g.ncomp());
+    Grid::from_vec(
+        std::array::from_fn(|a| dims[a]),
+        std::array::from_fn(|a| o[a]),
+        std::array::from_fn(|a| h[a]),
+        nc,
+        g.into_data(),
+    )
+    .expect("same placement")
+}
+
+fn run_sequence(dir: &Path, out: &Path, opts: &SdfOptions) -> Result<Summary, RunError> {
+    let seq = Sequence::open(dir)?;
+    let (a, b, step) = opts.frames;
+    let end = b.unwrap_or(seq.len()).min(seq.len());
+    if step == 0 || a >= end {
+        return Err(RunError::Usage(format!(
+            "--frames {a}:{}:{step} selects no frame of {} ({} frames)",
+            b.map_or(String::new(), |b| b.to_string()),
+            dir.display(),
+            seq.len()
+        )));
+    }
+    let picked: Vec<usize> = (a..end).step_by(step).collect();
+    match seq.meta().dim {
+        2 => sequence_dim::<2, 3>(&seq, &picked, out, opts),
+        _ => sequence_dim::<3, 4>(&seq, &picked, out, opts),
+    }
+}
+
+fn sequence_dim<const D: usize, const E: usize>(
+    seq: &Sequence,
+    picked: &[usize],
+    out: &Path,
+    opts: &SdfOptions,
+) -> Result<Summary, RunError> {
+    let meta = seq.meta();
+    let read = |k: usize| -> Result<Vec<[f32; D]>, RunError> {
+        match seq.read(k)? {
+            Cloud::D2(p) if D == 2 => Ok(p
+                .pos
+                .into_iter()
+                .map(|x| std::array::from_fn(|a| x[a]))
+                .collect()),
+            Cloud::D3(p) if D == 3 => Ok(p
+                .pos
+                .into_iter()
+                .map(|x| std::array::from_fn(|a| x[a]))
+                .collect()),
+            _ => unreachable!("Sequence::read checks the dimension"),
+        }
+    };
+    let first = read(picked[0])?;
+    let s = spacing_of(opts, Some(meta.spacing), &first, seq.dir())?;
+    let pl = placement(opts, Some((&meta.domain_min, &meta.domain_max)), &first, s)?;
+    let grid_of = |k: usize| -> Result<Grid<D>, RunError> {
+        let pos = read(k)?;
+        frame_grid(&pos, s, opts, &pl).map_err(at(seq.frame_path(k)))
+    };
+    if opts.stack {
+        let frames: Vec<Grid<D>> = picked
+            .iter()
+            .map(|&k| grid_of(k))
+            .collect::<Result<_, _>>()?;
+        let dt = meta.dt_frame * opts.frames.2 as f64;
+        let mut g: Grid<E> =
+            stack(&frames, picked[0] as f64 * meta.dt_frame, dt).map_err(at(seq.dir()))?;
+        if let Some(nt) = opts.res_t {
+            g = resample_axis(&g, D, nt).map_err(at(seq.dir()))?;
+        }
+        let dims = g.dims().to_vec();
+        let any = if E == 3 {
+            AnyGrid::D3(cast::<E, 3>(g))
+        } else {
+            AnyGrid::D4(cast::<E, 4>(g))
+        };
+        let files = write_any(out, any, meta.alpha.as_deref(), opts.vtk)?;
+        return Ok(Summary {
+            grids: 1,
+            dims,
+            outputs: files,
+        });
+    }
+    io::create_dir_all(out)?;
+    let _ = list_frames(seq.dir())?;
+    let mut outputs = Vec::new();
+    let mut pvd = Vec::new();
+    let mut dims = Vec::new();
+    for &k in picked {
+        let g = grid_of(k)?;
+        dims = g.dims().to_vec();
+        let path = out.join(format!("sdf_{k:05}.npz"));
+        let any = if D == 2 {
+            AnyGrid::D2(cast::<D, 2>(g))
+        } else {
+            AnyGrid::D3(cast::<D, 3>(g))
+        };
+        let files = write_any(&path, any, meta.alpha.as_deref(), opts.vtk)?;
+        if opts.vtk {
+            pvd.push((k as f64 * meta.dt_frame, files[1].clone()));
+        }
+        outputs.extend(files);
+    }
+    if opts.vtk {
+        let p = out.join("sdf.pvd");
+        io::vtk::write_pvd(&p, &pvd)?;
+        outputs.push(p);
+    }
+    Ok(Summary {
+        grids: picked.len(),
+        dims,
+        outputs,
+    })
+}

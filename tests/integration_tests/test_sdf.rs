@@ -1,0 +1,311 @@
+//! sdf-from-particles: analytic shapes, stacking, and bad input.
+use super::{run_tool, workdir};
+use liquid::io::frame::write_frame;
+use liquid::io::grid::read_grid;
+use liquid::io::sequence::{Meta, SequenceWriter};
+use liquid::sdf::{interface_points, sdf_from_particles, LevelSetParams, Placement};
+use liquid::{AnyGrid, Grid, Particles};
+
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f32 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+    }
+}
+
+/// Lattice points of spacing `s` inside the ball of radius `r0` around `c`, jittered by ±5% of s.
+fn ball<const D: usize>(c: [f32; D], r0: f32, s: f32) -> Vec<[f32; D]> {
+    let n = (r0 / s).ceil() as i64 + 1;
+    let side = (2 * n + 1) as usize;
+    let mut rng = Lcg(3);
+    let mut out = Vec::new();
+    for l in 0..side.pow(D as u32) {
+        let mut ll = l;
+        let x: [f32; D] = std::array::from_fn(|a| {
+            let k = (ll % side) as i64 - n;
+            ll /= side;
+            c[a] + (k as f32 + 0.5) * s
+        });
+        let d2: f32 = (0..D).map(|a| (x[a] - c[a]).powi(2)).sum();
+        if d2 < r0 * r0 {
+            out.push(std::array::from_fn(|a| x[a] + 0.1 * s * rng.next()));
+        }
+    }
+    out
+}
+
+fn check_ball<const D: usize>() {
+    let (s, r0) = (0.02f32, 0.3f32);
+    let c = [0.5f32; D];
+    let pos = ball(c, r0, s);
+    let at = Placement::<D>::new([0.0; D], [1.0; D], Some(50), None).unwrap(); // dx = s
+    let g = sdf_from_particles(&pos, &LevelSetParams::new(s as f64), &at, None).unwrap();
+    let dx = at.spacing as f32;
+    // zero level set within half a cell of the true radius, everywhere
+    let pts = interface_points(&g);
+    assert!(pts.len() > 50);
+    let worst = pts
+        .iter()
+        .map(|p| ((0..D).map(|a| (p[a] - c[a]).powi(2)).sum::<f32>().sqrt() - r0).abs())
+        .fold(0.0, f32::max);
+    assert!(
+        worst <= 0.5 * dx,
+        "{D}D: zero level set off the radius by {:.2} cells",
+        worst / dx
+    );
+    // sign and distance: φ ≈ |x − c| − r0; |∇φ| ≈ 1 in the band 1 to 3 cells off the surface
+    for lin in 0..g.num_nodes() {
+        let idx = g.unlinear(lin);
+        let p = g.position(idx);
+        let d = (0..D)
+            .map(|a| (p[a] as f32 - c[a]).powi(2))
+            .sum::<f32>()
+            .sqrt()
+            - r0;
+        let v = g.get(idx, 0);
+        if d.abs() > dx {
+            assert_eq!(v < 0.0, d < 0.0, "{D}D: wrong sign at {p:?}");
+        }
+        let interior = (0..D).all(|a| idx[a] > 0 && idx[a] + 1 < g.dims()[a]);
+        if interior && d.abs() >= dx && d.abs() <= 3.0 * dx {
+            let grad = g.gradient_at(idx, 0);
+            let n = grad.iter().map(|x| x * x).sum::<f32>().sqrt();
+            assert!((n - 1.0).abs() <= 0.05, "{D}D: |∇φ| = {n} at {p:?}");
+            assert!(
+                (v - d).abs() <= 0.5 * dx,
+                "{D}D: φ = {v}, distance {d} at {p:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn disk_and_sphere_are_recovered() {
+    check_ball::<2>();
+    check_ball::<3>();
+}
+
+#[test]
+fn box_centre_is_the_distance_to_the_nearest_face() {
+    let s = 0.02f32;
+    let (lo, hi) = ([0.2f32, 0.3, 0.25], [0.6f32, 0.5, 0.75]);
+    let n: [usize; 3] = std::array::from_fn(|a| ((hi[a] - lo[a]) / s).round() as usize);
+    let mut pos = Vec::new();
+    for i in 0..n[0] {
+        for j in 0..n[1] {
+            for k in 0..n[2] {
+                pos.push([
+                    lo[0] + (i as f32 + 0.5) * s,
+                    lo[1] + (j as f32 + 0.5) * s,
+                    lo[2] + (k as f32 + 0.5) * s,
+                ]);
+            }
+        }
+    }
+    let at = Placement::<3>::new([0.0; 3], [0.8, 0.8, 1.0], None, Some(0.02)).unwrap();
+    let g = sdf_from_particles(&pos, &LevelSetParams::new(s as f64), &at, None).unwrap();
+    let centre = [0.4, 0.4, 0.5];
+    let v = g.sample(centre);
+    assert!(
+        (v + 0.1).abs() <= 0.02,
+        "φ(centre) = {v}, expected −0.1 (nearest faces at y = 0.3 and 0.5)"
+    );
+}
+
+fn ball_frame(d: &std::path::Path, name: &str, c: [f32; 3], r: f32) -> std::path::PathBuf {
+    let p = d.join(name);
+    write_frame(&p, &Particles::at_rest(ball(c, r, 0.05))).unwrap();
+    p
+}
+
+#[test]
+fn stacking_slices_equal_the_frames_and_metadata_is_right() {
+    let d = workdir("sdf-stack");
+    let dir = d.join("run");
+    let mut meta = Meta::new("test", 3, 0.1, 0.05, vec![0.0; 3], vec![1.0; 3]);
+    meta.alpha = Some(vec![0.25, 0.5]);
+    let mut w = SequenceWriter::create(&dir, meta, false).unwrap();
+    for k in 0..4 {
+        w.write(
+            k,
+            &Particles::at_rest(ball([0.3 + 0.1 * k as f32, 0.5, 0.5], 0.2, 0.05)),
+        )
+        .unwrap();
+    }
+    let out = run_tool(
+        "sdf-from-particles",
+        &d,
+        &["run", "--stack", "--res", "20", "-o", "st.npz", "-q"],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = run_tool(
+        "sdf-from-particles",
+        &d,
+        &["run", "--res", "20", "-o", "frames", "--vtk", "-q"],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let st = read_grid(&d.join("st.npz")).unwrap();
+    assert_eq!(st.alpha, Some(vec![0.25, 0.5]));
+    let AnyGrid::D4(g4) = st.grid else {
+        panic!("4D grid expected")
+    };
+    assert_eq!(g4.dims(), [21, 21, 21, 4]);
+    assert_eq!(g4.origin(), [0.0, 0.0, 0.0, 0.0]);
+    assert_eq!(g4.spacing(), [0.05, 0.05, 0.05, 0.1]);
+    for k in 0..4 {
+        let AnyGrid::D3(f) = read_grid(&d.join(format!("frames/sdf_{k:05}.npz")))
+            .unwrap()
+            .grid
+        else {
+            panic!()
+        };
+        let n3 = f.num_nodes();
+        assert_eq!(&g4.data()[k * n3..(k + 1) * n3], f.data(), "slice {k}");
+    }
+    assert_eq!(
+        liquid::io::vtk::read_pvd(&d.join("frames/sdf.pvd"))
+            .unwrap()
+            .len(),
+        4
+    );
+    // frames 1:4:2 and a temporal down-sampling to 2 nodes
+    let out = run_tool(
+        "sdf-from-particles",
+        &d,
+        &[
+            "run", "--stack", "--frames", "0:4:2", "--res", "20", "-o", "st2.npz", "-q",
+        ],
+    );
+    assert!(out.status.success());
+    let AnyGrid::D4(g) = read_grid(&d.join("st2.npz")).unwrap().grid else {
+        panic!()
+    };
+    assert_eq!((g.dims()[3], g.spacing()[3]), (2, 0.2));
+    let out = run_tool(
+        "sdf-from-particles",
+        &d,
+        &[
+            "run", "--stack", "--res-t", "3", "--res", "20", "-o", "st3.npz", "-q",
+        ],
+    );
+    assert!(out.status.success());
+    let AnyGrid::D4(g) = read_grid(&d.join("st3.npz")).unwrap().grid else {
+        panic!()
+    };
+    assert_eq!(g.dims()[3], 3);
+    assert!((g.spacing()[3] - 0.15).abs() < 1e-12);
+}
+
+#[test]
+fn single_frame_mesh_and_vtk() {
+    let d = workdir("sdf-mesh");
+    ball_frame(&d, "b.npz", [0.0, 0.0, 0.0], 0.5);
+    let out = run_tool(
+        "sdf-from-particles",
+        &d,
+        &[
+            "b.npz",
+            "-o",
+            "b_sdf.npz",
+            "--res",
+            "32",
+            "--mesh",
+            "b.ply",
+            "--vtk",
+            "-q",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(d.join("b_sdf.vti").is_file());
+    let text = std::fs::read(d.join("b.ply")).unwrap();
+    assert!(text.starts_with(b"ply\nformat binary_little_endian 1.0\n"));
+    let v = liquid::io::vtk::read_vti(&d.join("b_sdf.vti")).unwrap();
+    assert_eq!(v.arrays[0].name, "phi");
+}
+
+#[test]
+fn bad_input_gives_clear_errors() {
+    let d = workdir("sdf-bad");
+    ball_frame(&d, "b.npz", [0.5, 0.5, 0.5], 0.2);
+    let cases: &[(&[&str], i32, &str)] = &[
+        (
+            &["b.npz", "-o", "x.npz", "--bounds", "5,5,5,6,6,6"],
+            1,
+            "contain none of the particles",
+        ),
+        (
+            &["b.npz", "-o", "x.npz", "--bounds", "0,0,1,1"],
+            2,
+            "--bounds needs 6 numbers for 3D data",
+        ),
+        (&["missing.npz", "-o", "x.npz"], 1, "missing.npz"),
+        (
+            &["b.npz", "-o", "x.npz", "--stack"],
+            2,
+            "--stack needs a sequence directory",
+        ),
+        (
+            &["b.npz", "-o", "x.npz", "--mesh", "m.obj"],
+            2,
+            "unknown mesh type '.obj'",
+        ),
+    ];
+    for (args, code, msg) in cases {
+        let out = run_tool("sdf-from-particles", &d, args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(*code), "{args:?}: {err}");
+        assert!(err.contains(msg), "{args:?}: {err}");
+    }
+    // empty cloud and NaN positions are refused by the frame reader, naming the file
+    let mut z = liquid::io::npy::NpzOut::create(&d.join("empty.npz"), false).unwrap();
+    z.add_f32("pos", &ndarray::Array2::<f32>::zeros((0, 3)))
+        .unwrap();
+    z.finish().unwrap();
+    let out = run_tool("sdf-from-particles", &d, &["empty.npz", "-o", "x.npz"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("empty.npz: frame has no particles"));
+    let mut a = ndarray::Array2::<f32>::zeros((3, 2));
+    a[[1, 0]] = f32::NAN;
+    let mut z = liquid::io::npy::NpzOut::create(&d.join("nan.npz"), false).unwrap();
+    z.add_f32("pos", &a).unwrap();
+    z.finish().unwrap();
+    let out = run_tool("sdf-from-particles", &d, &["nan.npz", "-o", "x.npz"]);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("nan.npz: 'pos' of particle 1 is not finite")
+    );
+    // a 2D frame inside a 3D sequence
+    let dir = d.join("run");
+    let mut w = SequenceWriter::create(
+        &dir,
+        Meta::new("test", 3, 0.1, 0.05, vec![0.0; 3], vec![1.0; 3]),
+        false,
+    )
+    .unwrap();
+    w.write(0, &Particles::at_rest(ball([0.5, 0.5, 0.5], 0.2, 0.05)))
+        .unwrap();
+    write_frame(
+        &dir.join("frame_00001.npz"),
+        &Particles::<2>::at_rest(vec![[0.5, 0.5]; 4]),
+    )
+    .unwrap();
+    let out = run_tool("sdf-from-particles", &d, &["run", "--stack", "-o", "x.npz"]);
+    assert!(String::from_utf8_lossy(&out.stderr)
+        .contains("frame_00001.npz: frame is 2D but meta.json says dim = 3"));
+    assert!(!d.join("x.npz").exists(), "a failed run left an output");
+    let _ = Grid::<2>::zeros([2, 2], [0.0; 2], [1.0; 2], 1);
+}
