@@ -45,11 +45,23 @@ $(OUT)/dam3d-low/frames.pvd: $(BIN)/sph-sim
 $(OUT)/dam3d-high/frames.pvd: $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.005715 --duration 0.2 --fps 50 -o $(@D) --vtk --quiet
 
-demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd
+$(BIN)/sdf-from-particles: $(SRC)
+	$(CARGO) build --release --bins
+
+# paper A: the SDF of frame 10 of every sweep run (2D), and one space-time grid of a 3D run
+$(OUT)/sdf2d/sdf.stamp: $(DEMO_RUNS) $(BIN)/sdf-from-particles
+	$(BIN)/sdf-from-particles $(OUT)/drop2d --frames 10:11 --res 64 -o $(OUT)/sdf2d --vtk --quiet
+	touch $@
+$(OUT)/dam3d-low-4d.npz: $(OUT)/dam3d-low/frames.pvd $(BIN)/sdf-from-particles
+	$(BIN)/sdf-from-particles $(OUT)/dam3d-low --stack --res 32 -o $@ --vtk --quiet
+
+demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz
 	@echo
-	@echo "make demo: simulations done (open the .pvd files in ParaView):"
-	@for f in $^; do echo "  $$f"; done
-	@echo "make demo: not built yet, so not run: sdf-from-particles, optical-flow-defo, defo-train (paper A chain),"
+	@echo "make demo: simulations and SDFs done; open these in ParaView:"
+	@for f in $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd; do echo "  $$f"; done
+	@ls $(OUT)/sdf2d/*/sdf.pvd | sed 's/^/  /'
+	@echo "  $(OUT)/dam3d-low-4d.pvd   (the 4D SDF, one 3D slice per time step)"
+	@echo "make demo: not built yet, so not run: optical-flow-defo, defo-train (rest of the paper A chain),"
 	@echo "           pc-patch, pc-upsample, eval-metrics (paper B chain)."
 
 bench: bench-io bench-sph

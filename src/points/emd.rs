@@ -1,0 +1,269 @@
+//! Earth mover's distance between equal-size point sets: the bijection φ minimising
+//! Σ_a |a − φ(a)|² (paper B, Eq. 1 reports the mean). Exact by the Hungarian method (shortest
+//! augmenting paths, O(n³), for small n and as the reference) and approximately by Bertsekas'
+//! auction algorithm with ε-scaling (for large n; within n·ε of the optimum).
+
+use rayon::prelude::*;
+
+fn d2<const D: usize>(a: &[f32; D], b: &[f32; D]) -> f64 {
+    let mut s = 0.0;
+    for k in 0..D {
+        let t = (a[k] - b[k]) as f64;
+        s += t * t;
+    }
+    s
+}
+
+/// The optimal assignment `phi[i]` (index into `b`) minimising Σ |a_i − b_phi(i)|², by the
+/// Hungarian method with potentials (Jonker–Volgenant style shortest augmenting paths).
+pub fn emd_assignment_exact<const D: usize>(a: &[[f32; D]], b: &[[f32; D]]) -> Vec<usize> {
+    let n = a.len();
+    assert_eq!(n, b.len(), "EMD needs equal sizes");
+    if n == 0 {
+        return vec![];
+    }
+    // 1-based arrays as in the classic formulation: u (rows), v (cols), p[col] = row
+    let inf = f64::INFINITY;
+    let mut u = vec![0.0; n + 1];
+    let mut v = vec![0.0; n + 1];
+    let mut p = vec![0usize; n + 1];
+    let mut way = vec![0usize; n + 1];
+    let mut minv = vec![inf; n + 1];
+    let mut used = vec![false; n + 1];
+    for i in 1..=n {
+        p[0] = i;
+        let mut j0 = 0;
+        minv.iter_mut().for_each(|x| *x = inf);
+        used.iter_mut().for_each(|x| *x = false);
+        loop {
+            used[j0] = true;
+            let i0 = p[j0];
+            let (mut delta, mut j1) = (inf, 0);
+            for j in 1..=n {
+                if !used[j] {
+                    let cur = d2(&a[i0 - 1], &b[j - 1]) - u[i0] - v[j];
+                    if cur < minv[j] {
+                        minv[j] = cur;
+                        way[j] = j0;
+                    }
+                    if minv[j] < delta {
+                        delta = minv[j];
+                        j1 = j;
+                    }
+                }
+            }
+            for j in 0..=n {
+                if used[j] {
+                    u[p[j]] += delta;
+                    v[j] -= delta;
+                } else {
+                    minv[j] -= delta;
+                }
+            }
+            j0 = j1;
+            if p[j0] == 0 {
+                break;
+            }
+        }
+        loop {
+            let j1 = way[j0];
+            p[j0] = p[j1];
+            j0 = j1;
+            if j0 == 0 {
+                break;
+            }
+        }
+    }
+    let mut phi = vec![0usize; n];
+    for j in 1..=n {
+        phi[p[j] - 1] = j - 1;
+    }
+    phi
+}
+
+/// An approximately optimal assignment by the auction algorithm with ε-scaling: persons `a` bid
+/// for objects `b` (benefit −|a − b|²), all unassigned persons in parallel each round (Jacobi
+/// auction). The final ε is `eps_rel` times the mean squared distance scale, so the total cost is
+/// within n·ε of the optimum.
+pub fn emd_assignment_auction<const D: usize>(
+    a: &[[f32; D]],
+    b: &[[f32; D]],
+    eps_rel: f64,
+) -> Vec<usize> {
+    let n = a.len();
+    assert_eq!(n, b.len(), "EMD needs equal sizes");
+    if n == 0 {
+        return vec![];
+    }
+    // cost scale: the squared diameter of the union's bounding box
+    let mut lo = [f32::INFINITY; D];
+    let mut hi = [f32::NEG_INFINITY; D];
+    for x in a.iter().chain(b) {
+        for k in 0..D {
+            lo[k] = lo[k].min(x[k]);
+            hi[k] = hi[k].max(x[k]);
+        }
+    }
+    let scale = d2(&lo, &hi).max(1e-30);
+    let eps_final = eps_rel * scale / n as f64;
+    let mut price = vec![0.0f64; n];
+    let mut owner: Vec<usize> = vec![usize::MAX; n]; // object -> person
+    let mut assigned: Vec<usize> = vec![usize::MAX; n]; // person -> object
+    let mut eps = scale / 4.0;
+    loop {
+        // each phase starts from the current prices with an empty assignment
+        owner.iter_mut().for_each(|o| *o = usize::MAX);
+        assigned.iter_mut().for_each(|o| *o = usize::MAX);
+        let mut unassigned: Vec<usize> = (0..n).collect();
+        while !unassigned.is_empty() {
+            // bids: (object, person, bid price)
+            let bids: Vec<(usize, usize, f64)> = unassigned
+                .par_iter()
+                .map(|&i| {
+                    let (mut best, mut second, mut bj) = (f64::NEG_INFINITY, f64::NEG_INFINITY, 0);
+                    for (j, bpt) in b.iter().enumerate() {
+                        let val = -d2(&a[i], bpt) - price[j];
+                        if val > best {
+                            second = best;
+                            best = val;
+                            bj = j;
+                        } else if val > second {
+                            second = val;
+                        }
+                    }
+                    let second = if second.is_finite() { second } else { best };
+                    (bj, i, price[bj] + (best - second) + eps)
+                })
+                .collect();
+            // the highest bid per object wins (ties: lowest person index, deterministic)
+            let mut winner: Vec<(f64, usize)> = vec![(f64::NEG_INFINITY, usize::MAX); n];
+            for &(j, i, bid) in &bids {
+                let w = &mut winner[j];
+                if bid > w.0 || (bid == w.0 && i < w.1) {
+                    *w = (bid, i);
+                }
+            }
+            let mut next = Vec::new();
+            for &(j, i, _) in &bids {
+                if winner[j].1 != i {
+                    next.push(i);
+                }
+            }
+            for (j, &(bid, i)) in winner.iter().enumerate() {
+                if i == usize::MAX {
+                    continue;
+                }
+                if owner[j] != usize::MAX {
+                    let prev = owner[j];
+                    assigned[prev] = usize::MAX;
+                    next.push(prev);
+                }
+                owner[j] = i;
+                assigned[i] = j;
+                price[j] = bid;
+            }
+            next.sort_unstable();
+            next.dedup();
+            unassigned = next;
+        }
+        if eps <= eps_final {
+            break;
+        }
+        eps = (eps / 5.0).max(eps_final);
+    }
+    assigned
+}
+
+/// Mean squared matched distance (1/n) Σ |a_i − b_phi(i)|² of an assignment.
+pub fn assignment_cost<const D: usize>(a: &[[f32; D]], b: &[[f32; D]], phi: &[usize]) -> f64 {
+    if a.is_empty() {
+        return 0.0;
+    }
+    a.iter().zip(phi).map(|(x, &j)| d2(x, &b[j])).sum::<f64>() / a.len() as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f32 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 40) as f32 / (1u64 << 24) as f32
+        }
+    }
+
+    fn cloud(n: usize, seed: u64) -> Vec<[f32; 3]> {
+        let mut r = Lcg(seed);
+        (0..n).map(|_| [r.next(), r.next(), r.next()]).collect()
+    }
+
+    fn brute_force(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
+        fn rec(
+            a: &[[f32; 3]],
+            b: &[[f32; 3]],
+            k: usize,
+            used: &mut Vec<bool>,
+            acc: f64,
+            best: &mut f64,
+        ) {
+            if k == a.len() {
+                *best = best.min(acc);
+                return;
+            }
+            for j in 0..b.len() {
+                if !used[j] {
+                    used[j] = true;
+                    rec(a, b, k + 1, used, acc + d2(&a[k], &b[j]), best);
+                    used[j] = false;
+                }
+            }
+        }
+        let mut best = f64::INFINITY;
+        rec(a, b, 0, &mut vec![false; b.len()], 0.0, &mut best);
+        best / a.len() as f64
+    }
+
+    #[test]
+    fn exact_equals_brute_force_for_small_n() {
+        for n in 1..=7 {
+            let (a, b) = (cloud(n, 10 + n as u64), cloud(n, 100 + n as u64));
+            let phi = emd_assignment_exact(&a, &b);
+            let mut s = phi.clone();
+            s.sort();
+            assert_eq!(s, (0..n).collect::<Vec<_>>(), "not a bijection");
+            let (c, bf) = (assignment_cost(&a, &b, &phi), brute_force(&a, &b));
+            assert!((c - bf).abs() < 1e-9, "n={n}: {c} vs brute force {bf}");
+            let au = assignment_cost(&a, &b, &emd_assignment_auction(&a, &b, 1e-4));
+            assert!(au <= bf * (1.0 + 1e-3) + 1e-12, "auction {au} vs {bf}");
+        }
+    }
+
+    #[test]
+    fn auction_within_one_percent_at_n_1000_and_invariances() {
+        let (a, b) = (cloud(1000, 1), cloud(1000, 2));
+        let exact = assignment_cost(&a, &b, &emd_assignment_exact(&a, &b));
+        let phi = emd_assignment_auction(&a, &b, 1e-3);
+        let mut s = phi.clone();
+        s.sort();
+        assert_eq!(s, (0..1000).collect::<Vec<_>>());
+        let au = assignment_cost(&a, &b, &phi);
+        assert!(
+            au >= exact - 1e-12 && au <= exact * 1.01,
+            "auction {au} vs exact {exact}"
+        );
+        // identical clouds: 0; symmetric; invariant to permuting either cloud
+        assert_eq!(assignment_cost(&a, &a, &emd_assignment_exact(&a, &a)), 0.0);
+        let ba = assignment_cost(&b, &a, &emd_assignment_exact(&b, &a));
+        assert!((ba - exact).abs() < 1e-9);
+        let mut perm: Vec<[f32; 3]> = b.clone();
+        perm.reverse();
+        perm.swap(3, 500);
+        let pc = assignment_cost(&a, &perm, &emd_assignment_exact(&a, &perm));
+        assert!((pc - exact).abs() < 1e-9);
+    }
+}
