@@ -4,7 +4,7 @@
 //! change, joining the cells around it. The result is watertight and needs no case tables.
 
 use crate::grid::Grid;
-use std::collections::HashMap;
+use rayon::prelude::*;
 
 /// A triangle mesh (3D) or a set of line segments (2D) with vertices padded to 3D.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -25,98 +25,125 @@ pub fn zero_level_set<const D: usize>(phi: &Grid<D>) -> Mesh {
     let inside = |idx: [usize; D]| phi.get(idx, 0) < 0.0;
     // cells are indexed by their lowest corner
     let ncell: [usize; D] = std::array::from_fn(|a| dims[a].saturating_sub(1));
-    let mut vertex_of: HashMap<[usize; D], u32> = HashMap::new();
-    let mut vertices = Vec::new();
     let total: usize = ncell.iter().product();
-    for lin in 0..total {
-        let mut l = lin;
-        let c: [usize; D] = std::array::from_fn(|a| {
-            let v = l % ncell[a];
-            l /= ncell[a];
-            v
-        });
-        // edges of the cell: along axis a, from corner bits with bit a = 0
-        let mut sum = [0f64; D];
-        let mut count = 0;
-        for corner in 0..(1usize << D) {
-            let p0: [usize; D] = std::array::from_fn(|b| c[b] + ((corner >> b) & 1));
-            for a in 0..D {
-                if (corner >> a) & 1 == 1 {
-                    continue;
-                }
-                let mut p1 = p0;
-                p1[a] += 1;
-                let (f0, f1) = (phi.get(p0, 0), phi.get(p1, 0));
-                if (f0 < 0.0) != (f1 < 0.0) {
-                    let t = (f0 / (f0 - f1)) as f64;
-                    for b in 0..D {
-                        sum[b] += o[b] + (p0[b] as f64 + if b == a { t } else { 0.0 }) * h[b];
+    // one vertex per crossed cell, in parallel (cells whose corners agree in sign are skipped
+    // after the sign test); rayon's collect keeps the cell order, so the output is deterministic
+    let found: Vec<(usize, [f32; 3])> = (0..total)
+        .into_par_iter()
+        .filter_map(|lin| {
+            let mut l = lin;
+            let c: [usize; D] = std::array::from_fn(|a| {
+                let v = l % ncell[a];
+                l /= ncell[a];
+                v
+            });
+            let corner_idx = |corner: usize| -> [usize; D] {
+                std::array::from_fn(|b| c[b] + ((corner >> b) & 1))
+            };
+            let s0 = inside(corner_idx(0));
+            if (1..(1usize << D)).all(|k| inside(corner_idx(k)) == s0) {
+                return None;
+            }
+            // edges of the cell: along axis a, from corners with bit a = 0
+            let mut sum = [0f64; D];
+            let mut count = 0;
+            for corner in 0..(1usize << D) {
+                let p0 = corner_idx(corner);
+                for a in 0..D {
+                    if (corner >> a) & 1 == 1 {
+                        continue;
                     }
-                    count += 1;
+                    let mut p1 = p0;
+                    p1[a] += 1;
+                    let (f0, f1) = (phi.get(p0, 0), phi.get(p1, 0));
+                    if (f0 < 0.0) != (f1 < 0.0) {
+                        let t = (f0 / (f0 - f1)) as f64;
+                        for b in 0..D {
+                            sum[b] += o[b] + (p0[b] as f64 + if b == a { t } else { 0.0 }) * h[b];
+                        }
+                        count += 1;
+                    }
                 }
             }
-        }
-        if count > 0 {
-            vertex_of.insert(c, vertices.len() as u32);
-            vertices.push(std::array::from_fn(|b| {
+            let v = std::array::from_fn(|b| {
                 if b < D {
                     (sum[b] / count as f64) as f32
                 } else {
                     0.0
                 }
-            }));
-        }
+            });
+            Some((phi.linear(c), v))
+        })
+        .collect();
+    // vertex id per cell (u32::MAX: none), indexed like the grid's nodes by the lowest corner
+    let mut vertex_of: Vec<u32> = vec![u32::MAX; phi.num_nodes()];
+    let mut vertices = Vec::with_capacity(found.len());
+    for (k, (cell, v)) in found.into_iter().enumerate() {
+        vertex_of[cell] = k as u32;
+        vertices.push(v);
     }
-    let mut cells = Vec::new();
-    // every grid edge with a sign change whose surrounding cells all exist
-    for lin in 0..phi.num_nodes() {
-        let p0 = phi.unlinear(lin);
-        for a in 0..D {
+    // every grid edge with a sign change whose surrounding cells all exist, in parallel
+    let quads: Vec<[[u32; 3]; 2]> = (0..phi.num_nodes() * D)
+        .into_par_iter()
+        .filter_map(|e| {
+            let (lin, a) = (e / D, e % D);
+            let p0 = phi.unlinear(lin);
             if p0[a] + 1 >= dims[a] {
-                continue;
+                return None;
             }
             let mut p1 = p0;
             p1[a] += 1;
             let (i0, i1) = (inside(p0), inside(p1));
             if i0 == i1 {
-                continue;
+                return None;
             }
-            let others: Vec<usize> = (0..D).filter(|&b| b != a).collect();
-            if others.iter().any(|&b| p0[b] == 0 || p0[b] + 1 >= dims[b]) {
-                continue;
+            let mut others = [0usize; 2];
+            let mut k = 0;
+            for b in (0..D).filter(|&b| b != a) {
+                others[k] = b;
+                k += 1;
+            }
+            if others[..D - 1]
+                .iter()
+                .any(|&b| p0[b] == 0 || p0[b] + 1 >= dims[b])
+            {
+                return None;
             }
             // the 2^(D−1) cells sharing this edge (lowest corners p0 − e_b or p0 along the
             // other axes), in counter-clockwise order in the plane of the other axes
-            let cell = |d1: usize, d2: usize| -> [usize; D] {
+            let cell = |d1: usize, d2: usize| -> u32 {
                 let mut c = p0;
                 c[others[0]] = p0[others[0]] - 1 + d1;
                 if D == 3 {
                     c[others[1]] = p0[others[1]] - 1 + d2;
                 }
-                c
+                vertex_of[phi.linear(c)]
             };
-            let ring = if D == 2 {
-                vec![cell(0, 0), cell(1, 0)]
+            let mut ids = if D == 2 {
+                [cell(0, 0), cell(1, 0), 0, 0]
             } else {
-                vec![cell(0, 0), cell(1, 0), cell(1, 1), cell(0, 1)]
+                [cell(0, 0), cell(1, 0), cell(1, 1), cell(0, 1)]
             };
-            let ids: Option<Vec<u32>> = ring.iter().map(|c| vertex_of.get(c).copied()).collect();
-            let Some(mut ids) = ids else { continue };
+            if ids[..1 << (D - 1)].contains(&u32::MAX) {
+                return None;
+            }
             // orient the normals from inside to outside: the ring's normal is e_b1 × e_b2, which
             // is +e_a for a = 0, 2 and −e_a for a = 1; outside lies along +e_a when p0 is inside
-            let flip = D == 3 && (i0 != (a != 1));
-            if flip {
+            if D == 3 && (i0 != (a != 1)) {
                 ids.reverse();
             }
-            match D {
-                2 => cells.push([ids[0], ids[1], ids[1]]),
-                _ => {
-                    cells.push([ids[0], ids[1], ids[2]]);
-                    cells.push([ids[0], ids[2], ids[3]]);
-                }
-            }
-        }
-    }
+            Some(if D == 2 {
+                [[ids[0], ids[1], ids[1]], [u32::MAX; 3]]
+            } else {
+                [[ids[0], ids[1], ids[2]], [ids[0], ids[2], ids[3]]]
+            })
+        })
+        .collect();
+    let cells: Vec<[u32; 3]> = quads
+        .into_iter()
+        .flatten()
+        .filter(|t| t[0] != u32::MAX)
+        .collect();
     Mesh {
         vertices,
         cells,
@@ -152,6 +179,7 @@ impl Mesh {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::collections::HashMap;
 
     #[test]
     fn circle_and_sphere_have_the_right_length_and_area() {

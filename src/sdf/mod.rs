@@ -167,31 +167,60 @@ pub fn particle_level_set<const D: usize>(
     let s = prm.spacing;
     let rk = (prm.kernel_radius * s) as f32;
     let rbar = (calibrated_radius::<D>(s, prm.kernel_radius) * prm.radius_scale) as f32;
-    let cells = CellGrid::build(rk, pos);
-    let mut g = Grid::zeros(at.dims, at.origin, at.spacing_vec(), 1)?;
+    // cells of half the kernel radius: 5^D cells around a node instead of 3^D of the radius
+    let cells = CellGrid::build(0.5 * rk, pos);
     let inv_r2 = 1.0 / (rk * rk);
+    let eval = |x: [f32; D]| -> f32 {
+        let mut sw = 0.0f32;
+        let mut sx = [0.0f32; D];
+        cells.for_each_neighbor(pos, x, rk, |j, _, d2| {
+            let w = zb_kernel(d2 * inv_r2);
+            sw += w;
+            let pj = pos[j as usize];
+            for a in 0..D {
+                sx[a] += w * pj[a];
+            }
+        });
+        if sw > 0.0 {
+            let d2: f32 = (0..D).map(|a| (x[a] - sx[a] / sw).powi(2)).sum();
+            d2.sqrt() - rbar
+        } else {
+            rk
+        }
+    };
+    let to32 = |p: [f64; D]| -> [f32; D] { std::array::from_fn(|a| p[a] as f32) };
+    // a grid twice as coarse first: fine nodes whose coarse cell corners are all well inside
+    // (φ < −0.9 r̄: the averaged position is nearly the node itself) only need the sign,
+    // which redistancing keeps; they skip the expensive weighted sums
+    let coarse_dims: [usize; D] = std::array::from_fn(|a| (at.dims[a] - 1).div_ceil(2) + 1);
+    let mut coarse = Grid::zeros(coarse_dims, at.origin, [2.0 * at.spacing; D], 1)?;
+    let cmeta = coarse.zeros_like(1);
+    coarse
+        .data_mut()
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(lin, v)| *v = eval(to32(cmeta.position(cmeta.unlinear(lin)))));
+    let mut g = Grid::zeros(at.dims, at.origin, at.spacing_vec(), 1)?;
     let meta = g.zeros_like(1);
     g.data_mut()
         .par_iter_mut()
         .enumerate()
         .for_each(|(lin, v)| {
-            let p64 = meta.position(meta.unlinear(lin));
-            let x: [f32; D] = std::array::from_fn(|a| p64[a] as f32);
-            let mut sw = 0.0f32;
-            let mut sx = [0.0f32; D];
-            cells.for_each_neighbor(pos, x, rk, |j, _, d2| {
-                let w = zb_kernel(d2 * inv_r2);
-                sw += w;
-                let pj = pos[j as usize];
-                for a in 0..D {
-                    sx[a] += w * pj[a];
+            let idx = meta.unlinear(lin);
+            let mut deep = true;
+            for corner in 0..(1usize << D) {
+                let c: [usize; D] = std::array::from_fn(|a| {
+                    ((idx[a] / 2) + ((corner >> a) & 1)).min(coarse_dims[a] - 1)
+                });
+                if coarse.get(c, 0) >= -0.9 * rbar {
+                    deep = false;
+                    break;
                 }
-            });
-            *v = if sw > 0.0 {
-                let d2: f32 = (0..D).map(|a| (x[a] - sx[a] / sw).powi(2)).sum();
-                d2.sqrt() - rbar
+            }
+            *v = if deep {
+                -rbar
             } else {
-                rk
+                eval(to32(meta.position(idx)))
             };
         });
     Ok(g)
@@ -226,13 +255,23 @@ pub fn interface_points<const D: usize>(phi: &Grid<D>) -> Vec<[f32; D]> {
         .collect()
 }
 
-/// Replaces φ by the signed distance to its zero level set, clamped to ±`band` if given. The
-/// interface is sampled at every grid-edge crossing with its normal (∇φ there); a node's
-/// distance is the distance to the tangent planes of its 4 nearest samples whose foot points lie
-/// within one cell of them, blended by 1/(lateral² + cell²/4) (exact for flat pieces, second
-/// order on curved ones, and without the jumps of a single nearest plane), else the distance to
-/// the nearest sample. Errors if φ has no zero crossing.
+/// Replaces φ by the signed distance to its zero level set, clamped to ±`band` if given.
+///
+/// The interface is sampled at every grid-edge crossing, with its normal (∇φ there).
+/// - Near band (nodes within `NEAR` cells of a sample): every sample splats onto the nodes
+///   around it, keeping the nearest per node (an atomic minimum); the node's distance is then the
+///   distance to the tangent planes of the samples around that nearest one whose foot points lie
+///   within one cell, blended by 1/(lateral² + cell²/4) — exact for flat pieces, second order on
+///   curved ones, and smooth across samples.
+/// - Far field: the exact distance to the nearest sample (kd-tree) on a grid `FAR_COARSENING`
+///   times coarser, interpolated multilinearly (the distance is 1-Lipschitz, so the error is a
+///   fraction of a coarse cell far from the surface), and never below the near band's width.
+///
+/// The sign of φ is kept. Errors if φ has no zero crossing.
 pub fn redistance<const D: usize>(phi: &mut Grid<D>, band: Option<f64>) -> Result<(), SdfError> {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    const NEAR: f64 = 4.0;
+    const FAR_COARSENING: usize = 4;
     let pts = interface_points(phi);
     if pts.is_empty() {
         let all_in = phi.data().iter().all(|&v| v < 0.0);
@@ -242,12 +281,31 @@ pub fn redistance<const D: usize>(phi: &mut Grid<D>, band: Option<f64>) -> Resul
             "outside"
         }));
     }
-    let grad = phi.gradient();
+    // normals: ∇φ at each sample, interpolated from the central differences at the corners of
+    // its cell (no full gradient grid: it would triple the memory of a 257³ run)
     let normals: Vec<[f32; D]> = pts
         .par_iter()
         .map(|p| {
+            let u = phi.continuous_index(std::array::from_fn(|a| p[a] as f64));
+            let base: [usize; D] = std::array::from_fn(|a| {
+                (u[a].floor().max(0.0) as usize).min(phi.dims()[a].saturating_sub(2))
+            });
             let mut n = [0f32; D];
-            grad.sample_into(std::array::from_fn(|a| p[a] as f64), &mut n);
+            for corner in 0..(1usize << D) {
+                let mut w = 1.0f64;
+                let idx: [usize; D] = std::array::from_fn(|a| {
+                    let t = (u[a] - base[a] as f64).clamp(0.0, 1.0);
+                    let bit = (corner >> a) & 1;
+                    w *= if bit == 1 { t } else { 1.0 - t };
+                    (base[a] + bit).min(phi.dims()[a] - 1)
+                });
+                if w > 0.0 {
+                    let g = phi.gradient_at(idx, 0);
+                    for a in 0..D {
+                        n[a] += (w as f32) * g[a];
+                    }
+                }
+            }
             let len = n.iter().map(|x| x * x).sum::<f32>().sqrt();
             if len > 0.0 {
                 n.map(|x| x / len)
@@ -256,37 +314,100 @@ pub fn redistance<const D: usize>(phi: &mut Grid<D>, band: Option<f64>) -> Resul
             }
         })
         .collect();
+    let h = phi.spacing();
+    let cell = h.iter().cloned().fold(0.0, f64::max) as f32;
+    let dims = phi.dims();
+    let o = phi.origin();
+    let near = (NEAR as f32) * cell;
+    // near band: nearest sample per node by splatting; key = (d² bits << 32) | sample index
+    let best: Vec<AtomicU64> = (0..phi.num_nodes())
+        .map(|_| AtomicU64::new(u64::MAX))
+        .collect();
+    let meta = phi.zeros_like(1);
+    pts.par_iter().enumerate().for_each(|(k, p)| {
+        let lo: [usize; D] = std::array::from_fn(|a| {
+            (((p[a] - near) as f64 - o[a]) / h[a]).ceil().max(0.0) as usize
+        });
+        let hi: [usize; D] = std::array::from_fn(|a| {
+            ((((p[a] + near) as f64 - o[a]) / h[a]).floor() as usize).min(dims[a] - 1)
+        });
+        if (0..D).any(|a| lo[a] > hi[a]) {
+            return;
+        }
+        let mut idx = lo;
+        loop {
+            let x = meta.position(idx);
+            let d2: f32 = (0..D).map(|a| (x[a] as f32 - p[a]).powi(2)).sum();
+            if d2 <= near * near {
+                let key = ((d2.to_bits() as u64) << 32) | k as u64;
+                best[meta.linear(idx)].fetch_min(key, Ordering::Relaxed);
+            }
+            let mut a = 0;
+            loop {
+                if a == D {
+                    return;
+                }
+                if idx[a] < hi[a] {
+                    idx[a] += 1;
+                    break;
+                }
+                idx[a] = lo[a];
+                a += 1;
+            }
+        }
+    });
+    // far field on a coarser grid
+    let f = FAR_COARSENING;
+    let coarse_dims: [usize; D] = std::array::from_fn(|a| (dims[a] - 1).div_ceil(f) + 1);
+    let coarse_h: [f64; D] = std::array::from_fn(|a| h[a] * f as f64);
+    let mut far = Grid::zeros(coarse_dims, o, coarse_h, 1)?;
     let tree: ImmutableKdTree<f32, D> = ImmutableKdTree::new_from_slice(&pts)
         .map_err(|e| SdfError::Invalid(format!("kd-tree: {e:?}")))?;
+    let cmeta = far.zeros_like(1);
+    far.data_mut()
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(lin, v)| {
+            let x = cmeta.position(cmeta.unlinear(lin));
+            let q: [f32; D] = std::array::from_fn(|a| x[a] as f32);
+            *v = tree
+                .query(&q)
+                .nearest_one::<SquaredEuclidean<f32>>()
+                .execute()
+                .distance
+                .sqrt();
+        });
+    // interface samples binned for the blend around each node's nearest sample
+    let bins = CellGrid::build(1.5 * cell, &pts);
     let band = band.map(|b| b as f32);
-    let cell = phi.spacing().iter().cloned().fold(0.0, f64::max) as f32;
-    let meta = phi.zeros_like(1);
     phi.data_mut()
         .par_iter_mut()
         .enumerate()
         .for_each(|(lin, v)| {
-            let p = meta.position(meta.unlinear(lin));
-            let q: [f32; D] = std::array::from_fn(|a| p[a] as f32);
-            // the tangent planes of the nearest samples, blended by closeness of their foot points
-            let near = tree
-                .query(&q)
-                .nearest_n::<SquaredEuclidean<f32>>(std::num::NonZero::new(4).unwrap())
-                .execute();
-            let (mut sw, mut sd) = (0.0f32, 0.0f32);
-            for hit in &near {
-                let (c, n) = (pts[hit.item as usize], normals[hit.item as usize]);
-                let along: f32 = (0..D).map(|a| (q[a] - c[a]) * n[a]).sum();
-                let lateral2 = (hit.distance - along * along).max(0.0);
-                if lateral2 <= cell * cell {
-                    let w = 1.0 / (lateral2 + 0.25 * cell * cell);
-                    sw += w;
-                    sd += w * along.abs();
-                }
-            }
-            let d = if sw > 0.0 {
-                sd / sw
+            let key = best[lin].load(Ordering::Relaxed);
+            let q0 = meta.position(meta.unlinear(lin));
+            let q: [f32; D] = std::array::from_fn(|a| q0[a] as f32);
+            let d = if key == u64::MAX {
+                far.sample(q0).max(near)
             } else {
-                near[0].distance.sqrt()
+                let c0 = pts[(key & 0xffff_ffff) as usize];
+                let (mut sw, mut sd) = (0.0f32, 0.0f32);
+                bins.for_each_neighbor(&pts, c0, 1.5 * cell, |j, _, _| {
+                    let (c, n) = (pts[j as usize], normals[j as usize]);
+                    let r2: f32 = (0..D).map(|a| (q[a] - c[a]).powi(2)).sum();
+                    let along: f32 = (0..D).map(|a| (q[a] - c[a]) * n[a]).sum();
+                    let lateral2 = (r2 - along * along).max(0.0);
+                    if lateral2 <= cell * cell {
+                        let w = 1.0 / (lateral2 + 0.25 * cell * cell);
+                        sw += w;
+                        sd += w * along.abs();
+                    }
+                });
+                if sw > 0.0 {
+                    sd / sw
+                } else {
+                    f32::from_bits((key >> 32) as u32).sqrt()
+                }
             };
             let d = band.map_or(d, |b| d.min(b));
             *v = if *v < 0.0 { -d } else { d };

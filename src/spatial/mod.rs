@@ -6,7 +6,6 @@ use rayon::prelude::*;
 /// buffers, so a per-step rebuild allocates nothing once the sizes have settled.
 #[derive(Debug, Clone)]
 pub struct CellGrid<const D: usize> {
-    cell: f32,
     inv_cell: f32,
     lo: [f32; D],
     dims: [usize; D],
@@ -20,7 +19,6 @@ impl<const D: usize> CellGrid<D> {
     pub fn new(cell: f32) -> Self {
         assert!(cell > 0.0 && cell.is_finite());
         CellGrid {
-            cell,
             inv_cell: 1.0 / cell,
             lo: [0.0; D],
             dims: [1; D],
@@ -100,7 +98,8 @@ impl<const D: usize> CellGrid<D> {
     }
 
     /// Calls `f(j, x − pts[j], |x − pts[j]|²)` for every binned point `j` within `radius` of
-    /// `x` (radius at most the cell size), in a fixed order.
+    /// `x`, in a fixed order. A radius of up to a few cell sizes is fine (cells of half the radius
+    /// check fewer candidates than cells of the radius).
     #[inline]
     pub fn for_each_neighbor<F: FnMut(u32, [f32; D], f32)>(
         &self,
@@ -109,18 +108,22 @@ impl<const D: usize> CellGrid<D> {
         radius: f32,
         mut f: F,
     ) {
-        debug_assert!(radius <= self.cell * 1.0001);
         let r2 = radius * radius;
+        let layers = ((radius * self.inv_cell) * 0.9999).ceil().max(1.0) as isize;
         let mut lo = [0usize; D];
         let mut hi = [0usize; D];
         for a in 0..D {
-            // cells c−1 ..= c+1 hold every point within one cell size; clamp to the grid
+            // cells c−L ..= c+L hold every point within L cell sizes; clamp to the grid
+            let lim = self.dims[a] as f32 + layers as f32;
             let c = ((x[a] - self.lo[a]) * self.inv_cell)
                 .floor()
-                .clamp(-2.0, self.dims[a] as f32 + 1.0) as isize;
-            let (l, h) = ((c - 1).max(0), (c + 1).min(self.dims[a] as isize - 1));
+                .clamp(-lim, lim) as isize;
+            let (l, h) = (
+                (c - layers).max(0),
+                (c + layers).min(self.dims[a] as isize - 1),
+            );
             if l > h {
-                return; // farther than one cell outside the occupied box: no neighbours
+                return; // farther than the radius outside the occupied box: no neighbours
             }
             lo[a] = l as usize;
             hi[a] = h as usize;
