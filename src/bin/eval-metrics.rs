@@ -1,25 +1,130 @@
-//! `eval-metrics`: Every number the papers report (EMD, Chamfer, temporal metrics, SDF losses, simulation statistics) for any pair of outputs, as a table, JSON, CSV or plot.
+//! `eval-metrics`: the numbers the papers report, for any pair of outputs.
 
-use clap::Parser;
+use clap::{Parser, Subcommand};
 use liquid::cli::{self, CommonArgs};
+use liquid::metrics::report;
+use serde::Serialize;
+use std::io::Write;
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 const TOOL: &str = "eval-metrics";
 
-/// Every number the papers report (EMD, Chamfer, temporal metrics, SDF losses, simulation statistics) for any pair of outputs, as a table, JSON, CSV or plot.
+/// Metrics of the papers for frames, sequences, SDF grids and simulations.
 ///
-/// STATUS: not built yet in this version. Running it exits with an error (code 1) that names
-/// the missing capability; nothing is written.
+/// `points A B`: EMD (mean squared distance under the optimal bijection; exact up to 2,000
+/// points, auction above), Chamfer (plain and squared), Hausdorff, L_N = (n_b − n_a)². `sdf A B`:
+/// paper A's L2 loss (Eq. 2) with and without tanh compression, relative to a baseline, inside
+/// volumes, IoU and the distance between the zero level sets. `sim SEQ`: per-frame density
+/// error, energies, bounds, and for dam breaks the front and column height against Martin &
+/// Moyce's dimensionless time. A or B may be a frame or a sequence directory (one row per frame
+/// plus the mean). Output: a table on stdout, or --json; --csv FILE writes one row per frame.
+///
+/// Not built yet: the temporal metrics of paper B (L_2V, L_2A, L_EV, L_EA, L_M, Table 2), the
+/// latent-frequency metric and --plot.
 #[derive(Debug, Parser)]
-#[command(name = "eval-metrics", version, after_help = concat!("Example (once built):\n  ", "eval-metrics points generated.npz truth.npz --json"))]
+#[command(name = "eval-metrics", version, after_help = EXAMPLES)]
 struct Args {
+    #[command(subcommand)]
+    cmd: Cmd,
+    /// Print JSON (one object) instead of the table.
+    #[arg(long, global = true)]
+    json: bool,
+    /// Also write the rows as CSV to this file.
+    #[arg(long, global = true, value_name = "FILE")]
+    csv: Option<PathBuf>,
     #[command(flatten)]
     common: CommonArgs,
 }
 
+const EXAMPLES: &str = "Examples:
+  eval-metrics points generated.npz truth.npz --json
+  eval-metrics points runs/up runs/hires --csv per_frame.csv
+  eval-metrics sdf generated.npz truth.npz --baseline psi0.npz
+  eval-metrics sim runs/db2d --csv per_frame.csv";
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Point-cloud metrics of A against B (frames or sequences).
+    Points {
+        a: PathBuf,
+        b: PathBuf,
+        /// Accuracy of the auction EMD (relative ε; the gap is at most ε·diameter²/n).
+        #[arg(long, default_value_t = 1e-3)]
+        eps: f64,
+    },
+    /// SDF metrics of a generated grid A against the reference B.
+    Sdf {
+        a: PathBuf,
+        b: PathBuf,
+        /// A baseline grid (e.g. ψ0) for the relative losses of paper A, fig. 4.
+        #[arg(long)]
+        baseline: Option<PathBuf>,
+        /// Width w of the tanh(φ/w) compression (world units).
+        #[arg(long, default_value_t = 0.05)]
+        tanh_width: f64,
+    },
+    /// Per-frame statistics of a simulation sequence.
+    Sim { seq: PathBuf },
+}
+
+fn emit<T: Serialize>(rows: &[T], json: bool, csv: &Option<PathBuf>) -> anyhow::Result<()> {
+    if let Some(path) = csv {
+        liquid::io::write_atomic(path, |w| w.write_all(report::csv(rows).as_bytes()))?;
+    }
+    let mut out = std::io::stdout().lock();
+    if json {
+        let v = if rows.len() == 1 {
+            serde_json::to_value(&rows[0])?
+        } else {
+            serde_json::json!({ "frames": rows, "mean": report::mean_of(rows) })
+        };
+        writeln!(out, "{}", serde_json::to_string_pretty(&v)?)?;
+    } else {
+        write!(out, "{}", report::table(rows))?;
+        if rows.len() > 1 {
+            let mean = report::mean_of(rows);
+            let line: Vec<String> = mean
+                .iter()
+                .map(|(k, v)| {
+                    format!(
+                        "{k}={}",
+                        v.as_f64().map_or(String::new(), |x| format!("{x:.6}"))
+                    )
+                })
+                .collect();
+            writeln!(out, "mean: {}", line.join(" "))?;
+        }
+    }
+    Ok(())
+}
+
 fn run(args: Args) -> anyhow::Result<()> {
     cli::setup(TOOL, &args.common)?;
-    Err(cli::not_built_yet(TOOL, "the metrics"))
+    match &args.cmd {
+        Cmd::Points { a, b, eps } => {
+            if !(*eps > 0.0) {
+                return Err(cli::usage("--eps must be positive"));
+            }
+            emit(&report::points(a, b, *eps)?, args.json, &args.csv)
+        }
+        Cmd::Sdf {
+            a,
+            b,
+            baseline,
+            tanh_width,
+        } => {
+            if !(*tanh_width > 0.0) {
+                return Err(cli::usage("--tanh-width must be positive"));
+            }
+            emit(
+                &[report::sdf(a, b, baseline.as_deref(), *tanh_width)?],
+                args.json,
+                &args.csv,
+            )
+        }
+        Cmd::Sim { seq } => emit(&report::sim(seq)?, args.json, &args.csv),
+    }
 }
 
 fn main() -> ExitCode {

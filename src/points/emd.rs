@@ -14,22 +14,24 @@ fn d2<const D: usize>(a: &[f32; D], b: &[f32; D]) -> f64 {
     s
 }
 
-/// The optimal assignment `phi[i]` (index into `b`) minimising Σ |a_i − b_phi(i)|², by the
-/// Hungarian method with potentials (Jonker–Volgenant style shortest augmenting paths).
+/// The optimal assignment `phi[i]` (distinct indices into `b`) minimising Σ |a_i − b_phi(i)|²,
+/// by the Hungarian method with potentials (Jonker–Volgenant style shortest augmenting paths).
+/// Needs |a| ≤ |b| (with |a| < |b| the best-matched subset of `b` is used).
 pub fn emd_assignment_exact<const D: usize>(a: &[[f32; D]], b: &[[f32; D]]) -> Vec<usize> {
     let n = a.len();
-    assert_eq!(n, b.len(), "EMD needs equal sizes");
+    let m = b.len();
+    assert!(n <= m, "the first set must not be larger than the second");
     if n == 0 {
         return vec![];
     }
     // 1-based arrays as in the classic formulation: u (rows), v (cols), p[col] = row
     let inf = f64::INFINITY;
     let mut u = vec![0.0; n + 1];
-    let mut v = vec![0.0; n + 1];
-    let mut p = vec![0usize; n + 1];
-    let mut way = vec![0usize; n + 1];
-    let mut minv = vec![inf; n + 1];
-    let mut used = vec![false; n + 1];
+    let mut v = vec![0.0; m + 1];
+    let mut p = vec![0usize; m + 1];
+    let mut way = vec![0usize; m + 1];
+    let mut minv = vec![inf; m + 1];
+    let mut used = vec![false; m + 1];
     for i in 1..=n {
         p[0] = i;
         let mut j0 = 0;
@@ -39,7 +41,7 @@ pub fn emd_assignment_exact<const D: usize>(a: &[[f32; D]], b: &[[f32; D]]) -> V
             used[j0] = true;
             let i0 = p[j0];
             let (mut delta, mut j1) = (inf, 0);
-            for j in 1..=n {
+            for j in 1..=m {
                 if !used[j] {
                     let cur = d2(&a[i0 - 1], &b[j - 1]) - u[i0] - v[j];
                     if cur < minv[j] {
@@ -52,7 +54,7 @@ pub fn emd_assignment_exact<const D: usize>(a: &[[f32; D]], b: &[[f32; D]]) -> V
                     }
                 }
             }
-            for j in 0..=n {
+            for j in 0..=m {
                 if used[j] {
                     u[p[j]] += delta;
                     v[j] -= delta;
@@ -75,23 +77,26 @@ pub fn emd_assignment_exact<const D: usize>(a: &[[f32; D]], b: &[[f32; D]]) -> V
         }
     }
     let mut phi = vec![0usize; n];
-    for j in 1..=n {
-        phi[p[j] - 1] = j - 1;
+    for j in 1..=m {
+        if p[j] != 0 {
+            phi[p[j] - 1] = j - 1;
+        }
     }
     phi
 }
 
 /// An approximately optimal assignment by the auction algorithm with ε-scaling: persons `a` bid
 /// for objects `b` (benefit −|a − b|²), all unassigned persons in parallel each round (Jacobi
-/// auction). The final ε is `eps_rel` times the mean squared distance scale, so the total cost is
-/// within n·ε of the optimum.
+/// auction). The final ε is `eps_rel`·(squared diameter)/n, so the mean cost is within
+/// `eps_rel`·(squared diameter)/n of the optimum. Needs |a| ≤ |b|.
 pub fn emd_assignment_auction<const D: usize>(
     a: &[[f32; D]],
     b: &[[f32; D]],
     eps_rel: f64,
 ) -> Vec<usize> {
     let n = a.len();
-    assert_eq!(n, b.len(), "EMD needs equal sizes");
+    let m = b.len();
+    assert!(n <= m, "the first set must not be larger than the second");
     if n == 0 {
         return vec![];
     }
@@ -106,8 +111,8 @@ pub fn emd_assignment_auction<const D: usize>(
     }
     let scale = d2(&lo, &hi).max(1e-30);
     let eps_final = eps_rel * scale / n as f64;
-    let mut price = vec![0.0f64; n];
-    let mut owner: Vec<usize> = vec![usize::MAX; n]; // object -> person
+    let mut price = vec![0.0f64; m];
+    let mut owner: Vec<usize> = vec![usize::MAX; m]; // object -> person
     let mut assigned: Vec<usize> = vec![usize::MAX; n]; // person -> object
     let mut eps = scale / 4.0;
     loop {
@@ -136,7 +141,7 @@ pub fn emd_assignment_auction<const D: usize>(
                 })
                 .collect();
             // the highest bid per object wins (ties: lowest person index, deterministic)
-            let mut winner: Vec<(f64, usize)> = vec![(f64::NEG_INFINITY, usize::MAX); n];
+            let mut winner: Vec<(f64, usize)> = vec![(f64::NEG_INFINITY, usize::MAX); m];
             for &(j, i, bid) in &bids {
                 let w = &mut winner[j];
                 if bid > w.0 || (bid == w.0 && i < w.1) {

@@ -11,15 +11,18 @@ const TOOLS: [&str; 7] = [
     "eval-metrics",
 ];
 
+/// Otherwise valid arguments per tool, for checking a bad common flag.
+fn valid_args(tool: &str) -> &'static [&'static str] {
+    match tool {
+        "sph-sim" => &["--scene", "drop-2d", "-o", "out"],
+        "sdf-from-particles" => &["in.npz", "-o", "out.npz"],
+        "eval-metrics" => &["points", "a.npz", "b.npz"],
+        _ => &[],
+    }
+}
+
 /// Tools that are still stubs in this version.
-const STUBS: [&str; 6] = [
-    "sdf-from-particles",
-    "optical-flow-defo",
-    "defo-train",
-    "pc-patch",
-    "pc-upsample",
-    "eval-metrics",
-];
+const STUBS: [&str; 4] = ["optical-flow-defo", "defo-train", "pc-patch", "pc-upsample"];
 
 #[test]
 fn help_and_version() {
@@ -73,8 +76,17 @@ fn usage_errors_exit_2() {
     for tool in TOOLS {
         let out = run_tool(tool, &d, &["--no-such-flag"]);
         assert_eq!(out.status.code(), Some(2), "{tool}");
-        let out = run_tool(tool, &d, &["--threads", "0"]);
+        let args: Vec<&str> = valid_args(tool)
+            .iter()
+            .copied()
+            .chain(["--threads", "0"])
+            .collect();
+        let out = run_tool(tool, &d, &args);
         assert_eq!(out.status.code(), Some(2), "{tool} --threads 0");
-        assert!(String::from_utf8_lossy(&out.stderr).contains("--threads must be at least 1"));
+        assert!(
+            String::from_utf8_lossy(&out.stderr).contains("--threads must be at least 1"),
+            "{tool}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
 }
