@@ -1,5 +1,5 @@
 //! EMD assignment: the auction algorithm at the paper's 3D n_max (10,240 points) and its gap to
-//! the exact optimum (Hungarian method) at n = 2,000, in the same run.
+//! the exact optimum (Hungarian method) at n = 2,000, in the same run; Chamfer for 1M vs 1M.
 //!
 //!     cargo bench --bench emd
 
@@ -49,4 +49,18 @@ fn main() {
         100.0 * (au / exact - 1.0)
     );
     println!("| 10240 | auction | {t_big:.3} | {big:.6} | – |");
+    // Chamfer distance of 1M against 1M points (kd-tree nearest neighbours both ways)
+    let (a, b) = (cloud(1_000_000, 5), cloud(1_000_000, 6));
+    let t = Instant::now();
+    let m = liquid::metrics::point_metrics(&a[..10], &b[..10], eps); // warm-up of the code path
+    std::hint::black_box(m);
+    let ab = liquid::metrics::nearest_sq(&a, &b);
+    let ba = liquid::metrics::nearest_sq(&b, &a);
+    let chamfer = ab.iter().map(|x| (*x as f64).sqrt()).sum::<f64>() / 1e6
+        + ba.iter().map(|x| (*x as f64).sqrt()).sum::<f64>() / 1e6;
+    println!();
+    println!(
+        "Chamfer, 1M vs 1M points: {:.3} s (value {chamfer:.6})",
+        t.elapsed().as_secs_f64()
+    );
 }

@@ -5,6 +5,11 @@
 
 use rayon::prelude::*;
 
+/// Candidate objects per person in the sparse auction.
+const CANDIDATES: usize = 32;
+/// Bids per phase after which a person bids over all objects.
+const BID_LIMIT: u32 = 2000;
+
 fn d2<const D: usize>(a: &[f32; D], b: &[f32; D]) -> f64 {
     let mut s = 0.0;
     for k in 0..D {
@@ -115,8 +120,32 @@ pub fn emd_assignment_auction<const D: usize>(
     let mut owner: Vec<usize> = vec![usize::MAX; m]; // object -> person
     let mut assigned: Vec<usize> = vec![usize::MAX; n]; // person -> object
     let mut eps = scale / 4.0;
+    // sparse auction: each person first bids only among its K nearest objects; a person that
+    // has bid more than BID_LIMIT times in a phase bids over all objects from then on, so the
+    // auction always terminates (and is ε-optimal on the candidate graph)
+    let k = m.min(CANDIDATES);
+    let cand: Vec<u32> = if k < m {
+        let tree: kiddo::ImmutableKdTree<f32, D> =
+            kiddo::ImmutableKdTree::new_from_slice(b).expect("non-empty");
+        a.par_iter()
+            .flat_map_iter(|q| {
+                tree.query(q)
+                    .nearest_n::<kiddo::SquaredEuclidean<f32>>(
+                        std::num::NonZero::new(k).expect("k > 0"),
+                    )
+                    .execute()
+                    .into_iter()
+                    .map(|r| r.item as u32)
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let mut dense = vec![k == m; n];
+    let mut nbids = vec![0u32; n];
     loop {
         // each phase starts from the current prices with an empty assignment
+        nbids.iter_mut().for_each(|c| *c = 0);
         owner.iter_mut().for_each(|o| *o = usize::MAX);
         assigned.iter_mut().for_each(|o| *o = usize::MAX);
         let mut unassigned: Vec<usize> = (0..n).collect();
@@ -126,8 +155,8 @@ pub fn emd_assignment_auction<const D: usize>(
                 .par_iter()
                 .map(|&i| {
                     let (mut best, mut second, mut bj) = (f64::NEG_INFINITY, f64::NEG_INFINITY, 0);
-                    for (j, bpt) in b.iter().enumerate() {
-                        let val = -d2(&a[i], bpt) - price[j];
+                    let mut consider = |j: usize| {
+                        let val = -d2(&a[i], &b[j]) - price[j];
                         if val > best {
                             second = best;
                             best = val;
@@ -135,27 +164,34 @@ pub fn emd_assignment_auction<const D: usize>(
                         } else if val > second {
                             second = val;
                         }
+                    };
+                    if dense[i] {
+                        (0..m).for_each(&mut consider);
+                    } else {
+                        cand[i * k..(i + 1) * k]
+                            .iter()
+                            .for_each(|&j| consider(j as usize));
                     }
                     let second = if second.is_finite() { second } else { best };
                     (bj, i, price[bj] + (best - second) + eps)
                 })
                 .collect();
-            // the highest bid per object wins (ties: lowest person index, deterministic)
-            let mut winner: Vec<(f64, usize)> = vec![(f64::NEG_INFINITY, usize::MAX); m];
-            for &(j, i, bid) in &bids {
-                let w = &mut winner[j];
-                if bid > w.0 || (bid == w.0 && i < w.1) {
-                    *w = (bid, i);
+            for &(_, i, _) in &bids {
+                nbids[i] += 1;
+                if nbids[i] > BID_LIMIT {
+                    dense[i] = true;
                 }
             }
+            // sorted by object, then highest bid, then lowest person: the first of each run wins
+            // (touches only the objects bid on, so the long tail of small rounds stays cheap)
+            let mut bids = bids;
+            bids.sort_unstable_by(|x, y| {
+                x.0.cmp(&y.0).then(y.2.total_cmp(&x.2)).then(x.1.cmp(&y.1))
+            });
             let mut next = Vec::new();
-            for &(j, i, _) in &bids {
-                if winner[j].1 != i {
-                    next.push(i);
-                }
-            }
-            for (j, &(bid, i)) in winner.iter().enumerate() {
-                if i == usize::MAX {
+            for (k, &(j, i, bid)) in bids.iter().enumerate() {
+                if k > 0 && bids[k - 1].0 == j {
+                    next.push(i); // outbid in this round
                     continue;
                 }
                 if owner[j] != usize::MAX {
