@@ -45,7 +45,7 @@ $(OUT)/dam3d-low/frames.pvd: $(BIN)/sph-sim
 $(OUT)/dam3d-high/frames.pvd: $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.005715 --duration 0.2 --fps 50 -o $(@D) --vtk --quiet
 
-$(BIN)/sdf-from-particles: $(SRC)
+$(BIN)/sdf-from-particles $(BIN)/eval-metrics: $(SRC)
 	$(CARGO) build --release --bins
 
 # paper A: the SDF of frame 10 of every sweep run (2D), and one space-time grid of a 3D run
@@ -55,14 +55,23 @@ $(OUT)/sdf2d/sdf.stamp: $(DEMO_RUNS) $(BIN)/sdf-from-particles
 $(OUT)/dam3d-low-4d.npz: $(OUT)/dam3d-low/frames.pvd $(BIN)/sdf-from-particles
 	$(BIN)/sdf-from-particles $(OUT)/dam3d-low --stack --res 32 -o $@ --vtk --quiet
 
-demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz
+# numbers: the high-res dam break's front against Martin & Moyce, the two resolutions' clouds
+$(OUT)/dam3d-high-sim.csv: $(OUT)/dam3d-high/frames.pvd $(BIN)/eval-metrics
+	$(BIN)/eval-metrics sim $(OUT)/dam3d-high --csv $@ > /dev/null
+
+demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz $(OUT)/dam3d-high-sim.csv
 	@echo
 	@echo "make demo: simulations and SDFs done; open these in ParaView:"
 	@for f in $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd; do echo "  $$f"; done
 	@ls $(OUT)/sdf2d/*/sdf.pvd | sed 's/^/  /'
 	@echo "  $(OUT)/dam3d-low-4d.pvd   (the 4D SDF, one 3D slice per time step)"
+	@echo
+	@echo "make demo: dam break (high res) per frame, T = t sqrt(2g/a), front x/a, column height y/a ($(OUT)/dam3d-high-sim.csv):"
+	@cut -d, -f2,11,12,13 $(OUT)/dam3d-high-sim.csv | column -t -s, | sed 's/^/  /'
+	@echo "make demo: SDF of the 2D sweep's run 3 against run 0 (paper A's loss, IoU):"
+	@$(BIN)/eval-metrics sdf $(OUT)/sdf2d/run_00003/sdf_00010.npz $(OUT)/sdf2d/run_00000/sdf_00010.npz | sed 's/^/  /'
 	@echo "make demo: not built yet, so not run: optical-flow-defo, defo-train (rest of the paper A chain),"
-	@echo "           pc-patch, pc-upsample, eval-metrics (paper B chain)."
+	@echo "           pc-patch, pc-upsample (paper B chain)."
 
 bench: bench-io bench-sph
 
