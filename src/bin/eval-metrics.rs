@@ -20,8 +20,8 @@ const TOOL: &str = "eval-metrics";
 /// Moyce's dimensionless time. A or B may be a frame or a sequence directory (one row per frame
 /// plus the mean). Output: a table on stdout, or --json; --csv FILE writes one row per frame.
 ///
-/// Not built yet: the temporal metrics of paper B (L_2V, L_2A, L_EV, L_EA, L_M, Table 2), the
-/// latent-frequency metric and --plot.
+/// `temporal GEN GT`: paper B's Table 1 on patch batches; `latent DUMP`: the latent-space
+/// temporal frequency. Not built yet: Table 2's whole-sequence metrics and --plot.
 #[derive(Debug, Parser)]
 #[command(name = "eval-metrics", version, after_help = EXAMPLES)]
 struct Args {
@@ -41,7 +41,9 @@ const EXAMPLES: &str = "Examples:
   eval-metrics points generated.npz truth.npz --json
   eval-metrics points runs/up runs/hires --csv per_frame.csv
   eval-metrics sdf generated.npz truth.npz --baseline psi0.npz
-  eval-metrics sim runs/db2d --csv per_frame.csv";
+  eval-metrics sim runs/db2d --csv per_frame.csv
+  eval-metrics temporal generated_patches.npz truth_patches.npz --json
+  eval-metrics latent latent.npy";
 
 #[derive(Debug, Subcommand)]
 enum Cmd {
@@ -66,6 +68,11 @@ enum Cmd {
     },
     /// Per-frame statistics of a simulation sequence.
     Sim { seq: PathBuf },
+    /// Paper B's Table 1 (L_S, L_N, L_M, L_2V, L_2A, L_EV, L_EA) on generated vs ground-truth
+    /// patch batches (y [B, T, n, D], n [B, T], optional source [B, T, n] for L_M).
+    Temporal { generated: PathBuf, truth: PathBuf },
+    /// Latent-space temporal frequency ∫ x·f(x) dx of a latent dump [S, T, D] (.npy).
+    Latent { dump: PathBuf },
 }
 
 fn emit<T: Serialize>(rows: &[T], json: bool, csv: &Option<PathBuf>) -> anyhow::Result<()> {
@@ -124,6 +131,22 @@ fn run(args: Args) -> anyhow::Result<()> {
             )
         }
         Cmd::Sim { seq } => emit(&report::sim(seq)?, args.json, &args.csv),
+        Cmd::Temporal { generated, truth } => {
+            emit(&[report::table1(generated, truth)?], args.json, &args.csv)
+        }
+        Cmd::Latent { dump } => {
+            #[derive(serde::Serialize)]
+            struct Latent {
+                latent_frequency: f64,
+            }
+            emit(
+                &[Latent {
+                    latent_frequency: report::latent(dump)?,
+                }],
+                args.json,
+                &args.csv,
+            )
+        }
     }
 }
 

@@ -296,3 +296,175 @@ pub fn mean_of<T: Serialize>(rows: &[T]) -> serde_json::Map<String, serde_json::
         .map(|(k, s, n)| (k, serde_json::json!(s / n as f64)))
         .collect()
 }
+
+/// Table 1 of paper B on patch batches (docs/FORMATS.md "Patch batches"): generated `y`
+/// [B, T, n, D] with counts `n` [B, T] (and optionally `source` [B, T, n], the input point each
+/// generated point came from, for L_M) against ground-truth `y`/`n` of the same B and T. Per patch
+/// the first min_t n points are used in every frame; terms are averaged over patches.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Table1 {
+    pub patches: usize,
+    pub l_s: f64,
+    pub l_n: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub l_m: Option<f64>,
+    pub l_2v: f64,
+    pub l_2a: f64,
+    pub l_ev: f64,
+    pub l_ea: f64,
+}
+
+struct Patches {
+    y: ndarray::ArrayD<f32>,
+    n: ndarray::ArrayD<i64>,
+    source: Option<ndarray::ArrayD<i64>>,
+}
+
+fn read_patches(path: &Path) -> Result<Patches, ReportError> {
+    let z = io::npy::NpzIn::open(path)?;
+    let y = z.read_f32_finite("y")?;
+    io::npy::check_shape(
+        path,
+        "y",
+        y.shape(),
+        &[None, None, None, None],
+        "[B, T, n_max, D]",
+    )?;
+    let n = z.read_i64("n")?;
+    io::npy::check_shape(
+        path,
+        "n",
+        n.shape(),
+        &[Some(y.shape()[0]), Some(y.shape()[1])],
+        "[B, T] like 'y'",
+    )?;
+    let source = match z.has("source") {
+        true => {
+            let s = z.read_i64("source")?;
+            io::npy::check_shape(
+                path,
+                "source",
+                s.shape(),
+                &[Some(y.shape()[0]), Some(y.shape()[1]), Some(y.shape()[2])],
+                "[B, T, n_max] like 'y'",
+            )?;
+            Some(s)
+        }
+        false => None,
+    };
+    if let Some(bad) = n.iter().find(|&&c| c < 0 || c as usize > y.shape()[2]) {
+        return Err(ReportError::Mismatch(format!(
+            "{}: count {bad} in 'n' is outside 0..={}",
+            path.display(),
+            y.shape()[2]
+        )));
+    }
+    Ok(Patches { y, n, source })
+}
+
+/// Table 1 metrics of generated against ground-truth patch batches.
+pub fn table1(gen: &Path, gt: &Path) -> Result<Table1, ReportError> {
+    let (g, t) = (read_patches(gen)?, read_patches(gt)?);
+    let (gs, ts) = (g.y.shape().to_vec(), t.y.shape().to_vec());
+    if gs[0] != ts[0] || gs[1] != ts[1] || gs[3] != ts[3] {
+        return Err(ReportError::Mismatch(format!(
+            "{} has shape {:?} but {} has {:?}: patches, frames and dimension must agree",
+            gen.display(),
+            gs,
+            gt.display(),
+            ts
+        )));
+    }
+    match gs[3] {
+        2 => Ok(table1_dim::<2>(&g, &t)),
+        3 => Ok(table1_dim::<3>(&g, &t)),
+        d => Err(ReportError::Mismatch(format!(
+            "{}: points have {d} coordinates, expected 2 or 3",
+            gen.display()
+        ))),
+    }
+}
+
+fn table1_dim<const D: usize>(g: &Patches, t: &Patches) -> Table1 {
+    let (b, tt) = (g.y.shape()[0], g.y.shape()[1]);
+    let frames = |p: &Patches, k: usize, n: usize| -> Vec<Vec<[f32; D]>> {
+        (0..tt)
+            .map(|f| {
+                (0..n)
+                    .map(|i| std::array::from_fn(|d| p.y[[k, f, i, d]]))
+                    .collect()
+            })
+            .collect()
+    };
+    let mut out = Table1 {
+        patches: b,
+        ..Default::default()
+    };
+    let (mut lm, mut lm_n) = (0.0, 0usize);
+    for k in 0..b {
+        let ng = (0..tt).map(|f| g.n[[k, f]] as usize).min().unwrap_or(0);
+        let nt = (0..tt).map(|f| t.n[[k, f]] as usize).min().unwrap_or(0);
+        let (gf, tf) = (frames(g, k, ng), frames(t, k, nt));
+        let (small, large) = if ng <= nt { (&gf, &tf) } else { (&tf, &gf) };
+        let mut ls = 0.0;
+        for f in 0..tt {
+            if !small[f].is_empty() {
+                ls += super::point_metrics(&small[f], &large[f], 1e-3).emd;
+            }
+            out.l_n += (t.n[[k, f]] as f64 - g.n[[k, f]] as f64).powi(2) / tt as f64;
+        }
+        out.l_s += ls / tt as f64;
+        if ng > 0 && ng <= nt {
+            let m = super::temporal::temporal_metrics(&gf, &tf);
+            out.l_2v += m.l_2v;
+            out.l_2a += m.l_2a;
+            out.l_ev += m.l_ev;
+            out.l_ea += m.l_ea;
+        }
+        if let Some(src) = &g.source {
+            for f in 0..tt {
+                let groups: Vec<usize> = (0..ng).map(|i| src[[k, f, i]].max(0) as usize).collect();
+                if !groups.is_empty() {
+                    lm += super::temporal::mingling(&gf[f], &groups);
+                    lm_n += 1;
+                }
+            }
+        }
+    }
+    let bf = b.max(1) as f64;
+    for v in [
+        &mut out.l_s,
+        &mut out.l_n,
+        &mut out.l_2v,
+        &mut out.l_2a,
+        &mut out.l_ev,
+        &mut out.l_ea,
+    ] {
+        *v /= bf;
+    }
+    out.l_m = g.source.as_ref().map(|_| lm / lm_n.max(1) as f64);
+    out
+}
+
+/// Latent temporal frequency of a dump `[S, T, D]` (float NPY).
+pub fn latent(path: &Path) -> Result<f64, ReportError> {
+    let a = io::npy::read_npy(path)?;
+    io::npy::check_finite(path, "", &a)?;
+    let shape = a.shape().to_vec();
+    if shape.len() != 3 || shape[1] < 2 {
+        return Err(ReportError::Mismatch(format!(
+            "{}: latent dump has shape {shape:?}, expected [S, T ≥ 2, D]",
+            path.display()
+        )));
+    }
+    let a = a.into_f32();
+    let seqs: Vec<Vec<Vec<f32>>> = (0..shape[0])
+        .map(|s| {
+            (0..shape[1])
+                .map(|t| (0..shape[2]).map(|d| a[[s, t, d]]).collect())
+                .collect()
+        })
+        .collect();
+    super::temporal::latent_frequency(&seqs)
+        .ok_or_else(|| ReportError::Mismatch(format!("{}: empty latent dump", path.display())))
+}

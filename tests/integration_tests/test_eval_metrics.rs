@@ -105,3 +105,76 @@ fn bad_input_gives_clear_errors() {
     );
     assert_eq!(out.status.code(), Some(1));
 }
+
+fn patch_file(path: &std::path::Path, vel: f32, with_source: bool) {
+    let (b, t, n) = (2usize, 3usize, 8usize);
+    let y = ndarray::Array4::from_shape_fn((b, t, n, 3), |(k, f, i, d)| match d {
+        0 => i as f32 * 0.2 + vel * f as f32 + k as f32,
+        1 => (i % 3) as f32 * 0.25,
+        _ => 0.0,
+    });
+    let mut z = liquid::io::npy::NpzOut::create(path, false).unwrap();
+    z.add_f32("y", &y).unwrap();
+    z.add_i32("n", &ndarray::Array2::from_elem((b, t), n as i32))
+        .unwrap();
+    if with_source {
+        z.add_i64(
+            "source",
+            &ndarray::Array3::from_shape_fn((b, t, n), |(_, _, i)| (i / 2) as i64),
+        )
+        .unwrap();
+    }
+    z.finish().unwrap();
+}
+
+#[test]
+fn table1_on_patch_batches_and_latent_frequency() {
+    let d = workdir("em-temporal");
+    patch_file(&d.join("gt.npz"), 0.01, false);
+    patch_file(&d.join("same.npz"), 0.01, true);
+    patch_file(&d.join("fast.npz"), 0.013, true);
+    let run = |a: &str| -> serde_json::Value {
+        let out = run_tool("eval-metrics", &d, &["temporal", a, "gt.npz", "--json"]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let same = run("same.npz");
+    assert_eq!(same["l_ev"].as_f64().unwrap(), 0.0);
+    assert!(same["l_s"].as_f64().unwrap() < 1e-12);
+    assert!(same["l_m"].as_f64().is_some());
+    let fast = run("fast.npz");
+    // 8 points, each 0.003 per frame faster: L_EV = 8 · 0.003²
+    assert!(
+        (fast["l_ev"].as_f64().unwrap() - 8.0 * 9e-6).abs() < 1e-7,
+        "{fast}"
+    );
+    let lat = ndarray::Array3::from_shape_fn((4, 32, 2), |(_, t, _)| {
+        (2.0 * std::f32::consts::PI * 5.0 * t as f32 / 32.0).sin()
+    });
+    liquid::io::npy::write_npy(
+        &d.join("lat.npy"),
+        &liquid::io::npy::AnyArray::F32(lat.into_dyn()),
+    )
+    .unwrap();
+    let out = run_tool("eval-metrics", &d, &["latent", "lat.npy", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        (v["latent_frequency"].as_f64().unwrap() - 5.0).abs() < 1e-3,
+        "{v}"
+    );
+    // mismatched batches
+    let mut z = liquid::io::npy::NpzOut::create(&d.join("bad.npz"), false).unwrap();
+    z.add_f32("y", &ndarray::Array4::<f32>::zeros((1, 3, 8, 3)))
+        .unwrap();
+    z.add_i32("n", &ndarray::Array2::from_elem((1, 3), 8))
+        .unwrap();
+    z.finish().unwrap();
+    let out = run_tool("eval-metrics", &d, &["temporal", "bad.npz", "gt.npz"]);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("patches, frames and dimension must agree")
+    );
+}

@@ -1,0 +1,226 @@
+//! Paper B's temporal metrics on patch sequences (Table 1) and the latent-space temporal
+//! frequency (section 4, appendix C).
+//!
+//! A patch sequence is T frames of n generated points ỹ_i^t (index-aligned over time, as the
+//! network's outputs are) and T frames of ground-truth points y_j^t (index-aligned over time,
+//! tracked particles). The EMD mapping φ is computed once per centre frame t between ỹ^t and
+//! y^t and reused for t − 1 and t + 1 (φ(ỹ_i^{t±1}) := y_{φ(i)}^{t±1}), as the original
+//! implementation does.
+
+use crate::points::emd::{emd_assignment_auction, emd_assignment_exact};
+
+/// Table 1's temporal terms, averaged over centre frames (and patches by the caller).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct TemporalMetrics {
+    /// Σ_i |ỹ^{t+1} − ỹ^t|² (Eq. 2).
+    pub l_2v: f64,
+    /// Σ_i |ỹ^{t+1} − 2ỹ^t + ỹ^{t−1}|² (Eq. 3).
+    pub l_2a: f64,
+    /// Σ_i |(ỹ^{t+1} − ỹ^t) − (φ(ỹ^{t+1}) − φ(ỹ^t))|² (Eq. 4).
+    pub l_ev: f64,
+    /// Σ_i |(ỹ^{t+1} − 2ỹ^t + ỹ^{t−1}) − (φ(ỹ^{t+1}) − 2φ(ỹ^t) + φ(ỹ^{t−1}))|² (Eq. 5).
+    pub l_ea: f64,
+    /// Centre frames the velocity terms were averaged over.
+    pub frames: usize,
+}
+
+fn sq<const D: usize>(v: [f32; D]) -> f64 {
+    v.iter().map(|x| (*x as f64).powi(2)).sum()
+}
+
+fn assignment<const D: usize>(gen: &[[f32; D]], gt: &[[f32; D]]) -> Vec<usize> {
+    if gt.len() <= super::EXACT_EMD_MAX {
+        emd_assignment_exact(gen, gt)
+    } else {
+        emd_assignment_auction(gen, gt, 1e-3)
+    }
+}
+
+/// The temporal metrics of one patch sequence: `gen[t]` has n points for every t, `gt[t]` the
+/// same m ≥ n points for every t. Velocity terms use every t with t + 1 in range, acceleration
+/// terms every t with t ± 1 in range; each is averaged over its frames.
+pub fn temporal_metrics<const D: usize>(
+    gen: &[Vec<[f32; D]>],
+    gt: &[Vec<[f32; D]>],
+) -> TemporalMetrics {
+    let t_len = gen.len().min(gt.len());
+    let (mut v, mut a, mut ev, mut ea, mut nv, mut na) = (0.0, 0.0, 0.0, 0.0, 0usize, 0usize);
+    for t in 0..t_len.saturating_sub(1) {
+        let phi = assignment(&gen[t], &gt[t]);
+        let n = gen[t].len();
+        for i in 0..n {
+            let j = phi[i];
+            let dv: [f32; D] = std::array::from_fn(|k| gen[t + 1][i][k] - gen[t][i][k]);
+            let gv: [f32; D] = std::array::from_fn(|k| gt[t + 1][j][k] - gt[t][j][k]);
+            v += sq(dv);
+            ev += sq::<D>(std::array::from_fn(|k| dv[k] - gv[k]));
+            if t >= 1 {
+                let da: [f32; D] = std::array::from_fn(|k| {
+                    gen[t + 1][i][k] - 2.0 * gen[t][i][k] + gen[t - 1][i][k]
+                });
+                let ga: [f32; D] =
+                    std::array::from_fn(|k| gt[t + 1][j][k] - 2.0 * gt[t][j][k] + gt[t - 1][j][k]);
+                a += sq(da);
+                ea += sq::<D>(std::array::from_fn(|k| da[k] - ga[k]));
+            }
+        }
+        nv += 1;
+        na += (t >= 1) as usize;
+    }
+    let div = |x: f64, n: usize| if n > 0 { x / n as f64 } else { f64::NAN };
+    TemporalMetrics {
+        l_2v: div(v, nv),
+        l_2a: div(a, na),
+        l_ev: div(ev, nv),
+        l_ea: div(ea, na),
+        frames: nv,
+    }
+}
+
+/// The mingling loss L_M (Eq. 6): the mean over point groups ψ(i) (the points generated from
+/// the same input point) of |ψ(i)| / Σ_{g ∈ ψ(i)} |mean(ψ(i)) − ỹ_g|; large when groups collapse
+/// into tight clusters (halos).
+pub fn mingling<const D: usize>(points: &[[f32; D]], group: &[usize]) -> f64 {
+    let ng = group.iter().copied().max().map_or(0, |g| g + 1);
+    let mut sum = vec![[0f64; D]; ng];
+    let mut count = vec![0usize; ng];
+    for (p, &g) in points.iter().zip(group) {
+        for k in 0..D {
+            sum[g][k] += p[k] as f64;
+        }
+        count[g] += 1;
+    }
+    let mut spread = vec![0f64; ng];
+    for (p, &g) in points.iter().zip(group) {
+        let c: [f64; D] = std::array::from_fn(|k| sum[g][k] / count[g] as f64);
+        spread[g] += (0..D)
+            .map(|k| (c[k] - p[k] as f64).powi(2))
+            .sum::<f64>()
+            .sqrt();
+    }
+    let used: Vec<usize> = (0..ng).filter(|&g| count[g] > 0).collect();
+    if used.is_empty() {
+        return f64::NAN;
+    }
+    used.iter()
+        .map(|&g| count[g] as f64 / spread[g].max(1e-12))
+        .sum::<f64>()
+        / used.len() as f64
+}
+
+/// Latent-space temporal frequency (paper B, appendix C): `latent[s][t][d]` for S sequences of
+/// T steps of a D-dimensional latent code. The mean over sequences, minus its temporal mean,
+/// normalised by its maximum magnitude, per latent dimension; the Fourier magnitudes over the
+/// T/2 + 1 non-negative frequencies, averaged over dimensions and normalised to sum 1 (f(x));
+/// the result is the weighted integral ∫ x·f(x) dx with x the frequency index (cycles per
+/// sequence). Higher values mean more high-frequency (flickering) latent content.
+pub fn latent_frequency(latent: &[Vec<Vec<f32>>]) -> Option<f64> {
+    let s = latent.len();
+    let t = latent.first()?.len();
+    let d = latent.first()?.first()?.len();
+    if t < 2 || d == 0 {
+        return None;
+    }
+    let mut spectrum = vec![0f64; t / 2 + 1];
+    for k in 0..d {
+        let mean_seq: Vec<f64> = (0..t)
+            .map(|i| latent.iter().map(|q| q[i][k] as f64).sum::<f64>() / s as f64)
+            .collect();
+        let mu = mean_seq.iter().sum::<f64>() / t as f64;
+        let centred: Vec<f64> = mean_seq.iter().map(|x| x - mu).collect();
+        let peak = centred.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        if peak == 0.0 {
+            continue;
+        }
+        for (f, out) in spectrum.iter_mut().enumerate() {
+            let (mut re, mut im) = (0.0, 0.0);
+            for (i, x) in centred.iter().enumerate() {
+                let ang = -2.0 * std::f64::consts::PI * (f * i) as f64 / t as f64;
+                re += x / peak * ang.cos();
+                im += x / peak * ang.sin();
+            }
+            *out += (re * re + im * im).sqrt();
+        }
+    }
+    let total: f64 = spectrum.iter().sum();
+    if total == 0.0 {
+        return Some(0.0);
+    }
+    Some(
+        spectrum
+            .iter()
+            .enumerate()
+            .map(|(x, f)| x as f64 * f / total)
+            .sum(),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn moving(n: usize, t: usize, vel: [f32; 2]) -> Vec<Vec<[f32; 2]>> {
+        (0..t)
+            .map(|k| {
+                (0..n)
+                    .map(|i| {
+                        [
+                            i as f32 * 0.3 + vel[0] * k as f32,
+                            (i % 4) as f32 * 0.2 + vel[1] * k as f32,
+                        ]
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn zero_for_equal_sequences_and_scaling_with_a_velocity_offset() {
+        let gt = moving(12, 5, [0.01, 0.0]);
+        let m = temporal_metrics(&gt, &gt);
+        assert_eq!((m.l_ev, m.l_ea), (0.0, 0.0));
+        assert!(
+            m.l_2a.abs() < 1e-12,
+            "constant velocity: no acceleration, {}",
+            m.l_2a
+        );
+        assert!((m.l_2v - 12.0 * 1e-4).abs() < 1e-8, "{}", m.l_2v);
+        // generated points drift with an extra constant velocity δ: L_EV = n·|δ|², L_EA = 0
+        for delta in [0.002f32, 0.004] {
+            let gen = moving(12, 5, [0.01 + delta, 0.0]);
+            let m = temporal_metrics(&gen, &gt);
+            assert!(
+                (m.l_ev - 12.0 * (delta as f64).powi(2)).abs() < 1e-8,
+                "δ = {delta}: {}",
+                m.l_ev
+            );
+            assert!(m.l_ea.abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn mingling_by_hand() {
+        // group 0: (0,0), (2,0) → centre (1,0), spread 2 → 2/2 = 1; group 1: (0,1), (0,1.5),
+        // (0,2) → centre (0,1.5), spread 1 → 3/1 = 3; mean 2
+        let p = [[0.0, 0.0], [2.0, 0.0], [0.0, 1.0], [0.0, 1.5], [0.0, 2.0]];
+        assert!((mingling(&p, &[0, 0, 1, 1, 1]) - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn latent_frequency_peaks_at_the_sinusoid_and_grows_with_frequency() {
+        let seq = |f: f64| -> Vec<Vec<Vec<f32>>> {
+            vec![(0..64)
+                .map(|i| vec![(2.0 * std::f64::consts::PI * f * i as f64 / 64.0).sin() as f32])
+                .collect()]
+        };
+        let (lo, hi) = (
+            latent_frequency(&seq(3.0)).unwrap(),
+            latent_frequency(&seq(10.0)).unwrap(),
+        );
+        assert!(
+            (lo - 3.0).abs() < 1e-4 && (hi - 10.0).abs() < 1e-4,
+            "{lo} {hi}"
+        );
+        assert!(hi > lo);
+    }
+}
