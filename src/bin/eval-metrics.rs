@@ -20,8 +20,8 @@ const TOOL: &str = "eval-metrics";
 /// Moyce's dimensionless time. A or B may be a frame or a sequence directory (one row per frame
 /// plus the mean). Output: a table on stdout, or --json; --csv FILE writes one row per frame.
 ///
-/// `temporal GEN GT`: paper B's Table 1 on patch batches; `latent DUMP`: the latent-space
-/// temporal frequency. Not built yet: Table 2's whole-sequence metrics and --plot.
+/// `temporal GEN GT`: paper B's Table 1 on patch batches; `surface GEN GT`: its Table 2 on whole
+/// sequences; `latent DUMP`: the latent-space temporal frequency. Not built yet: --plot.
 #[derive(Debug, Parser)]
 #[command(name = "eval-metrics", version, after_help = EXAMPLES)]
 struct Args {
@@ -33,6 +33,9 @@ struct Args {
     /// Also write the rows as CSV to this file.
     #[arg(long, global = true, value_name = "FILE")]
     csv: Option<PathBuf>,
+    /// Also draw the per-frame curves of a sequence into this PNG.
+    #[arg(long, global = true, value_name = "FILE.png")]
+    plot: Option<PathBuf>,
     #[command(flatten)]
     common: CommonArgs,
 }
@@ -71,13 +74,35 @@ enum Cmd {
     /// Paper B's Table 1 (L_S, L_N, L_M, L_2V, L_2A, L_EV, L_EA) on generated vs ground-truth
     /// patch batches (y [B, T, n, D], n [B, T], optional source [B, T, n] for L_M).
     Temporal { generated: PathBuf, truth: PathBuf },
+    /// Paper B's Table 2 on whole sequences: generated frames against dense ground-truth
+    /// samples (index-aligned over time), by nearest-neighbour assignment.
+    Surface { generated: PathBuf, truth: PathBuf },
     /// Latent-space temporal frequency ∫ x·f(x) dx of a latent dump [S, T, D] (.npy).
     Latent { dump: PathBuf },
 }
 
-fn emit<T: Serialize>(rows: &[T], json: bool, csv: &Option<PathBuf>) -> anyhow::Result<()> {
+struct Out<'a> {
+    json: bool,
+    csv: &'a Option<PathBuf>,
+    plot: &'a Option<PathBuf>,
+    title: String,
+}
+
+fn emit<T: Serialize>(rows: &[T], o: &Out) -> anyhow::Result<()> {
+    let (json, csv) = (o.json, o.csv);
     if let Some(path) = csv {
         liquid::io::write_atomic(path, |w| w.write_all(report::csv(rows).as_bytes()))?;
+    }
+    if let Some(path) = o.plot {
+        let (x, series) = report::curves(rows);
+        if series.is_empty() {
+            return Err(cli::usage(
+                "--plot needs a sequence with per-frame values that change",
+            ));
+        }
+        let img = liquid::metrics::plot::curves(&o.title, "frame", &x, &series)
+            .map_err(|e| anyhow::anyhow!("{}: cannot draw the plot: {e}", path.display()))?;
+        liquid::io::write_png(path, img.width, img.height, &img.rgb)?;
     }
     let mut out = std::io::stdout().lock();
     if json {
@@ -108,12 +133,25 @@ fn emit<T: Serialize>(rows: &[T], json: bool, csv: &Option<PathBuf>) -> anyhow::
 
 fn run(args: Args) -> anyhow::Result<()> {
     cli::setup(TOOL, &args.common)?;
+    let o = Out {
+        json: args.json,
+        csv: &args.csv,
+        plot: &args.plot,
+        title: format!(
+            "eval-metrics {}",
+            std::env::args()
+                .skip(1)
+                .take(3)
+                .collect::<Vec<_>>()
+                .join(" ")
+        ),
+    };
     match &args.cmd {
         Cmd::Points { a, b, eps } => {
             if !(*eps > 0.0) {
                 return Err(cli::usage("--eps must be positive"));
             }
-            emit(&report::points(a, b, *eps)?, args.json, &args.csv)
+            emit(&report::points(a, b, *eps)?, &o)
         }
         Cmd::Sdf {
             a,
@@ -124,16 +162,11 @@ fn run(args: Args) -> anyhow::Result<()> {
             if !(*tanh_width > 0.0) {
                 return Err(cli::usage("--tanh-width must be positive"));
             }
-            emit(
-                &[report::sdf(a, b, baseline.as_deref(), *tanh_width)?],
-                args.json,
-                &args.csv,
-            )
+            emit(&[report::sdf(a, b, baseline.as_deref(), *tanh_width)?], &o)
         }
-        Cmd::Sim { seq } => emit(&report::sim(seq)?, args.json, &args.csv),
-        Cmd::Temporal { generated, truth } => {
-            emit(&[report::table1(generated, truth)?], args.json, &args.csv)
-        }
+        Cmd::Sim { seq } => emit(&report::sim(seq)?, &o),
+        Cmd::Temporal { generated, truth } => emit(&[report::table1(generated, truth)?], &o),
+        Cmd::Surface { generated, truth } => emit(&[report::surface(generated, truth)?], &o),
         Cmd::Latent { dump } => {
             #[derive(serde::Serialize)]
             struct Latent {
@@ -143,8 +176,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 &[Latent {
                     latent_frequency: report::latent(dump)?,
                 }],
-                args.json,
-                &args.csv,
+                &o,
             )
         }
     }

@@ -310,6 +310,46 @@ mod tests {
     }
 
     #[test]
+    fn chamfer_and_hausdorff_are_symmetric_and_permutation_invariant() {
+        let a: Vec<[f32; 3]> = (0..50)
+            .map(|i| {
+                [
+                    (i as f32 * 0.37).sin(),
+                    (i as f32 * 0.11).cos(),
+                    i as f32 * 0.01,
+                ]
+            })
+            .collect();
+        let b: Vec<[f32; 3]> = (0..60)
+            .map(|i| {
+                [
+                    (i as f32 * 0.23).cos(),
+                    (i as f32 * 0.19).sin(),
+                    0.3 - i as f32 * 0.005,
+                ]
+            })
+            .collect();
+        let m = point_metrics(&a, &b, 1e-3);
+        let r = point_metrics(&b, &a, 1e-3);
+        assert!((m.chamfer - r.chamfer).abs() < 1e-9 && (m.hausdorff - r.hausdorff).abs() < 1e-9);
+        assert!(
+            (m.emd - r.emd).abs() < 1e-9,
+            "unequal sizes: the smaller set is matched either way"
+        );
+        let mut p = b.clone();
+        p.reverse();
+        p.swap(0, 17);
+        let q = point_metrics(&a, &p, 1e-3);
+        assert!(
+            (m.chamfer - q.chamfer).abs() < 1e-9
+                && (m.emd - q.emd).abs() < 1e-9
+                && m.hausdorff == q.hausdorff
+        );
+        let z = point_metrics(&b, &b, 1e-3);
+        assert_eq!((z.chamfer, z.chamfer_sq, z.emd), (0.0, 0.0, 0.0));
+    }
+
+    #[test]
     fn sdf_metrics_of_shifted_disks() {
         let disk = |cx: f64| {
             Grid::<2>::from_fn([41, 41], [-1.0; 2], [0.05; 2], move |p| {
@@ -340,5 +380,6 @@ mod tests {
         assert_eq!(sdf_l2(&a, &a, None), 0.0);
     }
 }
+pub mod plot;
 pub mod report;
 pub mod temporal;

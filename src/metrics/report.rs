@@ -468,3 +468,106 @@ pub fn latent(path: &Path) -> Result<f64, ReportError> {
     super::temporal::latent_frequency(&seqs)
         .ok_or_else(|| ReportError::Mismatch(format!("{}: empty latent dump", path.display())))
 }
+
+/// Table 2 of paper B on two sequence directories (ground-truth frames index-aligned in time).
+pub fn surface(gen: &Path, gt: &Path) -> Result<super::temporal::Table2, ReportError> {
+    let (fa, fb) = (frame_list(gen)?, frame_list(gt)?);
+    if fa.len() != fb.len() || fa.len() < 3 {
+        return Err(ReportError::Mismatch(format!(
+            "{} has {} frames and {} has {}: Table 2 needs equally long sequences of at least 3 frames",
+            gen.display(),
+            fa.len(),
+            gt.display(),
+            fb.len()
+        )));
+    }
+    let read_all = |files: &[PathBuf]| -> Result<Vec<Cloud>, ReportError> {
+        files
+            .iter()
+            .map(|f| Ok(io::frame::read_frame(f)?))
+            .collect()
+    };
+    let (ca, cb) = (read_all(&fa)?, read_all(&fb)?);
+    let n0 = cb[0].len();
+    if let Some(k) = cb.iter().position(|c| c.len() != n0) {
+        return Err(ReportError::Mismatch(format!(
+            "{}: ground-truth frame {k} has {} samples, frame 0 has {n0}",
+            gt.display(),
+            cb[k].len()
+        )));
+    }
+    macro_rules! split {
+        ($v:expr, $variant:path) => {
+            $v.iter()
+                .map(|c| {
+                    if let $variant(p) = c {
+                        Some(p.pos.clone())
+                    } else {
+                        None
+                    }
+                })
+                .collect::<Option<Vec<_>>>()
+        };
+    }
+    if let (Some(a), Some(b)) = (split!(ca, Cloud::D2), split!(cb, Cloud::D2)) {
+        return Ok(super::temporal::table2(&a, &b));
+    }
+    if let (Some(a), Some(b)) = (split!(ca, Cloud::D3), split!(cb, Cloud::D3)) {
+        return Ok(super::temporal::table2(&a, &b));
+    }
+    Err(ReportError::Mismatch(format!(
+        "{} and {} mix 2D and 3D frames",
+        gen.display(),
+        gt.display()
+    )))
+}
+
+/// The per-frame curves of rows for plotting: x = row index, one series per numeric field that
+/// changes over the rows (counters such as frame, time and sizes excluded), at most 6.
+pub fn curves<T: Serialize>(rows: &[T]) -> (Vec<f64>, Vec<(String, Vec<f64>)>) {
+    let skip = [
+        "frame",
+        "time",
+        "particles",
+        "n_a",
+        "n_b",
+        "emd_matched",
+        "frames",
+        "patches",
+        "t_dimensionless",
+    ];
+    let objs: Vec<serde_json::Map<String, serde_json::Value>> = rows
+        .iter()
+        .filter_map(|r| match serde_json::to_value(r) {
+            Ok(serde_json::Value::Object(m)) => Some(m),
+            _ => None,
+        })
+        .collect();
+    let x: Vec<f64> = (0..objs.len()).map(|i| i as f64).collect();
+    let mut series = Vec::new();
+    if let Some(first) = objs.first() {
+        for k in first.keys() {
+            if skip.contains(&k.as_str()) || first[k].as_f64().is_none() {
+                continue;
+            }
+            let y: Vec<f64> = objs
+                .iter()
+                .map(|o| o.get(k).and_then(|v| v.as_f64()).unwrap_or(f64::NAN))
+                .collect();
+            let lo = y
+                .iter()
+                .cloned()
+                .filter(|v| v.is_finite())
+                .fold(f64::INFINITY, f64::min);
+            let hi = y
+                .iter()
+                .cloned()
+                .filter(|v| v.is_finite())
+                .fold(f64::NEG_INFINITY, f64::max);
+            if hi > lo && series.len() < 6 {
+                series.push((k.clone(), y));
+            }
+        }
+    }
+    (x, series)
+}

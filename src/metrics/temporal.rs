@@ -224,3 +224,132 @@ mod tests {
         assert!(hi > lo);
     }
 }
+
+/// Paper B's Table 2 on whole sequences.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Table2 {
+    /// Mean |Δm_i − Δy_i| of the subset mean positions' first differences against the samples'.
+    pub velocity_error: f64,
+    /// The same for second differences.
+    pub acceleration_error: f64,
+    /// Variance over samples and frames of the subset sizes' first and second differences.
+    pub density_d1_variance: f64,
+    pub density_d2_variance: f64,
+    pub frames: usize,
+}
+
+/// Table 2: every generated point of frame t is assigned to its nearest ground-truth sample
+/// (`gt[t]`, index-aligned over time); per sample, the mean position of its subset and the
+/// subset size (density). Position derivatives count where the subsets are non-empty in every
+/// frame involved.
+pub fn table2<const D: usize>(gen: &[Vec<[f32; D]>], gt: &[Vec<[f32; D]>]) -> Table2 {
+    let t_len = gen.len().min(gt.len());
+    let n = gt.first().map_or(0, |g| g.len());
+    // per frame: subset mean (None when empty) and size
+    let stats: Vec<(Vec<Option<[f64; D]>>, Vec<f64>)> = (0..t_len)
+        .map(|t| {
+            let tree: kiddo::ImmutableKdTree<f32, D> =
+                kiddo::ImmutableKdTree::new_from_slice(&gt[t]).expect("non-empty ground truth");
+            let mut sum = vec![[0f64; D]; n];
+            let mut cnt = vec![0f64; n];
+            for p in &gen[t] {
+                let j = tree
+                    .query(p)
+                    .nearest_one::<kiddo::SquaredEuclidean<f32>>()
+                    .execute()
+                    .item as usize;
+                for k in 0..D {
+                    sum[j][k] += p[k] as f64;
+                }
+                cnt[j] += 1.0;
+            }
+            let mean = (0..n)
+                .map(|j| (cnt[j] > 0.0).then(|| std::array::from_fn(|k| sum[j][k] / cnt[j])))
+                .collect();
+            (mean, cnt)
+        })
+        .collect();
+    let (mut ve, mut nve, mut ae, mut nae) = (0.0, 0usize, 0.0, 0usize);
+    let (mut d1, mut d2) = (Vec::new(), Vec::new());
+    for t in 0..t_len.saturating_sub(1) {
+        for i in 0..n {
+            d1.push(stats[t + 1].1[i] - stats[t].1[i]);
+            if let (Some(a), Some(b)) = (stats[t].0[i], stats[t + 1].0[i]) {
+                let e: f64 = (0..D)
+                    .map(|k| ((b[k] - a[k]) - (gt[t + 1][i][k] - gt[t][i][k]) as f64).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                ve += e;
+                nve += 1;
+            }
+            if t >= 1 {
+                d2.push(stats[t + 1].1[i] - 2.0 * stats[t].1[i] + stats[t - 1].1[i]);
+                if let (Some(a), Some(b), Some(c)) =
+                    (stats[t - 1].0[i], stats[t].0[i], stats[t + 1].0[i])
+                {
+                    let e: f64 = (0..D)
+                        .map(|k| {
+                            ((c[k] - 2.0 * b[k] + a[k])
+                                - (gt[t + 1][i][k] - 2.0 * gt[t][i][k] + gt[t - 1][i][k]) as f64)
+                                .powi(2)
+                        })
+                        .sum::<f64>()
+                        .sqrt();
+                    ae += e;
+                    nae += 1;
+                }
+            }
+        }
+    }
+    let var = |v: &[f64]| {
+        if v.is_empty() {
+            return f64::NAN;
+        }
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64
+    };
+    let div = |x: f64, n: usize| if n > 0 { x / n as f64 } else { f64::NAN };
+    Table2 {
+        velocity_error: div(ve, nve),
+        acceleration_error: div(ae, nae),
+        density_d1_variance: var(&d1),
+        density_d2_variance: var(&d2),
+        frames: t_len,
+    }
+}
+
+#[cfg(test)]
+mod table2_tests {
+    use super::*;
+
+    #[test]
+    fn a_generated_cloud_moving_with_the_samples_has_no_error() {
+        // samples on a line moving with constant speed; the generated points: two per sample
+        // at ±0.01 around it, moving along
+        let gt: Vec<Vec<[f32; 2]>> = (0..5)
+            .map(|t| {
+                (0..10)
+                    .map(|i| [i as f32 * 0.1 + 0.02 * t as f32, 0.0])
+                    .collect()
+            })
+            .collect();
+        let gen: Vec<Vec<[f32; 2]>> = gt
+            .iter()
+            .map(|f| {
+                f.iter()
+                    .flat_map(|p| [[p[0], 0.01], [p[0], -0.01]])
+                    .collect()
+            })
+            .collect();
+        let m = table2(&gen, &gt);
+        assert!(
+            m.velocity_error < 1e-6 && m.acceleration_error < 1e-6,
+            "{m:?}"
+        );
+        assert_eq!((m.density_d1_variance, m.density_d2_variance), (0.0, 0.0));
+        // a generated cloud that stands still while the samples move has the full velocity error
+        let frozen: Vec<Vec<[f32; 2]>> = (0..5).map(|_| gen[0].clone()).collect();
+        let m = table2(&frozen, &gt);
+        assert!(m.velocity_error > 0.0);
+    }
+}

@@ -178,3 +178,53 @@ fn table1_on_patch_batches_and_latent_frequency() {
         String::from_utf8_lossy(&out.stderr).contains("patches, frames and dimension must agree")
     );
 }
+
+#[test]
+fn surface_table2_and_plot() {
+    let d = workdir("em-surface");
+    for (name, speed) in [("gt", 0.02f32), ("gen", 0.02), ("still", 0.0)] {
+        let mut w = SequenceWriter::create(
+            &d.join(name),
+            Meta::new("test", 2, 0.1, 0.1, vec![-1.0; 2], vec![5.0; 2]),
+            false,
+        )
+        .unwrap();
+        for t in 0..5 {
+            let pts: Vec<[f32; 2]> = (0..10)
+                .flat_map(|i| {
+                    let x = i as f32 * 0.1 + speed * t as f32;
+                    if name == "gt" {
+                        vec![[x, 0.0]]
+                    } else {
+                        vec![[x, 0.01], [x, -0.01]]
+                    }
+                })
+                .collect();
+            w.write(t, &Particles::at_rest(pts)).unwrap();
+        }
+    }
+    let out = run_tool("eval-metrics", &d, &["surface", "gen", "gt", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["velocity_error"].as_f64().unwrap() < 1e-6, "{v}");
+    let out = run_tool("eval-metrics", &d, &["surface", "still", "gt", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["velocity_error"].as_f64().unwrap() > 1e-3, "{v}");
+    // a plot of per-frame curves: a real PNG
+    let out = run_tool(
+        "eval-metrics",
+        &d,
+        &["points", "gen", "still", "--plot", "curves.png"],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let png = std::fs::read(d.join("curves.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 5000);
+}

@@ -1,0 +1,80 @@
+//! Per-frame curves as a PNG image (rendered to memory here; `io` writes the file). Text uses the
+//! DejaVu Sans font compiled into the binary, so no system fonts are needed.
+
+use plotters::prelude::*;
+use plotters::style::{register_font, FontStyle};
+
+static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+
+/// An RGB image of `width` × `height` pixels.
+pub struct Image {
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<u8>,
+}
+
+/// Plots each named series against `x`, one panel per series stacked vertically.
+pub fn curves(
+    title: &str,
+    x_label: &str,
+    x: &[f64],
+    series: &[(String, Vec<f64>)],
+) -> Result<Image, String> {
+    let _ = register_font("sans-serif", FontStyle::Normal, FONT);
+    let (w, panel) = (900u32, 220u32);
+    let h = 60 + panel * series.len().max(1) as u32;
+    let mut rgb = vec![255u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let (top, rest) = root.split_vertically(50);
+        top.titled(title, ("sans-serif", 24))
+            .map_err(|e| e.to_string())?;
+        let panels = rest.split_evenly((series.len().max(1), 1));
+        let (x0, x1) = (
+            x.iter().cloned().fold(f64::INFINITY, f64::min),
+            x.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+        );
+        let x1 = if x1 > x0 { x1 } else { x0 + 1.0 };
+        for ((name, y), area) in series.iter().zip(panels.iter()) {
+            let finite: Vec<f64> = y.iter().cloned().filter(|v| v.is_finite()).collect();
+            let (mut y0, mut y1) = (
+                finite.iter().cloned().fold(f64::INFINITY, f64::min),
+                finite.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+            );
+            if !(y1 > y0) {
+                y0 = if y0.is_finite() { y0 - 1.0 } else { 0.0 };
+                y1 = y0 + 2.0;
+            }
+            let pad = 0.05 * (y1 - y0);
+            let mut chart = ChartBuilder::on(area)
+                .margin(10)
+                .x_label_area_size(35)
+                .y_label_area_size(80)
+                .caption(name, ("sans-serif", 18))
+                .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
+                .map_err(|e| e.to_string())?;
+            chart
+                .configure_mesh()
+                .x_desc(x_label)
+                .label_style(("sans-serif", 13))
+                .draw()
+                .map_err(|e| e.to_string())?;
+            chart
+                .draw_series(LineSeries::new(
+                    x.iter()
+                        .cloned()
+                        .zip(y.iter().cloned())
+                        .filter(|(_, v)| v.is_finite()),
+                    &BLUE,
+                ))
+                .map_err(|e| e.to_string())?;
+        }
+        root.present().map_err(|e| e.to_string())?;
+    }
+    Ok(Image {
+        width: w,
+        height: h,
+        rgb,
+    })
+}
