@@ -27,4 +27,6 @@ pub mod points;
 pub mod sdf;
 pub mod spatial;
 pub mod sph;
+#[doc(hidden)]
+pub mod testutil;
 pub mod vecn;

@@ -391,17 +391,7 @@ impl<const D: usize> Grid<D> {
 mod tests {
     use super::*;
 
-    /// A small deterministic generator for test points (no rand dependency).
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
+    use crate::testutil::Lcg;
 
     fn linear_reproduced<const D: usize>(dims: [usize; D]) {
         let origin: [f64; D] = std::array::from_fn(|a| -0.5 + 0.1 * a as f64);
@@ -412,7 +402,8 @@ mod tests {
         let hi = g.max_corner();
         let mut rng = Lcg(42 + D as u64);
         for _ in 0..500 {
-            let p: [f64; D] = std::array::from_fn(|a| origin[a] + rng.next() * (hi[a] - origin[a]));
+            let p: [f64; D] =
+                std::array::from_fn(|a| origin[a] + rng.next_f32() as f64 * (hi[a] - origin[a]));
             let s = g.sample(p) as f64;
             assert!((s - f(p)).abs() < 1e-5, "D={D} at {p:?}: {s} vs {}", f(p));
             let mut out = [0f32; 1];

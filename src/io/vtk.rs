@@ -91,6 +91,17 @@ pub fn pad3<const D: usize>(v: &[[f32; D]]) -> Vec<f32> {
     out
 }
 
+/// A VTK XML file around one data set.
+fn vtk_file(data: DataSet) -> Vtk {
+    Vtk {
+        version: Version::Auto,
+        title: String::new(),
+        byte_order: ByteOrder::LittleEndian,
+        file_path: None,
+        data,
+    }
+}
+
 fn serialise(path: &Path, vtk: Vtk) -> Result<()> {
     let mut f = AtomicFile::create(path)?;
     vtk.write_xml(&mut f)
@@ -130,16 +141,7 @@ pub fn write_points_vtp(path: &Path, points_xyz: Vec<f32>, arrays: Vec<PointArra
             cell: vec![],
         },
     };
-    serialise(
-        path,
-        Vtk {
-            version: Version::Auto,
-            title: String::new(),
-            byte_order: ByteOrder::LittleEndian,
-            file_path: None,
-            data: DataSet::inline(piece),
-        },
-    )
+    serialise(path, vtk_file(DataSet::inline(piece)))
 }
 
 /// Writes a particle frame as `.vtp`: `velocity` (3-vector) and whichever of `density`,
@@ -223,19 +225,13 @@ pub fn write_grids_vti<const D: usize>(path: &Path, grids: &[(&str, &Grid<D>)]) 
     };
     serialise(
         path,
-        Vtk {
-            version: Version::Auto,
-            title: String::new(),
-            byte_order: ByteOrder::LittleEndian,
-            file_path: None,
-            data: DataSet::ImageData {
-                extent: Extent::Ranges(ext),
-                origin,
-                spacing,
-                meta: None,
-                pieces: vec![Piece::Inline(Box::new(piece))],
-            },
-        },
+        vtk_file(DataSet::ImageData {
+            extent: Extent::Ranges(ext),
+            origin,
+            spacing,
+            meta: None,
+            pieces: vec![Piece::Inline(Box::new(piece))],
+        }),
     )
 }
 
@@ -441,14 +437,5 @@ pub fn write_mesh_vtp(path: &Path, m: &crate::sdf::mesh::Mesh) -> Result<()> {
         strips: None,
         data: Attributes::new(),
     };
-    serialise(
-        path,
-        Vtk {
-            version: Version::Auto,
-            title: String::new(),
-            byte_order: ByteOrder::LittleEndian,
-            file_path: None,
-            data: DataSet::inline(piece),
-        },
-    )
+    serialise(path, vtk_file(DataSet::inline(piece)))
 }

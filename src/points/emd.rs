@@ -227,20 +227,13 @@ pub fn assignment_cost<const D: usize>(a: &[[f32; D]], b: &[[f32; D]], phi: &[us
 mod tests {
     use super::*;
 
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f32 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (self.0 >> 40) as f32 / (1u64 << 24) as f32
-        }
-    }
+    use crate::testutil::Lcg;
 
     fn cloud(n: usize, seed: u64) -> Vec<[f32; 3]> {
         let mut r = Lcg(seed);
-        (0..n).map(|_| [r.next(), r.next(), r.next()]).collect()
+        (0..n)
+            .map(|_| [r.next_f32(), r.next_f32(), r.next_f32()])
+            .collect()
     }
 
     fn brute_force(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {

@@ -205,26 +205,17 @@ pub fn z_order<const D: usize>(pts: &[[f32; D]], cell: f32) -> Vec<u32> {
 mod tests {
     use super::*;
 
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f32 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (self.0 >> 40) as f32 / (1u64 << 24) as f32
-        }
-    }
+    use crate::testutil::Lcg;
 
     fn brute_force_matches<const D: usize>() {
         let mut r = Lcg(7);
         let pts: Vec<[f32; D]> = (0..600)
-            .map(|_| std::array::from_fn(|_| r.next() * 2.0 - 0.5))
+            .map(|_| std::array::from_fn(|_| r.next_f32() * 2.0 - 0.5))
             .collect();
         let h = 0.3;
         let g = CellGrid::build(h, &pts);
         let queries: Vec<[f32; D]> = (0..100)
-            .map(|_| std::array::from_fn(|_| r.next() * 3.0 - 1.0))
+            .map(|_| std::array::from_fn(|_| r.next_f32() * 3.0 - 1.0))
             .collect();
         for q in queries.iter().chain(pts.iter().take(50)) {
             let mut found = Vec::new();

@@ -166,6 +166,14 @@ fn base(name: &str, dim: usize, domain: BoxSpec, r: f64) -> Scene {
     }
 }
 
+/// A tank [0, tank] with a fluid block [0, fluid] in its lower corner.
+fn column_in_tank(name: &str, tank: &[f64], fluid_max: &[f64], r: f64) -> Scene {
+    let dim = tank.len();
+    let mut s = base(name, dim, bx(&vec![0.0; dim], tank), r);
+    s.fluid_boxes.push(fluid(&vec![0.0; dim], fluid_max));
+    s
+}
+
 fn dam_break(dim: usize, r: f64) -> Scene {
     let a = DAM_A;
     let (dmax, fmax) = if dim == 2 {
@@ -173,17 +181,16 @@ fn dam_break(dim: usize, r: f64) -> Scene {
     } else {
         (vec![8.0 * a, 4.0 * a, a], vec![a, 2.0 * a, a])
     };
-    let mut s = base(
+    let mut s = column_in_tank(
         if dim == 2 {
             "dam-break-2d"
         } else {
             "dam-break-3d"
         },
-        dim,
-        bx(&vec![0.0; dim], &dmax),
+        &dmax,
+        &fmax,
         r,
     );
-    s.fluid_boxes.push(fluid(&vec![0.0; dim], &fmax));
     s.duration = 0.25;
     s.fps = 100.0;
     s
@@ -233,17 +240,16 @@ fn hydrostatic(dim: usize, r: f64) -> Scene {
     } else {
         (vec![0.2, 0.5, 0.2], vec![0.2, 0.3, 0.2])
     };
-    let mut s = base(
+    let mut s = column_in_tank(
         if dim == 2 {
             "hydrostatic-2d"
         } else {
             "hydrostatic-3d"
         },
-        dim,
-        bx(&vec![0.0; dim], &dmax),
+        &dmax,
+        &fmax,
         r,
     );
-    s.fluid_boxes.push(fluid(&vec![0.0; dim], &fmax));
     s.viscosity = 1e-3;
     s.duration = 2.0;
     s.fps = 10.0;

@@ -6,16 +6,7 @@ use liquid::io::sequence::{Meta, SequenceWriter};
 use liquid::sdf::{interface_points, sdf_from_particles, LevelSetParams, Placement};
 use liquid::{AnyGrid, Grid, Particles};
 
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f32 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (self.0 >> 40) as f32 / (1u64 << 24) as f32 - 0.5
-    }
-}
+use liquid::testutil::Lcg;
 
 /// Lattice points of spacing `s` inside the ball of radius `r0` around `c`, jittered by ±5% of s.
 fn ball<const D: usize>(c: [f32; D], r0: f32, s: f32) -> Vec<[f32; D]> {
@@ -32,7 +23,9 @@ fn ball<const D: usize>(c: [f32; D], r0: f32, s: f32) -> Vec<[f32; D]> {
         });
         let d2: f32 = (0..D).map(|a| (x[a] - c[a]).powi(2)).sum();
         if d2 < r0 * r0 {
-            out.push(std::array::from_fn(|a| x[a] + 0.1 * s * rng.next()));
+            out.push(std::array::from_fn(|a| {
+                x[a] + 0.1 * s * (rng.next_f32() - 0.5)
+            }));
         }
     }
     out
