@@ -202,23 +202,31 @@ pub fn particle_level_set<const D: usize>(
         .for_each(|(lin, v)| *v = eval(to32(cmeta.position(cmeta.unlinear(lin)))));
     let mut g = Grid::zeros(at.dims, at.origin, at.spacing_vec(), 1)?;
     let meta = g.zeros_like(1);
+    let far_skip_ok = 2.0 * at.spacing * (D as f64).sqrt() < 0.5 * rk as f64;
     g.data_mut()
         .par_iter_mut()
         .enumerate()
         .for_each(|(lin, v)| {
             let idx = meta.unlinear(lin);
-            let mut deep = true;
+            // deep inside: all coarse corners below −0.9 r̄; far outside: no particle within R
+            // of any coarse corner, so none within R − (coarse diagonal) of the node, where φ
+            // is clearly positive and far from the zero set
+            let (mut inside, mut empty) = (true, true);
             for corner in 0..(1usize << D) {
                 let c: [usize; D] = std::array::from_fn(|a| {
                     ((idx[a] / 2) + ((corner >> a) & 1)).min(coarse_dims[a] - 1)
                 });
-                if coarse.get(c, 0) >= -0.9 * rbar {
-                    deep = false;
+                let cv = coarse.get(c, 0);
+                inside &= cv < -0.9 * rbar;
+                empty &= cv >= rk;
+                if !inside && !empty {
                     break;
                 }
             }
-            *v = if deep {
+            *v = if inside {
                 -rbar
+            } else if empty && far_skip_ok {
+                rk
             } else {
                 eval(to32(meta.position(idx)))
             };
@@ -356,27 +364,136 @@ pub fn redistance<const D: usize>(phi: &mut Grid<D>, band: Option<f64>) -> Resul
             }
         }
     });
-    // far field on a coarser grid
+    // far field on a coarser grid: the nearest sample per coarse node, seeded from the near
+    // band and propagated by closest-point sweeps in all 2^D orders (each node adopts a
+    // neighbour's sample when it is closer), then the distance to it
     let f = FAR_COARSENING;
     let coarse_dims: [usize; D] = std::array::from_fn(|a| (dims[a] - 1).div_ceil(f) + 1);
     let coarse_h: [f64; D] = std::array::from_fn(|a| h[a] * f as f64);
     let mut far = Grid::zeros(coarse_dims, o, coarse_h, 1)?;
-    let tree: ImmutableKdTree<f32, D> = ImmutableKdTree::new_from_slice(&pts)
-        .map_err(|e| SdfError::Invalid(format!("kd-tree: {e:?}")))?;
     let cmeta = far.zeros_like(1);
+    let cpos = |lin: usize| -> [f32; D] {
+        let x = cmeta.position(cmeta.unlinear(lin));
+        std::array::from_fn(|a| x[a] as f32)
+    };
+    let dist2 =
+        |x: [f32; D], k: u32| -> f32 { (0..D).map(|a| (x[a] - pts[k as usize][a]).powi(2)).sum() };
+    let mut nearest: Vec<u32> = (0..far.num_nodes())
+        .into_par_iter()
+        .map(|lin| {
+            let c = cmeta.unlinear(lin);
+            let fine: [usize; D] = std::array::from_fn(|a| (c[a] * f).min(dims[a] - 1));
+            let key = best[meta.linear(fine)].load(Ordering::Relaxed);
+            if key == u64::MAX {
+                u32::MAX
+            } else {
+                (key & 0xffff_ffff) as u32
+            }
+        })
+        .collect();
+    if nearest.iter().all(|&k| k == u32::MAX) {
+        // a grid too coarse for the band to reach a coarse node: seed by brute force
+        let tree: ImmutableKdTree<f32, D> = ImmutableKdTree::new_from_slice(&pts)
+            .map_err(|e| SdfError::Invalid(format!("kd-tree: {e:?}")))?;
+        nearest.par_iter_mut().enumerate().for_each(|(lin, k)| {
+            *k = tree
+                .query(&cpos(lin))
+                .nearest_one::<SquaredEuclidean<f32>>()
+                .execute()
+                .item as u32;
+        });
+    }
+    let ncoarse = far.num_nodes();
+    let stride: [usize; D] = std::array::from_fn(|a| coarse_dims[..a].iter().product());
+    for _round in 0..2 {
+        for order in 0..(1usize << D) {
+            for step in 0..ncoarse {
+                // walk the grid with axis a reversed when bit a of `order` is set
+                let mut rest = step;
+                let mut lin = 0;
+                let mut c = [0usize; D];
+                for a in 0..D {
+                    let i = rest % coarse_dims[a];
+                    rest /= coarse_dims[a];
+                    c[a] = if (order >> a) & 1 == 1 {
+                        coarse_dims[a] - 1 - i
+                    } else {
+                        i
+                    };
+                    lin += c[a] * stride[a];
+                }
+                let x = cpos(lin);
+                let mut cur = nearest[lin];
+                let mut cur_d = if cur == u32::MAX {
+                    f32::INFINITY
+                } else {
+                    dist2(x, cur)
+                };
+                for a in 0..D {
+                    // the neighbour already visited in this sweep
+                    let prev = if (order >> a) & 1 == 1 {
+                        (c[a] + 1 < coarse_dims[a]).then(|| lin + stride[a])
+                    } else {
+                        (c[a] > 0).then(|| lin - stride[a])
+                    };
+                    if let Some(nb) = prev {
+                        let k = nearest[nb];
+                        if k != u32::MAX && k != cur {
+                            let d = dist2(x, k);
+                            if d < cur_d {
+                                cur = k;
+                                cur_d = d;
+                            }
+                        }
+                    }
+                }
+                nearest[lin] = cur;
+            }
+        }
+    }
+    // axis sweeps miss some diagonal routes: relax over the full 3^D stencil (Jacobi)
+    for _ in 0..2 {
+        nearest = (0..ncoarse)
+            .into_par_iter()
+            .map(|lin| {
+                let c = cmeta.unlinear(lin);
+                let x = cpos(lin);
+                let mut cur = nearest[lin];
+                let mut cur_d = if cur == u32::MAX {
+                    f32::INFINITY
+                } else {
+                    dist2(x, cur)
+                };
+                for nb in 0..3usize.pow(D as u32) {
+                    let mut r = nb;
+                    let mut ok = true;
+                    let mut j = 0usize;
+                    for a in 0..D {
+                        let off = (r % 3) as isize - 1;
+                        r /= 3;
+                        let ca = c[a] as isize + off;
+                        ok &= ca >= 0 && (ca as usize) < coarse_dims[a];
+                        j += (ca.max(0) as usize) * stride[a];
+                    }
+                    if ok {
+                        let k = nearest[j];
+                        if k != u32::MAX && k != cur {
+                            let d = dist2(x, k);
+                            if d < cur_d {
+                                cur = k;
+                                cur_d = d;
+                            }
+                        }
+                    }
+                }
+                cur
+            })
+            .collect();
+    }
     far.data_mut()
         .par_iter_mut()
         .enumerate()
-        .for_each(|(lin, v)| {
-            let x = cmeta.position(cmeta.unlinear(lin));
-            let q: [f32; D] = std::array::from_fn(|a| x[a] as f32);
-            *v = tree
-                .query(&q)
-                .nearest_one::<SquaredEuclidean<f32>>()
-                .execute()
-                .distance
-                .sqrt();
-        });
+        .for_each(|(lin, v)| *v = dist2(cpos(lin), nearest[lin]).sqrt());
     // interface samples binned for the blend around each node's nearest sample
     let bins = CellGrid::build(1.5 * cell, &pts);
     let band = band.map(|b| b as f32);

@@ -63,6 +63,14 @@ fn check_ball<const D: usize>() {
         if d.abs() > dx {
             assert_eq!(v < 0.0, d < 0.0, "{D}D: wrong sign at {p:?}");
         }
+        if d.abs() > 5.0 * dx && d + r0 > 8.0 * dx {
+            // far field (coarse closest-point sweeps, interpolated), away from the kink at the
+            // centre where the interpolated cone is blunted: within a cell
+            assert!(
+                (v - d).abs() <= dx,
+                "{D}D: far φ = {v}, distance {d} at {p:?}"
+            );
+        }
         let interior = (0..D).all(|a| idx[a] > 0 && idx[a] + 1 < g.dims()[a]);
         if interior && d.abs() >= dx && d.abs() <= 3.0 * dx {
             let grad = g.gradient_at(idx, 0);
