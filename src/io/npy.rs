@@ -553,7 +553,7 @@ mod tests {
         w.add("c", &AnyArray::I32(i32a.clone())).unwrap();
         w.add("d", &AnyArray::I64(i64a.clone())).unwrap();
         w.finish().unwrap();
-        let mut r = NpzIn::open(&p).unwrap();
+        let r = NpzIn::open(&p).unwrap();
         assert_eq!(r.names(), &["a", "b", "c", "d"]);
         assert_eq!(r.read("a").unwrap(), AnyArray::F32(f32a));
         assert_eq!(r.read("b").unwrap(), AnyArray::F64(f64a));
@@ -631,7 +631,7 @@ mod tests {
         let mut w = NpzOut::create(&p, false).unwrap();
         w.add_f32("pos", &a).unwrap();
         w.finish().unwrap();
-        let mut r = NpzIn::open(&p).unwrap();
+        let r = NpzIn::open(&p).unwrap();
         let msg = r.read("vel").unwrap_err().to_string();
         assert!(msg.ends_with("no array 'vel' (the file has: pos)"), "{msg}");
         let msg = r.read_f32_finite("pos").unwrap_err().to_string();

@@ -135,7 +135,7 @@ fn grid_values_layout_matches_contract() {
     })
     .unwrap();
     write_grid(&d.join("g.npz"), &g, None).unwrap();
-    let mut z = liquid::io::npy::NpzIn::open(&d.join("g.npz")).unwrap();
+    let z = liquid::io::npy::NpzIn::open(&d.join("g.npz")).unwrap();
     let v = z.read("values").unwrap();
     assert_eq!(v.shape(), &[2, 3, 4]);
     let v = v.into_f32();

@@ -142,7 +142,7 @@ fn we_read_numpy_files() {
         g.get([5, 4, 3, 2], 0),
         0.5 * (((2 * 4 + 3) * 5 + 4) * 6 + 5) as f32
     );
-    let mut z = NpzIn::open(&d.join("frame.npz")).unwrap();
+    let z = NpzIn::open(&d.join("frame.npz")).unwrap();
     assert_eq!(z.names(), &["pos", "vel", "rho", "id"]);
     assert_eq!(z.read("id").unwrap().dtype(), "int64");
 }
