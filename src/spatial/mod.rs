@@ -254,3 +254,110 @@ mod tests {
         assert_eq!(morton([3u32, 0, 0]), 9);
     }
 }
+
+/// SplitMix64: a small, fast, seedable generator for reproducible random choices.
+#[derive(Debug, Clone)]
+pub struct SplitMix64(pub u64);
+
+impl SplitMix64 {
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in 0..n (n > 0).
+    pub fn below(&mut self, n: usize) -> usize {
+        ((self.next_u64() as u128 * n as u128) >> 64) as usize
+    }
+}
+
+/// A Poisson-disk subset of `points`: indices of points no two of which are closer than
+/// `radius`, maximal (every input point lies within `radius` of a chosen one), chosen by dart
+/// throwing over a seeded random order of the inputs. The same points, radius and seed give the
+/// same subset.
+pub fn poisson_disk_subset<const D: usize>(
+    points: &[[f32; D]],
+    radius: f32,
+    seed: u64,
+) -> Vec<usize> {
+    use std::collections::HashMap;
+    assert!(radius > 0.0 && radius.is_finite());
+    let mut order: Vec<usize> = (0..points.len()).collect();
+    let mut rng = SplitMix64(seed);
+    for i in (1..order.len()).rev() {
+        order.swap(i, rng.below(i + 1));
+    }
+    let inv = 1.0 / radius;
+    let key = |x: &[f32; D]| -> [i32; D] { std::array::from_fn(|a| (x[a] * inv).floor() as i32) };
+    let mut cells: HashMap<[i32; D], Vec<usize>> = HashMap::new();
+    let mut chosen = Vec::new();
+    let r2 = radius * radius;
+    for i in order {
+        let x = points[i];
+        let k = key(&x);
+        let mut free = true;
+        'search: for nb in 0..3usize.pow(D as u32) {
+            let mut r = nb;
+            let c: [i32; D] = std::array::from_fn(|a| {
+                let o = (r % 3) as i32 - 1;
+                r /= 3;
+                k[a] + o
+            });
+            if let Some(list) = cells.get(&c) {
+                for &j in list {
+                    if crate::vecn::norm2(crate::vecn::sub(x, points[j])) < r2 {
+                        free = false;
+                        break 'search;
+                    }
+                }
+            }
+        }
+        if free {
+            cells.entry(k).or_default().push(i);
+            chosen.push(i);
+        }
+    }
+    chosen.sort_unstable();
+    chosen
+}
+
+#[cfg(test)]
+mod poisson_tests {
+    use super::*;
+    use crate::testutil::Lcg;
+
+    #[test]
+    fn poisson_disk_is_separated_maximal_and_reproducible() {
+        let mut r = Lcg(11);
+        let pts: Vec<[f32; 2]> = (0..2000).map(|_| [r.next_f32(), r.next_f32()]).collect();
+        let rad = 0.05;
+        let s = poisson_disk_subset(&pts, rad, 7);
+        for (a, &i) in s.iter().enumerate() {
+            for &j in &s[a + 1..] {
+                assert!(
+                    crate::vecn::norm(crate::vecn::sub(pts[i], pts[j])) >= rad,
+                    "{i} and {j} too close"
+                );
+            }
+        }
+        for p in &pts {
+            assert!(
+                s.iter()
+                    .any(|&i| crate::vecn::norm(crate::vecn::sub(*p, pts[i])) < rad),
+                "not maximal"
+            );
+        }
+        assert_eq!(s, poisson_disk_subset(&pts, rad, 7));
+        assert_ne!(s, poisson_disk_subset(&pts, rad, 8));
+        // about one point per disk area of radius/2 packing: between the hexagonal bounds
+        let n = s.len() as f32;
+        assert!(
+            n > 1.0 / (std::f32::consts::PI * rad * rad)
+                && n < 4.0 / (std::f32::consts::PI * rad * rad * 0.75),
+            "{n}"
+        );
+    }
+}
