@@ -181,6 +181,7 @@ pub struct Iisph<const D: usize> {
     aii: Vec<f32>,
     rho_adv: Vec<f32>,
     disp: Vec<[f32; D]>,
+    err_buf: Vec<f64>,
     time: f64,
     steps: u64,
 }
@@ -239,6 +240,7 @@ impl<const D: usize> Iisph<D> {
             aii: vec![0.0; n],
             rho_adv: vec![0.0; n],
             disp: vec![[0.0; D]; n],
+            err_buf: Vec::new(),
             time,
             steps: 0,
             prm,
@@ -370,7 +372,9 @@ impl<const D: usize> Iisph<D> {
         self.press.par_iter_mut().for_each(|p| *p *= WARM_START);
         let rho0 = prm.rho0;
         let n = self.pos.len();
-        let mut err_buf = vec![0f64; n];
+        // per-particle compression of the current iteration (buffer kept between steps)
+        let mut err_buf = std::mem::take(&mut self.err_buf);
+        err_buf.resize(n, 0.0);
         let mut iterations = 0;
         let mut error;
         loop {
@@ -409,14 +413,6 @@ impl<const D: usize> Iisph<D> {
                     });
             }
             iterations += 1;
-            if std::env::var("LIQ_DBG").is_ok() {
-                let (imax, emax) =
-                    err_buf
-                        .iter()
-                        .enumerate()
-                        .fold((0, 0.0), |a, (i, &e)| if e > a.1 { (i, e) } else { a });
-                eprintln!("  it {iterations} max err {:.4} at {:?} p {:.0} aii {:.3e} rho {:.1} rho_adv {:.1}", emax, self.pos[imax], self.press[imax], self.aii[imax], self.rho[imax], self.rho_adv[imax]);
-            }
             error = if n > 0 {
                 (det_sum(&err_buf) / n as f64) as f32
             } else {
@@ -431,6 +427,7 @@ impl<const D: usize> Iisph<D> {
                 break;
             }
         }
+        self.err_buf = err_buf;
         if iterations >= prm.max_iterations && error > 10.0 * prm.max_density_error {
             return Err(SolverError::Diverged {
                 time: self.time,
