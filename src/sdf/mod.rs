@@ -378,6 +378,16 @@ pub fn redistance<const D: usize>(phi: &mut Grid<D>, band: Option<f64>) -> Resul
     };
     let dist2 =
         |x: [f32; D], k: u32| -> f32 { (0..D).map(|a| (x[a] - pts[k as usize][a]).powi(2)).sum() };
+    // take sample k for the node at x when it is closer than the current one
+    let adopt = |x: [f32; D], k: u32, cur: &mut u32, cur_d: &mut f32| {
+        if k != u32::MAX && k != *cur {
+            let d = dist2(x, k);
+            if d < *cur_d {
+                *cur = k;
+                *cur_d = d;
+            }
+        }
+    };
     let mut nearest: Vec<u32> = (0..far.num_nodes())
         .into_par_iter()
         .map(|lin| {
@@ -437,14 +447,7 @@ pub fn redistance<const D: usize>(phi: &mut Grid<D>, band: Option<f64>) -> Resul
                         (c[a] > 0).then(|| lin - stride[a])
                     };
                     if let Some(nb) = prev {
-                        let k = nearest[nb];
-                        if k != u32::MAX && k != cur {
-                            let d = dist2(x, k);
-                            if d < cur_d {
-                                cur = k;
-                                cur_d = d;
-                            }
-                        }
+                        adopt(x, nearest[nb], &mut cur, &mut cur_d);
                     }
                 }
                 nearest[lin] = cur;
@@ -476,14 +479,7 @@ pub fn redistance<const D: usize>(phi: &mut Grid<D>, band: Option<f64>) -> Resul
                         j += (ca.max(0) as usize) * stride[a];
                     }
                     if ok {
-                        let k = nearest[j];
-                        if k != u32::MAX && k != cur {
-                            let d = dist2(x, k);
-                            if d < cur_d {
-                                cur = k;
-                                cur_d = d;
-                            }
-                        }
+                        adopt(x, nearest[j], &mut cur, &mut cur_d);
                     }
                 }
                 cur

@@ -269,30 +269,23 @@ fn stairs(p: &[f64], r: f64) -> Scene {
     s
 }
 
-const DROP_2D: &[ParamSpec] = &[
-    ParamSpec {
-        name: "drop_x",
-        lo: 0.3,
-        hi: 0.7,
-        default_alpha: 0.5,
-        doc: "drop centre x (m)",
-    },
-    ParamSpec {
-        name: "drop_size",
-        lo: 0.05,
-        hi: 0.12,
-        default_alpha: 0.5,
-        doc: "drop radius (m)",
-    },
-];
+const DROP_X: ParamSpec = ParamSpec {
+    name: "drop_x",
+    lo: 0.3,
+    hi: 0.7,
+    default_alpha: 0.5,
+    doc: "drop centre x (m)",
+};
+const DROP_SIZE: ParamSpec = ParamSpec {
+    name: "drop_size",
+    lo: 0.05,
+    hi: 0.12,
+    default_alpha: 0.5,
+    doc: "drop radius (m)",
+};
+const DROP_2D: &[ParamSpec] = &[DROP_X, DROP_SIZE];
 const DROP_3D: &[ParamSpec] = &[
-    ParamSpec {
-        name: "drop_x",
-        lo: 0.3,
-        hi: 0.7,
-        default_alpha: 0.5,
-        doc: "drop centre x (m)",
-    },
+    DROP_X,
     ParamSpec {
         name: "drop_y",
         lo: 0.3,
@@ -300,13 +293,7 @@ const DROP_3D: &[ParamSpec] = &[
         default_alpha: 0.5,
         doc: "drop centre z (m; the second horizontal axis, 'drop y' in paper A)",
     },
-    ParamSpec {
-        name: "drop_size",
-        lo: 0.05,
-        hi: 0.12,
-        default_alpha: 0.5,
-        doc: "drop radius (m)",
-    },
+    DROP_SIZE,
 ];
 const STAIRS: &[ParamSpec] = &[
     ParamSpec {
