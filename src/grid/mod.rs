@@ -64,7 +64,42 @@ macro_rules! with_grid {
     };
 }
 
+/// Steps `idx` to the next index of the box `lo..=hi` in x-fastest order, counting from axis
+/// `first` (axes below it are left alone); false when the box is exhausted.
+#[inline]
+pub fn next_index<const D: usize>(
+    idx: &mut [usize; D],
+    lo: &[usize; D],
+    hi: &[usize; D],
+    first: usize,
+) -> bool {
+    for a in first..D {
+        if idx[a] < hi[a] {
+            idx[a] += 1;
+            return true;
+        }
+        idx[a] = lo[a];
+    }
+    false
+}
+
 impl AnyGrid {
+    /// Wraps a grid of a dimension known only as a const parameter (2, 3 or 4).
+    pub fn from_dim<const D: usize>(g: Grid<D>) -> AnyGrid {
+        let b: Box<dyn std::any::Any> = Box::new(g);
+        match D {
+            2 => AnyGrid::D2(*b.downcast().expect("D = 2")),
+            3 => AnyGrid::D3(*b.downcast().expect("D = 3")),
+            4 => AnyGrid::D4(*b.downcast().expect("D = 4")),
+            _ => panic!("grids have 2, 3 or 4 dimensions, not {D}"),
+        }
+    }
+
+    /// The grid as `Grid<D>` if it has dimension D.
+    pub fn as_dim<const D: usize>(&self) -> Option<&Grid<D>> {
+        crate::with_grid!(self, g => (g as &dyn std::any::Any).downcast_ref::<Grid<D>>())
+    }
+
     pub fn dim(&self) -> usize {
         match self {
             AnyGrid::D2(_) => 2,
@@ -478,6 +513,15 @@ mod tests {
             g.data(),
             &[0.0, 0.0, 1.0, 0.0, 2.0, 0.0, 0.0, 10.0, 1.0, 10.0, 2.0, 10.0]
         );
+    }
+
+    #[test]
+    fn dimension_generic_wrapping() {
+        let g = Grid::<3>::zeros([2, 3, 4], [0.0; 3], [1.0; 3], 1).unwrap();
+        let a = AnyGrid::from_dim(g.clone());
+        assert_eq!(a.dim(), 3);
+        assert_eq!(a.as_dim::<3>(), Some(&g));
+        assert!(a.as_dim::<2>().is_none() && a.as_dim::<4>().is_none());
     }
 
     #[test]

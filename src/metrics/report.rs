@@ -68,66 +68,57 @@ pub fn sdf(
         .map(io::grid::read_grid)
         .transpose()?
         .map(|g| g.grid);
-    let same = |x: &AnyGrid, y: &AnyGrid| -> bool {
-        crate::with_grid!(x, gx => crate::with_grid!(y, gy => gx.dims().to_vec() == gy.dims().to_vec()
-            && gx.origin().to_vec() == gy.origin().to_vec()
-            && gx.spacing().to_vec() == gy.spacing().to_vec()
-            && gx.ncomp() == 1 && gy.ncomp() == 1))
-    };
-    let names = [Some(a), Some(b), baseline];
-    for (g, p) in [Some(&ga), gc.as_ref()]
-        .into_iter()
-        .zip([names[0], names[2]])
-    {
-        if let (Some(g), Some(p)) = (g, p) {
-            if !same(g, &gb) {
-                return Err(ReportError::Mismatch(format!(
+    match gb.dim() {
+        2 => sdf_dim::<2>(
+            &ga,
+            &gb,
+            gc.as_ref(),
+            [a, b, baseline.unwrap_or(b)],
+            tanh_width,
+        ),
+        3 => sdf_dim::<3>(
+            &ga,
+            &gb,
+            gc.as_ref(),
+            [a, b, baseline.unwrap_or(b)],
+            tanh_width,
+        ),
+        _ => sdf_dim::<4>(
+            &ga,
+            &gb,
+            gc.as_ref(),
+            [a, b, baseline.unwrap_or(b)],
+            tanh_width,
+        ),
+    }
+}
+
+fn sdf_dim<'g, const D: usize>(
+    a: &'g AnyGrid,
+    b: &'g AnyGrid,
+    c: Option<&'g AnyGrid>,
+    paths: [&Path; 3],
+    tanh_width: f64,
+) -> Result<SdfMetrics, ReportError> {
+    let y = b.as_dim::<D>().expect("dimension chosen from b");
+    // a grid comparable with the reference: same dimension, placement, one component
+    let like_b = |g: &'g AnyGrid, p: &Path| -> Result<&'g crate::grid::Grid<D>, ReportError> {
+        g.as_dim::<D>()
+            .filter(|x| {
+                x.dims() == y.dims() && x.origin() == y.origin() && x.spacing() == y.spacing()
+            })
+            .filter(|x| x.ncomp() == 1 && y.ncomp() == 1)
+            .ok_or_else(|| {
+                ReportError::Mismatch(format!(
                     "{} and {} are not scalar grids of the same placement",
                     p.display(),
-                    b.display()
-                )));
-            }
-        }
-    }
-    Ok(match (&ga, &gb, &gc) {
-        (AnyGrid::D2(x), AnyGrid::D2(y), c) => sdf_metrics(
-            x,
-            y,
-            c.as_ref().and_then(|c| {
-                if let AnyGrid::D2(c) = c {
-                    Some(c)
-                } else {
-                    None
-                }
-            }),
-            tanh_width,
-        ),
-        (AnyGrid::D3(x), AnyGrid::D3(y), c) => sdf_metrics(
-            x,
-            y,
-            c.as_ref().and_then(|c| {
-                if let AnyGrid::D3(c) = c {
-                    Some(c)
-                } else {
-                    None
-                }
-            }),
-            tanh_width,
-        ),
-        (AnyGrid::D4(x), AnyGrid::D4(y), c) => sdf_metrics(
-            x,
-            y,
-            c.as_ref().and_then(|c| {
-                if let AnyGrid::D4(c) = c {
-                    Some(c)
-                } else {
-                    None
-                }
-            }),
-            tanh_width,
-        ),
-        _ => unreachable!("placements checked"),
-    })
+                    paths[1].display()
+                ))
+            })
+    };
+    let x = like_b(a, paths[0])?;
+    let base = c.map(|c| like_b(c, paths[2])).transpose()?;
+    Ok(sdf_metrics(x, y, base, tanh_width))
 }
 
 /// Per-frame simulation statistics of a sequence.
@@ -496,23 +487,16 @@ pub fn surface(gen: &Path, gt: &Path) -> Result<super::temporal::Table2, ReportE
             cb[k].len()
         )));
     }
-    macro_rules! split {
-        ($v:expr, $variant:path) => {
-            $v.iter()
-                .map(|c| {
-                    if let $variant(p) = c {
-                        Some(p.pos.clone())
-                    } else {
-                        None
-                    }
-                })
-                .collect::<Option<Vec<_>>>()
-        };
+    // every frame's positions as D-dimensional points, None if any frame has another dimension
+    fn positions<const D: usize>(v: &[Cloud]) -> Option<Vec<Vec<[f32; D]>>> {
+        v.iter()
+            .map(|c| c.clone().into_dim::<D>().map(|p| p.pos))
+            .collect()
     }
-    if let (Some(a), Some(b)) = (split!(ca, Cloud::D2), split!(cb, Cloud::D2)) {
+    if let (Some(a), Some(b)) = (positions::<2>(&ca), positions::<2>(&cb)) {
         return Ok(super::temporal::table2(&a, &b));
     }
-    if let (Some(a), Some(b)) = (split!(ca, Cloud::D3), split!(cb, Cloud::D3)) {
+    if let (Some(a), Some(b)) = (positions::<3>(&ca), positions::<3>(&cb)) {
         return Ok(super::temporal::table2(&a, &b));
     }
     Err(ReportError::Mismatch(format!(

@@ -98,6 +98,25 @@ impl<const D: usize> Particles<D> {
 }
 
 impl Cloud {
+    /// Wraps particles of a dimension known only as a const parameter (2 or 3).
+    pub fn from_dim<const D: usize>(p: Particles<D>) -> Cloud {
+        let b: Box<dyn std::any::Any> = Box::new(p);
+        match D {
+            2 => Cloud::D2(*b.downcast().expect("D = 2")),
+            3 => Cloud::D3(*b.downcast().expect("D = 3")),
+            _ => panic!("clouds have 2 or 3 dimensions, not {D}"),
+        }
+    }
+
+    /// The particles as `Particles<D>` if the cloud has dimension D.
+    pub fn into_dim<const D: usize>(self) -> Option<Particles<D>> {
+        let b: Box<dyn std::any::Any> = match self {
+            Cloud::D2(p) => Box::new(p),
+            Cloud::D3(p) => Box::new(p),
+        };
+        b.downcast::<Particles<D>>().ok().map(|p| *p)
+    }
+
     pub fn dim(&self) -> usize {
         match self {
             Cloud::D2(_) => 2,
@@ -129,6 +148,15 @@ impl From<Particles<3>> for Cloud {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn dimension_generic_wrapping() {
+        let p = Particles::<2>::at_rest(vec![[1.0, 2.0]]);
+        let c = Cloud::from_dim(p.clone());
+        assert_eq!(c.dim(), 2);
+        assert!(c.clone().into_dim::<3>().is_none());
+        assert_eq!(c.into_dim::<2>(), Some(p));
+    }
 
     #[test]
     fn check_finds_length_mismatch_and_nan() {

@@ -350,17 +350,8 @@ pub fn redistance<const D: usize>(phi: &mut Grid<D>, band: Option<f64>) -> Resul
                 let key = ((d2.to_bits() as u64) << 32) | k as u64;
                 best[meta.linear(idx)].fetch_min(key, Ordering::Relaxed);
             }
-            let mut a = 0;
-            loop {
-                if a == D {
-                    return;
-                }
-                if idx[a] < hi[a] {
-                    idx[a] += 1;
-                    break;
-                }
-                idx[a] = lo[a];
-                a += 1;
+            if !crate::grid::next_index(&mut idx, &lo, &hi, 0) {
+                return;
             }
         }
     });
@@ -433,12 +424,8 @@ pub fn redistance<const D: usize>(phi: &mut Grid<D>, band: Option<f64>) -> Resul
                     lin += c[a] * stride[a];
                 }
                 let x = cpos(lin);
-                let mut cur = nearest[lin];
-                let mut cur_d = if cur == u32::MAX {
-                    f32::INFINITY
-                } else {
-                    dist2(x, cur)
-                };
+                let (mut cur, mut cur_d) = (u32::MAX, f32::INFINITY);
+                adopt(x, nearest[lin], &mut cur, &mut cur_d);
                 for a in 0..D {
                     // the neighbour already visited in this sweep
                     let prev = if (order >> a) & 1 == 1 {
@@ -461,12 +448,8 @@ pub fn redistance<const D: usize>(phi: &mut Grid<D>, band: Option<f64>) -> Resul
             .map(|lin| {
                 let c = cmeta.unlinear(lin);
                 let x = cpos(lin);
-                let mut cur = nearest[lin];
-                let mut cur_d = if cur == u32::MAX {
-                    f32::INFINITY
-                } else {
-                    dist2(x, cur)
-                };
+                let (mut cur, mut cur_d) = (u32::MAX, f32::INFINITY);
+                adopt(x, nearest[lin], &mut cur, &mut cur_d);
                 for nb in 0..3usize.pow(D as u32) {
                     let mut r = nb;
                     let mut ok = true;

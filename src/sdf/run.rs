@@ -4,7 +4,7 @@
 
 use super::{resample_axis, sdf_from_particles, stack, LevelSetParams, Placement, SdfError};
 use crate::grid::{AnyGrid, Grid};
-use crate::io::sequence::{list_frames, Sequence};
+use crate::io::sequence::Sequence;
 use crate::io::{self, IoError};
 use crate::particles::Cloud;
 use rayon::prelude::*;
@@ -260,11 +260,7 @@ fn frame_to_file<const D: usize>(
         }
         files.push(mesh_path.clone());
     }
-    let any = if D == 2 {
-        AnyGrid::D2(cast::<D, 2>(g))
-    } else {
-        AnyGrid::D3(cast::<D, 3>(g))
-    };
+    let any = AnyGrid::from_dim(g);
     files.extend(write_any(
         out,
         any,
@@ -272,20 +268,6 @@ fn frame_to_file<const D: usize>(
         opts.vtk,
     )?);
     Ok((dims, files))
-}
-
-/// `Grid<A>` as `Grid<B>` when A == B (checked at run time).
-fn cast<const A: usize, const B: usize>(g: Grid<A>) -> Grid<B> {
-    assert_eq!(A, B);
-    let (dims, o, h, nc) = (g.dims(), g.origin(), g.spacing(), g.ncomp());
-    Grid::from_vec(
-        std::array::from_fn(|a| dims[a]),
-        std::array::from_fn(|a| o[a]),
-        std::array::from_fn(|a| h[a]),
-        nc,
-        g.into_data(),
-    )
-    .expect("same placement")
 }
 
 fn run_sequence(dir: &Path, out: &Path, opts: &SdfOptions) -> Result<Summary, RunError> {
@@ -315,19 +297,11 @@ fn sequence_dim<const D: usize, const E: usize>(
 ) -> Result<Summary, RunError> {
     let meta = seq.meta();
     let read = |k: usize| -> Result<Vec<[f32; D]>, RunError> {
-        match seq.read(k)? {
-            Cloud::D2(p) if D == 2 => Ok(p
-                .pos
-                .into_iter()
-                .map(|x| std::array::from_fn(|a| x[a]))
-                .collect()),
-            Cloud::D3(p) if D == 3 => Ok(p
-                .pos
-                .into_iter()
-                .map(|x| std::array::from_fn(|a| x[a]))
-                .collect()),
-            _ => unreachable!("Sequence::read checks the dimension"),
-        }
+        Ok(seq
+            .read(k)?
+            .into_dim::<D>()
+            .expect("Sequence::read checks the dimension")
+            .pos)
     };
     let first = read(picked[0])?;
     let s = spacing_of(opts, Some(meta.spacing), &first, seq.dir())?;
@@ -348,11 +322,7 @@ fn sequence_dim<const D: usize, const E: usize>(
             g = resample_axis(&g, D, nt).map_err(at(seq.dir()))?;
         }
         let dims = g.dims().to_vec();
-        let any = if E == 3 {
-            AnyGrid::D3(cast::<E, 3>(g))
-        } else {
-            AnyGrid::D4(cast::<E, 4>(g))
-        };
+        let any = AnyGrid::from_dim(g);
         let files = write_any(out, any, meta.alpha.as_deref(), opts.vtk)?;
         return Ok(Summary {
             grids: 1,
@@ -361,7 +331,6 @@ fn sequence_dim<const D: usize, const E: usize>(
         });
     }
     io::create_dir_all(out)?;
-    let _ = list_frames(seq.dir())?;
     let mut outputs = Vec::new();
     let mut pvd = Vec::new();
     let mut dims = Vec::new();
@@ -369,11 +338,7 @@ fn sequence_dim<const D: usize, const E: usize>(
         let g = grid_of(k)?;
         dims = g.dims().to_vec();
         let path = out.join(format!("sdf_{k:05}.npz"));
-        let any = if D == 2 {
-            AnyGrid::D2(cast::<D, 2>(g))
-        } else {
-            AnyGrid::D3(cast::<D, 3>(g))
-        };
+        let any = AnyGrid::from_dim(g);
         let files = write_any(&path, any, meta.alpha.as_deref(), opts.vtk)?;
         if opts.vtk {
             pvd.push((k as f64 * meta.dt_frame, files[1].clone()));

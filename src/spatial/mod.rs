@@ -146,17 +146,8 @@ impl<const D: usize> CellGrid<D> {
                 }
             }
             // next cell row
-            let mut a = 1;
-            loop {
-                if a >= D {
-                    return;
-                }
-                if c[a] < hi[a] {
-                    c[a] += 1;
-                    break;
-                }
-                c[a] = lo[a];
-                a += 1;
+            if !crate::grid::next_index(&mut c, &lo, &hi, 1) {
+                return;
             }
         }
     }

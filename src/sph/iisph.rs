@@ -642,22 +642,12 @@ mod tests {
             .map(|i| [-0.01 + 0.5 * r * i as f32, -1.2 * r])
             .collect();
         let n = pos.len();
-        let prm = SolverParams {
-            r,
-            rho0: 1000.0,
-            nu: 0.0,
-            xsph: 0.0,
-            gravity: [0.0, -9.81],
-            max_density_error: 0.001,
-            min_iterations: 2,
-            max_iterations: 100,
-            omega: 0.5,
-            cfl: 0.4,
-            dt_min: 1e-5,
-            dt_max: 5e-3,
-            v_limit: 100.0,
-            domain: ([0.0, 0.0], [1.0, 1.0]),
-        };
+        // the solver settings of a real scene (defaults of SimOptions), r = 0.01
+        let scene = crate::sph::preset("hydrostatic-2d")
+            .unwrap()
+            .scene(&[], Some(2.0 * r as f64))
+            .unwrap();
+        let prm = crate::sph::solver_params::<2>(&scene, &crate::sph::SimOptions::default());
         Iisph::new(
             prm,
             pos,

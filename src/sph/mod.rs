@@ -11,7 +11,7 @@ pub use scene::{preset, Scene, SceneError, PRESETS};
 
 use crate::io::sequence::{list_frames, Meta, Sequence, SequenceWriter};
 use crate::io::IoError;
-use crate::particles::{Cloud, Particles};
+use crate::particles::Particles;
 use std::path::Path;
 
 /// Solver options that are not part of the scene.
@@ -83,7 +83,7 @@ pub fn frame_count(scene: &Scene) -> usize {
     (scene.duration * scene.fps + 1e-9).floor() as usize + 1
 }
 
-fn solver_params<const D: usize>(scene: &Scene, o: &SimOptions) -> SolverParams<D> {
+pub(crate) fn solver_params<const D: usize>(scene: &Scene, o: &SimOptions) -> SolverParams<D> {
     let g = scene.gravity();
     SolverParams {
         r: scene.particle_radius as f32,
@@ -264,10 +264,9 @@ fn run_dim<const D: usize>(
             )));
         }
         let k = seq.len() - 1;
-        match seq.read(k)? {
-            Cloud::D2(p) if D == 2 => Some((k, same_dim::<2, D>(p))),
-            Cloud::D3(p) if D == 3 => Some((k, same_dim::<3, D>(p))),
-            _ => {
+        match seq.read(k)?.into_dim::<D>() {
+            Some(p) => Some((k, p)),
+            None => {
                 return Err(SimError::Resume(format!(
                     "{}: frame dimension differs from the scene",
                     dir.display()
@@ -295,22 +294,4 @@ fn run_dim<const D: usize>(
     }
     let mut out = |k: usize, p: &Particles<D>| w.write(k, p).map(|_| ());
     simulate_sampled::<D>(scene, sampled, opts, start, obs, &mut out)
-}
-
-/// Reinterprets `Particles<A>` as `Particles<B>` when A == B (checked at run time).
-fn same_dim<const A: usize, const B: usize>(p: Particles<A>) -> Particles<B> {
-    assert_eq!(A, B);
-    let conv = |v: Vec<[f32; A]>| {
-        v.into_iter()
-            .map(|x| std::array::from_fn(|a| x[a]))
-            .collect()
-    };
-    Particles {
-        pos: conv(p.pos),
-        vel: conv(p.vel),
-        rho: p.rho,
-        p: p.p,
-        id: p.id,
-        source: p.source,
-    }
 }

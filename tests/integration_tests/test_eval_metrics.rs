@@ -228,3 +228,30 @@ fn surface_table2_and_plot() {
     let png = std::fs::read(d.join("curves.png")).unwrap();
     assert!(png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 5000);
 }
+
+#[test]
+fn sdf_grids_of_different_placement_are_refused() {
+    let d = workdir("em-sdf");
+    let a =
+        liquid::Grid::<2>::from_fn([5, 5], [0.0; 2], [0.1; 2], |p| (p[0] - 0.2) as f32).unwrap();
+    let b =
+        liquid::Grid::<2>::from_fn([5, 6], [0.0; 2], [0.1; 2], |p| (p[0] - 0.2) as f32).unwrap();
+    liquid::io::grid::write_grid(&d.join("a.npz"), &a, None).unwrap();
+    liquid::io::grid::write_grid(&d.join("b.npz"), &b, None).unwrap();
+    let out = run_tool("eval-metrics", &d, &["sdf", "a.npz", "b.npz"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr)
+        .contains("a.npz and b.npz are not scalar grids of the same placement"));
+    let out = run_tool(
+        "eval-metrics",
+        &d,
+        &["sdf", "a.npz", "a.npz", "--baseline", "b.npz", "--json"],
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("b.npz and a.npz are not scalar grids"));
+    let out = run_tool("eval-metrics", &d, &["sdf", "a.npz", "a.npz", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        (v["l2"].as_f64(), v["iou"].as_f64()),
+        (Some(0.0), Some(1.0))
+    );
+}
