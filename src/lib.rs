@@ -16,6 +16,7 @@
 //! - [`cli`]: what the binaries share: common flags, thread pool, progress, exit codes.
 
 pub mod cli;
+pub mod defo;
 pub mod grid;
 pub mod io;
 pub mod particles;

@@ -1,0 +1,874 @@
+//! Deformations of implicit surfaces (paper A, section 3 and appendix A), in 2, 3 and 4
+//! dimensions with one implementation.
+//!
+//! - [`Stencil`]: multilinear sampling in index space, with the SDF extrapolation
+//!   ∂ψ/∂n = ±1 outside the domain (paper A, "Special care is required for boundary
+//!   conditions") and the analytic gradient of the interpolant.
+//! - [`Resampler`]: separable linear resampling between two grids of the same box (deformations
+//!   live on a coarser grid than the SDF).
+//! - [`align`]: the aligned deformations u*_i of Eq. 7.
+//! - [`ForwardAdvection`]: the push of Eq. 10 (linear weights, normalisation, fill-in), reused
+//!   unchanged for ∂v_fin/∂β_i (Eq. 18).
+//! - [`Deformer`]: v_sum, v_inv, v_fin and ψ̃ = ψ0(x − v_fin) (Eq. 8–11) with buffers kept
+//!   between calls, so that a training loop allocates nothing.
+//! - [`apply_sequential`] (Eq. 6, the naive method) and [`refine`] (Eq. 20–21).
+//! - [`flow`]: the variational optical flow that computes end-point deformations.
+//!
+//! Deformation fields are grids with D components per node in world units (u_x, u_y, u_z, u_t);
+//! a deformation u acts as ψ(x) = ψ0(x − u(x)).
+
+pub mod flow;
+pub mod run;
+
+use crate::grid::Grid;
+use rayon::prelude::*;
+
+/// Why deformations could not be computed or applied.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DefoError {
+    #[error("{0}")]
+    Mismatch(String),
+    #[error("{0}")]
+    Invalid(String),
+}
+
+const MAX_CORNERS: usize = 16;
+
+/// Addressing of a `D`-dimensional node grid for multilinear sampling in continuous index
+/// coordinates (node i of axis a at q_a = i).
+#[derive(Debug, Clone, Copy)]
+pub struct Stencil<const D: usize> {
+    dims: [usize; D],
+    hi: [f32; D],
+    strides: [usize; D],
+    offsets: [usize; MAX_CORNERS],
+    spacing: [f32; D],
+}
+
+impl<const D: usize> Stencil<D> {
+    pub fn new(dims: [usize; D], spacing: [f64; D]) -> Self {
+        assert!(D <= 4, "stencils support up to 4 dimensions");
+        let mut strides = [0usize; D];
+        let mut s = 1;
+        for a in 0..D {
+            strides[a] = s;
+            s *= dims[a];
+        }
+        let mut offsets = [0usize; MAX_CORNERS];
+        for (c, off) in offsets.iter_mut().enumerate().take(1 << D) {
+            *off = (0..D)
+                .filter(|&a| (c >> a) & 1 == 1 && dims[a] > 1)
+                .map(|a| strides[a])
+                .sum();
+        }
+        Stencil {
+            dims,
+            hi: std::array::from_fn(|a| (dims[a] - 1) as f32),
+            strides,
+            offsets,
+            spacing: std::array::from_fn(|a| spacing[a] as f32),
+        }
+    }
+
+    pub fn of(g: &Grid<D>) -> Self {
+        Self::new(g.dims(), g.spacing())
+    }
+
+    pub fn dims(&self) -> [usize; D] {
+        self.dims
+    }
+
+    pub fn strides(&self) -> [usize; D] {
+        self.strides
+    }
+
+    pub fn num_nodes(&self) -> usize {
+        self.dims.iter().product()
+    }
+
+    /// The base node (linear index) and fractions of the cell holding `q`, clamped to the grid.
+    #[inline(always)]
+    fn locate(&self, q: &[f32; D]) -> (usize, [f32; D]) {
+        let mut base = 0usize;
+        let mut frac = [0f32; D];
+        for a in 0..D {
+            let n = self.dims[a];
+            if n == 1 {
+                continue;
+            }
+            let x = q[a].clamp(0.0, self.hi[a]);
+            let i = (x as usize).min(n - 2);
+            frac[a] = x - i as f32;
+            base += i * self.strides[a];
+        }
+        (base, frac)
+    }
+
+    /// The 2^D multilinear weights; bit a of the corner number selects the upper node on axis a.
+    #[inline(always)]
+    fn weights(frac: &[f32; D]) -> [f32; MAX_CORNERS] {
+        let mut w = [0f32; MAX_CORNERS];
+        w[0] = 1.0;
+        let mut len = 1;
+        for &f in frac.iter() {
+            for c in 0..len {
+                let v = w[c];
+                w[c] = v * (1.0 - f);
+                w[c + len] = v * f;
+            }
+            len *= 2;
+        }
+        w
+    }
+
+    /// Weights of the derivative along axis `axis` (per unit of index).
+    #[inline(always)]
+    fn dweights(frac: &[f32; D], axis: usize) -> [f32; MAX_CORNERS] {
+        let mut w = [0f32; MAX_CORNERS];
+        w[0] = 1.0;
+        let mut len = 1;
+        for (a, &f) in frac.iter().enumerate() {
+            let (lo, up) = if a == axis { (-1.0, 1.0) } else { (1.0 - f, f) };
+            for c in 0..len {
+                let v = w[c];
+                w[c] = v * lo;
+                w[c + len] = v * up;
+            }
+            len *= 2;
+        }
+        w
+    }
+
+    /// World-unit distance from `q` to the grid box, and the per-axis excess (world units).
+    #[inline(always)]
+    fn outside(&self, q: &[f32; D]) -> (f32, [f32; D]) {
+        let mut e = [0f32; D];
+        let mut d2 = 0.0;
+        for a in 0..D {
+            let x = q[a];
+            let ex = if x < 0.0 {
+                x
+            } else if x > self.hi[a] {
+                x - self.hi[a]
+            } else {
+                0.0
+            };
+            e[a] = ex * self.spacing[a];
+            d2 += e[a] * e[a];
+        }
+        (d2.sqrt(), e)
+    }
+
+    /// Multilinear value of a scalar field at `q` (constant outside the grid).
+    #[inline(always)]
+    pub fn sample(&self, data: &[f32], q: &[f32; D]) -> f32 {
+        let (base, frac) = self.locate(q);
+        let w = Self::weights(&frac);
+        let mut acc = 0.0;
+        for c in 0..(1 << D) {
+            acc += w[c] * data[base + self.offsets[c]];
+        }
+        acc
+    }
+
+    /// Multilinear value of a signed distance field at `q`, extrapolated outside the grid with
+    /// ∂ψ/∂n = ±1: ψ(q) = ψ(q_c) + sign(ψ(q_c))·|q − q_c| (world units), q_c the nearest point
+    /// of the grid box.
+    #[inline(always)]
+    pub fn sample_sdf(&self, data: &[f32], q: &[f32; D]) -> f32 {
+        let v = self.sample(data, q);
+        let (d, _) = self.outside(q);
+        if d > 0.0 {
+            v + d.copysign(v)
+        } else {
+            v
+        }
+    }
+
+    /// [`Self::sample_sdf`] with its gradient in world units.
+    #[inline(always)]
+    pub fn sample_sdf_grad(&self, data: &[f32], q: &[f32; D]) -> (f32, [f32; D]) {
+        let (base, frac) = self.locate(q);
+        let w = Self::weights(&frac);
+        let mut v = 0.0;
+        for c in 0..(1 << D) {
+            v += w[c] * data[base + self.offsets[c]];
+        }
+        let (d, e) = self.outside(q);
+        let mut g = [0f32; D];
+        for a in 0..D {
+            if self.dims[a] == 1 || e[a] != 0.0 {
+                continue;
+            }
+            let dw = Self::dweights(&frac, a);
+            let mut acc = 0.0;
+            for c in 0..(1 << D) {
+                acc += dw[c] * data[base + self.offsets[c]];
+            }
+            g[a] = acc / self.spacing[a];
+        }
+        if d > 0.0 {
+            let s = 1f32.copysign(v);
+            for a in 0..D {
+                g[a] += s * e[a] / d;
+            }
+            (v + s * d, g)
+        } else {
+            (v, g)
+        }
+    }
+
+    /// Multilinear value of a `D`-component field (components innermost) at `q`, constant
+    /// outside the grid.
+    #[inline(always)]
+    pub fn sample_vec(&self, data: &[f32], q: &[f32; D]) -> [f32; D] {
+        let (base, frac) = self.locate(q);
+        let w = Self::weights(&frac);
+        let mut acc = [0f32; D];
+        for c in 0..(1 << D) {
+            let o = (base + self.offsets[c]) * D;
+            let wc = w[c];
+            for k in 0..D {
+                acc[k] += wc * data[o + k];
+            }
+        }
+        acc
+    }
+
+    /// The index of the node at linear position `lin`.
+    #[inline]
+    pub fn unlinear(&self, mut lin: usize) -> [usize; D] {
+        let mut idx = [0usize; D];
+        for a in 0..D {
+            idx[a] = lin % self.dims[a];
+            lin /= self.dims[a];
+        }
+        idx
+    }
+}
+
+/// Runs `f(lin, idx)` for every node of `dims`, in parallel over rows along x, with `out`
+/// split into `ncomp` values per node.
+pub fn par_nodes<const D: usize, F>(dims: [usize; D], ncomp: usize, out: &mut [f32], f: F)
+where
+    F: Fn(usize, &[usize; D], &mut [f32]) + Sync,
+{
+    let nx = dims[0];
+    let st = Stencil::new(dims, [1.0; D]);
+    out.par_chunks_mut(nx * ncomp)
+        .enumerate()
+        .for_each(|(row, chunk)| {
+            let mut idx = st.unlinear(row * nx);
+            for (i, node) in chunk.chunks_exact_mut(ncomp).enumerate() {
+                idx[0] = i;
+                f(row * nx + i, &idx, node);
+            }
+        });
+}
+
+/// Separable linear resampling between two node grids that span the same box (node 0 and node
+/// n−1 of every axis at the same world positions). Keeps its scratch buffers between calls.
+#[derive(Debug, Clone)]
+pub struct Resampler<const D: usize> {
+    from: [usize; D],
+    to: [usize; D],
+    ncomp: usize,
+    tables: Vec<Vec<(usize, f32)>>,
+    scratch: [Vec<f32>; 2],
+}
+
+impl<const D: usize> Resampler<D> {
+    pub fn new(from: [usize; D], to: [usize; D], ncomp: usize) -> Self {
+        let tables = (0..D)
+            .map(|a| {
+                let (ni, no) = (from[a], to[a]);
+                (0..no)
+                    .map(|i| {
+                        if ni == 1 || no == 1 {
+                            return (0, 0.0);
+                        }
+                        let x = i as f64 * (ni - 1) as f64 / (no - 1) as f64;
+                        let i0 = (x.floor() as usize).min(ni - 2);
+                        (i0, (x - i0 as f64) as f32)
+                    })
+                    .collect()
+            })
+            .collect();
+        Resampler {
+            from,
+            to,
+            ncomp,
+            tables,
+            scratch: [Vec::new(), Vec::new()],
+        }
+    }
+
+    /// Resamples `src` (dims `from`) into `dst` (dims `to`).
+    pub fn run(&mut self, src: &[f32], dst: &mut [f32]) {
+        let nc = self.ncomp;
+        debug_assert_eq!(src.len(), self.from.iter().product::<usize>() * nc);
+        debug_assert_eq!(dst.len(), self.to.iter().product::<usize>() * nc);
+        let axes: Vec<usize> = (0..D).filter(|&a| self.from[a] != self.to[a]).collect();
+        if axes.is_empty() {
+            dst.copy_from_slice(src);
+            return;
+        }
+        let mut cur = self.from;
+        let [mut s0, mut s1] = std::mem::take(&mut self.scratch);
+        for (k, &a) in axes.iter().enumerate() {
+            let last = k + 1 == axes.len();
+            let mut next = cur;
+            next[a] = self.to[a];
+            let len = next.iter().product::<usize>() * nc;
+            let input: &[f32] = if k == 0 { src } else { &s0 };
+            if !last {
+                s1.resize(len, 0.0);
+            }
+            let output: &mut [f32] = if last { &mut *dst } else { &mut s1[..len] };
+            let inner = cur[..a].iter().product::<usize>() * nc;
+            let (ni, no) = (cur[a], next[a]);
+            let table = &self.tables[a];
+            output
+                .par_chunks_mut(inner)
+                .with_min_len((4096 / inner).max(1))
+                .enumerate()
+                .for_each(|(j, out)| {
+                    let (o, i) = (j / no, j % no);
+                    let (i0, f) = table[i];
+                    let a0 = (o * ni + i0) * inner;
+                    if ni == 1 {
+                        out.copy_from_slice(&input[a0..a0 + inner]);
+                        return;
+                    }
+                    let (x0, x1) = (&input[a0..a0 + inner], &input[a0 + inner..a0 + 2 * inner]);
+                    for ((y, &p), &q) in out.iter_mut().zip(x0).zip(x1) {
+                        *y = p + f * (q - p);
+                    }
+                });
+            if !last {
+                std::mem::swap(&mut s0, &mut s1);
+            }
+            cur = next;
+        }
+        self.scratch = [s0, s1];
+    }
+}
+
+/// Checks that two grids span the same box (within 1e-5 of a cell).
+pub fn check_same_box<const D: usize>(
+    a: &Grid<D>,
+    b: &Grid<D>,
+    what: &str,
+) -> Result<(), DefoError> {
+    let (ha, hb) = (a.max_corner(), b.max_corner());
+    for k in 0..D {
+        let tol = 1e-5 * a.spacing()[k].min(b.spacing()[k]);
+        if (a.origin()[k] - b.origin()[k]).abs() > tol || (ha[k] - hb[k]).abs() > tol {
+            return Err(DefoError::Mismatch(format!(
+                "{what}: the grids span different boxes: {:?}..{:?} vs {:?}..{:?}",
+                a.origin(),
+                ha,
+                b.origin(),
+                hb
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Checks that two grids have identical placement (dims, origin, spacing).
+pub fn check_same_grid<const D: usize>(
+    a: &Grid<D>,
+    b: &Grid<D>,
+    what: &str,
+) -> Result<(), DefoError> {
+    if a.dims() != b.dims() {
+        return Err(DefoError::Mismatch(format!(
+            "{what}: different grid sizes {:?} and {:?}",
+            a.dims(),
+            b.dims()
+        )));
+    }
+    for k in 0..D {
+        let tol = 1e-6 * a.spacing()[k];
+        if (a.spacing()[k] - b.spacing()[k]).abs() > tol
+            || (a.origin()[k] - b.origin()[k]).abs() > tol
+        {
+            return Err(DefoError::Mismatch(format!(
+                "{what}: different placements: origin {:?} spacing {:?} vs origin {:?} spacing {:?}",
+                a.origin(),
+                a.spacing(),
+                b.origin(),
+                b.spacing()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Checks that `u` is a deformation field: D components.
+pub fn check_deformation<const D: usize>(u: &Grid<D>, what: &str) -> Result<(), DefoError> {
+    if u.ncomp() != D {
+        return Err(DefoError::Invalid(format!(
+            "{what}: a {D}D deformation needs {D} components per node, found {}",
+            u.ncomp()
+        )));
+    }
+    Ok(())
+}
+
+/// Checks that `g` is a scalar field (an SDF).
+pub fn check_scalar<const D: usize>(g: &Grid<D>, what: &str) -> Result<(), DefoError> {
+    if g.ncomp() != 1 {
+        return Err(DefoError::Invalid(format!(
+            "{what}: expected a scalar grid (an SDF), found {} components per node",
+            g.ncomp()
+        )));
+    }
+    Ok(())
+}
+
+/// ψ(x) = ψ0(x − u(x)) for `u` on a grid spanning the same box as ψ0 (any resolution),
+/// written into `out` (ψ0's layout). `ufine` is scratch for u at ψ0's resolution.
+pub fn advect_sdf_into<const D: usize>(
+    psi0: &Grid<D>,
+    u: &[f32],
+    up: &mut Resampler<D>,
+    ufine: &mut Vec<f32>,
+    scale: f32,
+    out: &mut [f32],
+) {
+    let st = Stencil::of(psi0);
+    ufine.resize(st.num_nodes() * D, 0.0);
+    up.run(u, ufine);
+    let inv_h: [f32; D] = std::array::from_fn(|a| scale / psi0.spacing()[a] as f32);
+    let data = psi0.data();
+    let uf = &ufine[..];
+    par_nodes(st.dims(), 1, out, |lin, idx, o| {
+        let v = &uf[lin * D..lin * D + D];
+        let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - v[a] * inv_h[a]);
+        o[0] = st.sample_sdf(data, &q);
+    });
+}
+
+/// ψ(x) = ψ0(x − s·u(x)) as a new grid.
+pub fn advect_sdf<const D: usize>(psi0: &Grid<D>, u: &Grid<D>, s: f32) -> Grid<D> {
+    let mut up = Resampler::new(u.dims(), psi0.dims(), D);
+    let mut out = psi0.zeros_like(1);
+    let mut scratch = Vec::new();
+    advect_sdf_into(psi0, u.data(), &mut up, &mut scratch, s, out.data_mut());
+    out
+}
+
+/// The aligned deformations of Eq. 7: u*_N = u_N and
+/// u*_i(x) = u_i(x − Σ_{j>i} u*_j(x)), all on the grid of the inputs.
+pub fn align<const D: usize>(us: &[Grid<D>]) -> Result<Vec<Grid<D>>, DefoError> {
+    let Some(last) = us.last() else {
+        return Err(DefoError::Invalid("no deformations to align".into()));
+    };
+    for (i, u) in us.iter().enumerate() {
+        check_deformation(u, &format!("deformation {}", i + 1))?;
+        check_same_grid(last, u, &format!("deformations {} and {}", i + 1, us.len()))?;
+    }
+    let st = Stencil::of(last);
+    let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / last.spacing()[a] as f32);
+    let mut out: Vec<Grid<D>> = vec![last.clone()];
+    let mut sum = last.data().to_vec();
+    for u in us[..us.len() - 1].iter().rev() {
+        let mut ui = last.zeros_like(D);
+        let s = &sum;
+        par_nodes(st.dims(), D, ui.data_mut(), |lin, idx, o| {
+            let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - s[lin * D + a] * inv_h[a]);
+            o.copy_from_slice(&st.sample_vec(u.data(), &q));
+        });
+        for (a, b) in sum.iter_mut().zip(ui.data()) {
+            *a += b;
+        }
+        out.push(ui);
+    }
+    out.reverse();
+    Ok(out)
+}
+
+/// Weights below this count as "received nothing" in the forward advection.
+const EMPTY_WEIGHT: f32 = 1e-6;
+
+/// The forward advection of Eq. 10 on one grid: every node x pushes a value to x + v_inv(x)
+/// with multilinear weights; each node's result is the weighted average of what it received,
+/// and nodes that received nothing are filled layer by layer with the mean of their filled
+/// axis neighbours. The targets, weights and fill-in order are computed once per v_inv
+/// ([`Self::prepare`]) and then applied to any number of fields ([`Self::push`]) — v_sum for
+/// v_fin, and u*_i for ∂v_fin/∂β_i (Eq. 18).
+#[derive(Debug, Clone)]
+pub struct ForwardAdvection<const D: usize> {
+    st: Stencil<D>,
+    /// Per source node: the floor of its target's index and the fractions (None: outside).
+    targets: Vec<Option<([i32; D], [f32; D])>>,
+    weight: Vec<f32>,
+    fill_cells: Vec<u32>,
+    fill_start: Vec<u32>,
+    fill_nbrs: Vec<u32>,
+    partial: Vec<Vec<f32>>,
+}
+
+impl<const D: usize> ForwardAdvection<D> {
+    pub fn new(dims: [usize; D], spacing: [f64; D]) -> Self {
+        let st = Stencil::new(dims, spacing);
+        let n = st.num_nodes();
+        ForwardAdvection {
+            st,
+            targets: vec![None; n],
+            weight: vec![0.0; n],
+            fill_cells: Vec::new(),
+            fill_start: Vec::new(),
+            fill_nbrs: Vec::new(),
+            partial: Vec::new(),
+        }
+    }
+
+    /// Total weight each node received (before normalisation).
+    pub fn received(&self) -> &[f32] {
+        &self.weight
+    }
+
+    /// Number of nodes that received nothing and were filled in.
+    pub fn filled_in(&self) -> usize {
+        self.fill_cells.len()
+    }
+
+    /// Sets the offsets v_inv (D components per node, world units).
+    pub fn prepare(&mut self, vinv: &[f32]) {
+        let st = self.st;
+        let dims = st.dims();
+        let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / st.spacing[a]);
+        self.targets
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(lin, t)| {
+                let idx = st.unlinear(lin);
+                let mut base = [0i32; D];
+                let mut frac = [0f32; D];
+                for a in 0..D {
+                    let q = idx[a] as f32 + vinv[lin * D + a] * inv_h[a];
+                    if dims[a] == 1 {
+                        continue;
+                    }
+                    if !(q > -1.0 && q < dims[a] as f32) {
+                        *t = None;
+                        return;
+                    }
+                    let f = q.floor();
+                    base[a] = f as i32;
+                    frac[a] = q - f;
+                }
+                *t = Some((base, frac));
+            });
+        let mut w = std::mem::take(&mut self.weight);
+        self.scatter(None, 1, &mut w);
+        self.weight = w;
+        self.plan_fill();
+    }
+
+    /// Scatters `values` (`nc` per node; `None`: the constant 1) to the targets, summed into
+    /// `out` (`nc` per node). Runs on one partial buffer per worker, then reduces.
+    fn scatter(&mut self, values: Option<&[f32]>, nc: usize, out: &mut [f32]) {
+        let st = self.st;
+        let n = st.num_nodes();
+        let workers = rayon::current_num_threads().clamp(1, 8);
+        self.partial.resize_with(workers, Vec::new);
+        let chunk = n.div_ceil(workers);
+        let targets = &self.targets;
+        self.partial
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(k, buf)| {
+                buf.clear();
+                buf.resize(n * nc, 0.0);
+                let lo = (k * chunk).min(n);
+                let hi = ((k + 1) * chunk).min(n);
+                for (src, t) in targets[lo..hi].iter().enumerate() {
+                    let src = src + lo;
+                    let Some((base, frac)) = t else { continue };
+                    let w = Stencil::<D>::weights(frac);
+                    'corner: for (c, &wc) in w.iter().enumerate().take(1 << D) {
+                        if wc == 0.0 {
+                            continue;
+                        }
+                        let mut lin = 0usize;
+                        for a in 0..D {
+                            let i = base[a] + ((c >> a) & 1) as i32;
+                            if i < 0 || i as usize >= st.dims[a] {
+                                continue 'corner;
+                            }
+                            lin += i as usize * st.strides[a];
+                        }
+                        match values {
+                            None => buf[lin] += wc,
+                            Some(v) => {
+                                for k in 0..nc {
+                                    buf[lin * nc + k] += wc * v[src * nc + k];
+                                }
+                            }
+                        }
+                    }
+                }
+            });
+        let parts = &self.partial;
+        out.par_chunks_mut(4096).enumerate().for_each(|(j, o)| {
+            let off = j * 4096;
+            for (i, y) in o.iter_mut().enumerate() {
+                *y = parts.iter().map(|p| p[off + i]).sum();
+            }
+        });
+    }
+
+    /// Orders the nodes that received nothing into layers: each is filled from neighbours
+    /// that were filled before it.
+    fn plan_fill(&mut self) {
+        let st = self.st;
+        let n = st.num_nodes();
+        let mut filled: Vec<bool> = self.weight.iter().map(|&w| w > EMPTY_WEIGHT).collect();
+        self.fill_cells.clear();
+        self.fill_start.clear();
+        self.fill_nbrs.clear();
+        if !filled.iter().any(|&f| f) {
+            return;
+        }
+        let mut frontier: Vec<usize> = (0..n).filter(|&i| !filled[i]).collect();
+        while !frontier.is_empty() {
+            let mut layer = Vec::new();
+            let mut rest = Vec::new();
+            for &cell in &frontier {
+                let idx = st.unlinear(cell);
+                let start = self.fill_nbrs.len();
+                for a in 0..D {
+                    if idx[a] > 0 && filled[cell - st.strides[a]] {
+                        self.fill_nbrs.push((cell - st.strides[a]) as u32);
+                    }
+                    if idx[a] + 1 < st.dims[a] && filled[cell + st.strides[a]] {
+                        self.fill_nbrs.push((cell + st.strides[a]) as u32);
+                    }
+                }
+                if self.fill_nbrs.len() > start {
+                    layer.push(cell);
+                    self.fill_cells.push(cell as u32);
+                    self.fill_start.push(start as u32);
+                } else {
+                    rest.push(cell);
+                }
+            }
+            for &c in &layer {
+                filled[c] = true;
+            }
+            frontier = rest;
+        }
+        self.fill_start.push(self.fill_nbrs.len() as u32);
+    }
+
+    /// Pushes `values` (D components per node) forward: `out` = the normalised, filled-in
+    /// result on the same grid.
+    pub fn push(&mut self, values: &[f32], out: &mut [f32]) {
+        self.scatter(Some(values), D, out);
+        let w = &self.weight;
+        out.par_chunks_mut(D)
+            .zip(w.par_iter())
+            .for_each(|(o, &wt)| {
+                if wt > EMPTY_WEIGHT {
+                    let inv = 1.0 / wt;
+                    o.iter_mut().for_each(|v| *v *= inv);
+                } else {
+                    o.iter_mut().for_each(|v| *v = 0.0);
+                }
+            });
+        for (k, &cell) in self.fill_cells.iter().enumerate() {
+            let (s, e) = (self.fill_start[k] as usize, self.fill_start[k + 1] as usize);
+            let mut acc = [0f32; D];
+            for &nb in &self.fill_nbrs[s..e] {
+                for a in 0..D {
+                    acc[a] += out[nb as usize * D + a];
+                }
+            }
+            let inv = 1.0 / (e - s) as f32;
+            for a in 0..D {
+                out[cell as usize * D + a] = acc[a] * inv;
+            }
+        }
+    }
+}
+
+/// The assembly of Eq. 8–11 for one ψ0 and its aligned deformations u*_1 … u*_N, with every
+/// buffer kept between calls (what a training loop calls once per step).
+#[derive(Debug, Clone)]
+pub struct Deformer<const D: usize> {
+    psi0: Grid<D>,
+    ustar: Vec<Grid<D>>,
+    fa: ForwardAdvection<D>,
+    vsum: Vec<f32>,
+    vinv: Vec<f32>,
+    vfin: Vec<f32>,
+    up: Resampler<D>,
+    vfine: Vec<f32>,
+}
+
+impl<const D: usize> Deformer<D> {
+    /// Checks the inputs: ψ0 scalar, every u*_i a deformation on one grid spanning ψ0's box.
+    pub fn new(psi0: Grid<D>, ustar: Vec<Grid<D>>) -> Result<Self, DefoError> {
+        check_scalar(&psi0, "psi0")?;
+        let Some(first) = ustar.first() else {
+            return Err(DefoError::Invalid("no aligned deformations".into()));
+        };
+        for (i, u) in ustar.iter().enumerate() {
+            check_deformation(u, &format!("aligned deformation {}", i + 1))?;
+            check_same_grid(first, u, &format!("aligned deformations 1 and {}", i + 1))?;
+        }
+        check_same_box(&psi0, first, "psi0 and the deformations")?;
+        let n = first.num_nodes();
+        Ok(Deformer {
+            fa: ForwardAdvection::new(first.dims(), first.spacing()),
+            up: Resampler::new(first.dims(), psi0.dims(), D),
+            vsum: vec![0.0; n * D],
+            vinv: vec![0.0; n * D],
+            vfin: vec![0.0; n * D],
+            vfine: Vec::new(),
+            psi0,
+            ustar,
+        })
+    }
+
+    pub fn psi0(&self) -> &Grid<D> {
+        &self.psi0
+    }
+
+    pub fn aligned(&self) -> &[Grid<D>] {
+        &self.ustar
+    }
+
+    pub fn count(&self) -> usize {
+        self.ustar.len()
+    }
+
+    /// v_sum = Σ β_i u*_i (Eq. 8), v_inv = −Σ (1 − β_i) u*_i (Eq. 9) and v_fin by the forward
+    /// advection v_fin(x + v_inv(x)) = v_sum(x) (Eq. 10).
+    pub fn set_beta(&mut self, beta: &[f32]) -> Result<(), DefoError> {
+        if beta.len() != self.ustar.len() {
+            return Err(DefoError::Invalid(format!(
+                "{} weights β for {} deformations",
+                beta.len(),
+                self.ustar.len()
+            )));
+        }
+        let us: Vec<&[f32]> = self.ustar.iter().map(|u| u.data()).collect();
+        self.vsum
+            .par_chunks_mut(4096)
+            .zip(self.vinv.par_chunks_mut(4096))
+            .enumerate()
+            .for_each(|(j, (s, v))| {
+                let off = j * 4096;
+                for i in 0..s.len() {
+                    let (mut a, mut b) = (0.0, 0.0);
+                    for (u, &bt) in us.iter().zip(beta) {
+                        let x = u[off + i];
+                        a += bt * x;
+                        b -= (1.0 - bt) * x;
+                    }
+                    s[i] = a;
+                    v[i] = b;
+                }
+            });
+        self.fa.prepare(&self.vinv);
+        self.fa.push(&self.vsum, &mut self.vfin);
+        Ok(())
+    }
+
+    /// The current v_fin (deformation grid, D components, world units).
+    pub fn vfin(&self) -> &[f32] {
+        &self.vfin
+    }
+
+    /// The current v_fin as a grid.
+    pub fn vfin_grid(&self) -> Grid<D> {
+        let g = &self.ustar[0];
+        Grid::from_vec(g.dims(), g.origin(), g.spacing(), D, self.vfin.clone())
+            .expect("deformation grid")
+    }
+
+    /// The forward advection state (for inspection and tests).
+    pub fn forward_advection(&self) -> &ForwardAdvection<D> {
+        &self.fa
+    }
+
+    /// ψ̃(x) = ψ0(x − v_fin(x)) (Eq. 11) into `out` (ψ0's layout).
+    pub fn advect(&mut self, out: &mut [f32]) {
+        advect_sdf_into(
+            &self.psi0,
+            &self.vfin,
+            &mut self.up,
+            &mut self.vfine,
+            1.0,
+            out,
+        );
+    }
+
+    /// ∂v_fin/∂β_i by the same forward advection as v_fin (Eq. 18), into `out`.
+    pub fn dvfin_dbeta(&mut self, i: usize, out: &mut [f32]) {
+        self.fa.push(self.ustar[i].data(), out);
+    }
+
+    /// ψ̃ as a new grid for weights β.
+    pub fn deform(&mut self, beta: &[f32]) -> Result<Grid<D>, DefoError> {
+        self.set_beta(beta)?;
+        let mut out = self.psi0.zeros_like(1);
+        self.advect(out.data_mut());
+        Ok(out)
+    }
+}
+
+/// The naive sequential application of Eq. 6: ψ_i(x) = ψ_{i−1}(x − β_i u_i(x)).
+pub fn apply_sequential<const D: usize>(
+    psi0: &Grid<D>,
+    us: &[Grid<D>],
+    beta: &[f32],
+) -> Result<Grid<D>, DefoError> {
+    check_scalar(psi0, "psi0")?;
+    if beta.len() != us.len() {
+        return Err(DefoError::Invalid(format!(
+            "{} weights β for {} deformations",
+            beta.len(),
+            us.len()
+        )));
+    }
+    let mut cur = psi0.clone();
+    for (i, (u, &b)) in us.iter().zip(beta).enumerate() {
+        check_deformation(u, &format!("deformation {}", i + 1))?;
+        check_same_box(psi0, u, &format!("psi0 and deformation {}", i + 1))?;
+        cur = advect_sdf(&cur, u, b);
+    }
+    Ok(cur)
+}
+
+/// The refinement of Eq. 20–21: ψ(x) = ψ̃(x − w_j) with w piecewise constant, w_j the vector of
+/// the node of `w`'s grid nearest to x (its region χ_j).
+pub fn refine<const D: usize>(psi: &Grid<D>, w: &Grid<D>) -> Result<Grid<D>, DefoError> {
+    check_scalar(psi, "surface")?;
+    check_deformation(w, "refinement field")?;
+    check_same_box(psi, w, "surface and refinement field")?;
+    let st = Stencil::of(psi);
+    let ratio: [f32; D] = std::array::from_fn(|a| (psi.spacing()[a] / w.spacing()[a]) as f32);
+    let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / psi.spacing()[a] as f32);
+    let ws = Stencil::of(w);
+    let (wd, data) = (w.data(), psi.data());
+    let mut out = psi.zeros_like(1);
+    par_nodes(st.dims(), 1, out.data_mut(), |_, idx, o| {
+        let mut j = 0usize;
+        for a in 0..D {
+            let k = ((idx[a] as f32 * ratio[a]).round() as usize).min(ws.dims[a] - 1);
+            j += k * ws.strides[a];
+        }
+        let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - wd[j * D + a] * inv_h[a]);
+        o[0] = st.sample_sdf(data, &q);
+    });
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests;

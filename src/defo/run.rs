@@ -1,0 +1,1 @@
+//! optical-flow-defo over files.
