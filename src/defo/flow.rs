@@ -12,6 +12,7 @@
 //! gradients with a block-Jacobi preconditioner (Sherman–Morrison per node). Levels halve every
 //! axis (t too) down to `min_size` nodes; the coarse u is resampled to the next level, A is
 //! re-warped before every solve, and an increment is kept only while it lowers the data error.
+//! With `walls`, u is limited after every solve so that x − u(x) stays inside the domain.
 
 use super::{check_same_grid, check_scalar, par_nodes, DefoError, Resampler, Stencil};
 use crate::grid::Grid;
@@ -36,6 +37,9 @@ pub struct FlowParams {
     pub cg_iters: usize,
     /// Relative residual at which CG stops.
     pub cg_tol: f64,
+    /// Limit u so that every node's source x − u(x) stays inside the domain (every axis, t too):
+    /// no surface is pulled in from outside the data.
+    pub walls: bool,
 }
 
 impl Default for FlowParams {
@@ -49,6 +53,7 @@ impl Default for FlowParams {
             warps: 5,
             cg_iters: 200,
             cg_tol: 1e-3,
+            walls: true,
         }
     }
 }
@@ -420,6 +425,18 @@ pub fn optical_flow<const D: usize>(
                         t[k] = c[k] + d[k] * h[k];
                     }
                 });
+            if p.walls {
+                par_nodes(dims, D, &mut trial, |_, idx, t| {
+                    for k in 0..D {
+                        let n = dims[k];
+                        let (lo, hi) = (
+                            (idx[k] as f32 - (n - 1) as f32) * h[k],
+                            idx[k] as f32 * h[k],
+                        );
+                        t[k] = t[k].clamp(lo, hi);
+                    }
+                });
+            }
             let e = lv.warp(&trial, &mut iw_trial);
             if !(e < err * (1.0 - 1e-4)) {
                 break;

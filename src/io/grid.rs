@@ -98,6 +98,17 @@ fn grid_from_values<const D: usize>(
     .map_err(|e| IoError::format(path, e.to_string()))
 }
 
+/// Reads only the `alpha` of a grid NPZ (None if it has none), without decoding its values.
+pub fn read_alpha(path: &Path) -> Result<Option<Vec<f64>>> {
+    let z = NpzIn::open(path)?;
+    if !z.has("alpha") {
+        return Ok(None);
+    }
+    let a = z.read_f64_finite("alpha")?;
+    check_shape(path, "alpha", a.shape(), &[None], "[N_alpha]")?;
+    Ok(Some(super::npy::into_flat(a)))
+}
+
 /// Writes a grid NPZ atomically.
 pub fn write_grid<const D: usize>(path: &Path, g: &Grid<D>, alpha: Option<&[f64]>) -> Result<()> {
     let mut shape: Vec<usize> = g.dims().iter().rev().copied().collect();

@@ -174,15 +174,7 @@ pub fn run(input: &Path, out: &Path, opts: &SdfOptions) -> Result<Summary, RunEr
         return Err(RunError::Usage("--mesh applies to a single frame".into()));
     }
     if input.is_dir() && !input.join("meta.json").exists() {
-        let mut runs: Vec<PathBuf> = std::fs::read_dir(input)
-            .map_err(|e| IoError::Os {
-                path: input.to_path_buf(),
-                source: e,
-            })?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.is_dir() && p.join("meta.json").is_file())
-            .collect();
-        runs.sort();
+        let runs = io::list_dir(input, |p| p.is_dir() && p.join("meta.json").is_file())?;
         if runs.is_empty() {
             // let the sequence reader give its precise error (no frames, no meta.json)
             Sequence::open(input)?;
