@@ -26,11 +26,11 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum IoError {
     /// The file or directory could not be opened, created or read.
-    #[error("{}: {}", path.display(), describe_os_error(source))]
+    /// (The OS error is part of the message, not a `source`, so that `{:#}` prints it once.)
+    #[error("{}: {}", path.display(), describe_os_error(error))]
     Os {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The file exists but its content is not what the format requires.
     #[error("{}: {msg}", path.display())]
@@ -105,7 +105,7 @@ impl IoError {
     pub(crate) fn os(path: &Path, source: std::io::Error) -> Self {
         IoError::Os {
             path: path.to_path_buf(),
-            source,
+            error: source,
         }
     }
     pub(crate) fn format(path: &Path, msg: impl Into<String>) -> Self {

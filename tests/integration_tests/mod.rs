@@ -6,6 +6,7 @@ mod test_cli;
 mod test_eval_metrics;
 mod test_formats;
 mod test_numpy_interop;
+mod test_optical_flow;
 mod test_paraview;
 mod test_sdf;
 mod test_sph_sim;

@@ -17,12 +17,13 @@ fn valid_args(tool: &str) -> &'static [&'static str] {
         "sph-sim" => &["--scene", "drop-2d", "-o", "out"],
         "sdf-from-particles" => &["in.npz", "-o", "out.npz"],
         "eval-metrics" => &["points", "a.npz", "b.npz"],
+        "optical-flow-defo" => &["flow", "a.npz", "b.npz", "-o", "u.npz"],
         _ => &[],
     }
 }
 
 /// Tools that are still stubs in this version.
-const STUBS: [&str; 4] = ["optical-flow-defo", "defo-train", "pc-patch", "pc-upsample"];
+const STUBS: [&str; 3] = ["defo-train", "pc-patch", "pc-upsample"];
 
 #[test]
 fn help_and_version() {

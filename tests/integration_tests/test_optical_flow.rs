@@ -1,0 +1,287 @@
+//! optical-flow-defo through the binary: flow, endpoints, align, apply, and bad input.
+use super::{run_tool, workdir};
+use liquid::io::grid::{read_grid, write_grid};
+use liquid::metrics::sdf_l2;
+use liquid::Grid;
+use std::path::Path;
+
+fn disc(c: [f64; 2], r: f64) -> Grid<2> {
+    Grid::from_fn([41, 41], [0.0; 2], [0.025; 2], |p| {
+        (((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2)).sqrt() - r) as f32
+    })
+    .unwrap()
+}
+
+fn read2(p: &Path) -> Grid<2> {
+    read_grid(p).unwrap().grid.as_dim::<2>().unwrap().clone()
+}
+
+fn ok(out: &std::process::Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// A one-line error naming `what`, exit code 1.
+fn fails(out: &std::process::Output, what: &str) {
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.starts_with("optical-flow-defo: error: "), "{err}");
+    assert!(err.contains(what), "error should name {what}: {err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(
+        !err.contains("os error"),
+        "the OS error is printed twice: {err}"
+    );
+}
+
+#[test]
+fn flow_endpoints_align_apply_chain() {
+    let d = workdir("ofd-chain");
+    // ψ0 a small disc on the left; c1 the same disc moved right; c2 the moved disc grown.
+    write_grid(
+        &d.join("psi0.npz"),
+        &disc([0.3, 0.5], 0.12),
+        Some(&[0.0, 0.0]),
+    )
+    .unwrap();
+    write_grid(
+        &d.join("c1.npz"),
+        &disc([0.6, 0.5], 0.12),
+        Some(&[1.0, 0.0]),
+    )
+    .unwrap();
+    write_grid(&d.join("c2.npz"), &disc([0.6, 0.5], 0.2), Some(&[1.0, 1.0])).unwrap();
+
+    let out = run_tool(
+        "optical-flow-defo",
+        &d,
+        &[
+            "flow", "psi0.npz", "c1.npz", "-o", "u.npz", "--res", "21", "--vtk", "--json",
+        ],
+    );
+    ok(&out);
+    let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(s["loss_after"].as_f64().unwrap() < 0.1 * s["loss_before"].as_f64().unwrap());
+    assert_eq!(s["defo_dims"], serde_json::json!([21, 21]));
+    let u = read2(&d.join("u.npz"));
+    assert_eq!((u.dims(), u.ncomp()), ([21, 21], 2));
+    let mut v = [0f32; 2];
+    u.sample_into([0.6, 0.5], &mut v);
+    assert!((v[0] - 0.3).abs() < 0.03 && v[1].abs() < 0.03, "{v:?}");
+    assert!(d.join("u.vti").is_file());
+
+    let out = run_tool(
+        "optical-flow-defo",
+        &d,
+        &[
+            "endpoints",
+            "--corners-from",
+            ".",
+            "-o",
+            "defos",
+            "--res",
+            "21",
+            "-q",
+        ],
+    );
+    ok(&out);
+    for f in [
+        "u_1.npz",
+        "u_2.npz",
+        "psi_1.npz",
+        "psi_2.npz",
+        "deformations.json",
+    ] {
+        assert!(d.join("defos").join(f).is_file(), "{f}");
+    }
+    ok(&run_tool(
+        "optical-flow-defo",
+        &d,
+        &["align", "defos", "-o", "aligned", "--vtk"],
+    ));
+    assert!(d.join("aligned/ustar_1.vti").is_file());
+
+    // β = (1, 1) reaches c2; β = (0.5, 1) is the grown disc half-way.
+    let w = Some(0.05);
+    ok(&run_tool(
+        "optical-flow-defo",
+        &d,
+        &[
+            "apply",
+            "psi0.npz",
+            "--aligned",
+            "aligned",
+            "--beta",
+            "1,1",
+            "-o",
+            "full.npz",
+        ],
+    ));
+    let c2 = disc([0.6, 0.5], 0.2);
+    let before = sdf_l2(&disc([0.3, 0.5], 0.12), &c2, w);
+    let full = sdf_l2(&read2(&d.join("full.npz")), &c2, w);
+    assert!(full < 0.15 * before, "{full} vs {before}");
+
+    ok(&run_tool(
+        "optical-flow-defo",
+        &d,
+        &[
+            "apply",
+            "psi0.npz",
+            "--aligned",
+            "aligned",
+            "--beta",
+            "0.5,1",
+            "-o",
+            "half.npz",
+            "--save-vfin",
+            "vfin.npz",
+            "--vtk",
+        ],
+    ));
+    let half_target = disc([0.45, 0.5], 0.2);
+    let naive_out = run_tool(
+        "optical-flow-defo",
+        &d,
+        &[
+            "apply",
+            "psi0.npz",
+            "--sequential",
+            "defos",
+            "--beta",
+            "0.5,1",
+            "-o",
+            "naive.npz",
+        ],
+    );
+    ok(&naive_out);
+    let aligned_loss = sdf_l2(&read2(&d.join("half.npz")), &half_target, w);
+    let naive_loss = sdf_l2(&read2(&d.join("naive.npz")), &half_target, w);
+    assert!(
+        aligned_loss < 0.5 * naive_loss,
+        "aligned {aligned_loss} vs sequential {naive_loss}"
+    );
+    assert!(d.join("vfin.npz").is_file() && d.join("half.vti").is_file());
+}
+
+#[test]
+fn bad_input_is_refused_with_one_line_and_no_output() {
+    let d = workdir("ofd-bad");
+    write_grid(&d.join("a.npz"), &disc([0.5, 0.5], 0.2), None).unwrap();
+    let b = Grid::from_fn([33, 33], [0.0; 2], [1.0 / 32.0; 2], |p| (p[0] - 0.5) as f32).unwrap();
+    write_grid(&d.join("b.npz"), &b, None).unwrap();
+    let b3 = Grid::<3>::zeros([5, 5, 5], [0.0; 3], [0.25; 3], 1).unwrap();
+    write_grid(&d.join("b3.npz"), &b3, None).unwrap();
+    let o = |args: &[&str]| run_tool("optical-flow-defo", &d, args);
+
+    fails(
+        &o(&["flow", "a.npz", "b.npz", "-o", "u.npz"]),
+        "different grid sizes",
+    );
+    fails(&o(&["flow", "a.npz", "b3.npz", "-o", "u.npz"]), "b3.npz");
+    fails(
+        &o(&["flow", "a.npz", "missing.npz", "-o", "u.npz"]),
+        "missing.npz",
+    );
+    std::fs::write(
+        d.join("trunc.npz"),
+        &std::fs::read(d.join("a.npz")).unwrap()[..100],
+    )
+    .unwrap();
+    fails(
+        &o(&["flow", "a.npz", "trunc.npz", "-o", "u.npz"]),
+        "trunc.npz",
+    );
+    assert!(!d.join("u.npz").exists());
+
+    // apply: not an aligned set, a missing set, β count, a scalar refinement field.
+    ok(&o(&[
+        "endpoints",
+        "--psi0",
+        "a.npz",
+        "--targets",
+        "a.npz",
+        "-o",
+        "defos",
+        "-q",
+    ]));
+    fails(
+        &o(&[
+            "apply",
+            "a.npz",
+            "--aligned",
+            "defos",
+            "--beta",
+            "1",
+            "-o",
+            "x.npz",
+        ]),
+        "align",
+    );
+    fails(
+        &o(&[
+            "apply",
+            "a.npz",
+            "--aligned",
+            "nope",
+            "--beta",
+            "1",
+            "-o",
+            "x.npz",
+        ]),
+        "nope",
+    );
+    fails(&o(&["align", "nope", "-o", "al"]), "nope");
+    ok(&o(&["align", "defos", "-o", "al"]));
+    fails(
+        &o(&[
+            "apply",
+            "a.npz",
+            "--aligned",
+            "al",
+            "--beta",
+            "1,1",
+            "-o",
+            "x.npz",
+        ]),
+        "2 weights",
+    );
+    fails(
+        &o(&[
+            "apply",
+            "a.npz",
+            "--aligned",
+            "al",
+            "--beta",
+            "1",
+            "--refine",
+            "a.npz",
+            "-o",
+            "x.npz",
+        ]),
+        "2 components",
+    );
+    assert!(!d.join("x.npz").exists());
+    let out = o(&[
+        "apply",
+        "a.npz",
+        "--aligned",
+        "al",
+        "--beta",
+        "nan",
+        "-o",
+        "x.npz",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let out = o(&["flow", "a.npz", "a.npz", "-o", "u.npz", "--res", "1"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(!d.join("x.npz").exists() && !d.join("u.npz").exists());
+}
