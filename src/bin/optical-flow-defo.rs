@@ -136,6 +136,9 @@ struct FlowArgs {
     /// Conjugate-gradient iterations per solve.
     #[arg(long, value_name = "N", default_value_t = FlowParams::default().cg_iters, help_heading = "Flow")]
     cg_iters: usize,
+    /// Relative residual at which each conjugate-gradient solve stops.
+    #[arg(long, value_name = "TOL", default_value_t = FlowParams::default().cg_tol, help_heading = "Flow")]
+    cg_tol: f64,
     /// Let u sample outside the domain (default: u is limited so that x − u(x) stays inside,
     /// and no surface is pulled in from outside the data).
     #[arg(long, help_heading = "Flow")]
@@ -154,6 +157,7 @@ impl FlowArgs {
             levels: self.levels,
             warps: self.warps,
             cg_iters: self.cg_iters,
+            cg_tol: self.cg_tol,
             walls: !self.free_sides,
             ..FlowParams::default()
         };

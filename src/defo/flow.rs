@@ -52,7 +52,7 @@ impl Default for FlowParams {
             min_size: 8,
             warps: 5,
             cg_iters: 200,
-            cg_tol: 1e-3,
+            cg_tol: 1e-2,
             walls: true,
         }
     }

@@ -40,6 +40,7 @@ const MAX_CORNERS: usize = 16;
 pub struct Stencil<const D: usize> {
     dims: [usize; D],
     hi: [f32; D],
+    imax: [usize; D],
     strides: [usize; D],
     offsets: [usize; MAX_CORNERS],
     spacing: [f32; D],
@@ -64,6 +65,7 @@ impl<const D: usize> Stencil<D> {
         Stencil {
             dims,
             hi: std::array::from_fn(|a| (dims[a] - 1) as f32),
+            imax: std::array::from_fn(|a| dims[a].saturating_sub(2)),
             strides,
             offsets,
             spacing: std::array::from_fn(|a| spacing[a] as f32),
@@ -89,19 +91,25 @@ impl<const D: usize> Stencil<D> {
     /// The base node (linear index) and fractions of the cell holding `q`, clamped to the grid.
     #[inline(always)]
     fn locate(&self, q: &[f32; D]) -> (usize, [f32; D]) {
+        let (base, frac, _) = self.locate_outside(q);
+        (base, frac)
+    }
+
+    /// [`Self::locate`] and the squared world distance from `q` to the grid box.
+    #[inline(always)]
+    fn locate_outside(&self, q: &[f32; D]) -> (usize, [f32; D], f32) {
         let mut base = 0usize;
         let mut frac = [0f32; D];
+        let mut d2 = 0.0;
         for a in 0..D {
-            let n = self.dims[a];
-            if n == 1 {
-                continue;
-            }
             let x = q[a].clamp(0.0, self.hi[a]);
-            let i = (x as usize).min(n - 2);
+            let e = (q[a] - x) * self.spacing[a];
+            d2 += e * e;
+            let i = (x as usize).min(self.imax[a]);
             frac[a] = x - i as f32;
             base += i * self.strides[a];
         }
-        (base, frac)
+        (base, frac, d2)
     }
 
     /// The 2^D multilinear weights; bit a of the corner number selects the upper node on axis a.
@@ -159,14 +167,44 @@ impl<const D: usize> Stencil<D> {
         (d2.sqrt(), e)
     }
 
-    /// Multilinear value of a scalar field at `q` (constant outside the grid).
+    /// Multilinear value of a scalar field at `q` (constant outside the grid): pairs of
+    /// neighbours along x are blended first, then the 2^(D−1) results.
     #[inline(always)]
     pub fn sample(&self, data: &[f32], q: &[f32; D]) -> f32 {
         let (base, frac) = self.locate(q);
-        let w = Self::weights(&frac);
+        self.blend(data, base, &frac)
+    }
+
+    /// The multilinear blend of the cell at `base` with fractions `frac`.
+    #[inline(always)]
+    fn blend(&self, data: &[f32], base: usize, frac: &[f32; D]) -> f32 {
+        assert_eq!(
+            data.len(),
+            self.num_nodes(),
+            "field does not match the stencil"
+        );
+        let half = 1usize << (D - 1);
+        let mut w = [0f32; MAX_CORNERS / 2];
+        w[0] = 1.0;
+        let mut len = 1;
+        for &f in frac.iter().skip(1) {
+            for c in 0..len {
+                let v = w[c];
+                w[c] = v * (1.0 - f);
+                w[c + len] = v * f;
+            }
+            len *= 2;
+        }
+        let (fx, step) = (frac[0], (self.dims[0] > 1) as usize);
         let mut acc = 0.0;
-        for c in 0..(1 << D) {
-            acc += w[c] * data[base + self.offsets[c]];
+        for (c, &wc) in w.iter().enumerate().take(half) {
+            let i = base + self.offsets[c << 1];
+            debug_assert!(i + step < data.len());
+            // SAFETY: `locate` keeps every cell index within 0..=n−2 on axes with n ≥ 2 (0 on
+            // the others), so base + offset + step is a node of this grid, and data holds
+            // exactly num_nodes() values (asserted above).
+            let (p0, p1) = unsafe { (*data.get_unchecked(i), *data.get_unchecked(i + step)) };
+            acc += wc * (p0 + fx * (p1 - p0));
         }
         acc
     }
@@ -176,10 +214,10 @@ impl<const D: usize> Stencil<D> {
     /// of the grid box.
     #[inline(always)]
     pub fn sample_sdf(&self, data: &[f32], q: &[f32; D]) -> f32 {
-        let v = self.sample(data, q);
-        let (d, _) = self.outside(q);
-        if d > 0.0 {
-            v + d.copysign(v)
+        let (base, frac, d2) = self.locate_outside(q);
+        let v = self.blend(data, base, &frac);
+        if d2 > 0.0 {
+            v + d2.sqrt().copysign(v)
         } else {
             v
         }
@@ -300,6 +338,48 @@ impl<const D: usize> Resampler<D> {
             ncomp,
             tables,
             scratch: [Vec::new(), Vec::new()],
+        }
+    }
+
+    /// One row of the resampled field along axis 0, at the target node `idx` (idx[0] ignored):
+    /// `line` (from[0]·ncomp) receives the source x-line blended over the other axes, `out`
+    /// (to[0]·ncomp) the row.
+    pub fn row(&self, src: &[f32], idx: &[usize; D], line: &mut [f32], out: &mut [f32]) {
+        let nc = self.ncomp;
+        let nxs = self.from[0];
+        let len = nxs * nc;
+        line.iter_mut().for_each(|v| *v = 0.0);
+        for corner in 0..(1usize << (D - 1)) {
+            let mut w = 1.0f32;
+            let mut off = 0usize;
+            let mut stride = nxs;
+            for a in 1..D {
+                let (i0, f) = self.tables[a][idx[a]];
+                let up = (corner >> (a - 1)) & 1 == 1;
+                let i = if up && self.from[a] > 1 { i0 + 1 } else { i0 };
+                w *= if up { f } else { 1.0 - f };
+                off += i * stride;
+                stride *= self.from[a];
+            }
+            if w == 0.0 {
+                continue;
+            }
+            let s = &src[off * nc..off * nc + len];
+            for (l, &x) in line.iter_mut().zip(s) {
+                *l += w * x;
+            }
+        }
+        for (i, o) in out.chunks_exact_mut(nc).enumerate() {
+            let (i0, f) = self.tables[0][i];
+            let a = &line[i0 * nc..i0 * nc + nc];
+            if nxs == 1 {
+                o.copy_from_slice(a);
+                continue;
+            }
+            let b = &line[(i0 + 1) * nc..(i0 + 2) * nc];
+            for k in 0..nc {
+                o[k] = a[k] + f * (b[k] - a[k]);
+            }
         }
     }
 
@@ -428,35 +508,41 @@ pub fn check_scalar<const D: usize>(g: &Grid<D>, what: &str) -> Result<(), DefoE
     Ok(())
 }
 
-/// ψ(x) = ψ0(x − u(x)) for `u` on a grid spanning the same box as ψ0 (any resolution),
-/// written into `out` (ψ0's layout). `ufine` is scratch for u at ψ0's resolution.
+/// ψ(x) = ψ0(x − s·u(x)) for `u` (D components) on a grid spanning the same box as ψ0 at any
+/// resolution, written into `out` (ψ0's layout). `up` maps u's grid to ψ0's: for every row of
+/// ψ0 along x, u is interpolated once onto its coarse x-line and then blended along x, so no
+/// fine copy of u is made.
 pub fn advect_sdf_into<const D: usize>(
     psi0: &Grid<D>,
     u: &[f32],
-    up: &mut Resampler<D>,
-    ufine: &mut Vec<f32>,
+    up: &Resampler<D>,
     scale: f32,
     out: &mut [f32],
 ) {
     let st = Stencil::of(psi0);
-    ufine.resize(st.num_nodes() * D, 0.0);
-    up.run(u, ufine);
     let inv_h: [f32; D] = std::array::from_fn(|a| scale / psi0.spacing()[a] as f32);
     let data = psi0.data();
-    let uf = &ufine[..];
-    par_nodes(st.dims(), 1, out, |lin, idx, o| {
-        let v = &uf[lin * D..lin * D + D];
-        let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - v[a] * inv_h[a]);
-        o[0] = st.sample_sdf(data, &q);
-    });
+    let nx = st.dims()[0];
+    out.par_chunks_mut(nx).enumerate().for_each_init(
+        || (vec![0f32; up.from[0] * D], vec![0f32; nx * D]),
+        |(line, row_u), (row, o)| {
+            let mut idx = st.unlinear(row * nx);
+            up.row(u, &idx, line, row_u);
+            for (i, y) in o.iter_mut().enumerate() {
+                idx[0] = i;
+                let v = &row_u[i * D..i * D + D];
+                let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - v[a] * inv_h[a]);
+                *y = st.sample_sdf(data, &q);
+            }
+        },
+    );
 }
 
 /// ψ(x) = ψ0(x − s·u(x)) as a new grid.
 pub fn advect_sdf<const D: usize>(psi0: &Grid<D>, u: &Grid<D>, s: f32) -> Grid<D> {
-    let mut up = Resampler::new(u.dims(), psi0.dims(), D);
+    let up = Resampler::new(u.dims(), psi0.dims(), D);
     let mut out = psi0.zeros_like(1);
-    let mut scratch = Vec::new();
-    advect_sdf_into(psi0, u.data(), &mut up, &mut scratch, s, out.data_mut());
+    advect_sdf_into(psi0, u.data(), &up, s, out.data_mut());
     out
 }
 
@@ -502,8 +588,9 @@ const EMPTY_WEIGHT: f32 = 1e-6;
 #[derive(Debug, Clone)]
 pub struct ForwardAdvection<const D: usize> {
     st: Stencil<D>,
-    /// Per source node: the floor of its target's index and the fractions (None: outside).
-    targets: Vec<Option<([i32; D], [f32; D])>>,
+    /// Per source node: the floor of its target's index, the fractions, and the linear index of
+    /// that floor node when all 2^D corners are inside the grid (None: outside entirely).
+    targets: Vec<Option<([i32; D], [f32; D], Option<usize>)>>,
     weight: Vec<f32>,
     fill_cells: Vec<u32>,
     fill_start: Vec<u32>,
@@ -548,6 +635,8 @@ impl<const D: usize> ForwardAdvection<D> {
                 let idx = st.unlinear(lin);
                 let mut base = [0i32; D];
                 let mut frac = [0f32; D];
+                let mut inside = true;
+                let mut flat = 0usize;
                 for a in 0..D {
                     let q = idx[a] as f32 + vinv[lin * D + a] * inv_h[a];
                     if dims[a] == 1 {
@@ -560,8 +649,10 @@ impl<const D: usize> ForwardAdvection<D> {
                     let f = q.floor();
                     base[a] = f as i32;
                     frac[a] = q - f;
+                    inside &= base[a] >= 0 && (base[a] as usize) + 1 < dims[a];
+                    flat += (base[a].max(0) as usize) * st.strides[a];
                 }
-                *t = Some((base, frac));
+                *t = Some((base, frac, inside.then_some(flat)));
             });
         let mut w = std::mem::take(&mut self.weight);
         self.scatter(None, 1, &mut w);
@@ -588,8 +679,29 @@ impl<const D: usize> ForwardAdvection<D> {
                 let hi = ((k + 1) * chunk).min(n);
                 for (src, t) in targets[lo..hi].iter().enumerate() {
                     let src = src + lo;
-                    let Some((base, frac)) = t else { continue };
+                    let Some((base, frac, flat)) = t else {
+                        continue;
+                    };
                     let w = Stencil::<D>::weights(frac);
+                    if let Some(b) = flat {
+                        // all corners inside: fixed offsets
+                        for (c, &wc) in w.iter().enumerate().take(1 << D) {
+                            let lin = b + st.offsets[c];
+                            match values {
+                                None => buf[lin] += wc,
+                                Some(v) => {
+                                    let (dst, s) = (
+                                        &mut buf[lin * nc..lin * nc + nc],
+                                        &v[src * nc..src * nc + nc],
+                                    );
+                                    for (d, &x) in dst.iter_mut().zip(s) {
+                                        *d += wc * x;
+                                    }
+                                }
+                            }
+                        }
+                        continue;
+                    }
                     'corner: for (c, &wc) in w.iter().enumerate().take(1 << D) {
                         if wc == 0.0 {
                             continue;
@@ -707,7 +819,6 @@ pub struct Deformer<const D: usize> {
     vinv: Vec<f32>,
     vfin: Vec<f32>,
     up: Resampler<D>,
-    vfine: Vec<f32>,
 }
 
 impl<const D: usize> Deformer<D> {
@@ -729,7 +840,6 @@ impl<const D: usize> Deformer<D> {
             vsum: vec![0.0; n * D],
             vinv: vec![0.0; n * D],
             vfin: vec![0.0; n * D],
-            vfine: Vec::new(),
             psi0,
             ustar,
         })
@@ -799,14 +909,7 @@ impl<const D: usize> Deformer<D> {
 
     /// ψ̃(x) = ψ0(x − v_fin(x)) (Eq. 11) into `out` (ψ0's layout).
     pub fn advect(&mut self, out: &mut [f32]) {
-        advect_sdf_into(
-            &self.psi0,
-            &self.vfin,
-            &mut self.up,
-            &mut self.vfine,
-            1.0,
-            out,
-        );
+        advect_sdf_into(&self.psi0, &self.vfin, &self.up, 1.0, out);
     }
 
     /// ∂v_fin/∂β_i by the same forward advection as v_fin (Eq. 18), into `out`.
