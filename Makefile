@@ -26,8 +26,8 @@ test:
 	@python3 -c "import numpy" 2>/dev/null || { echo "make test: python3 with numpy is required (pip install numpy)"; exit 1; }
 	LIQUID_REQUIRE_NUMPY=1 $(CARGO) test --release
 
-# The demo grows with each tool. This version has sph-sim; the other six tools are not built
-# yet, so the demo runs the simulations both method chains start from and says what is missing.
+# The demo grows with each tool. This version has sph-sim, sdf-from-particles, optical-flow-defo
+# and eval-metrics: it runs what exists of both chains and says what is missing.
 SRC        := $(shell find src -name '*.rs') Cargo.toml
 DEMO_SWEEP := testdata/demo_drop2d_sweep.json
 DEMO_RUNS  := $(foreach i,0 1 2 3,$(OUT)/drop2d/run_0000$(i)/frames.pvd)
@@ -45,7 +45,7 @@ $(OUT)/dam3d-low/frames.pvd: $(BIN)/sph-sim
 $(OUT)/dam3d-high/frames.pvd: $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.005715 --duration 0.2 --fps 50 -o $(@D) --vtk --quiet
 
-$(BIN)/sdf-from-particles $(BIN)/eval-metrics: $(SRC)
+$(BIN)/sdf-from-particles $(BIN)/eval-metrics $(BIN)/optical-flow-defo: $(SRC)
 	$(CARGO) build --release --bins
 
 # paper A: the SDF of frame 10 of every sweep run (2D), and one space-time grid of a 3D run
@@ -55,22 +55,39 @@ $(OUT)/sdf2d/sdf.stamp: $(DEMO_RUNS) $(BIN)/sdf-from-particles
 $(OUT)/dam3d-low-4d.npz: $(OUT)/dam3d-low/frames.pvd $(BIN)/sdf-from-particles
 	$(BIN)/sdf-from-particles $(OUT)/dam3d-low --stack --res 32 -o $@ --vtk --quiet
 
+# paper A: end-point deformations along the parameter cube's edges (psi0 = the run at alpha =
+# (0, 0), c_1 = (1, 0), c_2 = (1, 1), picked by alpha), aligned, then applied with beta = (0, 1):
+# the alpha of the off-path corner, whose simulation they never saw
+$(OUT)/defos2d/deformations.json: $(OUT)/sdf2d/sdf.stamp $(BIN)/optical-flow-defo
+	$(BIN)/optical-flow-defo endpoints --corners-from $(OUT)/sdf2d --res 33 -o $(@D) --vtk --quiet
+$(OUT)/aligned2d/deformations.json: $(OUT)/defos2d/deformations.json
+	$(BIN)/optical-flow-defo align $(OUT)/defos2d -o $(@D) --vtk --quiet
+$(OUT)/defo2d-beta%.npz: $(OUT)/aligned2d/deformations.json
+	$(BIN)/optical-flow-defo apply $(OUT)/sdf2d/run_00000/sdf_00010.npz --aligned $(OUT)/aligned2d --beta $(shell echo $* | sed 's/./&,/;s/,$$//') -o $@ --vtk --quiet
 # numbers: the high-res dam break's front against Martin & Moyce, the two resolutions' clouds
 $(OUT)/dam3d-high-sim.csv: $(OUT)/dam3d-high/frames.pvd $(BIN)/eval-metrics
 	$(BIN)/eval-metrics sim $(OUT)/dam3d-high --csv $@ > /dev/null
 
-demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz $(OUT)/dam3d-high-sim.csv
+demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz $(OUT)/dam3d-high-sim.csv $(OUT)/defo2d-beta01.npz $(OUT)/defo2d-beta11.npz
 	@echo
 	@echo "make demo: simulations and SDFs done; open these in ParaView:"
 	@for f in $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd; do echo "  $$f"; done
 	@ls $(OUT)/sdf2d/*/sdf.pvd | sed 's/^/  /'
 	@echo "  $(OUT)/dam3d-low-4d.pvd   (the 4D SDF, one 3D slice per time step)"
+	@echo "  $(OUT)/defos2d/u_1.vti u_2.vti psi_1.vti psi_2.vti   (end-point deformations, surfaces reached)"
+	@echo "  $(OUT)/defo2d-beta01.vti   (psi0 deformed with beta = (0, 1))"
 	@echo
 	@echo "make demo: dam break (high res) per frame, T = t sqrt(2g/a), front x/a, column height y/a ($(OUT)/dam3d-high-sim.csv):"
 	@cut -d, -f2,11,12,13 $(OUT)/dam3d-high-sim.csv | column -t -s, | sed 's/^/  /'
 	@echo "make demo: SDF of the 2D sweep's run 3 against run 0 (paper A's loss, IoU):"
 	@$(BIN)/eval-metrics sdf $(OUT)/sdf2d/run_00003/sdf_00010.npz $(OUT)/sdf2d/run_00000/sdf_00010.npz | sed 's/^/  /'
-	@echo "make demo: not built yet, so not run: optical-flow-defo, defo-train (rest of the paper A chain),"
+	@echo "make demo: paper A's pre-computed deformations (l2_tanh_relative: the loss as a fraction of the"
+	@echo "           undeformed psi0's). beta = (1, 1) against the corner c_2 = alpha (1, 1) they were made for:"
+	@$(BIN)/eval-metrics sdf $(OUT)/defo2d-beta11.npz $(OUT)/sdf2d/run_00003/sdf_00010.npz --baseline $(OUT)/sdf2d/run_00000/sdf_00010.npz | sed 's/^/  /'
+	@echo "           beta = (0, 1) against the unseen corner alpha = (0, 1) (its splash is mirrored: no"
+	@echo "           weighting of these two deformations reaches it, which is what paper A's deformation network is for):"
+	@$(BIN)/eval-metrics sdf $(OUT)/defo2d-beta01.npz $(OUT)/sdf2d/run_00001/sdf_00010.npz --baseline $(OUT)/sdf2d/run_00000/sdf_00010.npz | sed 's/^/  /'
+	@echo "make demo: not built yet, so not run: defo-train (rest of the paper A chain),"
 	@echo "           pc-patch, pc-upsample (paper B chain)."
 
 bench: bench-io bench-sph
