@@ -174,7 +174,9 @@ fn main() {
         "| of which alignment + v_fin assembly | {:.1} | | | (phone: 21.5 ms) |",
         1e3 * assembly
     );
-    println!("(largest difference between the two results, 4 nodes or more from the sides: {diff:.2e})");
+    println!(
+        "(largest difference between the two results, 4 nodes or more from the sides: {diff:.2e})"
+    );
 
     if only_apply {
         return;

@@ -1,4 +1,7 @@
-//! Point-cloud methods of paper B. This version has the EMD assignment (shared by eval-metrics
-//! and, later, the upsampling network's losses).
+//! Point-cloud methods of paper B: the EMD assignment (shared by eval-metrics and the upsampling
+//! network's losses), surface detection, training pairs and the temporally coherent patch
+//! decomposition.
 
 pub mod emd;
+pub mod patch;
+pub mod surface;

@@ -268,25 +268,48 @@ impl SplitMix64 {
 /// A Poisson-disk subset of `points`: indices of points no two of which are closer than
 /// `radius`, maximal (every input point lies within `radius` of a chosen one), chosen by dart
 /// throwing over a seeded random order of the inputs. The same points, radius and seed give the
-/// same subset.
+/// same subset (sorted).
 pub fn poisson_disk_subset<const D: usize>(
     points: &[[f32; D]],
     radius: f32,
     seed: u64,
 ) -> Vec<usize> {
-    use std::collections::HashMap;
-    assert!(radius > 0.0 && radius.is_finite());
-    let mut order: Vec<usize> = (0..points.len()).collect();
+    let order = shuffled(points.len(), seed);
+    let mut chosen = poisson_disk_select(points, &order, &[], radius);
+    chosen.sort_unstable();
+    chosen
+}
+
+/// 0..n in a seeded random order (Fisher–Yates with [`SplitMix64`]).
+pub fn shuffled(n: usize, seed: u64) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
     let mut rng = SplitMix64(seed);
     for i in (1..order.len()).rev() {
         order.swap(i, rng.below(i + 1));
     }
+    order
+}
+
+/// Dart throwing in a given order: the candidates `order` (indices into `points`) that are at
+/// least `radius` from every earlier choice and from every point of `existing`, in the order
+/// they were chosen. Every candidate ends up within `radius` of a chosen or existing point.
+pub fn poisson_disk_select<const D: usize>(
+    points: &[[f32; D]],
+    order: &[usize],
+    existing: &[[f32; D]],
+    radius: f32,
+) -> Vec<usize> {
+    use std::collections::HashMap;
+    assert!(radius > 0.0 && radius.is_finite());
     let inv = 1.0 / radius;
     let key = |x: &[f32; D]| -> [i32; D] { std::array::from_fn(|a| (x[a] * inv).floor() as i32) };
-    let mut cells: HashMap<[i32; D], Vec<usize>> = HashMap::new();
+    let mut cells: HashMap<[i32; D], Vec<[f32; D]>> = HashMap::new();
+    for x in existing {
+        cells.entry(key(x)).or_default().push(*x);
+    }
     let mut chosen = Vec::new();
     let r2 = radius * radius;
-    for i in order {
+    for &i in order {
         let x = points[i];
         let k = key(&x);
         let mut free = true;
@@ -298,8 +321,8 @@ pub fn poisson_disk_subset<const D: usize>(
                 k[a] + o
             });
             if let Some(list) = cells.get(&c) {
-                for &j in list {
-                    if crate::vecn::norm2(crate::vecn::sub(x, points[j])) < r2 {
+                for p in list {
+                    if crate::vecn::norm2(crate::vecn::sub(x, *p)) < r2 {
                         free = false;
                         break 'search;
                     }
@@ -307,11 +330,10 @@ pub fn poisson_disk_subset<const D: usize>(
             }
         }
         if free {
-            cells.entry(k).or_default().push(i);
+            cells.entry(k).or_default().push(x);
             chosen.push(i);
         }
     }
-    chosen.sort_unstable();
     chosen
 }
 
