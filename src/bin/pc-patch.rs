@@ -1,25 +1,228 @@
-//! `pc-patch`: Training pairs of low- and high-resolution point patches (three consecutive frames each) and the temporally coherent patch decomposition of whole sequences (paper B).
+//! `pc-patch`: the patch data of paper B.
 
-use clap::Parser;
-use liquid::cli::{self, CommonArgs};
+use clap::{Parser, Subcommand};
+use liquid::cli::{self, CommonArgs, VtkArgs};
+use liquid::points::patch::run::{self as patch, DecomposeOptions, PairOptions, RunError};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 const TOOL: &str = "pc-patch";
 
-/// Training pairs of low- and high-resolution point patches (three consecutive frames each) and the temporally coherent patch decomposition of whole sequences (paper B).
+/// The patch data of paper B (Prantl et al., "Tranquil Clouds"): training pairs of low- and
+/// high-resolution point patches over three consecutive frames, and the temporally coherent
+/// patch decomposition of whole sequences for inference.
 ///
-/// STATUS: not built yet in this version. Running it exits with an error (code 1) that names
-/// the missing capability; nothing is written.
+/// Inputs are sequences (a directory of frame_%05d.npz with meta.json, as sph-sim writes them);
+/// particles are followed over time by their 'id'. A patch is every point within the radius R
+/// of a centre particle, in patch coordinates (x − c)/R and (v − v_c)·Δt/R.
 #[derive(Debug, Parser)]
-#[command(name = "pc-patch", version, after_help = concat!("Example (once built):\n  ", "pc-patch pairs runs/hires --lowres runs/lowres -o pairs.npz"))]
+#[command(name = "pc-patch", version, after_help = EXAMPLES)]
 struct Args {
+    #[command(subcommand)]
+    cmd: Cmd,
+    #[command(flatten)]
+    vtk: VtkArgs,
     #[command(flatten)]
     common: CommonArgs,
 }
 
+const EXAMPLES: &str = "Examples:
+  pc-patch pairs runs/hi --factor 8 --k-max 1280 --n-max 10240 -o pairs.npz    # synthetic low-res
+  pc-patch pairs runs/hi --lowres runs/lo -o pairs.npz --vtk                  # a real low-res run
+  pc-patch decompose runs/lo -o patches/ --vtk                                # then open patches/points.pvd";
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Training pairs (docs/FORMATS.md "Patch batches"): for centres near the surface at frame t,
+    /// the low-res input and the high-res target within R, the same particles at t − 1, t, t + 1.
+    Pairs {
+        /// The high-resolution sequence.
+        hires: PathBuf,
+        /// A low-resolution run of the same scene (same frames); default: a Poisson-disk
+        /// down-sampling of the high-res points by --factor after one smoothing pass.
+        #[arg(long, value_name = "SEQ")]
+        lowres: Option<PathBuf>,
+        /// Output batch (.npz); with --vtk also OUT_sample.vtp (16 patches, world coordinates).
+        #[arg(short, long, value_name = "OUT")]
+        output: PathBuf,
+        /// Up-sampling factor r: high-res points per low-res point (default 8 in 3D, 9 in 2D).
+        #[arg(long, value_name = "R")]
+        factor: Option<f32>,
+        /// Patch radius in world units (default: --radius-cells low-res spacings).
+        #[arg(long, value_name = "W", allow_hyphen_values = true)]
+        radius: Option<f32>,
+        /// Patch radius in low-res particle spacings (paper: 3).
+        #[arg(
+            long,
+            value_name = "N",
+            default_value_t = 3.0,
+            allow_hyphen_values = true
+        )]
+        radius_cells: f32,
+        /// Input points per patch, padded with -2 (default 1280 in 3D, 100 in 2D). Larger
+        /// patches keep a seeded subset of the same particles in all three frames, with a warning.
+        #[arg(long, value_name = "K")]
+        k_max: Option<usize>,
+        /// Target points per patch (default 10240 in 3D, 900 in 2D), likewise.
+        #[arg(long, value_name = "N")]
+        n_max: Option<usize>,
+        /// Patch centres per frame (Poisson-disk, at least R apart).
+        #[arg(long, value_name = "N", default_value_t = 16)]
+        patches_per_frame: usize,
+        /// Width of the surface band the centres come from, in low-res spacings.
+        #[arg(long, value_name = "N", default_value_t = 1.0)]
+        band: f32,
+        /// Smoothing before down-sampling: move each point this fraction towards the mean of
+        /// its neighbours within one low-res spacing (0: none).
+        #[arg(long, value_name = "L", default_value_t = 0.5)]
+        smooth: f32,
+        /// Frames A:B:S of the sequences (B exclusive).
+        #[arg(long, value_name = "A:B:S", value_parser = cli::parse_frames)]
+        frames: Option<(usize, Option<usize>, usize)>,
+        /// Print the summary as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The temporally coherent decomposition of a whole sequence: per frame patches_%05d.npz
+    /// (centres, radius, members, the owner of every point) and patches.json.
+    Decompose {
+        /// The (low-resolution) sequence.
+        seq: PathBuf,
+        /// Output directory.
+        #[arg(short, long, value_name = "DIR")]
+        output: PathBuf,
+        /// Patch radius in world units (default: --radius-cells particle spacings).
+        #[arg(long, value_name = "W", allow_hyphen_values = true)]
+        radius: Option<f32>,
+        /// Patch radius in particle spacings.
+        #[arg(
+            long,
+            value_name = "N",
+            default_value_t = 3.0,
+            allow_hyphen_values = true
+        )]
+        radius_cells: f32,
+        /// Minimum distance between new centres (default: the radius).
+        #[arg(long, value_name = "W")]
+        stride: Option<f32>,
+        /// Width of the surface band of the centres, in particle spacings.
+        #[arg(long, value_name = "N", default_value_t = 1.0)]
+        band: f32,
+        /// Cover only the surface band; interior points stay outside every patch (owner -1)
+        /// and are passed through by pc-upsample.
+        #[arg(long)]
+        surface_only: bool,
+        /// Frames A:B:S of the sequence (B exclusive).
+        #[arg(long, value_name = "A:B:S", value_parser = cli::parse_frames)]
+        frames: Option<(usize, Option<usize>, usize)>,
+        /// Print the summary as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
 fn run(args: Args) -> anyhow::Result<()> {
     cli::setup(TOOL, &args.common)?;
-    Err(cli::not_built_yet(TOOL, "patch extraction"))
+    let usage = |e: RunError| match e {
+        RunError::Usage(m) => cli::usage(m),
+        other => other.into(),
+    };
+    let (vtk, seed) = (args.vtk.vtk, args.common.seed);
+    match args.cmd {
+        Cmd::Pairs {
+            hires,
+            lowres,
+            output,
+            factor,
+            radius,
+            radius_cells,
+            k_max,
+            n_max,
+            patches_per_frame,
+            band,
+            smooth,
+            frames,
+            json,
+        } => {
+            if radius.is_some_and(|r| !(r > 0.0)) || !(radius_cells > 0.0) {
+                return Err(cli::usage("the patch radius must be positive"));
+            }
+            let o = PairOptions {
+                factor,
+                radius,
+                radius_cells,
+                k_max,
+                n_max,
+                per_frame: patches_per_frame,
+                band_cells: band,
+                smooth,
+                frames: frames.unwrap_or((0, None, 1)),
+                seed,
+                vtk,
+            };
+            let s = patch::pairs(&hires, lowres.as_deref(), &output, &o).map_err(usage)?;
+            log::info!(
+                "{} pairs from {} centre frames (r = {}, R = {:.4}, mean k {:.0}, mean n {:.0}, point ratio {:.2}) in {:.2} s -> {}",
+                s.patches,
+                s.centre_frames,
+                s.factor,
+                s.radius,
+                s.mean_k,
+                s.mean_n,
+                s.point_ratio,
+                s.seconds,
+                output.display()
+            );
+            if json {
+                println!("{}", serde_json::to_string(&s)?);
+            }
+        }
+        Cmd::Decompose {
+            seq,
+            output,
+            radius,
+            radius_cells,
+            stride,
+            band,
+            surface_only,
+            frames,
+            json,
+        } => {
+            if radius.is_some_and(|r| !(r > 0.0))
+                || !(radius_cells > 0.0)
+                || stride.is_some_and(|s| !(s > 0.0))
+                || !(band > 0.0)
+            {
+                return Err(cli::usage(
+                    "--radius, --radius-cells, --stride and --band must be positive",
+                ));
+            }
+            let o = DecomposeOptions {
+                radius,
+                radius_cells,
+                stride,
+                band_cells: band,
+                surface_only,
+                frames: frames.unwrap_or((0, None, 1)),
+                seed,
+                vtk,
+            };
+            let s = patch::decompose(&seq, &output, &o).map_err(usage)?;
+            log::info!(
+                "{} frames, {:.1} patches per frame, {:.1}% of centres persisted, {} points uncovered, in {:.2} s -> {}",
+                s.frames,
+                s.mean_patches,
+                100.0 * s.persistence,
+                s.uncovered,
+                s.seconds,
+                output.display()
+            );
+            if json {
+                println!("{}", serde_json::to_string(&s)?);
+            }
+        }
+    }
+    Ok(())
 }
 
 fn main() -> ExitCode {

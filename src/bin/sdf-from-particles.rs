@@ -69,7 +69,7 @@ struct Args {
     #[arg(long, help_heading = "Space-time")]
     stack: bool,
     /// Frames A:B:S of a sequence (B exclusive; default all).
-    #[arg(long, value_name = "A:B:S", value_parser = parse_frames, help_heading = "Space-time")]
+    #[arg(long, value_name = "A:B:S", value_parser = cli::parse_frames, help_heading = "Space-time")]
     frames: Option<(usize, Option<usize>, usize)>,
     /// Time nodes of the stacked grid (resampled with a tent filter).
     #[arg(
@@ -94,24 +94,6 @@ const EXAMPLES: &str = "Examples:
   sdf-from-particles runs/drop --stack -o drop4d.npz     # one space-time grid
   sdf-from-particles runs/sweep --stack --res 40 --res-t 40 -o sdfs   # every run of a sweep
   sdf-from-particles frame.npz -o sdf.npz --mesh surface.ply";
-
-fn parse_frames(s: &str) -> Result<(usize, Option<usize>, usize), String> {
-    let parts: Vec<&str> = s.split(':').collect();
-    let num = |p: &str| {
-        if p.is_empty() {
-            Ok(None)
-        } else {
-            p.parse::<usize>()
-                .map(Some)
-                .map_err(|_| format!("'{p}' in '{s}' is not a frame number"))
-        }
-    };
-    match parts.as_slice() {
-        [a, b] | [a, b, ""] => Ok((num(a)?.unwrap_or(0), num(b)?, 1)),
-        [a, b, c] => Ok((num(a)?.unwrap_or(0), num(b)?, num(c)?.unwrap_or(1))),
-        _ => Err(format!("'{s}' is not A:B or A:B:S")),
-    }
-}
 
 fn run(args: Args) -> anyhow::Result<()> {
     cli::setup(TOOL, &args.common)?;

@@ -35,6 +35,25 @@ pub struct VtkArgs {
     pub vtk: bool,
 }
 
+/// Parses a frame selection `A:B` or `A:B:S` (B exclusive, empty parts default to 0, all, 1).
+pub fn parse_frames(s: &str) -> Result<(usize, Option<usize>, usize), String> {
+    let parts: Vec<&str> = s.split(':').collect();
+    let num = |p: &str| {
+        if p.is_empty() {
+            Ok(None)
+        } else {
+            p.parse::<usize>()
+                .map(Some)
+                .map_err(|_| format!("'{p}' in '{s}' is not a frame number"))
+        }
+    };
+    match parts.as_slice() {
+        [a, b] | [a, b, ""] => Ok((num(a)?.unwrap_or(0), num(b)?, 1)),
+        [a, b, c] => Ok((num(a)?.unwrap_or(0), num(b)?, num(c)?.unwrap_or(1))),
+        _ => Err(format!("'{s}' is not A:B or A:B:S")),
+    }
+}
+
 /// An error in how the tool was called (exit code 2), found after argument parsing.
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]

@@ -14,6 +14,7 @@
 pub mod frame;
 pub mod grid;
 pub mod npy;
+pub mod patches;
 pub mod ply;
 pub mod sequence;
 pub mod vtk;

@@ -50,6 +50,14 @@ impl ArrayData {
 }
 
 impl PointArray {
+    pub fn i64(name: &str, data: Vec<i64>) -> Self {
+        PointArray {
+            name: name.to_string(),
+            ncomp: 1,
+            data: ArrayData::I64(data),
+        }
+    }
+
     pub fn f32(name: &str, ncomp: usize, data: Vec<f32>) -> Self {
         PointArray {
             name: name.to_string(),

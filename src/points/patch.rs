@@ -7,10 +7,11 @@
 //! (x − c)/R and a velocity (v − v_c)·Δt/R (the displacement per frame relative to the centre,
 //! in patch units), so a patch is invariant to where it is and how fast it moves as a whole.
 
+pub mod run;
+
 use super::surface::{surface_distance, surface_flags};
 use crate::spatial::{poisson_disk_select, poisson_disk_subset, shuffled, CellGrid, SplitMix64};
 use crate::vecn;
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 use std::collections::HashMap;
 
@@ -153,7 +154,7 @@ pub fn pair_centers<const D: usize>(
     seed: u64,
 ) -> Vec<i64> {
     let flags = surface_flags(&frame.pos, spacing);
-    let dist = surface_distance(&frame.pos, &flags);
+    let dist = surface_distance(&frame.pos, &flags, band);
     let order: Vec<usize> = shuffled(frame.len(), seed)
         .into_iter()
         .filter(|&i| dist[i] <= band)
@@ -399,7 +400,7 @@ impl<const D: usize> Decomposer<D> {
         let seed = p.seed ^ self.frame.wrapping_mul(0xA24B_AED4_963E_E407);
         self.frame += 1;
         let flags = surface_flags(pos, p.spacing);
-        let dist = surface_distance(pos, &flags);
+        let dist = surface_distance(pos, &flags, p.max_depth.max(p.band));
 
         // 1. persisting centres follow their particle; too deep or too close ones are deleted
         let mut centers: Vec<[f32; D]> = Vec::new();
@@ -441,11 +442,10 @@ impl<const D: usize> Decomposer<D> {
         // 3. fill centres for points outside every patch
         let needs = |i: usize| !p.surface_only || dist[i] <= p.band;
         let uncovered: Vec<usize> = {
-            let near = nearest_center(pos, &centers);
-            let r2 = p.radius * p.radius;
+            let near = nearest_center(pos, &centers, p.radius);
             shuffled(pos.len(), seed ^ 0x5151)
                 .into_iter()
-                .filter(|&i| needs(i) && near[i].1 > r2)
+                .filter(|&i| needs(i) && near[i].is_none())
                 .collect()
         };
         for i in poisson_disk_select(pos, &uncovered, &[], p.radius) {
@@ -473,11 +473,9 @@ impl<const D: usize> Decomposer<D> {
             members.extend_from_slice(l);
             offsets.push(members.len() as i64);
         }
-        let near = nearest_center(pos, &centers);
-        let r2 = p.radius * p.radius * (1.0 + 1e-5);
-        let owner = near
+        let owner = nearest_center(pos, &centers, p.radius * (1.0 + 1e-6))
             .iter()
-            .map(|&(c, d2)| if d2 <= r2 { c as i64 } else { -1 })
+            .map(|c| c.map_or(-1, |c| c as i64))
             .collect();
         self.prev = patch_ids
             .iter()
@@ -505,20 +503,26 @@ impl<const D: usize> Decomposer<D> {
     }
 }
 
-/// Per point: the nearest centre's index and squared distance (usize::MAX, ∞ without centres).
-fn nearest_center<const D: usize>(pos: &[[f32; D]], centers: &[[f32; D]]) -> Vec<(usize, f32)> {
+/// Per point: the index of the nearest centre within `radius` (ties: the lower index).
+fn nearest_center<const D: usize>(
+    pos: &[[f32; D]],
+    centers: &[[f32; D]],
+    radius: f32,
+) -> Vec<Option<usize>> {
     if centers.is_empty() {
-        return vec![(usize::MAX, f32::INFINITY); pos.len()];
+        return vec![None; pos.len()];
     }
-    let tree: ImmutableKdTree<f32, D> =
-        ImmutableKdTree::new_from_slice(centers).expect("non-empty centres");
+    let grid = CellGrid::build(0.5 * radius, centers);
     pos.par_iter()
         .map(|q| {
-            let nn = tree
-                .query(q)
-                .nearest_one::<SquaredEuclidean<f32>>()
-                .execute();
-            (nn.item as usize, nn.distance)
+            let mut best: Option<(f32, usize)> = None;
+            grid.for_each_neighbor(centers, *q, radius, |j, _, d2| {
+                let c = (d2, j as usize);
+                if best.is_none_or(|b| c < b) {
+                    best = Some(c);
+                }
+            });
+            best.map(|b| b.1)
         })
         .collect()
 }

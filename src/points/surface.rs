@@ -7,7 +7,6 @@
 //! than a third of the neighbours of a full neighbourhood (spray).
 
 use crate::spatial::CellGrid;
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 
 /// Neighbourhood radius in particle spacings.
@@ -51,31 +50,32 @@ pub fn surface_flags<const D: usize>(pos: &[[f32; D]], spacing: f32) -> Vec<bool
         .collect()
 }
 
-/// Distance of every point to the nearest surface point (0 on the surface; infinite when there
-/// is none).
-pub fn surface_distance<const D: usize>(pos: &[[f32; D]], flags: &[bool]) -> Vec<f32> {
+/// Distance of every point to the nearest surface point, up to `cutoff` (0 on the surface;
+/// infinite beyond the cutoff or when there is no surface point). A cell-grid search, so the
+/// cost grows with the cutoff, not with the cloud's depth.
+pub fn surface_distance<const D: usize>(pos: &[[f32; D]], flags: &[bool], cutoff: f32) -> Vec<f32> {
     let surf: Vec<[f32; D]> = pos
         .iter()
         .zip(flags)
         .filter(|(_, &f)| f)
         .map(|(p, _)| *p)
         .collect();
-    if surf.is_empty() {
-        return vec![f32::INFINITY; pos.len()];
+    if surf.is_empty() || !(cutoff > 0.0) {
+        return flags
+            .iter()
+            .map(|&f| if f { 0.0 } else { f32::INFINITY })
+            .collect();
     }
-    let tree: ImmutableKdTree<f32, D> =
-        ImmutableKdTree::new_from_slice(&surf).expect("non-empty surface");
+    let grid = CellGrid::build(0.5 * cutoff, &surf);
     pos.par_iter()
         .zip(flags.par_iter())
         .map(|(q, &f)| {
             if f {
                 return 0.0;
             }
-            tree.query(q)
-                .nearest_one::<SquaredEuclidean<f32>>()
-                .execute()
-                .distance
-                .sqrt()
+            let mut best = f32::INFINITY;
+            grid.for_each_neighbor(&surf, *q, cutoff, |_, _, d2| best = best.min(d2));
+            best.sqrt()
         })
         .collect()
 }
@@ -114,7 +114,7 @@ mod tests {
                 assert!(!f, "{D}D: interior point {p:?} at depth {depth} flagged");
             }
         }
-        let dist = surface_distance(&pos, &flags);
+        let dist = surface_distance(&pos, &flags, 1.0);
         for (p, &d) in pos.iter().zip(&dist) {
             let depth = p
                 .iter()
@@ -138,7 +138,7 @@ mod tests {
     fn isolated_points_are_surface_and_no_surface_means_infinite_distance() {
         let pos = vec![[0.0f32, 0.0], [5.0, 5.0]];
         assert_eq!(surface_flags(&pos, 0.1), vec![true, true]);
-        assert!(surface_distance(&pos, &[false, false])
+        assert!(surface_distance(&pos, &[false, false], 1.0)
             .iter()
             .all(|d| d.is_infinite()));
     }

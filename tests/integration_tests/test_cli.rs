@@ -18,12 +18,13 @@ fn valid_args(tool: &str) -> &'static [&'static str] {
         "sdf-from-particles" => &["in.npz", "-o", "out.npz"],
         "eval-metrics" => &["points", "a.npz", "b.npz"],
         "optical-flow-defo" => &["flow", "a.npz", "b.npz", "-o", "u.npz"],
+        "pc-patch" => &["decompose", "seq", "-o", "patches"],
         _ => &[],
     }
 }
 
 /// Tools that are still stubs in this version.
-const STUBS: [&str; 3] = ["defo-train", "pc-patch", "pc-upsample"];
+const STUBS: [&str; 2] = ["defo-train", "pc-upsample"];
 
 #[test]
 fn help_and_version() {

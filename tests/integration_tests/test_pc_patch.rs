@@ -1,0 +1,219 @@
+//! pc-patch through the binary: pairs and decompositions of a moving cloud, and bad input.
+use super::{run_tool, workdir};
+use liquid::io::patches::{read_decomposition, read_patch_batch};
+use liquid::io::sequence::{Meta, SequenceWriter};
+use liquid::testutil::Lcg;
+use liquid::Particles;
+use std::path::Path;
+
+/// A jittered ball of spacing s, radius r at c, translating with v and turning about z (ids kept).
+fn write_moving_ball(dir: &Path, frames: usize, s: f32, dt: f32) {
+    let (c, r) = ([0.5f32; 3], 0.12f32);
+    let n = (r / s).ceil() as i64 + 1;
+    let side = (2 * n + 1) as usize;
+    let mut rng = Lcg(4);
+    let mut base = Vec::new();
+    for l in 0..side.pow(3) {
+        let mut ll = l;
+        let x: [f32; 3] = std::array::from_fn(|a| {
+            let k = (ll % side) as i64 - n;
+            ll /= side;
+            c[a] + k as f32 * s
+        });
+        let d: f32 = (0..3).map(|a| (x[a] - c[a]).powi(2)).sum::<f32>().sqrt();
+        if d < r {
+            base.push(std::array::from_fn(|a| {
+                x[a] + 0.1 * s * (rng.next_f32() - 0.5)
+            }));
+        }
+    }
+    let mut w = SequenceWriter::create(
+        dir,
+        Meta::new("test", 3, dt as f64, s as f64, vec![0.0; 3], vec![1.0; 3]),
+        false,
+    )
+    .unwrap();
+    let (v, omega) = ([0.2f32, -0.1, 0.05], 1.0f32);
+    for f in 0..frames {
+        let t = f as f32 * dt;
+        let (sn, cs) = (omega * t).sin_cos();
+        let mut p = Particles::at_rest(
+            base.iter()
+                .map(|x: &[f32; 3]| {
+                    let d = [x[0] - c[0], x[1] - c[1], x[2] - c[2]];
+                    [
+                        c[0] + cs * d[0] - sn * d[1] + v[0] * t,
+                        c[1] + sn * d[0] + cs * d[1] + v[1] * t,
+                        c[2] + d[2] + v[2] * t,
+                    ]
+                })
+                .collect(),
+        );
+        p.vel = base
+            .iter()
+            .map(|x| {
+                let d = [x[0] - c[0], x[1] - c[1]];
+                [
+                    v[0] - omega * (sn * d[0] + cs * d[1]),
+                    v[1] + omega * (cs * d[0] - sn * d[1]),
+                    v[2],
+                ]
+            })
+            .collect();
+        p.id = Some((0..base.len() as i64).rev().collect());
+        w.write(f, &p).unwrap();
+    }
+}
+
+fn ok(out: &std::process::Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null)
+}
+
+fn fails(out: &std::process::Output, code: i32, what: &str) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(code), "{err}");
+    assert!(
+        err.starts_with("pc-patch: error: ") && err.contains(what),
+        "{err}"
+    );
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+}
+
+#[test]
+fn pairs_from_a_moving_cloud() {
+    let d = workdir("pcp-pairs");
+    write_moving_ball(&d.join("hi"), 5, 0.01, 0.02);
+    let s = ok(&run_tool(
+        "pc-patch",
+        &d,
+        &[
+            "pairs",
+            "hi",
+            "-o",
+            "pairs.npz",
+            "--patches-per-frame",
+            "6",
+            "--vtk",
+            "--json",
+            "-q",
+        ],
+    ));
+    // down-sampling by r = 8 points per input point (within 15%)
+    let ratio = s["point_ratio"].as_f64().unwrap();
+    assert!((ratio / 8.0 - 1.0).abs() < 0.15, "ratio {ratio}");
+    let b = read_patch_batch(&d.join("pairs.npz")).unwrap();
+    assert_eq!(
+        (b.dim, b.frames, b.k_max, b.n_max, b.features),
+        (3, 3, 1280, 10240, 6)
+    );
+    assert_eq!(b.len(), s["patches"].as_u64().unwrap() as usize);
+    assert!(b.len() >= 6, "{} pairs", b.len());
+    let r = b.radius[0];
+    assert!((r - 3.0 * 0.01 * 2.0).abs() < 1e-6, "radius {r}");
+    for p in 0..b.len() {
+        let k = b.k[p * 3];
+        assert!(b.k[p * 3..p * 3 + 3].iter().all(|&c| c == k) && k > 0);
+        for f in 0..3 {
+            let bt = p * 3 + f;
+            for row in 0..b.k[bt] as usize {
+                let o = (bt * b.k_max + row) * 6;
+                assert!(b.x[o..o + 3].iter().all(|v| (-1.0..=1.0).contains(v)));
+            }
+            for row in 0..b.n[bt] as usize {
+                let o = (bt * b.n_max + row) * 3;
+                assert!(b.y[o..o + 3].iter().all(|v| (-1.0..=1.0).contains(v)));
+            }
+            // the centre moves with the cloud between frames: |Δc| ≈ |v|·Δt plus the rotation
+            if f > 0 {
+                let (c0, c1) = (
+                    &b.center[(bt - 1) * 3..bt * 3],
+                    &b.center[bt * 3..bt * 3 + 3],
+                );
+                let step: f32 = (0..3).map(|a| (c1[a] - c0[a]).powi(2)).sum::<f32>().sqrt();
+                assert!(step > 0.001 && step < 0.01, "centre step {step}");
+            }
+        }
+    }
+    assert!(d.join("pairs_sample.vtp").is_file());
+
+    // k_max smaller than a patch: a seeded subset, with a warning
+    let out = run_tool(
+        "pc-patch",
+        &d,
+        &[
+            "pairs",
+            "hi",
+            "-o",
+            "small.npz",
+            "--k-max",
+            "8",
+            "--patches-per-frame",
+            "2",
+        ],
+    );
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("more than k_max = 8"));
+    let b = read_patch_batch(&d.join("small.npz")).unwrap();
+    assert!(b.k.iter().all(|&k| k == 8));
+}
+
+#[test]
+fn decomposition_persists_and_covers() {
+    let d = workdir("pcp-dec");
+    write_moving_ball(&d.join("lo"), 6, 0.02, 0.02);
+    let s = ok(&run_tool(
+        "pc-patch",
+        &d,
+        &["decompose", "lo", "-o", "patches", "--vtk", "--json", "-q"],
+    ));
+    assert!(s["persistence"].as_f64().unwrap() >= 0.9, "{s}");
+    assert_eq!(s["uncovered"], 0);
+    assert!(d.join("patches/patches.json").is_file() && d.join("patches/points.pvd").is_file());
+    let n = liquid::io::frame::read_frame(&d.join("lo/frame_00003.npz"))
+        .unwrap()
+        .len();
+    let (dec, r) = read_decomposition::<3>(&d.join("patches/patches_00003.npz"), n).unwrap();
+    assert!((r - 0.06).abs() < 1e-6);
+    assert!(dec.owner.iter().all(|&o| o >= 0));
+    assert_eq!(dec.offsets.len(), dec.centers.len() + 1);
+}
+
+#[test]
+fn bad_input_is_refused() {
+    let d = workdir("pcp-bad");
+    write_moving_ball(&d.join("hi"), 4, 0.02, 0.02);
+    let o = |args: &[&str]| run_tool("pc-patch", &d, args);
+    fails(
+        &o(&["pairs", "hi", "-o", "p.npz", "--radius", "0"]),
+        2,
+        "radius",
+    );
+    fails(
+        &o(&["decompose", "hi", "-o", "x", "--radius", "-1"]),
+        2,
+        "positive",
+    );
+    fails(
+        &o(&["pairs", "hi", "-o", "p.npz", "--frames", "0:2"]),
+        2,
+        "at least 3 frames",
+    );
+    fails(&o(&["pairs", "nope", "-o", "p.npz"]), 1, "nope");
+    // a low-res run with other frames
+    write_moving_ball(&d.join("lo"), 3, 0.04, 0.02);
+    fails(
+        &o(&["pairs", "hi", "--lowres", "lo", "-o", "p.npz"]),
+        2,
+        "must share their frames",
+    );
+    // a missing frame
+    std::fs::remove_file(d.join("hi/frame_00002.npz")).unwrap();
+    fails(&o(&["pairs", "hi", "-o", "p.npz"]), 1, "frame_00002");
+    fails(&o(&["decompose", "hi", "-o", "x"]), 1, "frame_00002");
+    assert!(!d.join("p.npz").exists());
+}
