@@ -84,9 +84,10 @@ impl<const D: usize> Tracked<D> {
     }
 }
 
-/// A Poisson-disk subset with about N / `factor` points: the disk radius starts at
-/// 0.9·spacing·factor^(1/D) and is corrected from the count up to six times; the subset closest
-/// to the target count is returned (sorted indices).
+/// A Poisson-disk subset with about N / `factor` points: the disk radius starts at the value
+/// random sequential packing gives for a lattice of this spacing (0.90·s·r^(1/3) in 3D,
+/// 0.835·s·r^(1/2) in 2D) and is corrected from the count until it is within 3% (at most four
+/// runs); the subset closest to the target count is returned (sorted indices).
 pub fn downsample_subset<const D: usize>(
     pos: &[[f32; D]],
     spacing: f32,
@@ -94,16 +95,17 @@ pub fn downsample_subset<const D: usize>(
     seed: u64,
 ) -> Vec<usize> {
     let target = pos.len() as f32 / factor;
-    let mut radius = 0.9 * spacing * factor.powf(1.0 / D as f32);
+    let packing = if D == 2 { 0.835 } else { 0.90 };
+    let mut radius = packing * spacing * factor.powf(1.0 / D as f32);
     let mut best: Option<(f32, Vec<usize>)> = None;
-    for _ in 0..6 {
+    for _ in 0..4 {
         let sub = poisson_disk_subset(pos, radius, seed);
         let ratio = pos.len() as f32 / sub.len().max(1) as f32;
         let err = (sub.len() as f32 / target - 1.0).abs();
         if best.as_ref().is_none_or(|(e, _)| err < *e) {
             best = Some((err, sub));
         }
-        if err < 0.01 {
+        if err < 0.03 {
             break;
         }
         radius *= (factor / ratio).powf(1.0 / D as f32);

@@ -280,6 +280,44 @@ pub fn poisson_disk_subset<const D: usize>(
     chosen
 }
 
+/// A fast hasher for small integer cell keys (multiply–rotate per word; not DoS-resistant,
+/// which cell keys do not need).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CellHasher;
+
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CellHash(u64);
+
+impl std::hash::BuildHasher for CellHasher {
+    type Hasher = CellHash;
+    fn build_hasher(&self) -> CellHash {
+        CellHash(0)
+    }
+}
+
+impl std::hash::Hasher for CellHash {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(b as u64);
+        }
+    }
+    fn write_u32(&mut self, v: u32) {
+        self.write_u64(v as u64);
+    }
+    fn write_i32(&mut self, v: i32) {
+        self.write_u64(v as u32 as u64);
+    }
+    fn write_usize(&mut self, v: usize) {
+        self.write_u64(v as u64);
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x517C_C1B7_2722_0A95);
+    }
+}
+
 /// 0..n in a seeded random order (Fisher–Yates with [`SplitMix64`]).
 pub fn shuffled(n: usize, seed: u64) -> Vec<usize> {
     let mut order: Vec<usize> = (0..n).collect();
@@ -303,7 +341,7 @@ pub fn poisson_disk_select<const D: usize>(
     assert!(radius > 0.0 && radius.is_finite());
     let inv = 1.0 / radius;
     let key = |x: &[f32; D]| -> [i32; D] { std::array::from_fn(|a| (x[a] * inv).floor() as i32) };
-    let mut cells: HashMap<[i32; D], Vec<[f32; D]>> = HashMap::new();
+    let mut cells: HashMap<[i32; D], Vec<[f32; D]>, CellHasher> = HashMap::with_hasher(CellHasher);
     for x in existing {
         cells.entry(key(x)).or_default().push(*x);
     }

@@ -70,6 +70,8 @@ pub struct PairSummary {
     pub input_truncated: usize,
     pub target_truncated: usize,
     pub seconds: f64,
+    /// Of which: choosing centres and extracting patches (no reading, down-sampling, writing).
+    pub extract_seconds: f64,
 }
 
 fn tracked<const D: usize>(p: Particles<D>) -> Result<Tracked<D>, PatchError> {
@@ -198,6 +200,7 @@ fn pairs_dim<const D: usize>(
     let mut window: Vec<(Tracked<D>, Tracked<D>)> = Vec::new();
     let mut pairs: Vec<(i32, Pair<D>)> = Vec::new();
     let (mut hi_pts, mut lo_pts) = (0usize, 0usize);
+    let mut extract_seconds = 0.0;
     for (w, &fi) in frames.iter().enumerate() {
         window.push(load(fi, &mut subset_ids)?);
         if window.len() > 3 {
@@ -210,6 +213,7 @@ fn pairs_dim<const D: usize>(
         let (h1, l1) = (&window[1].0, &window[1].1);
         hi_pts += h1.len();
         lo_pts += l1.len();
+        let clock_x = std::time::Instant::now();
         let seed = o.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let centers = pair_centers(l1, s_lo, o.band_cells * s_lo, radius, o.per_frame, seed);
         let lo_grid = CellGrid::build(0.5 * radius, &l1.pos);
@@ -225,6 +229,7 @@ fn pairs_dim<const D: usize>(
             .filter_map(|&c| extract_pair(lo3, &lo_grid, hi3, &hi_grid, c, &p))
             .collect();
         pairs.extend(got.into_iter().map(|q| (t as i32, q)));
+        extract_seconds += clock_x.elapsed().as_secs_f64();
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -260,6 +265,7 @@ fn pairs_dim<const D: usize>(
         input_truncated: it,
         target_truncated: tt,
         seconds: clock.elapsed().as_secs_f64(),
+        extract_seconds,
     })
 }
 
