@@ -26,8 +26,8 @@ test:
 	@python3 -c "import numpy" 2>/dev/null || { echo "make test: python3 with numpy is required (pip install numpy)"; exit 1; }
 	LIQUID_REQUIRE_NUMPY=1 $(CARGO) test --release
 
-# The demo grows with each tool. This version has sph-sim, sdf-from-particles, optical-flow-defo
-# and eval-metrics: it runs what exists of both chains and says what is missing.
+# The demo grows with each tool. This version has sph-sim, sdf-from-particles, optical-flow-defo,
+# pc-patch and eval-metrics: it runs what exists of both chains and says what is missing.
 SRC        := $(shell find src -name '*.rs') Cargo.toml
 DEMO_SWEEP := testdata/demo_drop2d_sweep.json
 DEMO_RUNS  := $(foreach i,0 1 2 3,$(OUT)/drop2d/run_0000$(i)/frames.pvd)
@@ -45,7 +45,7 @@ $(OUT)/dam3d-low/frames.pvd: $(BIN)/sph-sim
 $(OUT)/dam3d-high/frames.pvd: $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.005715 --duration 0.2 --fps 50 -o $(@D) --vtk --quiet
 
-$(BIN)/sdf-from-particles $(BIN)/eval-metrics $(BIN)/optical-flow-defo: $(SRC)
+$(BIN)/sdf-from-particles $(BIN)/eval-metrics $(BIN)/optical-flow-defo $(BIN)/pc-patch: $(SRC)
 	$(CARGO) build --release --bins
 
 # paper A: the SDF of frame 10 of every sweep run (2D), and one space-time grid of a 3D run
@@ -64,11 +64,17 @@ $(OUT)/aligned2d/deformations.json: $(OUT)/defos2d/deformations.json
 	$(BIN)/optical-flow-defo align $(OUT)/defos2d -o $(@D) --vtk --quiet
 $(OUT)/defo2d-beta%.npz: $(OUT)/aligned2d/deformations.json
 	$(BIN)/optical-flow-defo apply $(OUT)/sdf2d/run_00000/sdf_00010.npz --aligned $(OUT)/aligned2d --beta $(shell echo $* | sed 's/./&,/;s/,$$//') -o $@ --vtk --quiet
+# paper B: training pairs from the high-res run (low-res input by down-sampling, r = 8) and the
+# temporally coherent patch decomposition of the low-res run
+$(OUT)/pairs3d.npz: $(OUT)/dam3d-high/frames.pvd $(BIN)/pc-patch
+	$(BIN)/pc-patch pairs $(OUT)/dam3d-high --factor 8 --patches-per-frame 8 -o $@ --vtk --quiet
+$(OUT)/patches3d/patches.json: $(OUT)/dam3d-low/frames.pvd $(BIN)/pc-patch
+	$(BIN)/pc-patch decompose $(OUT)/dam3d-low -o $(@D) --vtk --quiet
 # numbers: the high-res dam break's front against Martin & Moyce, the two resolutions' clouds
 $(OUT)/dam3d-high-sim.csv: $(OUT)/dam3d-high/frames.pvd $(BIN)/eval-metrics
 	$(BIN)/eval-metrics sim $(OUT)/dam3d-high --csv $@ > /dev/null
 
-demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz $(OUT)/dam3d-high-sim.csv $(OUT)/defo2d-beta01.npz $(OUT)/defo2d-beta11.npz
+demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz $(OUT)/dam3d-high-sim.csv $(OUT)/defo2d-beta01.npz $(OUT)/defo2d-beta11.npz $(OUT)/pairs3d.npz $(OUT)/patches3d/patches.json
 	@echo
 	@echo "make demo: simulations and SDFs done; open these in ParaView:"
 	@for f in $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd; do echo "  $$f"; done
@@ -76,6 +82,8 @@ demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OU
 	@echo "  $(OUT)/dam3d-low-4d.pvd   (the 4D SDF, one 3D slice per time step)"
 	@echo "  $(OUT)/defos2d/u_1.vti u_2.vti psi_1.vti psi_2.vti   (end-point deformations, surfaces reached)"
 	@echo "  $(OUT)/defo2d-beta01.vti   (psi0 deformed with beta = (0, 1))"
+	@echo "  $(OUT)/pairs3d_sample.vtp   (training pairs: role 0 input, 1 target)"
+	@echo "  $(OUT)/patches3d/points.pvd, centres.pvd   (the low-res run coloured by patch)"
 	@echo
 	@echo "make demo: dam break (high res) per frame, T = t sqrt(2g/a), front x/a, column height y/a ($(OUT)/dam3d-high-sim.csv):"
 	@cut -d, -f2,11,12,13 $(OUT)/dam3d-high-sim.csv | column -t -s, | sed 's/^/  /'
@@ -87,8 +95,11 @@ demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OU
 	@echo "           beta = (0, 1) against the unseen corner alpha = (0, 1) (its splash is mirrored: no"
 	@echo "           weighting of these two deformations reaches it, which is what paper A's deformation network is for):"
 	@$(BIN)/eval-metrics sdf $(OUT)/defo2d-beta01.npz $(OUT)/sdf2d/run_00001/sdf_00010.npz --baseline $(OUT)/sdf2d/run_00000/sdf_00010.npz | sed 's/^/  /'
+	@echo "make demo: paper B's training pairs ($(OUT)/pairs3d.npz) and patch decomposition:"
+	@python3 -c "import numpy as np; z = np.load('$(OUT)/pairs3d.npz'); print('  %d pairs, x %s, y %s, mean k %.1f, mean n %.1f' % (len(z['radius']), z['x'].shape, z['y'].shape, z['k'].mean(), z['n'].mean()))"
+	@python3 -c "import json; m = json.load(open('$(OUT)/patches3d/patches.json')); print('  %d frames decomposed, patch radius %.4f' % (len(m['frames']), m['radius']))"
 	@echo "make demo: not built yet, so not run: defo-train (rest of the paper A chain),"
-	@echo "           pc-patch, pc-upsample (paper B chain)."
+	@echo "           pc-upsample (rest of the paper B chain)."
 
 bench: bench-io bench-sph
 
