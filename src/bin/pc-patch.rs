@@ -48,17 +48,8 @@ enum Cmd {
         /// Up-sampling factor r: high-res points per low-res point (default 8 in 3D, 9 in 2D).
         #[arg(long, value_name = "R")]
         factor: Option<f32>,
-        /// Patch radius in world units (default: --radius-cells low-res spacings).
-        #[arg(long, value_name = "W", allow_hyphen_values = true)]
-        radius: Option<f32>,
-        /// Patch radius in low-res particle spacings (paper: 3).
-        #[arg(
-            long,
-            value_name = "N",
-            default_value_t = 3.0,
-            allow_hyphen_values = true
-        )]
-        radius_cells: f32,
+        #[command(flatten)]
+        patch: PatchArgs,
         /// Input points per patch, padded with -2 (default 1280 in 3D, 100 in 2D). Larger
         /// patches keep a seeded subset of the same particles in all three frames, with a warning.
         #[arg(long, value_name = "K")]
@@ -69,19 +60,10 @@ enum Cmd {
         /// Patch centres per frame (Poisson-disk, at least R apart).
         #[arg(long, value_name = "N", default_value_t = 16)]
         patches_per_frame: usize,
-        /// Width of the surface band the centres come from, in low-res spacings.
-        #[arg(long, value_name = "N", default_value_t = 1.0)]
-        band: f32,
         /// Smoothing before down-sampling: move each point this fraction towards the mean of
         /// its neighbours within one low-res spacing (0: none).
         #[arg(long, value_name = "L", default_value_t = 0.5)]
         smooth: f32,
-        /// Frames A:B:S of the sequences (B exclusive).
-        #[arg(long, value_name = "A:B:S", value_parser = cli::parse_frames)]
-        frames: Option<(usize, Option<usize>, usize)>,
-        /// Print the summary as JSON on stdout.
-        #[arg(long)]
-        json: bool,
     },
     /// The temporally coherent decomposition of a whole sequence: per frame patches_%05d.npz
     /// (centres, radius, members, the owner of every point) and patches.json.
@@ -91,34 +73,71 @@ enum Cmd {
         /// Output directory.
         #[arg(short, long, value_name = "DIR")]
         output: PathBuf,
-        /// Patch radius in world units (default: --radius-cells particle spacings).
-        #[arg(long, value_name = "W", allow_hyphen_values = true)]
-        radius: Option<f32>,
-        /// Patch radius in particle spacings.
-        #[arg(
-            long,
-            value_name = "N",
-            default_value_t = 3.0,
-            allow_hyphen_values = true
-        )]
-        radius_cells: f32,
+        #[command(flatten)]
+        patch: PatchArgs,
         /// Minimum distance between new centres (default: the radius).
         #[arg(long, value_name = "W")]
         stride: Option<f32>,
-        /// Width of the surface band of the centres, in particle spacings.
-        #[arg(long, value_name = "N", default_value_t = 1.0)]
-        band: f32,
         /// Cover only the surface band; interior points stay outside every patch (owner -1)
         /// and are passed through by pc-upsample.
         #[arg(long)]
         surface_only: bool,
-        /// Frames A:B:S of the sequence (B exclusive).
-        #[arg(long, value_name = "A:B:S", value_parser = cli::parse_frames)]
-        frames: Option<(usize, Option<usize>, usize)>,
-        /// Print the summary as JSON on stdout.
-        #[arg(long)]
-        json: bool,
     },
+}
+
+/// What both subcommands share.
+#[derive(Debug, Clone, clap::Args)]
+struct PatchArgs {
+    /// Patch radius in world units (default: --radius-cells (low-res) particle spacings).
+    #[arg(long, value_name = "W", allow_hyphen_values = true)]
+    radius: Option<f32>,
+    /// Patch radius in (low-res) particle spacings (paper: 3).
+    #[arg(
+        long,
+        value_name = "N",
+        default_value_t = 3.0,
+        allow_hyphen_values = true
+    )]
+    radius_cells: f32,
+    /// Width of the surface band the centres come from, in (low-res) particle spacings.
+    #[arg(
+        long,
+        value_name = "N",
+        default_value_t = 1.0,
+        allow_hyphen_values = true
+    )]
+    band: f32,
+    /// Frames A:B:S of the sequences (B exclusive).
+    #[arg(long, value_name = "A:B:S", value_parser = cli::parse_frames)]
+    frames: Option<(usize, Option<usize>, usize)>,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+impl PatchArgs {
+    fn check(&self) -> anyhow::Result<()> {
+        if self.radius.is_some_and(|r| !(r > 0.0))
+            || !(self.radius_cells > 0.0)
+            || !(self.band > 0.0)
+        {
+            return Err(cli::usage(
+                "--radius, --radius-cells and --band must be positive",
+            ));
+        }
+        Ok(())
+    }
+
+    fn frames(&self) -> (usize, Option<usize>, usize) {
+        self.frames.unwrap_or((0, None, 1))
+    }
+}
+
+fn emit<T: serde::Serialize>(json: bool, s: &T) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(s)?);
+    }
+    Ok(())
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
@@ -134,29 +153,23 @@ fn run(args: Args) -> anyhow::Result<()> {
             lowres,
             output,
             factor,
-            radius,
-            radius_cells,
             k_max,
             n_max,
+            patch: pa,
             patches_per_frame,
-            band,
             smooth,
-            frames,
-            json,
         } => {
-            if radius.is_some_and(|r| !(r > 0.0)) || !(radius_cells > 0.0) {
-                return Err(cli::usage("the patch radius must be positive"));
-            }
+            pa.check()?;
             let o = PairOptions {
                 factor,
-                radius,
-                radius_cells,
+                radius: pa.radius,
+                radius_cells: pa.radius_cells,
                 k_max,
                 n_max,
                 per_frame: patches_per_frame,
-                band_cells: band,
+                band_cells: pa.band,
                 smooth,
-                frames: frames.unwrap_or((0, None, 1)),
+                frames: pa.frames(),
                 seed,
                 vtk,
             };
@@ -173,37 +186,26 @@ fn run(args: Args) -> anyhow::Result<()> {
                 s.seconds,
                 output.display()
             );
-            if json {
-                println!("{}", serde_json::to_string(&s)?);
-            }
+            emit(pa.json, &s)?;
         }
         Cmd::Decompose {
             seq,
             output,
-            radius,
-            radius_cells,
+            patch: pa,
             stride,
-            band,
             surface_only,
-            frames,
-            json,
         } => {
-            if radius.is_some_and(|r| !(r > 0.0))
-                || !(radius_cells > 0.0)
-                || stride.is_some_and(|s| !(s > 0.0))
-                || !(band > 0.0)
-            {
-                return Err(cli::usage(
-                    "--radius, --radius-cells, --stride and --band must be positive",
-                ));
+            pa.check()?;
+            if stride.is_some_and(|s| !(s > 0.0)) {
+                return Err(cli::usage("--stride must be positive"));
             }
             let o = DecomposeOptions {
-                radius,
-                radius_cells,
+                radius: pa.radius,
+                radius_cells: pa.radius_cells,
                 stride,
-                band_cells: band,
+                band_cells: pa.band,
                 surface_only,
-                frames: frames.unwrap_or((0, None, 1)),
+                frames: pa.frames(),
                 seed,
                 vtk,
             };
@@ -217,9 +219,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 s.seconds,
                 output.display()
             );
-            if json {
-                println!("{}", serde_json::to_string(&s)?);
-            }
+            emit(pa.json, &s)?;
         }
     }
     Ok(())

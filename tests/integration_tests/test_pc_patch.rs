@@ -2,31 +2,13 @@
 use super::{run_tool, workdir};
 use liquid::io::patches::{read_decomposition, read_patch_batch};
 use liquid::io::sequence::{Meta, SequenceWriter};
-use liquid::testutil::Lcg;
 use liquid::Particles;
 use std::path::Path;
 
 /// A jittered ball of spacing s, radius r at c, translating with v and turning about z (ids kept).
 fn write_moving_ball(dir: &Path, frames: usize, s: f32, dt: f32) {
     let (c, r) = ([0.5f32; 3], 0.12f32);
-    let n = (r / s).ceil() as i64 + 1;
-    let side = (2 * n + 1) as usize;
-    let mut rng = Lcg(4);
-    let mut base = Vec::new();
-    for l in 0..side.pow(3) {
-        let mut ll = l;
-        let x: [f32; 3] = std::array::from_fn(|a| {
-            let k = (ll % side) as i64 - n;
-            ll /= side;
-            c[a] + k as f32 * s
-        });
-        let d: f32 = (0..3).map(|a| (x[a] - c[a]).powi(2)).sum::<f32>().sqrt();
-        if d < r {
-            base.push(std::array::from_fn(|a| {
-                x[a] + 0.1 * s * (rng.next_f32() - 0.5)
-            }));
-        }
-    }
+    let base = liquid::testutil::lattice_ball(c, r, s, 0.0, 4);
     let mut w = SequenceWriter::create(
         dir,
         Meta::new("test", 3, dt as f64, s as f64, vec![0.0; 3], vec![1.0; 3]),

@@ -6,29 +6,9 @@ use liquid::io::sequence::{Meta, SequenceWriter};
 use liquid::sdf::{interface_points, sdf_from_particles, LevelSetParams, Placement};
 use liquid::{AnyGrid, Grid, Particles};
 
-use liquid::testutil::Lcg;
-
 /// Lattice points of spacing `s` inside the ball of radius `r0` around `c`, jittered by ±5% of s.
 fn ball<const D: usize>(c: [f32; D], r0: f32, s: f32) -> Vec<[f32; D]> {
-    let n = (r0 / s).ceil() as i64 + 1;
-    let side = (2 * n + 1) as usize;
-    let mut rng = Lcg(3);
-    let mut out = Vec::new();
-    for l in 0..side.pow(D as u32) {
-        let mut ll = l;
-        let x: [f32; D] = std::array::from_fn(|a| {
-            let k = (ll % side) as i64 - n;
-            ll /= side;
-            c[a] + (k as f32 + 0.5) * s
-        });
-        let d2: f32 = (0..D).map(|a| (x[a] - c[a]).powi(2)).sum();
-        if d2 < r0 * r0 {
-            out.push(std::array::from_fn(|a| {
-                x[a] + 0.1 * s * (rng.next_f32() - 0.5)
-            }));
-        }
-    }
-    out
+    liquid::testutil::lattice_ball(c, r0, s, 0.5, 3)
 }
 
 fn check_ball<const D: usize>() {

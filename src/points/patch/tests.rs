@@ -1,26 +1,8 @@
 use super::*;
-use crate::testutil::Lcg;
 
 /// Jittered lattice points of spacing s inside a ball (3D) or disc (2D) of radius r at c.
 fn blob<const D: usize>(c: [f32; D], r: f32, s: f32, seed: u64) -> Vec<[f32; D]> {
-    let n = (r / s).ceil() as i64 + 1;
-    let side = (2 * n + 1) as usize;
-    let mut rng = Lcg(seed);
-    let mut out = Vec::new();
-    for l in 0..side.pow(D as u32) {
-        let mut ll = l;
-        let x: [f32; D] = std::array::from_fn(|a| {
-            let k = (ll % side) as i64 - n;
-            ll /= side;
-            c[a] + k as f32 * s
-        });
-        if vecn::norm(vecn::sub(x, c)) < r {
-            out.push(std::array::from_fn(|a| {
-                x[a] + 0.1 * s * (rng.next_f32() - 0.5)
-            }));
-        }
-    }
-    out
+    crate::testutil::lattice_ball(c, r, s, 0.0, seed)
 }
 
 fn tracked<const D: usize>(pos: Vec<[f32; D]>, vel: [f32; D]) -> Tracked<D> {
