@@ -24,6 +24,7 @@ pub mod particles;
 pub use grid::{AnyGrid, Grid, Grid2, Grid3, Grid4, GridError};
 pub use particles::{Cloud, Particles};
 pub mod metrics;
+pub mod nn;
 pub mod points;
 pub mod sdf;
 pub mod spatial;

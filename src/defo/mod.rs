@@ -18,6 +18,7 @@
 //! a deformation u acts as ψ(x) = ψ0(x − u(x)).
 
 pub mod flow;
+pub mod learn;
 pub mod run;
 
 use crate::grid::Grid;
@@ -819,6 +820,8 @@ pub struct Deformer<const D: usize> {
     vinv: Vec<f32>,
     vfin: Vec<f32>,
     up: Resampler<D>,
+    /// ∂v_fin/∂β_i per deformation (training scratch, see `learn`).
+    dv: Vec<Vec<f32>>,
 }
 
 impl<const D: usize> Deformer<D> {
@@ -840,6 +843,7 @@ impl<const D: usize> Deformer<D> {
             vsum: vec![0.0; n * D],
             vinv: vec![0.0; n * D],
             vfin: vec![0.0; n * D],
+            dv: Vec::new(),
             psi0,
             ustar,
         })
