@@ -1,28 +1,332 @@
-//! `defo-train`: Trains the parameter network and deformation network of paper A on a sweep of SDFs and generates SDFs for unseen parameters alpha.
+//! `defo-train`: the parameter and deformation networks of paper A.
 
-use clap::Parser;
-use liquid::cli::{self, CommonArgs};
+use clap::{Parser, Subcommand, ValueEnum};
+use liquid::cli::{self, CommonArgs, VtkArgs};
+use liquid::defo::learn::BetaGradient;
+use liquid::defo::run::RunError;
+use liquid::defo::train::{self, FitOptions};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 const TOOL: &str = "defo-train";
 
-/// Trains the parameter network and deformation network of paper A on a sweep of SDFs and generates SDFs for unseen parameters alpha.
+/// The networks of paper A (Prantl et al., "Generating liquid simulations with
+/// deformation-aware neural networks"): a parameter network f_p(α) = β weighting the aligned
+/// end-point deformations, and a deformation network f_d(α) = w refining the result, trained
+/// with the deformation-aware losses of Eq. 12–22; SDFs for new α; the ablation of fig. 4.
 ///
-/// STATUS: not built yet in this version. Running it exits with an error (code 1) that names
-/// the missing capability; nothing is written.
+/// DATA_DIR holds SDF grids (docs/FORMATS.md), each with its 'alpha' in [0, 1]^N, all of ψ0's
+/// shape; the aligned deformations come from `optical-flow-defo align`.
 #[derive(Debug, Parser)]
-#[command(name = "defo-train", version, after_help = concat!("Example (once built):\n  ", "defo-train fit sweep/ -o model/ && defo-train generate --model model/ --alpha 0.3,0.7 -o out.npz"))]
+#[command(name = "defo-train", version, after_help = EXAMPLES)]
 struct Args {
+    #[command(subcommand)]
+    cmd: Cmd,
+    #[command(flatten)]
+    vtk: VtkArgs,
     #[command(flatten)]
     common: CommonArgs,
 }
 
+const EXAMPLES: &str = "Examples:
+  defo-train fit sdfs/ --psi0 sdfs/run_00000.npz --aligned aligned/ -o model/ --steps-param 2000 --steps-defo 1000
+  defo-train generate --model model/ --alpha 0.3,0.7 -o new.npz --vtk
+  defo-train generate --model model/ --alphas alphas.txt -o generated/     # one α per line
+  defo-train eval --model model/ test-sdfs/ --json";
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum Gradient {
+    /// ∂v_fin/∂β_i by the forward advection of Eq. 18 (the paper's method).
+    Forward,
+    /// A plain backward advection (appendix fig. 15: does not converge).
+    Backward,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Train f_p, then f_d, with Adam; validation loss, checkpoints, --resume.
+    Fit {
+        /// Directory of training SDFs with 'alpha'.
+        data: PathBuf,
+        /// The initial surface ψ0 (usually α = 0).
+        #[arg(long, value_name = "FILE")]
+        psi0: PathBuf,
+        /// Aligned deformations (optical-flow-defo align), one per parameter.
+        #[arg(long, value_name = "DIR")]
+        aligned: PathBuf,
+        /// Model directory (model.safetensors, model.json, psi0.npz, ustar_*.npz).
+        #[arg(short, long, value_name = "DIR")]
+        output: PathBuf,
+        /// Training steps of the parameter network.
+        #[arg(long, value_name = "N", default_value_t = 2000)]
+        steps_param: usize,
+        /// Training steps of the deformation network (0: parameter network only).
+        #[arg(long, value_name = "N", default_value_t = 1000)]
+        steps_defo: usize,
+        /// Samples per step.
+        #[arg(long, value_name = "B", default_value_t = 4)]
+        batch: usize,
+        /// Adam learning rate.
+        #[arg(long, value_name = "LR", default_value_t = 1e-3)]
+        lr: f64,
+        /// Weight decay γ1 of the deformation network (Eq. 5).
+        #[arg(long, value_name = "G", default_value_t = 1e-4)]
+        gamma1: f64,
+        /// Weight γ2 of the ‖w‖² regularisation (Eq. 5).
+        #[arg(long, value_name = "G", default_value_t = 1e-3)]
+        gamma2: f64,
+        /// Width w of tanh(φ/w) in the loss, world units (default: 3 SDF cells).
+        #[arg(long, value_name = "W")]
+        tanh_width: Option<f64>,
+        /// Hidden units of the parameter network.
+        #[arg(long, value_name = "N", default_value_t = 64)]
+        hidden: usize,
+        /// Hidden units of the deformation network's fully connected layers.
+        #[arg(long, value_name = "N", default_value_t = 64)]
+        hidden_defo: usize,
+        /// Refinement-field nodes along the longest axis (default: a quarter of the SDF's;
+        /// rounded up to the network's coarse grid × 2^layers).
+        #[arg(long, value_name = "N")]
+        defo_res: Option<usize>,
+        /// Channels of the coarse grid and after each transposed convolution but the last
+        /// (which has D).
+        #[arg(
+            long,
+            value_name = "LIST",
+            value_delimiter = ',',
+            default_value = "32,16"
+        )]
+        channels: Vec<usize>,
+        /// How ∂v_fin/∂β is computed.
+        #[arg(long, value_enum, default_value = "forward")]
+        gradient: Gradient,
+        /// Fraction of DATA_DIR held out for validation (by α, seeded).
+        #[arg(long, value_name = "F", default_value_t = 0.1)]
+        val_fraction: f64,
+        /// Validation every N steps.
+        #[arg(long, value_name = "N", default_value_t = 100)]
+        val_every: usize,
+        /// Save the model every N steps (0: only at the end).
+        #[arg(long, value_name = "N", default_value_t = 500)]
+        checkpoint_every: usize,
+        /// Continue the model in OUTPUT (its split, settings and steps done).
+        #[arg(long)]
+        resume: bool,
+        /// Print the summary as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// A new SDF for α (networks, deformation assembly, advection, refinement).
+    Generate {
+        /// The model directory.
+        #[arg(long, value_name = "DIR")]
+        model: PathBuf,
+        /// α_1, …, α_N in [0, 1] (comma-separated).
+        #[arg(
+            long,
+            value_name = "LIST",
+            value_delimiter = ',',
+            required_unless_present = "alphas",
+            conflicts_with = "alphas",
+            allow_hyphen_values = true
+        )]
+        alpha: Vec<f64>,
+        /// A file with one α per line (comma- or space-separated); OUTPUT is then a directory
+        /// of sdf_%05d.npz.
+        #[arg(long, value_name = "FILE")]
+        alphas: Option<PathBuf>,
+        /// Output grid (.npz), or directory with --alphas.
+        #[arg(short, long, value_name = "OUT")]
+        output: PathBuf,
+    },
+    /// The ablation of paper A, fig. 4, on the grids of TEST_DIR the model was not trained on.
+    Eval {
+        #[arg(long, value_name = "DIR")]
+        model: PathBuf,
+        /// Directory of SDFs with 'alpha'.
+        test: PathBuf,
+        /// Also evaluate grids the model was trained on.
+        #[arg(long)]
+        include_training: bool,
+        /// JSON instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn read_alphas(path: &std::path::Path) -> anyhow::Result<Vec<Vec<f64>>> {
+    let text = liquid::io::read_to_string(path)?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'))
+        .map(|(i, l)| {
+            l.split(|c: char| c == ',' || c.is_whitespace())
+                .filter(|s| !s.is_empty())
+                .map(|s| {
+                    s.parse::<f64>().map_err(|_| {
+                        anyhow::anyhow!("{}: line {}: '{s}' is not a number", path.display(), i + 1)
+                    })
+                })
+                .collect()
+        })
+        .collect()
+}
+
 fn run(args: Args) -> anyhow::Result<()> {
     cli::setup(TOOL, &args.common)?;
-    Err(cli::not_built_yet(
-        TOOL,
-        "the parameter and deformation networks",
-    ))
+    let usage = |e: RunError| match e {
+        RunError::Usage(m) => cli::usage(m),
+        other => other.into(),
+    };
+    match args.cmd {
+        Cmd::Fit {
+            data,
+            psi0,
+            aligned,
+            output,
+            steps_param,
+            steps_defo,
+            batch,
+            lr,
+            gamma1,
+            gamma2,
+            tanh_width,
+            hidden,
+            hidden_defo,
+            defo_res,
+            channels,
+            gradient,
+            val_fraction,
+            val_every,
+            checkpoint_every,
+            resume,
+            json,
+        } => {
+            if tanh_width.is_some_and(|w| !(w > 0.0))
+                || hidden == 0
+                || hidden_defo == 0
+                || channels.contains(&0)
+            {
+                return Err(cli::usage(
+                    "--tanh-width, --hidden, --hidden-defo and --channels must be positive",
+                ));
+            }
+            let o = FitOptions {
+                steps_param,
+                steps_defo,
+                batch,
+                lr,
+                gamma1,
+                gamma2,
+                tanh_width,
+                hidden_param: hidden,
+                hidden_defo,
+                defo_res,
+                channels,
+                gradient: match gradient {
+                    Gradient::Forward => BetaGradient::Forward,
+                    Gradient::Backward => BetaGradient::Backward,
+                },
+                val_fraction,
+                val_every,
+                checkpoint_every,
+                resume,
+                seed: args.common.seed,
+            };
+            let s = train::fit(&data, &psi0, &aligned, &output, &o).map_err(usage)?;
+            log::info!(
+                "{} training and {} validation samples, {} + {} steps in {:.1} s, final loss {:?}, validation {:?} -> {}",
+                s.train,
+                s.validation,
+                s.steps_param,
+                s.steps_defo,
+                s.seconds,
+                s.final_loss,
+                s.final_val_loss,
+                output.display()
+            );
+            if json {
+                println!("{}", serde_json::to_string(&s)?);
+            }
+        }
+        Cmd::Generate {
+            model,
+            alpha,
+            alphas,
+            output,
+        } => {
+            let (list, outs) = match alphas {
+                Some(f) => {
+                    let list = read_alphas(&f)?;
+                    liquid::io::create_dir_all(&output)?;
+                    let outs = (0..list.len())
+                        .map(|i| output.join(format!("sdf_{i:05}.npz")))
+                        .collect();
+                    (list, outs)
+                }
+                None => (vec![alpha], vec![output.clone()]),
+            };
+            let secs = train::generate(&model, &list, &outs, args.vtk.vtk).map_err(usage)?;
+            log::info!(
+                "{} SDF(s), {:.1} ms each (networks + deformation) -> {}",
+                list.len(),
+                1e3 * secs,
+                output.display()
+            );
+        }
+        Cmd::Eval {
+            model,
+            test,
+            include_training,
+            json,
+        } => {
+            let r = train::eval(&model, &test, include_training).map_err(usage)?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                let pct =
+                    |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{:.1}%", 100.0 * v));
+                let num = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4}"));
+                println!(
+                    "paper A, fig. 4 ablation on {} held-out SDFs (tanh width {}):",
+                    r.samples, r.tanh_width
+                );
+                println!(
+                    "{:<34} {:>12} {:>12}",
+                    "method", "mean loss", "of undeformed"
+                );
+                println!(
+                    "{:<34} {:>12.4} {:>12}",
+                    "undeformed psi0", r.undeformed, "100.0%"
+                );
+                println!(
+                    "{:<34} {:>12.4} {:>12}",
+                    "parameter network",
+                    r.parameter_network,
+                    pct(Some(r.parameter_network_fraction))
+                );
+                println!(
+                    "{:<34} {:>12.4} {:>12}",
+                    "full (parameter + deformation)",
+                    r.full,
+                    pct(Some(r.full_fraction))
+                );
+                println!(
+                    "{:<34} {:>12} {:>12}",
+                    "PCA, mean + 4 eigenvectors",
+                    num(r.pca),
+                    pct(r.pca_fraction)
+                );
+                println!(
+                    "{:<34} {:>12} {:>12}",
+                    "interpolation of the corner SDFs",
+                    num(r.interpolation),
+                    pct(r.interpolation_fraction)
+                );
+            }
+        }
+    }
+    Ok(())
 }
 
 fn main() -> ExitCode {

@@ -19,7 +19,9 @@
 
 pub mod flow;
 pub mod learn;
+pub mod nets;
 pub mod run;
+pub mod train;
 
 use crate::grid::Grid;
 use rayon::prelude::*;

@@ -23,6 +23,9 @@ pub enum RunError {
     Defo(String, DefoError),
     #[error("{0}")]
     Usage(String),
+    /// A failure inside the networks (candle).
+    #[error("{0}")]
+    Network(String),
 }
 
 fn at(what: impl std::fmt::Display) -> impl Fn(DefoError) -> RunError {
@@ -348,6 +351,11 @@ fn read_set<const D: usize>(
         })
         .collect::<Result<Vec<_>, RunError>>()?;
     Ok((set, grids))
+}
+
+/// The aligned deformations u*_1 … u*_N of a set written by `align`.
+pub fn read_aligned<const D: usize>(dir: &Path) -> Result<Vec<Grid<D>>, RunError> {
+    Ok(read_set::<D>(dir, ALIGNED, "run 'optical-flow-defo align' first")?.1)
 }
 
 /// The dimension of the first grid of a set.

@@ -232,6 +232,11 @@ pub fn list_dir(dir: &Path, keep: impl Fn(&Path) -> bool) -> Result<Vec<PathBuf>
     Ok(out)
 }
 
+/// Renames a file (used to publish a file written under a temporary name by another library).
+pub fn rename(from: &Path, to: &Path) -> Result<()> {
+    std::fs::rename(from, to).map_err(|e| IoError::os(to, e))
+}
+
 /// Reads a whole text file (JSON side files, sweep files).
 pub fn read_to_string(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))

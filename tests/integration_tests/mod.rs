@@ -3,6 +3,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 mod test_cli;
+mod test_defo_train;
 mod test_eval_metrics;
 mod test_formats;
 mod test_numpy_interop;

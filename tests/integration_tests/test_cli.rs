@@ -19,12 +19,13 @@ fn valid_args(tool: &str) -> &'static [&'static str] {
         "eval-metrics" => &["points", "a.npz", "b.npz"],
         "optical-flow-defo" => &["flow", "a.npz", "b.npz", "-o", "u.npz"],
         "pc-patch" => &["decompose", "seq", "-o", "patches"],
+        "defo-train" => &["eval", "--model", "m", "test"],
         _ => &[],
     }
 }
 
 /// Tools that are still stubs in this version.
-const STUBS: [&str; 2] = ["defo-train", "pc-upsample"];
+const STUBS: [&str; 1] = ["pc-upsample"];
 
 #[test]
 fn help_and_version() {

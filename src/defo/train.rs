@@ -1,0 +1,980 @@
+//! defo-train: training the networks of paper A, generating SDFs for new α, and the ablation of
+//! fig. 4 with the PCA and corner-interpolation baselines.
+//!
+//! A model directory holds `model.safetensors` (both networks), `model.json` ([`ModelJson`]:
+//! everything inference needs), and copies of ψ0 (`psi0.npz`) and the aligned deformations
+//! (`ustar_%d.npz`), so that it is self-contained.
+
+use super::learn::{grid_loss, refine_loss_and_grad, BetaGradient};
+use super::nets::{DefoNet, NetConfig, ParamNet};
+use super::run::{read_aligned, RunError};
+use super::{refine, Deformer};
+use crate::grid::{AnyGrid, Grid};
+use crate::io::grid::{read_grid, write_grid, write_grid_vtk};
+use crate::io::{self, IoError};
+use crate::spatial::{shuffled, SplitMix64};
+use candle_core::{Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
+use std::path::{Path, PathBuf};
+
+pub const MODEL_JSON: &str = "model.json";
+pub const MODEL_WEIGHTS: &str = "model.safetensors";
+
+fn nn_err(what: &str) -> impl Fn(candle_core::Error) -> RunError + '_ {
+    move |e| RunError::Network(format!("{what}: {e}"))
+}
+
+/// One line of the training history.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct HistoryEntry {
+    pub stage: String,
+    pub step: usize,
+    /// Mean tanh loss of the training batches since the last entry.
+    pub loss: f64,
+    /// Mean tanh loss over the validation samples (None without validation samples).
+    pub val_loss: Option<f64>,
+}
+
+/// `model.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ModelJson {
+    pub tool: String,
+    pub version: String,
+    pub dim: usize,
+    pub net: NetConfig,
+    /// Width w of tanh(φ/w) in the loss (world units).
+    pub tanh_width: f64,
+    pub gradient: BetaGradient,
+    pub lr: f64,
+    pub batch: usize,
+    pub gamma1: f64,
+    pub gamma2: f64,
+    pub steps_param: usize,
+    pub steps_defo: usize,
+    /// Files, relative to the model directory.
+    pub psi0: String,
+    pub aligned: Vec<String>,
+    /// The training data: directory and the files used for training and validation.
+    pub data_dir: String,
+    pub train: Vec<String>,
+    pub validation: Vec<String>,
+    pub seed: u64,
+    pub history: Vec<HistoryEntry>,
+}
+
+/// Settings of `fit`.
+#[derive(Debug, Clone)]
+pub struct FitOptions {
+    pub steps_param: usize,
+    pub steps_defo: usize,
+    pub batch: usize,
+    pub lr: f64,
+    pub gamma1: f64,
+    pub gamma2: f64,
+    pub tanh_width: Option<f64>,
+    pub hidden_param: usize,
+    pub hidden_defo: usize,
+    /// Refinement-field nodes along the longest axis (default: a quarter of the SDF's).
+    pub defo_res: Option<usize>,
+    pub channels: Vec<usize>,
+    pub gradient: BetaGradient,
+    pub val_fraction: f64,
+    pub val_every: usize,
+    pub checkpoint_every: usize,
+    pub resume: bool,
+    pub seed: u64,
+}
+
+/// A data set in memory: α and φ_α per sample.
+struct Samples<const D: usize> {
+    names: Vec<String>,
+    alphas: Vec<Vec<f32>>,
+    grids: Vec<Grid<D>>,
+}
+
+/// Reads every grid with an `alpha` in `dir` (sorted), checking shape and α.
+fn read_samples<const D: usize>(
+    dir: &Path,
+    like: &Grid<D>,
+    n: usize,
+    only: Option<&[String]>,
+) -> Result<Samples<D>, RunError> {
+    let files = io::list_dir(dir, |p| p.is_file() && io::extension(p) == "npz")?;
+    let mut s = Samples {
+        names: Vec::new(),
+        alphas: Vec::new(),
+        grids: Vec::new(),
+    };
+    for f in files {
+        let name = f
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .to_string();
+        if only.is_some_and(|o| !o.contains(&name)) {
+            continue;
+        }
+        let Some(alpha) = crate::io::grid::read_alpha(&f)? else {
+            continue;
+        };
+        check_alpha(&alpha, n).map_err(|m| IoError::format(&f, m))?;
+        let g = read_grid(&f)?;
+        let g = g.grid.as_dim::<D>().cloned().ok_or_else(|| {
+            IoError::format(&f, format!("a {}D grid, but ψ0 is {D}D", g.grid.dim()))
+        })?;
+        if g.dims() != like.dims() || g.ncomp() != 1 {
+            return Err(IoError::format(
+                &f,
+                format!(
+                    "grid {:?} × {} does not match ψ0's {:?} × 1",
+                    g.dims(),
+                    g.ncomp(),
+                    like.dims()
+                ),
+            )
+            .into());
+        }
+        s.names.push(name);
+        s.alphas.push(alpha.iter().map(|&a| a as f32).collect());
+        s.grids.push(g);
+    }
+    if s.names.is_empty() {
+        return Err(
+            IoError::format(dir, "no SDF grid with an 'alpha' array in this directory").into(),
+        );
+    }
+    Ok(s)
+}
+
+/// α must have N entries in [0, 1].
+pub fn check_alpha(alpha: &[f64], n: usize) -> Result<(), String> {
+    if alpha.len() != n {
+        return Err(format!(
+            "alpha has {} entries, the model has {n} parameters",
+            alpha.len()
+        ));
+    }
+    if let Some(a) = alpha.iter().find(|a| !(0.0..=1.0).contains(*a)) {
+        return Err(format!("alpha value {a} is outside [0, 1]"));
+    }
+    Ok(())
+}
+
+fn tensor2(rows: &[Vec<f32>]) -> candle_core::Result<Tensor> {
+    let n = rows.first().map_or(0, Vec::len);
+    Tensor::from_vec(rows.concat(), (rows.len(), n), &Device::Cpu)
+}
+
+/// The networks and the deformation machinery of one model.
+pub struct Model<const D: usize> {
+    pub json: ModelJson,
+    varmap: VarMap,
+    param: ParamNet,
+    defo: DefoNet,
+    deformer: Deformer<D>,
+}
+
+impl<const D: usize> Model<D> {
+    fn build(json: ModelJson, deformer: Deformer<D>) -> Result<Self, RunError> {
+        let varmap = VarMap::new();
+        let mut rng = SplitMix64(json.seed ^ 0xDEF0);
+        let e = nn_err("building the networks");
+        let param = ParamNet::new(&varmap, &json.net, &mut rng).map_err(&e)?;
+        let defo = DefoNet::new(&varmap, &json.net, &mut rng).map_err(&e)?;
+        Ok(Model {
+            json,
+            varmap,
+            param,
+            defo,
+            deformer,
+        })
+    }
+
+    /// Loads a model directory.
+    pub fn load(dir: &Path) -> Result<Self, RunError> {
+        let json: ModelJson = io::read_json(&dir.join(MODEL_JSON))?;
+        if json.dim != D {
+            return Err(IoError::format(
+                &dir.join(MODEL_JSON),
+                format!("a {}D model, expected {D}D", json.dim),
+            )
+            .into());
+        }
+        let psi0 = read_grid_dim::<D>(&dir.join(&json.psi0))?;
+        let us = json
+            .aligned
+            .iter()
+            .map(|f| read_grid_dim::<D>(&dir.join(f)))
+            .collect::<Result<Vec<_>, _>>()?;
+        let deformer =
+            Deformer::new(psi0, us).map_err(|e| RunError::Defo(dir.display().to_string(), e))?;
+        let mut m = Self::build(json, deformer)?;
+        let w = dir.join(MODEL_WEIGHTS);
+        m.varmap
+            .load(&w)
+            .map_err(|e| IoError::format(&w, format!("cannot load the weights: {e}")))?;
+        Ok(m)
+    }
+
+    /// Writes the model directory (weights atomically through a temporary name).
+    pub fn save(&self, dir: &Path) -> Result<(), RunError> {
+        io::create_dir_all(dir)?;
+        let w = dir.join(MODEL_WEIGHTS);
+        let tmp = dir.join(".model.safetensors.tmp");
+        self.varmap
+            .save(&tmp)
+            .map_err(|e| IoError::format(&w, format!("cannot save the weights: {e}")))?;
+        io::rename(&tmp, &w)?;
+        write_grid(&dir.join(&self.json.psi0), self.deformer.psi0(), None)?;
+        for (f, u) in self.json.aligned.iter().zip(self.deformer.aligned()) {
+            write_grid(&dir.join(f), u, None)?;
+        }
+        io::write_json(&dir.join(MODEL_JSON), &self.json)?;
+        Ok(())
+    }
+
+    fn w_grid_like(&self, data: Vec<f32>) -> Grid<D> {
+        let psi0 = self.deformer.psi0();
+        let dims: [usize; D] = std::array::from_fn(|a| self.json.net.defo_dims()[a]);
+        let spacing: [f64; D] = std::array::from_fn(|a| self.json.net.cell[a] as f64);
+        Grid::from_vec(dims, psi0.origin(), spacing, D, data).expect("refinement grid")
+    }
+
+    /// β = f_p(α) for each α.
+    pub fn betas(&self, alphas: &[Vec<f32>]) -> Result<Vec<Vec<f32>>, RunError> {
+        let e = nn_err("parameter network");
+        self.param
+            .forward(&tensor2(alphas).map_err(&e)?)
+            .and_then(|t| t.to_vec2::<f32>())
+            .map_err(&e)
+    }
+
+    /// w = f_d(α) for each α, as grids.
+    pub fn refinements(&self, alphas: &[Vec<f32>]) -> Result<Vec<Grid<D>>, RunError> {
+        let e = nn_err("deformation network");
+        let out = self
+            .defo
+            .forward(&tensor2(alphas).map_err(&e)?)
+            .map_err(&e)?;
+        (0..alphas.len())
+            .map(|i| Ok(self.w_grid_like(DefoNet::grid_data(&out, i).map_err(&e)?)))
+            .collect()
+    }
+
+    /// ψ0 deformed by the weighted deformations only (β = f_p(α)).
+    pub fn deform(&mut self, beta: &[f32]) -> Result<Grid<D>, RunError> {
+        self.deformer
+            .deform(beta)
+            .map_err(|e| RunError::Defo("deformation".into(), e))
+    }
+
+    /// The full method for one α: ψ = ψ̃(x − w) with ψ̃ = ψ0(x − v_fin(f_p(α))).
+    pub fn generate(&mut self, alpha: &[f32]) -> Result<Grid<D>, RunError> {
+        let beta = self.betas(&[alpha.to_vec()])?.remove(0);
+        let psi_t = self.deform(&beta)?;
+        if self.json.steps_defo == 0 {
+            return Ok(psi_t);
+        }
+        let w = self.refinements(&[alpha.to_vec()])?.remove(0);
+        refine(&psi_t, &w).map_err(|e| RunError::Defo("refinement".into(), e))
+    }
+}
+
+fn read_grid_dim<const D: usize>(p: &Path) -> Result<Grid<D>, RunError> {
+    let g = read_grid(p)?;
+    let d = g.grid.dim();
+    g.grid
+        .as_dim::<D>()
+        .cloned()
+        .ok_or_else(|| IoError::format(p, format!("a {d}D grid, expected {D}D")).into())
+}
+
+/// What `fit` did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FitSummary {
+    pub train: usize,
+    pub validation: usize,
+    pub steps_param: usize,
+    pub steps_defo: usize,
+    pub final_loss: Option<f64>,
+    pub final_val_loss: Option<f64>,
+    pub seconds: f64,
+}
+
+/// `fit DATA_DIR --psi0 P --aligned A -o MODEL`.
+pub fn fit(
+    data: &Path,
+    psi0: &Path,
+    aligned: &Path,
+    out: &Path,
+    o: &FitOptions,
+) -> Result<FitSummary, RunError> {
+    let f = read_grid(psi0)?;
+    crate::with_grid!(&f.grid, g => fit_dim(g.clone(), data, psi0, aligned, out, o))
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+fn fit_dim<const D: usize>(
+    psi0: Grid<D>,
+    data: &Path,
+    psi0_path: &Path,
+    aligned: &Path,
+    out: &Path,
+    o: &FitOptions,
+) -> Result<FitSummary, RunError> {
+    let clock = std::time::Instant::now();
+    if o.batch == 0
+        || !(o.lr > 0.0)
+        || o.channels.is_empty()
+        || !(0.0..1.0).contains(&o.val_fraction)
+    {
+        return Err(RunError::Usage(
+            "--batch ≥ 1, --lr > 0, --channels non-empty and --val-fraction in [0, 1)".into(),
+        ));
+    }
+    let us = read_aligned::<D>(aligned)?;
+    let n = us.len();
+    let deformer = Deformer::new(psi0.clone(), us)
+        .map_err(|e| RunError::Defo(psi0_path.display().to_string(), e))?;
+    let resume = o.resume && out.join(MODEL_JSON).is_file();
+    let mut model = if resume {
+        let m = Model::<D>::load(out)?;
+        if m.json.net.n != n {
+            return Err(RunError::Usage(format!(
+                "{}: the model to resume has {} parameters, {} has {n} deformations",
+                out.display(),
+                m.json.net.n,
+                aligned.display()
+            )));
+        }
+        m
+    } else {
+        let width = o.tanh_width.unwrap_or(3.0 * psi0.spacing()[0]);
+        let longest = *psi0.dims().iter().max().unwrap();
+        let res = o.defo_res.unwrap_or(longest.div_ceil(4)).max(4);
+        let layers = o.channels.len();
+        let target = super::flow::scaled_dims(psi0.dims(), res);
+        let base: Vec<usize> = target
+            .iter()
+            .map(|&t| t.div_ceil(1 << layers).max(1))
+            .collect();
+        let dd: Vec<usize> = base.iter().map(|&b| b << layers).collect();
+        let cell: Vec<f32> = (0..D)
+            .map(|a| {
+                let ext = psi0.spacing()[a] * (psi0.dims()[a] - 1) as f64;
+                (ext / (dd[a] - 1).max(1) as f64) as f32
+            })
+            .collect();
+        let mut channels = o.channels.clone();
+        channels.push(D);
+        let all = read_samples::<D>(data, &psi0, n, None)?;
+        let order = shuffled(all.names.len(), o.seed);
+        let nval = if all.names.len() >= 5 {
+            ((all.names.len() as f64 * o.val_fraction).round() as usize).min(all.names.len() - 1)
+        } else {
+            0
+        };
+        let mut validation: Vec<String> = order[..nval]
+            .iter()
+            .map(|&i| all.names[i].clone())
+            .collect();
+        let mut train: Vec<String> = order[nval..]
+            .iter()
+            .map(|&i| all.names[i].clone())
+            .collect();
+        validation.sort();
+        train.sort();
+        let json = ModelJson {
+            tool: "defo-train".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            dim: D,
+            net: NetConfig {
+                n,
+                dim: D,
+                hidden_param: o.hidden_param,
+                hidden_defo: o.hidden_defo,
+                base,
+                channels,
+                cell,
+            },
+            tanh_width: width,
+            gradient: o.gradient,
+            lr: o.lr,
+            batch: o.batch,
+            gamma1: o.gamma1,
+            gamma2: o.gamma2,
+            steps_param: 0,
+            steps_defo: 0,
+            psi0: "psi0.npz".into(),
+            aligned: (1..=n).map(|i| format!("ustar_{i}.npz")).collect(),
+            data_dir: std::path::absolute(data)
+                .unwrap_or_else(|_| data.to_path_buf())
+                .display()
+                .to_string(),
+            train,
+            validation,
+            seed: o.seed,
+            history: Vec::new(),
+        };
+        Model::build(json, deformer)?
+    };
+    let train = read_samples::<D>(data, &psi0, n, Some(&model.json.train))?;
+    let val = if model.json.validation.is_empty() {
+        None
+    } else {
+        Some(read_samples::<D>(
+            data,
+            &psi0,
+            n,
+            Some(&model.json.validation),
+        )?)
+    };
+    let width = model.json.tanh_width as f32;
+    let mode = model.json.gradient;
+    let e = nn_err("training");
+    let mut rng = SplitMix64(o.seed ^ 0xF17 ^ model.json.steps_param as u64);
+    let npix = psi0.num_nodes();
+    let mut scratch = vec![0f32; npix];
+
+    // stage 1: the parameter network (Eq. 12–14, 18)
+    let mut opt = AdamW::new(
+        model.param.vars(),
+        ParamsAdamW {
+            lr: o.lr,
+            weight_decay: 0.0,
+            ..Default::default()
+        },
+    )
+    .map_err(&e)?;
+    let bar = crate::cli::progress(
+        (o.steps_param.saturating_sub(model.json.steps_param)
+            + o.steps_defo.saturating_sub(model.json.steps_defo)) as u64,
+        "steps",
+    );
+    let mut losses = Vec::new();
+    let batch = o.batch.min(train.names.len());
+    while model.json.steps_param < o.steps_param {
+        let idx: Vec<usize> = (0..batch).map(|_| rng.below(train.names.len())).collect();
+        let alphas: Vec<Vec<f32>> = idx.iter().map(|&i| train.alphas[i].clone()).collect();
+        let at = tensor2(&alphas).map_err(&e)?;
+        let beta_t = model.param.forward(&at).map_err(&e)?;
+        let betas = beta_t.to_vec2::<f32>().map_err(&e)?;
+        let mut g = Vec::with_capacity(batch * n);
+        let mut l = 0.0;
+        for (&i, b) in idx.iter().zip(&betas) {
+            let (loss, grad) = model
+                .deformer
+                .loss_and_beta_grad(b, train.grids[i].data(), width, mode, &mut scratch)
+                .map_err(|e| RunError::Defo(train.names[i].clone(), e))?;
+            l += loss / batch as f64;
+            g.extend(grad.iter().map(|&x| (x / batch as f64) as f32));
+        }
+        let gt = Tensor::from_vec(g, (batch, n), &Device::Cpu).map_err(&e)?;
+        let surrogate = (beta_t * gt).and_then(|t| t.sum_all()).map_err(&e)?;
+        opt.backward_step(&surrogate).map_err(&e)?;
+        losses.push(l);
+        model.json.steps_param += 1;
+        bar.inc(1);
+        bar.set_message(format!("parameter network, loss {l:.4}"));
+        let step = model.json.steps_param;
+        if step % o.val_every.max(1) == 0 || step == o.steps_param {
+            let val_loss = match &val {
+                Some(v) => Some(param_loss(&mut model, v, width)?),
+                None => None,
+            };
+            model.json.history.push(HistoryEntry {
+                stage: "param".into(),
+                step,
+                loss: mean(&losses),
+                val_loss,
+            });
+            losses.clear();
+        }
+        if o.checkpoint_every > 0 && step % o.checkpoint_every == 0 {
+            model.save(out)?;
+        }
+    }
+
+    // stage 2: the deformation network on the surfaces the parameter network gives (Eq. 22)
+    if model.json.steps_defo < o.steps_defo {
+        let betas = model.betas(&train.alphas)?;
+        let cache: Vec<(Grid<D>, Grid<D>)> = betas
+            .iter()
+            .map(|b| {
+                let t = model.deform(b)?;
+                let g = t.gradient();
+                Ok((t, g))
+            })
+            .collect::<Result<_, RunError>>()?;
+        let mut opt = AdamW::new(
+            model.defo.vars(),
+            ParamsAdamW {
+                lr: o.lr,
+                weight_decay: o.gamma1,
+                ..Default::default()
+            },
+        )
+        .map_err(&e)?;
+        let wd: [usize; D] = std::array::from_fn(|a| model.json.net.defo_dims()[a]);
+        let nw: usize = wd.iter().product();
+        let mut gw = vec![0f32; nw * D];
+        while model.json.steps_defo < o.steps_defo {
+            let idx: Vec<usize> = (0..batch).map(|_| rng.below(train.names.len())).collect();
+            let alphas: Vec<Vec<f32>> = idx.iter().map(|&i| train.alphas[i].clone()).collect();
+            let w_t = model
+                .defo
+                .forward(&tensor2(&alphas).map_err(&e)?)
+                .map_err(&e)?;
+            let mut grads = Vec::with_capacity(batch * nw * D);
+            let mut l = 0.0;
+            for (k, &i) in idx.iter().enumerate() {
+                let w = DefoNet::grid_data(&w_t, k).map_err(&e)?;
+                let (pt, gp) = &cache[i];
+                l += refine_loss_and_grad(
+                    pt,
+                    gp,
+                    &w,
+                    wd,
+                    train.grids[i].data(),
+                    width,
+                    &mut scratch,
+                    &mut gw,
+                ) / batch as f64;
+                // nodes × D → D × nodes, the network's layout
+                for a in 0..D {
+                    grads.extend((0..nw).map(|j| gw[j * D + a] / batch as f32));
+                }
+            }
+            let gt = Tensor::from_vec(grads, w_t.shape(), &Device::Cpu).map_err(&e)?;
+            let reg = (w_t.sqr().and_then(|t| t.sum_all()))
+                .and_then(|t| t.affine(o.gamma2 / batch as f64, 0.0))
+                .map_err(&e)?;
+            let surrogate = (w_t * gt)
+                .and_then(|t| t.sum_all())
+                .and_then(|t| t + reg)
+                .map_err(&e)?;
+            opt.backward_step(&surrogate).map_err(&e)?;
+            losses.push(l);
+            model.json.steps_defo += 1;
+            bar.inc(1);
+            bar.set_message(format!("deformation network, loss {l:.4}"));
+            let step = model.json.steps_defo;
+            if step % o.val_every.max(1) == 0 || step == o.steps_defo {
+                let val_loss = match &val {
+                    Some(v) => Some(full_loss(&mut model, v, width)?),
+                    None => None,
+                };
+                model.json.history.push(HistoryEntry {
+                    stage: "defo".into(),
+                    step,
+                    loss: mean(&losses),
+                    val_loss,
+                });
+                losses.clear();
+            }
+            if o.checkpoint_every > 0 && step % o.checkpoint_every == 0 {
+                model.save(out)?;
+            }
+        }
+    }
+    bar.finish_and_clear();
+    model.save(out)?;
+    let last = model.json.history.last();
+    Ok(FitSummary {
+        train: train.names.len(),
+        validation: val.as_ref().map_or(0, |v| v.names.len()),
+        steps_param: model.json.steps_param,
+        steps_defo: model.json.steps_defo,
+        final_loss: last.map(|h| h.loss),
+        final_val_loss: last.and_then(|h| h.val_loss),
+        seconds: clock.elapsed().as_secs_f64(),
+    })
+}
+
+/// Mean loss of ψ̃(f_p(α)) over samples.
+fn param_loss<const D: usize>(
+    m: &mut Model<D>,
+    s: &Samples<D>,
+    width: f32,
+) -> Result<f64, RunError> {
+    let betas = m.betas(&s.alphas)?;
+    let mut l = Vec::new();
+    for (b, g) in betas.iter().zip(&s.grids) {
+        l.push(grid_loss(m.deform(b)?.data(), g.data(), width));
+    }
+    Ok(mean(&l))
+}
+
+/// Mean loss of the full method over samples.
+fn full_loss<const D: usize>(
+    m: &mut Model<D>,
+    s: &Samples<D>,
+    width: f32,
+) -> Result<f64, RunError> {
+    let mut l = Vec::new();
+    for (a, g) in s.alphas.iter().zip(&s.grids) {
+        l.push(grid_loss(m.generate(a)?.data(), g.data(), width));
+    }
+    Ok(mean(&l))
+}
+
+/// `generate --model M --alpha …` for one or many α: the grids, in order.
+pub fn generate(
+    model: &Path,
+    alphas: &[Vec<f64>],
+    outs: &[PathBuf],
+    vtk: bool,
+) -> Result<f64, RunError> {
+    let json: ModelJson = io::read_json(&model.join(MODEL_JSON))?;
+    match json.dim {
+        2 => generate_dim::<2>(model, alphas, outs, vtk),
+        3 => generate_dim::<3>(model, alphas, outs, vtk),
+        _ => generate_dim::<4>(model, alphas, outs, vtk),
+    }
+}
+
+fn generate_dim<const D: usize>(
+    dir: &Path,
+    alphas: &[Vec<f64>],
+    outs: &[PathBuf],
+    vtk: bool,
+) -> Result<f64, RunError> {
+    let mut m = Model::<D>::load(dir)?;
+    for a in alphas {
+        check_alpha(a, m.json.net.n).map_err(RunError::Usage)?;
+    }
+    let mut seconds = 0.0;
+    for (a, out) in alphas.iter().zip(outs) {
+        let af: Vec<f32> = a.iter().map(|&x| x as f32).collect();
+        let clock = std::time::Instant::now();
+        let g = m.generate(&af)?;
+        seconds += clock.elapsed().as_secs_f64();
+        write_grid(out, &g, Some(a))?;
+        if vtk {
+            write_grid_vtk(&out.with_extension(""), &AnyGrid::from_dim(g), "sdf")?;
+        }
+    }
+    Ok(seconds / alphas.len().max(1) as f64)
+}
+
+/// The ablation of paper A, fig. 4, on held-out samples: mean tanh losses and each as a fraction
+/// of the undeformed ψ0's.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EvalReport {
+    pub samples: usize,
+    pub tanh_width: f64,
+    pub undeformed: f64,
+    pub parameter_network: f64,
+    pub full: f64,
+    pub pca: Option<f64>,
+    pub interpolation: Option<f64>,
+    pub parameter_network_fraction: f64,
+    pub full_fraction: f64,
+    pub pca_fraction: Option<f64>,
+    pub interpolation_fraction: Option<f64>,
+}
+
+/// `eval --model M TEST_DIR`: the files of TEST_DIR that the model was not trained on.
+pub fn eval(model: &Path, test: &Path, include_training: bool) -> Result<EvalReport, RunError> {
+    let json: ModelJson = io::read_json(&model.join(MODEL_JSON))?;
+    match json.dim {
+        2 => eval_dim::<2>(model, test, include_training),
+        3 => eval_dim::<3>(model, test, include_training),
+        _ => eval_dim::<4>(model, test, include_training),
+    }
+}
+
+fn eval_dim<const D: usize>(
+    dir: &Path,
+    test: &Path,
+    include_training: bool,
+) -> Result<EvalReport, RunError> {
+    let mut m = Model::<D>::load(dir)?;
+    let psi0 = m.deformer.psi0().clone();
+    let n = m.json.net.n;
+    let mut s = read_samples::<D>(test, &psi0, n, None)?;
+    let same_dir = std::path::absolute(test)
+        .ok()
+        .map(|p| p.display().to_string())
+        == Some(m.json.data_dir.clone());
+    if same_dir && !include_training {
+        let keep: Vec<usize> = (0..s.names.len())
+            .filter(|&i| !m.json.train.contains(&s.names[i]))
+            .collect();
+        s = Samples {
+            names: keep.iter().map(|&i| s.names[i].clone()).collect(),
+            alphas: keep.iter().map(|&i| s.alphas[i].clone()).collect(),
+            grids: keep.iter().map(|&i| s.grids[i].clone()).collect(),
+        };
+        if s.names.is_empty() {
+            return Err(RunError::Usage(format!(
+                "{}: every grid was used for training; give a test directory or --include-training",
+                test.display()
+            )));
+        }
+    }
+    let width = m.json.tanh_width as f32;
+    let undeformed = mean(
+        &s.grids
+            .iter()
+            .map(|g| grid_loss(psi0.data(), g.data(), width))
+            .collect::<Vec<_>>(),
+    );
+    let parameter_network = param_loss(&mut m, &s, width)?;
+    let full = full_loss(&mut m, &s, width)?;
+    // baselines from the training data
+    let data = PathBuf::from(&m.json.data_dir);
+    let (pca, interpolation) = match read_samples::<D>(&data, &psi0, n, Some(&m.json.train)) {
+        Ok(train) => {
+            let basis = pca_basis(&train.grids, 4);
+            let pca = mean(
+                &s.grids
+                    .iter()
+                    .map(|g| grid_loss(&basis.project(g.data()), g.data(), width))
+                    .collect::<Vec<_>>(),
+            );
+            let interp = corner_interpolation(&train, &s, width);
+            (Some(pca), interp)
+        }
+        Err(e) => {
+            log::warn!("no baselines: the training data is not readable ({e})");
+            (None, None)
+        }
+    };
+    let frac = |x: f64| x / undeformed.max(f64::MIN_POSITIVE);
+    Ok(EvalReport {
+        samples: s.names.len(),
+        tanh_width: m.json.tanh_width,
+        undeformed,
+        parameter_network,
+        full,
+        pca,
+        interpolation,
+        parameter_network_fraction: frac(parameter_network),
+        full_fraction: frac(full),
+        pca_fraction: pca.map(frac),
+        interpolation_fraction: interpolation.map(frac),
+    })
+}
+
+/// A PCA basis: the mean and the leading eigenvectors of the training grids' covariance.
+pub struct Pca {
+    mean: Vec<f32>,
+    vectors: Vec<Vec<f32>>,
+}
+
+impl Pca {
+    /// The mean plus the projection onto the basis (the paper re-projects each reference).
+    pub fn project(&self, x: &[f32]) -> Vec<f32> {
+        let mut out = self.mean.clone();
+        for v in &self.vectors {
+            let c: f64 = x
+                .iter()
+                .zip(&self.mean)
+                .zip(v)
+                .map(|((&a, &m), &e)| ((a - m) * e) as f64)
+                .sum();
+            for (o, &e) in out.iter_mut().zip(v) {
+                *o += c as f32 * e;
+            }
+        }
+        out
+    }
+}
+
+/// The mean and `k` leading principal directions, from the eigenvectors of the Gram matrix
+/// (cyclic Jacobi).
+pub fn pca_basis<const D: usize>(grids: &[Grid<D>], k: usize) -> Pca {
+    let m = grids.len();
+    let p = grids[0].num_nodes();
+    let mut mean = vec![0f32; p];
+    for g in grids {
+        for (a, &b) in mean.iter_mut().zip(g.data()) {
+            *a += b / m as f32;
+        }
+    }
+    let centred: Vec<Vec<f32>> = grids
+        .iter()
+        .map(|g| g.data().iter().zip(&mean).map(|(a, b)| a - b).collect())
+        .collect();
+    let mut gram = vec![0f64; m * m];
+    for i in 0..m {
+        for j in i..m {
+            let d: f64 = centred[i]
+                .iter()
+                .zip(&centred[j])
+                .map(|(a, b)| (a * b) as f64)
+                .sum();
+            gram[i * m + j] = d;
+            gram[j * m + i] = d;
+        }
+    }
+    let (vals, vecs) = jacobi_eigen(gram, m);
+    let mut order: Vec<usize> = (0..m).collect();
+    order.sort_by(|&a, &b| vals[b].total_cmp(&vals[a]));
+    let vectors = order
+        .iter()
+        .take(k.min(m))
+        .filter(|&&j| vals[j] > 1e-9)
+        .map(|&j| {
+            let mut v = vec![0f32; p];
+            for i in 0..m {
+                let c = vecs[i * m + j] as f32;
+                for (o, &x) in v.iter_mut().zip(&centred[i]) {
+                    *o += c * x;
+                }
+            }
+            let norm = v.iter().map(|x| (x * x) as f64).sum::<f64>().sqrt() as f32;
+            v.iter_mut().for_each(|x| *x /= norm.max(f32::MIN_POSITIVE));
+            v
+        })
+        .collect();
+    Pca { mean, vectors }
+}
+
+/// Eigenvalues and eigenvectors (columns of the returned row-major matrix) of a symmetric
+/// matrix, by cyclic Jacobi rotations.
+pub fn jacobi_eigen(mut a: Vec<f64>, n: usize) -> (Vec<f64>, Vec<f64>) {
+    let mut v = vec![0f64; n * n];
+    for i in 0..n {
+        v[i * n + i] = 1.0;
+    }
+    for _sweep in 0..50 {
+        let off: f64 = (0..n)
+            .flat_map(|i| (0..n).filter(move |&j| j != i).map(move |j| (i, j)))
+            .map(|(i, j)| a[i * n + j] * a[i * n + j])
+            .sum();
+        let scale: f64 = (0..n)
+            .map(|i| a[i * n + i] * a[i * n + i])
+            .sum::<f64>()
+            .max(1e-300);
+        if off <= 1e-22 * scale {
+            break;
+        }
+        for p in 0..n {
+            for q in p + 1..n {
+                let apq = a[p * n + q];
+                if apq.abs() < 1e-300 {
+                    continue;
+                }
+                let theta = (a[q * n + q] - a[p * n + p]) / (2.0 * apq);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let t = if theta == 0.0 { 1.0 } else { t };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                for k in 0..n {
+                    let (akp, akq) = (a[k * n + p], a[k * n + q]);
+                    a[k * n + p] = c * akp - s * akq;
+                    a[k * n + q] = s * akp + c * akq;
+                }
+                for k in 0..n {
+                    let (apk, aqk) = (a[p * n + k], a[q * n + k]);
+                    a[p * n + k] = c * apk - s * aqk;
+                    a[q * n + k] = s * apk + c * aqk;
+                }
+                for k in 0..n {
+                    let (vkp, vkq) = (v[k * n + p], v[k * n + q]);
+                    v[k * n + p] = c * vkp - s * vkq;
+                    v[k * n + q] = s * vkp + c * vkq;
+                }
+            }
+        }
+    }
+    ((0..n).map(|i| a[i * n + i]).collect(), v)
+}
+
+/// Mean loss of the multilinear interpolation of the 2^N corner SDFs (the training grids nearest
+/// the corners of [0, 1]^N); None when some corner is farther than 0.05 from every sample.
+fn corner_interpolation<const D: usize>(
+    train: &Samples<D>,
+    test: &Samples<D>,
+    width: f32,
+) -> Option<f64> {
+    let n = train.alphas[0].len();
+    let corners: Vec<usize> = (0..1usize << n)
+        .map(|c| {
+            let want: Vec<f32> = (0..n).map(|a| ((c >> a) & 1) as f32).collect();
+            let (i, d) = train
+                .alphas
+                .iter()
+                .enumerate()
+                .map(|(i, a)| {
+                    (
+                        i,
+                        a.iter()
+                            .zip(&want)
+                            .map(|(x, y)| (x - y).powi(2))
+                            .sum::<f32>(),
+                    )
+                })
+                .min_by(|x, y| x.1.total_cmp(&y.1))
+                .expect("training samples");
+            (d.sqrt() <= 0.05).then_some(i)
+        })
+        .collect::<Option<_>>()?;
+    let p = train.grids[0].num_nodes();
+    let losses: Vec<f64> = test
+        .alphas
+        .iter()
+        .zip(&test.grids)
+        .map(|(a, g)| {
+            let mut mix = vec![0f32; p];
+            for (c, &i) in corners.iter().enumerate() {
+                let w: f32 = (0..n)
+                    .map(|k| if (c >> k) & 1 == 1 { a[k] } else { 1.0 - a[k] })
+                    .product();
+                for (o, &x) in mix.iter_mut().zip(train.grids[i].data()) {
+                    *o += w * x;
+                }
+            }
+            grid_loss(&mix, g.data(), width)
+        })
+        .collect();
+    Some(mean(&losses))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn jacobi_finds_the_eigenpairs_of_a_known_matrix() {
+        // [[2, 1], [1, 2]]: eigenvalues 1 and 3
+        let (vals, vecs) = jacobi_eigen(vec![2.0, 1.0, 1.0, 2.0], 2);
+        let mut v = vals.clone();
+        v.sort_by(f64::total_cmp);
+        assert!((v[0] - 1.0).abs() < 1e-12 && (v[1] - 3.0).abs() < 1e-12);
+        let j = if vals[0] > vals[1] { 0 } else { 1 };
+        assert!((vecs[j].abs() - 0.5f64.sqrt()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn pca_reproduces_grids_in_the_span() {
+        let base = |f: fn(f64) -> f64| {
+            Grid::<2>::from_fn([8, 8], [0.0; 2], [1.0; 2], move |p| {
+                f(p[0] + 2.0 * p[1]) as f32
+            })
+            .unwrap()
+        };
+        let (a, b) = (base(|x| x.sin()), base(|x| (0.3 * x).cos()));
+        let mix = |s: f32, t: f32| {
+            let d: Vec<f32> = a
+                .data()
+                .iter()
+                .zip(b.data())
+                .map(|(x, y)| s * x + t * y)
+                .collect();
+            Grid::from_vec([8, 8], [0.0; 2], [1.0; 2], 1, d).unwrap()
+        };
+        let train = vec![mix(1.0, 0.0), mix(0.0, 1.0), mix(0.5, 0.5), mix(2.0, -1.0)];
+        let pca = pca_basis(&train, 4);
+        let test = mix(0.3, 1.7);
+        let back = pca.project(test.data());
+        for (x, y) in back.iter().zip(test.data()) {
+            assert!((x - y).abs() < 1e-4);
+        }
+    }
+}

@@ -1,0 +1,211 @@
+//! defo-train through the binaries: a synthetic 2D sweep whose answer is known, end to end.
+use super::{run_tool, workdir};
+use liquid::io::grid::{read_grid, write_grid};
+use liquid::metrics::sdf_l2;
+use liquid::Grid;
+use std::path::Path;
+
+/// A drop at x = 0.3 + 0.4·α1² (β ≠ α: the parameter network has something to learn) of radius
+/// 0.1 + 0.08·α2 over a basin with a bump of height ∝ α1·α2·(1 − α1)·(1 − α2) (zero at every
+/// corner: no weighting of the corner deformations makes it, the deformation network can).
+fn sample(a: [f64; 2]) -> Grid<2> {
+    let n = 48;
+    let h = 1.0 / (n - 1) as f64;
+    Grid::from_fn([n, n], [0.0; 2], [h; 2], |p| {
+        let cx = 0.3 + 0.4 * a[0] * a[0];
+        let r = 0.1 + 0.08 * a[1];
+        let bump = 0.12 * 16.0 * a[0] * a[1] * (1.0 - a[0]) * (1.0 - a[1]);
+        let drop = ((p[0] - cx).powi(2) + (p[1] - 0.6).powi(2)).sqrt() - r;
+        let basin = p[1] - (0.2 + bump * (-((p[0] - 0.5) / 0.12).powi(2)).exp());
+        drop.min(basin) as f32
+    })
+    .unwrap()
+}
+
+fn write_sweep(dir: &Path) {
+    std::fs::create_dir_all(dir).unwrap();
+    let mut k = 0;
+    for i in 0..6 {
+        for j in 0..6 {
+            let a = [i as f64 / 5.0, j as f64 / 5.0];
+            write_grid(&dir.join(format!("sdf_{k:03}.npz")), &sample(a), Some(&a)).unwrap();
+            k += 1;
+        }
+    }
+}
+
+fn ok(out: &std::process::Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null)
+}
+
+fn fails(out: &std::process::Output, code: i32, what: &str) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(code), "{err}");
+    assert!(
+        err.starts_with("defo-train: error: ") && err.contains(what),
+        "{err}"
+    );
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+}
+
+#[test]
+fn synthetic_sweep_fit_generate_eval() {
+    let d = workdir("dt-chain");
+    write_sweep(&d.join("sdfs"));
+    ok(&run_tool(
+        "optical-flow-defo",
+        &d,
+        &[
+            "endpoints",
+            "--corners-from",
+            "sdfs",
+            "-o",
+            "defos",
+            "--res",
+            "24",
+            "-q",
+        ],
+    ));
+    ok(&run_tool(
+        "optical-flow-defo",
+        &d,
+        &["align", "defos", "-o", "aligned", "-q"],
+    ));
+    let fit = [
+        "fit",
+        "sdfs",
+        "--psi0",
+        "sdfs/sdf_000.npz",
+        "--aligned",
+        "aligned",
+        "-o",
+        "model",
+        "--steps-param",
+        "400",
+        "--steps-defo",
+        "300",
+        "--json",
+        "-q",
+    ];
+    let s = ok(&run_tool("defo-train", &d, &fit));
+    assert_eq!(
+        (s["train"].as_u64(), s["validation"].as_u64()),
+        (Some(32), Some(4))
+    );
+    for f in [
+        "model.safetensors",
+        "model.json",
+        "psi0.npz",
+        "ustar_1.npz",
+        "ustar_2.npz",
+    ] {
+        assert!(d.join("model").join(f).is_file(), "{f}");
+    }
+    let r = ok(&run_tool(
+        "defo-train",
+        &d,
+        &["eval", "--model", "model", "sdfs", "--json"],
+    ));
+    let (p, full) = (
+        r["parameter_network_fraction"].as_f64().unwrap(),
+        r["full_fraction"].as_f64().unwrap(),
+    );
+    assert_eq!(r["samples"], 4, "the 4 held-out samples");
+    assert!(p < 0.5, "parameter network at {p} of the undeformed loss");
+    assert!(full < p, "full {full} vs parameter network {p}");
+    assert!(r["interpolation_fraction"].as_f64().unwrap() > full);
+
+    // a generated SDF for a training α matches that sample better than ψ0 does
+    let a = "0.6,0.4";
+    ok(&run_tool(
+        "defo-train",
+        &d,
+        &[
+            "generate", "--model", "model", "--alpha", a, "-o", "gen.npz", "--vtk",
+        ],
+    ));
+    let g = read_grid(&d.join("gen.npz")).unwrap();
+    assert_eq!(g.alpha, Some(vec![0.6, 0.4]));
+    let g = g.grid.as_dim::<2>().unwrap().clone();
+    let truth = sample([0.6, 0.4]);
+    let w = Some(0.06);
+    assert!(sdf_l2(&g, &truth, w) < 0.5 * sdf_l2(&sample([0.0, 0.0]), &truth, w));
+    assert!(d.join("gen.vti").is_file());
+
+    // the batch form
+    std::fs::write(d.join("alphas.txt"), "0.1, 0.9\n# comment\n0.5 0.5\n").unwrap();
+    ok(&run_tool(
+        "defo-train",
+        &d,
+        &[
+            "generate",
+            "--model",
+            "model",
+            "--alphas",
+            "alphas.txt",
+            "-o",
+            "gen",
+        ],
+    ));
+    assert!(d.join("gen/sdf_00001.npz").is_file());
+
+    // resume continues the steps
+    let mut more = fit.to_vec();
+    more[9] = "450";
+    more.push("--resume");
+    let s = ok(&run_tool("defo-train", &d, &more));
+    assert_eq!(s["steps_param"], 450);
+
+    // bad input
+    let o = |args: &[&str]| run_tool("defo-train", &d, args);
+    fails(
+        &o(&[
+            "generate", "--model", "model", "--alpha", "0.5,1.5", "-o", "x.npz",
+        ]),
+        2,
+        "outside [0, 1]",
+    );
+    fails(
+        &o(&[
+            "generate", "--model", "model", "--alpha", "0.5", "-o", "x.npz",
+        ]),
+        2,
+        "1 entries",
+    );
+    std::fs::create_dir_all(d.join("odd")).unwrap();
+    let small = Grid::<2>::zeros([10, 10], [0.0; 2], [0.1; 2], 1).unwrap();
+    write_grid(&d.join("odd/a.npz"), &small, Some(&[0.5, 0.5])).unwrap();
+    fails(
+        &o(&["eval", "--model", "model", "odd"]),
+        1,
+        "does not match",
+    );
+    let json = std::fs::read_to_string(d.join("model/model.json")).unwrap();
+    std::fs::create_dir_all(d.join("m3")).unwrap();
+    for f in [
+        "model.safetensors",
+        "psi0.npz",
+        "ustar_1.npz",
+        "ustar_2.npz",
+    ] {
+        std::fs::copy(d.join("model").join(f), d.join("m3").join(f)).unwrap();
+    }
+    std::fs::write(
+        d.join("m3/model.json"),
+        json.replacen("\"dim\": 2", "\"dim\": 3", 1),
+    )
+    .unwrap();
+    fails(
+        &o(&[
+            "generate", "--model", "m3", "--alpha", "0.5,0.5", "-o", "x.npz",
+        ]),
+        1,
+        "expected 3D",
+    );
+    assert!(!d.join("x.npz").exists());
+}
