@@ -969,7 +969,7 @@ mod tests {
                 .collect();
             Grid::from_vec([8, 8], [0.0; 2], [1.0; 2], 1, d).unwrap()
         };
-        let train = vec![mix(1.0, 0.0), mix(0.0, 1.0), mix(0.5, 0.5), mix(2.0, -1.0)];
+        let train = vec![mix(1.0, 0.0), mix(0.0, 1.0), mix(0.0, 0.0), mix(1.0, 1.0)];
         let pca = pca_basis(&train, 4);
         let test = mix(0.3, 1.7);
         let back = pca.project(test.data());
