@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build test demo bench bench-io bench-sph clean help
+.PHONY: all build test demo bench bench-io bench-sph clean help paper-a paper-a-2d
 
 all: build
 
@@ -16,6 +16,7 @@ help:
 	@echo "make build      release build of the seven tools ($(BIN)/)"
 	@echo "make test       the test suite (needs python3 + numpy; uses pvpython if present)"
 	@echo "make demo       the main job on a small embedded default (outputs in $(OUT)/)"
+	@echo "make paper-a-2d paper A's fig. 4 ablation on a 20 x 20 drop-2d sweep (about 10 minutes)"
 	@echo "make bench-io   I/O throughput against numpy"
 	@echo "make bench-sph  sph-sim on SPlisHSPlasH's dam-break scene (two sizes, about 5 minutes)"
 
@@ -26,84 +27,113 @@ test:
 	@python3 -c "import numpy" 2>/dev/null || { echo "make test: python3 with numpy is required (pip install numpy)"; exit 1; }
 	LIQUID_REQUIRE_NUMPY=1 $(CARGO) test --release
 
-# The demo grows with each tool. This version has sph-sim, sdf-from-particles, optical-flow-defo,
-# pc-patch and eval-metrics: it runs what exists of both chains and says what is missing.
+# Data stages depend on their input files; the tools are order-only prerequisites (built when
+# missing, but a rebuilt tool does not redo the data: `make clean` or delete a stage to redo it).
+# The demo grows with each tool. This version has all tools but pc-upsample: it runs paper A's
+# chain end to end and paper B's up to the training pairs, and says what is missing.
 SRC        := $(shell find src -name '*.rs') Cargo.toml
 DEMO_SWEEP := testdata/demo_drop2d_sweep.json
-DEMO_RUNS  := $(foreach i,0 1 2 3,$(OUT)/drop2d/run_0000$(i)/frames.pvd)
+DEMO_RUNS  := $(foreach i,$(shell seq -f %05g 0 15),$(OUT)/drop2d/run_$(i)/frames.pvd)
 
 $(BIN)/sph-sim: $(SRC)
 	$(CARGO) build --release --bins
 
 # paper A's data: one run per sweep entry (make -j2 runs two at a time)
-$(OUT)/drop2d/run_%/frames.pvd: $(DEMO_SWEEP) $(BIN)/sph-sim
+$(OUT)/drop2d/run_%/frames.pvd: $(DEMO_SWEEP) | $(BIN)/sph-sim
 	$(BIN)/sph-sim sweep $(DEMO_SWEEP) --index $$((10#$*)) -o $(OUT)/drop2d --vtk --quiet
 
 # paper B's data: low- and high-resolution runs of one 3D scene
-$(OUT)/dam3d-low/frames.pvd: $(BIN)/sph-sim
+$(OUT)/dam3d-low/frames.pvd: | $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.01143 --duration 0.2 --fps 50 -o $(@D) --vtk --quiet
-$(OUT)/dam3d-high/frames.pvd: $(BIN)/sph-sim
+$(OUT)/dam3d-high/frames.pvd: | $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.005715 --duration 0.2 --fps 50 -o $(@D) --vtk --quiet
 
-$(BIN)/sdf-from-particles $(BIN)/eval-metrics $(BIN)/optical-flow-defo $(BIN)/pc-patch: $(SRC)
+$(BIN)/sdf-from-particles $(BIN)/eval-metrics $(BIN)/optical-flow-defo $(BIN)/pc-patch $(BIN)/defo-train: $(SRC)
 	$(CARGO) build --release --bins
 
 # paper A: the SDF of frame 10 of every sweep run (2D), and one space-time grid of a 3D run
-$(OUT)/sdf2d/sdf.stamp: $(DEMO_RUNS) $(BIN)/sdf-from-particles
+$(OUT)/sdf2d/sdf.stamp: $(DEMO_RUNS) | $(BIN)/sdf-from-particles
 	$(BIN)/sdf-from-particles $(OUT)/drop2d --frames 10:11 --res 64 -o $(OUT)/sdf2d --vtk --quiet
 	touch $@
-$(OUT)/dam3d-low-4d.npz: $(OUT)/dam3d-low/frames.pvd $(BIN)/sdf-from-particles
+$(OUT)/dam3d-low-4d.npz: $(OUT)/dam3d-low/frames.pvd | $(BIN)/sdf-from-particles
 	$(BIN)/sdf-from-particles $(OUT)/dam3d-low --stack --res 32 -o $@ --vtk --quiet
 
 # paper A: end-point deformations along the parameter cube's edges (psi0 = the run at alpha =
-# (0, 0), c_1 = (1, 0), c_2 = (1, 1), picked by alpha), aligned, then applied with beta = (0, 1):
-# the alpha of the off-path corner, whose simulation they never saw
-$(OUT)/defos2d/deformations.json: $(OUT)/sdf2d/sdf.stamp $(BIN)/optical-flow-defo
+# (0, 0), c_1 = (1, 0), c_2 = (1, 1), picked by alpha), aligned, applied with beta = (1, 1); then
+# both networks on the 4 x 4 sweep, fig. 4's ablation on its held-out fifth, and a new SDF
+$(OUT)/defos2d/deformations.json: $(OUT)/sdf2d/sdf.stamp | $(BIN)/optical-flow-defo
 	$(BIN)/optical-flow-defo endpoints --corners-from $(OUT)/sdf2d --res 33 -o $(@D) --vtk --quiet
 $(OUT)/aligned2d/deformations.json: $(OUT)/defos2d/deformations.json
 	$(BIN)/optical-flow-defo align $(OUT)/defos2d -o $(@D) --vtk --quiet
-$(OUT)/defo2d-beta%.npz: $(OUT)/aligned2d/deformations.json
-	$(BIN)/optical-flow-defo apply $(OUT)/sdf2d/run_00000/sdf_00010.npz --aligned $(OUT)/aligned2d --beta $(shell echo $* | sed 's/./&,/;s/,$$//') -o $@ --vtk --quiet
+$(OUT)/defo2d-beta11.npz: $(OUT)/aligned2d/deformations.json
+	$(BIN)/optical-flow-defo apply $(OUT)/sdf2d/run_00000/sdf_00010.npz --aligned $(OUT)/aligned2d --beta 1,1 -o $@ --vtk --quiet
+$(OUT)/model2d/model.json: $(OUT)/aligned2d/deformations.json | $(BIN)/defo-train
+	$(BIN)/defo-train fit $(OUT)/sdf2d --psi0 $(OUT)/sdf2d/run_00000/sdf_00010.npz --aligned $(OUT)/aligned2d \
+	  -o $(@D) --steps-param 800 --steps-defo 400 --val-fraction 0.2 --quiet
+$(OUT)/eval2d.txt: $(OUT)/model2d/model.json
+	$(BIN)/defo-train eval --model $(OUT)/model2d $(OUT)/sdf2d > $@
+$(OUT)/gen2d.npz: $(OUT)/model2d/model.json
+	$(BIN)/defo-train generate --model $(OUT)/model2d --alpha 0.5,0.5 -o $@ --vtk --quiet
 # paper B: training pairs from the high-res run (low-res input by down-sampling, r = 8) and the
 # temporally coherent patch decomposition of the low-res run
-$(OUT)/pairs3d.npz: $(OUT)/dam3d-high/frames.pvd $(BIN)/pc-patch
+$(OUT)/pairs3d.npz: $(OUT)/dam3d-high/frames.pvd | $(BIN)/pc-patch
 	$(BIN)/pc-patch pairs $(OUT)/dam3d-high --factor 8 --patches-per-frame 8 -o $@ --vtk --quiet
-$(OUT)/patches3d/patches.json: $(OUT)/dam3d-low/frames.pvd $(BIN)/pc-patch
+$(OUT)/patches3d/patches.json: $(OUT)/dam3d-low/frames.pvd | $(BIN)/pc-patch
 	$(BIN)/pc-patch decompose $(OUT)/dam3d-low -o $(@D) --vtk --quiet
 # numbers: the high-res dam break's front against Martin & Moyce, the two resolutions' clouds
-$(OUT)/dam3d-high-sim.csv: $(OUT)/dam3d-high/frames.pvd $(BIN)/eval-metrics
+$(OUT)/dam3d-high-sim.csv: $(OUT)/dam3d-high/frames.pvd | $(BIN)/eval-metrics
 	$(BIN)/eval-metrics sim $(OUT)/dam3d-high --csv $@ > /dev/null
 
-demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz $(OUT)/dam3d-high-sim.csv $(OUT)/defo2d-beta01.npz $(OUT)/defo2d-beta11.npz $(OUT)/pairs3d.npz $(OUT)/patches3d/patches.json
+demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz $(OUT)/dam3d-high-sim.csv $(OUT)/defo2d-beta11.npz $(OUT)/eval2d.txt $(OUT)/gen2d.npz $(OUT)/pairs3d.npz $(OUT)/patches3d/patches.json
 	@echo
 	@echo "make demo: simulations and SDFs done; open these in ParaView:"
 	@for f in $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd; do echo "  $$f"; done
-	@ls $(OUT)/sdf2d/*/sdf.pvd | sed 's/^/  /'
+	@echo "  $(OUT)/sdf2d/run_*/sdf.pvd   (the SDFs of the 16 runs)"
 	@echo "  $(OUT)/dam3d-low-4d.pvd   (the 4D SDF, one 3D slice per time step)"
 	@echo "  $(OUT)/defos2d/u_1.vti u_2.vti psi_1.vti psi_2.vti   (end-point deformations, surfaces reached)"
-	@echo "  $(OUT)/defo2d-beta01.vti   (psi0 deformed with beta = (0, 1))"
+	@echo "  $(OUT)/defo2d-beta11.vti   (psi0 deformed with beta = (1, 1))"
+	@echo "  $(OUT)/gen2d.vti   (defo-train's SDF for alpha = (0.5, 0.5))"
 	@echo "  $(OUT)/pairs3d_sample.vtp   (training pairs: role 0 input, 1 target)"
 	@echo "  $(OUT)/patches3d/points.pvd, centres.pvd   (the low-res run coloured by patch)"
 	@echo
 	@echo "make demo: dam break (high res) per frame, T = t sqrt(2g/a), front x/a, column height y/a ($(OUT)/dam3d-high-sim.csv):"
 	@cut -d, -f2,11,12,13 $(OUT)/dam3d-high-sim.csv | column -t -s, | sed 's/^/  /'
-	@echo "make demo: SDF of the 2D sweep's run 3 against run 0 (paper A's loss, IoU):"
-	@$(BIN)/eval-metrics sdf $(OUT)/sdf2d/run_00003/sdf_00010.npz $(OUT)/sdf2d/run_00000/sdf_00010.npz | sed 's/^/  /'
-	@echo "make demo: paper A's pre-computed deformations (l2_tanh_relative: the loss as a fraction of the"
-	@echo "           undeformed psi0's). beta = (1, 1) against the corner c_2 = alpha (1, 1) they were made for:"
-	@$(BIN)/eval-metrics sdf $(OUT)/defo2d-beta11.npz $(OUT)/sdf2d/run_00003/sdf_00010.npz --baseline $(OUT)/sdf2d/run_00000/sdf_00010.npz | sed 's/^/  /'
-	@echo "           beta = (0, 1) against the unseen corner alpha = (0, 1) (its splash is mirrored: no"
-	@echo "           weighting of these two deformations reaches it, which is what paper A's deformation network is for):"
-	@$(BIN)/eval-metrics sdf $(OUT)/defo2d-beta01.npz $(OUT)/sdf2d/run_00001/sdf_00010.npz --baseline $(OUT)/sdf2d/run_00000/sdf_00010.npz | sed 's/^/  /'
+	@echo "make demo: paper A's pre-computed deformations with beta = (1, 1) against the corner alpha = (1, 1)"
+	@echo "           they were made for (l2_tanh_relative: the loss as a fraction of the undeformed psi0's):"
+	@$(BIN)/eval-metrics sdf $(OUT)/defo2d-beta11.npz $(OUT)/sdf2d/run_00015/sdf_00010.npz --baseline $(OUT)/sdf2d/run_00000/sdf_00010.npz | sed 's/^/  /'
+	@echo "make demo: "; sed 's/^/  /' $(OUT)/eval2d.txt
+	@echo "  (paper A, Liquid 2D: parameter network 59.4%, full 26.6%; make paper-a-2d runs a 20 x 20 sweep)"
 	@echo "make demo: paper B's training pairs ($(OUT)/pairs3d.npz) and patch decomposition:"
 	@python3 -c "import numpy as np; z = np.load('$(OUT)/pairs3d.npz'); print('  %d pairs, x %s, y %s, mean k %.1f, mean n %.1f' % (len(z['radius']), z['x'].shape, z['y'].shape, z['k'].mean(), z['n'].mean()))"
 	@python3 -c "import json; m = json.load(open('$(OUT)/patches3d/patches.json')); print('  %d frames decomposed, patch radius %.4f' % (len(m['frames']), m['radius']))"
-	@echo "make demo: not built yet, so not run: defo-train (rest of the paper A chain),"
-	@echo "           pc-upsample (rest of the paper B chain)."
+	@echo "make demo: not built yet, so not run: pc-upsample (the rest of the paper B chain)."
 
+# paper A, 2D: a 20 x 20 sweep of drop-2d (drop x and size), the SDF of frame 10 of every run
+# (64^2), end-point deformations on 33^2, both networks, and fig. 4's ablation on the held-out
+# tenth of the sweep, next to the paper's numbers
+PA2       := $(OUT)/paper-a-2d
+PA2_SWEEP := testdata/paper_a_drop2d_sweep.json
+$(PA2)/runs.stamp: $(PA2_SWEEP) | $(BIN)/sph-sim
+	seq 0 399 | xargs -P 2 -I{} $(BIN)/sph-sim sweep $(PA2_SWEEP) --index {} -o $(PA2)/runs --quiet
+	touch $@
+$(PA2)/sdfs.stamp: $(PA2)/runs.stamp | $(BIN)/sdf-from-particles
+	$(BIN)/sdf-from-particles $(PA2)/runs --frames 10:11 --res 64 -o $(PA2)/sdfs --quiet
+	touch $@
+$(PA2)/aligned/deformations.json: $(PA2)/sdfs.stamp | $(BIN)/optical-flow-defo
+	$(BIN)/optical-flow-defo endpoints --corners-from $(PA2)/sdfs --res 33 -o $(PA2)/defos --vtk --quiet
+	$(BIN)/optical-flow-defo align $(PA2)/defos -o $(PA2)/aligned --vtk --quiet
+$(PA2)/model/model.json: $(PA2)/aligned/deformations.json | $(BIN)/defo-train
+	$(BIN)/defo-train fit $(PA2)/sdfs --psi0 $(PA2)/sdfs/run_00000/sdf_00010.npz --aligned $(PA2)/aligned \
+	  -o $(PA2)/model --steps-param 4000 --steps-defo 2000 --batch 8 --quiet
+$(PA2)/eval.txt: $(PA2)/model/model.json
+	$(BIN)/defo-train eval --model $(PA2)/model $(PA2)/sdfs > $@
+paper-a-2d: $(PA2)/eval.txt
+	@cat $(PA2)/eval.txt
+	@echo "paper A (Liquid 2D, 2156 samples of 100^2): parameter network 59.4%, full 26.6% of the undeformed loss"
+paper-a: paper-a-2d
 bench: bench-io bench-sph
 
-bench-sph: $(BIN)/sph-sim
+bench-sph: | $(BIN)/sph-sim
 	scripts/bench_sph.sh $(BIN)/sph-sim
 
 bench-io:

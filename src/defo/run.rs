@@ -168,11 +168,7 @@ pub fn corner(n: usize, i: usize) -> Vec<f64> {
 /// subdirectories (such as a sweep's `run_%05d/`) by their `alpha` (nearest α; a warning when it
 /// is not within 1e-3 of the corner).
 pub fn corners_from(dir: &Path) -> Result<(PathBuf, Vec<PathBuf>), RunError> {
-    let is_npz = |p: &Path| p.is_file() && io::extension(p) == "npz";
-    let mut files = io::list_dir(dir, is_npz)?;
-    for sub in io::list_dir(dir, |p| p.is_dir())? {
-        files.extend(io::list_dir(&sub, is_npz)?);
-    }
+    let files = grid_files(dir)?;
     let mut tagged = Vec::new();
     for f in files {
         if let Some(a) = read_alpha(&f)? {
@@ -208,6 +204,17 @@ pub fn corners_from(dir: &Path) -> Result<(PathBuf, Vec<PathBuf>), RunError> {
     let psi0 = pick(&corner(n, 0));
     let targets = (1..=n).map(|i| pick(&corner(n, i))).collect();
     Ok((psi0, targets))
+}
+
+/// The grid files (`.npz`) of a directory and of its immediate subdirectories (a sweep's
+/// `run_%05d/`), sorted.
+pub fn grid_files(dir: &Path) -> Result<Vec<PathBuf>, RunError> {
+    let is_npz = |p: &Path| p.is_file() && io::extension(p) == "npz";
+    let mut files = io::list_dir(dir, is_npz)?;
+    for sub in io::list_dir(dir, |p| p.is_dir())? {
+        files.extend(io::list_dir(&sub, is_npz)?);
+    }
+    Ok(files)
 }
 
 fn dist(a: &[f64], b: &[f64]) -> f64 {

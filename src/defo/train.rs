@@ -92,25 +92,23 @@ struct Samples<const D: usize> {
     grids: Vec<Grid<D>>,
 }
 
-/// Reads every grid with an `alpha` in `dir` (sorted), checking shape and α.
+/// Reads every grid with an `alpha` in `dir` and its immediate subdirectories (sorted),
+/// checking shape and α.
 fn read_samples<const D: usize>(
     dir: &Path,
     like: &Grid<D>,
     n: usize,
     only: Option<&[String]>,
 ) -> Result<Samples<D>, RunError> {
-    let files = io::list_dir(dir, |p| p.is_file() && io::extension(p) == "npz")?;
+    let files = super::run::grid_files(dir)?;
     let mut s = Samples {
         names: Vec::new(),
         alphas: Vec::new(),
         grids: Vec::new(),
     };
     for f in files {
-        let name = f
-            .file_name()
-            .unwrap_or_default()
-            .to_string_lossy()
-            .to_string();
+        // relative to DATA_DIR: a sweep's run_%05d/sdf_%05d.npz stay distinct
+        let name = f.strip_prefix(dir).unwrap_or(&f).to_string_lossy().to_string();
         if only.is_some_and(|o| !o.contains(&name)) {
             continue;
         }
