@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build test demo bench bench-io bench-sph clean help paper-a paper-a-2d
+.PHONY: all build test demo bench bench-io bench-sph clean help paper-a paper-a-2d paper-a-4d
 
 all: build
 
@@ -17,6 +17,7 @@ help:
 	@echo "make test       the test suite (needs python3 + numpy; uses pvpython if present)"
 	@echo "make demo       the main job on a small embedded default (outputs in $(OUT)/)"
 	@echo "make paper-a-2d paper A's fig. 4 ablation on a 20 x 20 drop-2d sweep (about 10 minutes)"
+	@echo "make paper-a-4d the same on a 3 x 3 x 3 drop-3d sweep as 40^4 space-time SDFs (about 15 minutes)"
 	@echo "make bench-io   I/O throughput against numpy"
 	@echo "make bench-sph  sph-sim on SPlisHSPlasH's dam-break scene (two sizes, about 5 minutes)"
 
@@ -130,7 +131,29 @@ $(PA2)/eval.txt: $(PA2)/model/model.json
 paper-a-2d: $(PA2)/eval.txt
 	@cat $(PA2)/eval.txt
 	@echo "paper A (Liquid 2D, 2156 samples of 100^2): parameter network 59.4%, full 26.6% of the undeformed loss"
-paper-a: paper-a-2d
+# paper A, 4D: a 3 x 3 x 3 sweep of drop-3d (drop x, y, size), each run a 40^4 space-time SDF,
+# end-point deformations on 20^4, a 12^4 refinement field (the paper: 5 x 5 x 5 and more at 40^4
+# with 10^4; this is what fits 2 cores in minutes)
+PA4       := $(OUT)/paper-a-4d
+PA4_SWEEP := testdata/paper_a_drop3d_sweep.json
+$(PA4)/runs.stamp: $(PA4_SWEEP) | $(BIN)/sph-sim
+	seq 0 26 | xargs -P 1 -I{} $(BIN)/sph-sim sweep $(PA4_SWEEP) --index {} -o $(PA4)/runs --quiet
+	touch $@
+$(PA4)/sdfs.stamp: $(PA4)/runs.stamp | $(BIN)/sdf-from-particles
+	$(BIN)/sdf-from-particles $(PA4)/runs --stack --res 40 --res-t 40 -o $(PA4)/sdfs --quiet
+	touch $@
+$(PA4)/aligned/deformations.json: $(PA4)/sdfs.stamp | $(BIN)/optical-flow-defo
+	$(BIN)/optical-flow-defo endpoints --corners-from $(PA4)/sdfs --res 20 -o $(PA4)/defos --quiet
+	$(BIN)/optical-flow-defo align $(PA4)/defos -o $(PA4)/aligned --vtk --quiet
+$(PA4)/model/model.json: $(PA4)/aligned/deformations.json | $(BIN)/defo-train
+	$(BIN)/defo-train fit $(PA4)/sdfs --psi0 $(PA4)/sdfs/run_00000.npz --aligned $(PA4)/aligned \
+	  -o $(PA4)/model --steps-param 600 --steps-defo 300 --batch 2 --defo-res 10 --val-fraction 0.2 --quiet
+$(PA4)/eval.txt: $(PA4)/model/model.json
+	$(BIN)/defo-train eval --model $(PA4)/model $(PA4)/sdfs > $@
+paper-a-4d: $(PA4)/eval.txt
+	@cat $(PA4)/eval.txt
+	@echo "paper A (Drop 4D, 1764 SDFs of 40^4): parameter network 55.6%, full 22.2% of the undeformed loss"
+paper-a: paper-a-2d paper-a-4d
 bench: bench-io bench-sph
 
 bench-sph: | $(BIN)/sph-sim

@@ -108,7 +108,11 @@ fn read_samples<const D: usize>(
     };
     for f in files {
         // relative to DATA_DIR: a sweep's run_%05d/sdf_%05d.npz stay distinct
-        let name = f.strip_prefix(dir).unwrap_or(&f).to_string_lossy().to_string();
+        let name = f
+            .strip_prefix(dir)
+            .unwrap_or(&f)
+            .to_string_lossy()
+            .to_string();
         if only.is_some_and(|o| !o.contains(&name)) {
             continue;
         }
@@ -694,10 +698,7 @@ fn eval_dim<const D: usize>(
     let psi0 = m.deformer.psi0().clone();
     let n = m.json.net.n;
     let mut s = read_samples::<D>(test, &psi0, n, None)?;
-    let same_dir = std::path::absolute(test)
-        .ok()
-        .map(|p| p.display().to_string())
-        == Some(m.json.data_dir.clone());
+    let same_dir = std::path::absolute(test).is_ok_and(|p| p == Path::new(&m.json.data_dir));
     if same_dir && !include_training {
         let keep: Vec<usize> = (0..s.names.len())
             .filter(|&i| !m.json.train.contains(&s.names[i]))
