@@ -57,6 +57,13 @@ def main():
         out = subprocess.run([f"{a.bin}/defo-train", "generate", "--model", f"{d}/model", "--alpha",
                               "0.3,0.6,0.5", "-o", f"{d}/gen.npz"], check=True, capture_output=True, text=True)
         times.append(float(re.search(r"([0-9.]+) ms each", out.stderr).group(1)))
+    # a loaded model generating many SDFs (the batch form): the per-SDF cost once warm
+    with open(f"{d}/alphas.txt", "w") as f:
+        for k in range(12):
+            f.write(f"{(k % 4) / 3:.3f},{(k % 3) / 2:.3f},0.5\n")
+    out = subprocess.run([f"{a.bin}/defo-train", "generate", "--model", f"{d}/model", "--alphas",
+                          f"{d}/alphas.txt", "-o", f"{d}/gen"], check=True, capture_output=True, text=True)
+    batch_ms = float(re.search(r"([0-9.]+) ms each", out.stderr).group(1))
     wall = []
     for k in range(3):
         t0 = time.perf_counter()
@@ -69,7 +76,8 @@ def main():
     print()
     print("| | value | goal / paper |")
     print("|---|---|---|")
-    print(f"| generate: networks + deformation assembly + advection + refinement (median of 5) | {sorted(times)[2]:.1f} ms | < 25 ms (paper's phone: 69 + 21.5 ms) |")
+    print(f"| generate: networks + deformation assembly + advection + refinement (one SDF per process, median of 5) | {sorted(times)[2]:.1f} ms | < 25 ms (paper's phone: 69 + 21.5 ms) |")
+    print(f"| the same per SDF, 12 SDFs from one loaded model (--alphas) | {batch_ms:.1f} ms | |")
     print(f"| the whole command (reading the model, writing the SDF) | {1e3 * min(wall):.0f} ms | |")
     print(f"| model directory (weights, psi0, deformations, model.json) | {size / 1e6:.1f} MB | < 30 MB |")
     print(f"| of which network weights | {weights / 1e6:.2f} MB | |")

@@ -480,7 +480,10 @@ fn fit_dim<const D: usize>(
         losses.push(l);
         model.json.steps_param += 1;
         bar.inc(1);
-        bar.set_message(format!("parameter network, loss {l:.4}"));
+        bar.set_message(format!(
+            "parameter network, loss {l:.4}{}",
+            val_text(&model.json.history)
+        ));
         let step = model.json.steps_param;
         if step % o.val_every.max(1) == 0 || step == o.steps_param {
             let val_loss = match &val {
@@ -562,7 +565,10 @@ fn fit_dim<const D: usize>(
             losses.push(l);
             model.json.steps_defo += 1;
             bar.inc(1);
-            bar.set_message(format!("deformation network, loss {l:.4}"));
+            bar.set_message(format!(
+                "deformation network, loss {l:.4}{}",
+                val_text(&model.json.history)
+            ));
             let step = model.json.steps_defo;
             if step % o.val_every.max(1) == 0 || step == o.steps_defo {
                 let val_loss = match &val {
@@ -594,6 +600,14 @@ fn fit_dim<const D: usize>(
         final_val_loss: last.and_then(|h| h.val_loss),
         seconds: clock.elapsed().as_secs_f64(),
     })
+}
+
+/// ", validation L" from the last history entry that has one.
+fn val_text(h: &[HistoryEntry]) -> String {
+    h.iter()
+        .rev()
+        .find_map(|e| e.val_loss)
+        .map_or(String::new(), |v| format!(", validation {v:.4}"))
 }
 
 /// Mean loss of ψ̃(f_p(α)) over samples.
