@@ -5,8 +5,11 @@
 //!   ∂v_fin/∂β_i carried by the same forward advection as v_fin (Eq. 18) — or, for the comparison
 //!   of appendix fig. 15, by a plain backward advection u*_i(x − v_inv(x)).
 //! - [`refine_loss_and_grad`]: L for ψ = ψ̃(x − w_j) (Eq. 20–21) and dL/dw_j =
-//!   −Σ_{x ∈ region j} r(x) ∇ψ̃(x − w_j) (Eq. 22, Algorithm 1: the finite-difference gradient of ψ̃
-//!   advected with w).
+//!   −Σ_{x ∈ region j} r(x) ∇ψ̃(x − w_j) (Eq. 22). Algorithm 1 advects a finite-difference
+//!   gradient of ψ̃; we use the exact gradient of the multilinear interpolant that ψ is sampled
+//!   from (with the ±1 extrapolation), so that dL/dw is the derivative of the loss we evaluate:
+//!   with the finite-difference version, training on the 4D drop sweep (41³ × 40, the drop 4
+//!   cells wide) diverged at the paper's learning rate.
 //!
 //! r(x) is the derivative of the loss with respect to ψ at x: (tanh(ψ/w) − tanh(φ/w)) ·
 //! (1 − tanh²(ψ/w)) / w.
@@ -138,10 +141,9 @@ impl<const D: usize> Deformer<D> {
 
 /// For a refinement field `w` (D components per node of a grid with `w_dims` nodes over ψ̃'s
 /// box): ψ = ψ̃(x − w_j) into `psi_out`, the tanh loss against `target`, and dL/dw into
-/// `grad_w` (w's layout). `grad_psi` is ∇ψ̃ by central differences (`psi_t.gradient()`).
+/// `grad_w` (w's layout).
 pub fn refine_loss_and_grad<const D: usize>(
     psi_t: &Grid<D>,
-    grad_psi: &Grid<D>,
     w: &[f32],
     w_dims: [usize; D],
     target: &[f32],
@@ -162,7 +164,7 @@ pub fn refine_loss_and_grad<const D: usize>(
     let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / psi_t.spacing()[a] as f32);
     let nx = dims[0];
     let nw = wst.num_nodes();
-    let (data, gdata) = (psi_t.data(), grad_psi.data());
+    let data = psi_t.data();
     let (loss, g) = psi_out
         .par_chunks_mut(nx)
         .zip(target.par_chunks(nx))
@@ -180,12 +182,11 @@ pub fn refine_loss_and_grad<const D: usize>(
                     }
                     let wj = &w[j * D..j * D + D];
                     let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - wj[a] * inv_h[a]);
-                    let psi = st.sample_sdf(data, &q);
+                    let (psi, gp) = st.sample_sdf_grad(data, &q);
                     *o = psi;
                     let (lk, r) = tanh_loss(psi, ph, width);
                     l += lk;
                     if r != 0.0 {
-                        let gp = st.sample_vec(gdata, &q);
                         for a in 0..D {
                             g[j * D + a] -= r * gp[a];
                         }
@@ -265,16 +266,59 @@ mod tests {
     }
 
     #[test]
+    fn refinement_gradient_matches_finite_differences_in_4d() {
+        let n = 11;
+        let h = 1.0 / (n - 1) as f64;
+        // tilted planes: the central-difference gradient of Eq. 22 is exact for them, so the
+        // analytic gradient must match finite differences up to the ±1 extrapolation at the sides
+        let plane = |c: f64| {
+            Grid::<4>::from_fn(
+                [n, n, n, n - 1],
+                [0.0; 4],
+                [h, h, h, 1.0 / (n - 2) as f64],
+                move |p| (0.5 * p[0] + 0.3 * p[1] - 0.6 * p[2] + 0.4 * p[3] - c) as f32,
+            )
+            .unwrap()
+        };
+        let psi = plane(0.3);
+        let target = plane(0.33);
+        let wd = [3, 3, 3, 3];
+        let nw = 81;
+        let mut w = vec![0.0f32; nw * 4];
+        for (k, v) in w.iter_mut().enumerate() {
+            *v = 0.01 * ((k % 7) as f32 - 3.0);
+        }
+        let mut out = vec![0.0; psi.num_nodes()];
+        let mut g = vec![0.0; nw * 4];
+        let l0 = refine_loss_and_grad(&psi, &w, wd, target.data(), 0.1, &mut out, &mut g);
+        assert!(l0 > 0.0);
+        let mut scratch = vec![0.0; nw * 4];
+        for &k in &[40 * 4, 40 * 4 + 3, 13 * 4 + 1, 67 * 4 + 2] {
+            let eps = 2e-3;
+            let mut at = |v: f32| {
+                let mut ww = w.clone();
+                ww[k] = v;
+                refine_loss_and_grad(&psi, &ww, wd, target.data(), 0.1, &mut out, &mut scratch)
+            };
+            let fd = (at(w[k] + eps) - at(w[k] - eps)) / (2.0 * eps as f64);
+            assert!(
+                (g[k] as f64 - fd).abs() <= 0.2 * fd.abs().max(1e-2),
+                "w[{k}]: analytic {} vs finite differences {fd}",
+                g[k]
+            );
+        }
+    }
+
+    #[test]
     fn refinement_gradient_matches_finite_differences() {
         let psi = disc(33, [0.5, 0.5], 0.2);
-        let grad = psi.gradient();
         let target = disc(33, [0.55, 0.48], 0.2);
         let wd = [5, 5];
         let mut w = vec![0.01f32; 25 * 2];
         w[12 * 2] = 0.03;
         let mut out = vec![0.0; 33 * 33];
         let mut g = vec![0.0; 50];
-        let l0 = refine_loss_and_grad(&psi, &grad, &w, wd, target.data(), 0.05, &mut out, &mut g);
+        let l0 = refine_loss_and_grad(&psi, &w, wd, target.data(), 0.05, &mut out, &mut g);
         assert!(l0 > 0.0);
         let mut scratch = vec![0.0; 50];
         for &k in &[12 * 2, 12 * 2 + 1, 7 * 2, 13 * 2 + 1] {
@@ -282,16 +326,7 @@ mod tests {
             let mut at = |v: f32| {
                 let mut ww = w.clone();
                 ww[k] = v;
-                refine_loss_and_grad(
-                    &psi,
-                    &grad,
-                    &ww,
-                    wd,
-                    target.data(),
-                    0.05,
-                    &mut out,
-                    &mut scratch,
-                )
+                refine_loss_and_grad(&psi, &ww, wd, target.data(), 0.05, &mut out, &mut scratch)
             };
             let fd = (at(w[k] + eps) - at(w[k] - eps)) / (2.0 * eps as f64);
             assert!(

@@ -506,13 +506,9 @@ fn fit_dim<const D: usize>(
     // stage 2: the deformation network on the surfaces the parameter network gives (Eq. 22)
     if model.json.steps_defo < o.steps_defo {
         let betas = model.betas(&train.alphas)?;
-        let cache: Vec<(Grid<D>, Grid<D>)> = betas
+        let cache: Vec<Grid<D>> = betas
             .iter()
-            .map(|b| {
-                let t = model.deform(b)?;
-                let g = t.gradient();
-                Ok((t, g))
-            })
+            .map(|b| model.deform(b))
             .collect::<Result<_, RunError>>()?;
         let mut opt = AdamW::new(
             model.defo.vars(),
@@ -537,10 +533,8 @@ fn fit_dim<const D: usize>(
             let mut l = 0.0;
             for (k, &i) in idx.iter().enumerate() {
                 let w = DefoNet::grid_data(&w_t, k).map_err(&e)?;
-                let (pt, gp) = &cache[i];
                 l += refine_loss_and_grad(
-                    pt,
-                    gp,
+                    &cache[i],
                     &w,
                     wd,
                     train.grids[i].data(),
