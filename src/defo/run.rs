@@ -187,6 +187,14 @@ pub fn corners_from(dir: &Path) -> Result<(PathBuf, Vec<PathBuf>), RunError> {
         )
         .into());
     }
+    let mut seen: Vec<&[f64]> = tagged.iter().map(|(_, a)| a.as_slice()).collect();
+    seen.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+    if seen.windows(2).any(|w| w[0] == w[1]) {
+        log::warn!(
+            "several grids in {} share an alpha (frames of one run?): the first in name order is used",
+            dir.display()
+        );
+    }
     let pick = |c: &[f64]| {
         let (f, a) = tagged
             .iter()
