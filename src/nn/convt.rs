@@ -126,7 +126,7 @@ impl ConvTranspose {
     /// Enumerates the cartesian product of per-axis (index, tap) lists: calls f(linear index,
     /// linear tap).
     fn for_each_combo(
-        lists: &[&Vec<(usize, usize)>],
+        lists: &[&[(usize, usize)]],
         strides: &[usize],
         kernel: usize,
         mut f: impl FnMut(usize, usize),
@@ -158,6 +158,20 @@ impl ConvTranspose {
                 a += 1;
             }
         }
+    }
+
+    /// The per-axis (index, tap) lists of node `idx`, without allocating.
+    #[inline]
+    fn lists<'t>(
+        table: &'t [Vec<Vec<(usize, usize)>>],
+        idx: &[usize; 4],
+        d: usize,
+    ) -> [&'t [(usize, usize)]; 4] {
+        let mut out: [&[(usize, usize)]; 4] = [&[]; 4];
+        for a in 0..d {
+            out[a] = &table[a][idx[a]];
+        }
+        out
     }
 
     fn strides(dims: &[usize]) -> Vec<usize> {
@@ -193,9 +207,8 @@ impl ConvTranspose {
         out.par_chunks_mut(co).enumerate().for_each(|(j, o)| {
             let (b, y) = (j / nout, j % nout);
             let idx = Self::unlinear(y, &out_dims);
-            let lists: Vec<&Vec<(usize, usize)>> =
-                (0..self.dim()).map(|a| &table[a][idx[a]]).collect();
-            Self::for_each_combo(&lists, &in_strides, self.kernel, |xi, k| {
+            let lists = Self::lists(&table, &idx, self.dim());
+            Self::for_each_combo(&lists[..self.dim()], &in_strides, self.kernel, |xi, k| {
                 let xs = &x[(b * nin + xi) * ci..(b * nin + xi + 1) * ci];
                 for (i, &xv) in xs.iter().enumerate() {
                     if xv == 0.0 {
@@ -225,9 +238,8 @@ impl ConvTranspose {
         gin.par_chunks_mut(ci).enumerate().for_each(|(j, o)| {
             let (b, xi) = (j / nin, j % nin);
             let idx = Self::unlinear(xi, &self.input);
-            let lists: Vec<&Vec<(usize, usize)>> =
-                (0..self.dim()).map(|a| &table[a][idx[a]]).collect();
-            Self::for_each_combo(&lists, &out_strides, self.kernel, |y, k| {
+            let lists = Self::lists(&table, &idx, self.dim());
+            Self::for_each_combo(&lists[..self.dim()], &out_strides, self.kernel, |y, k| {
                 let gs = &g[(b * nout + y) * co..(b * nout + y + 1) * co];
                 for (i, ov) in o.iter_mut().enumerate() {
                     let wr = &w[(k * ci + i) * co..(k * ci + i + 1) * co];
@@ -248,44 +260,47 @@ impl ConvTranspose {
         let g = Self::channels_last(grad_out, batch, co, nout);
         let table = self.scatter_table();
         let out_strides = Self::strides(&out_dims);
-        // per tap: Σ_b Σ_x x[b, x, :] ⊗ g[b, y(x, k), :]
-        let per_tap: Vec<Vec<f32>> = (0..kk)
+        // Σ_b Σ_x x[b, x, :] ⊗ g[b, y(x, k), :] per tap k, accumulated per worker over input
+        // voxels (their (output, tap) combinations come from the scatter tables)
+        let acc = (0..batch * nin)
             .into_par_iter()
-            .map(|k| {
-                let kidx = Self::unlinear(k, &vec![self.kernel; self.dim()]);
-                let mut acc = vec![0f32; ci * co];
-                for b in 0..batch {
-                    for xi in 0..nin {
-                        let idx = Self::unlinear(xi, &self.input);
-                        let mut y = 0usize;
-                        let mut ok = true;
-                        for a in 0..self.dim() {
-                            match table[a][idx[a]].iter().find(|&&(_, kk2)| kk2 == kidx[a]) {
-                                Some(&(ya, _)) => y += ya * out_strides[a],
-                                None => {
-                                    ok = false;
-                                    break;
+            .fold(
+                || vec![0f32; kk * ci * co],
+                |mut acc, j| {
+                    let (b, xi) = (j / nin, j % nin);
+                    let idx = Self::unlinear(xi, &self.input);
+                    let lists = Self::lists(&table, &idx, self.dim());
+                    let xs = &x[(b * nin + xi) * ci..(b * nin + xi + 1) * ci];
+                    Self::for_each_combo(
+                        &lists[..self.dim()],
+                        &out_strides,
+                        self.kernel,
+                        |y, k| {
+                            let gs = &g[(b * nout + y) * co..(b * nout + y + 1) * co];
+                            let dst = &mut acc[k * ci * co..(k + 1) * ci * co];
+                            for (i, &xv) in xs.iter().enumerate() {
+                                if xv == 0.0 {
+                                    continue;
+                                }
+                                for (a, &gv) in dst[i * co..(i + 1) * co].iter_mut().zip(gs) {
+                                    *a += xv * gv;
                                 }
                             }
-                        }
-                        if !ok {
-                            continue;
-                        }
-                        let xs = &x[(b * nin + xi) * ci..(b * nin + xi + 1) * ci];
-                        let gs = &g[(b * nout + y) * co..(b * nout + y + 1) * co];
-                        for (i, &xv) in xs.iter().enumerate() {
-                            if xv == 0.0 {
-                                continue;
-                            }
-                            for (a, &gv) in acc[i * co..(i + 1) * co].iter_mut().zip(gs) {
-                                *a += xv * gv;
-                            }
-                        }
+                        },
+                    );
+                    acc
+                },
+            )
+            .reduce(
+                || vec![0f32; kk * ci * co],
+                |mut a, b| {
+                    for (x, y) in a.iter_mut().zip(b) {
+                        *x += y;
                     }
-                }
-                acc
-            })
-            .collect();
+                    a
+                },
+            );
+        let per_tap: Vec<&[f32]> = acc.chunks(ci * co).collect();
         let mut gw = vec![0f32; ci * co * kk];
         for (k, acc) in per_tap.iter().enumerate() {
             for i in 0..ci {
