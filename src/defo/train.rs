@@ -485,22 +485,16 @@ fn fit_dim<const D: usize>(
             val_text(&model.json.history)
         ));
         let step = model.json.steps_param;
-        if step % o.val_every.max(1) == 0 || step == o.steps_param {
-            let val_loss = match &val {
-                Some(v) => Some(param_loss(&mut model, v, width)?),
-                None => None,
-            };
-            model.json.history.push(HistoryEntry {
-                stage: "param".into(),
-                step,
-                loss: mean(&losses),
-                val_loss,
-            });
-            losses.clear();
-        }
-        if o.checkpoint_every > 0 && step % o.checkpoint_every == 0 {
-            model.save(out)?;
-        }
+        after_step(
+            &mut model,
+            Stage::Param,
+            step,
+            o.steps_param,
+            o,
+            &mut losses,
+            val.as_ref(),
+            out,
+        )?;
     }
 
     // stage 2: the deformation network on the surfaces the parameter network gives (Eq. 22)
@@ -564,22 +558,16 @@ fn fit_dim<const D: usize>(
                 val_text(&model.json.history)
             ));
             let step = model.json.steps_defo;
-            if step % o.val_every.max(1) == 0 || step == o.steps_defo {
-                let val_loss = match &val {
-                    Some(v) => Some(full_loss(&mut model, v, width)?),
-                    None => None,
-                };
-                model.json.history.push(HistoryEntry {
-                    stage: "defo".into(),
-                    step,
-                    loss: mean(&losses),
-                    val_loss,
-                });
-                losses.clear();
-            }
-            if o.checkpoint_every > 0 && step % o.checkpoint_every == 0 {
-                model.save(out)?;
-            }
+            after_step(
+                &mut model,
+                Stage::Defo,
+                step,
+                o.steps_defo,
+                o,
+                &mut losses,
+                val.as_ref(),
+                out,
+            )?;
         }
     }
     bar.finish_and_clear();
@@ -594,6 +582,50 @@ fn fit_dim<const D: usize>(
         final_val_loss: last.and_then(|h| h.val_loss),
         seconds: clock.elapsed().as_secs_f64(),
     })
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stage {
+    Param,
+    Defo,
+}
+
+/// The bookkeeping after a training step: every `--val-every` steps (and at the last) a history
+/// entry with the mean training loss and the validation loss of the stage's method; a
+/// checkpoint every `--checkpoint-every` steps.
+#[allow(clippy::too_many_arguments)]
+fn after_step<const D: usize>(
+    model: &mut Model<D>,
+    stage: Stage,
+    step: usize,
+    last: usize,
+    o: &FitOptions,
+    losses: &mut Vec<f64>,
+    val: Option<&Samples<D>>,
+    out: &Path,
+) -> Result<(), RunError> {
+    if step % o.val_every.max(1) == 0 || step == last {
+        let width = model.json.tanh_width as f32;
+        let val_loss = match (val, stage) {
+            (Some(v), Stage::Param) => Some(param_loss(model, v, width)?),
+            (Some(v), Stage::Defo) => Some(full_loss(model, v, width)?),
+            (None, _) => None,
+        };
+        model.json.history.push(HistoryEntry {
+            stage: match stage {
+                Stage::Param => "param".into(),
+                Stage::Defo => "defo".into(),
+            },
+            step,
+            loss: mean(losses),
+            val_loss,
+        });
+        losses.clear();
+    }
+    if o.checkpoint_every > 0 && step % o.checkpoint_every == 0 {
+        model.save(out)?;
+    }
+    Ok(())
 }
 
 /// ", validation L" from the last history entry that has one.

@@ -45,6 +45,31 @@ pub fn run_tool(tool: &str, dir: &Path, args: &[&str]) -> Output {
         .expect("tool starts")
 }
 
+/// Asserts success and returns stdout parsed as JSON (Null when it is not JSON).
+pub fn ok_json(out: &Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null)
+}
+
+/// Asserts a one-line `TOOL: error: …` naming `what`, with exit code `code`.
+pub fn fails_with(tool: &str, out: &Output, code: i32, what: &str) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(code), "{err}");
+    assert!(
+        err.starts_with(&format!("{tool}: error: ")) && err.contains(what),
+        "{err}"
+    );
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(
+        !err.contains("os error"),
+        "the OS error is printed twice: {err}"
+    );
+}
+
 /// Whether an external program is required (env var set to 1) rather than optional.
 pub fn required(var: &str) -> bool {
     std::env::var(var).is_ok_and(|v| v == "1")

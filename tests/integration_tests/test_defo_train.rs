@@ -35,22 +35,11 @@ fn write_sweep(dir: &Path) {
 }
 
 fn ok(out: &std::process::Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null)
+    super::ok_json(out)
 }
 
 fn fails(out: &std::process::Output, code: i32, what: &str) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(code), "{err}");
-    assert!(
-        err.starts_with("defo-train: error: ") && err.contains(what),
-        "{err}"
-    );
-    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    super::fails_with("defo-train", out, code, what)
 }
 
 #[test]

@@ -17,29 +17,12 @@ fn read2(p: &Path) -> Grid<2> {
 }
 
 fn ok(out: &std::process::Output) {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    super::ok_json(out);
 }
 
 /// A one-line error naming `what`, exit code 1.
 fn fails(out: &std::process::Output, what: &str) {
-    assert_eq!(
-        out.status.code(),
-        Some(1),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.starts_with("optical-flow-defo: error: "), "{err}");
-    assert!(err.contains(what), "error should name {what}: {err}");
-    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
-    assert!(
-        !err.contains("os error"),
-        "the OS error is printed twice: {err}"
-    );
+    super::fails_with("optical-flow-defo", out, 1, what)
 }
 
 #[test]

@@ -48,22 +48,11 @@ fn write_moving_ball(dir: &Path, frames: usize, s: f32, dt: f32) {
 }
 
 fn ok(out: &std::process::Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null)
+    super::ok_json(out)
 }
 
 fn fails(out: &std::process::Output, code: i32, what: &str) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(code), "{err}");
-    assert!(
-        err.starts_with("pc-patch: error: ") && err.contains(what),
-        "{err}"
-    );
-    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    super::fails_with("pc-patch", out, code, what)
 }
 
 #[test]
