@@ -137,7 +137,7 @@ paper-a-2d: $(PA2)/eval.txt
 PA4       := $(OUT)/paper-a-4d
 PA4_SWEEP := testdata/paper_a_drop3d_sweep.json
 $(PA4)/runs.stamp: $(PA4_SWEEP) | $(BIN)/sph-sim
-	seq 0 26 | xargs -P 1 -I{} $(BIN)/sph-sim sweep $(PA4_SWEEP) --index {} -o $(PA4)/runs --quiet
+	seq 0 $$(( $$(python3 -c "import json,math; print(math.prod(p['steps'] for p in json.load(open('$(PA4_SWEEP)'))['params']))") - 1 )) | xargs -P 1 -I{} $(BIN)/sph-sim sweep $(PA4_SWEEP) --index {} -o $(PA4)/runs --quiet
 	touch $@
 $(PA4)/sdfs.stamp: $(PA4)/runs.stamp | $(BIN)/sdf-from-particles
 	$(BIN)/sdf-from-particles $(PA4)/runs --stack --res 40 --res-t 40 -o $(PA4)/sdfs --quiet
