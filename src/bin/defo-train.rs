@@ -1,6 +1,6 @@
 //! `defo-train`: the parameter and deformation networks of paper A.
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
 use liquid::cli::{self, CommonArgs, VtkArgs};
 use liquid::defo::learn::BetaGradient;
 use liquid::defo::run::RunError;
@@ -33,14 +33,6 @@ const EXAMPLES: &str = "Examples:
   defo-train generate --model model/ --alpha 0.3,0.7 -o new.npz --vtk
   defo-train generate --model model/ --alphas alphas.txt -o generated/     # one α per line
   defo-train eval --model model/ test-sdfs/ --json";
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum Gradient {
-    /// ∂v_fin/∂β_i by the forward advection of Eq. 18 (the paper's method).
-    Forward,
-    /// A plain backward advection (appendix fig. 15: does not converge).
-    Backward,
-}
 
 #[derive(Debug, Subcommand)]
 enum Cmd {
@@ -99,7 +91,7 @@ enum Cmd {
         channels: Vec<usize>,
         /// How ∂v_fin/∂β is computed.
         #[arg(long, value_enum, default_value = "forward")]
-        gradient: Gradient,
+        gradient: BetaGradient,
         /// Fraction of DATA_DIR held out for validation (by α, seeded).
         #[arg(long, value_name = "F", default_value_t = 0.1)]
         val_fraction: f64,
@@ -223,10 +215,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 hidden_defo,
                 defo_res,
                 channels,
-                gradient: match gradient {
-                    Gradient::Forward => BetaGradient::Forward,
-                    Gradient::Backward => BetaGradient::Backward,
-                },
+                gradient,
                 val_fraction,
                 val_every,
                 checkpoint_every,

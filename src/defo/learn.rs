@@ -19,7 +19,9 @@ use crate::grid::Grid;
 use rayon::prelude::*;
 
 /// How ∂v_fin/∂β_i is estimated.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum BetaGradient {
     /// u*_i pushed by the forward advection of Eq. 10 (Eq. 18): the paper's method.

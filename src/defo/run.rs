@@ -88,7 +88,7 @@ pub struct FlowSummary {
 }
 
 /// Reads a grid of dimension `D`, naming `like` when the dimension differs.
-fn read_dim<const D: usize>(
+pub(crate) fn read_dim<const D: usize>(
     path: &Path,
     like: &Path,
 ) -> Result<(Grid<D>, Option<Vec<f64>>), RunError> {

@@ -7,7 +7,7 @@
 
 use super::learn::{grid_loss, refine_loss_and_grad, BetaGradient};
 use super::nets::{DefoNet, NetConfig, ParamNet};
-use super::run::{read_aligned, RunError};
+use super::run::{read_aligned, read_dim, RunError};
 use super::{refine, Deformer};
 use crate::grid::{AnyGrid, Grid};
 use crate::io::grid::{read_grid, write_grid, write_grid_vtk};
@@ -202,11 +202,12 @@ impl<const D: usize> Model<D> {
             )
             .into());
         }
-        let psi0 = read_grid_dim::<D>(&dir.join(&json.psi0))?;
+        let mj = dir.join(MODEL_JSON);
+        let psi0 = read_dim::<D>(&dir.join(&json.psi0), &mj)?.0;
         let us = json
             .aligned
             .iter()
-            .map(|f| read_grid_dim::<D>(&dir.join(f)))
+            .map(|f| read_dim::<D>(&dir.join(f), &mj).map(|g| g.0))
             .collect::<Result<Vec<_>, _>>()?;
         let deformer =
             Deformer::new(psi0, us).map_err(|e| RunError::Defo(dir.display().to_string(), e))?;
@@ -280,15 +281,6 @@ impl<const D: usize> Model<D> {
         let w = self.refinements(&[alpha.to_vec()])?.remove(0);
         refine(&psi_t, &w).map_err(|e| RunError::Defo("refinement".into(), e))
     }
-}
-
-fn read_grid_dim<const D: usize>(p: &Path) -> Result<Grid<D>, RunError> {
-    let g = read_grid(p)?;
-    let d = g.grid.dim();
-    g.grid
-        .as_dim::<D>()
-        .cloned()
-        .ok_or_else(|| IoError::format(p, format!("a {d}D grid, expected {D}D")).into())
 }
 
 /// What `fit` did.

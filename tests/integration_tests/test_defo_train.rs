@@ -194,7 +194,7 @@ fn synthetic_sweep_fit_generate_eval() {
             "generate", "--model", "m3", "--alpha", "0.5,0.5", "-o", "x.npz",
         ]),
         1,
-        "expected 3D",
+        "model.json is 3D",
     );
     assert!(!d.join("x.npz").exists());
 }
