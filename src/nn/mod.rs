@@ -3,3 +3,76 @@
 //! Adam, and model files (`model.safetensors` + `model.json`).
 
 pub mod convt;
+pub mod pointops;
+
+use crate::spatial::SplitMix64;
+use candle_core::{DType, Device, Result, Tensor, Var};
+use candle_nn::VarMap;
+
+/// A fully connected layer y = x Wᵀ + b.
+#[derive(Debug, Clone)]
+pub struct Dense {
+    w: Var,
+    b: Var,
+}
+
+/// `n` values uniform in [−bound, bound] from a seeded generator.
+pub fn uniform(rng: &mut SplitMix64, n: usize, bound: f32) -> Vec<f32> {
+    (0..n)
+        .map(|_| {
+            let u = (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
+            bound * (2.0 * u - 1.0)
+        })
+        .collect()
+}
+
+/// Puts a variable into the var map under `name` (so that it is saved and loaded with it).
+pub fn register(vm: &VarMap, name: &str, var: &Var) {
+    vm.data()
+        .lock()
+        .expect("var map lock")
+        .insert(name.to_string(), var.clone());
+}
+
+impl Dense {
+    /// He-uniform weights (bound √(6 / fan_in)·`gain`), zero bias.
+    pub fn new(
+        vm: &VarMap,
+        name: &str,
+        n_in: usize,
+        n_out: usize,
+        gain: f32,
+        rng: &mut SplitMix64,
+    ) -> Result<Self> {
+        let bound = gain * (6.0 / n_in as f32).sqrt();
+        let w = Var::from_vec(
+            uniform(rng, n_in * n_out, bound),
+            (n_out, n_in),
+            &Device::Cpu,
+        )?;
+        let b = Var::zeros(n_out, DType::F32, &Device::Cpu)?;
+        register(vm, &format!("{name}.weight"), &w);
+        register(vm, &format!("{name}.bias"), &b);
+        Ok(Dense { w, b })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        x.matmul(&self.w.as_tensor().t()?)?
+            .broadcast_add(self.b.as_tensor())
+    }
+
+    pub fn vars(&self) -> Vec<Var> {
+        vec![self.w.clone(), self.b.clone()]
+    }
+
+    /// The weight [n_out, n_in].
+    pub fn weight(&self) -> &Tensor {
+        self.w.as_tensor()
+    }
+
+    /// The bias [n_out].
+    pub fn bias(&self) -> &Tensor {
+        self.b.as_tensor()
+    }
+}
+

@@ -1,0 +1,618 @@
+//! Fused point-network ops for paper B's upsampler (candle custom ops with rayon forward and
+//! backward): the hot path of a PointNet++ set-abstraction level and the feature interpolation.
+//!
+//! candle's CPU elementwise ops are single-threaded and allocate per op; a set-abstraction level
+//! built from `index_select`, `broadcast_sub`, `tanh` and `max` spends most of its time there.
+//! These ops fuse each chain into one pass:
+//!
+//! - [`BiasTanh`]: y = tanh(x + b) (a shared layer's bias and activation).
+//! - [`GroupTanh`]: y[m, j] = tanh(p[idx[m, j]] − q[m]), the first layer of a level applied to
+//!   the grouped points. With p = [x, f] Wᵀ per point and q = c W_xᵀ − b per group centre this
+//!   is exactly tanh(W [x − c, f] + b) for every group member, at the cost of one matmul over the
+//!   points instead of one over all group members (K times more rows).
+//! - [`MaxBiasTanh`]: y[m] = tanh(max_j z[m, j] + b), the last layer and the max-pool (tanh is
+//!   monotonic, so the bias and activation can follow the max).
+//! - [`Interp`]: y[q] = Σ_t w[q, t] f[idx[q, t]], inverse-distance feature propagation.
+//!
+//! Indices never cross a patch: the gathers' backward passes (scatter-adds) run in parallel over
+//! [`Segments`] (one per patch), each writing only its own rows.
+
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Shape, Storage, Tensor};
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// Per-patch row ranges of a gather: patch s reads input rows `inp[s]..inp[s + 1]` and writes
+/// output rows (groups or query points) `out[s]..out[s + 1]`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Segments {
+    pub inp: Vec<usize>,
+    pub out: Vec<usize>,
+}
+
+impl Segments {
+    pub fn len(&self) -> usize {
+        self.inp.len().saturating_sub(1)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+fn slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> candle_core::Result<&'a [f32]> {
+    let data = s.as_slice::<f32>()?;
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&data[a..b]),
+        None => candle_core::bail!("{what} needs contiguous f32 tensors"),
+    }
+}
+
+/// Runs `f` on the contiguous f32 data of `t`.
+fn with_data<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R> {
+    let t = t.contiguous()?;
+    let (st, l) = t.storage_and_layout();
+    match &*st {
+        Storage::Cpu(s) => Ok(f(slice(s, l, "point op")?)),
+        _ => candle_core::bail!("point ops run on the CPU"),
+    }
+}
+
+fn rows_cols(l: &Layout, what: &str) -> candle_core::Result<(usize, usize)> {
+    match l.shape().dims() {
+        [r, c] => Ok((*r, *c)),
+        d => candle_core::bail!("{what}: expected a matrix, got shape {d:?}"),
+    }
+}
+
+fn tensor(data: Vec<f32>, shape: (usize, usize), like: &Tensor) -> candle_core::Result<Tensor> {
+    Tensor::from_vec(data, shape, like.device())
+}
+
+/// tanh' from the output: g·(1 − y²).
+fn dtanh(g: &[f32], y: &[f32]) -> Vec<f32> {
+    let mut d = vec![0f32; g.len()];
+    d.par_chunks_mut(4096)
+        .zip(g.par_chunks(4096).zip(y.par_chunks(4096)))
+        .for_each(|(d, (g, y))| {
+            for ((d, g), y) in d.iter_mut().zip(g).zip(y) {
+                *d = g * (1.0 - y * y);
+            }
+        });
+    d
+}
+
+/// Column sums of a row-major [rows, c] matrix (scaled by `sign`).
+fn column_sums(x: &[f32], c: usize, sign: f32) -> Vec<f32> {
+    let rows_per = (65536 / c.max(1)).max(1);
+    x.par_chunks(rows_per * c)
+        .map(|chunk| {
+            let mut s = vec![0f32; c];
+            for row in chunk.chunks_exact(c) {
+                for (s, v) in s.iter_mut().zip(row) {
+                    *s += v;
+                }
+            }
+            s
+        })
+        .reduce(
+            || vec![0f32; c],
+            |mut a, b| {
+                for (a, b) in a.iter_mut().zip(b) {
+                    *a += b;
+                }
+                a
+            },
+        )
+        .into_iter()
+        .map(|v| sign * v)
+        .collect()
+}
+
+/// Splits `v` (rows of `c` values) into the disjoint row ranges `offs[s]..offs[s + 1]`.
+fn split_rows<'a>(mut v: &'a mut [f32], offs: &[usize], c: usize) -> Vec<&'a mut [f32]> {
+    let mut out = Vec::with_capacity(offs.len().saturating_sub(1));
+    let base = offs.first().copied().unwrap_or(0);
+    let (_, rest) = v.split_at_mut(base * c);
+    v = rest;
+    for w in offs.windows(2) {
+        let (a, rest) = v.split_at_mut((w[1] - w[0]) * c);
+        out.push(a);
+        v = rest;
+    }
+    out
+}
+
+/// y = tanh(x + b) for x [N, C], b [C].
+#[derive(Debug, Clone, Copy)]
+pub struct BiasTanh;
+
+impl BiasTanh {
+    pub fn apply(x: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+        x.contiguous()?.apply_op2(&b.contiguous()?, BiasTanh)
+    }
+}
+
+impl CustomOp2 for BiasTanh {
+    fn name(&self) -> &'static str {
+        "bias-tanh"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (n, c) = rows_cols(l1, "bias-tanh")?;
+        let (x, b) = (slice(s1, l1, "bias-tanh")?, slice(s2, l2, "bias-tanh")?);
+        if b.len() != c {
+            candle_core::bail!("bias-tanh: bias of {} for {c} columns", b.len());
+        }
+        let mut y = vec![0f32; n * c];
+        let rows = (4096 / c.max(1)).max(1);
+        y.par_chunks_mut(rows * c)
+            .zip(x.par_chunks(rows * c))
+            .for_each(|(y, x)| {
+                for (yr, xr) in y.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
+                    for ((y, x), b) in yr.iter_mut().zip(xr).zip(b) {
+                        *y = (x + b).tanh();
+                    }
+                }
+            });
+        Ok((CpuStorage::F32(y), Shape::from((n, c))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let (n, c) = x.dims2()?;
+        let d = with_data(grad, |g| with_data(res, |y| dtanh(g, y)))??;
+        let gb = column_sums(&d, c, 1.0);
+        Ok((
+            Some(tensor(d, (n, c), x)?),
+            Some(Tensor::from_vec(gb, c, b.device())?),
+        ))
+    }
+}
+
+/// y[m·K + j] = tanh(p[idx[m·K + j]] − q[m]) for p [N, C], q [M, C]: the first layer of a
+/// set-abstraction level over its M groups of K members.
+#[derive(Debug, Clone)]
+pub struct GroupTanh {
+    pub idx: Arc<Vec<u32>>,
+    pub k: usize,
+    /// `out` in groups.
+    pub seg: Arc<Segments>,
+}
+
+impl GroupTanh {
+    pub fn apply(&self, p: &Tensor, q: &Tensor) -> candle_core::Result<Tensor> {
+        p.contiguous()?.apply_op2(&q.contiguous()?, self.clone())
+    }
+}
+
+impl CustomOp2 for GroupTanh {
+    fn name(&self) -> &'static str {
+        "group-tanh"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (n, c) = rows_cols(l1, "group-tanh")?;
+        let (m, c2) = rows_cols(l2, "group-tanh")?;
+        let k = self.k;
+        if c2 != c || self.idx.len() != m * k || self.idx.iter().any(|&i| i as usize >= n) {
+            candle_core::bail!(
+                "group-tanh: p [{n}, {c}], q [{m}, {c2}] and {} indices for K = {k}",
+                self.idx.len()
+            );
+        }
+        let (p, q) = (slice(s1, l1, "group-tanh")?, slice(s2, l2, "group-tanh")?);
+        let mut y = vec![0f32; m * k * c];
+        y.par_chunks_mut(k * c)
+            .zip(q.par_chunks(c))
+            .zip(self.idx.par_chunks(k))
+            .for_each(|((y, qm), idx)| {
+                for (yr, &i) in y.chunks_exact_mut(c).zip(idx) {
+                    let pr = &p[i as usize * c..(i as usize + 1) * c];
+                    for ((y, p), q) in yr.iter_mut().zip(pr).zip(qm) {
+                        *y = (p - q).tanh();
+                    }
+                }
+            });
+        Ok((CpuStorage::F32(y), Shape::from((m * k, c))))
+    }
+
+    fn bwd(
+        &self,
+        p: &Tensor,
+        q: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let (n, c) = p.dims2()?;
+        let (m, _) = q.dims2()?;
+        let k = self.k;
+        let d = with_data(grad, |g| with_data(res, |y| dtanh(g, y)))??;
+        // dq[m] = −Σ_j d[m, j]
+        let mut gq = vec![0f32; m * c];
+        gq.par_chunks_mut(c)
+            .zip(d.par_chunks(k * c))
+            .for_each(|(gq, dm)| {
+                for row in dm.chunks_exact(c) {
+                    for (g, v) in gq.iter_mut().zip(row) {
+                        *g -= v;
+                    }
+                }
+            });
+        // dp[idx[m, j]] += d[m, j], per patch
+        let mut gp = vec![0f32; n * c];
+        let seg = &self.seg;
+        split_rows(&mut gp, &seg.inp, c)
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(s, gp)| {
+                let base = seg.inp[s];
+                for g in seg.out[s]..seg.out[s + 1] {
+                    for j in 0..k {
+                        let i = self.idx[g * k + j] as usize - base;
+                        let src = &d[(g * k + j) * c..(g * k + j + 1) * c];
+                        for (a, v) in gp[i * c..(i + 1) * c].iter_mut().zip(src) {
+                            *a += v;
+                        }
+                    }
+                }
+            });
+        Ok((Some(tensor(gp, (n, c), p)?), Some(tensor(gq, (m, c), q)?)))
+    }
+}
+
+/// y[m] = tanh(max_j z[m·K + j] + b) for z [M·K, C], b [C]: a level's last layer and max-pool.
+#[derive(Debug, Clone, Copy)]
+pub struct MaxBiasTanh {
+    pub k: usize,
+}
+
+impl MaxBiasTanh {
+    pub fn apply(&self, z: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+        z.contiguous()?.apply_op2(&b.contiguous()?, *self)
+    }
+}
+
+/// Per column, the row index (within the group) of the maximum; first one on ties.
+fn argmax_rows(z: &[f32], k: usize, c: usize, out: &mut [u32], max: &mut [f32]) {
+    max.copy_from_slice(&z[..c]);
+    out.iter_mut().for_each(|o| *o = 0);
+    for j in 1..k {
+        for ((m, o), v) in max.iter_mut().zip(out.iter_mut()).zip(&z[j * c..(j + 1) * c]) {
+            if *v > *m {
+                *m = *v;
+                *o = j as u32;
+            }
+        }
+    }
+}
+
+impl CustomOp2 for MaxBiasTanh {
+    fn name(&self) -> &'static str {
+        "max-bias-tanh"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (mk, c) = rows_cols(l1, "max-bias-tanh")?;
+        let k = self.k;
+        let (z, b) = (slice(s1, l1, "max-bias-tanh")?, slice(s2, l2, "max-bias-tanh")?);
+        if k == 0 || mk % k != 0 || b.len() != c {
+            candle_core::bail!("max-bias-tanh: {mk} rows for K = {k}, bias of {}", b.len());
+        }
+        let m = mk / k;
+        let mut y = vec![0f32; m * c];
+        y.par_chunks_mut(c)
+            .zip(z.par_chunks(k * c))
+            .for_each_init(
+                || vec![0u32; c],
+                |arg, (y, zm)| {
+                    argmax_rows(zm, k, c, arg, y);
+                    for (y, b) in y.iter_mut().zip(b) {
+                        *y = (*y + b).tanh();
+                    }
+                },
+            );
+        Ok((CpuStorage::F32(y), Shape::from((m, c))))
+    }
+
+    fn bwd(
+        &self,
+        z: &Tensor,
+        b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let (mk, c) = z.dims2()?;
+        let k = self.k;
+        let d = with_data(grad, |g| with_data(res, |y| dtanh(g, y)))??;
+        let gb = column_sums(&d, c, 1.0);
+        let mut gz = vec![0f32; mk * c];
+        with_data(z, |zs| {
+            gz.par_chunks_mut(k * c)
+                .zip(zs.par_chunks(k * c))
+                .zip(d.par_chunks(c))
+                .for_each_init(
+                    || (vec![0u32; c], vec![0f32; c]),
+                    |(arg, max), ((gz, zm), dm)| {
+                        argmax_rows(zm, k, c, arg, max);
+                        for (ch, (&j, v)) in arg.iter().zip(dm).enumerate() {
+                            gz[j as usize * c + ch] = *v;
+                        }
+                    },
+                );
+        })?;
+        Ok((
+            Some(tensor(gz, (mk, c), z)?),
+            Some(Tensor::from_vec(gb, c, b.device())?),
+        ))
+    }
+}
+
+/// y[q] = Σ_t w[q·T + t] f[idx[q·T + t]] for f [N, C]: feature propagation from a level's
+/// centres back to the input points (T nearest centres, inverse-distance weights).
+#[derive(Debug, Clone)]
+pub struct Interp {
+    pub idx: Arc<Vec<u32>>,
+    pub w: Arc<Vec<f32>>,
+    /// T, neighbours per query point.
+    pub t: usize,
+    /// `out` in query points.
+    pub seg: Arc<Segments>,
+}
+
+impl Interp {
+    pub fn apply(&self, f: &Tensor) -> candle_core::Result<Tensor> {
+        f.contiguous()?.apply_op1(self.clone())
+    }
+}
+
+impl CustomOp1 for Interp {
+    fn name(&self) -> &'static str {
+        "interp"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (n, c) = rows_cols(l, "interp")?;
+        let t = self.t;
+        if t == 0 || self.idx.len() % t != 0 || self.w.len() != self.idx.len() {
+            candle_core::bail!("interp: {} indices, {} weights, T = {t}", self.idx.len(), self.w.len());
+        }
+        if self.idx.iter().any(|&i| i as usize >= n) {
+            candle_core::bail!("interp: an index beyond the {n} rows");
+        }
+        let f = slice(s, l, "interp")?;
+        let q = self.idx.len() / t;
+        let mut y = vec![0f32; q * c];
+        y.par_chunks_mut(c)
+            .zip(self.idx.par_chunks(t).zip(self.w.par_chunks(t)))
+            .for_each(|(y, (idx, w))| {
+                for (&i, &w) in idx.iter().zip(w) {
+                    let fr = &f[i as usize * c..(i as usize + 1) * c];
+                    for (y, f) in y.iter_mut().zip(fr) {
+                        *y += w * f;
+                    }
+                }
+            });
+        Ok((CpuStorage::F32(y), Shape::from((q, c))))
+    }
+
+    fn bwd(&self, f: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
+        let (n, c) = f.dims2()?;
+        let t = self.t;
+        let seg = &self.seg;
+        let mut gf = vec![0f32; n * c];
+        with_data(grad, |g| {
+            split_rows(&mut gf, &seg.inp, c)
+                .into_par_iter()
+                .enumerate()
+                .for_each(|(s, gf)| {
+                    let base = seg.inp[s];
+                    for qi in seg.out[s]..seg.out[s + 1] {
+                        let src = &g[qi * c..(qi + 1) * c];
+                        for r in qi * t..(qi + 1) * t {
+                            let i = self.idx[r] as usize - base;
+                            let w = self.w[r];
+                            for (a, v) in gf[i * c..(i + 1) * c].iter_mut().zip(src) {
+                                *a += w * v;
+                            }
+                        }
+                    }
+                });
+        })?;
+        Ok(Some(tensor(gf, (n, c), f)?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::Lcg;
+    use candle_core::{Device, Var};
+
+    fn rand(n: usize, seed: u64) -> Vec<f32> {
+        let mut r = Lcg(seed);
+        (0..n).map(|_| 2.0 * r.next_f32() - 1.0).collect()
+    }
+
+    fn var(n: usize, c: usize, seed: u64) -> Var {
+        Var::from_vec(rand(n * c, seed), (n, c), &Device::Cpu).unwrap()
+    }
+
+    fn vec(t: &Tensor) -> Vec<f32> {
+        t.flatten_all().unwrap().to_vec1().unwrap()
+    }
+
+    fn close(a: &[f32], b: &[f32], tol: f32) {
+        assert_eq!(a.len(), b.len());
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!((x - y).abs() <= tol * (1.0 + y.abs()), "{i}: {x} vs {y}");
+        }
+    }
+
+    /// Forward values and the gradients of Σ y·r (r random) of the fused op and of the plain
+    /// candle composition agree.
+    fn check(vars: &[&Var], fused: &Tensor, plain: &Tensor, seed: u64) {
+        close(&vec(fused), &vec(plain), 1e-5);
+        let r = Tensor::from_vec(rand(fused.elem_count(), seed), fused.shape(), &Device::Cpu)
+            .unwrap();
+        let gf = (fused * &r).unwrap().sum_all().unwrap().backward().unwrap();
+        let gp = (plain * &r).unwrap().sum_all().unwrap().backward().unwrap();
+        for v in vars {
+            close(
+                &vec(gf.get(v).unwrap()),
+                &vec(gp.get(v).unwrap()),
+                1e-4,
+            );
+        }
+    }
+
+    /// Two patches: 7 and 5 input rows, 3 and 2 groups of K = 4.
+    fn two_patches(k: usize) -> (Vec<u32>, Segments) {
+        let seg = Segments {
+            inp: vec![0, 7, 12],
+            out: vec![0, 3, 5],
+        };
+        let mut r = Lcg(9);
+        let mut idx = Vec::new();
+        for s in 0..2 {
+            for _ in seg.out[s]..seg.out[s + 1] {
+                for _ in 0..k {
+                    let span = seg.inp[s + 1] - seg.inp[s];
+                    idx.push((seg.inp[s] + (r.next_f32() * span as f32) as usize % span) as u32);
+                }
+            }
+        }
+        (idx, seg)
+    }
+
+    #[test]
+    fn bias_tanh_matches_candle() {
+        let (x, b) = (var(6, 5, 1), Var::from_vec(rand(5, 2), 5, &Device::Cpu).unwrap());
+        let fused = BiasTanh::apply(x.as_tensor(), b.as_tensor()).unwrap();
+        let plain = x.as_tensor().broadcast_add(b.as_tensor()).unwrap().tanh().unwrap();
+        check(&[&x, &b], &fused, &plain, 3);
+    }
+
+    #[test]
+    fn group_tanh_matches_index_select_composition() {
+        let k = 4;
+        let (idx, seg) = two_patches(k);
+        let (p, q) = (var(12, 3, 4), var(5, 3, 5));
+        let op = GroupTanh {
+            idx: Arc::new(idx.clone()),
+            k,
+            seg: Arc::new(seg),
+        };
+        let fused = op.apply(p.as_tensor(), q.as_tensor()).unwrap();
+        let it = Tensor::from_vec(idx, 5 * k, &Device::Cpu).unwrap();
+        let gathered = p.as_tensor().index_select(&it, 0).unwrap();
+        let qrep = q
+            .as_tensor()
+            .unsqueeze(1)
+            .unwrap()
+            .broadcast_as((5, k, 3))
+            .unwrap()
+            .reshape((5 * k, 3))
+            .unwrap();
+        let plain = (gathered - qrep).unwrap().tanh().unwrap();
+        check(&[&p, &q], &fused, &plain, 6);
+    }
+
+    #[test]
+    fn max_bias_tanh_matches_max_composition() {
+        let k = 4;
+        let (z, b) = (var(5 * k, 3, 7), Var::from_vec(rand(3, 8), 3, &Device::Cpu).unwrap());
+        let fused = MaxBiasTanh { k }.apply(z.as_tensor(), b.as_tensor()).unwrap();
+        let plain = z
+            .as_tensor()
+            .reshape((5, k, 3))
+            .unwrap()
+            .max(1)
+            .unwrap()
+            .broadcast_add(b.as_tensor())
+            .unwrap()
+            .tanh()
+            .unwrap();
+        check(&[&z, &b], &fused, &plain, 10);
+    }
+
+    #[test]
+    fn interp_matches_weighted_index_select() {
+        let t = 3;
+        let (idx, seg) = two_patches(t);
+        let w = rand(idx.len(), 11);
+        let f = var(12, 4, 12);
+        let op = Interp {
+            idx: Arc::new(idx.clone()),
+            w: Arc::new(w.clone()),
+            t,
+            seg: Arc::new(seg),
+        };
+        let fused = op.apply(f.as_tensor()).unwrap();
+        let it = Tensor::from_vec(idx, 5 * t, &Device::Cpu).unwrap();
+        let wt = Tensor::from_vec(w, (5 * t, 1), &Device::Cpu).unwrap();
+        let plain = f
+            .as_tensor()
+            .index_select(&it, 0)
+            .unwrap()
+            .broadcast_mul(&wt)
+            .unwrap()
+            .reshape((5, t, 4))
+            .unwrap()
+            .sum(1)
+            .unwrap();
+        check(&[&f], &fused, &plain, 13);
+    }
+
+    #[test]
+    fn group_tanh_gradient_matches_finite_differences() {
+        let k = 4;
+        let (idx, seg) = two_patches(k);
+        let op = GroupTanh {
+            idx: Arc::new(idx),
+            k,
+            seg: Arc::new(seg),
+        };
+        let pv = rand(12 * 3, 14);
+        let q = Tensor::from_vec(rand(15, 15), (5, 3), &Device::Cpu).unwrap();
+        let r = Tensor::from_vec(rand(5 * k * 3, 16), (5 * k, 3), &Device::Cpu).unwrap();
+        let f = |pv: &[f32]| -> f64 {
+            let p = Tensor::from_vec(pv.to_vec(), (12, 3), &Device::Cpu).unwrap();
+            let y = op.apply(&p, &q).unwrap();
+            (y * &r).unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() as f64
+        };
+        let p = Var::from_vec(pv.clone(), (12, 3), &Device::Cpu).unwrap();
+        let y = op.apply(p.as_tensor(), &q).unwrap();
+        let g = vec((y * &r).unwrap().sum_all().unwrap().backward().unwrap().get(&p).unwrap());
+        for i in [0, 5, 17, 35] {
+            let h = 1e-2;
+            let (mut a, mut b) = (pv.clone(), pv.clone());
+            a[i] += h;
+            b[i] -= h;
+            let fd = (f(&a) - f(&b)) / (2.0 * h as f64);
+            assert!((fd - g[i] as f64).abs() < 1e-3, "{i}: {fd} vs {}", g[i]);
+        }
+    }
+}
