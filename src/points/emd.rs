@@ -215,6 +215,114 @@ pub fn emd_assignment_auction<const D: usize>(
     assigned
 }
 
+/// Leaf size of [`emd_assignment_bisect`].
+pub const BISECT_LEAF: usize = 128;
+
+/// A fast approximate assignment (|a| ≤ |b|) by recursive bisection: both sets are split at the
+/// same rank along the widest axis of their common bounding box (in proportion to their sizes;
+/// the optimal matching in 1D is the monotone one), down to leaves of at most [`BISECT_LEAF`]
+/// targets that are matched exactly, then polished by pairwise swaps between each point and its
+/// nearest neighbours while they lower the cost. O(n log n); unlike the auction it does not slow
+/// down on degenerate inputs (an untrained upsampler's r copies of every point on top of each
+/// other, far from their targets).
+pub fn emd_assignment_bisect<const D: usize>(a: &[[f32; D]], b: &[[f32; D]]) -> Vec<usize> {
+    let n = a.len();
+    assert!(n <= b.len(), "the first set must not be larger than the second");
+    let mut phi = vec![usize::MAX; n];
+    if n == 0 {
+        return phi;
+    }
+    let mut ai: Vec<u32> = (0..n as u32).collect();
+    let mut bi: Vec<u32> = (0..b.len() as u32).collect();
+    let pairs = bisect(a, b, &mut ai, &mut bi);
+    for (i, j) in pairs {
+        phi[i as usize] = j as usize;
+    }
+    polish(a, b, &mut phi);
+    phi
+}
+
+fn bisect<const D: usize>(a: &[[f32; D]], b: &[[f32; D]], ai: &mut [u32], bi: &mut [u32]) -> Vec<(u32, u32)> {
+    if ai.is_empty() {
+        return vec![];
+    }
+    if bi.len() <= BISECT_LEAF || ai.len() == 1 {
+        let sa: Vec<[f32; D]> = ai.iter().map(|&i| a[i as usize]).collect();
+        let sb: Vec<[f32; D]> = bi.iter().map(|&j| b[j as usize]).collect();
+        let phi = emd_assignment_exact(&sa, &sb);
+        return ai.iter().zip(phi).map(|(&i, j)| (i, bi[j])).collect();
+    }
+    let mut lo = [f32::INFINITY; D];
+    let mut hi = [f32::NEG_INFINITY; D];
+    for p in ai.iter().map(|&i| &a[i as usize]).chain(bi.iter().map(|&j| &b[j as usize])) {
+        for k in 0..D {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let axis = (0..D)
+        .max_by(|&x, &y| (hi[x] - lo[x]).total_cmp(&(hi[y] - lo[y])))
+        .unwrap_or(0);
+    let na = ai.len() / 2;
+    // targets in proportion, leaving each half at least as many targets as points
+    let nb = ((bi.len() as f64 * na as f64 / ai.len() as f64).round() as usize)
+        .max(na)
+        .min(bi.len() - (ai.len() - na));
+    let key = |p: &[f32; D]| p[axis];
+    if na > 0 {
+        ai.select_nth_unstable_by(na, |&x, &y| key(&a[x as usize]).total_cmp(&key(&a[y as usize])));
+    }
+    if nb > 0 && nb < bi.len() {
+        bi.select_nth_unstable_by(nb, |&x, &y| key(&b[x as usize]).total_cmp(&key(&b[y as usize])));
+    }
+    let (a0, a1) = ai.split_at_mut(na);
+    let (b0, b1) = bi.split_at_mut(nb);
+    let (mut l, r) = rayon::join(|| bisect(a, b, a0, b0), || bisect(a, b, a1, b1));
+    l.extend(r);
+    l
+}
+
+/// Pairwise swaps φ(i) ↔ φ(j) among each point's nearest points while they lower the cost.
+fn polish<const D: usize>(a: &[[f32; D]], b: &[[f32; D]], phi: &mut [usize]) {
+    let n = a.len();
+    if n < 2 {
+        return;
+    }
+    let k = n.min(9);
+    let tree: kiddo::ImmutableKdTree<f32, D> =
+        kiddo::ImmutableKdTree::new_from_slice(a).expect("non-empty");
+    let nbrs: Vec<u32> = a
+        .par_iter()
+        .flat_map_iter(|q| {
+            tree.query(q)
+                .nearest_n::<kiddo::SquaredEuclidean<f32>>(std::num::NonZero::new(k).expect("k > 0"))
+                .execute()
+                .into_iter()
+                .map(|r| r.item as u32)
+        })
+        .collect();
+    for _ in 0..4 {
+        let mut swaps = 0;
+        for i in 0..n {
+            for &j in &nbrs[i * k..(i + 1) * k] {
+                let j = j as usize;
+                if j == i {
+                    continue;
+                }
+                let now = d2(&a[i], &b[phi[i]]) + d2(&a[j], &b[phi[j]]);
+                let swapped = d2(&a[i], &b[phi[j]]) + d2(&a[j], &b[phi[i]]);
+                if swapped < now - 1e-12 {
+                    phi.swap(i, j);
+                    swaps += 1;
+                }
+            }
+        }
+        if swaps == 0 {
+            break;
+        }
+    }
+}
+
 /// Mean squared matched distance (1/n) Σ |a_i − b_phi(i)|² of an assignment.
 pub fn assignment_cost<const D: usize>(a: &[[f32; D]], b: &[[f32; D]], phi: &[usize]) -> f64 {
     if a.is_empty() {
@@ -299,5 +407,20 @@ mod tests {
         perm.swap(3, 500);
         let pc = assignment_cost(&a, &perm, &emd_assignment_exact(&a, &perm));
         assert!((pc - exact).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bisection_is_a_near_optimal_injection() {
+        let a = cloud(600, 31);
+        let b = cloud(700, 32);
+        let phi = emd_assignment_bisect(&a, &b);
+        let mut seen = phi.clone();
+        seen.sort();
+        seen.dedup();
+        assert_eq!(seen.len(), 600, "distinct targets");
+        let exact = assignment_cost(&a, &b, &emd_assignment_exact(&a, &b));
+        let approx = assignment_cost(&a, &b, &phi);
+        eprintln!("exact {exact}, bisection {approx}");
+        assert!(approx >= exact - 1e-9 && approx < 1.25 * exact, "exact {exact}, bisection {approx}");
     }
 }

@@ -5,3 +5,4 @@
 pub mod emd;
 pub mod patch;
 pub mod surface;
+pub mod upsample;

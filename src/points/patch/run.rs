@@ -78,7 +78,8 @@ fn tracked<const D: usize>(p: Particles<D>) -> Result<Tracked<D>, PatchError> {
     Tracked::new(p.pos, p.vel, p.id)
 }
 
-fn read_tracked<const D: usize>(seq: &Sequence, i: usize) -> Result<Tracked<D>, RunError> {
+/// Frame `i` of a sequence, followed by id.
+pub fn read_tracked<const D: usize>(seq: &Sequence, i: usize) -> Result<Tracked<D>, RunError> {
     let path = seq.frame_path(i).display().to_string();
     let c = seq.read(i)?;
     let p = c
@@ -102,7 +103,8 @@ pub fn pairs(
     }
 }
 
-fn frame_range(len: usize, frames: (usize, Option<usize>, usize)) -> Vec<usize> {
+/// The frame indices A..B step S of a sequence of `len` frames.
+pub fn frame_range(len: usize, frames: (usize, Option<usize>, usize)) -> Vec<usize> {
     let end = frames.1.unwrap_or(len).min(len);
     (frames.0..end).step_by(frames.2.max(1)).collect()
 }
@@ -355,6 +357,21 @@ pub struct DecomposeOptions {
     pub vtk: bool,
 }
 
+impl DecomposeOptions {
+    /// The decomposition's parameters for a sequence of particle spacing `s`.
+    pub fn params(&self, s: f32) -> DecomposeParams {
+        let mut p = DecomposeParams::for_spacing(s);
+        p.radius = self.radius.unwrap_or(self.radius_cells * s);
+        p.stride = self.stride.unwrap_or(p.radius);
+        p.band = self.band_cells * s;
+        p.max_depth = p.max_depth.max(2.0 * p.band);
+        p.min_separation = 0.5 * p.stride;
+        p.surface_only = self.surface_only;
+        p.seed = self.seed;
+        p
+    }
+}
+
 /// What `decompose` did.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct DecomposeSummary {
@@ -405,15 +422,7 @@ fn decompose_dim<const D: usize>(
     o: &DecomposeOptions,
 ) -> Result<DecomposeSummary, RunError> {
     let clock = std::time::Instant::now();
-    let s = seq.meta().spacing as f32;
-    let mut p = DecomposeParams::for_spacing(s);
-    p.radius = o.radius.unwrap_or(o.radius_cells * s);
-    p.stride = o.stride.unwrap_or(p.radius);
-    p.band = o.band_cells * s;
-    p.max_depth = p.max_depth.max(2.0 * p.band);
-    p.min_separation = 0.5 * p.stride;
-    p.surface_only = o.surface_only;
-    p.seed = o.seed;
+    let p = o.params(seq.meta().spacing as f32);
     let mut dec =
         Decomposer::<D>::new(p).map_err(|e| RunError::Patch(seq.dir().display().to_string(), e))?;
     let frames = frame_range(seq.len(), o.frames);

@@ -1,0 +1,710 @@
+//! pc-upsample over files: `fit` (training on patch batches), `eval` (Table 1 on held-out
+//! patches) and `run` (whole sequences through the temporally coherent decomposition).
+
+use super::loss::{patch_loss, LossTerms, LossWeights, Matching};
+use super::{Batch, NetConfig, UpsampleNet, Variant};
+use crate::io::patches::{read_patch_batch, PatchBatch};
+use crate::io::sequence::{Meta, Sequence, SequenceWriter};
+use crate::io::{self, IoError};
+use crate::particles::Particles;
+use crate::points::patch::run::{frame_range, read_tracked, DecomposeOptions, RunError as PatchRunError};
+use crate::points::patch::{Decomposer, PAD};
+use crate::spatial::shuffled;
+use crate::vecn;
+use candle_core::{Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+pub const MODEL_JSON: &str = "model.json";
+pub const MODEL_WEIGHTS: &str = "model.safetensors";
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Io(#[from] IoError),
+    #[error(transparent)]
+    Patch(#[from] PatchRunError),
+    #[error("{0}")]
+    Usage(String),
+    #[error("{0}: {1}")]
+    Network(String, candle_core::Error),
+}
+
+fn nn_err(what: &str) -> impl Fn(candle_core::Error) -> RunError + '_ {
+    move |e| RunError::Network(what.to_string(), e)
+}
+
+/// One epoch's record in `model.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Epoch {
+    pub epoch: usize,
+    pub step: usize,
+    /// Mean training terms over the epoch's batches.
+    pub train: LossTerms,
+    pub val: Option<LossTerms>,
+    pub seconds: f64,
+}
+
+/// `model.json`: everything inference needs besides the weights.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ModelJson {
+    pub format: String,
+    pub version: String,
+    pub net: NetConfig,
+    pub loss: LossWeights,
+    /// Patch radius R (world units) of the training data.
+    pub radius: f32,
+    /// Frame interval of the training data's velocity normalisation.
+    pub dt: f32,
+    pub n_max: usize,
+    pub seed: u64,
+    pub lr: f64,
+    pub decay: f64,
+    pub batch: usize,
+    pub steps: usize,
+    pub history: Vec<Epoch>,
+}
+
+/// A network with its variables and description.
+pub struct Model {
+    pub json: ModelJson,
+    pub varmap: VarMap,
+    pub net: UpsampleNet,
+}
+
+impl Model {
+    pub fn new(json: ModelJson) -> Result<Self, RunError> {
+        let varmap = VarMap::new();
+        let net = UpsampleNet::new(&varmap, &json.net, json.seed).map_err(nn_err("network"))?;
+        Ok(Model { json, varmap, net })
+    }
+
+    pub fn load(dir: &Path) -> Result<Self, RunError> {
+        let mj = dir.join(MODEL_JSON);
+        let json: ModelJson = io::read_json(&mj)?;
+        if json.format != "pc-upsample" {
+            return Err(IoError::format(&mj, format!("a '{}' model, not pc-upsample's", json.format)).into());
+        }
+        json.net
+            .validate()
+            .map_err(|e| IoError::format(&mj, e))?;
+        let mut m = Model::new(json)?;
+        let w = dir.join(MODEL_WEIGHTS);
+        m.varmap
+            .load(&w)
+            .map_err(|e| IoError::format(&w, format!("cannot load the weights: {e}")))?;
+        Ok(m)
+    }
+
+    /// Writes the model directory (weights through a temporary name).
+    pub fn save(&self, dir: &Path) -> Result<(), RunError> {
+        io::create_dir_all(dir)?;
+        let w = dir.join(MODEL_WEIGHTS);
+        let tmp = dir.join(".model.safetensors.tmp");
+        self.varmap
+            .save(&tmp)
+            .map_err(|e| IoError::format(&w, format!("cannot save the weights: {e}")))?;
+        io::rename(&tmp, &w)?;
+        io::write_json(&dir.join(MODEL_JSON), &self.json)
+            .map_err(RunError::from)
+    }
+
+    /// The network on P patches `x` [P, k_max, F]: the batch (with its grouping) and the
+    /// generated points [Σ r·k_p, D].
+    pub fn forward(&self, x: Vec<f32>) -> Result<(Batch, Tensor), RunError> {
+        let b = Batch::new(&self.json.net, x);
+        let y = self.net.forward(&b).map_err(nn_err("forward pass"))?;
+        Ok((b, y))
+    }
+}
+
+/// Settings of `fit`.
+#[derive(Debug, Clone)]
+pub struct FitOptions {
+    pub epochs: usize,
+    pub batch: usize,
+    pub lr: f64,
+    /// lr_t = lr / (1 + decay·t) (the original's Keras decay).
+    pub decay: f64,
+    pub factor: Option<usize>,
+    pub variant: Variant,
+    /// γ, μ (default by dimension: 10 in 2D, 5 in 3D) and ν (0.001).
+    pub gamma: Option<f32>,
+    pub mu: Option<f32>,
+    pub nu: f32,
+    pub matching: Matching,
+    /// Multiplies every layer width (1: appendix B).
+    pub width_scale: f32,
+    pub max_steps: Option<usize>,
+    pub seed: u64,
+    pub resume: bool,
+    pub val: Option<PathBuf>,
+}
+
+/// What `fit` did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FitSummary {
+    pub patches: usize,
+    pub validation: usize,
+    pub epochs: usize,
+    pub steps: usize,
+    pub parameters: usize,
+    pub train: Option<LossTerms>,
+    pub val: Option<LossTerms>,
+    pub seconds: f64,
+    pub seconds_per_step: f64,
+}
+
+fn check_batch(path: &Path, b: &PatchBatch, net: Option<&NetConfig>) -> Result<(), RunError> {
+    if b.is_empty() {
+        return Err(IoError::format(path, "no patches").into());
+    }
+    if b.frames != 3 {
+        return Err(IoError::format(
+            path,
+            format!("{} frames per patch; training and evaluation need t − 1, t, t + 1", b.frames),
+        )
+        .into());
+    }
+    if let Some(c) = net {
+        if (b.dim, b.features, b.k_max) != (c.dim, c.features, c.k_max) {
+            return Err(IoError::format(
+                path,
+                format!(
+                    "patches of {}D with {} features and k_max {}, the model has {}D, {}, {}",
+                    b.dim, b.features, b.k_max, c.dim, c.features, c.k_max
+                ),
+            )
+            .into());
+        }
+    }
+    Ok(())
+}
+
+/// The loss terms of patches `idx` of `pb` (frames t − 1, t, t + 1 each) and, with `grad`,
+/// dL/dỹ of their mean as a tensor shaped like the output.
+fn batch_losses(
+    m: &Model,
+    pb: &PatchBatch,
+    idx: &[usize],
+    w: &LossWeights,
+    grad: bool,
+) -> Result<(Vec<LossTerms>, Tensor, Option<Tensor>), RunError> {
+    let stride = 3 * pb.k_max * pb.features;
+    let mut x = Vec::with_capacity(idx.len() * stride);
+    for &b in idx {
+        x.extend_from_slice(&pb.x[b * stride..(b + 1) * stride]);
+    }
+    let (batch, y) = m.forward(x)?;
+    let yv: Vec<f32> = y
+        .flatten_all()
+        .and_then(|t| t.to_vec1())
+        .map_err(nn_err("forward pass"))?;
+    let (terms, g) = match pb.dim {
+        2 => losses_dim::<2>(m, pb, idx, &batch, &yv, w, grad),
+        _ => losses_dim::<3>(m, pb, idx, &batch, &yv, w, grad),
+    };
+    let g = g
+        .map(|g| Tensor::from_vec(g, y.shape(), &Device::Cpu))
+        .transpose()
+        .map_err(nn_err("loss gradient"))?;
+    Ok((terms, y, g))
+}
+
+#[allow(clippy::type_complexity)]
+fn losses_dim<const D: usize>(
+    m: &Model,
+    pb: &PatchBatch,
+    idx: &[usize],
+    batch: &Batch,
+    y: &[f32],
+    w: &LossWeights,
+    grad: bool,
+) -> (Vec<LossTerms>, Option<Vec<f32>>) {
+    let r = m.json.net.r;
+    let pts: &[[f32; D]] = bytemuck::cast_slice(y);
+    let plan = &batch.plan;
+    let per: Vec<(LossTerms, [Vec<[f32; D]>; 3])> = idx
+        .par_iter()
+        .enumerate()
+        .map(|(bi, &b)| {
+            let range = |f: usize| {
+                let p = 3 * bi + f;
+                plan.points[p] * r..plan.points[p + 1] * r
+            };
+            let gen: [&[[f32; D]]; 3] = std::array::from_fn(|f| &pts[range(f)]);
+            let tgt_rows: [&[[f32; D]]; 3] = std::array::from_fn(|f| {
+                let o = (b * 3 + f) * pb.n_max * D;
+                let n = pb.n[b * 3 + f] as usize;
+                bytemuck::cast_slice(&pb.y[o..o + n * D])
+            });
+            let mut g: [Vec<[f32; D]>; 3] = std::array::from_fn(|f| vec![[0f32; D]; gen[f].len()]);
+            let t = if grad {
+                let [g0, g1, g2] = &mut g;
+                patch_loss(gen, tgt_rows, r, w, Some([g0, g1, g2]))
+            } else {
+                patch_loss(gen, tgt_rows, r, w, None)
+            };
+            (t, g)
+        })
+        .collect();
+    let terms = per.iter().map(|p| p.0).collect();
+    let g = grad.then(|| {
+        let scale = 1.0 / idx.len() as f32;
+        let mut out = vec![0f32; y.len()];
+        for (bi, (_, g)) in per.iter().enumerate() {
+            for (f, gf) in g.iter().enumerate() {
+                let p = 3 * bi + f;
+                let start = plan.points[p] * r * D;
+                for (i, v) in gf.iter().enumerate() {
+                    for a in 0..D {
+                        out[start + i * D + a] = scale * v[a];
+                    }
+                }
+            }
+        }
+        out
+    });
+    (terms, g)
+}
+
+/// Mean loss terms over all patches of `pb`, in batches of `batch`; L_S always by a bijective
+/// EMD ([`Matching::Eval`], so that variants trained with approxmatch compare fairly).
+pub fn evaluate(m: &Model, pb: &PatchBatch, batch: usize) -> Result<LossTerms, RunError> {
+    let mut w = m.json.loss;
+    w.matching = Matching::Eval;
+    let all: Vec<usize> = (0..pb.len()).collect();
+    let mut terms = Vec::new();
+    for chunk in all.chunks(batch.max(1)) {
+        terms.extend(batch_losses(m, pb, chunk, &w, false)?.0);
+    }
+    Ok(LossTerms::mean(&terms))
+}
+
+fn loss_weights(dim: usize, o: &FitOptions) -> LossWeights {
+    let def = if dim == 2 { 10.0 } else { 5.0 };
+    let full = o.variant == Variant::Full;
+    LossWeights {
+        gamma: o.gamma.unwrap_or(def),
+        mu: o.mu.unwrap_or(def),
+        nu: o.nu,
+        temporal: full,
+        mingling: full,
+        matching: o.matching,
+    }
+}
+
+/// Adam with the learning-rate decay lr_t = lr / (1 + decay·t).
+pub struct Trainer {
+    opt: AdamW,
+    lr: f64,
+    decay: f64,
+}
+
+impl Trainer {
+    pub fn new(m: &Model, lr: f64, decay: f64) -> Result<Self, RunError> {
+        let opt = AdamW::new(
+            m.varmap.all_vars(),
+            ParamsAdamW {
+                lr,
+                weight_decay: 0.0,
+                ..Default::default()
+            },
+        )
+        .map_err(nn_err("optimiser"))?;
+        Ok(Trainer { opt, lr, decay })
+    }
+
+    /// One step on patches `idx` of `pb`: forward on frames t − 1, t, t + 1 (Siamese, one batch),
+    /// the losses and dL/dỹ in Rust, backward through the surrogate Σ ỹ·dL/dỹ, Adam. Returns the
+    /// patches' loss terms.
+    pub fn step(
+        &mut self,
+        m: &mut Model,
+        pb: &PatchBatch,
+        idx: &[usize],
+    ) -> Result<Vec<LossTerms>, RunError> {
+        self.opt
+            .set_learning_rate(self.lr / (1.0 + self.decay * m.json.steps as f64));
+        let w = m.json.loss;
+        let (t, y, g) = batch_losses(m, pb, idx, &w, true)?;
+        let g = g.expect("gradient requested");
+        let grads = (y * g)
+            .and_then(|s| s.sum_all())
+            .and_then(|s| s.backward())
+            .map_err(nn_err("backward pass"))?;
+        self.opt.step(&grads).map_err(nn_err("optimiser step"))?;
+        m.json.steps += 1;
+        Ok(t)
+    }
+}
+
+/// `steps` training steps over shuffled batches of `batch` patches (for tests and benchmarks).
+pub fn train_steps(
+    m: &mut Model,
+    pb: &PatchBatch,
+    steps: usize,
+    batch: usize,
+    lr: f64,
+) -> Result<Vec<LossTerms>, RunError> {
+    let mut tr = Trainer::new(m, lr, 0.0)?;
+    let mut out = Vec::new();
+    let mut epoch = 0u64;
+    while out.len() < steps {
+        let order = shuffled(pb.len(), m.json.seed ^ epoch);
+        for chunk in order.chunks(batch.max(1)) {
+            if out.len() >= steps {
+                break;
+            }
+            out.push(LossTerms::mean(&tr.step(m, pb, chunk)?));
+        }
+        epoch += 1;
+    }
+    Ok(out)
+}
+
+/// `fit PAIRS [--val VAL] -o MODEL`.
+pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunError> {
+    let clock = Instant::now();
+    let pb = read_patch_batch(pairs)?;
+    check_batch(pairs, &pb, None)?;
+    if o.epochs == 0 || o.batch == 0 {
+        return Err(RunError::Usage("--epochs and --batch must be positive".into()));
+    }
+    let resume = o.resume && out.join(MODEL_JSON).is_file();
+    let mut model = if resume {
+        let m = Model::load(out)?;
+        check_batch(pairs, &pb, Some(&m.json.net))?;
+        m
+    } else {
+        let r = o
+            .factor
+            .unwrap_or(((pb.n_max as f64 / pb.k_max as f64).round() as usize).max(1));
+        let net = NetConfig::paper(pb.dim, pb.features, pb.k_max, r, o.variant).scaled(o.width_scale);
+        net.validate().map_err(RunError::Usage)?;
+        Model::new(ModelJson {
+            format: "pc-upsample".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            net,
+            loss: loss_weights(pb.dim, o),
+            radius: pb.radius.first().copied().unwrap_or(1.0),
+            dt: pb.dt,
+            n_max: pb.n_max,
+            seed: o.seed,
+            lr: o.lr,
+            decay: o.decay,
+            batch: o.batch,
+            steps: 0,
+            history: Vec::new(),
+        })?
+    };
+    let val = match &o.val {
+        Some(p) => {
+            let v = read_patch_batch(p)?;
+            check_batch(p, &v, Some(&model.json.net))?;
+            Some(v)
+        }
+        None => None,
+    };
+    let vars = model.varmap.all_vars();
+    let parameters: usize = vars.iter().map(|v| v.elem_count()).sum();
+    let mut trainer = Trainer::new(&model, o.lr, o.decay)?;
+    let first = model.json.history.last().map_or(0, |e| e.epoch + 1);
+    let per_epoch = pb.len().div_ceil(o.batch);
+    let total = (o.epochs.saturating_sub(first) * per_epoch)
+        .min(o.max_steps.unwrap_or(usize::MAX));
+    let bar = crate::cli::progress(total as u64, "steps");
+    let mut done = 0usize;
+    let step_clock = Instant::now();
+    'epochs: for epoch in first..o.epochs {
+        let t0 = Instant::now();
+        let order = shuffled(pb.len(), o.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9));
+        let mut terms = Vec::new();
+        for chunk in order.chunks(o.batch) {
+            if done >= total {
+                break;
+            }
+            let t = trainer.step(&mut model, &pb, chunk)?;
+            let mean = LossTerms::mean(&t);
+            bar.set_message(format!(
+                "epoch {epoch} L {:.4} (L_S {:.4} L_EV {:.2e} L_EA {:.2e} L_M {:.2})",
+                mean.total, mean.l_s, mean.l_ev, mean.l_ea, mean.l_m
+            ));
+            bar.inc(1);
+            terms.extend(t);
+            done += 1;
+        }
+        if terms.is_empty() {
+            break 'epochs;
+        }
+        let v = val
+            .as_ref()
+            .map(|v| evaluate(&model, v, o.batch.max(8)))
+            .transpose()?;
+        model.json.history.push(Epoch {
+            epoch,
+            step: model.json.steps,
+            train: LossTerms::mean(&terms),
+            val: v,
+            seconds: t0.elapsed().as_secs_f64(),
+        });
+        model.save(out)?;
+        if done >= total {
+            break;
+        }
+    }
+    bar.finish_and_clear();
+    if model.json.history.is_empty() {
+        model.save(out)?;
+    }
+    let last = model.json.history.last();
+    Ok(FitSummary {
+        patches: pb.len(),
+        validation: val.as_ref().map_or(0, |v| v.len()),
+        epochs: last.map_or(0, |e| e.epoch + 1),
+        steps: model.json.steps,
+        parameters,
+        train: last.map(|e| e.train),
+        val: last.and_then(|e| e.val),
+        seconds: clock.elapsed().as_secs_f64(),
+        seconds_per_step: step_clock.elapsed().as_secs_f64() / done.max(1) as f64,
+    })
+}
+
+/// What `eval` measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EvalReport {
+    pub patches: usize,
+    pub variant: Variant,
+    pub terms: LossTerms,
+}
+
+/// `eval --model M PAIRS`: Table 1's terms on held-out patches.
+pub fn eval(model: &Path, pairs: &Path, batch: usize) -> Result<EvalReport, RunError> {
+    let m = Model::load(model)?;
+    let pb = read_patch_batch(pairs)?;
+    check_batch(pairs, &pb, Some(&m.json.net))?;
+    Ok(EvalReport {
+        patches: pb.len(),
+        variant: m.json.net.variant,
+        terms: evaluate(&m, &pb, batch)?,
+    })
+}
+
+/// Settings of `run`.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub decompose: DecomposeOptions,
+    /// Patches per network call.
+    pub batch: usize,
+    pub vtk: bool,
+    pub ply: bool,
+}
+
+/// What `run` did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RunSummary {
+    pub frames: usize,
+    pub input_points: usize,
+    pub output_points: usize,
+    pub mean_patches: f64,
+    /// Input points no patch generated from (surface-only interior, or cut from a full patch):
+    /// replaced by a regular sub-cell pattern of r points (r = m^D) or passed through.
+    pub passed_through: usize,
+    pub truncated_patches: usize,
+    pub seconds: f64,
+    /// Of which: the network.
+    pub network_seconds: f64,
+    /// Generated points per second of network time.
+    pub points_per_second: f64,
+}
+
+/// `run --model M LOWRES -o OUT`.
+pub fn run(model: &Path, lo: &Path, out: &Path, o: &RunOptions) -> Result<RunSummary, RunError> {
+    let m = Model::load(model)?;
+    let seq = Sequence::open(lo)?;
+    if seq.meta().dim != m.json.net.dim {
+        return Err(RunError::Usage(format!(
+            "{}: a {}D sequence, the model is {}D",
+            lo.display(),
+            seq.meta().dim,
+            m.json.net.dim
+        )));
+    }
+    match m.json.net.dim {
+        2 => run_dim::<2>(&m, &seq, out, o),
+        _ => run_dim::<3>(&m, &seq, out, o),
+    }
+}
+
+/// The r points standing for an input point no patch covered: a regular m^D sub-cell pattern
+/// around it (spacing s/m) when r = m^D, else the point itself.
+fn sub_cells<const D: usize>(p: [f32; D], s: f32, r: usize) -> Vec<[f32; D]> {
+    let m = (r as f64).powf(1.0 / D as f64).round() as usize;
+    if m.pow(D as u32) != r || m < 2 {
+        return vec![p];
+    }
+    (0..r)
+        .map(|mut c| {
+            std::array::from_fn(|a| {
+                let j = c % m;
+                c /= m;
+                p[a] + s * ((j as f32 + 0.5) / m as f32 - 0.5)
+            })
+        })
+        .collect()
+}
+
+fn run_dim<const D: usize>(
+    m: &Model,
+    seq: &Sequence,
+    out: &Path,
+    o: &RunOptions,
+) -> Result<RunSummary, RunError> {
+    let clock = Instant::now();
+    let meta = seq.meta();
+    let cfg = &m.json.net;
+    let (r, k_max, f) = (cfg.r, cfg.k_max, cfg.features);
+    let mut dopt = o.decompose.clone();
+    if dopt.radius.is_none() {
+        dopt.radius = Some(m.json.radius);
+    }
+    let params = dopt.params(meta.spacing as f32);
+    let radius = params.radius;
+    let mut dec = Decomposer::<D>::new(params)
+        .map_err(|e| PatchRunError::Patch(seq.dir().display().to_string(), e))?;
+    let frames = frame_range(seq.len(), dopt.frames);
+    let mut up = Meta::new(
+        "pc-upsample",
+        D,
+        meta.dt_frame * dopt.frames.2.max(1) as f64,
+        meta.spacing / (r as f64).powf(1.0 / D as f64),
+        meta.domain_min.clone(),
+        meta.domain_max.clone(),
+    );
+    up.alpha = meta.alpha.clone();
+    let mut writer = SequenceWriter::create(out, up, o.vtk)?.with_ply(o.ply);
+    let vscale_dt = meta.dt_frame as f32;
+    let bar = crate::cli::progress(frames.len() as u64, "frames");
+    let (mut n_in, mut n_out, mut patches, mut passed, mut truncated) = (0, 0, 0usize, 0, 0);
+    let mut generated = 0usize;
+    let mut net_time = 0.0;
+    for (k, &fi) in frames.iter().enumerate() {
+        let fr = read_tracked::<D>(seq, fi)?;
+        let d = dec.step(&fr);
+        let np = d.centers.len();
+        patches += np;
+        // the rows of every patch: its members (the k_max nearest if more), normalised
+        let inv_r = 1.0 / radius;
+        let kept: Vec<Vec<usize>> = (0..np)
+            .into_par_iter()
+            .map(|p| {
+                let mut mem: Vec<usize> = d.members[d.offsets[p] as usize..d.offsets[p + 1] as usize]
+                    .iter()
+                    .map(|&j| j as usize)
+                    .collect();
+                if mem.len() > k_max {
+                    let c = d.centers[p];
+                    mem.sort_by(|&a, &b| {
+                        vecn::norm2(vecn::sub(fr.pos[a], c))
+                            .total_cmp(&vecn::norm2(vecn::sub(fr.pos[b], c)))
+                    });
+                    mem.truncate(k_max);
+                }
+                mem
+            })
+            .collect();
+        truncated += (0..np)
+            .filter(|&p| (d.offsets[p + 1] - d.offsets[p]) as usize > k_max)
+            .count();
+        let mut pos = Vec::new();
+        let mut vel = Vec::new();
+        let mut source = Vec::new();
+        let mut covered = vec![false; fr.pos.len()];
+        let order: Vec<usize> = (0..np).collect();
+        for chunk in order.chunks(o.batch.max(1)) {
+            let mut x = vec![PAD; chunk.len() * k_max * f];
+            for (bi, &p) in chunk.iter().enumerate() {
+                let c = d.centers[p];
+                let vc = fr
+                    .find(d.anchors[p])
+                    .map_or([0f32; D], |i| fr.vel[i]);
+                for (row, &j) in kept[p].iter().enumerate() {
+                    let o = (bi * k_max + row) * f;
+                    let dx = vecn::scale(vecn::sub(fr.pos[j], c), inv_r);
+                    let dv = vecn::scale(vecn::sub(fr.vel[j], vc), vscale_dt * inv_r);
+                    x[o..o + D].copy_from_slice(&dx);
+                    if f >= 2 * D {
+                        x[o + D..o + 2 * D].copy_from_slice(&dv);
+                        x[o + 2 * D..o + f].fill(0.0);
+                    } else {
+                        x[o + D..o + f].fill(0.0);
+                    }
+                }
+            }
+            let t = Instant::now();
+            let (batch, y) = m.forward(x)?;
+            let y: Vec<f32> = y
+                .flatten_all()
+                .and_then(|t| t.to_vec1())
+                .map_err(nn_err("forward pass"))?;
+            net_time += t.elapsed().as_secs_f64();
+            let pts: &[[f32; D]] = bytemuck::cast_slice(&y);
+            for (bi, &p) in chunk.iter().enumerate() {
+                let c = d.centers[p];
+                let rows = &batch.plan.rows[batch.plan.points[bi]..batch.plan.points[bi + 1]];
+                for (q, &row) in rows.iter().enumerate() {
+                    let row = row as usize - bi * k_max;
+                    let Some(&j) = kept[p].get(row) else { continue };
+                    if d.owner[j] != p as i64 || covered[j] {
+                        continue;
+                    }
+                    covered[j] = true;
+                    generated += r;
+                    let base = (batch.plan.points[bi] + q) * r;
+                    for g in &pts[base..base + r] {
+                        pos.push(std::array::from_fn(|a| c[a] + radius * g[a]));
+                        vel.push(fr.vel[j]);
+                        source.push(j as i64);
+                    }
+                }
+            }
+        }
+        for j in 0..fr.pos.len() {
+            if !covered[j] {
+                passed += 1;
+                for p in sub_cells(fr.pos[j], meta.spacing as f32, r) {
+                    pos.push(p);
+                    vel.push(fr.vel[j]);
+                    source.push(j as i64);
+                }
+            }
+        }
+        n_in += fr.pos.len();
+        n_out += pos.len();
+        let parts = Particles {
+            pos,
+            vel,
+            rho: None,
+            p: None,
+            id: None,
+            source: Some(source),
+        };
+        writer.write(k, &parts)?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(RunSummary {
+        frames: frames.len(),
+        input_points: n_in,
+        output_points: n_out,
+        mean_patches: patches as f64 / frames.len().max(1) as f64,
+        passed_through: passed,
+        truncated_patches: truncated,
+        seconds: clock.elapsed().as_secs_f64(),
+        network_seconds: net_time,
+        points_per_second: generated as f64 / net_time.max(1e-9),
+    })
+}
