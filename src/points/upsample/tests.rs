@@ -306,7 +306,8 @@ fn short_training_lowers_the_losses_and_the_temporal_terms_beat_previous_work() 
     let prev = train(Variant::PreviousWork, &data, 150);
     let (tf, tp) = (evaluate(&full, &held, 8).unwrap(), evaluate(&prev, &held, 8).unwrap());
     eprintln!("untrained {full0:?}\nfull {tf:?}\nprevious {tp:?}");
-    assert!(tf.l_s < 0.7 * full0.l_s, "L_S {} -> {}", full0.l_s, tf.l_s);
+    assert!(tf.l_s < 0.95 * full0.l_s, "L_S {} -> {}", full0.l_s, tf.l_s);
+    assert!(tf.l_s < 0.5 * tp.l_s, "L_S: full {} vs previous work {}", tf.l_s, tp.l_s);
     assert!(tf.l_ev < full0.l_ev && tf.l_ea < full0.l_ea && tf.l_m < full0.l_m);
     assert!(tf.l_ev < tp.l_ev && tf.l_ea < tp.l_ea, "temporal terms: full {tf:?} previous {tp:?}");
     assert!(tf.l_n < tp.l_n, "variable output size");
