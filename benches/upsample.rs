@@ -28,7 +28,11 @@ impl Rng {
 
     fn ball(&mut self) -> [f32; 3] {
         loop {
-            let p = [2.0 * self.f() - 1.0, 2.0 * self.f() - 1.0, 2.0 * self.f() - 1.0];
+            let p = [
+                2.0 * self.f() - 1.0,
+                2.0 * self.f() - 1.0,
+                2.0 * self.f() - 1.0,
+            ];
             if p.iter().map(|x| x * x).sum::<f32>() <= 1.0 {
                 return p;
             }
@@ -117,17 +121,27 @@ fn main() {
     }
     let inference = t_plan + t_fwd;
     let pts = (b * k * r) as f64;
-    println!("| inference, batch {b} (grouping + network) | {:.3} s | {:.0} points/s |", inference, pts / inference);
+    println!(
+        "| inference, batch {b} (grouping + network) | {:.3} s | {:.0} points/s |",
+        inference,
+        pts / inference
+    );
     println!("|   of which grouping (ball query, FPS, 3-NN) | {t_plan:.3} s | |");
     if std::env::var("UPSAMPLE_BENCH_DETAIL").is_ok() {
         let t = Instant::now();
         let batch = Batch::new(&net, pb.x.clone());
         let y = model.net.forward(&batch).unwrap();
         let _ = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        println!("forward of 12 patch-frames {:.3} s", t.elapsed().as_secs_f64());
+        println!(
+            "forward of 12 patch-frames {:.3} s",
+            t.elapsed().as_secs_f64()
+        );
         let t = Instant::now();
         liquid::points::upsample::run::evaluate(&model, &pb, b).unwrap();
-        println!("evaluate (forward + losses) {:.3} s", t.elapsed().as_secs_f64());
+        println!(
+            "evaluate (forward + losses) {:.3} s",
+            t.elapsed().as_secs_f64()
+        );
     }
     let mut tr = Trainer::new(&model, 1e-3, 0.0).unwrap();
     let idx: Vec<usize> = (0..b).collect();

@@ -1,28 +1,300 @@
-//! `pc-upsample`: Trains and runs the temporally coherent point-cloud super-resolution network of paper B on patch batches and whole sequences.
+//! `pc-upsample`: the temporally coherent point super-resolution network of paper B.
 
-use clap::Parser;
+use clap::{Parser, Subcommand};
 use liquid::cli::{self, CommonArgs};
+use liquid::points::patch::run::{DecomposeOptions, RunError as PatchRunError};
+use liquid::points::upsample::loss::{LossTerms, Matching};
+use liquid::points::upsample::run::{self as up, FitOptions, RunError, RunOptions};
+use liquid::points::upsample::Variant;
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 const TOOL: &str = "pc-upsample";
 
-/// Trains and runs the temporally coherent point-cloud super-resolution network of paper B on patch batches and whole sequences.
+/// The temporally coherent point super-resolution network of paper B (Prantl et al., "Tranquil
+/// Clouds", appendix B): four masked set-abstraction levels, feature propagation, r branches,
+/// trained with the EMD loss L_S, the temporal losses L_EV and L_EA and the mingling loss L_M on
+/// frames t − 1, t, t + 1 with shared weights (Siamese).
 ///
-/// STATUS: not built yet in this version. Running it exits with an error (code 1) that names
-/// the missing capability; nothing is written.
+/// `fit` trains on pc-patch pairs, `eval` prints Table 1's terms on held-out pairs, `run`
+/// upsamples whole sequences through the temporally coherent patch decomposition of pc-patch.
 #[derive(Debug, Parser)]
-#[command(name = "pc-upsample", version, after_help = concat!("Example (once built):\n  ", "pc-upsample run --model model/ runs/lowres -o runs/upsampled --vtk"))]
+#[command(name = "pc-upsample", version, after_help = EXAMPLES)]
 struct Args {
+    #[command(subcommand)]
+    cmd: Cmd,
     #[command(flatten)]
     common: CommonArgs,
 }
 
+const EXAMPLES: &str = "Examples:
+  pc-upsample fit pairs.npz --val val.npz -o model/ --epochs 10
+  pc-upsample fit pairs.npz -o model-pw/ --variant previous-work     # Table 1's baseline
+  pc-upsample eval --model model/ test.npz                            # Table 1's terms
+  pc-upsample run --model model/ runs/lo -o runs/up --vtk             # then open runs/up/frames.pvd";
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Train on patch pairs (docs/FORMATS.md "Patch batches", 3 frames per patch); writes
+    /// model.safetensors and model.json after every epoch.
+    Fit {
+        /// Training pairs (pc-patch pairs).
+        pairs: PathBuf,
+        /// Validation pairs, evaluated after every epoch.
+        #[arg(long, value_name = "NPZ")]
+        val: Option<PathBuf>,
+        /// Model directory.
+        #[arg(short, long, value_name = "DIR")]
+        output: PathBuf,
+        #[arg(long, value_name = "E", default_value_t = 5)]
+        epochs: usize,
+        /// Patches per step (each run on its three frames).
+        #[arg(long, value_name = "B", default_value_t = 4)]
+        batch: usize,
+        #[arg(long, value_name = "LR", default_value_t = 1e-3)]
+        lr: f64,
+        /// Learning-rate decay: lr / (1 + decay·step).
+        #[arg(long, value_name = "D", default_value_t = 0.003)]
+        decay: f64,
+        /// Up-sampling factor r (default: n_max / k_max of the pairs).
+        #[arg(long, value_name = "R")]
+        factor: Option<usize>,
+        /// full: masking and the temporal and mingling losses; previous-work: zero padding, fixed
+        /// output size r·k_max, spatial loss only (Table 1's baseline).
+        #[arg(long, value_enum, default_value_t = Variant::Full)]
+        variant: Variant,
+        /// Weight γ of L_EV (default 10 in 2D, 5 in 3D).
+        #[arg(long, value_name = "W")]
+        gamma: Option<f32>,
+        /// Weight μ of L_EA (default 10 in 2D, 5 in 3D).
+        #[arg(long, value_name = "W")]
+        mu: Option<f32>,
+        /// Weight ν of L_M.
+        #[arg(long, value_name = "W", default_value_t = 0.001)]
+        nu: f32,
+        /// The EMD matching of the losses: bisect (a bijection, fast), auction (a bijection,
+        /// slow on coinciding outputs), approx (the original's soft approxmatch, O(ñ·n)).
+        #[arg(long, value_enum, default_value_t = Matching::Bisect)]
+        matching: Matching,
+        /// Multiply every layer width (1: appendix B's network).
+        #[arg(long, value_name = "S", default_value_t = 1.0)]
+        width_scale: f32,
+        /// Stop after this many steps.
+        #[arg(long, value_name = "N")]
+        max_steps: Option<usize>,
+        /// Continue the model in --output (weights and epoch count; Adam restarts).
+        #[arg(long)]
+        resume: bool,
+        /// Print the summary as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Table 1's terms (L_S, L_N, L_M, L_2V, L_2A, L_EV, L_EA) on held-out pairs.
+    Eval {
+        #[arg(long, value_name = "DIR")]
+        model: PathBuf,
+        /// Held-out pairs.
+        pairs: PathBuf,
+        #[arg(long, value_name = "B", default_value_t = 8)]
+        batch: usize,
+        /// Print the report as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Upsample a whole sequence: frames of the generated points with `pos`, `vel` (that of the
+    /// input point) and `source` (the index of the input point each was generated from).
+    Run {
+        #[arg(long, value_name = "DIR")]
+        model: PathBuf,
+        /// The low-resolution sequence.
+        seq: PathBuf,
+        /// Output sequence directory.
+        #[arg(short, long, value_name = "DIR")]
+        output: PathBuf,
+        /// Patch radius in world units (default: the training data's).
+        #[arg(long, value_name = "W")]
+        radius: Option<f32>,
+        /// Minimum distance between new patch centres (default: the radius).
+        #[arg(long, value_name = "W")]
+        stride: Option<f32>,
+        /// Width of the surface band patch centres come from, in particle spacings.
+        #[arg(long, value_name = "N", default_value_t = 1.0)]
+        band: f32,
+        /// Upsample only the surface band; interior points become a regular sub-cell pattern of
+        /// r points (r = m^D), or pass through.
+        #[arg(long)]
+        surface_only: bool,
+        /// Frames A:B:S (B exclusive).
+        #[arg(long, value_name = "A:B:S", value_parser = cli::parse_frames)]
+        frames: Option<(usize, Option<usize>, usize)>,
+        /// Patches per network call.
+        #[arg(long, value_name = "B", default_value_t = 8)]
+        batch: usize,
+        /// Also write .vtp frames and frames.pvd.
+        #[arg(long)]
+        vtk: bool,
+        /// Also write binary .ply frames.
+        #[arg(long)]
+        ply: bool,
+        /// Print the summary as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn emit<T: serde::Serialize>(json: bool, s: &T) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(s)?);
+    }
+    Ok(())
+}
+
+/// Table 1's header and one row.
+fn table(label: &str, t: &LossTerms) -> String {
+    format!(
+        "| | L_S | L_N | L_M | L_2V | L_2A | L_EV | L_EA |\n|---|---|---|---|---|---|---|---|\n| {label} | {:.4} | {:.4} | {:.3} | {:.3e} | {:.3e} | {:.3e} | {:.3e} |",
+        t.l_s, t.l_n, t.l_m, t.l_2v, t.l_2a, t.l_ev, t.l_ea
+    )
+}
+
 fn run(args: Args) -> anyhow::Result<()> {
     cli::setup(TOOL, &args.common)?;
-    Err(cli::not_built_yet(
-        TOOL,
-        "the point super-resolution network",
-    ))
+    let usage = |e: RunError| match e {
+        RunError::Usage(m) | RunError::Patch(PatchRunError::Usage(m)) => cli::usage(m),
+        other => other.into(),
+    };
+    let seed = args.common.seed;
+    match args.cmd {
+        Cmd::Fit {
+            pairs,
+            val,
+            output,
+            epochs,
+            batch,
+            lr,
+            decay,
+            factor,
+            variant,
+            gamma,
+            mu,
+            nu,
+            matching,
+            width_scale,
+            max_steps,
+            resume,
+            json,
+        } => {
+            if !(lr > 0.0) || !(decay >= 0.0) || !(width_scale > 0.0) || factor == Some(0) {
+                return Err(cli::usage(
+                    "--lr and --width-scale must be positive, --decay non-negative, --factor at least 1",
+                ));
+            }
+            let o = FitOptions {
+                epochs,
+                batch,
+                lr,
+                decay,
+                factor,
+                variant,
+                gamma,
+                mu,
+                nu,
+                matching,
+                width_scale,
+                max_steps,
+                seed,
+                resume,
+                val,
+            };
+            let s = up::fit(&pairs, &output, &o).map_err(usage)?;
+            let t = s.train.unwrap_or_default();
+            log::info!(
+                "{} steps ({} epochs, {} patches, {} parameters) in {:.1} s ({:.3} s/step): L {:.4}, L_S {:.4}, L_EV {:.3e}, L_EA {:.3e}, L_M {:.3}{} -> {}",
+                s.steps,
+                s.epochs,
+                s.patches,
+                s.parameters,
+                s.seconds,
+                s.seconds_per_step,
+                t.total,
+                t.l_s,
+                t.l_ev,
+                t.l_ea,
+                t.l_m,
+                s.val.map_or(String::new(), |v| format!(", validation L {:.4}", v.total)),
+                output.display()
+            );
+            emit(json, &s)?;
+        }
+        Cmd::Eval {
+            model,
+            pairs,
+            batch,
+            json,
+        } => {
+            let r = up::eval(&model, &pairs, batch).map_err(usage)?;
+            if json {
+                emit(true, &r)?;
+            } else {
+                let label = match r.variant {
+                    Variant::Full => "full",
+                    Variant::PreviousWork => "previous work",
+                };
+                println!("{} ({} patches)", table(label, &r.terms), r.patches);
+            }
+        }
+        Cmd::Run {
+            model,
+            seq,
+            output,
+            radius,
+            stride,
+            band,
+            surface_only,
+            frames,
+            batch,
+            vtk,
+            ply,
+            json,
+        } => {
+            if radius.is_some_and(|r| !(r > 0.0))
+                || stride.is_some_and(|s| !(s > 0.0))
+                || !(band > 0.0)
+            {
+                return Err(cli::usage("--radius, --stride and --band must be positive"));
+            }
+            let o = RunOptions {
+                decompose: DecomposeOptions {
+                    radius,
+                    radius_cells: 3.0,
+                    stride,
+                    band_cells: band,
+                    surface_only,
+                    frames: frames.unwrap_or((0, None, 1)),
+                    seed,
+                    vtk: false,
+                },
+                batch,
+                vtk,
+                ply,
+            };
+            let s = up::run(&model, &seq, &output, &o).map_err(usage)?;
+            log::info!(
+                "{} frames: {} → {} points ({:.1} patches per frame, {} passed through), {:.2} s ({:.2} s network, {:.0} points/s) -> {}",
+                s.frames,
+                s.input_points,
+                s.output_points,
+                s.mean_patches,
+                s.passed_through,
+                s.seconds,
+                s.network_seconds,
+                s.points_per_second,
+                output.display()
+            );
+            emit(json, &s)?;
+        }
+    }
+    Ok(())
 }
 
 fn main() -> ExitCode {

@@ -64,14 +64,6 @@ pub fn usage(msg: impl Into<String>) -> anyhow::Error {
     UsageError(msg.into()).into()
 }
 
-/// A capability that this version does not have yet (exit code 1).
-pub fn not_built_yet(tool: &str, capability: &str) -> anyhow::Error {
-    anyhow::anyhow!(
-        "{capability} is not built yet in {tool} {}; see README.md, section 'Status'",
-        env!("CARGO_PKG_VERSION")
-    )
-}
-
 static QUIET: AtomicBool = AtomicBool::new(false);
 
 fn multi() -> &'static MultiProgress {

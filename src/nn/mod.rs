@@ -75,4 +75,3 @@ impl Dense {
         self.b.as_tensor()
     }
 }
-

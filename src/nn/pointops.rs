@@ -294,7 +294,11 @@ fn argmax_rows(z: &[f32], k: usize, c: usize, out: &mut [u32], max: &mut [f32]) 
     max.copy_from_slice(&z[..c]);
     out.iter_mut().for_each(|o| *o = 0);
     for j in 1..k {
-        for ((m, o), v) in max.iter_mut().zip(out.iter_mut()).zip(&z[j * c..(j + 1) * c]) {
+        for ((m, o), v) in max
+            .iter_mut()
+            .zip(out.iter_mut())
+            .zip(&z[j * c..(j + 1) * c])
+        {
             if *v > *m {
                 *m = *v;
                 *o = j as u32;
@@ -317,23 +321,24 @@ impl CustomOp2 for MaxBiasTanh {
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let (mk, c) = rows_cols(l1, "max-bias-tanh")?;
         let k = self.k;
-        let (z, b) = (slice(s1, l1, "max-bias-tanh")?, slice(s2, l2, "max-bias-tanh")?);
+        let (z, b) = (
+            slice(s1, l1, "max-bias-tanh")?,
+            slice(s2, l2, "max-bias-tanh")?,
+        );
         if k == 0 || mk % k != 0 || b.len() != c {
             candle_core::bail!("max-bias-tanh: {mk} rows for K = {k}, bias of {}", b.len());
         }
         let m = mk / k;
         let mut y = vec![0f32; m * c];
-        y.par_chunks_mut(c)
-            .zip(z.par_chunks(k * c))
-            .for_each_init(
-                || vec![0u32; c],
-                |arg, (y, zm)| {
-                    argmax_rows(zm, k, c, arg, y);
-                    for (y, b) in y.iter_mut().zip(b) {
-                        *y = (*y + b).tanh();
-                    }
-                },
-            );
+        y.par_chunks_mut(c).zip(z.par_chunks(k * c)).for_each_init(
+            || vec![0u32; c],
+            |arg, (y, zm)| {
+                argmax_rows(zm, k, c, arg, y);
+                for (y, b) in y.iter_mut().zip(b) {
+                    *y = (*y + b).tanh();
+                }
+            },
+        );
         Ok((CpuStorage::F32(y), Shape::from((m, c))))
     }
 
@@ -397,7 +402,11 @@ impl CustomOp1 for Interp {
         let (n, c) = rows_cols(l, "interp")?;
         let t = self.t;
         if t == 0 || self.idx.len() % t != 0 || self.w.len() != self.idx.len() {
-            candle_core::bail!("interp: {} indices, {} weights, T = {t}", self.idx.len(), self.w.len());
+            candle_core::bail!(
+                "interp: {} indices, {} weights, T = {t}",
+                self.idx.len(),
+                self.w.len()
+            );
         }
         if self.idx.iter().any(|&i| i as usize >= n) {
             candle_core::bail!("interp: an index beyond the {n} rows");
@@ -475,16 +484,12 @@ mod tests {
     /// candle composition agree.
     fn check(vars: &[&Var], fused: &Tensor, plain: &Tensor, seed: u64) {
         close(&vec(fused), &vec(plain), 1e-5);
-        let r = Tensor::from_vec(rand(fused.elem_count(), seed), fused.shape(), &Device::Cpu)
-            .unwrap();
+        let r =
+            Tensor::from_vec(rand(fused.elem_count(), seed), fused.shape(), &Device::Cpu).unwrap();
         let gf = (fused * &r).unwrap().sum_all().unwrap().backward().unwrap();
         let gp = (plain * &r).unwrap().sum_all().unwrap().backward().unwrap();
         for v in vars {
-            close(
-                &vec(gf.get(v).unwrap()),
-                &vec(gp.get(v).unwrap()),
-                1e-4,
-            );
+            close(&vec(gf.get(v).unwrap()), &vec(gp.get(v).unwrap()), 1e-4);
         }
     }
 
@@ -509,9 +514,17 @@ mod tests {
 
     #[test]
     fn bias_tanh_matches_candle() {
-        let (x, b) = (var(6, 5, 1), Var::from_vec(rand(5, 2), 5, &Device::Cpu).unwrap());
+        let (x, b) = (
+            var(6, 5, 1),
+            Var::from_vec(rand(5, 2), 5, &Device::Cpu).unwrap(),
+        );
         let fused = BiasTanh::apply(x.as_tensor(), b.as_tensor()).unwrap();
-        let plain = x.as_tensor().broadcast_add(b.as_tensor()).unwrap().tanh().unwrap();
+        let plain = x
+            .as_tensor()
+            .broadcast_add(b.as_tensor())
+            .unwrap()
+            .tanh()
+            .unwrap();
         check(&[&x, &b], &fused, &plain, 3);
     }
 
@@ -543,8 +556,13 @@ mod tests {
     #[test]
     fn max_bias_tanh_matches_max_composition() {
         let k = 4;
-        let (z, b) = (var(5 * k, 3, 7), Var::from_vec(rand(3, 8), 3, &Device::Cpu).unwrap());
-        let fused = MaxBiasTanh { k }.apply(z.as_tensor(), b.as_tensor()).unwrap();
+        let (z, b) = (
+            var(5 * k, 3, 7),
+            Var::from_vec(rand(3, 8), 3, &Device::Cpu).unwrap(),
+        );
+        let fused = MaxBiasTanh { k }
+            .apply(z.as_tensor(), b.as_tensor())
+            .unwrap();
         let plain = z
             .as_tensor()
             .reshape((5, k, 3))
@@ -601,11 +619,23 @@ mod tests {
         let f = |pv: &[f32]| -> f64 {
             let p = Tensor::from_vec(pv.to_vec(), (12, 3), &Device::Cpu).unwrap();
             let y = op.apply(&p, &q).unwrap();
-            (y * &r).unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() as f64
+            (y * &r)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap() as f64
         };
         let p = Var::from_vec(pv.clone(), (12, 3), &Device::Cpu).unwrap();
         let y = op.apply(p.as_tensor(), &q).unwrap();
-        let g = vec((y * &r).unwrap().sum_all().unwrap().backward().unwrap().get(&p).unwrap());
+        let g = vec((y * &r)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap()
+            .get(&p)
+            .unwrap());
         for i in [0, 5, 17, 35] {
             let h = 1e-2;
             let (mut a, mut b) = (pv.clone(), pv.clone());

@@ -227,7 +227,10 @@ pub const BISECT_LEAF: usize = 128;
 /// other, far from their targets).
 pub fn emd_assignment_bisect<const D: usize>(a: &[[f32; D]], b: &[[f32; D]]) -> Vec<usize> {
     let n = a.len();
-    assert!(n <= b.len(), "the first set must not be larger than the second");
+    assert!(
+        n <= b.len(),
+        "the first set must not be larger than the second"
+    );
     let mut phi = vec![usize::MAX; n];
     if n == 0 {
         return phi;
@@ -242,7 +245,12 @@ pub fn emd_assignment_bisect<const D: usize>(a: &[[f32; D]], b: &[[f32; D]]) -> 
     phi
 }
 
-fn bisect<const D: usize>(a: &[[f32; D]], b: &[[f32; D]], ai: &mut [u32], bi: &mut [u32]) -> Vec<(u32, u32)> {
+fn bisect<const D: usize>(
+    a: &[[f32; D]],
+    b: &[[f32; D]],
+    ai: &mut [u32],
+    bi: &mut [u32],
+) -> Vec<(u32, u32)> {
     if ai.is_empty() {
         return vec![];
     }
@@ -254,7 +262,11 @@ fn bisect<const D: usize>(a: &[[f32; D]], b: &[[f32; D]], ai: &mut [u32], bi: &m
     }
     let mut lo = [f32::INFINITY; D];
     let mut hi = [f32::NEG_INFINITY; D];
-    for p in ai.iter().map(|&i| &a[i as usize]).chain(bi.iter().map(|&j| &b[j as usize])) {
+    for p in ai
+        .iter()
+        .map(|&i| &a[i as usize])
+        .chain(bi.iter().map(|&j| &b[j as usize]))
+    {
         for k in 0..D {
             lo[k] = lo[k].min(p[k]);
             hi[k] = hi[k].max(p[k]);
@@ -270,10 +282,14 @@ fn bisect<const D: usize>(a: &[[f32; D]], b: &[[f32; D]], ai: &mut [u32], bi: &m
         .min(bi.len() - (ai.len() - na));
     let key = |p: &[f32; D]| p[axis];
     if na > 0 {
-        ai.select_nth_unstable_by(na, |&x, &y| key(&a[x as usize]).total_cmp(&key(&a[y as usize])));
+        ai.select_nth_unstable_by(na, |&x, &y| {
+            key(&a[x as usize]).total_cmp(&key(&a[y as usize]))
+        });
     }
     if nb > 0 && nb < bi.len() {
-        bi.select_nth_unstable_by(nb, |&x, &y| key(&b[x as usize]).total_cmp(&key(&b[y as usize])));
+        bi.select_nth_unstable_by(nb, |&x, &y| {
+            key(&b[x as usize]).total_cmp(&key(&b[y as usize]))
+        });
     }
     let (a0, a1) = ai.split_at_mut(na);
     let (b0, b1) = bi.split_at_mut(nb);
@@ -295,7 +311,9 @@ fn polish<const D: usize>(a: &[[f32; D]], b: &[[f32; D]], phi: &mut [usize]) {
         .par_iter()
         .flat_map_iter(|q| {
             tree.query(q)
-                .nearest_n::<kiddo::SquaredEuclidean<f32>>(std::num::NonZero::new(k).expect("k > 0"))
+                .nearest_n::<kiddo::SquaredEuclidean<f32>>(
+                    std::num::NonZero::new(k).expect("k > 0"),
+                )
                 .execute()
                 .into_iter()
                 .map(|r| r.item as u32)
@@ -421,6 +439,9 @@ mod tests {
         let exact = assignment_cost(&a, &b, &emd_assignment_exact(&a, &b));
         let approx = assignment_cost(&a, &b, &phi);
         eprintln!("exact {exact}, bisection {approx}");
-        assert!(approx >= exact - 1e-9 && approx < 1.25 * exact, "exact {exact}, bisection {approx}");
+        assert!(
+            approx >= exact - 1e-9 && approx < 1.25 * exact,
+            "exact {exact}, bisection {approx}"
+        );
     }
 }

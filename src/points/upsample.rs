@@ -238,7 +238,14 @@ fn ball_query(pos: &[f32], dim: usize, c: &[f32], radius: f32, k: usize, out: &m
 }
 
 /// Up to `t` nearest centres of `q` with normalised inverse-distance weights.
-fn nearest_weights(centres: &[f32], dim: usize, q: &[f32], t: usize, idx: &mut Vec<u32>, w: &mut Vec<f32>) {
+fn nearest_weights(
+    centres: &[f32],
+    dim: usize,
+    q: &[f32],
+    t: usize,
+    idx: &mut Vec<u32>,
+    w: &mut Vec<f32>,
+) {
     let mut d: Vec<(f32, u32)> = centres
         .chunks_exact(dim)
         .enumerate()
@@ -438,10 +445,24 @@ impl UpsampleNet {
             let mut layers = Vec::new();
             let mut n_in = cfg.dim + c_in;
             for (j, &w) in l.widths.iter().enumerate() {
-                layers.push(Dense::new(vm, &format!("sa{li}.l{j}"), n_in, w, GAIN, &mut rng)?);
+                layers.push(Dense::new(
+                    vm,
+                    &format!("sa{li}.l{j}"),
+                    n_in,
+                    w,
+                    GAIN,
+                    &mut rng,
+                )?);
                 n_in = w;
             }
-            let reduce = Dense::new(vm, &format!("sa{li}.reduce"), n_in, cfg.reduce, GAIN, &mut rng)?;
+            let reduce = Dense::new(
+                vm,
+                &format!("sa{li}.reduce"),
+                n_in,
+                cfg.reduce,
+                GAIN,
+                &mut rng,
+            )?;
             c_in = n_in;
             levels.push(SaLevel { layers, reduce });
         }
@@ -523,7 +544,10 @@ impl UpsampleNet {
         let [b0, b1] = cfg.branch;
         let n0 = plan.rows.len();
         let latent = self.latent(batch)?;
-        let h = BiasTanh::apply(&latent.matmul(&self.branch1.weight().t()?)?, self.branch1.bias())?;
+        let h = BiasTanh::apply(
+            &latent.matmul(&self.branch1.weight().t()?)?,
+            self.branch1.bias(),
+        )?;
         // [N, r·b0] → [r, N, b0] → per-branch matmul → [N, r·b1]
         let h = h.reshape((n0, r, b0))?.transpose(0, 1)?.contiguous()?;
         let h = h.matmul(self.branch2_w.as_tensor())?;

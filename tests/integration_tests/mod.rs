@@ -10,6 +10,7 @@ mod test_numpy_interop;
 mod test_optical_flow;
 mod test_paraview;
 mod test_pc_patch;
+mod test_pc_upsample;
 mod test_sdf;
 mod test_sph_sim;
 

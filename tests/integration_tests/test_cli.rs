@@ -24,9 +24,6 @@ fn valid_args(tool: &str) -> &'static [&'static str] {
     }
 }
 
-/// Tools that are still stubs in this version.
-const STUBS: [&str; 1] = ["pc-upsample"];
-
 #[test]
 fn help_and_version() {
     let d = workdir("help");
@@ -46,31 +43,6 @@ fn help_and_version() {
             format!("{tool} {}", env!("CARGO_PKG_VERSION"))
         );
     }
-}
-
-#[test]
-fn stubs_say_what_is_missing_and_write_nothing() {
-    let d = workdir("stubs");
-    for tool in STUBS {
-        let help = String::from_utf8_lossy(&run_tool(tool, &d, &["--help"]).stdout).to_string();
-        assert!(
-            help.contains("not built yet"),
-            "{tool} --help hides that it is a stub"
-        );
-        let out = run_tool(tool, &d, &[]);
-        assert_eq!(out.status.code(), Some(1), "{tool}");
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(
-            err.starts_with(&format!("{tool}: error: ")) && err.contains("is not built yet"),
-            "{err}"
-        );
-        assert_eq!(err.lines().count(), 1, "one-line error expected: {err}");
-    }
-    assert_eq!(
-        std::fs::read_dir(&d).unwrap().count(),
-        0,
-        "a stub wrote something"
-    );
 }
 
 #[test]

@@ -6,7 +6,7 @@ use liquid::Particles;
 use std::path::Path;
 
 /// A jittered ball of spacing s, radius r at c, translating with v and turning about z (ids kept).
-fn write_moving_ball(dir: &Path, frames: usize, s: f32, dt: f32) {
+pub(crate) fn write_moving_ball(dir: &Path, frames: usize, s: f32, dt: f32) {
     let (c, r) = ([0.5f32; 3], 0.12f32);
     let base = liquid::testutil::lattice_ball(c, r, s, 0.0, 4);
     let mut w = SequenceWriter::create(

@@ -209,7 +209,9 @@ fn approx<const D: usize>(gen: &[[f32; D]], tgt: [&[[f32; D]]; 3]) -> Matched<D>
             remain_r[k] = (remain_r[k] - col[k]).max(0.0);
         }
     }
-    let mass: Vec<f32> = (0..n).map(|i| plan[i * m..(i + 1) * m].iter().sum()).collect();
+    let mass: Vec<f32> = (0..n)
+        .map(|i| plan[i * m..(i + 1) * m].iter().sum())
+        .collect();
     let target: [Vec<[f32; D]>; 3] = std::array::from_fn(|f| {
         (0..n)
             .map(|i| {
@@ -241,7 +243,12 @@ fn approx<const D: usize>(gen: &[[f32; D]], tgt: [&[[f32; D]]; 3]) -> Matched<D>
 
 /// L_M (Eq. 6) over groups of `r` consecutive points and, if `grad`, its gradient added (scaled by
 /// `scale`).
-fn mingling<const D: usize>(p: &[[f32; D]], r: usize, scale: f32, grad: Option<&mut [[f32; D]]>) -> f64 {
+fn mingling<const D: usize>(
+    p: &[[f32; D]],
+    r: usize,
+    scale: f32,
+    grad: Option<&mut [[f32; D]]>,
+) -> f64 {
     let groups: Vec<&[[f32; D]]> = p.chunks(r).collect();
     let g_count = groups.len();
     if g_count == 0 {
@@ -322,7 +329,8 @@ pub fn patch_loss<const D: usize>(
         let e_s = sub(gen[1][i], y[1]);
         t.l_s += m as f64 * sq(e_s);
         let gv = sub(gen[2][i], gen[1][i]);
-        let ga: [f32; D] = std::array::from_fn(|a| gen[2][i][a] - 2.0 * gen[1][i][a] + gen[0][i][a]);
+        let ga: [f32; D] =
+            std::array::from_fn(|a| gen[2][i][a] - 2.0 * gen[1][i][a] + gen[0][i][a]);
         let yv = sub(y[2], y[1]);
         let ya: [f32; D] = std::array::from_fn(|a| y[2][a] - 2.0 * y[1][a] + y[0][a]);
         let e_v = sub(gv, yv);

@@ -7,7 +7,9 @@ use crate::io::patches::{read_patch_batch, PatchBatch};
 use crate::io::sequence::{Meta, Sequence, SequenceWriter};
 use crate::io::{self, IoError};
 use crate::particles::Particles;
-use crate::points::patch::run::{frame_range, read_tracked, DecomposeOptions, RunError as PatchRunError};
+use crate::points::patch::run::{
+    frame_range, read_tracked, DecomposeOptions, RunError as PatchRunError,
+};
 use crate::points::patch::{Decomposer, PAD};
 use crate::spatial::shuffled;
 use crate::vecn;
@@ -85,11 +87,13 @@ impl Model {
         let mj = dir.join(MODEL_JSON);
         let json: ModelJson = io::read_json(&mj)?;
         if json.format != "pc-upsample" {
-            return Err(IoError::format(&mj, format!("a '{}' model, not pc-upsample's", json.format)).into());
+            return Err(IoError::format(
+                &mj,
+                format!("a '{}' model, not pc-upsample's", json.format),
+            )
+            .into());
         }
-        json.net
-            .validate()
-            .map_err(|e| IoError::format(&mj, e))?;
+        json.net.validate().map_err(|e| IoError::format(&mj, e))?;
         let mut m = Model::new(json)?;
         let w = dir.join(MODEL_WEIGHTS);
         m.varmap
@@ -107,8 +111,7 @@ impl Model {
             .save(&tmp)
             .map_err(|e| IoError::format(&w, format!("cannot save the weights: {e}")))?;
         io::rename(&tmp, &w)?;
-        io::write_json(&dir.join(MODEL_JSON), &self.json)
-            .map_err(RunError::from)
+        io::write_json(&dir.join(MODEL_JSON), &self.json).map_err(RunError::from)
     }
 
     /// The network on P patches `x` [P, k_max, F]: the batch (with its grouping) and the
@@ -164,7 +167,10 @@ fn check_batch(path: &Path, b: &PatchBatch, net: Option<&NetConfig>) -> Result<(
     if b.frames != 3 {
         return Err(IoError::format(
             path,
-            format!("{} frames per patch; training and evaluation need t − 1, t, t + 1", b.frames),
+            format!(
+                "{} frames per patch; training and evaluation need t − 1, t, t + 1",
+                b.frames
+            ),
         )
         .into());
     }
@@ -371,7 +377,9 @@ pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunEr
     let pb = read_patch_batch(pairs)?;
     check_batch(pairs, &pb, None)?;
     if o.epochs == 0 || o.batch == 0 {
-        return Err(RunError::Usage("--epochs and --batch must be positive".into()));
+        return Err(RunError::Usage(
+            "--epochs and --batch must be positive".into(),
+        ));
     }
     let resume = o.resume && out.join(MODEL_JSON).is_file();
     let mut model = if resume {
@@ -382,7 +390,8 @@ pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunEr
         let r = o
             .factor
             .unwrap_or(((pb.n_max as f64 / pb.k_max as f64).round() as usize).max(1));
-        let net = NetConfig::paper(pb.dim, pb.features, pb.k_max, r, o.variant).scaled(o.width_scale);
+        let net =
+            NetConfig::paper(pb.dim, pb.features, pb.k_max, r, o.variant).scaled(o.width_scale);
         net.validate().map_err(RunError::Usage)?;
         Model::new(ModelJson {
             format: "pc-upsample".into(),
@@ -413,8 +422,7 @@ pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunEr
     let mut trainer = Trainer::new(&model, o.lr, o.decay)?;
     let first = model.json.history.last().map_or(0, |e| e.epoch + 1);
     let per_epoch = pb.len().div_ceil(o.batch);
-    let total = (o.epochs.saturating_sub(first) * per_epoch)
-        .min(o.max_steps.unwrap_or(usize::MAX));
+    let total = (o.epochs.saturating_sub(first) * per_epoch).min(o.max_steps.unwrap_or(usize::MAX));
     let bar = crate::cli::progress(total as u64, "steps");
     let mut done = 0usize;
     let step_clock = Instant::now();
@@ -601,7 +609,8 @@ fn run_dim<const D: usize>(
         let kept: Vec<Vec<usize>> = (0..np)
             .into_par_iter()
             .map(|p| {
-                let mut mem: Vec<usize> = d.members[d.offsets[p] as usize..d.offsets[p + 1] as usize]
+                let mut mem: Vec<usize> = d.members
+                    [d.offsets[p] as usize..d.offsets[p + 1] as usize]
                     .iter()
                     .map(|&j| j as usize)
                     .collect();
@@ -628,9 +637,7 @@ fn run_dim<const D: usize>(
             let mut x = vec![PAD; chunk.len() * k_max * f];
             for (bi, &p) in chunk.iter().enumerate() {
                 let c = d.centers[p];
-                let vc = fr
-                    .find(d.anchors[p])
-                    .map_or([0f32; D], |i| fr.vel[i]);
+                let vc = fr.find(d.anchors[p]).map_or([0f32; D], |i| fr.vel[i]);
                 for (row, &j) in kept[p].iter().enumerate() {
                     let o = (bi * k_max + row) * f;
                     let dx = vecn::scale(vecn::sub(fr.pos[j], c), inv_r);

@@ -27,7 +27,12 @@ fn random_patch(k: usize, k_max: usize, seed: u64) -> Vec<f32> {
 
 fn out(net: &UpsampleNet, x: Vec<f32>) -> Vec<f32> {
     let b = Batch::new(&net.cfg, x);
-    net.forward(&b).unwrap().flatten_all().unwrap().to_vec1().unwrap()
+    net.forward(&b)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap()
 }
 
 #[test]
@@ -90,7 +95,10 @@ fn permuting_inputs_permutes_output_groups() {
     let (a, b) = (as_pts(&base), as_pts(&got));
     let la = patch_loss([&a, &a, &a], [&tgt, &tgt, &tgt], 4, &w, None);
     let lb = patch_loss([&b, &b, &b], [&tgt, &tgt, &tgt], 4, &w, None);
-    assert!((la.l_s - lb.l_s).abs() < 1e-6 * la.l_s.max(1.0), "{la:?} {lb:?}");
+    assert!(
+        (la.l_s - lb.l_s).abs() < 1e-6 * la.l_s.max(1.0),
+        "{la:?} {lb:?}"
+    );
 }
 
 #[test]
@@ -124,7 +132,11 @@ fn assignment_with_replicated_targets_uses_every_target() {
     }
     assert!(uses.iter().all(|&u| (2..=3).contains(&u)), "{uses:?}");
     // equal sizes: a bijection
-    let phi = assignment(&gen, &gen.iter().rev().copied().collect::<Vec<_>>(), Matching::Bisect);
+    let phi = assignment(
+        &gen,
+        &gen.iter().rev().copied().collect::<Vec<_>>(),
+        Matching::Bisect,
+    );
     let mut seen = phi.clone();
     seen.sort();
     assert_eq!(seen, (0..10).collect::<Vec<_>>());
@@ -136,19 +148,35 @@ fn loss_gradients_match_finite_differences() {
     let mut r = Lcg(11);
     let tgt: [Vec<[f32; 2]>; 3] = std::array::from_fn(|f| {
         (0..6)
-            .map(|i| [i as f32 * 0.3 + 0.02 * f as f32, (i % 2) as f32 * 0.4 - 0.01 * f as f32])
+            .map(|i| {
+                [
+                    i as f32 * 0.3 + 0.02 * f as f32,
+                    (i % 2) as f32 * 0.4 - 0.01 * f as f32,
+                ]
+            })
             .collect()
     });
     // generated points near their targets (so that φ is unique and stable), r = 2
     let gen: [Vec<[f32; 2]>; 3] = std::array::from_fn(|f| {
         tgt[f]
             .iter()
-            .map(|t| [t[0] + 0.05 * (r.next_f32() - 0.5), t[1] + 0.05 * (r.next_f32() - 0.5)])
+            .map(|t| {
+                [
+                    t[0] + 0.05 * (r.next_f32() - 0.5),
+                    t[1] + 0.05 * (r.next_f32() - 0.5),
+                ]
+            })
             .collect()
     });
     let w = weights(Matching::Auction);
     let eval = |g: &[Vec<[f32; 2]>; 3]| -> LossTerms {
-        patch_loss([&g[0], &g[1], &g[2]], [&tgt[0], &tgt[1], &tgt[2]], 2, &w, None)
+        patch_loss(
+            [&g[0], &g[1], &g[2]],
+            [&tgt[0], &tgt[1], &tgt[2]],
+            2,
+            &w,
+            None,
+        )
     };
     let mut grad: [Vec<[f32; 2]>; 3] = std::array::from_fn(|_| vec![[0.0; 2]; 6]);
     {
@@ -173,7 +201,10 @@ fn loss_gradients_match_finite_differences() {
                 m[f][i][a] -= h;
                 let fd = (eval(&p).total - eval(&m).total) / (2.0 * h as f64);
                 let g = grad[f][i][a] as f64;
-                assert!((fd - g).abs() < 2e-3 * (1.0 + fd.abs()), "frame {f} point {i}.{a}: fd {fd} vs {g}");
+                assert!(
+                    (fd - g).abs() < 2e-3 * (1.0 + fd.abs()),
+                    "frame {f} point {i}.{a}: fd {fd} vs {g}"
+                );
             }
         }
     }
@@ -192,7 +223,10 @@ fn approxmatch_is_near_the_exact_emd_for_equal_sets() {
     let soft = patch_loss([&a, &a, &a], [&b, &b, &b], 1, &w, None).l_s;
     // a soft plan's cost is at least the optimum, and annealing brings it close
     eprintln!("exact {exact}, approx {soft}");
-    assert!(soft >= exact * 0.999 && soft < exact * 2.5, "exact {exact}, approx {soft}");
+    assert!(
+        soft >= exact * 0.999 && soft < exact * 2.5,
+        "exact {exact}, approx {soft}"
+    );
     // identical sets: both are (almost) zero
     let same = patch_loss([&a, &a, &a], [&a, &a, &a], 1, &w, None).l_s;
     assert!(same < 0.1 * exact, "{same}");
@@ -304,11 +338,22 @@ fn short_training_lowers_the_losses_and_the_temporal_terms_beat_previous_work() 
     };
     let full = train(Variant::Full, &data, 150);
     let prev = train(Variant::PreviousWork, &data, 150);
-    let (tf, tp) = (evaluate(&full, &held, 8).unwrap(), evaluate(&prev, &held, 8).unwrap());
+    let (tf, tp) = (
+        evaluate(&full, &held, 8).unwrap(),
+        evaluate(&prev, &held, 8).unwrap(),
+    );
     eprintln!("untrained {full0:?}\nfull {tf:?}\nprevious {tp:?}");
     assert!(tf.l_s < 0.95 * full0.l_s, "L_S {} -> {}", full0.l_s, tf.l_s);
-    assert!(tf.l_s < 0.5 * tp.l_s, "L_S: full {} vs previous work {}", tf.l_s, tp.l_s);
+    assert!(
+        tf.l_s < 0.5 * tp.l_s,
+        "L_S: full {} vs previous work {}",
+        tf.l_s,
+        tp.l_s
+    );
     assert!(tf.l_ev < full0.l_ev && tf.l_ea < full0.l_ea && tf.l_m < full0.l_m);
-    assert!(tf.l_ev < tp.l_ev && tf.l_ea < tp.l_ea, "temporal terms: full {tf:?} previous {tp:?}");
+    assert!(
+        tf.l_ev < tp.l_ev && tf.l_ea < tp.l_ea,
+        "temporal terms: full {tf:?} previous {tp:?}"
+    );
     assert!(tf.l_n < tp.l_n, "variable output size");
 }

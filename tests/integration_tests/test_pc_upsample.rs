@@ -1,0 +1,213 @@
+//! pc-upsample through the binary: fit on pc-patch pairs of a moving ball, eval, run on a
+//! low-res sequence, and bad input.
+use super::test_pc_patch::write_moving_ball;
+use super::{ok_json, run_tool, workdir};
+use liquid::io::sequence::Sequence;
+use std::path::Path;
+
+fn fails(out: &std::process::Output, code: i32, what: &str) {
+    super::fails_with("pc-upsample", out, code, what)
+}
+
+/// Pairs from a high-res ball (spacing 0.02), a model trained on them for a few steps, and a
+/// low-res run of the same ball (spacing 0.04): r = 8.
+fn setup(d: &Path) {
+    write_moving_ball(&d.join("hi"), 5, 0.02, 0.02);
+    write_moving_ball(&d.join("lo"), 4, 0.04, 0.02);
+    let o = |a: &[&str]| run_tool("pc-patch", d, a);
+    ok_json(&o(&[
+        "pairs",
+        "hi",
+        "--factor",
+        "8",
+        "--k-max",
+        "128",
+        "--n-max",
+        "1024",
+        "--patches-per-frame",
+        "3",
+        "-o",
+        "pairs.npz",
+        "--quiet",
+    ]));
+}
+
+#[test]
+fn fit_eval_and_run_on_a_moving_ball() {
+    let d = workdir("pcu-run");
+    setup(&d);
+    let u = |a: &[&str]| run_tool("pc-upsample", &d, a);
+    let s = ok_json(&u(&[
+        "fit",
+        "pairs.npz",
+        "--val",
+        "pairs.npz",
+        "-o",
+        "model",
+        "--epochs",
+        "2",
+        "--width-scale",
+        "0.125",
+        "--json",
+        "--quiet",
+    ]));
+    assert!(s["steps"].as_u64().unwrap() >= 2, "{s}");
+    assert!(s["val"]["l_s"].as_f64().unwrap() > 0.0, "{s}");
+    assert!(d.join("model/model.safetensors").is_file() && d.join("model/model.json").is_file());
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("model/model.json")).unwrap())
+            .unwrap();
+    assert_eq!(m["net"]["r"], 8);
+    assert_eq!(m["history"].as_array().unwrap().len(), 2);
+    // --resume continues from the saved epoch count
+    let s2 = ok_json(&u(&[
+        "fit",
+        "pairs.npz",
+        "-o",
+        "model",
+        "--epochs",
+        "3",
+        "--resume",
+        "--json",
+        "--quiet",
+    ]));
+    assert_eq!(s2["epochs"], 3);
+    // Table 1 row with numbers
+    let e = u(&["eval", "--model", "model", "pairs.npz"]);
+    let text = String::from_utf8_lossy(&ok_json_text(&e)).to_string();
+    assert!(
+        text.contains("| L_S | L_N | L_M | L_2V | L_2A | L_EV | L_EA |"),
+        "{text}"
+    );
+    let row = text
+        .lines()
+        .find(|l| l.starts_with("| full"))
+        .expect("a row");
+    let nums: Vec<f64> = row
+        .split('|')
+        .skip(2)
+        .filter_map(|c| c.trim().parse().ok())
+        .collect();
+    assert_eq!(nums.len(), 7, "{row}");
+    assert!(nums.iter().all(|v| v.is_finite() && *v >= 0.0), "{row}");
+    // run: every input point yields r points (generated, or the sub-cell pattern)
+    let r = ok_json(&u(&[
+        "run", "--model", "model", "lo", "-o", "up", "--vtk", "--json", "--quiet",
+    ]));
+    assert_eq!(r["frames"], 4);
+    let (n_in, n_out) = (
+        r["input_points"].as_u64().unwrap(),
+        r["output_points"].as_u64().unwrap(),
+    );
+    assert_eq!(n_out, 8 * n_in, "{r}");
+    assert!(r["passed_through"].as_u64().unwrap() < n_in / 10, "{r}");
+    let radius = m["radius"].as_f64().unwrap() as f32;
+    let lo = Sequence::open(&d.join("lo")).unwrap();
+    let up = Sequence::open(&d.join("up")).unwrap();
+    assert_eq!(up.len(), 4);
+    assert!(d.join("up/frames.pvd").is_file());
+    for f in 0..4 {
+        let a = lo.read(f).unwrap().into_dim::<3>().unwrap();
+        let b = up.read(f).unwrap().into_dim::<3>().unwrap();
+        let (mut lo_b, mut hi_b) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        for p in &a.pos {
+            for k in 0..3 {
+                lo_b[k] = lo_b[k].min(p[k]);
+                hi_b[k] = hi_b[k].max(p[k]);
+            }
+        }
+        for p in &b.pos {
+            for k in 0..3 {
+                assert!(
+                    p[k] >= lo_b[k] - radius && p[k] <= hi_b[k] + radius,
+                    "{p:?} outside"
+                );
+            }
+        }
+        let src = b.source.as_ref().expect("source per point");
+        assert_eq!(src.len(), b.pos.len());
+        let mut count = vec![0; a.pos.len()];
+        for &s in src {
+            count[s as usize] += 1;
+        }
+        assert!(
+            count.iter().all(|&c| c == 8),
+            "each input point is the source of r points, once"
+        );
+    }
+}
+
+fn ok_json_text(out: &std::process::Output) -> Vec<u8> {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out.stdout.clone()
+}
+
+#[test]
+fn bad_input_is_refused() {
+    let d = workdir("pcu-bad");
+    setup(&d);
+    let u = |a: &[&str]| run_tool("pc-upsample", &d, a);
+    fails(&u(&["fit", "nope.npz", "-o", "m"]), 1, "nope.npz");
+    std::fs::write(
+        d.join("trunc.npz"),
+        &std::fs::read(d.join("pairs.npz")).unwrap()[..500],
+    )
+    .unwrap();
+    fails(&u(&["fit", "trunc.npz", "-o", "m"]), 1, "trunc.npz");
+    fails(
+        &u(&["fit", "pairs.npz", "-o", "m", "--epochs", "0"]),
+        2,
+        "--epochs",
+    );
+    fails(&u(&["fit", "pairs.npz", "-o", "m", "--lr", "0"]), 2, "--lr");
+    assert!(!d.join("m").exists(), "no model written on bad input");
+    fails(
+        &u(&["eval", "--model", "missing", "pairs.npz"]),
+        1,
+        "missing",
+    );
+    fails(
+        &u(&["run", "--model", "missing", "lo", "-o", "up"]),
+        1,
+        "missing",
+    );
+    // a model of another dimension
+    ok_json(&u(&[
+        "fit",
+        "pairs.npz",
+        "-o",
+        "m3",
+        "--max-steps",
+        "1",
+        "--width-scale",
+        "0.125",
+        "--quiet",
+    ]));
+    let seq2 = d.join("lo2");
+    liquid::io::sequence::SequenceWriter::create(
+        &seq2,
+        liquid::io::sequence::Meta::new("test", 2, 0.02, 0.04, vec![0.0; 2], vec![1.0; 2]),
+        false,
+    )
+    .unwrap()
+    .write(
+        0,
+        &liquid::Particles::<2>::at_rest(vec![[0.5, 0.5], [0.52, 0.5]]),
+    )
+    .unwrap();
+    fails(
+        &u(&["run", "--model", "m3", "lo2", "-o", "up2"]),
+        2,
+        "2D sequence",
+    );
+    assert!(!d.join("up2").exists());
+    fails(
+        &u(&["run", "--model", "m3", "lo", "-o", "up3", "--radius", "0"]),
+        2,
+        "--radius",
+    );
+}
