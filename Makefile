@@ -30,8 +30,8 @@ test:
 
 # Data stages depend on their input files; the tools are order-only prerequisites (built when
 # missing, but a rebuilt tool does not redo the data: `make clean` or delete a stage to redo it).
-# The demo grows with each tool. This version has all tools but pc-upsample: it runs paper A's
-# chain end to end and paper B's up to the training pairs, and says what is missing.
+# The demo runs paper A's chain end to end and paper B's from the two simulations to Table 1 and
+# an upsampled sequence.
 SRC        := $(shell find src -name '*.rs') Cargo.toml
 DEMO_SWEEP := testdata/demo_drop2d_sweep.json
 DEMO_RUNS  := $(foreach i,$(shell seq -f %05g 0 15),$(OUT)/drop2d/run_$(i)/frames.pvd)
@@ -49,7 +49,7 @@ $(OUT)/dam3d-low/frames.pvd: | $(BIN)/sph-sim
 $(OUT)/dam3d-high/frames.pvd: | $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.005715 --duration 0.2 --fps 50 -o $(@D) --vtk --quiet
 
-$(BIN)/sdf-from-particles $(BIN)/eval-metrics $(BIN)/optical-flow-defo $(BIN)/pc-patch $(BIN)/defo-train: $(SRC)
+$(BIN)/sdf-from-particles $(BIN)/eval-metrics $(BIN)/optical-flow-defo $(BIN)/pc-patch $(BIN)/defo-train $(BIN)/pc-upsample: $(SRC)
 	$(CARGO) build --release --bins
 
 # paper A: the SDF of frame 10 of every sweep run (2D), and one space-time grid of a 3D run
@@ -75,17 +75,32 @@ $(OUT)/eval2d.txt: $(OUT)/model2d/model.json
 	$(BIN)/defo-train eval --model $(OUT)/model2d $(OUT)/sdf2d > $@
 $(OUT)/gen2d.npz: $(OUT)/model2d/model.json
 	$(BIN)/defo-train generate --model $(OUT)/model2d --alpha 0.5,0.5 -o $@ --vtk --quiet
-# paper B: training pairs from the high-res run (low-res input by down-sampling, r = 8) and the
-# temporally coherent patch decomposition of the low-res run
+# paper B: training pairs from the high-res run's frames 0-7 and held-out pairs from frames 8-10
+# (low-res input by down-sampling, r = 8), both variants of Table 1 trained briefly (half-width
+# networks), Table 1 on the held-out pairs, the low-res run upsampled through the temporally
+# coherent decomposition, and the decomposition itself
+PB_PAIRS   := --factor 8 --k-max 128 --n-max 1024 --patches-per-frame 16
+PB_FIT     := --epochs 8 --width-scale 0.5 --quiet
 $(OUT)/pairs3d.npz: $(OUT)/dam3d-high/frames.pvd | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(OUT)/dam3d-high --factor 8 --patches-per-frame 8 -o $@ --vtk --quiet
+	$(BIN)/pc-patch pairs $(OUT)/dam3d-high $(PB_PAIRS) --frames 0:8:1 -o $@ --vtk --quiet
+$(OUT)/pairs3d-test.npz: $(OUT)/dam3d-high/frames.pvd | $(BIN)/pc-patch
+	$(BIN)/pc-patch pairs $(OUT)/dam3d-high $(PB_PAIRS) --frames 8:11:1 --seed 1 -o $@ --quiet
+$(OUT)/up3d-model/model.json: $(OUT)/pairs3d.npz $(OUT)/pairs3d-test.npz | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample fit $(OUT)/pairs3d.npz --val $(OUT)/pairs3d-test.npz -o $(@D) $(PB_FIT)
+$(OUT)/up3d-model-pw/model.json: $(OUT)/pairs3d.npz $(OUT)/pairs3d-test.npz | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample fit $(OUT)/pairs3d.npz --val $(OUT)/pairs3d-test.npz -o $(@D) --variant previous-work $(PB_FIT)
+$(OUT)/table1-3d.txt: $(OUT)/up3d-model/model.json $(OUT)/up3d-model-pw/model.json
+	$(BIN)/pc-upsample eval --model $(OUT)/up3d-model-pw $(OUT)/pairs3d-test.npz > $@
+	$(BIN)/pc-upsample eval --model $(OUT)/up3d-model $(OUT)/pairs3d-test.npz | tail -n 1 >> $@
+$(OUT)/up3d/frames.pvd: $(OUT)/up3d-model/model.json $(OUT)/dam3d-low/frames.pvd
+	$(BIN)/pc-upsample run --model $(OUT)/up3d-model $(OUT)/dam3d-low -o $(@D) --vtk --quiet
 $(OUT)/patches3d/patches.json: $(OUT)/dam3d-low/frames.pvd | $(BIN)/pc-patch
 	$(BIN)/pc-patch decompose $(OUT)/dam3d-low -o $(@D) --vtk --quiet
 # numbers: the high-res dam break's front against Martin & Moyce, the two resolutions' clouds
 $(OUT)/dam3d-high-sim.csv: $(OUT)/dam3d-high/frames.pvd | $(BIN)/eval-metrics
 	$(BIN)/eval-metrics sim $(OUT)/dam3d-high --csv $@ > /dev/null
 
-demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz $(OUT)/dam3d-high-sim.csv $(OUT)/defo2d-beta11.npz $(OUT)/eval2d.txt $(OUT)/gen2d.npz $(OUT)/pairs3d.npz $(OUT)/patches3d/patches.json
+demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz $(OUT)/dam3d-high-sim.csv $(OUT)/defo2d-beta11.npz $(OUT)/eval2d.txt $(OUT)/gen2d.npz $(OUT)/pairs3d.npz $(OUT)/patches3d/patches.json $(OUT)/table1-3d.txt $(OUT)/up3d/frames.pvd
 	@echo
 	@echo "make demo: simulations and SDFs done; open these in ParaView:"
 	@for f in $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd; do echo "  $$f"; done
@@ -96,6 +111,7 @@ demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OU
 	@echo "  $(OUT)/gen2d.vti   (defo-train's SDF for alpha = (0.5, 0.5))"
 	@echo "  $(OUT)/pairs3d_sample.vtp   (training pairs: role 0 input, 1 target)"
 	@echo "  $(OUT)/patches3d/points.pvd, centres.pvd   (the low-res run coloured by patch)"
+	@echo "  $(OUT)/up3d/frames.pvd   (the low-res run upsampled by pc-upsample, r = 8; 'source' per point)"
 	@echo
 	@echo "make demo: dam break (high res) per frame, T = t sqrt(2g/a), front x/a, column height y/a ($(OUT)/dam3d-high-sim.csv):"
 	@cut -d, -f2,11,12,13 $(OUT)/dam3d-high-sim.csv | column -t -s, | sed 's/^/  /'
@@ -104,10 +120,13 @@ demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OU
 	@$(BIN)/eval-metrics sdf $(OUT)/defo2d-beta11.npz $(OUT)/sdf2d/run_00015/sdf_00010.npz --baseline $(OUT)/sdf2d/run_00000/sdf_00010.npz | sed 's/^/  /'
 	@echo "make demo: "; sed 's/^/  /' $(OUT)/eval2d.txt
 	@echo "  (paper A, Liquid 2D: parameter network 59.4%, full 26.6%; make paper-a-2d runs a 20 x 20 sweep)"
-	@echo "make demo: paper B's training pairs ($(OUT)/pairs3d.npz) and patch decomposition:"
+	@echo "make demo: paper B's training pairs ($(OUT)/pairs3d.npz, held out: pairs3d-test.npz) and patch decomposition:"
 	@python3 -c "import numpy as np; z = np.load('$(OUT)/pairs3d.npz'); print('  %d pairs, x %s, y %s, mean k %.1f, mean n %.1f' % (len(z['radius']), z['x'].shape, z['y'].shape, z['k'].mean(), z['n'].mean()))"
 	@python3 -c "import json; m = json.load(open('$(OUT)/patches3d/patches.json')); print('  %d frames decomposed, patch radius %.4f' % (len(m['frames']), m['radius']))"
-	@echo "make demo: not built yet, so not run: pc-upsample (the rest of the paper B chain)."
+	@echo "make demo: paper B's Table 1 on the held-out pairs (8 epochs, half-width networks; $(OUT)/table1-3d.txt):"
+	@sed 's/^/  /' $(OUT)/table1-3d.txt
+	@echo "  (paper B, 3D: previous work 0.0948 0.494 10.558 0.325 1.299 0.19 0.365; full 0.0346 0.00406 3.848 8.04e-4 2.0e-6 0.00179 7.09e-4)"
+	@python3 -c "import json; m = json.load(open('$(OUT)/up3d/meta.json')); print('  upsampled run: $(OUT)/up3d (%s, spacing %.4f)' % (m['tool'], m['spacing']))"
 
 # paper A, 2D: a 20 x 20 sweep of drop-2d (drop x and size), the SDF of frame 10 of every run
 # (64^2), end-point deformations on 33^2, both networks, and fig. 4's ablation on the held-out

@@ -149,10 +149,10 @@ fn emit<T: serde::Serialize>(json: bool, s: &T) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Table 1's header and one row.
-fn table(label: &str, t: &LossTerms) -> String {
+/// Table 1's header (with the patch count) and one row.
+fn table(label: &str, patches: usize, t: &LossTerms) -> String {
     format!(
-        "| | L_S | L_N | L_M | L_2V | L_2A | L_EV | L_EA |\n|---|---|---|---|---|---|---|---|\n| {label} | {:.4} | {:.4} | {:.3} | {:.3e} | {:.3e} | {:.3e} | {:.3e} |",
+        "| {patches} patches | L_S | L_N | L_M | L_2V | L_2A | L_EV | L_EA |\n|---|---|---|---|---|---|---|---|\n| {label} | {:.4} | {:.4} | {:.3} | {:.3e} | {:.3e} | {:.3e} | {:.3e} |",
         t.l_s, t.l_n, t.l_m, t.l_2v, t.l_2a, t.l_ev, t.l_ea
     )
 }
@@ -240,7 +240,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                     Variant::Full => "full",
                     Variant::PreviousWork => "previous work",
                 };
-                println!("{} ({} patches)", table(label, &r.terms), r.patches);
+                println!("{}", table(label, r.patches, &r.terms));
             }
         }
         Cmd::Run {
