@@ -127,6 +127,25 @@ fn main() {
         pts / inference
     );
     println!("|   of which grouping (ball query, FPS, 3-NN) | {t_plan:.3} s | |");
+    if std::env::var("UPSAMPLE_BENCH_INFER_ONLY").is_ok() {
+        return;
+    }
+    // the network alone on 4 patch-frames: forward, backward of Σ y·g (g fixed), Adam
+    {
+        use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+        let mut opt = AdamW::new(model.varmap.all_vars(), ParamsAdamW::default()).unwrap();
+        let mut t_net = f64::INFINITY;
+        for _ in 0..reps {
+            let t = Instant::now();
+            let batch = Batch::new(&net, x.clone());
+            let y = model.net.forward(&batch).unwrap();
+            let g = (y.ones_like().unwrap() * 0.01).unwrap();
+            let grads = (y * g).unwrap().sum_all().unwrap().backward().unwrap();
+            opt.step(&grads).unwrap();
+            t_net = t_net.min(t.elapsed().as_secs_f64());
+        }
+        println!("| network step, batch {b} (forward, backward, Adam; as the PyTorch script) | {t_net:.3} s | |");
+    }
     if std::env::var("UPSAMPLE_BENCH_DETAIL").is_ok() {
         let t = Instant::now();
         let batch = Batch::new(&net, pb.x.clone());

@@ -68,6 +68,36 @@ fn tensor(data: Vec<f32>, shape: (usize, usize), like: &Tensor) -> candle_core::
     Tensor::from_vec(data, shape, like.device())
 }
 
+/// tanh by a [13/6] rational approximation (plain multiply-adds: `mul_add` without the FMA
+/// target feature is a libm call) on [−7.9, 7.9] (the coefficients of Eigen's float
+/// tanh): branch-free, so the loops over it vectorise; within 2e-7 of the exact value, about ten
+/// times faster than libm's `tanhf`, which took half of the network's time.
+#[inline(always)]
+pub fn tanh(x: f32) -> f32 {
+    const A: [f32; 7] = [
+        4.893_524_6e-3,
+        6.372_619_3e-4,
+        1.485_722_4e-5,
+        5.122_297e-8,
+        -8.604_672e-11,
+        2.000_188e-13,
+        -2.760_768_5e-16,
+    ];
+    const B: [f32; 4] = [4.893_525e-3, 2.268_434_6e-3, 1.185_347_1e-4, 1.198_258_4e-6];
+    let x = x.clamp(-7.905_311, 7.905_311);
+    let x2 = x * x;
+    let p = x2 * A[6] + A[5];
+    let p = x2 * p + A[4];
+    let p = x2 * p + A[3];
+    let p = x2 * p + A[2];
+    let p = x2 * p + A[1];
+    let p = x2 * p + A[0];
+    let q = x2 * B[3] + B[2];
+    let q = x2 * q + B[1];
+    let q = x2 * q + B[0];
+    x * p / q
+}
+
 /// tanh' from the output: g·(1 − y²).
 fn dtanh(g: &[f32], y: &[f32]) -> Vec<f32> {
     let mut d = vec![0f32; g.len()];
@@ -156,7 +186,7 @@ impl CustomOp2 for BiasTanh {
             .for_each(|(y, x)| {
                 for (yr, xr) in y.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
                     for ((y, x), b) in yr.iter_mut().zip(xr).zip(b) {
-                        *y = (x + b).tanh();
+                        *y = tanh(x + b);
                     }
                 }
             });
@@ -226,7 +256,7 @@ impl CustomOp2 for GroupTanh {
                 for (yr, &i) in y.chunks_exact_mut(c).zip(idx) {
                     let pr = &p[i as usize * c..(i as usize + 1) * c];
                     for ((y, p), q) in yr.iter_mut().zip(pr).zip(qm) {
-                        *y = (p - q).tanh();
+                        *y = tanh(p - q);
                     }
                 }
             });
@@ -335,7 +365,7 @@ impl CustomOp2 for MaxBiasTanh {
             |arg, (y, zm)| {
                 argmax_rows(zm, k, c, arg, y);
                 for (y, b) in y.iter_mut().zip(b) {
-                    *y = (*y + b).tanh();
+                    *y = tanh(*y + b);
                 }
             },
         );
@@ -510,6 +540,19 @@ mod tests {
             }
         }
         (idx, seg)
+    }
+
+    #[test]
+    fn fast_tanh_is_accurate() {
+        let mut worst = 0f64;
+        for i in -200_000..=200_000 {
+            let x = i as f32 * 1e-4;
+            let e = (tanh(x) as f64 - (x as f64).tanh()).abs();
+            worst = worst.max(e);
+        }
+        assert!(worst < 5e-7, "max error {worst}");
+        assert_eq!(tanh(40.0), tanh(7.905_311));
+        assert!((tanh(40.0) - 1.0).abs() < 1e-6 && tanh(0.0) == 0.0);
     }
 
     #[test]
