@@ -15,6 +15,9 @@ use liquid::points::upsample::run::{Model, ModelJson, Trainer};
 use liquid::points::upsample::{Batch, NetConfig, Variant};
 use std::time::Instant;
 
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 struct Rng(u64);
 
 impl Rng {

@@ -11,6 +11,12 @@ use std::process::ExitCode;
 
 const TOOL: &str = "pc-upsample";
 
+/// The network allocates and frees activation buffers of tens of MB per op; glibc hands them
+/// back to the kernel each time and the next op faults them in again (40% of an inference
+/// batch, BENCHMARKS.md). mimalloc keeps them.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// The temporally coherent point super-resolution network of paper B (Prantl et al., "Tranquil
 /// Clouds", appendix B): four masked set-abstraction levels, feature propagation, r branches,
 /// trained with the EMD loss L_S, the temporal losses L_EV and L_EA and the mingling loss L_M on
