@@ -20,6 +20,7 @@ fn valid_args(tool: &str) -> &'static [&'static str] {
         "optical-flow-defo" => &["flow", "a.npz", "b.npz", "-o", "u.npz"],
         "pc-patch" => &["decompose", "seq", "-o", "patches"],
         "defo-train" => &["eval", "--model", "m", "test"],
+        "pc-upsample" => &["eval", "--model", "m", "test.npz"],
         _ => &[],
     }
 }
