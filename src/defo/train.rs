@@ -212,22 +212,14 @@ impl<const D: usize> Model<D> {
         let deformer =
             Deformer::new(psi0, us).map_err(|e| RunError::Defo(dir.display().to_string(), e))?;
         let mut m = Self::build(json, deformer)?;
-        let w = dir.join(MODEL_WEIGHTS);
-        m.varmap
-            .load(&w)
-            .map_err(|e| IoError::format(&w, format!("cannot load the weights: {e}")))?;
+        io::load_weights(&mut m.varmap, &dir.join(MODEL_WEIGHTS))?;
         Ok(m)
     }
 
     /// Writes the model directory (weights atomically through a temporary name).
     pub fn save(&self, dir: &Path) -> Result<(), RunError> {
         io::create_dir_all(dir)?;
-        let w = dir.join(MODEL_WEIGHTS);
-        let tmp = dir.join(".model.safetensors.tmp");
-        self.varmap
-            .save(&tmp)
-            .map_err(|e| IoError::format(&w, format!("cannot save the weights: {e}")))?;
-        io::rename(&tmp, &w)?;
+        io::save_weights(&self.varmap, &dir.join(MODEL_WEIGHTS))?;
         write_grid(&dir.join(&self.json.psi0), self.deformer.psi0(), None)?;
         for (f, u) in self.json.aligned.iter().zip(self.deformer.aligned()) {
             write_grid(&dir.join(f), u, None)?;

@@ -237,6 +237,23 @@ pub fn rename(from: &Path, to: &Path) -> Result<()> {
     std::fs::rename(from, to).map_err(|e| IoError::os(to, e))
 }
 
+/// Writes a network's variables as safetensors, atomically (through a temporary name beside it).
+pub fn save_weights(vm: &candle_nn::VarMap, path: &Path) -> Result<()> {
+    let name = path
+        .file_name()
+        .map_or("weights".into(), |n| n.to_string_lossy());
+    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    vm.save(&tmp)
+        .map_err(|e| IoError::format(path, format!("cannot save the weights: {e}")))?;
+    rename(&tmp, path)
+}
+
+/// Loads safetensors weights into the variables of `vm` (names and shapes must match).
+pub fn load_weights(vm: &mut candle_nn::VarMap, path: &Path) -> Result<()> {
+    vm.load(path)
+        .map_err(|e| IoError::format(path, format!("cannot load the weights: {e}")))
+}
+
 /// Reads a whole text file (JSON side files, sweep files).
 pub fn read_to_string(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))

@@ -90,6 +90,24 @@ pub fn emd_assignment_exact<const D: usize>(a: &[[f32; D]], b: &[[f32; D]]) -> V
     phi
 }
 
+/// The `k` nearest of `points` for every query, flat (k per query).
+fn nearest_lists<const D: usize>(points: &[[f32; D]], queries: &[[f32; D]], k: usize) -> Vec<u32> {
+    let tree: kiddo::ImmutableKdTree<f32, D> =
+        kiddo::ImmutableKdTree::new_from_slice(points).expect("non-empty");
+    queries
+        .par_iter()
+        .flat_map_iter(|q| {
+            tree.query(q)
+                .nearest_n::<kiddo::SquaredEuclidean<f32>>(
+                    std::num::NonZero::new(k).expect("k > 0"),
+                )
+                .execute()
+                .into_iter()
+                .map(|r| r.item as u32)
+        })
+        .collect()
+}
+
 /// An approximately optimal assignment by the auction algorithm with ε-scaling: persons `a` bid
 /// for objects `b` (benefit −|a − b|²), all unassigned persons in parallel each round (Jacobi
 /// auction). The final ε is `eps_rel`·(squared diameter)/n, so the mean cost is within
@@ -125,19 +143,7 @@ pub fn emd_assignment_auction<const D: usize>(
     // auction always terminates (and is ε-optimal on the candidate graph)
     let k = m.min(CANDIDATES);
     let cand: Vec<u32> = if k < m {
-        let tree: kiddo::ImmutableKdTree<f32, D> =
-            kiddo::ImmutableKdTree::new_from_slice(b).expect("non-empty");
-        a.par_iter()
-            .flat_map_iter(|q| {
-                tree.query(q)
-                    .nearest_n::<kiddo::SquaredEuclidean<f32>>(
-                        std::num::NonZero::new(k).expect("k > 0"),
-                    )
-                    .execute()
-                    .into_iter()
-                    .map(|r| r.item as u32)
-            })
-            .collect()
+        nearest_lists(b, a, k)
     } else {
         Vec::new()
     };
@@ -305,20 +311,7 @@ fn polish<const D: usize>(a: &[[f32; D]], b: &[[f32; D]], phi: &mut [usize]) {
         return;
     }
     let k = n.min(9);
-    let tree: kiddo::ImmutableKdTree<f32, D> =
-        kiddo::ImmutableKdTree::new_from_slice(a).expect("non-empty");
-    let nbrs: Vec<u32> = a
-        .par_iter()
-        .flat_map_iter(|q| {
-            tree.query(q)
-                .nearest_n::<kiddo::SquaredEuclidean<f32>>(
-                    std::num::NonZero::new(k).expect("k > 0"),
-                )
-                .execute()
-                .into_iter()
-                .map(|r| r.item as u32)
-        })
-        .collect();
+    let nbrs = nearest_lists(a, a, k);
     for _ in 0..4 {
         let mut swaps = 0;
         for i in 0..n {

@@ -95,22 +95,14 @@ impl Model {
         }
         json.net.validate().map_err(|e| IoError::format(&mj, e))?;
         let mut m = Model::new(json)?;
-        let w = dir.join(MODEL_WEIGHTS);
-        m.varmap
-            .load(&w)
-            .map_err(|e| IoError::format(&w, format!("cannot load the weights: {e}")))?;
+        io::load_weights(&mut m.varmap, &dir.join(MODEL_WEIGHTS))?;
         Ok(m)
     }
 
     /// Writes the model directory (weights through a temporary name).
     pub fn save(&self, dir: &Path) -> Result<(), RunError> {
         io::create_dir_all(dir)?;
-        let w = dir.join(MODEL_WEIGHTS);
-        let tmp = dir.join(".model.safetensors.tmp");
-        self.varmap
-            .save(&tmp)
-            .map_err(|e| IoError::format(&w, format!("cannot save the weights: {e}")))?;
-        io::rename(&tmp, &w)?;
+        io::save_weights(&self.varmap, &dir.join(MODEL_WEIGHTS))?;
         io::write_json(&dir.join(MODEL_JSON), &self.json).map_err(RunError::from)
     }
 
