@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build test demo bench bench-io bench-sph clean help paper-a paper-a-2d paper-a-4d
+.PHONY: all build test demo bench bench-io bench-sph clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d
 
 all: build
 
@@ -18,6 +18,8 @@ help:
 	@echo "make demo       the main job on a small embedded default (outputs in $(OUT)/)"
 	@echo "make paper-a-2d paper A's fig. 4 ablation on a 20 x 20 drop-2d sweep (about 10 minutes)"
 	@echo "make paper-a-4d the same on a 3 x 3 x 3 drop-3d sweep as 40^4 space-time SDFs (about 15 minutes)"
+	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break, r = 9, both variants (about 30 minutes)"
+	@echo "make paper-b-3d paper B's Table 1 in 3D: a dam break, r = 8, both variants (about an hour)"
 	@echo "make bench-io   I/O throughput against numpy"
 	@echo "make bench-sph  sph-sim on SPlisHSPlasH's dam-break scene (two sizes, about 5 minutes)"
 
@@ -127,6 +129,40 @@ demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OU
 	@sed 's/^/  /' $(OUT)/table1-3d.txt
 	@echo "  (paper B, 3D: previous work 0.0948 0.494 10.558 0.325 1.299 0.19 0.365; full 0.0346 0.00406 3.848 8.04e-4 2.0e-6 0.00179 7.09e-4)"
 	@python3 -c "import json; m = json.load(open('$(OUT)/up3d/meta.json')); print('  upsampled run: $(OUT)/up3d (%s, spacing %.4f)' % (m['tool'], m['spacing']))"
+
+# paper B, Table 1: training pairs from a high-res dam break (low-res input by Poisson-disk
+# down-sampling after smoothing, as the paper does), held out: the pairs of the last fifth of
+# the frames; both variants trained with the paper's settings (2D: r = 9, γ = μ = 10, batch 16,
+# 5 epochs; 3D: r = 8, γ = μ = 5, batch 4, 10 epochs), then Table 1 on the held-out pairs
+PB2 := $(OUT)/paper-b-2d
+PB3 := $(OUT)/paper-b-3d
+$(PB2)/hi/frames.pvd: | $(BIN)/sph-sim
+	$(BIN)/sph-sim --scene dam-break-2d --spacing 0.00142875 --duration 1.5 --fps 50 -o $(@D) --quiet
+$(PB3)/hi/frames.pvd: | $(BIN)/sph-sim
+	$(BIN)/sph-sim --scene dam-break-3d --duration 1.0 --fps 50 -o $(@D) --quiet
+$(PB2)/pairs.npz: $(PB2)/hi/frames.pvd | $(BIN)/pc-patch
+	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --k-max 100 --n-max 900 --patches-per-frame 48 --frames 0:60:1 -o $@ --quiet
+$(PB2)/test.npz: $(PB2)/hi/frames.pvd | $(BIN)/pc-patch
+	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --k-max 100 --n-max 900 --patches-per-frame 48 --frames 60:76:1 --seed 1 -o $@ --quiet
+$(PB3)/pairs.npz: $(PB3)/hi/frames.pvd | $(BIN)/pc-patch
+	$(BIN)/pc-patch pairs $(PB3)/hi --factor 8 --k-max 160 --n-max 1280 --patches-per-frame 16 --frames 0:40:1 -o $@ --quiet
+$(PB3)/test.npz: $(PB3)/hi/frames.pvd | $(BIN)/pc-patch
+	$(BIN)/pc-patch pairs $(PB3)/hi --factor 8 --k-max 160 --n-max 1280 --patches-per-frame 16 --frames 40:51:1 --seed 1 -o $@ --quiet
+$(PB2)/%/model.json: $(PB2)/pairs.npz $(PB2)/test.npz | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample fit $(PB2)/pairs.npz --val $(PB2)/test.npz -o $(@D) --variant $* --epochs 5 --batch 16 --quiet
+$(PB3)/%/model.json: $(PB3)/pairs.npz $(PB3)/test.npz | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample fit $(PB3)/pairs.npz --val $(PB3)/test.npz -o $(@D) --variant $* --epochs 10 --batch 4 --quiet
+$(OUT)/paper-b-%/table1.txt: $(OUT)/paper-b-%/previous-work/model.json $(OUT)/paper-b-%/full/model.json
+	$(BIN)/pc-upsample eval --model $(OUT)/paper-b-$*/previous-work $(OUT)/paper-b-$*/test.npz > $@
+	$(BIN)/pc-upsample eval --model $(OUT)/paper-b-$*/full $(OUT)/paper-b-$*/test.npz | tail -n 1 >> $@
+paper-b-2d: $(PB2)/table1.txt
+	@cat $<
+	@echo "paper B, 2D: previous work 0.0784 0.329 5.499 0.1 0.402 0.107 0.214; full 0.0487 0.00116 3.0307 2.1e-05 1.0e-06 6.52e-04 1.46e-04"
+paper-b-3d: $(PB3)/table1.txt
+	@cat $<
+	@echo "paper B, 3D: previous work 0.0948 0.494 10.558 0.325 1.299 0.19 0.365; full 0.0346 0.00406 3.848 8.04e-4 2.0e-6 0.00179 7.09e-4"
+paper-b: paper-b-2d paper-b-3d
+.PRECIOUS: $(PB2)/%/model.json $(PB3)/%/model.json
 
 # paper A, 2D: a 20 x 20 sweep of drop-2d (drop x and size), the SDF of frame 10 of every run
 # (64^2), end-point deformations on 33^2, both networks, and fig. 4's ablation on the held-out
