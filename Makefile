@@ -132,7 +132,9 @@ demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OU
 
 # paper B, Table 1: training pairs from a high-res dam break (low-res input by Poisson-disk
 # down-sampling after smoothing, as the paper does), held out: the pairs of the last fifth of
-# the frames; both variants trained with the paper's settings (2D: r = 9, γ = μ = 10, batch 16,
+# the frames (patch radius 5 low-res spacings in 2D, so that k_max = 100 fits a full patch as in
+# the paper; 4 in 3D, where the paper's 6 would mean ~900 points per patch, too much to train on 2
+# cores); both variants trained with the paper's settings (2D: r = 9, γ = μ = 10, batch 16,
 # 5 epochs; 3D: r = 8, γ = μ = 5, batch 4, 10 epochs), then Table 1 on the held-out pairs
 PB2 := $(OUT)/paper-b-2d
 PB3 := $(OUT)/paper-b-3d
@@ -141,13 +143,13 @@ $(PB2)/hi/frames.pvd: | $(BIN)/sph-sim
 $(PB3)/hi/frames.pvd: | $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene dam-break-3d --duration 1.0 --fps 50 -o $(@D) --quiet
 $(PB2)/pairs.npz: $(PB2)/hi/frames.pvd | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --k-max 100 --n-max 900 --patches-per-frame 48 --frames 0:60:1 -o $@ --quiet
+	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --radius-cells 5 --k-max 100 --n-max 900 --patches-per-frame 48 --frames 0:60:1 -o $@ --quiet
 $(PB2)/test.npz: $(PB2)/hi/frames.pvd | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --k-max 100 --n-max 900 --patches-per-frame 48 --frames 60:76:1 --seed 1 -o $@ --quiet
+	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --radius-cells 5 --k-max 100 --n-max 900 --patches-per-frame 48 --frames 60:76:1 --seed 1 -o $@ --quiet
 $(PB3)/pairs.npz: $(PB3)/hi/frames.pvd | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(PB3)/hi --factor 8 --k-max 160 --n-max 1280 --patches-per-frame 16 --frames 0:40:1 -o $@ --quiet
+	$(BIN)/pc-patch pairs $(PB3)/hi --factor 8 --radius-cells 4 --k-max 320 --n-max 2560 --patches-per-frame 16 --frames 0:40:1 -o $@ --quiet
 $(PB3)/test.npz: $(PB3)/hi/frames.pvd | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(PB3)/hi --factor 8 --k-max 160 --n-max 1280 --patches-per-frame 16 --frames 40:51:1 --seed 1 -o $@ --quiet
+	$(BIN)/pc-patch pairs $(PB3)/hi --factor 8 --radius-cells 4 --k-max 320 --n-max 2560 --patches-per-frame 16 --frames 40:51:1 --seed 1 -o $@ --quiet
 $(PB2)/%/model.json: $(PB2)/pairs.npz $(PB2)/test.npz | $(BIN)/pc-upsample
 	$(BIN)/pc-upsample fit $(PB2)/pairs.npz --val $(PB2)/test.npz -o $(@D) --variant $* --epochs 5 --batch 16 --quiet
 $(PB3)/%/model.json: $(PB3)/pairs.npz $(PB3)/test.npz | $(BIN)/pc-upsample

@@ -1,7 +1,7 @@
 //! pc-upsample through the binary: fit on pc-patch pairs of a moving ball, eval, run on a
 //! low-res sequence, and bad input.
 use super::test_pc_patch::write_moving_ball;
-use super::{ok_json, run_tool, workdir};
+use super::{have, ok_json, required, run_tool, workdir};
 use liquid::io::sequence::Sequence;
 use std::path::Path;
 
@@ -106,6 +106,7 @@ fn fit_eval_and_run_on_a_moving_ball() {
     let up = Sequence::open(&d.join("up")).unwrap();
     assert_eq!(up.len(), 4);
     assert!(d.join("up/frames.pvd").is_file());
+    let mut counts = Vec::new();
     for f in 0..4 {
         let a = lo.read(f).unwrap().into_dim::<3>().unwrap();
         let b = up.read(f).unwrap().into_dim::<3>().unwrap();
@@ -134,6 +135,29 @@ fn fit_eval_and_run_on_a_moving_ball() {
             count.iter().all(|&c| c == 8),
             "each input point is the source of r points, once"
         );
+        counts.push(b.pos.len());
+    }
+    // ParaView opens the upsampled series with its arrays (when pvpython is present)
+    if have("pvpython", &["--version"]) {
+        let manifest = serde_json::json!([{
+            "file": "up/frames.pvd", "points": counts, "timesteps": 4,
+            "arrays": {"velocity": 3, "source": 1}
+        }]);
+        std::fs::write(d.join("manifest.json"), manifest.to_string()).unwrap();
+        let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/pv_verify.py");
+        let out = std::process::Command::new("pvpython")
+            .arg(script)
+            .arg(d.join("manifest.json"))
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "ParaView check failed:\n{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    } else {
+        assert!(!required("LIQUID_REQUIRE_PARAVIEW"), "pvpython is required");
     }
 }
 
