@@ -103,6 +103,10 @@ enum Cmd {
         pairs: PathBuf,
         #[arg(long, value_name = "B", default_value_t = 8)]
         batch: usize,
+        /// Also write the generated patches (a patch batch with y = the outputs, n = ñ and
+        /// `source`, for `eval-metrics temporal GEN PAIRS`).
+        #[arg(long, value_name = "NPZ")]
+        save: Option<PathBuf>,
         /// Print the report as JSON on stdout.
         #[arg(long)]
         json: bool,
@@ -236,9 +240,10 @@ fn run(args: Args) -> anyhow::Result<()> {
             model,
             pairs,
             batch,
+            save,
             json,
         } => {
-            let r = up::eval(&model, &pairs, batch).map_err(usage)?;
+            let r = up::eval(&model, &pairs, batch, save.as_deref()).map_err(usage)?;
             if json {
                 emit(true, &r)?;
             } else {

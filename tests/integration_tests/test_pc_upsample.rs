@@ -90,6 +90,37 @@ fn fit_eval_and_run_on_a_moving_ball() {
         .collect();
     assert_eq!(nums.len(), 7, "{row}");
     assert!(nums.iter().all(|v| v.is_finite() && *v >= 0.0), "{row}");
+    // the generated patches, read by eval-metrics' independent Table 1
+    let e = u(&[
+        "eval",
+        "--model",
+        "model",
+        "pairs.npz",
+        "--save",
+        "gen.npz",
+        "--json",
+    ]);
+    let ours = ok_json(&e);
+    let g = liquid::io::patches::read_patch_batch(&d.join("gen.npz")).unwrap();
+    let p = liquid::io::patches::read_patch_batch(&d.join("pairs.npz")).unwrap();
+    assert_eq!((g.len(), g.frames, g.n_max), (p.len(), 3, 8 * p.k_max));
+    for (gn, pk) in g.n.iter().zip(&p.k) {
+        assert_eq!(*gn, 8 * pk, "ñ = r·k");
+    }
+    let t = ok_json(&run_tool(
+        "eval-metrics",
+        &d,
+        &["temporal", "gen.npz", "pairs.npz", "--json"],
+    ));
+    // the same outputs: L_M agrees with ours (eval-metrics averages it over the three frames)
+    let (lm_ours, lm_theirs) = (
+        ours["terms"]["l_m"].as_f64().unwrap(),
+        t["l_m"].as_f64().unwrap(),
+    );
+    assert!(
+        lm_theirs > 0.0 && (lm_theirs / lm_ours - 1.0).abs() < 0.5,
+        "{ours} vs {t}"
+    );
     // run: every input point yields r points (generated, or the sub-cell pattern)
     let r = ok_json(&u(&[
         "run", "--model", "model", "lo", "-o", "up", "--vtk", "--json", "--quiet",

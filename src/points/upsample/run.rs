@@ -3,7 +3,7 @@
 
 use super::loss::{patch_loss, LossTerms, LossWeights, Matching};
 use super::{Batch, NetConfig, UpsampleNet, Variant};
-use crate::io::patches::{read_patch_batch, PatchBatch};
+use crate::io::patches::{read_patch_batch, write_patch_batch, PatchBatch};
 use crate::io::sequence::{Meta, Sequence, SequenceWriter};
 use crate::io::{self, IoError};
 use crate::particles::Particles;
@@ -281,6 +281,48 @@ pub fn evaluate(m: &Model, pb: &PatchBatch, batch: usize) -> Result<LossTerms, R
     Ok(LossTerms::mean(&terms))
 }
 
+/// The network's outputs on every patch of `pb` as a generated patch batch: `y` [B, T, r·k_max, D]
+/// (−2 beyond each ñ), `n` = ñ, `source` the input row each output came from (eval-metrics
+/// `temporal` reads it).
+pub fn generate_batch(m: &Model, pb: &PatchBatch, batch: usize) -> Result<PatchBatch, RunError> {
+    let (r, d, t) = (m.json.net.r, pb.dim, pb.frames);
+    let n_max = r * pb.k_max;
+    let stride = t * pb.k_max * pb.features;
+    let mut out = PatchBatch {
+        n_max,
+        y: vec![PAD; pb.len() * t * n_max * d],
+        n: vec![0; pb.len() * t],
+        source: Some(vec![-1; pb.len() * t * n_max]),
+        ..pb.clone()
+    };
+    let all: Vec<usize> = (0..pb.len()).collect();
+    for chunk in all.chunks(batch.max(1)) {
+        let x = pb.x[chunk[0] * stride..(chunk[chunk.len() - 1] + 1) * stride].to_vec();
+        let (b, y) = m.forward(x)?;
+        let y: Vec<f32> = y
+            .flatten_all()
+            .and_then(|t| t.to_vec1())
+            .map_err(nn_err("forward pass"))?;
+        let src = out.source.as_mut().expect("source");
+        for p in 0..b.plan.patches {
+            let pf = chunk[0] * t + p; // patch-frame index in the whole batch
+            let rows = &b.plan.rows[b.plan.points[p]..b.plan.points[p + 1]];
+            out.n[pf] = (rows.len() * r) as i32;
+            for (q, &row) in rows.iter().enumerate() {
+                let local = row as usize - p * pb.k_max;
+                for g in 0..r {
+                    let o = q * r + g;
+                    let from = ((b.plan.points[p] + q) * r + g) * d;
+                    let to = (pf * n_max + o) * d;
+                    out.y[to..to + d].copy_from_slice(&y[from..from + d]);
+                    src[pf * n_max + o] = local as i64;
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
 fn loss_weights(dim: usize, o: &FitOptions) -> LossWeights {
     let def = if dim == 2 { 10.0 } else { 5.0 };
     let full = o.variant == Variant::Full;
@@ -481,11 +523,20 @@ pub struct EvalReport {
     pub terms: LossTerms,
 }
 
-/// `eval --model M PAIRS`: Table 1's terms on held-out patches.
-pub fn eval(model: &Path, pairs: &Path, batch: usize) -> Result<EvalReport, RunError> {
+/// `eval --model M PAIRS [--save GEN]`: Table 1's terms on held-out patches; with `save`, the
+/// generated patches too ([`generate_batch`]).
+pub fn eval(
+    model: &Path,
+    pairs: &Path,
+    batch: usize,
+    save: Option<&Path>,
+) -> Result<EvalReport, RunError> {
     let m = Model::load(model)?;
     let pb = read_patch_batch(pairs)?;
     check_batch(pairs, &pb, Some(&m.json.net))?;
+    if let Some(path) = save {
+        write_patch_batch(path, &generate_batch(&m, &pb, batch)?)?;
+    }
     Ok(EvalReport {
         patches: pb.len(),
         variant: m.json.net.variant,
