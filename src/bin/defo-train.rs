@@ -10,6 +10,12 @@ use std::process::ExitCode;
 
 const TOOL: &str = "defo-train";
 
+/// Generation and training allocate 40^4-node grids per step; mimalloc keeps those pages instead
+/// of returning them to the kernel and faulting them in again (generate: 100 → 96 ms,
+/// BENCHMARKS.md, defo-train).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// The networks of paper A (Prantl et al., "Generating liquid simulations with
 /// deformation-aware neural networks"): a parameter network f_p(α) = β weighting the aligned
 /// end-point deformations, and a deformation network f_d(α) = w refining the result, trained

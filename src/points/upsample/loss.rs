@@ -8,7 +8,8 @@
 //!   ground-truth particles (targets are index-aligned over the three frames, so
 //!   φ(ỹ_i^{t±1}) = y_{φ(i)}^{t±1}), means over the ñ points.
 //! - L_M (Eq. 6) on frame t's groups of r points.
-//! - L_2V, L_2A (Eq. 2, 3) and L_N = ((ñ − n)/n)² are reported, not trained.
+//! - L_2V, L_2A (Eq. 2, 3) and L_N = (ñ − n)² are reported, not trained (`run` reports L_N
+//!   relative to n_max², the scale of Table 1's values).
 //!
 //! Unequal sizes: with ñ ≤ n, φ maps the outputs to distinct targets (the best-matched subset);
 //! with ñ > n the targets are replicated ⌈ñ/n⌉ times, so every target takes at most that many
@@ -301,11 +302,7 @@ pub fn patch_loss<const D: usize>(
     let nt = gen[1].len();
     let n = tgt[1].len();
     let mut t = LossTerms {
-        l_n: if n > 0 {
-            ((nt as f64 - n as f64) / n as f64).powi(2)
-        } else {
-            f64::NAN
-        },
+        l_n: (nt as f64 - n as f64).powi(2),
         ..Default::default()
     };
     if nt == 0 || n == 0 {

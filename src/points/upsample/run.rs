@@ -248,7 +248,15 @@ fn losses_dim<const D: usize>(
             (t, g)
         })
         .collect();
-    let terms = per.iter().map(|p| p.0).collect();
+    // Table 1's L_N values match ((ñ − n)/n_max)² (0.33 for a fixed n_max output, 1e-3 for ñ = r·k)
+    let norm = 1.0 / (pb.n_max as f64).powi(2);
+    let terms = per
+        .iter()
+        .map(|p| LossTerms {
+            l_n: p.0.l_n * norm,
+            ..p.0
+        })
+        .collect();
     let g = grad.then(|| {
         let scale = 1.0 / idx.len() as f32;
         let mut out = vec![0f32; y.len()];
