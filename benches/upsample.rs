@@ -44,6 +44,7 @@ impl Rng {
 }
 
 fn main() {
+    liquid::nn::keep_freed_memory();
     let reps: usize = std::env::var("UPSAMPLE_BENCH_REPS")
         .ok()
         .and_then(|s| s.parse().ok())

@@ -309,6 +309,7 @@ fn run(args: Args) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
+    liquid::nn::keep_freed_memory();
     let args = Args::parse();
     cli::main(TOOL, || run(args))
 }
