@@ -11,6 +11,7 @@ mod test_optical_flow;
 mod test_paraview;
 mod test_pc_patch;
 mod test_pc_upsample;
+mod test_pipeline;
 mod test_sdf;
 mod test_sph_sim;
 
