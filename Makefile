@@ -93,7 +93,7 @@ $(OUT)/up3d-model-pw/model.json: $(OUT)/pairs3d.npz $(OUT)/pairs3d-test.npz | $(
 	$(BIN)/pc-upsample fit $(OUT)/pairs3d.npz --val $(OUT)/pairs3d-test.npz -o $(@D) --variant previous-work $(PB_FIT)
 $(OUT)/table1-3d.txt: $(OUT)/up3d-model/model.json $(OUT)/up3d-model-pw/model.json
 	$(BIN)/pc-upsample eval --model $(OUT)/up3d-model-pw $(OUT)/pairs3d-test.npz > $@
-	$(BIN)/pc-upsample eval --model $(OUT)/up3d-model $(OUT)/pairs3d-test.npz | tail -n 1 >> $@
+	$(BIN)/pc-upsample eval --model $(OUT)/up3d-model $(OUT)/pairs3d-test.npz --plot $(OUT)/up3d-curves.png | tail -n 1 >> $@
 $(OUT)/up3d/frames.pvd: $(OUT)/up3d-model/model.json $(OUT)/dam3d-low/frames.pvd
 	$(BIN)/pc-upsample run --model $(OUT)/up3d-model $(OUT)/dam3d-low -o $(@D) --vtk --quiet
 $(OUT)/patches3d/patches.json: $(OUT)/dam3d-low/frames.pvd | $(BIN)/pc-patch
@@ -114,6 +114,7 @@ demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OU
 	@echo "  $(OUT)/pairs3d_sample.vtp   (training pairs: role 0 input, 1 target)"
 	@echo "  $(OUT)/patches3d/points.pvd, centres.pvd   (the low-res run coloured by patch)"
 	@echo "  $(OUT)/up3d/frames.pvd   (the low-res run upsampled by pc-upsample, r = 8; 'source' per point)"
+	@echo "  $(OUT)/up3d-curves.png   (the upsampler's training curves: L, validation L_S, L_EV, L_EA, L_M per epoch)"
 	@echo
 	@echo "make demo: dam break (high res) per frame, T = t sqrt(2g/a), front x/a, column height y/a ($(OUT)/dam3d-high-sim.csv):"
 	@cut -d, -f2,11,12,13 $(OUT)/dam3d-high-sim.csv | column -t -s, | sed 's/^/  /'
@@ -156,7 +157,7 @@ $(PB3)/%/model.json: $(PB3)/pairs.npz $(PB3)/test.npz | $(BIN)/pc-upsample
 	$(BIN)/pc-upsample fit $(PB3)/pairs.npz --val $(PB3)/test.npz -o $(@D) --variant $* --epochs 10 --batch 4 --quiet
 $(OUT)/paper-b-%/table1.txt: $(OUT)/paper-b-%/previous-work/model.json $(OUT)/paper-b-%/full/model.json
 	$(BIN)/pc-upsample eval --model $(OUT)/paper-b-$*/previous-work $(OUT)/paper-b-$*/test.npz > $@
-	$(BIN)/pc-upsample eval --model $(OUT)/paper-b-$*/full $(OUT)/paper-b-$*/test.npz | tail -n 1 >> $@
+	$(BIN)/pc-upsample eval --model $(OUT)/paper-b-$*/full $(OUT)/paper-b-$*/test.npz --plot $(OUT)/paper-b-$*/curves.png | tail -n 1 >> $@
 paper-b-2d: $(PB2)/table1.txt
 	@cat $<
 	@echo "paper B, 2D: previous work 0.0784 0.329 5.499 0.1 0.402 0.107 0.214; full 0.0487 0.00116 3.0307 2.1e-05 1.0e-06 6.52e-04 1.46e-04"

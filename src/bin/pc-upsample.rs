@@ -107,6 +107,10 @@ enum Cmd {
         /// `source`, for `eval-metrics temporal GEN PAIRS`).
         #[arg(long, value_name = "NPZ")]
         save: Option<PathBuf>,
+        /// Also draw the model's training curves (training L; validation L_S, L_EV, L_EA, L_M per
+        /// epoch) into this PNG.
+        #[arg(long, value_name = "PNG")]
+        plot: Option<PathBuf>,
         /// Print the report as JSON on stdout.
         #[arg(long)]
         json: bool,
@@ -241,9 +245,11 @@ fn run(args: Args) -> anyhow::Result<()> {
             pairs,
             batch,
             save,
+            plot,
             json,
         } => {
-            let r = up::eval(&model, &pairs, batch, save.as_deref()).map_err(usage)?;
+            let r =
+                up::eval(&model, &pairs, batch, save.as_deref(), plot.as_deref()).map_err(usage)?;
             if json {
                 emit(true, &r)?;
             } else {

@@ -523,6 +523,30 @@ pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunEr
     })
 }
 
+/// The training history of a model as per-epoch curves for [`crate::metrics::plot::curves`]:
+/// epochs, then the training loss and the validation L_S, L_EV, L_EA and L_M (NaN where an epoch
+/// had no validation).
+pub fn history_curves(json: &ModelJson) -> (Vec<f64>, Vec<(String, Vec<f64>)>) {
+    let h = &json.history;
+    let x = h.iter().map(|e| (e.epoch + 1) as f64).collect();
+    let val = |f: fn(&LossTerms) -> f64| -> Vec<f64> {
+        h.iter()
+            .map(|e| e.val.as_ref().map_or(f64::NAN, f))
+            .collect()
+    };
+    let series = vec![
+        (
+            "training L".to_string(),
+            h.iter().map(|e| e.train.total).collect(),
+        ),
+        ("validation L_S".to_string(), val(|t| t.l_s)),
+        ("validation L_EV".to_string(), val(|t| t.l_ev)),
+        ("validation L_EA".to_string(), val(|t| t.l_ea)),
+        ("validation L_M".to_string(), val(|t| t.l_m)),
+    ];
+    (x, series)
+}
+
 /// What `eval` measured.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct EvalReport {
@@ -531,19 +555,38 @@ pub struct EvalReport {
     pub terms: LossTerms,
 }
 
-/// `eval --model M PAIRS [--save GEN]`: Table 1's terms on held-out patches; with `save`, the
-/// generated patches too ([`generate_batch`]).
+/// `eval --model M PAIRS [--save GEN] [--plot PNG]`: Table 1's terms on held-out patches; with
+/// `save`, the generated patches too ([`generate_batch`]); with `plot`, the model's training
+/// curves ([`history_curves`]).
 pub fn eval(
     model: &Path,
     pairs: &Path,
     batch: usize,
     save: Option<&Path>,
+    plot: Option<&Path>,
 ) -> Result<EvalReport, RunError> {
     let m = Model::load(model)?;
     let pb = read_patch_batch(pairs)?;
     check_batch(pairs, &pb, Some(&m.json.net))?;
     if let Some(path) = save {
         write_patch_batch(path, &generate_batch(&m, &pb, batch)?)?;
+    }
+    if let Some(path) = plot {
+        let (x, series) = history_curves(&m.json);
+        if x.is_empty() {
+            return Err(RunError::Usage(format!(
+                "{}: the model has no training history to plot",
+                model.display()
+            )));
+        }
+        let variant = match m.json.net.variant {
+            Variant::Full => "full",
+            Variant::PreviousWork => "previous work",
+        };
+        let title = format!("pc-upsample training ({variant}, {})", model.display());
+        let img = crate::metrics::plot::curves(&title, "epoch", &x, &series)
+            .map_err(|e| IoError::format(path, format!("cannot draw the plot: {e}")))?;
+        io::write_png(path, img.width, img.height, &img.rgb)?;
     }
     Ok(EvalReport {
         patches: pb.len(),
