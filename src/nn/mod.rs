@@ -6,10 +6,11 @@ pub mod convt;
 pub mod pointops;
 
 /// For programs running the networks with mimalloc as their global allocator: never purge freed
-/// memory (mimalloc's `purge_delay` = −1, `purge_decommits` = 0), so that the large activation
-/// buffers each op allocates come back from the allocator instead of as fresh pages the kernel
-/// must zero (a third of a training step's time otherwise). Option ids as mimalloc 2.2/3 numbers
-/// them (`MIMALLOC_VERBOSE=1` lists them in this order).
+/// memory (mimalloc's `purge_delay` = −1, `purge_decommits` = 0), so that more of the large
+/// activation buffers each op allocates come back from the allocator instead of as fresh pages
+/// the kernel must zero (in `cargo bench --bench upsample` the kernel's page clearing fell from
+/// 33% to 19% of the samples; in inference alone it is still about a third). Option ids as
+/// mimalloc numbers them (`MIMALLOC_VERBOSE=1` lists them in this order).
 pub fn keep_freed_memory() {
     const PURGE_DECOMMITS: libmimalloc_sys::mi_option_t = 5;
     const PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
