@@ -319,14 +319,6 @@ impl ConvTranspose {
     }
 }
 
-fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
-    let data = s.as_slice::<f32>()?;
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&data[a..b]),
-        None => candle_core::bail!("conv_transpose needs contiguous tensors"),
-    }
-}
-
 impl CustomOp2 for ConvTranspose {
     fn name(&self) -> &'static str {
         "conv-transpose-nd"
@@ -349,7 +341,11 @@ impl CustomOp2 for ConvTranspose {
             );
         }
         let batch = dims[0];
-        let out = self.forward(contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?, batch);
+        let out = self.forward(
+            super::pointops::contiguous(s1, l1, "conv_transpose")?,
+            super::pointops::contiguous(s2, l2, "conv_transpose")?,
+            batch,
+        );
         let mut shape = vec![batch, self.c_out];
         shape.extend(self.output().iter().rev());
         Ok((CpuStorage::F32(out), Shape::from(shape)))

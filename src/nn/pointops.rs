@@ -39,7 +39,12 @@ impl Segments {
     }
 }
 
-fn slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> candle_core::Result<&'a [f32]> {
+/// The f32 data of a contiguous CPU tensor (custom ops' forward passes).
+pub(crate) fn contiguous<'a>(
+    s: &'a CpuStorage,
+    l: &Layout,
+    what: &str,
+) -> candle_core::Result<&'a [f32]> {
     let data = s.as_slice::<f32>()?;
     match l.contiguous_offsets() {
         Some((a, b)) => Ok(&data[a..b]),
@@ -52,7 +57,7 @@ fn with_data<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<
     let t = t.contiguous()?;
     let (st, l) = t.storage_and_layout();
     match &*st {
-        Storage::Cpu(s) => Ok(f(slice(s, l, "point op")?)),
+        Storage::Cpu(s) => Ok(f(contiguous(s, l, "point op")?)),
         _ => candle_core::bail!("point ops run on the CPU"),
     }
 }
@@ -175,7 +180,10 @@ impl CustomOp2 for BiasTanh {
         l2: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let (n, c) = rows_cols(l1, "bias-tanh")?;
-        let (x, b) = (slice(s1, l1, "bias-tanh")?, slice(s2, l2, "bias-tanh")?);
+        let (x, b) = (
+            contiguous(s1, l1, "bias-tanh")?,
+            contiguous(s2, l2, "bias-tanh")?,
+        );
         if b.len() != c {
             candle_core::bail!("bias-tanh: bias of {} for {c} columns", b.len());
         }
@@ -247,7 +255,10 @@ impl CustomOp2 for GroupTanh {
                 self.idx.len()
             );
         }
-        let (p, q) = (slice(s1, l1, "group-tanh")?, slice(s2, l2, "group-tanh")?);
+        let (p, q) = (
+            contiguous(s1, l1, "group-tanh")?,
+            contiguous(s2, l2, "group-tanh")?,
+        );
         let mut y = vec![0f32; m * k * c];
         y.par_chunks_mut(k * c)
             .zip(q.par_chunks(c))
@@ -352,8 +363,8 @@ impl CustomOp2 for MaxBiasTanh {
         let (mk, c) = rows_cols(l1, "max-bias-tanh")?;
         let k = self.k;
         let (z, b) = (
-            slice(s1, l1, "max-bias-tanh")?,
-            slice(s2, l2, "max-bias-tanh")?,
+            contiguous(s1, l1, "max-bias-tanh")?,
+            contiguous(s2, l2, "max-bias-tanh")?,
         );
         if k == 0 || mk % k != 0 || b.len() != c {
             candle_core::bail!("max-bias-tanh: {mk} rows for K = {k}, bias of {}", b.len());
@@ -441,7 +452,7 @@ impl CustomOp1 for Interp {
         if self.idx.iter().any(|&i| i as usize >= n) {
             candle_core::bail!("interp: an index beyond the {n} rows");
         }
-        let f = slice(s, l, "interp")?;
+        let f = contiguous(s, l, "interp")?;
         let q = self.idx.len() / t;
         let mut y = vec![0f32; q * c];
         y.par_chunks_mut(c)
