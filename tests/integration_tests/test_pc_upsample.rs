@@ -168,6 +168,49 @@ fn fit_eval_and_run_on_a_moving_ball() {
         );
         counts.push(b.pos.len());
     }
+    // surface-only on a block with an interior: points outside every band patch are not
+    // upsampled by the network but replaced by the 2×2×2 sub-cell pattern (r per input point)
+    let mut w = liquid::io::sequence::SequenceWriter::create(
+        &d.join("block"),
+        liquid::io::sequence::Meta::new("test", 3, 0.02, 0.04, vec![0.0; 3], vec![1.0; 3]),
+        false,
+    )
+    .unwrap();
+    let block: Vec<[f32; 3]> = (0..14 * 14 * 14)
+        .map(|i| [(i % 14) as f32, ((i / 14) % 14) as f32, (i / 196) as f32])
+        .map(|c| [0.2 + 0.04 * c[0], 0.2 + 0.04 * c[1], 0.2 + 0.04 * c[2]])
+        .collect();
+    for f in 0..2 {
+        w.write(f, &liquid::Particles::<3>::at_rest(block.clone()))
+            .unwrap();
+    }
+    let so = ok_json(&u(&[
+        "run",
+        "--model",
+        "model",
+        "block",
+        "-o",
+        "up-surface",
+        "--surface-only",
+        "--json",
+        "--quiet",
+    ]));
+    assert_eq!(
+        so["output_points"].as_u64().unwrap(),
+        8 * 2 * block.len() as u64,
+        "{so}"
+    );
+    assert!(
+        so["passed_through"].as_u64().unwrap() > 0,
+        "interior points pass through: {so}"
+    );
+    let full = ok_json(&u(&[
+        "run", "--model", "model", "block", "-o", "up-all", "--json", "--quiet",
+    ]));
+    assert!(
+        full["passed_through"].as_u64().unwrap() < so["passed_through"].as_u64().unwrap(),
+        "{full} vs {so}"
+    );
     // ParaView opens the upsampled series with its arrays (when pvpython is present)
     if have("pvpython", &["--version"]) {
         let manifest = serde_json::json!([{
