@@ -18,7 +18,7 @@ help:
 	@echo "make demo       the main job on a small embedded default (outputs in $(OUT)/)"
 	@echo "make paper-a-2d paper A's fig. 4 ablation on a 20 x 20 drop-2d sweep (about 10 minutes)"
 	@echo "make paper-a-4d the same on a 3 x 3 x 3 drop-3d sweep as 40^4 space-time SDFs (about 15 minutes)"
-	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break, r = 9, both variants (about 15 minutes)"
+	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break at 200 fps, r = 9, both variants (about 20 minutes)"
 	@echo "make paper-b-3d paper B's Table 1 in 3D: a dam break, r = 8, both variants (not timed yet; estimated an hour)"
 	@echo "make bench-io   I/O throughput against numpy"
 	@echo "make bench-sph  sph-sim on SPlisHSPlasH's dam-break scene (two sizes, about 5 minutes)"
@@ -133,20 +133,21 @@ demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OU
 
 # paper B, Table 1: training pairs from a high-res dam break (low-res input by Poisson-disk
 # down-sampling after smoothing, as the paper does), held out: the pairs of the last fifth of
-# the frames (patch radius 5 low-res spacings in 2D, so that k_max = 100 fits a full patch as in
+# the frames (2D written at 200 fps: at 50 fps the liquid moves up to 0.9 patch radii per frame
+# and the temporal terms stay 10x above the paper's) (patch radius 5 low-res spacings in 2D, so that k_max = 100 fits a full patch as in
 # the paper; 4 in 3D, where the paper's 6 would mean ~900 points per patch, too much to train on 2
 # cores); both variants trained with the paper's settings (2D: r = 9, γ = μ = 10, batch 16,
 # 5 epochs; 3D: r = 8, γ = μ = 5, batch 4, 10 epochs), then Table 1 on the held-out pairs
 PB2 := $(OUT)/paper-b-2d
 PB3 := $(OUT)/paper-b-3d
 $(PB2)/hi/frames.pvd: | $(BIN)/sph-sim
-	$(BIN)/sph-sim --scene dam-break-2d --spacing 0.00142875 --duration 1.5 --fps 50 -o $(@D) --quiet
+	$(BIN)/sph-sim --scene dam-break-2d --spacing 0.00142875 --duration 1.5 --fps 200 -o $(@D) --quiet
 $(PB3)/hi/frames.pvd: | $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene dam-break-3d --duration 1.0 --fps 50 -o $(@D) --quiet
 $(PB2)/pairs.npz: $(PB2)/hi/frames.pvd | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --radius-cells 5 --k-max 100 --n-max 900 --patches-per-frame 48 --frames 0:60:1 -o $@ --quiet
+	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --radius-cells 5 --k-max 100 --n-max 900 --patches-per-frame 6 --frames 0:240:1 -o $@ --quiet
 $(PB2)/test.npz: $(PB2)/hi/frames.pvd | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --radius-cells 5 --k-max 100 --n-max 900 --patches-per-frame 48 --frames 60:76:1 --seed 1 -o $@ --quiet
+	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --radius-cells 5 --k-max 100 --n-max 900 --patches-per-frame 6 --frames 240:301:1 --seed 1 -o $@ --quiet
 $(PB3)/pairs.npz: $(PB3)/hi/frames.pvd | $(BIN)/pc-patch
 	$(BIN)/pc-patch pairs $(PB3)/hi --factor 8 --radius-cells 4 --k-max 320 --n-max 2560 --patches-per-frame 16 --frames 0:40:1 -o $@ --quiet
 $(PB3)/test.npz: $(PB3)/hi/frames.pvd | $(BIN)/pc-patch
