@@ -143,6 +143,34 @@ fn column_sums(x: &[f32], c: usize, sign: f32) -> Vec<f32> {
         .collect()
 }
 
+/// The backward pass of a gather: an [n, c] matrix with, for every entry e of the output rows
+/// of each segment (`per` entries per output row), w·src added to row `idx[e]`, where
+/// (src, w) = `entry(e)`. Segments write disjoint row ranges, so they run in parallel.
+fn scatter_rows<'a>(
+    seg: &Segments,
+    idx: &[u32],
+    per: usize,
+    n: usize,
+    c: usize,
+    entry: impl Fn(usize) -> (&'a [f32], f32) + Sync,
+) -> Vec<f32> {
+    let mut out = vec![0f32; n * c];
+    split_rows(&mut out, &seg.inp, c)
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(s, rows)| {
+            let base = seg.inp[s];
+            for e in seg.out[s] * per..seg.out[s + 1] * per {
+                let i = idx[e] as usize - base;
+                let (src, w) = entry(e);
+                for (a, v) in rows[i * c..(i + 1) * c].iter_mut().zip(src) {
+                    *a += w * v;
+                }
+            }
+        });
+    out
+}
+
 /// Splits `v` (rows of `c` values) into the disjoint row ranges `offs[s]..offs[s + 1]`.
 fn split_rows<'a>(mut v: &'a mut [f32], offs: &[usize], c: usize) -> Vec<&'a mut [f32]> {
     let mut out = Vec::with_capacity(offs.len().saturating_sub(1));
@@ -297,23 +325,9 @@ impl CustomOp2 for GroupTanh {
                 }
             });
         // dp[idx[m, j]] += d[m, j], per patch
-        let mut gp = vec![0f32; n * c];
-        let seg = &self.seg;
-        split_rows(&mut gp, &seg.inp, c)
-            .into_par_iter()
-            .enumerate()
-            .for_each(|(s, gp)| {
-                let base = seg.inp[s];
-                for g in seg.out[s]..seg.out[s + 1] {
-                    for j in 0..k {
-                        let i = self.idx[g * k + j] as usize - base;
-                        let src = &d[(g * k + j) * c..(g * k + j + 1) * c];
-                        for (a, v) in gp[i * c..(i + 1) * c].iter_mut().zip(src) {
-                            *a += v;
-                        }
-                    }
-                }
-            });
+        let gp = scatter_rows(&self.seg, &self.idx, k, n, c, |e| {
+            (&d[e * c..(e + 1) * c], 1.0)
+        });
         Ok((Some(tensor(gp, (n, c), p)?), Some(tensor(gq, (m, c), q)?)))
     }
 }
@@ -471,25 +485,10 @@ impl CustomOp1 for Interp {
     fn bwd(&self, f: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
         let (n, c) = f.dims2()?;
         let t = self.t;
-        let seg = &self.seg;
-        let mut gf = vec![0f32; n * c];
-        with_data(grad, |g| {
-            split_rows(&mut gf, &seg.inp, c)
-                .into_par_iter()
-                .enumerate()
-                .for_each(|(s, gf)| {
-                    let base = seg.inp[s];
-                    for qi in seg.out[s]..seg.out[s + 1] {
-                        let src = &g[qi * c..(qi + 1) * c];
-                        for r in qi * t..(qi + 1) * t {
-                            let i = self.idx[r] as usize - base;
-                            let w = self.w[r];
-                            for (a, v) in gf[i * c..(i + 1) * c].iter_mut().zip(src) {
-                                *a += w * v;
-                            }
-                        }
-                    }
-                });
+        let gf = with_data(grad, |g| {
+            scatter_rows(&self.seg, &self.idx, t, n, c, |e| {
+                (&g[(e / t) * c..(e / t + 1) * c], self.w[e])
+            })
         })?;
         Ok(Some(tensor(gf, (n, c), f)?))
     }
