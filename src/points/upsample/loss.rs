@@ -242,27 +242,19 @@ fn approx<const D: usize>(gen: &[[f32; D]], tgt: [&[[f32; D]]; 3]) -> Matched<D>
     }
 }
 
-/// L_M (Eq. 6) over groups of `r` consecutive points and, if `grad`, its gradient added (scaled by
-/// `scale`).
-fn mingling<const D: usize>(
-    p: &[[f32; D]],
-    r: usize,
-    scale: f32,
-    grad: Option<&mut [[f32; D]]>,
-) -> f64 {
-    let groups: Vec<&[[f32; D]]> = p.chunks(r).collect();
-    let g_count = groups.len();
+/// L_M (Eq. 6) over groups of `r` consecutive points; `scale`·dL_M/dỹ is added to `grad`.
+fn mingling<const D: usize>(p: &[[f32; D]], r: usize, scale: f32, grad: &mut [[f32; D]]) -> f64 {
+    let g_count = p.len().div_ceil(r.max(1));
     if g_count == 0 {
         return 0.0;
     }
     let mut total = 0.0;
-    let mut grads: Vec<[f32; D]> = vec![[0.0; D]; p.len()];
-    for (gi, g) in groups.iter().enumerate() {
+    for (g, gg) in p.chunks(r).zip(grad.chunks_mut(r)) {
         let c: [f32; D] =
             std::array::from_fn(|a| g.iter().map(|x| x[a]).sum::<f32>() / g.len() as f32);
         let mut u = Vec::with_capacity(g.len());
         let mut s = 0.0f64;
-        for x in g.iter() {
+        for x in g {
             let dlt = sub(*x, c);
             let len = sq(dlt).sqrt();
             s += len;
@@ -271,19 +263,13 @@ fn mingling<const D: usize>(
         }
         let s = s.max(1e-6);
         total += g.len() as f64 / s;
-        // d(|ψ|/S)/dx_h = −|ψ|/S² (u_h − ū)
+        // d(|ψ|/S)/dx_h = −|ψ|/S² (u_h − ū), for the mean over groups
         let ubar: [f32; D] =
             std::array::from_fn(|a| u.iter().map(|v| v[a]).sum::<f32>() / g.len() as f32);
-        let coef = -(g.len() as f64 / (s * s)) as f32;
-        for (h, uh) in u.iter().enumerate() {
-            grads[gi * r + h] = std::array::from_fn(|a| coef * (uh[a] - ubar[a]));
-        }
-    }
-    if let Some(out) = grad {
-        let s = scale / g_count as f32;
-        for (o, g) in out.iter_mut().zip(&grads) {
+        let coef = -(g.len() as f64 / (s * s)) as f32 * scale / g_count as f32;
+        for (o, uh) in gg.iter_mut().zip(&u) {
             for a in 0..D {
-                o[a] += s * g[a];
+                o[a] += coef * (uh[a] - ubar[a]);
             }
         }
     }
@@ -314,11 +300,11 @@ pub fn patch_loss<const D: usize>(
     };
     let inv = 1.0 / nt as f64;
     let mut gs: [Vec<[f32; D]>; 3] = std::array::from_fn(|_| vec![[0f32; D]; nt]);
-    let (ws, wv, wa) = (
-        1.0f32,
-        if w.temporal { w.gamma } else { 0.0 },
-        if w.temporal { w.mu } else { 0.0 },
-    );
+    let (wv, wa) = if w.temporal {
+        (w.gamma, w.mu)
+    } else {
+        (0.0, 0.0)
+    };
     let c = (2.0 * inv) as f32;
     for i in 0..nt {
         let y: [[f32; D]; 3] = std::array::from_fn(|f| mt.target[f][i]);
@@ -337,7 +323,7 @@ pub fn patch_loss<const D: usize>(
         t.l_ev += m as f64 * sq(e_v);
         t.l_ea += m as f64 * sq(e_a);
         for a in 0..D {
-            let s = c * m * ws * e_s[a];
+            let s = c * m * e_s[a];
             let v = c * m * wv * e_v[a];
             let ac = c * m * wa * e_a[a];
             gs[1][i][a] += s - v - 2.0 * ac;
@@ -351,7 +337,7 @@ pub fn patch_loss<const D: usize>(
     t.l_ev *= inv;
     t.l_ea *= inv;
     let nu = if w.mingling { w.nu } else { 0.0 };
-    t.l_m = mingling(gen[1], r, nu, Some(&mut gs[1]));
+    t.l_m = mingling(gen[1], r, nu, &mut gs[1]);
     t.total = t.l_s + wv as f64 * t.l_ev + wa as f64 * t.l_ea + nu as f64 * t.l_m;
     if let Some(out) = grad {
         for (o, g) in out.into_iter().zip(&gs) {
