@@ -468,7 +468,7 @@ pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunEr
     let bar = crate::cli::progress(total as u64, "steps");
     let mut done = 0usize;
     let step_clock = Instant::now();
-    'epochs: for epoch in first..o.epochs {
+    for epoch in first..o.epochs {
         let t0 = Instant::now();
         let order = shuffled(pb.len(), o.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9));
         let mut terms = Vec::new();
@@ -487,7 +487,7 @@ pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunEr
             done += 1;
         }
         if terms.is_empty() {
-            break 'epochs;
+            break;
         }
         let v = val
             .as_ref()
@@ -688,7 +688,8 @@ fn run_dim<const D: usize>(
     );
     up.alpha = meta.alpha.clone();
     let mut writer = SequenceWriter::create(out, up, o.vtk)?.with_ply(o.ply);
-    let vscale_dt = meta.dt_frame as f32;
+    // velocities as the network saw them in training: displacement per training frame interval
+    let vscale_dt = m.json.dt;
     let bar = crate::cli::progress(frames.len() as u64, "frames");
     let (mut n_in, mut n_out, mut patches, mut passed, mut truncated) = (0, 0, 0usize, 0, 0);
     let mut generated = 0usize;
