@@ -29,16 +29,6 @@ pub struct Segments {
     pub out: Vec<usize>,
 }
 
-impl Segments {
-    pub fn len(&self) -> usize {
-        self.inp.len().saturating_sub(1)
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-}
-
 /// The f32 data of a contiguous CPU tensor (custom ops' forward passes).
 pub(crate) fn contiguous<'a>(
     s: &'a CpuStorage,

@@ -172,13 +172,6 @@ pub struct Plan {
     pub levels: Vec<LevelPlan>,
 }
 
-impl Plan {
-    /// Real input points of patch p.
-    pub fn count(&self, p: usize) -> usize {
-        self.points[p + 1] - self.points[p]
-    }
-}
-
 fn d2(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
 }
