@@ -303,6 +303,31 @@ fn bad_input_is_refused() {
         "2D sequence",
     );
     assert!(!d.join("up2").exists());
+    // a truncated frame part-way: the error names it and no frames are left behind
+    std::fs::create_dir_all(d.join("lo-cut")).unwrap();
+    for f in std::fs::read_dir(d.join("lo")).unwrap() {
+        let f = f.unwrap().path();
+        std::fs::copy(&f, d.join("lo-cut").join(f.file_name().unwrap())).unwrap();
+    }
+    let cut = d.join("lo-cut/frame_00002.npz");
+    let bytes = std::fs::read(&cut).unwrap();
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    fails(
+        &u(&["run", "--model", "m3", "lo-cut", "-o", "up-cut", "--vtk"]),
+        1,
+        "frame_00002.npz",
+    );
+    let left: Vec<String> = std::fs::read_dir(d.join("up-cut"))
+        .map(|r| {
+            r.map(|e| e.unwrap().file_name().into_string().unwrap())
+                .collect()
+        })
+        .unwrap_or_default();
+    assert!(
+        left.iter()
+            .all(|n| !n.starts_with("frame") && !n.ends_with(".pvd")),
+        "{left:?}"
+    );
     fails(
         &u(&["run", "--model", "m3", "lo", "-o", "up3", "--radius", "0"]),
         2,

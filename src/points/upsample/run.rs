@@ -4,7 +4,7 @@
 use super::loss::{patch_loss, LossTerms, LossWeights, Matching};
 use super::{Batch, NetConfig, UpsampleNet, Variant};
 use crate::io::patches::{read_patch_batch, write_patch_batch, PatchBatch};
-use crate::io::sequence::{Meta, Sequence, SequenceWriter};
+use crate::io::sequence::{remove_sequence_files, Meta, Sequence, SequenceWriter};
 use crate::io::{self, IoError};
 use crate::particles::Particles;
 use crate::points::patch::run::{
@@ -635,10 +635,17 @@ pub fn run(model: &Path, lo: &Path, out: &Path, o: &RunOptions) -> Result<RunSum
             m.json.net.dim
         )));
     }
-    match m.json.net.dim {
+    // frames of an earlier run in `out` would mix with this one's; and a run that fails part-way
+    // leaves no frames (nor a frames.pvd that a Makefile would take for a finished stage)
+    remove_sequence_files(out)?;
+    let r = match m.json.net.dim {
         2 => run_dim::<2>(&m, &seq, out, o),
         _ => run_dim::<3>(&m, &seq, out, o),
+    };
+    if r.is_err() {
+        let _ = remove_sequence_files(out);
     }
+    r
 }
 
 /// The r points standing for an input point no patch covered: a regular m^D sub-cell pattern
