@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build test demo bench bench-io bench-sph clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d
+.PHONY: all build test demo demo-data bench bench-io bench-sph clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d
 
 all: build
 
@@ -16,6 +16,7 @@ help:
 	@echo "make build      release build of the seven tools ($(BIN)/)"
 	@echo "make test       the test suite (needs python3 + numpy; uses pvpython if present)"
 	@echo "make demo       the main job on a small embedded default (outputs in $(OUT)/)"
+	@echo "make demo-data  the demo's files only (no tables printed; make -q demo-data: up to date?)"
 	@echo "make paper-a-2d paper A's fig. 4 ablation on a 20 x 20 drop-2d sweep (about 10 minutes)"
 	@echo "make paper-a-4d the same on a 3 x 3 x 3 drop-3d sweep as 40^4 space-time SDFs (about 15 minutes)"
 	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break at 200 fps, r = 9, both variants (about 20 minutes)"
@@ -38,9 +39,6 @@ SRC        := $(shell find src -name '*.rs') Cargo.toml
 DEMO_SWEEP := testdata/demo_drop2d_sweep.json
 DEMO_RUNS  := $(foreach i,$(shell seq -f %05g 0 15),$(OUT)/drop2d/run_$(i)/frames.pvd)
 
-$(BIN)/sph-sim: $(SRC)
-	$(CARGO) build --release --bins
-
 # paper A's data: one run per sweep entry (make -j2 runs two at a time)
 $(OUT)/drop2d/run_%/frames.pvd: $(DEMO_SWEEP) | $(BIN)/sph-sim
 	$(BIN)/sph-sim sweep $(DEMO_SWEEP) --index $$((10#$*)) -o $(OUT)/drop2d --vtk --quiet
@@ -51,8 +49,11 @@ $(OUT)/dam3d-low/frames.pvd: | $(BIN)/sph-sim
 $(OUT)/dam3d-high/frames.pvd: | $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.005715 --duration 0.2 --fps 50 -o $(@D) --vtk --quiet
 
-$(BIN)/sdf-from-particles $(BIN)/eval-metrics $(BIN)/optical-flow-defo $(BIN)/pc-patch $(BIN)/defo-train $(BIN)/pc-upsample: $(SRC)
+# cargo leaves a tool it did not need to relink with its old time: touch it, or make would call
+# cargo again on every run (and `make -q demo-data` would never say "up to date")
+$(addprefix $(BIN)/,$(TOOLS)): $(SRC)
 	$(CARGO) build --release --bins
+	@touch $@
 
 # paper A: the SDF of frame 10 of every sweep run (2D), and one space-time grid of a 3D run
 $(OUT)/sdf2d/sdf.stamp: $(DEMO_RUNS) | $(BIN)/sdf-from-particles
@@ -76,7 +77,7 @@ $(OUT)/model2d/model.json: $(OUT)/aligned2d/deformations.json | $(BIN)/defo-trai
 $(OUT)/eval2d.txt: $(OUT)/model2d/model.json
 	$(BIN)/defo-train eval --model $(OUT)/model2d $(OUT)/sdf2d > $@
 $(OUT)/gen2d.npz: $(OUT)/model2d/model.json
-	$(BIN)/defo-train generate --model $(OUT)/model2d --alpha 0.5,0.5 -o $@ --vtk --quiet
+	$(BIN)/defo-train generate --model $(OUT)/model2d --alpha 0.5,0.5 -o $@ --vtk --mesh --quiet
 # paper B: training pairs from the high-res run's frames 0-7 and held-out pairs from frames 8-10
 # (low-res input by down-sampling, r = 8), both variants of Table 1 trained briefly (half-width
 # networks), Table 1 on the held-out pairs, the low-res run upsampled through the temporally
@@ -98,11 +99,17 @@ $(OUT)/up3d/frames.pvd: $(OUT)/up3d-model/model.json $(OUT)/dam3d-low/frames.pvd
 	$(BIN)/pc-upsample run --model $(OUT)/up3d-model $(OUT)/dam3d-low -o $(@D) --vtk --quiet
 $(OUT)/patches3d/patches.json: $(OUT)/dam3d-low/frames.pvd | $(BIN)/pc-patch
 	$(BIN)/pc-patch decompose $(OUT)/dam3d-low -o $(@D) --vtk --quiet
+# a surface mesh of the high-res dam break's last frame (from its SDF)
+$(OUT)/dam3d-high-sdf.npz: $(OUT)/dam3d-high/frames.pvd | $(BIN)/sdf-from-particles
+	$(BIN)/sdf-from-particles $(OUT)/dam3d-high/frame_00010.npz --res 96 --mesh $(OUT)/dam3d-high-surface.vtp -o $@ --vtk --quiet
 # numbers: the high-res dam break's front against Martin & Moyce, the two resolutions' clouds
 $(OUT)/dam3d-high-sim.csv: $(OUT)/dam3d-high/frames.pvd | $(BIN)/eval-metrics
 	$(BIN)/eval-metrics sim $(OUT)/dam3d-high --csv $@ > /dev/null
 
-demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz $(OUT)/dam3d-high-sim.csv $(OUT)/defo2d-beta11.npz $(OUT)/eval2d.txt $(OUT)/gen2d.npz $(OUT)/pairs3d.npz $(OUT)/patches3d/patches.json $(OUT)/table1-3d.txt $(OUT)/up3d/frames.pvd
+DEMO_FILES := $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz $(OUT)/dam3d-high-sim.csv $(OUT)/defo2d-beta11.npz $(OUT)/eval2d.txt $(OUT)/gen2d.npz $(OUT)/pairs3d.npz $(OUT)/patches3d/patches.json $(OUT)/table1-3d.txt $(OUT)/up3d/frames.pvd $(OUT)/dam3d-high-sdf.npz
+# every file of the demo; `make -q demo-data` tells whether all are up to date
+demo-data: $(DEMO_FILES)
+demo: demo-data
 	@echo
 	@echo "make demo: simulations and SDFs done; open these in ParaView:"
 	@for f in $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd; do echo "  $$f"; done
@@ -110,14 +117,15 @@ demo: $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OU
 	@echo "  $(OUT)/dam3d-low-4d.pvd   (the 4D SDF, one 3D slice per time step)"
 	@echo "  $(OUT)/defos2d/u_1.vti u_2.vti psi_1.vti psi_2.vti   (end-point deformations, surfaces reached)"
 	@echo "  $(OUT)/defo2d-beta11.vti   (psi0 deformed with beta = (1, 1))"
-	@echo "  $(OUT)/gen2d.vti   (defo-train's SDF for alpha = (0.5, 0.5))"
+	@echo "  $(OUT)/gen2d.vti, gen2d_surface.vtp   (defo-train's SDF for alpha = (0.5, 0.5), its zero contour)"
+	@echo "  $(OUT)/dam3d-high-sdf.vti, dam3d-high-surface.vtp   (the high-res dam break's last frame: SDF, surface mesh)"
 	@echo "  $(OUT)/pairs3d_sample.vtp   (training pairs: role 0 input, 1 target)"
 	@echo "  $(OUT)/patches3d/points.pvd, centres.pvd   (the low-res run coloured by patch)"
 	@echo "  $(OUT)/up3d/frames.pvd   (the low-res run upsampled by pc-upsample, r = 8; 'source' per point)"
 	@echo "  $(OUT)/up3d-curves.png   (the upsampler's training curves: L, validation L_S, L_EV, L_EA, L_M per epoch)"
 	@echo
 	@echo "make demo: dam break (high res) per frame, T = t sqrt(2g/a), front x/a, column height y/a ($(OUT)/dam3d-high-sim.csv):"
-	@cut -d, -f2,11,12,13 $(OUT)/dam3d-high-sim.csv | column -t -s, | sed 's/^/  /'
+	@awk -F, '{ printf "  %-10s %-10s %-14s %s\n", $$2, $$11, $$12, $$13 }' $(OUT)/dam3d-high-sim.csv
 	@echo "make demo: paper A's pre-computed deformations with beta = (1, 1) against the corner alpha = (1, 1)"
 	@echo "           they were made for (l2_tanh_relative: the loss as a fraction of the undeformed psi0's):"
 	@$(BIN)/eval-metrics sdf $(OUT)/defo2d-beta11.npz $(OUT)/sdf2d/run_00015/sdf_00010.npz --baseline $(OUT)/sdf2d/run_00000/sdf_00010.npz | sed 's/^/  /'

@@ -6,8 +6,12 @@
 # "timesteps": T (optional),
 # "arrays": {name: components}} objects. For every entry ParaView opens the file (a .pvd at
 # every timestep), and the point count, the timestep count and each named point array with
-# its component count must match. Prints one line per file; exits 1 on the first mismatch
-# list. With --png (needs an X display, e.g. under xvfb-run) it also renders a preview per file.
+# its component count must match; "cells": C also checks the cell count. Prints one line per
+# file, then every mismatch, and exits 1 if there was one. With --png DIR (needs an X display,
+# e.g. under xvfb-run) it also renders a preview per file, DIR/<file with / as _>.png: points,
+# or with "contour": NAME the zero contour of that array and the outline, or with
+# "surface": true the mesh's surface with its edges (series at their last timestep); a preview
+# with fewer than 20 pixels off the background is a mismatch.
 import json
 import os
 import sys
@@ -24,6 +28,18 @@ manifest_path = args[0]
 with open(manifest_path) as f:
     manifest = json.load(f)
 base = os.path.dirname(os.path.abspath(manifest_path))
+
+def drawn_pixels(png):
+    """Pixels of a rendered PNG that differ from its corner (background) pixel."""
+    from vtkmodules.vtkIOImage import vtkPNGReader
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    r = vtkPNGReader()
+    r.SetFileName(png)
+    r.Update()
+    rgb = vtk_to_numpy(r.GetOutput().GetPointData().GetScalars())
+    return int((rgb != rgb[0]).any(axis=1).sum())
+
 
 failures = []
 for entry in manifest:
@@ -56,9 +72,13 @@ for entry in manifest:
         os.makedirs(png_dir, exist_ok=True)
         view = CreateView("RenderView")
         view.ViewSize = [640, 480]
+        view.OrientationAxesVisibility = 0
         SetActiveView(view)
         scalar = entry.get("contour")
-        if scalar:
+        if entry.get("surface"):
+            d = Show(src, view)
+            d.SetRepresentationType("Surface With Edges")
+        elif scalar:
             Show(Contour(Input=src, ContourBy=["POINTS", scalar], Isosurfaces=[0.0]), view)
             Show(Outline(Input=src), view)
         else:
@@ -66,8 +86,14 @@ for entry in manifest:
             d.SetRepresentationType("Points")
             d.PointSize = 3
         view.ResetCamera()
-        SaveScreenshot(os.path.join(png_dir, os.path.basename(path) + ".png"), view, ImageResolution=[640, 480])
+        png = entry["file"].replace("/", "_").replace("\\", "_") + ".png"
+        if steps:
+            view.ViewTime = steps[-1]
+        SaveScreenshot(os.path.join(png_dir, png), view, ImageResolution=[640, 480])
         Delete(view)
+        drawn = drawn_pixels(os.path.join(png_dir, png))
+        if drawn < 20:
+            failures.append(f"{entry['file']}: blank preview ({drawn} pixels differ from the background)")
 
 for f in failures:
     print("MISMATCH " + f)

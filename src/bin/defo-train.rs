@@ -36,7 +36,7 @@ struct Args {
 
 const EXAMPLES: &str = "Examples:
   defo-train fit sdfs/ --psi0 sdfs/run_00000.npz --aligned aligned/ -o model/ --steps-param 2000 --steps-defo 1000
-  defo-train generate --model model/ --alpha 0.3,0.7 -o new.npz --vtk
+  defo-train generate --model model/ --alpha 0.3,0.7 -o new.npz --vtk --mesh   # new.vti, new_surface.vtp
   defo-train generate --model model/ --alphas alphas.txt -o generated/     # one α per line
   defo-train eval --model model/ test-sdfs/ --json";
 
@@ -136,6 +136,11 @@ enum Cmd {
         /// Output grid (.npz), or directory with --alphas.
         #[arg(short, long, value_name = "OUT")]
         output: PathBuf,
+        /// Also write the zero level set for ParaView next to each output: OUT_surface.vtp
+        /// (2D contour lines, 3D triangles) or, for 4D, one surface per time node and
+        /// OUT_surface.pvd.
+        #[arg(long)]
+        mesh: bool,
     },
     /// The ablation of paper A, fig. 4, on the grids of TEST_DIR the model was not trained on.
     Eval {
@@ -249,6 +254,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             alpha,
             alphas,
             output,
+            mesh,
         } => {
             let (list, outs) = match alphas {
                 Some(f) => {
@@ -261,7 +267,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 }
                 None => (vec![alpha], vec![output.clone()]),
             };
-            let secs = train::generate(&model, &list, &outs, args.vtk.vtk).map_err(usage)?;
+            let secs = train::generate(&model, &list, &outs, args.vtk.vtk, mesh).map_err(usage)?;
             log::info!(
                 "{} SDF(s), {:.1} ms each (networks + deformation) -> {}",
                 list.len(),

@@ -653,12 +653,13 @@ pub fn generate(
     alphas: &[Vec<f64>],
     outs: &[PathBuf],
     vtk: bool,
+    mesh: bool,
 ) -> Result<f64, RunError> {
     let json: ModelJson = io::read_json(&model.join(MODEL_JSON))?;
     match json.dim {
-        2 => generate_dim::<2>(model, alphas, outs, vtk),
-        3 => generate_dim::<3>(model, alphas, outs, vtk),
-        _ => generate_dim::<4>(model, alphas, outs, vtk),
+        2 => generate_dim::<2>(model, alphas, outs, vtk, mesh),
+        3 => generate_dim::<3>(model, alphas, outs, vtk, mesh),
+        _ => generate_dim::<4>(model, alphas, outs, vtk, mesh),
     }
 }
 
@@ -667,6 +668,7 @@ fn generate_dim<const D: usize>(
     alphas: &[Vec<f64>],
     outs: &[PathBuf],
     vtk: bool,
+    mesh: bool,
 ) -> Result<f64, RunError> {
     let mut m = Model::<D>::load(dir)?;
     for a in alphas {
@@ -679,8 +681,12 @@ fn generate_dim<const D: usize>(
         let g = m.generate(&af)?;
         seconds += clock.elapsed().as_secs_f64();
         write_grid(out, &g, Some(a))?;
+        let any = AnyGrid::from_dim(g);
+        if mesh {
+            io::grid::write_surface_vtk(&out.with_extension(""), &any)?;
+        }
         if vtk {
-            write_grid_vtk(&out.with_extension(""), &AnyGrid::from_dim(g), "sdf")?;
+            write_grid_vtk(&out.with_extension(""), &any, "sdf")?;
         }
     }
     Ok(seconds / alphas.len().max(1) as f64)

@@ -168,6 +168,44 @@ pub fn write_grid_vtk(stem: &Path, grid: &AnyGrid, name: &str) -> Result<PathBuf
     }
 }
 
+/// Writes the zero level set of a scalar grid (surface nets, `sdf::mesh`) for ParaView and
+/// returns the file to open: a 2D grid's contour lines or a 3D grid's triangles become
+/// `stem_surface.vtp`; a 4D grid's surfaces, one per time node, become `stem_surface_t00000.vtp`,
+/// … plus `stem_surface.pvd` at the same times as [`write_grid_vtk`]'s slices.
+pub fn write_surface_vtk(stem: &Path, grid: &AnyGrid) -> Result<PathBuf> {
+    use crate::sdf::mesh::zero_level_set;
+    let with_ext = |ext: &str| -> PathBuf {
+        let mut s = stem.as_os_str().to_owned();
+        s.push(ext);
+        PathBuf::from(s)
+    };
+    let nc = crate::with_grid!(grid, g => g.ncomp());
+    if nc != 1 {
+        return Err(IoError::format(
+            &with_ext(".vtp"),
+            format!("a surface needs a scalar grid, not {nc} components"),
+        ));
+    }
+    let p = with_ext("_surface.vtp");
+    match grid {
+        AnyGrid::D2(g) => super::vtk::write_mesh_vtp(&p, &zero_level_set(g))?,
+        AnyGrid::D3(g) => super::vtk::write_mesh_vtp(&p, &zero_level_set(g))?,
+        AnyGrid::D4(g) => {
+            let mut entries = Vec::new();
+            for k in 0..g.dims()[3] {
+                let pk = with_ext(&format!("_surface_t{k:05}.vtp"));
+                let slice = time_slice(g, k).remove(0);
+                super::vtk::write_mesh_vtp(&pk, &zero_level_set(&slice))?;
+                entries.push((g.origin()[3] + k as f64 * g.spacing()[3], pk));
+            }
+            let pvd = with_ext("_surface.pvd");
+            super::vtk::write_pvd(&pvd, &entries)?;
+            return Ok(pvd);
+        }
+    }
+    Ok(p)
+}
+
 /// The 3D slice of a 4D grid at time node `k`: one grid, or for 4-component vectors the
 /// spatial 3-vector and the time component.
 fn time_slice(g: &Grid<4>, k: usize) -> Vec<Grid<3>> {

@@ -314,6 +314,37 @@ mod tests {
     }
 
     #[test]
+    fn surface_of_a_4d_grid_is_one_mesh_per_time_node() {
+        use crate::grid::{AnyGrid, Grid};
+        let d = tmpdir("surface4d");
+        // a sphere of radius 0.3 + 0.1·t, three time nodes
+        let g = Grid::<4>::from_fn([12, 12, 12, 3], [-0.6; 4], [0.1; 4], |p| {
+            let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+            (r - 0.3 - 0.1 * (p[3] + 0.6)) as f32
+        })
+        .unwrap();
+        let pvd = grid::write_surface_vtk(&d.join("s"), &AnyGrid::D4(g.clone())).unwrap();
+        assert_eq!(pvd, d.join("s_surface.pvd"));
+        let entries = vtk::read_pvd(&pvd).unwrap();
+        let times: Vec<f64> = entries.iter().map(|e| e.0).collect();
+        assert_eq!(times.len(), 3);
+        for (k, t) in times.iter().enumerate() {
+            assert!((t - (-0.6 + 0.1 * k as f64)).abs() < 1e-9, "{times:?}");
+        }
+        // the surfaces grow with t: file sizes increase
+        let sizes: Vec<u64> = entries
+            .iter()
+            .map(|e| std::fs::metadata(&e.1).unwrap().len())
+            .collect();
+        assert!(sizes[0] < sizes[1] && sizes[1] < sizes[2], "{sizes:?}");
+        // a vector grid has no surface
+        let u = Grid::<3>::zeros([4, 4, 4], [0.0; 3], [0.1; 3], 3).unwrap();
+        let e = grid::write_surface_vtk(&d.join("u"), &AnyGrid::D3(u)).unwrap_err();
+        assert!(e.to_string().contains("scalar grid"), "{e}");
+        assert!(!d.join("u_surface.vtp").exists());
+    }
+
+    #[test]
     fn missing_directory_is_a_clear_error() {
         let e = AtomicFile::create(Path::new("/nonexistent-dir-xyz/out.npz"))
             .err()

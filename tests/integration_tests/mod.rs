@@ -4,6 +4,7 @@ use std::process::{Command, Output};
 
 mod test_cli;
 mod test_defo_train;
+mod test_demo;
 mod test_eval_metrics;
 mod test_formats;
 mod test_numpy_interop;
@@ -75,6 +76,20 @@ pub fn fails_with(tool: &str, out: &Output, code: i32, what: &str) {
 /// Whether an external program is required (env var set to 1) rather than optional.
 pub fn required(var: &str) -> bool {
     std::env::var(var).is_ok_and(|v| v == "1")
+}
+
+/// Whether ParaView's `pvpython` is there to check our VTK files; its absence fails the test
+/// under LIQUID_REQUIRE_PARAVIEW=1 (as .ci/run sets) and skips the check otherwise.
+pub fn paraview() -> bool {
+    if have("pvpython", &["--version"]) {
+        return true;
+    }
+    assert!(
+        !required("LIQUID_REQUIRE_PARAVIEW"),
+        "pvpython is required (LIQUID_REQUIRE_PARAVIEW=1)"
+    );
+    eprintln!("skipping the ParaView check: pvpython not found");
+    false
 }
 
 /// Whether `program` can be started.

@@ -2,7 +2,7 @@
 //! and .pvd series (particles and a 4D grid) and checks point counts, array names and
 //! timesteps. Runs when `pvpython` is present; LIQUID_REQUIRE_PARAVIEW=1 (set by .ci/run)
 //! makes its absence a failure.
-use super::{have, required, workdir};
+use super::{paraview, workdir};
 use liquid::io::grid::write_grid_vtk;
 use liquid::io::sequence::{Meta, SequenceWriter};
 use liquid::{AnyGrid, Grid, Particles};
@@ -10,12 +10,7 @@ use std::process::Command;
 
 #[test]
 fn paraview_opens_our_vtk_files() {
-    if !have("pvpython", &["--version"]) {
-        assert!(
-            !required("LIQUID_REQUIRE_PARAVIEW"),
-            "pvpython is required (LIQUID_REQUIRE_PARAVIEW=1)"
-        );
-        eprintln!("skipping ParaView check: pvpython not found");
+    if !paraview() {
         return;
     }
     let d = workdir("paraview");

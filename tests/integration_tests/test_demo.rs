@@ -1,0 +1,224 @@
+//! `make demo`, the README's main command, run as a user runs it (with the tools this test
+//! build made): it prints both tables with numbers; afterwards `make -q demo-data` finds
+//! everything up to date, and touching one input re-plans only the stages that depend on it.
+//! Then ParaView (scripts/pv_verify.py) opens one output of every kind the pipeline writes —
+//! particle series, SDF grids and series, a 4D grid, deformation fields, meshes, training
+//! pairs, the patch decomposition and the upsampled series — checks point counts (computed
+//! here from the NPZ files), array names and timestep counts, and renders PNG previews when
+//! `xvfb-run` is there. The ParaView part runs when `pvpython` is present
+//! (LIQUID_REQUIRE_PARAVIEW=1 makes its absence a failure).
+use super::{have, paraview, workdir};
+use liquid::io::frame::read_frame;
+use liquid::io::grid::read_grid;
+use liquid::io::sequence::list_frames;
+use liquid::sdf::mesh::zero_level_set;
+use liquid::with_cloud;
+use liquid::AnyGrid;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn repo() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// `make ARGS OUT=out` with this build's tools; `SRC=` keeps make from rebuilding them (cargo
+/// built them for this test run).
+fn make(out: &Path, args: &[&str]) -> Output {
+    let bin = Path::new(env!("CARGO_BIN_EXE_sph-sim")).parent().unwrap();
+    Command::new("make")
+        .current_dir(repo())
+        .args(args)
+        .arg(format!("OUT={}", out.display()))
+        .arg(format!("BIN={}", bin.display()))
+        .arg("SRC=")
+        .output()
+        .expect("make starts")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn numbers(line: &str) -> Vec<f64> {
+    line.split(|c: char| c.is_whitespace() || c == '|' || c == '%')
+        .filter_map(|w| w.parse::<f64>().ok())
+        .collect()
+}
+
+/// The tool invocations `make -n` plans (lines that run one of our binaries).
+fn planned(o: &Output) -> Vec<String> {
+    let bin = Path::new(env!("CARGO_BIN_EXE_sph-sim")).parent().unwrap();
+    let prefix = format!("{}/", bin.display());
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .filter_map(|l| l.strip_prefix(&prefix))
+        .map(|l| l.split_whitespace().take(2).collect::<Vec<_>>().join(" "))
+        .collect()
+}
+
+fn frame_counts(dir: &Path) -> Vec<usize> {
+    list_frames(dir)
+        .unwrap()
+        .iter()
+        .map(|f| with_cloud!(&read_frame(f).unwrap(), p => p.len()))
+        .collect()
+}
+
+fn nodes(path: &Path) -> usize {
+    let g = read_grid(path).unwrap().grid;
+    liquid::with_grid!(&g, g => g.dims().iter().product::<usize>())
+}
+
+/// Vertices and cells of the zero level set of a 2D/3D grid (what the .vtp must hold).
+fn surface(path: &Path) -> (usize, usize) {
+    let m = match read_grid(path).unwrap().grid {
+        AnyGrid::D2(g) => zero_level_set(&g),
+        AnyGrid::D3(g) => zero_level_set(&g),
+        AnyGrid::D4(_) => panic!("{}: a 4D grid", path.display()),
+    };
+    (m.vertices.len(), m.cells.len())
+}
+
+fn npz_len(path: &Path, name: &str) -> usize {
+    let mut z = ndarray_npy::NpzReader::new(std::fs::File::open(path).unwrap()).unwrap();
+    let a: ndarray::ArrayD<f32> = z.by_name(name).unwrap();
+    a.shape()[0]
+}
+
+fn npz_i32(path: &Path, name: &str) -> ndarray::ArrayD<i32> {
+    let mut z = ndarray_npy::NpzReader::new(std::fs::File::open(path).unwrap()).unwrap();
+    z.by_name(name).unwrap()
+}
+
+#[test]
+fn make_demo_prints_tables_is_incremental_and_paraview_opens_every_output() {
+    let d = workdir("demo");
+    let out = d.join("out");
+    let run = make(&out, &["demo"]);
+    let t = text(&run);
+    assert!(run.status.success(), "make demo failed:\n{t}");
+    let param = t
+        .lines()
+        .find(|l| l.contains("parameter network") && l.contains('%'))
+        .unwrap_or_else(|| panic!("no fig. 4 row:\n{t}"));
+    assert!(!numbers(param).is_empty(), "{param}");
+    let full = t
+        .lines()
+        .find(|l| l.trim_start().starts_with("| full"))
+        .unwrap_or_else(|| panic!("no Table 1 row:\n{t}"));
+    let n = numbers(full);
+    assert_eq!(n.len(), 7, "{full}");
+    assert!(n.iter().all(|v| v.is_finite() && *v >= 0.0), "{full}");
+
+    // nothing to do after a full run
+    let q = make(&out, &["-q", "demo-data"]);
+    assert_eq!(q.status.code(), Some(0), "make -q demo-data:\n{}", text(&q));
+    let again = make(&out, &["-n", "demo-data"]);
+    assert!(planned(&again).is_empty(), "{}", text(&again));
+
+    // touching the low-res run re-plans exactly its three consumers
+    let pvd = out.join("dam3d-low/frames.pvd");
+    let f = std::fs::File::options().append(true).open(&pvd).unwrap();
+    f.set_modified(std::time::SystemTime::now() + std::time::Duration::from_secs(5))
+        .unwrap();
+    drop(f);
+    let mut p = planned(&make(&out, &["-n", "demo-data"]));
+    p.sort();
+    assert_eq!(
+        p,
+        [
+            "pc-patch decompose".to_string(),
+            "pc-upsample run".to_string(),
+            format!("sdf-from-particles {}", out.join("dam3d-low").display()),
+        ],
+        "{p:?}"
+    );
+
+    paraview_opens(&out, &d.join("png"));
+}
+
+fn paraview_opens(out: &Path, png: &Path) {
+    if !paraview() {
+        return;
+    }
+    let o = |p: &str| out.join(p);
+    let (gen_v, gen_c) = surface(&o("gen2d.npz"));
+    let (dam_v, dam_c) = surface(&o("dam3d-high-sdf.npz"));
+    let low = frame_counts(&o("dam3d-low"));
+    let centres: Vec<usize> = (0..low.len())
+        .map(|i| npz_len(&o(&format!("patches3d/patches_{i:05}.npz")), "radius"))
+        .collect();
+    let pairs = o("pairs3d.npz");
+    let (k, n) = (npz_i32(&pairs, "k"), npz_i32(&pairs, "n"));
+    let sample: i32 = (0..16).map(|b| k[[b, 1]] + n[[b, 1]]).sum();
+    let grid_4d = read_grid(&o("dam3d-low-4d.npz")).unwrap().grid;
+    let AnyGrid::D4(g4) = grid_4d else {
+        panic!("dam3d-low-4d.npz is not 4D")
+    };
+    let [nx, ny, nz, nt] = g4.dims();
+    let particles = json!({"velocity": 3, "density": 1, "pressure": 1});
+    let manifest = json!([
+        {"file": "drop2d/run_00000/frames.pvd", "points": frame_counts(&o("drop2d/run_00000")),
+         "timesteps": frame_counts(&o("drop2d/run_00000")).len(), "arrays": particles},
+        {"file": "dam3d-low/frames.pvd", "points": low, "timesteps": low.len(), "arrays": particles},
+        {"file": "sdf2d/run_00000/sdf.pvd", "points": nodes(&o("sdf2d/run_00000/sdf_00010.npz")),
+         "timesteps": 1, "arrays": {"phi": 1}, "contour": "phi"},
+        {"file": "dam3d-low-4d.pvd", "points": nx * ny * nz, "timesteps": nt,
+         "arrays": {"phi": 1}, "contour": "phi"},
+        {"file": "dam3d-high-sdf.vti", "points": nodes(&o("dam3d-high-sdf.npz")),
+         "arrays": {"phi": 1}, "contour": "phi"},
+        {"file": "dam3d-high-surface.vtp", "points": dam_v, "cells": dam_c, "surface": true},
+        {"file": "defos2d/u_1.vti", "points": nodes(&o("defos2d/u_1.npz")), "arrays": {"u": 3}},
+        {"file": "aligned2d/ustar_2.vti", "points": nodes(&o("aligned2d/ustar_2.npz")),
+         "arrays": {"ustar": 3}},
+        {"file": "defo2d-beta11.vti", "points": nodes(&o("defo2d-beta11.npz")),
+         "arrays": {"sdf": 1}, "contour": "sdf"},
+        {"file": "gen2d.vti", "points": nodes(&o("gen2d.npz")), "arrays": {"sdf": 1},
+         "contour": "sdf"},
+        {"file": "gen2d_surface.vtp", "points": gen_v, "cells": gen_c, "surface": true},
+        {"file": "pairs3d_sample.vtp", "points": sample, "arrays": {"patch": 1, "role": 1}},
+        {"file": "patches3d/points.pvd", "points": low, "timesteps": low.len(),
+         "arrays": {"patch_id": 1, "surface_distance": 1}},
+        {"file": "patches3d/centres.pvd", "points": centres, "timesteps": low.len(),
+         "arrays": {"patch_id": 1, "band": 1}},
+        {"file": "up3d/frames.pvd", "points": low.iter().map(|c| 8 * c).collect::<Vec<_>>(),
+         "timesteps": low.len(), "arrays": {"velocity": 3, "source": 1}},
+    ]);
+    let entries = manifest.as_array().unwrap().len();
+    let m = out.join("pv-manifest.json");
+    std::fs::write(&m, serde_json::to_string_pretty(&manifest).unwrap()).unwrap();
+    let script = repo().join("scripts/pv_verify.py");
+    let render = have("xvfb-run", &["--help"]);
+    let mut cmd = if render {
+        let mut c = Command::new("xvfb-run");
+        c.args(["-a", "pvpython"]);
+        c
+    } else {
+        Command::new("pvpython")
+    };
+    cmd.arg(&script).arg(&m);
+    if render {
+        cmd.arg("--png").arg(png);
+    }
+    let r = cmd.output().unwrap();
+    let t = text(&r);
+    assert!(r.status.success(), "ParaView check failed:\n{t}");
+    assert_eq!(t.matches("FILE ").count(), entries, "{t}");
+    if render {
+        for e in manifest.as_array().unwrap() {
+            let f: PathBuf = png.join(format!(
+                "{}.png",
+                e["file"].as_str().unwrap().replace('/', "_")
+            ));
+            let bytes = std::fs::metadata(&f)
+                .unwrap_or_else(|_| panic!("no preview {}", f.display()))
+                .len();
+            assert!(bytes > 0, "{}: empty", f.display());
+        }
+    }
+}
