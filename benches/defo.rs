@@ -135,6 +135,7 @@ fn main() {
     // ours: align + Deformer (v_sum, v_inv, forward advection, advection), buffers reused
     let mut times = Vec::new();
     let mut times_assembly = Vec::new();
+    let (mut times_align, mut times_set) = (Vec::new(), Vec::new());
     let mut out = psi0.zeros_like(1);
     let mut d = Deformer::new(psi0.clone(), align(&us).unwrap()).unwrap();
     for _ in 0..(if only_apply { 60 } else { 15 }) {
@@ -147,6 +148,8 @@ fn main() {
         d.advect(out.data_mut());
         times.push(t.elapsed().as_secs_f64());
         times_assembly.push(t_align + t_set);
+        times_align.push(t_align);
+        times_set.push(t_set);
         std::hint::black_box(&al);
     }
     let ours = median(times);
@@ -173,6 +176,14 @@ fn main() {
     println!(
         "| of which alignment + v_fin assembly | {:.1} | | | (phone: 21.5 ms) |",
         1e3 * assembly
+    );
+    println!(
+        "| of which alignment alone (once per data set in practice) | {:.1} | | | |",
+        1e3 * median(times_align)
+    );
+    println!(
+        "| of which v_sum, v_inv and the forward advection of v_fin | {:.1} | | | |",
+        1e3 * median(times_set)
     );
     println!(
         "(largest difference between the two results, 4 nodes or more from the sides: {diff:.2e})"

@@ -527,16 +527,22 @@ pub fn advect_sdf_into<const D: usize>(
     let data = psi0.data();
     let nx = st.dims()[0];
     out.par_chunks_mut(nx).enumerate().for_each_init(
-        || (vec![0f32; up.from[0] * D], vec![0f32; nx * D]),
-        |(line, row_u), (row, o)| {
-            let mut idx = st.unlinear(row * nx);
+        || {
+            (
+                vec![0f32; up.from[0] * D],
+                vec![0f32; nx * D],
+                vec![0f32; nx * D],
+            )
+        },
+        |(line, row_u, disp), (row, o)| {
+            let idx = st.unlinear(row * nx);
             up.row(u, &idx, line, row_u);
-            for (i, y) in o.iter_mut().enumerate() {
-                idx[0] = i;
-                let v = &row_u[i * D..i * D + D];
-                let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - v[a] * inv_h[a]);
-                *y = st.sample_sdf(data, &q);
+            for (i, v) in row_u.chunks_exact(D).enumerate() {
+                for a in 0..D {
+                    disp[a * nx + i] = v[a] * inv_h[a];
+                }
             }
+            kernels::sample_sdf_row(&st, data, &idx, disp, o);
         },
     );
 }
@@ -967,17 +973,31 @@ pub fn refine<const D: usize>(psi: &Grid<D>, w: &Grid<D>) -> Result<Grid<D>, Def
     let ws = Stencil::of(w);
     let (wd, data) = (w.data(), psi.data());
     let mut out = psi.zeros_like(1);
-    par_nodes(st.dims(), 1, out.data_mut(), |_, idx, o| {
-        let mut j = 0usize;
-        for a in 0..D {
-            let k = ((idx[a] as f32 * ratio[a]).round() as usize).min(ws.dims[a] - 1);
-            j += k * ws.strides[a];
-        }
-        let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - wd[j * D + a] * inv_h[a]);
-        o[0] = st.sample_sdf(data, &q);
-    });
+    let nx = st.dims()[0];
+    out.data_mut().par_chunks_mut(nx).enumerate().for_each_init(
+        || vec![0f32; nx * D],
+        |disp, (row, o)| {
+            let idx = st.unlinear(row * nx);
+            // the row's region χ_j over axes 1..D, then the nearest node along x
+            let mut j_row = 0usize;
+            for a in 1..D {
+                let k = ((idx[a] as f32 * ratio[a]).round() as usize).min(ws.dims[a] - 1);
+                j_row += k * ws.strides[a];
+            }
+            for i in 0..nx {
+                let k = ((i as f32 * ratio[0]).round() as usize).min(ws.dims[0] - 1);
+                let j = j_row + k;
+                for a in 0..D {
+                    disp[a * nx + i] = wd[j * D + a] * inv_h[a];
+                }
+            }
+            kernels::sample_sdf_row(&st, data, &idx, disp, o);
+        },
+    );
     Ok(out)
 }
+
+mod kernels;
 
 #[cfg(test)]
 mod tests;

@@ -1,0 +1,175 @@
+//! The inner loop of every advection: a signed distance field sampled multilinearly along one
+//! x-row of its own grid, at positions displaced from the row's nodes. With AVX2 and FMA (checked
+//! at run time; the build itself targets baseline x86-64) eight nodes are done at once with
+//! gathers; elsewhere, and for grids too large for 32-bit gather indices, the scalar
+//! [`Stencil::sample_sdf`] runs. Both give the same values up to the rounding of fused
+//! multiply-adds.
+
+use super::Stencil;
+
+/// `out[i] = ψ(q_i)` for the nodes `i = 0..out.len()` of the x-row at `idx` (idx[0] ignored),
+/// with q_i = (i − disp[0][i], idx_1 − disp[1][i], …) in index units, ψ extrapolated outside
+/// the grid with slope ±1 ([`Stencil::sample_sdf`]). `disp` holds `D` component rows of
+/// `out.len()` values each (component-major).
+pub(crate) fn sample_sdf_row<const D: usize>(
+    st: &Stencil<D>,
+    data: &[f32],
+    idx: &[usize; D],
+    disp: &[f32],
+    out: &mut [f32],
+) {
+    let nx = out.len();
+    assert_eq!(disp.len(), nx * D, "displacement rows do not match the row");
+    assert_eq!(
+        data.len(),
+        st.num_nodes(),
+        "field does not match the stencil"
+    );
+    #[cfg(target_arch = "x86_64")]
+    {
+        if data.len() < i32::MAX as usize
+            && std::is_x86_feature_detected!("avx2")
+            && std::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA (checked above); lengths are asserted above and
+            // every gathered index stays inside the grid (see `row_avx2`).
+            let done = unsafe { row_avx2(st, data, idx, disp, out) };
+            scalar(st, data, idx, disp, out, done);
+            return;
+        }
+    }
+    scalar(st, data, idx, disp, out, 0);
+}
+
+fn scalar<const D: usize>(
+    st: &Stencil<D>,
+    data: &[f32],
+    idx: &[usize; D],
+    disp: &[f32],
+    out: &mut [f32],
+    from: usize,
+) {
+    let nx = out.len();
+    for i in from..nx {
+        let q: [f32; D] = std::array::from_fn(|a| {
+            let at = if a == 0 { i } else { idx[a] };
+            at as f32 - disp[a * nx + i]
+        });
+        out[i] = st.sample_sdf(data, &q);
+    }
+}
+
+/// Eight nodes at a time; returns how many nodes it did (a multiple of 8).
+///
+/// # Safety
+/// Needs AVX2 and FMA, `data.len() == st.num_nodes() < i32::MAX` and `disp.len() == D·out.len()`.
+/// Every cell index is clamped to 0..=n−2 on axes with n ≥ 2 (0 otherwise), as in
+/// [`Stencil::sample_sdf`], so base + corner offset + x step is a node of the grid.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn row_avx2<const D: usize>(
+    st: &Stencil<D>,
+    data: &[f32],
+    idx: &[usize; D],
+    disp: &[f32],
+    out: &mut [f32],
+) -> usize {
+    use std::arch::x86_64::*;
+    let nx = out.len();
+    let lanes = nx / 8 * 8;
+    let half = 1usize << (D - 1);
+    let step = _mm256_set1_epi32((st.dims[0] > 1) as i32);
+    let iota = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+    let zero = _mm256_setzero_ps();
+    let sign = _mm256_set1_ps(-0.0);
+    let ptr = data.as_ptr();
+    let mut i0 = 0;
+    while i0 < lanes {
+        let mut base = _mm256_setzero_si256();
+        let mut d2 = zero;
+        let mut frac = [zero; D];
+        for a in 0..D {
+            let at = if a == 0 {
+                _mm256_add_ps(_mm256_set1_ps(i0 as f32), iota)
+            } else {
+                _mm256_set1_ps(idx[a] as f32)
+            };
+            let q = _mm256_sub_ps(at, _mm256_loadu_ps(disp.as_ptr().add(a * nx + i0)));
+            let x = _mm256_min_ps(_mm256_max_ps(q, zero), _mm256_set1_ps(st.hi[a]));
+            let e = _mm256_mul_ps(_mm256_sub_ps(q, x), _mm256_set1_ps(st.spacing[a]));
+            d2 = _mm256_fmadd_ps(e, e, d2);
+            let i = _mm256_min_epi32(_mm256_cvttps_epi32(x), _mm256_set1_epi32(st.imax[a] as i32));
+            frac[a] = _mm256_sub_ps(x, _mm256_cvtepi32_ps(i));
+            base = _mm256_add_epi32(
+                base,
+                _mm256_mullo_epi32(i, _mm256_set1_epi32(st.strides[a] as i32)),
+            );
+        }
+        // weights of the 2^(D−1) x-pairs over axes 1..D
+        let mut w = [zero; 8];
+        w[0] = _mm256_set1_ps(1.0);
+        let mut len = 1;
+        for f in frac.iter().skip(1) {
+            for c in 0..len {
+                w[c + len] = _mm256_mul_ps(w[c], *f);
+                w[c] = _mm256_sub_ps(w[c], w[c + len]);
+            }
+            len *= 2;
+        }
+        let mut acc = zero;
+        for (c, wc) in w.iter().enumerate().take(half) {
+            let at = _mm256_add_epi32(base, _mm256_set1_epi32(st.offsets[c << 1] as i32));
+            let p0 = _mm256_i32gather_ps::<4>(ptr, at);
+            let p1 = _mm256_i32gather_ps::<4>(ptr, _mm256_add_epi32(at, step));
+            let v = _mm256_fmadd_ps(frac[0], _mm256_sub_ps(p1, p0), p0);
+            acc = _mm256_fmadd_ps(*wc, v, acc);
+        }
+        // ψ + sign(ψ)·distance to the box (0 inside)
+        let dist = _mm256_sqrt_ps(d2);
+        let signed = _mm256_or_ps(dist, _mm256_and_ps(acc, sign));
+        _mm256_storeu_ps(out.as_mut_ptr().add(i0), _mm256_add_ps(acc, signed));
+        i0 += 8;
+    }
+    lanes
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::Grid;
+
+    /// The vector path against the scalar one on rows with displacements reaching outside the
+    /// grid, in 2D, 3D and 4D, for row lengths that leave a scalar tail.
+    fn agrees<const D: usize>(dims: [usize; D]) {
+        let g = Grid::<D>::from_fn(dims, [0.0; D], [0.1; D], |p| {
+            let r: f64 = p.iter().map(|x| (x - 0.4) * (x - 0.4)).sum::<f64>().sqrt();
+            (r - 0.3 + 0.05 * (7.0 * p[0]).sin()) as f32
+        })
+        .unwrap();
+        let st = Stencil::of(&g);
+        let nx = dims[0];
+        let mut worst = 0f32;
+        for row in 0..g.num_nodes() / nx {
+            let idx = st.unlinear(row * nx);
+            let disp: Vec<f32> = (0..D * nx)
+                .map(|k| 3.0 * ((k * 37 + row * 11) as f32 * 0.37).sin())
+                .collect();
+            let mut fast = vec![0f32; nx];
+            let mut slow = vec![0f32; nx];
+            sample_sdf_row(&st, g.data(), &idx, &disp, &mut fast);
+            scalar(&st, g.data(), &idx, &disp, &mut slow, 0);
+            for (a, b) in fast.iter().zip(&slow) {
+                worst = worst.max((a - b).abs());
+            }
+        }
+        assert!(worst < 2e-6, "{dims:?}: {worst}");
+    }
+
+    #[test]
+    fn vector_rows_match_the_scalar_sampler() {
+        agrees([21, 5]);
+        agrees([19, 6, 4]);
+        agrees([16, 5, 4, 3]);
+        agrees([11, 4, 1, 3]);
+    }
+}
