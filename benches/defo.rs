@@ -136,6 +136,7 @@ fn main() {
     let mut times = Vec::new();
     let mut times_assembly = Vec::new();
     let (mut times_align, mut times_set) = (Vec::new(), Vec::new());
+    let mut times_step = Vec::new();
     let mut out = psi0.zeros_like(1);
     let mut d = Deformer::new(psi0.clone(), align(&us).unwrap()).unwrap();
     for _ in 0..(if only_apply { 60 } else { 15 }) {
@@ -147,6 +148,7 @@ fn main() {
         let t_set = ta.elapsed().as_secs_f64();
         d.advect(out.data_mut());
         times.push(t.elapsed().as_secs_f64());
+        times_step.push(ta.elapsed().as_secs_f64());
         times_assembly.push(t_align + t_set);
         times_align.push(t_align);
         times_set.push(t_set);
@@ -172,6 +174,10 @@ fn main() {
         1e3 * ours,
         1e3 * t_plain,
         ours / t_plain
+    );
+    println!(
+        "| apply as the command runs it (deformations aligned by `align`): v_fin + advect 40^4 | {:.1} | | | < 20 ms |",
+        1e3 * median(times_step)
     );
     println!(
         "| of which alignment + v_fin assembly | {:.1} | | | (phone: 21.5 ms) |",

@@ -265,6 +265,21 @@ impl<const D: usize> Stencil<D> {
     pub fn sample_vec(&self, data: &[f32], q: &[f32; D]) -> [f32; D] {
         let (base, frac) = self.locate(q);
         let w = Self::weights(&frac);
+        if self.dims[0] > 1 {
+            // corners 2k and 2k + 1 are neighbours along x: their 2·D values are contiguous,
+            // one blend over 2·D lanes (vectorised) per pair
+            let mut pair = [0f32; 8];
+            for c in (0..(1 << D)).step_by(2) {
+                let o = (base + self.offsets[c]) * D;
+                let s = &data[o..o + 2 * D];
+                let (w0, w1) = (w[c], w[c + 1]);
+                for k in 0..D {
+                    pair[k] += w0 * s[k];
+                    pair[D + k] += w1 * s[D + k];
+                }
+            }
+            return std::array::from_fn(|k| pair[k] + pair[D + k]);
+        }
         let mut acc = [0f32; D];
         for c in 0..(1 << D) {
             let o = (base + self.offsets[c]) * D;
@@ -296,14 +311,18 @@ where
 {
     let nx = dims[0];
     let st = Stencil::new(dims, [1.0; D]);
+    let fast = kernels::avx2_fma();
     out.par_chunks_mut(nx * ncomp)
         .enumerate()
         .for_each(|(row, chunk)| {
-            let mut idx = st.unlinear(row * nx);
-            for (i, node) in chunk.chunks_exact_mut(ncomp).enumerate() {
-                idx[0] = i;
-                f(row * nx + i, &idx, node);
-            }
+            let body = || {
+                let mut idx = st.unlinear(row * nx);
+                for (i, node) in chunk.chunks_exact_mut(ncomp).enumerate() {
+                    idx[0] = i;
+                    f(row * nx + i, &idx, node);
+                }
+            };
+            kernels::maybe_avx2(fast, body);
         });
 }
 
@@ -348,17 +367,25 @@ impl<const D: usize> Resampler<D> {
     /// `line` (from[0]·ncomp) receives the source x-line blended over the other axes, `out`
     /// (to[0]·ncomp) the row.
     pub fn row(&self, src: &[f32], idx: &[usize; D], line: &mut [f32], out: &mut [f32]) {
+        self.blend_from(src, idx, 1, line);
+        self.lerp_x(line, out);
+    }
+
+    /// `dst` (the source's block of axes below `first`, ncomp per node) = the source blended
+    /// over axes `first..D` at the target node `idx`.
+    #[inline]
+    fn blend_from(&self, src: &[f32], idx: &[usize; D], first: usize, dst: &mut [f32]) {
         let nc = self.ncomp;
-        let nxs = self.from[0];
-        let len = nxs * nc;
-        line.iter_mut().for_each(|v| *v = 0.0);
-        for corner in 0..(1usize << (D - 1)) {
+        let block: usize = self.from[..first].iter().product();
+        let len = block * nc;
+        dst.iter_mut().for_each(|v| *v = 0.0);
+        for corner in 0..(1usize << (D - first)) {
             let mut w = 1.0f32;
             let mut off = 0usize;
-            let mut stride = nxs;
-            for a in 1..D {
+            let mut stride = block;
+            for a in first..D {
                 let (i0, f) = self.tables[a][idx[a]];
-                let up = (corner >> (a - 1)) & 1 == 1;
+                let up = (corner >> (a - first)) & 1 == 1;
                 let i = if up && self.from[a] > 1 { i0 + 1 } else { i0 };
                 w *= if up { f } else { 1.0 - f };
                 off += i * stride;
@@ -367,15 +394,20 @@ impl<const D: usize> Resampler<D> {
             if w == 0.0 {
                 continue;
             }
-            let s = &src[off * nc..off * nc + len];
-            for (l, &x) in line.iter_mut().zip(s) {
+            for (l, &x) in dst.iter_mut().zip(&src[off * nc..off * nc + len]) {
                 *l += w * x;
             }
         }
+    }
+
+    /// The target row `out` (to[0]·ncomp) from a source x-line (from[0]·ncomp).
+    #[inline]
+    fn lerp_x(&self, line: &[f32], out: &mut [f32]) {
+        let nc = self.ncomp;
         for (i, o) in out.chunks_exact_mut(nc).enumerate() {
             let (i0, f) = self.tables[0][i];
             let a = &line[i0 * nc..i0 * nc + nc];
-            if nxs == 1 {
+            if self.from[0] == 1 {
                 o.copy_from_slice(a);
                 continue;
             }
@@ -384,6 +416,34 @@ impl<const D: usize> Resampler<D> {
                 o[k] = a[k] + f * (b[k] - a[k]);
             }
         }
+    }
+
+    /// The source field blended over axes 2..D at the target node `idx` (idx[0], idx[1]
+    /// ignored): `plane` receives from[0]·from[1]·ncomp values, from which
+    /// [`Self::row_of_plane`] makes every target row of that (x, y) plane. Per target plane
+    /// this blends 2^(D−2) source planes once instead of 2^(D−1) lines per row.
+    #[inline]
+    pub fn plane(&self, src: &[f32], idx: &[usize; D], plane: &mut [f32]) {
+        assert!(D >= 3, "planes of grids with 3 or more axes");
+        self.blend_from(src, idx, 2, plane);
+    }
+
+    /// Target row `iy` of a plane from [`Self::plane`]: blended along y into `line`
+    /// (from[0]·ncomp), then along x into `out` (to[0]·ncomp).
+    #[inline]
+    pub fn row_of_plane(&self, plane: &[f32], iy: usize, line: &mut [f32], out: &mut [f32]) {
+        let lx = self.from[0] * self.ncomp;
+        let (i0, f) = self.tables[1][iy];
+        let a = &plane[i0 * lx..(i0 + 1) * lx];
+        if self.from[1] == 1 {
+            line.copy_from_slice(a);
+        } else {
+            let b = &plane[(i0 + 1) * lx..(i0 + 2) * lx];
+            for ((l, &p), &q) in line.iter_mut().zip(a).zip(b) {
+                *l = p + f * (q - p);
+            }
+        }
+        self.lerp_x(line, out);
     }
 
     /// Resamples `src` (dims `from`) into `dst` (dims `to`).
@@ -512,9 +572,10 @@ pub fn check_scalar<const D: usize>(g: &Grid<D>, what: &str) -> Result<(), DefoE
 }
 
 /// ψ(x) = ψ0(x − s·u(x)) for `u` (D components) on a grid spanning the same box as ψ0 at any
-/// resolution, written into `out` (ψ0's layout). `up` maps u's grid to ψ0's: for every row of
-/// ψ0 along x, u is interpolated once onto its coarse x-line and then blended along x, so no
-/// fine copy of u is made.
+/// resolution, written into `out` (ψ0's layout). `up` maps u's grid to ψ0's: in 3D and 4D u is
+/// blended over the axes beyond y once per (x, y) plane of ψ0, then per row along y and x (in
+/// 2D per row), so no fine copy of u is made; ψ0 is then sampled along the row eight nodes at a
+/// time where the CPU has AVX2 (`kernels`).
 pub fn advect_sdf_into<const D: usize>(
     psi0: &Grid<D>,
     u: &[f32],
@@ -526,23 +587,51 @@ pub fn advect_sdf_into<const D: usize>(
     let inv_h: [f32; D] = std::array::from_fn(|a| scale / psi0.spacing()[a] as f32);
     let data = psi0.data();
     let nx = st.dims()[0];
-    out.par_chunks_mut(nx).enumerate().for_each_init(
-        || {
-            (
-                vec![0f32; up.from[0] * D],
-                vec![0f32; nx * D],
-                vec![0f32; nx * D],
-            )
-        },
-        |(line, row_u, disp), (row, o)| {
-            let idx = st.unlinear(row * nx);
-            up.row(u, &idx, line, row_u);
-            for (i, v) in row_u.chunks_exact(D).enumerate() {
-                for a in 0..D {
-                    disp[a * nx + i] = v[a] * inv_h[a];
-                }
+    let fast = kernels::avx2_fma();
+    // u on one target row, as displacements in index units (component-major)
+    let to_disp = |row_u: &[f32], disp: &mut [f32]| {
+        for (i, v) in row_u.chunks_exact(D).enumerate() {
+            for a in 0..D {
+                disp[a * nx + i] = v[a] * inv_h[a];
             }
-            kernels::sample_sdf_row(&st, data, &idx, disp, o);
+        }
+    };
+    let scratch = || {
+        (
+            vec![0f32; up.from[0] * D],
+            vec![0f32; nx * D],
+            vec![0f32; nx * D],
+        )
+    };
+    if D < 3 {
+        out.par_chunks_mut(nx).enumerate().for_each_init(
+            scratch,
+            |(line, row_u, disp), (row, o)| {
+                let idx = st.unlinear(row * nx);
+                kernels::maybe_avx2(fast, || {
+                    up.row(u, &idx, line, row_u);
+                    to_disp(row_u, disp);
+                });
+                kernels::sample_sdf_row(&st, data, &idx, disp, o);
+            },
+        );
+        return;
+    }
+    // by (x, y) planes: u blended over the other axes once per plane, then per row along y, x
+    let ny = st.dims()[1];
+    out.par_chunks_mut(nx * ny).enumerate().for_each_init(
+        || (scratch(), vec![0f32; up.from[0] * up.from[1] * D]),
+        |((line, row_u, disp), plane), (p, o)| {
+            let mut idx = st.unlinear(p * nx * ny);
+            kernels::maybe_avx2(fast, || up.plane(u, &idx, plane));
+            for (iy, o) in o.chunks_exact_mut(nx).enumerate() {
+                idx[1] = iy;
+                kernels::maybe_avx2(fast, || {
+                    up.row_of_plane(plane, iy, line, row_u);
+                    to_disp(row_u, disp);
+                });
+                kernels::sample_sdf_row(&st, data, &idx, disp, o);
+            }
         },
     );
 }
@@ -567,17 +656,23 @@ pub fn align<const D: usize>(us: &[Grid<D>]) -> Result<Vec<Grid<D>>, DefoError> 
     }
     let st = Stencil::of(last);
     let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / last.spacing()[a] as f32);
-    let mut out: Vec<Grid<D>> = vec![last.clone()];
-    let mut sum = last.data().to_vec();
-    for u in us[..us.len() - 1].iter().rev() {
+    let mut out: Vec<Grid<D>> = Vec::with_capacity(us.len());
+    out.push(last.clone());
+    // Σ_{j>i} u*_j: u*_N itself at first, then a running sum (added in parallel)
+    let mut sum: Option<Vec<f32>> = None;
+    for (k, u) in us[..us.len() - 1].iter().rev().enumerate() {
         let mut ui = last.zeros_like(D);
-        let s = &sum;
+        let s: &[f32] = sum.as_deref().unwrap_or(last.data());
         par_nodes(st.dims(), D, ui.data_mut(), |lin, idx, o| {
             let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - s[lin * D + a] * inv_h[a]);
             o.copy_from_slice(&st.sample_vec(u.data(), &q));
         });
-        for (a, b) in sum.iter_mut().zip(ui.data()) {
-            *a += b;
+        if k + 2 < us.len() {
+            let mut next = sum.take().unwrap_or_else(|| last.data().to_vec());
+            next.par_chunks_mut(4096)
+                .zip(ui.data().par_chunks(4096))
+                .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, b)| *a += b));
+            sum = Some(next);
         }
         out.push(ui);
     }
@@ -605,6 +700,8 @@ pub struct ForwardAdvection<const D: usize> {
     fill_start: Vec<u32>,
     fill_nbrs: Vec<u32>,
     partial: Vec<Vec<f32>>,
+    /// Slab thickness (planes along the last axis) of the parallel scatter, if it applies.
+    slab: Option<usize>,
 }
 
 impl<const D: usize> ForwardAdvection<D> {
@@ -619,6 +716,7 @@ impl<const D: usize> ForwardAdvection<D> {
             fill_start: Vec::new(),
             fill_nbrs: Vec::new(),
             partial: Vec::new(),
+            slab: None,
         }
     }
 
@@ -634,105 +732,130 @@ impl<const D: usize> ForwardAdvection<D> {
 
     /// Sets the offsets v_inv (D components per node, world units).
     pub fn prepare(&mut self, vinv: &[f32]) {
-        let st = self.st;
-        let dims = st.dims();
-        let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / st.spacing[a]);
-        self.targets
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(lin, t)| {
-                let idx = st.unlinear(lin);
-                let mut base = [0i32; D];
-                let mut frac = [0f32; D];
-                let mut inside = true;
-                let mut flat = 0usize;
-                for a in 0..D {
-                    let q = idx[a] as f32 + vinv[lin * D + a] * inv_h[a];
-                    if dims[a] == 1 {
-                        continue;
-                    }
-                    if !(q > -1.0 && q < dims[a] as f32) {
-                        *t = None;
-                        return;
-                    }
-                    let f = q.floor();
-                    base[a] = f as i32;
-                    frac[a] = q - f;
-                    inside &= base[a] >= 0 && (base[a] as usize) + 1 < dims[a];
-                    flat += (base[a].max(0) as usize) * st.strides[a];
-                }
-                *t = Some((base, frac, inside.then_some(flat)));
-            });
+        self.set_targets(vinv);
         let mut w = std::mem::take(&mut self.weight);
         self.scatter(None, 1, &mut w);
         self.weight = w;
         self.plan_fill();
     }
 
+    /// The targets of every node for `vinv`, and the slab plan of the scatter.
+    fn set_targets(&mut self, vinv: &[f32]) {
+        let st = self.st;
+        let dims = st.dims();
+        let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / st.spacing[a]);
+        let nx = dims[0];
+        self.targets
+            .par_chunks_mut(nx)
+            .enumerate()
+            .for_each(|(row, ts)| {
+                let mut idx = st.unlinear(row * nx);
+                'node: for (i, t) in ts.iter_mut().enumerate() {
+                    idx[0] = i;
+                    let lin = row * nx + i;
+                    let mut base = [0i32; D];
+                    let mut frac = [0f32; D];
+                    let mut inside = true;
+                    let mut flat = 0usize;
+                    for a in 0..D {
+                        let q = idx[a] as f32 + vinv[lin * D + a] * inv_h[a];
+                        if dims[a] == 1 {
+                            continue;
+                        }
+                        if !(q > -1.0 && q < dims[a] as f32) {
+                            *t = None;
+                            continue 'node;
+                        }
+                        let f = q.floor();
+                        base[a] = f as i32;
+                        frac[a] = q - f;
+                        inside &= base[a] >= 0 && (base[a] as usize) + 1 < dims[a];
+                        flat += (base[a].max(0) as usize) * st.strides[a];
+                    }
+                    *t = Some((base, frac, inside.then_some(flat)));
+                }
+            });
+        self.plan_slabs();
+    }
+
+    /// The slab thickness for the parallel scatter: 2·reach planes along the last axis, where
+    /// reach is how many planes a target node lies from its source at most; none when fewer than
+    /// two slabs per worker and parity would result.
+    fn plan_slabs(&mut self) {
+        let last = D - 1;
+        let planes = self.st.dims[last];
+        self.slab = None;
+        if planes < 4 {
+            return;
+        }
+        let area = self.st.num_nodes() / planes;
+        let reach = self
+            .targets
+            .par_chunks(area)
+            .enumerate()
+            .map(|(p, ts)| {
+                let p = p as i32;
+                ts.iter()
+                    .flatten()
+                    .map(|(b, ..)| (b[last] - p).abs().max((b[last] + 1 - p).abs()))
+                    .max()
+                    .unwrap_or(0)
+            })
+            .max()
+            .unwrap_or(0) as usize;
+        let thick = (2 * reach).max(1);
+        let workers = rayon::current_num_threads().max(1);
+        if planes.div_ceil(thick) >= 2 * workers.min(2) {
+            self.slab = Some(thick);
+        }
+    }
+
     /// Scatters `values` (`nc` per node; `None`: the constant 1) to the targets, summed into
-    /// `out` (`nc` per node). Runs on one partial buffer per worker, then reduces.
+    /// `out` (`nc` per node). When the targets stay within `reach` nodes of their sources along
+    /// the last axis, the sources are cut into slabs of 2·reach planes along it and the even,
+    /// then the odd slabs are done in parallel straight into `out` (slabs done at the same time
+    /// cannot reach the same node). Otherwise each worker scatters into its own buffer and the
+    /// buffers are summed.
     fn scatter(&mut self, values: Option<&[f32]>, nc: usize, out: &mut [f32]) {
         let st = self.st;
         let n = st.num_nodes();
+        let targets = &self.targets;
+        let fast = kernels::avx2_fma();
         let workers = rayon::current_num_threads().clamp(1, 8);
+        if let Some(thick) = self.slab {
+            let area = n / st.dims[D - 1];
+            let slabs = st.dims[D - 1].div_ceil(thick);
+            out.par_chunks_mut(4096).for_each(|o| o.fill(0.0));
+            let shared = SharedOut(out.as_mut_ptr(), out.len());
+            for parity in 0..2 {
+                (parity..slabs)
+                    .step_by(2)
+                    .collect::<Vec<_>>()
+                    .into_par_iter()
+                    .for_each(|slab| {
+                        let lo = (slab * thick * area).min(n);
+                        let hi = ((slab + 1) * thick * area).min(n);
+                        let mut acc = shared;
+                        kernels::maybe_avx2(fast, || {
+                            scatter_range(&st, targets, values, nc, lo..hi, &mut acc)
+                        });
+                    });
+            }
+            return;
+        }
         self.partial.resize_with(workers, Vec::new);
         let chunk = n.div_ceil(workers);
-        let targets = &self.targets;
         self.partial
             .par_iter_mut()
             .enumerate()
             .for_each(|(k, buf)| {
-                buf.clear();
-                buf.resize(n * nc, 0.0);
-                let lo = (k * chunk).min(n);
-                let hi = ((k + 1) * chunk).min(n);
-                for (src, t) in targets[lo..hi].iter().enumerate() {
-                    let src = src + lo;
-                    let Some((base, frac, flat)) = t else {
-                        continue;
-                    };
-                    let w = Stencil::<D>::weights(frac);
-                    if let Some(b) = flat {
-                        // all corners inside: fixed offsets
-                        for (c, &wc) in w.iter().enumerate().take(1 << D) {
-                            let lin = b + st.offsets[c];
-                            match values {
-                                None => buf[lin] += wc,
-                                Some(v) => {
-                                    let (dst, s) = (
-                                        &mut buf[lin * nc..lin * nc + nc],
-                                        &v[src * nc..src * nc + nc],
-                                    );
-                                    for (d, &x) in dst.iter_mut().zip(s) {
-                                        *d += wc * x;
-                                    }
-                                }
-                            }
-                        }
-                        continue;
-                    }
-                    'corner: for (c, &wc) in w.iter().enumerate().take(1 << D) {
-                        if wc == 0.0 {
-                            continue;
-                        }
-                        let mut lin = 0usize;
-                        for a in 0..D {
-                            let i = base[a] + ((c >> a) & 1) as i32;
-                            if i < 0 || i as usize >= st.dims[a] {
-                                continue 'corner;
-                            }
-                            lin += i as usize * st.strides[a];
-                        }
-                        match values {
-                            None => buf[lin] += wc,
-                            Some(v) => {
-                                for k in 0..nc {
-                                    buf[lin * nc + k] += wc * v[src * nc + k];
-                                }
-                            }
-                        }
-                    }
-                }
+                kernels::maybe_avx2(fast, || {
+                    buf.clear();
+                    buf.resize(n * nc, 0.0);
+                    let lo = (k * chunk).min(n);
+                    let hi = ((k + 1) * chunk).min(n);
+                    scatter_range(&st, targets, values, nc, lo..hi, &mut buf.as_mut_slice());
+                })
             });
         let parts = &self.partial;
         out.par_chunks_mut(4096).enumerate().for_each(|(j, o)| {
@@ -790,6 +913,48 @@ impl<const D: usize> ForwardAdvection<D> {
     /// result on the same grid.
     pub fn push(&mut self, values: &[f32], out: &mut [f32]) {
         self.scatter(Some(values), D, out);
+        self.finish(out);
+    }
+
+    /// [`Self::prepare`] for `vinv` and [`Self::push`] of `values` in one scatter: `values`
+    /// holds D + 1 numbers per node, the D to push and a 1 (its weight), so the weights and
+    /// the sums are accumulated in the same pass over the targets. `scratch` is resized to
+    /// (D + 1) per node.
+    pub fn prepare_push(
+        &mut self,
+        vinv: &[f32],
+        values: &[f32],
+        scratch: &mut Vec<f32>,
+        out: &mut [f32],
+    ) {
+        let n = self.st.num_nodes();
+        assert_eq!(values.len(), n * (D + 1), "values with their weight column");
+        self.set_targets(vinv);
+        scratch.resize(n * (D + 1), 0.0);
+        self.scatter(Some(values), D + 1, scratch);
+        let fast = kernels::avx2_fma();
+        self.weight
+            .par_chunks_mut(4096)
+            .zip(out.par_chunks_mut(4096 * D))
+            .zip(scratch.par_chunks(4096 * (D + 1)))
+            .for_each(|((w, o), s)| {
+                kernels::maybe_avx2(fast, || {
+                    for ((w, o), s) in w
+                        .iter_mut()
+                        .zip(o.chunks_exact_mut(D))
+                        .zip(s.chunks_exact(D + 1))
+                    {
+                        o.copy_from_slice(&s[..D]);
+                        *w = s[D];
+                    }
+                })
+            });
+        self.plan_fill();
+        self.finish(out);
+    }
+
+    /// Normalises scattered sums by the received weight and fills the empty nodes.
+    fn finish(&self, out: &mut [f32]) {
         let w = &self.weight;
         out.par_chunks_mut(D)
             .zip(w.par_iter())
@@ -817,6 +982,100 @@ impl<const D: usize> ForwardAdvection<D> {
     }
 }
 
+/// Where [`scatter_range`] adds: spans of the output.
+trait Accumulate {
+    fn span(&mut self, at: usize, len: usize) -> &mut [f32];
+}
+
+impl Accumulate for &mut [f32] {
+    #[inline(always)]
+    fn span(&mut self, at: usize, len: usize) -> &mut [f32] {
+        &mut self[at..at + len]
+    }
+}
+
+/// The output of a slab-parallel scatter, shared by the workers of one parity.
+#[derive(Clone, Copy)]
+struct SharedOut(*mut f32, usize);
+
+// SAFETY: workers write through it only to the nodes their slabs reach, and slabs processed at
+// the same time reach disjoint planes (`ForwardAdvection::plan_slabs`).
+unsafe impl Send for SharedOut {}
+unsafe impl Sync for SharedOut {}
+
+impl Accumulate for SharedOut {
+    #[inline(always)]
+    fn span(&mut self, at: usize, len: usize) -> &mut [f32] {
+        assert!(at + len <= self.1, "scatter outside its output");
+        // SAFETY: in bounds (asserted); no other worker touches these nodes at the same time
+        // (slabs of one parity reach disjoint planes), and the span lives only for one update.
+        unsafe { std::slice::from_raw_parts_mut(self.0.add(at), len) }
+    }
+}
+
+/// Scatters the sources `range` to their targets (see [`ForwardAdvection::scatter`]).
+#[inline(always)]
+fn scatter_range<const D: usize, A: Accumulate>(
+    st: &Stencil<D>,
+    targets: &[Option<([i32; D], [f32; D], Option<usize>)>],
+    values: Option<&[f32]>,
+    nc: usize,
+    range: std::ops::Range<usize>,
+    buf: &mut A,
+) {
+    let pairs = st.dims[0] > 1;
+    let lo = range.start;
+    for (src, t) in targets[range].iter().enumerate() {
+        let src = src + lo;
+        let Some((base, frac, flat)) = t else {
+            continue;
+        };
+        let w = Stencil::<D>::weights(frac);
+        if let (Some(b), Some(v)) = (flat, values.filter(|_| pairs)) {
+            // all corners inside, x-neighbours adjacent: one 2·nc-lane update per pair of
+            // corners (vectorised)
+            let s = &v[src * nc..src * nc + nc];
+            for c in (0..(1 << D)).step_by(2) {
+                let (w0, w1) = (w[c], w[c + 1]);
+                let (lo, hi) = buf.span((b + st.offsets[c]) * nc, 2 * nc).split_at_mut(nc);
+                for k in 0..nc {
+                    lo[k] += w0 * s[k];
+                    hi[k] += w1 * s[k];
+                }
+            }
+            continue;
+        }
+        'corner: for (c, &wc) in w.iter().enumerate().take(1 << D) {
+            if wc == 0.0 {
+                continue;
+            }
+            let lin = match flat {
+                Some(b) => b + st.offsets[c],
+                None => {
+                    let mut lin = 0usize;
+                    for a in 0..D {
+                        let i = base[a] + ((c >> a) & 1) as i32;
+                        if i < 0 || i as usize >= st.dims[a] {
+                            continue 'corner;
+                        }
+                        lin += i as usize * st.strides[a];
+                    }
+                    lin
+                }
+            };
+            let dst = buf.span(lin * nc, nc);
+            match values {
+                None => dst[0] += wc,
+                Some(v) => {
+                    for (d, &x) in dst.iter_mut().zip(&v[src * nc..src * nc + nc]) {
+                        *d += wc * x;
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// The assembly of Eq. 8–11 for one ψ0 and its aligned deformations u*_1 … u*_N, with every
 /// buffer kept between calls (what a training loop calls once per step).
 #[derive(Debug, Clone)]
@@ -824,7 +1083,9 @@ pub struct Deformer<const D: usize> {
     psi0: Grid<D>,
     ustar: Vec<Grid<D>>,
     fa: ForwardAdvection<D>,
+    /// v_sum with a column of ones (D + 1 per node), for the fused scatter.
     vsum: Vec<f32>,
+    scratch: Vec<f32>,
     vinv: Vec<f32>,
     vfin: Vec<f32>,
     up: Resampler<D>,
@@ -848,7 +1109,8 @@ impl<const D: usize> Deformer<D> {
         Ok(Deformer {
             fa: ForwardAdvection::new(first.dims(), first.spacing()),
             up: Resampler::new(first.dims(), psi0.dims(), D),
-            vsum: vec![0.0; n * D],
+            vsum: vec![0.0; n * (D + 1)],
+            scratch: Vec::new(),
             vinv: vec![0.0; n * D],
             vfin: vec![0.0; n * D],
             dv: Vec::new(),
@@ -880,25 +1142,35 @@ impl<const D: usize> Deformer<D> {
             )));
         }
         let us: Vec<&[f32]> = self.ustar.iter().map(|u| u.data()).collect();
+        let fast = kernels::avx2_fma();
+        // v_sum with a weight column of ones (for the fused scatter) and v_inv, per block of
+        // 1024 nodes, one deformation at a time (vectorised)
+        const B: usize = 1024;
         self.vsum
-            .par_chunks_mut(4096)
-            .zip(self.vinv.par_chunks_mut(4096))
+            .par_chunks_mut(B * (D + 1))
+            .zip(self.vinv.par_chunks_mut(B * D))
             .enumerate()
             .for_each(|(j, (s, v))| {
-                let off = j * 4096;
-                for i in 0..s.len() {
-                    let (mut a, mut b) = (0.0, 0.0);
+                kernels::maybe_avx2(fast, || {
+                    let off = j * B * D;
+                    v.fill(0.0);
+                    let mut sum = [0f32; B * 4];
+                    let sum = &mut sum[..v.len()];
                     for (u, &bt) in us.iter().zip(beta) {
-                        let x = u[off + i];
-                        a += bt * x;
-                        b -= (1.0 - bt) * x;
+                        let u = &u[off..off + v.len()];
+                        for ((a, b), &x) in sum.iter_mut().zip(v.iter_mut()).zip(u) {
+                            *a += bt * x;
+                            *b -= (1.0 - bt) * x;
+                        }
                     }
-                    s[i] = a;
-                    v[i] = b;
-                }
+                    for (o, a) in s.chunks_exact_mut(D + 1).zip(sum.chunks_exact(D)) {
+                        o[..D].copy_from_slice(a);
+                        o[D] = 1.0;
+                    }
+                })
             });
-        self.fa.prepare(&self.vinv);
-        self.fa.push(&self.vsum, &mut self.vfin);
+        self.fa
+            .prepare_push(&self.vinv, &self.vsum, &mut self.scratch, &mut self.vfin);
         Ok(())
     }
 

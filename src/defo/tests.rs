@@ -115,6 +115,42 @@ fn forward_advection_conserves_weight_keeps_constants_and_fills_every_node() {
 }
 
 #[test]
+fn slab_parallel_scatter_equals_the_per_worker_buffers() {
+    // a 4D swirl reaching up to ~1.5 planes along t, and one reaching too far for slabs
+    let n = 14;
+    for amp in [0.12, 0.9] {
+        let vinv = field::<4>(n, |p| {
+            [
+                amp * (3.0 * p[1]).sin(),
+                amp * (2.0 * p[3]).cos() * 0.5,
+                -amp * p[0] * 0.3,
+                amp * (4.0 * p[2] + p[0]).sin(),
+            ]
+        });
+        let vals = field::<4>(n, |p| [p[0], p[1] * p[2], 1.0 - p[3], (5.0 * p[0]).sin()]);
+        let mut fa = ForwardAdvection::<4>::new(vinv.dims(), vinv.spacing());
+        fa.prepare(vinv.data());
+        let slab = fa.slab;
+        assert_eq!(slab.is_some(), amp < 0.5, "{amp}: {slab:?}");
+        let mut with_slabs = vec![0f32; vals.data().len()];
+        fa.push(vals.data(), &mut with_slabs);
+        let w_slabs = fa.received().to_vec();
+        fa.slab = None;
+        let mut w = std::mem::take(&mut fa.weight);
+        fa.scatter(None, 1, &mut w);
+        fa.weight = w;
+        let mut buffers = vec![0f32; vals.data().len()];
+        fa.push(vals.data(), &mut buffers);
+        for (a, b) in w_slabs.iter().zip(fa.received()) {
+            assert!((a - b).abs() < 1e-5, "weights {a} vs {b}");
+        }
+        for (a, b) in with_slabs.iter().zip(&buffers) {
+            assert!((a - b).abs() < 1e-5, "values {a} vs {b}");
+        }
+    }
+}
+
+#[test]
 fn forward_advection_by_whole_cells_is_a_shift() {
     // v_fin(x + v_inv) = v_sum(x) with v_inv = +2 cells in x: v_fin(i) = v_sum(i − 2).
     let n = 12;
