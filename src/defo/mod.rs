@@ -1246,23 +1246,29 @@ pub fn refine<const D: usize>(psi: &Grid<D>, w: &Grid<D>) -> Result<Grid<D>, Def
     let (wd, data) = (w.data(), psi.data());
     let mut out = psi.zeros_like(1);
     let nx = st.dims()[0];
+    // the nearest node of w's grid along each axis, per node of ψ's
+    let nearest: Vec<Vec<usize>> = (0..D)
+        .map(|a| {
+            (0..st.dims()[a])
+                .map(|i| ((i as f32 * ratio[a]).round() as usize).min(ws.dims[a] - 1))
+                .collect()
+        })
+        .collect();
+    let fast = kernels::avx2_fma();
     out.data_mut().par_chunks_mut(nx).enumerate().for_each_init(
         || vec![0f32; nx * D],
         |disp, (row, o)| {
             let idx = st.unlinear(row * nx);
             // the row's region χ_j over axes 1..D, then the nearest node along x
-            let mut j_row = 0usize;
-            for a in 1..D {
-                let k = ((idx[a] as f32 * ratio[a]).round() as usize).min(ws.dims[a] - 1);
-                j_row += k * ws.strides[a];
-            }
-            for i in 0..nx {
-                let k = ((i as f32 * ratio[0]).round() as usize).min(ws.dims[0] - 1);
-                let j = j_row + k;
-                for a in 0..D {
-                    disp[a * nx + i] = wd[j * D + a] * inv_h[a];
+            let j_row: usize = (1..D).map(|a| nearest[a][idx[a]] * ws.strides[a]).sum();
+            kernels::maybe_avx2(fast, || {
+                for (i, &k) in nearest[0].iter().enumerate() {
+                    let j = j_row + k;
+                    for a in 0..D {
+                        disp[a * nx + i] = wd[j * D + a] * inv_h[a];
+                    }
                 }
-            }
+            });
             kernels::sample_sdf_row(&st, data, &idx, disp, o);
         },
     );
