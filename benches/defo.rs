@@ -6,7 +6,7 @@
 //!     cargo bench --bench defo
 
 use liquid::defo::flow::{optical_flow, scaled_dims, FlowParams};
-use liquid::defo::{advect_sdf, align, Deformer};
+use liquid::defo::{advect_sdf, align, align_into, Deformer};
 use liquid::metrics::sdf_l2;
 use liquid::Grid;
 use std::time::Instant;
@@ -139,9 +139,10 @@ fn main() {
     let mut times_step = Vec::new();
     let mut out = psi0.zeros_like(1);
     let mut d = Deformer::new(psi0.clone(), align(&us).unwrap()).unwrap();
+    let (mut al, mut scratch) = (Vec::new(), Vec::new());
     for _ in 0..(if only_apply { 60 } else { 15 }) {
         let t = Instant::now();
-        let al = align(&us).unwrap();
+        align_into(&us, &mut al, &mut scratch).unwrap();
         let t_align = t.elapsed().as_secs_f64();
         let ta = Instant::now();
         d.set_beta(&beta).unwrap();

@@ -647,6 +647,19 @@ pub fn advect_sdf<const D: usize>(psi0: &Grid<D>, u: &Grid<D>, s: f32) -> Grid<D
 /// The aligned deformations of Eq. 7: u*_N = u_N and
 /// u*_i(x) = u_i(x − Σ_{j>i} u*_j(x)), all on the grid of the inputs.
 pub fn align<const D: usize>(us: &[Grid<D>]) -> Result<Vec<Grid<D>>, DefoError> {
+    let mut out = Vec::new();
+    align_into(us, &mut out, &mut Vec::new())?;
+    Ok(out)
+}
+
+/// [`align`] into `out` (u*_1 … u*_N), reusing its grids when they already have the inputs'
+/// shape, with `sum` as the scratch for Σ_{j>i} u*_j: allocation-free when called again with
+/// the same buffers.
+pub fn align_into<const D: usize>(
+    us: &[Grid<D>],
+    out: &mut Vec<Grid<D>>,
+    sum: &mut Vec<f32>,
+) -> Result<(), DefoError> {
     let Some(last) = us.last() else {
         return Err(DefoError::Invalid("no deformations to align".into()));
     };
@@ -654,30 +667,34 @@ pub fn align<const D: usize>(us: &[Grid<D>]) -> Result<Vec<Grid<D>>, DefoError> 
         check_deformation(u, &format!("deformation {}", i + 1))?;
         check_same_grid(last, u, &format!("deformations {} and {}", i + 1, us.len()))?;
     }
+    let n = us.len();
+    out.truncate(n);
+    for g in out.iter_mut() {
+        if g.ncomp() != D || check_same_grid(last, g, "").is_err() {
+            *g = last.zeros_like(D);
+        }
+    }
+    while out.len() < n {
+        out.push(last.zeros_like(D));
+    }
+    out[n - 1].data_mut().copy_from_slice(last.data());
     let st = Stencil::of(last);
     let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / last.spacing()[a] as f32);
-    let mut out: Vec<Grid<D>> = Vec::with_capacity(us.len());
-    out.push(last.clone());
-    // Σ_{j>i} u*_j: u*_N itself at first, then a running sum (added in parallel)
-    let mut sum: Option<Vec<f32>> = None;
-    for (k, u) in us[..us.len() - 1].iter().rev().enumerate() {
-        let mut ui = last.zeros_like(D);
-        let s: &[f32] = sum.as_deref().unwrap_or(last.data());
-        par_nodes(st.dims(), D, ui.data_mut(), |lin, idx, o| {
+    sum.clear();
+    sum.extend_from_slice(last.data());
+    for i in (0..n - 1).rev() {
+        let (u, s) = (&us[i], &sum[..]);
+        par_nodes(st.dims(), D, out[i].data_mut(), |lin, idx, o| {
             let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - s[lin * D + a] * inv_h[a]);
             o.copy_from_slice(&st.sample_vec(u.data(), &q));
         });
-        if k + 2 < us.len() {
-            let mut next = sum.take().unwrap_or_else(|| last.data().to_vec());
-            next.par_chunks_mut(4096)
-                .zip(ui.data().par_chunks(4096))
+        if i > 0 {
+            sum.par_chunks_mut(4096)
+                .zip(out[i].data().par_chunks(4096))
                 .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, b)| *a += b));
-            sum = Some(next);
         }
-        out.push(ui);
     }
-    out.reverse();
-    Ok(out)
+    Ok(())
 }
 
 /// Weights below this count as "received nothing" in the forward advection.
