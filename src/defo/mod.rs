@@ -697,6 +697,50 @@ pub fn align_into<const D: usize>(
     Ok(())
 }
 
+/// Where one node of the forward advection pushes to: the floor of its target's index, the
+/// fractions, and the linear index of that floor node when all 2^D corners are inside the grid
+/// (36 bytes in 4D: the scatter streams this table, so it is kept small).
+#[derive(Debug, Clone, Copy)]
+struct Target<const D: usize> {
+    base: [i32; D],
+    frac: [f32; D],
+    /// the floor node's linear index; `OUTSIDE`: the target misses the grid; `PARTIAL`: some
+    /// corners are outside
+    flat: u32,
+}
+
+impl<const D: usize> Target<D> {
+    const OUTSIDE: u32 = u32::MAX;
+    const PARTIAL: u32 = u32::MAX - 1;
+    const NONE: Self = Target {
+        base: [0; D],
+        frac: [0.0; D],
+        flat: Self::OUTSIDE,
+    };
+
+    #[inline(always)]
+    fn new(base: [i32; D], frac: [f32; D], flat: Option<usize>) -> Self {
+        let flat = match flat {
+            Some(f) => u32::try_from(f)
+                .ok()
+                .filter(|&f| f < Self::PARTIAL)
+                .expect("grid too large for the forward advection"),
+            None => Self::PARTIAL,
+        };
+        Target { base, frac, flat }
+    }
+
+    /// (base, fractions, the floor node's index when every corner is inside), or None.
+    #[inline(always)]
+    fn get(&self) -> Option<(&[i32; D], &[f32; D], Option<usize>)> {
+        match self.flat {
+            Self::OUTSIDE => None,
+            Self::PARTIAL => Some((&self.base, &self.frac, None)),
+            f => Some((&self.base, &self.frac, Some(f as usize))),
+        }
+    }
+}
+
 /// Weights below this count as "received nothing" in the forward advection.
 const EMPTY_WEIGHT: f32 = 1e-6;
 
@@ -711,7 +755,7 @@ pub struct ForwardAdvection<const D: usize> {
     st: Stencil<D>,
     /// Per source node: the floor of its target's index, the fractions, and the linear index of
     /// that floor node when all 2^D corners are inside the grid (None: outside entirely).
-    targets: Vec<Option<([i32; D], [f32; D], Option<usize>)>>,
+    targets: Vec<Target<D>>,
     weight: Vec<f32>,
     fill_cells: Vec<u32>,
     fill_start: Vec<u32>,
@@ -727,7 +771,7 @@ impl<const D: usize> ForwardAdvection<D> {
         let n = st.num_nodes();
         ForwardAdvection {
             st,
-            targets: vec![None; n],
+            targets: vec![Target::NONE; n],
             weight: vec![0.0; n],
             fill_cells: Vec::new(),
             fill_start: Vec::new(),
@@ -780,7 +824,7 @@ impl<const D: usize> ForwardAdvection<D> {
                             continue;
                         }
                         if !(q > -1.0 && q < dims[a] as f32) {
-                            *t = None;
+                            *t = Target::NONE;
                             continue 'node;
                         }
                         let f = q.floor();
@@ -789,7 +833,7 @@ impl<const D: usize> ForwardAdvection<D> {
                         inside &= base[a] >= 0 && (base[a] as usize) + 1 < dims[a];
                         flat += (base[a].max(0) as usize) * st.strides[a];
                     }
-                    *t = Some((base, frac, inside.then_some(flat)));
+                    *t = Target::new(base, frac, inside.then_some(flat));
                 }
             });
         self.plan_slabs();
@@ -813,7 +857,7 @@ impl<const D: usize> ForwardAdvection<D> {
             .map(|(p, ts)| {
                 let p = p as i32;
                 ts.iter()
-                    .flatten()
+                    .filter_map(Target::get)
                     .map(|(b, ..)| (b[last] - p).abs().max((b[last] + 1 - p).abs()))
                     .max()
                     .unwrap_or(0)
@@ -1034,7 +1078,7 @@ impl Accumulate for SharedOut {
 #[inline(always)]
 fn scatter_range<const D: usize, A: Accumulate>(
     st: &Stencil<D>,
-    targets: &[Option<([i32; D], [f32; D], Option<usize>)>],
+    targets: &[Target<D>],
     values: Option<&[f32]>,
     nc: usize,
     range: std::ops::Range<usize>,
@@ -1044,7 +1088,7 @@ fn scatter_range<const D: usize, A: Accumulate>(
     let lo = range.start;
     for (src, t) in targets[range].iter().enumerate() {
         let src = src + lo;
-        let Some((base, frac, flat)) = t else {
+        let Some((base, frac, flat)) = t.get() else {
             continue;
         };
         let w = Stencil::<D>::weights(frac);
