@@ -78,6 +78,13 @@ pub fn required(var: &str) -> bool {
     std::env::var(var).is_ok_and(|v| v == "1")
 }
 
+/// The numbers in a printed table's text (words split at whitespace, '|' and '%').
+pub fn numbers(text: &str) -> Vec<f64> {
+    text.split(|c: char| c.is_whitespace() || c == '|' || c == '%')
+        .filter_map(|w| w.parse::<f64>().ok())
+        .collect()
+}
+
 /// Whether ParaView's `pvpython` is there to check our VTK files; its absence fails the test
 /// under LIQUID_REQUIRE_PARAVIEW=1 (as .ci/run sets) and skips the check otherwise.
 pub fn paraview() -> bool {

@@ -7,7 +7,7 @@
 //! here from the NPZ files), array names and timestep counts, and renders PNG previews when
 //! `xvfb-run` is there. The ParaView part runs when `pvpython` is present
 //! (LIQUID_REQUIRE_PARAVIEW=1 makes its absence a failure).
-use super::{have, paraview, workdir};
+use super::{have, numbers, paraview, workdir};
 use liquid::io::frame::read_frame;
 use liquid::io::grid::read_grid;
 use liquid::io::sequence::list_frames;
@@ -22,15 +22,19 @@ fn repo() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// Where cargo put this test build's tools.
+fn bin_dir() -> &'static Path {
+    Path::new(env!("CARGO_BIN_EXE_sph-sim")).parent().unwrap()
+}
+
 /// `make ARGS OUT=out` with this build's tools; `SRC=` keeps make from rebuilding them (cargo
 /// built them for this test run).
 fn make(out: &Path, args: &[&str]) -> Output {
-    let bin = Path::new(env!("CARGO_BIN_EXE_sph-sim")).parent().unwrap();
     Command::new("make")
         .current_dir(repo())
         .args(args)
         .arg(format!("OUT={}", out.display()))
-        .arg(format!("BIN={}", bin.display()))
+        .arg(format!("BIN={}", bin_dir().display()))
         .arg("SRC=")
         .output()
         .expect("make starts")
@@ -44,16 +48,9 @@ fn text(o: &Output) -> String {
     )
 }
 
-fn numbers(line: &str) -> Vec<f64> {
-    line.split(|c: char| c.is_whitespace() || c == '|' || c == '%')
-        .filter_map(|w| w.parse::<f64>().ok())
-        .collect()
-}
-
 /// The tool invocations `make -n` plans (lines that run one of our binaries).
 fn planned(o: &Output) -> Vec<String> {
-    let bin = Path::new(env!("CARGO_BIN_EXE_sph-sim")).parent().unwrap();
-    let prefix = format!("{}/", bin.display());
+    let prefix = format!("{}/", bin_dir().display());
     String::from_utf8_lossy(&o.stdout)
         .lines()
         .filter_map(|l| l.strip_prefix(&prefix))

@@ -1,7 +1,7 @@
 //! pc-upsample through the binary: fit on pc-patch pairs of a moving ball, eval, run on a
 //! low-res sequence, and bad input.
 use super::test_pc_patch::write_moving_ball;
-use super::{have, ok_json, required, run_tool, workdir};
+use super::{ok_json, paraview, run_tool, workdir};
 use liquid::io::sequence::Sequence;
 use std::path::Path;
 
@@ -212,7 +212,7 @@ fn fit_eval_and_run_on_a_moving_ball() {
         "{full} vs {so}"
     );
     // ParaView opens the upsampled series with its arrays (when pvpython is present)
-    if have("pvpython", &["--version"]) {
+    if paraview() {
         let manifest = serde_json::json!([{
             "file": "up/frames.pvd", "points": counts, "timesteps": 4,
             "arrays": {"velocity": 3, "source": 1}
@@ -230,8 +230,6 @@ fn fit_eval_and_run_on_a_moving_ball() {
             String::from_utf8_lossy(&out.stdout),
             String::from_utf8_lossy(&out.stderr)
         );
-    } else {
-        assert!(!required("LIQUID_REQUIRE_PARAVIEW"), "pvpython is required");
     }
 }
 

@@ -1,7 +1,7 @@
 //! Both method chains end to end through the binaries, on inputs small enough for seconds:
 //! paper A (sweep → SDFs → end-point deformations → alignment → networks → the fig. 4 table) and
 //! paper B (a 3D run → training pairs → upsampler → Table 1 → an upsampled sequence → metrics).
-use super::{ok_json, run_tool, workdir};
+use super::{numbers, ok_json, run_tool, workdir};
 use std::path::Path;
 
 fn ok(d: &Path, tool: &str, args: &[&str]) -> String {
@@ -12,13 +12,6 @@ fn ok(d: &Path, tool: &str, args: &[&str]) -> String {
         String::from_utf8_lossy(&out.stderr)
     );
     String::from_utf8_lossy(&out.stdout).to_string()
-}
-
-/// The numbers of the table rows of a printed table (lines with a '%' or '|').
-fn numbers(text: &str) -> Vec<f64> {
-    text.split(|c: char| c.is_whitespace() || c == '|' || c == '%')
-        .filter_map(|w| w.parse::<f64>().ok())
-        .collect()
 }
 
 #[test]
