@@ -59,10 +59,7 @@ pub(crate) fn sample_sdf_row<const D: usize>(
     );
     #[cfg(target_arch = "x86_64")]
     {
-        if data.len() < i32::MAX as usize
-            && std::is_x86_feature_detected!("avx2")
-            && std::is_x86_feature_detected!("fma")
-        {
+        if data.len() < i32::MAX as usize && avx2_fma() {
             // SAFETY: the CPU has AVX2 and FMA (checked above); lengths are asserted above and
             // every gathered index stays inside the grid (see `row_avx2`).
             let done = unsafe { row_avx2(st, data, idx, disp, out) };

@@ -889,18 +889,14 @@ impl<const D: usize> ForwardAdvection<D> {
             out.par_chunks_mut(4096).for_each(|o| o.fill(0.0));
             let shared = SharedOut(out.as_mut_ptr(), out.len());
             for parity in 0..2 {
-                (parity..slabs)
-                    .step_by(2)
-                    .collect::<Vec<_>>()
-                    .into_par_iter()
-                    .for_each(|slab| {
-                        let lo = (slab * thick * area).min(n);
-                        let hi = ((slab + 1) * thick * area).min(n);
-                        let mut acc = shared;
-                        kernels::maybe_avx2(fast, || {
-                            scatter_range(&st, targets, values, nc, lo..hi, &mut acc)
-                        });
+                (parity..slabs).into_par_iter().step_by(2).for_each(|slab| {
+                    let lo = (slab * thick * area).min(n);
+                    let hi = ((slab + 1) * thick * area).min(n);
+                    let mut acc = shared;
+                    kernels::maybe_avx2(fast, || {
+                        scatter_range(&st, targets, values, nc, lo..hi, &mut acc)
                     });
+                });
             }
             return;
         }

@@ -126,16 +126,19 @@ pub fn write_grid<const D: usize>(path: &Path, g: &Grid<D>, alpha: Option<&[f64]
     z.finish()
 }
 
+/// `stem` with `suffix` appended to its file name (`out/gen` + `_surface.vtp`).
+fn with_suffix(stem: &Path, suffix: &str) -> PathBuf {
+    let mut s = stem.as_os_str().to_owned();
+    s.push(suffix);
+    PathBuf::from(s)
+}
+
 /// Writes any grid for ParaView next to `stem` and returns the file ParaView should open:
 /// 2D/3D grids become `stem.vti`; a 4D grid becomes `stem_t00000.vti`, … (one 3D slice per
 /// time node, at time `origin_t + k·spacing_t`) plus `stem.pvd`. For 4D vector grids the
 /// spatial components form `name` and the time component becomes `name_t`.
 pub fn write_grid_vtk(stem: &Path, grid: &AnyGrid, name: &str) -> Result<PathBuf> {
-    let with_ext = |ext: &str| -> PathBuf {
-        let mut s = stem.as_os_str().to_owned();
-        s.push(ext);
-        PathBuf::from(s)
-    };
+    let with_ext = |ext: &str| with_suffix(stem, ext);
     match grid {
         AnyGrid::D2(g) => {
             let p = with_ext(".vti");
@@ -174,15 +177,11 @@ pub fn write_grid_vtk(stem: &Path, grid: &AnyGrid, name: &str) -> Result<PathBuf
 /// … plus `stem_surface.pvd` at the same times as [`write_grid_vtk`]'s slices.
 pub fn write_surface_vtk(stem: &Path, grid: &AnyGrid) -> Result<PathBuf> {
     use crate::sdf::mesh::zero_level_set;
-    let with_ext = |ext: &str| -> PathBuf {
-        let mut s = stem.as_os_str().to_owned();
-        s.push(ext);
-        PathBuf::from(s)
-    };
+    let with_ext = |ext: &str| with_suffix(stem, ext);
     let nc = crate::with_grid!(grid, g => g.ncomp());
     if nc != 1 {
         return Err(IoError::format(
-            &with_ext(".vtp"),
+            &with_ext("_surface.vtp"),
             format!("a surface needs a scalar grid, not {nc} components"),
         ));
     }
