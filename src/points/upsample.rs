@@ -193,10 +193,10 @@ pub fn farthest_points(pos: &[f32], dim: usize, m: usize) -> Vec<usize> {
     let mut out = Vec::with_capacity(m);
     for _ in 0..m {
         out.push(cur);
-        let c = p(cur).to_vec();
+        let c = p(cur);
         let mut best = (f32::NEG_INFINITY, 0);
         for i in 0..n {
-            let d = d2(p(i), &c).min(dist[i]);
+            let d = d2(p(i), c).min(dist[i]);
             dist[i] = d;
             if d > best.0 {
                 best = (d, i);
@@ -205,6 +205,20 @@ pub fn farthest_points(pos: &[f32], dim: usize, m: usize) -> Vec<usize> {
         cur = best.1;
     }
     out
+}
+
+/// Keeps the `k` smallest (squared distance, index) pairs, sorted by distance, then index.
+fn keep_nearest(found: &mut Vec<(f32, u32)>, k: usize) {
+    let cmp = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+    if found.len() > k {
+        if k == 0 {
+            found.clear();
+            return;
+        }
+        found.select_nth_unstable_by(k - 1, cmp);
+        found.truncate(k);
+    }
+    found.sort_unstable_by(cmp);
 }
 
 /// The `k` nearest of `pos` within `radius` of `c` (by distance, then index); short lists are
@@ -219,12 +233,7 @@ fn ball_query(pos: &[f32], dim: usize, c: &[f32], radius: f32, k: usize, out: &m
             (d <= r2).then_some((d, i as u32))
         })
         .collect();
-    let cmp = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
-    if found.len() > k {
-        found.select_nth_unstable_by(k - 1, cmp);
-        found.truncate(k);
-    }
-    found.sort_unstable_by(cmp);
+    keep_nearest(&mut found, k);
     let first = found.first().map_or(0, |f| f.1);
     out.extend(found.iter().map(|f| f.1));
     out.extend(std::iter::repeat_n(first, k - found.len()));
@@ -244,17 +253,12 @@ fn nearest_weights(
         .enumerate()
         .map(|(i, c)| (d2(c, q), i as u32))
         .collect();
-    let cmp = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
-    if d.len() > t {
-        d.select_nth_unstable_by(t - 1, cmp);
-        d.truncate(t);
-    }
-    d.sort_unstable_by(cmp);
-    let inv: Vec<f32> = d.iter().map(|x| 1.0 / (x.0.sqrt() + 1e-8)).collect();
-    let s: f32 = inv.iter().sum();
-    for (k, x) in d.iter().enumerate() {
+    keep_nearest(&mut d, t);
+    let inv = |x: &(f32, u32)| 1.0 / (x.0.sqrt() + 1e-8);
+    let s: f32 = d.iter().map(inv).sum();
+    for x in &d {
         idx.push(x.1);
-        w.push(inv[k] / s);
+        w.push(inv(x) / s);
     }
     // pad to t entries with zero weight
     for _ in d.len()..t {
