@@ -198,11 +198,6 @@ fn run(args: Args) -> anyhow::Result<()> {
             resume,
             json,
         } => {
-            if !(lr > 0.0) || !(decay >= 0.0) || !(width_scale > 0.0) || factor == Some(0) {
-                return Err(cli::usage(
-                    "--lr and --width-scale must be positive, --decay non-negative, --factor at least 1",
-                ));
-            }
             let o = FitOptions {
                 epochs,
                 batch,

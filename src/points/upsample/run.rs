@@ -416,13 +416,19 @@ pub fn train_steps(
 /// `fit PAIRS [--val VAL] -o MODEL`.
 pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunError> {
     let clock = Instant::now();
-    let pb = read_patch_batch(pairs)?;
-    check_batch(pairs, &pb, None)?;
     if o.epochs == 0 || o.batch == 0 {
         return Err(RunError::Usage(
             "--epochs and --batch must be positive".into(),
         ));
     }
+    if !(o.lr > 0.0) || !(o.decay >= 0.0) || !(o.width_scale > 0.0) || o.factor == Some(0) {
+        return Err(RunError::Usage(
+            "--lr and --width-scale must be positive, --decay non-negative, --factor at least 1"
+                .into(),
+        ));
+    }
+    let pb = read_patch_batch(pairs)?;
+    check_batch(pairs, &pb, None)?;
     let resume = o.resume && out.join(MODEL_JSON).is_file();
     let mut model = if resume {
         let m = Model::load(out)?;
