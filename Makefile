@@ -14,7 +14,7 @@ all: build
 
 help:
 	@echo "make build      release build of the seven tools ($(BIN)/)"
-	@echo "make test       the test suite (needs python3 + numpy; uses pvpython if present)"
+	@echo "make test       the test suite, one real make demo included (needs python3 + numpy; uses pvpython and xvfb-run if present)"
 	@echo "make demo       the main job on a small embedded default (outputs in $(OUT)/)"
 	@echo "make demo-data  the demo's files only (no tables printed; make -q demo-data: up to date?)"
 	@echo "make paper-a-2d paper A's fig. 4 ablation on a 20 x 20 drop-2d sweep (about 10 minutes)"
