@@ -162,6 +162,113 @@ unsafe fn row_avx2<const D: usize>(
     lanes
 }
 
+/// `out[j·D..(j+1)·D] = u(q_j)` for the `n = out.len() / D` positions `q_j` (index units,
+/// component-major in `q`: `q[a·n + j]`), `u` a `D`-component field (components innermost),
+/// multilinear and constant outside the grid ([`Stencil::sample_vec`]). In 4D on AVX2+FMA the
+/// 16 corners are read as 8 x-pairs of 8 contiguous values, eight positions at a time;
+/// elsewhere, and for grids too large for 32-bit indices, the scalar path runs.
+pub(crate) fn sample_vec_at<const D: usize>(
+    st: &Stencil<D>,
+    data: &[f32],
+    q: &[f32],
+    out: &mut [f32],
+) {
+    let n = out.len() / D;
+    assert_eq!(out.len(), n * D, "output is not whole nodes");
+    assert_eq!(q.len(), n * D, "positions do not match the output");
+    assert_eq!(
+        data.len(),
+        st.num_nodes() * D,
+        "field does not match the stencil"
+    );
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    {
+        if D == 4 && st.dims[0] > 1 && data.len() < i32::MAX as usize && avx2_fma() {
+            // SAFETY: the CPU has AVX2 and FMA, D = 4, x has two nodes or more, and the lengths
+            // are asserted above (see `vec4_avx2`).
+            done = unsafe { vec4_avx2(st, data, q, out) };
+        }
+    }
+    for j in done..n {
+        let p: [f32; D] = std::array::from_fn(|a| q[a * n + j]);
+        out[j * D..(j + 1) * D].copy_from_slice(&st.sample_vec(data, &p));
+    }
+}
+
+/// Eight positions at a time of [`sample_vec_at`] for D = 4; returns how many it did.
+///
+/// # Safety
+/// Needs AVX2 and FMA, `D == 4`, `st.dims[0] ≥ 2`, `data.len() == 4·st.num_nodes() < i32::MAX`,
+/// `q.len() == out.len()`. Cell indices are clamped to 0..=n−2 on axes with n ≥ 2 (0 otherwise),
+/// so the x-pair at base + corner offset is two nodes of the grid: 8 values in bounds.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn vec4_avx2<const D: usize>(
+    st: &Stencil<D>,
+    data: &[f32],
+    q: &[f32],
+    out: &mut [f32],
+) -> usize {
+    use std::arch::x86_64::*;
+    let n = out.len() / D;
+    let lanes = n / 8 * 8;
+    let zero = _mm256_setzero_ps();
+    let one = _mm256_set1_ps(1.0);
+    let ptr = data.as_ptr();
+    let mut base = [0i32; 8];
+    let mut fx = [0f32; 8];
+    let mut wk = [[0f32; 8]; 8];
+    let mut j0 = 0;
+    while j0 < lanes {
+        let mut b = _mm256_setzero_si256();
+        let mut frac = [zero; D];
+        for a in 0..D {
+            let qa = _mm256_loadu_ps(q.as_ptr().add(a * n + j0));
+            let x = _mm256_min_ps(_mm256_max_ps(qa, zero), _mm256_set1_ps(st.hi[a]));
+            let i = _mm256_min_epi32(_mm256_cvttps_epi32(x), _mm256_set1_epi32(st.imax[a] as i32));
+            frac[a] = _mm256_sub_ps(x, _mm256_cvtepi32_ps(i));
+            b = _mm256_add_epi32(
+                b,
+                _mm256_mullo_epi32(i, _mm256_set1_epi32(st.strides[a] as i32)),
+            );
+        }
+        // the 8 weights over axes 1..4 of the x-pairs, per position
+        let mut w = [zero; 8];
+        w[0] = one;
+        let mut len = 1;
+        for f in frac.iter().skip(1) {
+            for c in 0..len {
+                w[c + len] = _mm256_mul_ps(w[c], *f);
+                w[c] = _mm256_sub_ps(w[c], w[c + len]);
+            }
+            len *= 2;
+        }
+        _mm256_storeu_si256(base.as_mut_ptr().cast(), b);
+        _mm256_storeu_ps(fx.as_mut_ptr(), frac[0]);
+        for (k, wv) in w.iter().enumerate() {
+            _mm256_storeu_ps(wk[k].as_mut_ptr(), *wv);
+        }
+        for l in 0..8 {
+            // one x-pair = the 4 components of the lower node, then of the upper node
+            let mut acc = zero;
+            for (k, wrow) in wk.iter().enumerate() {
+                let at = (base[l] as usize + st.offsets[k << 1]) * 4;
+                let pair = _mm256_loadu_ps(ptr.add(at));
+                acc = _mm256_fmadd_ps(_mm256_set1_ps(wrow[l]), pair, acc);
+            }
+            let f = _mm256_set1_ps(fx[l]);
+            let lo = _mm256_castps256_ps128(acc);
+            let hi = _mm256_extractf128_ps::<1>(acc);
+            // (1 − fx)·lo + fx·hi
+            let r = _mm_fmadd_ps(_mm256_castps256_ps128(f), _mm_sub_ps(hi, lo), lo);
+            _mm_storeu_ps(out.as_mut_ptr().add((j0 + l) * 4), r);
+        }
+        j0 += 8;
+    }
+    lanes
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -192,6 +299,44 @@ mod tests {
             }
         }
         assert!(worst < 2e-6, "{dims:?}: {worst}");
+    }
+
+    /// The 4D vector sampler against [`Stencil::sample_vec`] at positions inside and outside
+    /// the grid, with a scalar tail; 2D and 3D take the scalar path.
+    fn vec_agrees<const D: usize>(dims: [usize; D]) {
+        let g = Grid::<D>::from_fn_comps(dims, [0.0; D], [0.1; D], D, |p, o| {
+            for (k, v) in o.iter_mut().enumerate() {
+                *v = ((k + 1) as f64 * p[0] + (3.0 * p[D - 1]).sin() - p[1] * p[1]) as f32;
+            }
+        })
+        .unwrap();
+        let st = Stencil::of(&g);
+        let n = 203;
+        let q: Vec<f32> = (0..D * n)
+            .map(|k| {
+                let a = k / n;
+                (dims[a] as f32 + 2.0) * (0.5 + 0.6 * ((k * 31) as f32 * 0.13).sin()) - 1.0
+            })
+            .collect();
+        let mut fast = vec![0f32; n * D];
+        sample_vec_at(&st, g.data(), &q, &mut fast);
+        let mut worst = 0f32;
+        for j in 0..n {
+            let p: [f32; D] = std::array::from_fn(|a| q[a * n + j]);
+            let slow = st.sample_vec(g.data(), &p);
+            for k in 0..D {
+                worst = worst.max((fast[j * D + k] - slow[k]).abs());
+            }
+        }
+        assert!(worst < 2e-6, "{dims:?}: {worst}");
+    }
+
+    #[test]
+    fn vector_fields_match_the_scalar_sampler() {
+        vec_agrees([7, 5, 4, 6]);
+        vec_agrees([2, 3, 1, 4]);
+        vec_agrees([9, 5, 4]);
+        vec_agrees([9, 5]);
     }
 
     #[test]

@@ -682,12 +682,42 @@ pub fn align_into<const D: usize>(
     let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / last.spacing()[a] as f32);
     sum.clear();
     sum.extend_from_slice(last.data());
+    // blocks of whole (x, y) planes (rows in 1D): positions component-major, then sampled
+    // eight at a time where the CPU has AVX2 (`kernels::sample_vec_at`)
+    let dims = st.dims();
+    let block = dims[0] * if D > 1 { dims[1] } else { 1 };
+    let fast = kernels::avx2_fma();
     for i in (0..n - 1).rev() {
         let (u, s) = (&us[i], &sum[..]);
-        par_nodes(st.dims(), D, out[i].data_mut(), |lin, idx, o| {
-            let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - s[lin * D + a] * inv_h[a]);
-            o.copy_from_slice(&st.sample_vec(u.data(), &q));
-        });
+        out[i]
+            .data_mut()
+            .par_chunks_mut(block * D)
+            .enumerate()
+            .for_each_init(
+                || vec![0f32; block * D],
+                |q, (b, o)| {
+                    let first = b * block;
+                    let len = o.len() / D;
+                    let q = &mut q[..len * D];
+                    kernels::maybe_avx2(fast, || {
+                        let mut idx = st.unlinear(first);
+                        for j in 0..len {
+                            for a in 0..D {
+                                q[a * len + j] = idx[a] as f32 - s[(first + j) * D + a] * inv_h[a];
+                            }
+                            // next node in x-fastest order
+                            for a in 0..D {
+                                idx[a] += 1;
+                                if idx[a] < dims[a] {
+                                    break;
+                                }
+                                idx[a] = 0;
+                            }
+                        }
+                    });
+                    kernels::sample_vec_at(&st, u.data(), q, o);
+                },
+            );
         if i > 0 {
             sum.par_chunks_mut(4096)
                 .zip(out[i].data().par_chunks(4096))
