@@ -132,6 +132,24 @@ fn main() {
         .collect();
     let beta = [0.5f32, 0.8, 0.3];
 
+    // DEFO_BENCH_PROFILE=align|set|advect: only that phase, 300 times (for `perf record`)
+    if let Ok(phase) = std::env::var("DEFO_BENCH_PROFILE") {
+        let mut d = Deformer::new(psi0.clone(), align(&us).unwrap()).unwrap();
+        let (mut al, mut scratch) = (Vec::new(), Vec::new());
+        let mut out = psi0.zeros_like(1);
+        d.set_beta(&beta).unwrap();
+        let t = Instant::now();
+        for _ in 0..300 {
+            match phase.as_str() {
+                "align" => align_into(&us, &mut al, &mut scratch).unwrap(),
+                "set" => d.set_beta(&beta).unwrap(),
+                _ => d.advect(out.data_mut()),
+            }
+        }
+        println!("{phase}: {:.2} ms each", t.elapsed().as_secs_f64() / 0.3);
+        return;
+    }
+
     // ours: align + Deformer (v_sum, v_inv, forward advection, advection), buffers reused
     let mut times = Vec::new();
     let mut times_assembly = Vec::new();

@@ -30,7 +30,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--bin", default=os.path.join(os.environ.get("CARGO_TARGET_DIR", "target"), "release"))
     a = ap.parse_args()
-    d = tempfile.mkdtemp()
+    d = os.environ.get("BENCH_DIR") or tempfile.mkdtemp()
     n, m = 40, 20
     x = np.linspace(0, 1, n)
     t, z, y, xx = np.meshgrid(x, x, x, x, indexing="ij")

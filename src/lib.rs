@@ -27,6 +27,7 @@ pub mod metrics;
 pub mod nn;
 pub mod points;
 pub mod sdf;
+pub(crate) mod simd;
 pub mod spatial;
 pub mod sph;
 #[doc(hidden)]

@@ -771,6 +771,13 @@ impl<const D: usize> Target<D> {
     }
 }
 
+/// Columns per node of the fused scatter of [`ForwardAdvection::prepare_push`]: the D values,
+/// their weight (column D), and zeros up to a power of two (4 in 2D and 3D, 8 in 4D), so that a
+/// corner pair is whole vectors.
+pub const fn fused_columns(d: usize) -> usize {
+    (d + 1).next_power_of_two()
+}
+
 /// Weights below this count as "received nothing" in the forward advection.
 const EMPTY_WEIGHT: f32 = 1e-6;
 
@@ -836,35 +843,38 @@ impl<const D: usize> ForwardAdvection<D> {
         let dims = st.dims();
         let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / st.spacing[a]);
         let nx = dims[0];
+        let fast = kernels::avx2_fma();
         self.targets
             .par_chunks_mut(nx)
             .enumerate()
             .for_each(|(row, ts)| {
-                let mut idx = st.unlinear(row * nx);
-                'node: for (i, t) in ts.iter_mut().enumerate() {
-                    idx[0] = i;
-                    let lin = row * nx + i;
-                    let mut base = [0i32; D];
-                    let mut frac = [0f32; D];
-                    let mut inside = true;
-                    let mut flat = 0usize;
-                    for a in 0..D {
-                        let q = idx[a] as f32 + vinv[lin * D + a] * inv_h[a];
-                        if dims[a] == 1 {
-                            continue;
+                kernels::maybe_avx2(fast, || {
+                    let mut idx = st.unlinear(row * nx);
+                    'node: for (i, t) in ts.iter_mut().enumerate() {
+                        idx[0] = i;
+                        let lin = row * nx + i;
+                        let mut base = [0i32; D];
+                        let mut frac = [0f32; D];
+                        let mut inside = true;
+                        let mut flat = 0usize;
+                        for a in 0..D {
+                            let q = idx[a] as f32 + vinv[lin * D + a] * inv_h[a];
+                            if dims[a] == 1 {
+                                continue;
+                            }
+                            if !(q > -1.0 && q < dims[a] as f32) {
+                                *t = Target::NONE;
+                                continue 'node;
+                            }
+                            let f = q.floor();
+                            base[a] = f as i32;
+                            frac[a] = q - f;
+                            inside &= base[a] >= 0 && (base[a] as usize) + 1 < dims[a];
+                            flat += (base[a].max(0) as usize) * st.strides[a];
                         }
-                        if !(q > -1.0 && q < dims[a] as f32) {
-                            *t = Target::NONE;
-                            continue 'node;
-                        }
-                        let f = q.floor();
-                        base[a] = f as i32;
-                        frac[a] = q - f;
-                        inside &= base[a] >= 0 && (base[a] as usize) + 1 < dims[a];
-                        flat += (base[a].max(0) as usize) * st.strides[a];
+                        *t = Target::new(base, frac, inside.then_some(flat));
                     }
-                    *t = Target::new(base, frac, inside.then_some(flat));
-                }
+                })
             });
         self.plan_slabs();
     }
@@ -924,7 +934,7 @@ impl<const D: usize> ForwardAdvection<D> {
                     let hi = ((slab + 1) * thick * area).min(n);
                     let mut acc = shared;
                     kernels::maybe_avx2(fast, || {
-                        scatter_range(&st, targets, values, nc, lo..hi, &mut acc)
+                        scatter_cols(&st, targets, values, nc, lo..hi, &mut acc)
                     });
                 });
             }
@@ -941,7 +951,7 @@ impl<const D: usize> ForwardAdvection<D> {
                     buf.resize(n * nc, 0.0);
                     let lo = (k * chunk).min(n);
                     let hi = ((k + 1) * chunk).min(n);
-                    scatter_range(&st, targets, values, nc, lo..hi, &mut buf.as_mut_slice());
+                    scatter_cols(&st, targets, values, nc, lo..hi, &mut buf.as_mut_slice());
                 })
             });
         let parts = &self.partial;
@@ -1004,9 +1014,9 @@ impl<const D: usize> ForwardAdvection<D> {
     }
 
     /// [`Self::prepare`] for `vinv` and [`Self::push`] of `values` in one scatter: `values`
-    /// holds D + 1 numbers per node, the D to push and a 1 (its weight), so the weights and
-    /// the sums are accumulated in the same pass over the targets. `scratch` is resized to
-    /// (D + 1) per node.
+    /// holds [`fused_columns`] numbers per node, the D to push, a 1 (its weight) and zeros, so
+    /// that the weights and the sums are accumulated in the same pass over the targets.
+    /// `scratch` is resized to as many per node.
     pub fn prepare_push(
         &mut self,
         vinv: &[f32],
@@ -1015,21 +1025,22 @@ impl<const D: usize> ForwardAdvection<D> {
         out: &mut [f32],
     ) {
         let n = self.st.num_nodes();
-        assert_eq!(values.len(), n * (D + 1), "values with their weight column");
+        let nc = fused_columns(D);
+        assert_eq!(values.len(), n * nc, "values with their weight column");
         self.set_targets(vinv);
-        scratch.resize(n * (D + 1), 0.0);
-        self.scatter(Some(values), D + 1, scratch);
+        scratch.resize(n * nc, 0.0);
+        self.scatter(Some(values), nc, scratch);
         let fast = kernels::avx2_fma();
         self.weight
             .par_chunks_mut(4096)
             .zip(out.par_chunks_mut(4096 * D))
-            .zip(scratch.par_chunks(4096 * (D + 1)))
+            .zip(scratch.par_chunks(4096 * nc))
             .for_each(|((w, o), s)| {
                 kernels::maybe_avx2(fast, || {
                     for ((w, o), s) in w
                         .iter_mut()
                         .zip(o.chunks_exact_mut(D))
-                        .zip(s.chunks_exact(D + 1))
+                        .zip(s.chunks_exact(nc))
                     {
                         o.copy_from_slice(&s[..D]);
                         *w = s[D];
@@ -1100,9 +1111,10 @@ impl Accumulate for SharedOut {
     }
 }
 
-/// Scatters the sources `range` to their targets (see [`ForwardAdvection::scatter`]).
+/// [`scatter_range`] with the column count `nc` as a constant, so that the per-corner updates
+/// compile to full-width vector operations.
 #[inline(always)]
-fn scatter_range<const D: usize, A: Accumulate>(
+fn scatter_cols<const D: usize, A: Accumulate>(
     st: &Stencil<D>,
     targets: &[Target<D>],
     values: Option<&[f32]>,
@@ -1110,6 +1122,27 @@ fn scatter_range<const D: usize, A: Accumulate>(
     range: std::ops::Range<usize>,
     buf: &mut A,
 ) {
+    match nc {
+        1 => scatter_range::<D, 1, A>(st, targets, values, range, buf),
+        2 => scatter_range::<D, 2, A>(st, targets, values, range, buf),
+        3 => scatter_range::<D, 3, A>(st, targets, values, range, buf),
+        4 => scatter_range::<D, 4, A>(st, targets, values, range, buf),
+        8 => scatter_range::<D, 8, A>(st, targets, values, range, buf),
+        _ => unreachable!("scatter with {nc} columns"),
+    }
+}
+
+/// Scatters the sources `range` to their targets (see [`ForwardAdvection::scatter`]); inlined
+/// into the caller's AVX2 context.
+#[inline(always)]
+fn scatter_range<const D: usize, const NC: usize, A: Accumulate>(
+    st: &Stencil<D>,
+    targets: &[Target<D>],
+    values: Option<&[f32]>,
+    range: std::ops::Range<usize>,
+    buf: &mut A,
+) {
+    let nc = NC;
     let pairs = st.dims[0] > 1;
     let lo = range.start;
     for (src, t) in targets[range].iter().enumerate() {
@@ -1170,7 +1203,8 @@ pub struct Deformer<const D: usize> {
     psi0: Grid<D>,
     ustar: Vec<Grid<D>>,
     fa: ForwardAdvection<D>,
-    /// v_sum with a column of ones (D + 1 per node), for the fused scatter.
+    /// v_sum with a column of ones and zero padding ([`fused_columns`] per node), for the fused
+    /// scatter.
     vsum: Vec<f32>,
     scratch: Vec<f32>,
     vinv: Vec<f32>,
@@ -1196,7 +1230,7 @@ impl<const D: usize> Deformer<D> {
         Ok(Deformer {
             fa: ForwardAdvection::new(first.dims(), first.spacing()),
             up: Resampler::new(first.dims(), psi0.dims(), D),
-            vsum: vec![0.0; n * (D + 1)],
+            vsum: vec![0.0; n * fused_columns(D)],
             scratch: Vec::new(),
             vinv: vec![0.0; n * D],
             vfin: vec![0.0; n * D],
@@ -1234,7 +1268,7 @@ impl<const D: usize> Deformer<D> {
         // 1024 nodes, one deformation at a time (vectorised)
         const B: usize = 1024;
         self.vsum
-            .par_chunks_mut(B * (D + 1))
+            .par_chunks_mut(B * fused_columns(D))
             .zip(self.vinv.par_chunks_mut(B * D))
             .enumerate()
             .for_each(|(j, (s, v))| {
@@ -1250,7 +1284,10 @@ impl<const D: usize> Deformer<D> {
                             *b -= (1.0 - bt) * x;
                         }
                     }
-                    for (o, a) in s.chunks_exact_mut(D + 1).zip(sum.chunks_exact(D)) {
+                    for (o, a) in s
+                        .chunks_exact_mut(fused_columns(D))
+                        .zip(sum.chunks_exact(D))
+                    {
                         o[..D].copy_from_slice(a);
                         o[D] = 1.0;
                     }

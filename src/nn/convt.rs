@@ -94,6 +94,20 @@ impl ConvTranspose {
         out
     }
 
+    /// Weight [C_in, C_out, K^D] re-laid as [K^D, C_out, C_in].
+    fn weight_by_tap_out(&self, w: &[f32]) -> Vec<f32> {
+        let (ci, co, kk) = (self.c_in, self.c_out, self.taps());
+        let mut out = vec![0f32; w.len()];
+        for i in 0..ci {
+            for o in 0..co {
+                for k in 0..kk {
+                    out[(k * co + o) * ci + i] = w[(i * co + o) * kk + k];
+                }
+            }
+        }
+        out
+    }
+
     /// [B, C, N] → [B, N, C].
     fn channels_last(x: &[f32], _b: usize, c: usize, n: usize) -> Vec<f32> {
         let mut out = vec![0f32; x.len()];
@@ -194,33 +208,68 @@ impl ConvTranspose {
     }
 
     /// The forward pass: input [B, C_in, N_in], weight [C_in, C_out, K^D] → [B, C_out, N_out].
+    ///
+    /// Each output node gathers its 2^D-ish taps (the gather table). With 8 output channels or
+    /// more, each tap adds x·W_k as a C_out-wide update; with fewer (the last layer, which
+    /// emits the D components), each output channel keeps a C_in-wide running product instead,
+    /// reduced once per node, so the vector lanes stay full. Rows along x run compiled for
+    /// AVX2+FMA where the CPU has them.
     pub fn forward(&self, input: &[f32], weight: &[f32], batch: usize) -> Vec<f32> {
         let (ci, co) = (self.c_in, self.c_out);
         let nin: usize = self.input.iter().product();
         let out_dims = self.output();
         let nout: usize = out_dims.iter().product();
         let x = Self::channels_last(input, batch, ci, nin);
-        let w = self.weight_by_tap(weight);
+        let few = co < 8;
+        let w = if few {
+            self.weight_by_tap_out(weight)
+        } else {
+            self.weight_by_tap(weight)
+        };
         let table = self.gather_table();
         let in_strides = Self::strides(&self.input);
         let mut out = vec![0f32; batch * nout * co];
-        out.par_chunks_mut(co).enumerate().for_each(|(j, o)| {
-            let (b, y) = (j / nout, j % nout);
-            let idx = Self::unlinear(y, &out_dims);
-            let lists = Self::lists(&table, &idx, self.dim());
-            Self::for_each_combo(&lists[..self.dim()], &in_strides, self.kernel, |xi, k| {
-                let xs = &x[(b * nin + xi) * ci..(b * nin + xi + 1) * ci];
-                for (i, &xv) in xs.iter().enumerate() {
-                    if xv == 0.0 {
-                        continue;
+        let row = out_dims[0];
+        let fast = crate::simd::avx2_fma();
+        out.par_chunks_mut(row * co).enumerate().for_each_init(
+            || vec![0f32; ci * co],
+            |acc, (r, orow)| {
+                crate::simd::maybe_avx2(fast, || {
+                    for (xk, o) in orow.chunks_exact_mut(co).enumerate() {
+                        let j = r * row + xk;
+                        let (b, y) = (j / nout, j % nout);
+                        let idx = Self::unlinear(y, &out_dims);
+                        let lists = Self::lists(&table, &idx, self.dim());
+                        let combos = &lists[..self.dim()];
+                        if few {
+                            acc.fill(0.0);
+                            Self::for_each_combo(combos, &in_strides, self.kernel, |xi, k| {
+                                let xs = &x[(b * nin + xi) * ci..(b * nin + xi + 1) * ci];
+                                let wk = &w[k * co * ci..(k + 1) * co * ci];
+                                for (a, wr) in acc.chunks_exact_mut(ci).zip(wk.chunks_exact(ci)) {
+                                    for ((a, &xv), &wv) in a.iter_mut().zip(xs).zip(wr) {
+                                        *a += xv * wv;
+                                    }
+                                }
+                            });
+                            for (ov, a) in o.iter_mut().zip(acc.chunks_exact(ci)) {
+                                *ov = a.iter().sum();
+                            }
+                            continue;
+                        }
+                        Self::for_each_combo(combos, &in_strides, self.kernel, |xi, k| {
+                            let xs = &x[(b * nin + xi) * ci..(b * nin + xi + 1) * ci];
+                            for (i, &xv) in xs.iter().enumerate() {
+                                let wr = &w[(k * ci + i) * co..(k * ci + i + 1) * co];
+                                for (ov, &wv) in o.iter_mut().zip(wr) {
+                                    *ov += xv * wv;
+                                }
+                            }
+                        });
                     }
-                    let wr = &w[(k * ci + i) * co..(k * ci + i + 1) * co];
-                    for (ov, &wv) in o.iter_mut().zip(wr) {
-                        *ov += xv * wv;
-                    }
-                }
-            });
-        });
+                })
+            },
+        );
         Self::channels_first(&out, batch, co, nout)
     }
 
@@ -422,28 +471,31 @@ mod tests {
 
     #[test]
     fn forward_matches_the_direct_loop_in_1d_to_4d() {
-        for (input, k, s, p) in [
-            (vec![5], 3, 2, 1),
-            (vec![3, 4], 4, 2, 1),
-            (vec![2, 3, 2], 2, 2, 0),
-            (vec![2, 3, 2, 3], 4, 2, 1),
-        ] {
-            let c = ConvTranspose {
-                input,
-                c_in: 3,
-                c_out: 2,
-                kernel: k,
-                stride: s,
-                padding: p,
-            };
-            let nin: usize = c.input.iter().product();
-            let x = random(2 * 3 * nin, 1);
-            let w = random(3 * 2 * k.pow(c.dim() as u32), 2);
-            let a = c.forward(&x, &w, 2);
-            let b = direct(&c, &x, &w, 2);
-            assert_eq!(a.len(), b.len());
-            for (u, v) in a.iter().zip(&b) {
-                assert!((u - v).abs() < 1e-5, "{:?}: {u} vs {v}", c.input);
+        // c_out 2 takes the per-channel product path, 9 the C_out-wide one
+        for c_out in [2, 9] {
+            for (input, k, s, p) in [
+                (vec![5], 3, 2, 1),
+                (vec![3, 4], 4, 2, 1),
+                (vec![2, 3, 2], 2, 2, 0),
+                (vec![2, 3, 2, 3], 4, 2, 1),
+            ] {
+                let c = ConvTranspose {
+                    input,
+                    c_in: 3,
+                    c_out,
+                    kernel: k,
+                    stride: s,
+                    padding: p,
+                };
+                let nin: usize = c.input.iter().product();
+                let x = random(2 * 3 * nin, 1);
+                let w = random(3 * c_out * k.pow(c.dim() as u32), 2);
+                let a = c.forward(&x, &w, 2);
+                let b = direct(&c, &x, &w, 2);
+                assert_eq!(a.len(), b.len());
+                for (u, v) in a.iter().zip(&b) {
+                    assert!((u - v).abs() < 1e-5, "{:?}, {c_out}: {u} vs {v}", c.input);
+                }
             }
         }
     }
