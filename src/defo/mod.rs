@@ -771,11 +771,11 @@ impl<const D: usize> Target<D> {
     }
 }
 
-/// Columns per node of the fused scatter of [`ForwardAdvection::prepare_push`]: the D values,
-/// their weight (column D), and zeros up to a power of two (4 in 2D and 3D, 8 in 4D), so that a
-/// corner pair is whole vectors.
+/// Columns per node of the fused scatter of [`ForwardAdvection::prepare_push`]: the D values
+/// and their weight (column D). (Padding to 8 columns in 4D, for whole-vector corner pairs,
+/// measured 12% slower: the scatter is bound by the bytes it moves.)
 pub const fn fused_columns(d: usize) -> usize {
-    (d + 1).next_power_of_two()
+    d + 1
 }
 
 /// Weights below this count as "received nothing" in the forward advection.
@@ -1014,8 +1014,8 @@ impl<const D: usize> ForwardAdvection<D> {
     }
 
     /// [`Self::prepare`] for `vinv` and [`Self::push`] of `values` in one scatter: `values`
-    /// holds [`fused_columns`] numbers per node, the D to push, a 1 (its weight) and zeros, so
-    /// that the weights and the sums are accumulated in the same pass over the targets.
+    /// holds [`fused_columns`] numbers per node, the D to push and a 1 (its weight), so that
+    /// the weights and the sums are accumulated in the same pass over the targets.
     /// `scratch` is resized to as many per node.
     pub fn prepare_push(
         &mut self,
@@ -1127,6 +1127,7 @@ fn scatter_cols<const D: usize, A: Accumulate>(
         2 => scatter_range::<D, 2, A>(st, targets, values, range, buf),
         3 => scatter_range::<D, 3, A>(st, targets, values, range, buf),
         4 => scatter_range::<D, 4, A>(st, targets, values, range, buf),
+        5 => scatter_range::<D, 5, A>(st, targets, values, range, buf),
         8 => scatter_range::<D, 8, A>(st, targets, values, range, buf),
         _ => unreachable!("scatter with {nc} columns"),
     }
@@ -1203,8 +1204,7 @@ pub struct Deformer<const D: usize> {
     psi0: Grid<D>,
     ustar: Vec<Grid<D>>,
     fa: ForwardAdvection<D>,
-    /// v_sum with a column of ones and zero padding ([`fused_columns`] per node), for the fused
-    /// scatter.
+    /// v_sum with a column of ones ([`fused_columns`] per node), for the fused scatter.
     vsum: Vec<f32>,
     scratch: Vec<f32>,
     vinv: Vec<f32>,
