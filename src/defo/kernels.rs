@@ -58,6 +58,28 @@ fn scalar<const D: usize>(
     }
 }
 
+/// The multilinear weights of the 2^(D−1) x-pairs of corners over axes 1..D, eight positions
+/// per register (bit a − 1 of the pair number selects the upper node on axis a).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn pair_weights<const D: usize>(
+    frac: &[std::arch::x86_64::__m256; D],
+) -> [std::arch::x86_64::__m256; 8] {
+    use std::arch::x86_64::*;
+    let mut w = [_mm256_setzero_ps(); 8];
+    w[0] = _mm256_set1_ps(1.0);
+    let mut len = 1;
+    for f in frac.iter().skip(1) {
+        for c in 0..len {
+            w[c + len] = _mm256_mul_ps(w[c], *f);
+            w[c] = _mm256_sub_ps(w[c], w[c + len]);
+        }
+        len *= 2;
+    }
+    w
+}
+
 /// Eight nodes at a time; returns how many nodes it did (a multiple of 8).
 ///
 /// # Safety
@@ -104,17 +126,7 @@ unsafe fn row_avx2<const D: usize>(
                 _mm256_mullo_epi32(i, _mm256_set1_epi32(st.strides[a] as i32)),
             );
         }
-        // weights of the 2^(D−1) x-pairs over axes 1..D
-        let mut w = [zero; 8];
-        w[0] = _mm256_set1_ps(1.0);
-        let mut len = 1;
-        for f in frac.iter().skip(1) {
-            for c in 0..len {
-                w[c + len] = _mm256_mul_ps(w[c], *f);
-                w[c] = _mm256_sub_ps(w[c], w[c + len]);
-            }
-            len *= 2;
-        }
+        let w = pair_weights(&frac);
         let mut acc = zero;
         for (c, wc) in w.iter().enumerate().take(half) {
             let at = _mm256_add_epi32(base, _mm256_set1_epi32(st.offsets[c << 1] as i32));
@@ -184,7 +196,6 @@ unsafe fn vec4_avx2<const D: usize>(
     let n = out.len() / D;
     let lanes = n / 8 * 8;
     let zero = _mm256_setzero_ps();
-    let one = _mm256_set1_ps(1.0);
     let ptr = data.as_ptr();
     let mut base = [0i32; 8];
     let mut fx = [0f32; 8];
@@ -203,17 +214,7 @@ unsafe fn vec4_avx2<const D: usize>(
                 _mm256_mullo_epi32(i, _mm256_set1_epi32(st.strides[a] as i32)),
             );
         }
-        // the 8 weights over axes 1..4 of the x-pairs, per position
-        let mut w = [zero; 8];
-        w[0] = one;
-        let mut len = 1;
-        for f in frac.iter().skip(1) {
-            for c in 0..len {
-                w[c + len] = _mm256_mul_ps(w[c], *f);
-                w[c] = _mm256_sub_ps(w[c], w[c + len]);
-            }
-            len *= 2;
-        }
+        let w = pair_weights(&frac);
         _mm256_storeu_si256(base.as_mut_ptr().cast(), b);
         _mm256_storeu_ps(fx.as_mut_ptr(), frac[0]);
         for (k, wv) in w.iter().enumerate() {
