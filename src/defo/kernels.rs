@@ -103,6 +103,9 @@ unsafe fn row_avx2<const D: usize>(
     let iota = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
     let zero = _mm256_setzero_ps();
     let sign = _mm256_set1_ps(-0.0);
+    // x-neighbours are adjacent floats when x has two nodes or more
+    let paired = st.dims[0] > 1;
+    let order = _mm256_setr_epi32(0, 1, 4, 5, 2, 3, 6, 7);
     let ptr = data.as_ptr();
     let mut i0 = 0;
     while i0 < lanes {
@@ -128,12 +131,31 @@ unsafe fn row_avx2<const D: usize>(
         }
         let w = pair_weights(&frac);
         let mut acc = zero;
-        for (c, wc) in w.iter().enumerate().take(half) {
-            let at = _mm256_add_epi32(base, _mm256_set1_epi32(st.offsets[c << 1] as i32));
-            let p0 = _mm256_i32gather_ps::<4>(ptr, at);
-            let p1 = _mm256_i32gather_ps::<4>(ptr, _mm256_add_epi32(at, step));
-            let v = _mm256_fmadd_ps(frac[0], _mm256_sub_ps(p1, p0), p0);
-            acc = _mm256_fmadd_ps(*wc, v, acc);
+        if paired {
+            // each x-pair (p0, p1) is gathered as one 64-bit element, four lanes per gather (half
+            // the loads of two 8-lane gathers); de-interleaving leaves the lanes in the order
+            // 0 1 4 5 2 3 6 7, so the fractions and weights are put in that order too and the
+            // result is put back (the order is its own inverse)
+            let fx = _mm256_permutevar8x32_ps(frac[0], order);
+            for (c, wc) in w.iter().enumerate().take(half) {
+                let at = _mm256_add_epi32(base, _mm256_set1_epi32(st.offsets[c << 1] as i32));
+                let lo = _mm256_i32gather_pd::<4>(ptr.cast(), _mm256_castsi256_si128(at));
+                let hi = _mm256_i32gather_pd::<4>(ptr.cast(), _mm256_extracti128_si256::<1>(at));
+                let (lo, hi) = (_mm256_castpd_ps(lo), _mm256_castpd_ps(hi));
+                let p0 = _mm256_shuffle_ps::<0b10_00_10_00>(lo, hi);
+                let p1 = _mm256_shuffle_ps::<0b11_01_11_01>(lo, hi);
+                let v = _mm256_fmadd_ps(fx, _mm256_sub_ps(p1, p0), p0);
+                acc = _mm256_fmadd_ps(_mm256_permutevar8x32_ps(*wc, order), v, acc);
+            }
+            acc = _mm256_permutevar8x32_ps(acc, order);
+        } else {
+            for (c, wc) in w.iter().enumerate().take(half) {
+                let at = _mm256_add_epi32(base, _mm256_set1_epi32(st.offsets[c << 1] as i32));
+                let p0 = _mm256_i32gather_ps::<4>(ptr, at);
+                let p1 = _mm256_i32gather_ps::<4>(ptr, _mm256_add_epi32(at, step));
+                let v = _mm256_fmadd_ps(frac[0], _mm256_sub_ps(p1, p0), p0);
+                acc = _mm256_fmadd_ps(*wc, v, acc);
+            }
         }
         // ψ + sign(ψ)·distance to the box (0 inside)
         let dist = _mm256_sqrt_ps(d2);
