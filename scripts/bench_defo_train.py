@@ -4,6 +4,9 @@
 
     python3 scripts/bench_defo_train.py [--bin target/release]
 
+BENCH_DIR=DIR keeps the synthetic data and the model in DIR (default: a fresh temporary
+directory), for profiling `defo-train generate` on them afterwards.
+
 The data are synthetic (a moving 4D drop and smooth deformation fields): the figure is the cost
 of inference, which does not depend on what the networks learned. The model is trained for a
 few steps only so that it exists.
