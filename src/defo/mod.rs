@@ -403,6 +403,32 @@ impl<const D: usize> Resampler<D> {
     /// The target row `out` (to[0]·ncomp) from a source x-line (from[0]·ncomp).
     #[inline]
     fn lerp_x(&self, line: &[f32], out: &mut [f32]) {
+        // a compile-time component count makes each node one vector lerp
+        match self.ncomp {
+            1 => self.lerp_x_n::<1>(line, out),
+            2 => self.lerp_x_n::<2>(line, out),
+            3 => self.lerp_x_n::<3>(line, out),
+            4 => self.lerp_x_n::<4>(line, out),
+            _ => self.lerp_x_any(line, out),
+        }
+    }
+
+    #[inline(always)]
+    fn lerp_x_n<const NC: usize>(&self, line: &[f32], out: &mut [f32]) {
+        if self.from[0] == 1 {
+            return self.lerp_x_any(line, out);
+        }
+        for (o, &(i0, f)) in out.chunks_exact_mut(NC).zip(&self.tables[0]) {
+            let a: &[f32; NC] = line[i0 * NC..i0 * NC + NC].try_into().unwrap();
+            let b: &[f32; NC] = line[(i0 + 1) * NC..(i0 + 2) * NC].try_into().unwrap();
+            for k in 0..NC {
+                o[k] = a[k] + f * (b[k] - a[k]);
+            }
+        }
+    }
+
+    #[inline]
+    fn lerp_x_any(&self, line: &[f32], out: &mut [f32]) {
         let nc = self.ncomp;
         for (i, o) in out.chunks_exact_mut(nc).enumerate() {
             let (i0, f) = self.tables[0][i];
