@@ -82,26 +82,24 @@ impl ConvTranspose {
 
     /// Weight [C_in, C_out, K^D] re-laid as [K^D, C_in, C_out].
     fn weight_by_tap(&self, w: &[f32]) -> Vec<f32> {
-        let (ci, co, kk) = (self.c_in, self.c_out, self.taps());
-        let mut out = vec![0f32; w.len()];
-        for i in 0..ci {
-            for o in 0..co {
-                for k in 0..kk {
-                    out[(k * ci + i) * co + o] = w[(i * co + o) * kk + k];
-                }
-            }
-        }
-        out
+        let (ci, co) = (self.c_in, self.c_out);
+        self.relayout(w, |k, i, o| (k * ci + i) * co + o)
     }
 
     /// Weight [C_in, C_out, K^D] re-laid as [K^D, C_out, C_in].
     fn weight_by_tap_out(&self, w: &[f32]) -> Vec<f32> {
+        let (ci, co) = (self.c_in, self.c_out);
+        self.relayout(w, |k, i, o| (k * co + o) * ci + i)
+    }
+
+    /// The weight with element (i, o, k) moved to `at(k, i, o)`.
+    fn relayout(&self, w: &[f32], at: impl Fn(usize, usize, usize) -> usize) -> Vec<f32> {
         let (ci, co, kk) = (self.c_in, self.c_out, self.taps());
         let mut out = vec![0f32; w.len()];
         for i in 0..ci {
             for o in 0..co {
                 for k in 0..kk {
-                    out[(k * co + o) * ci + i] = w[(i * co + o) * kk + k];
+                    out[at(k, i, o)] = w[(i * co + o) * kk + k];
                 }
             }
         }
