@@ -248,7 +248,7 @@ pub(crate) fn synthetic(patches: usize, seed: u64) -> PatchBatch {
         ..Default::default()
     };
     for _ in 0..patches {
-        let ang = 6.283 * u();
+        let ang = std::f32::consts::TAU * u();
         let nrm = [ang.cos(), ang.sin()];
         let off = 0.4 * u() - 0.2;
         let omega = 0.08 * (u() - 0.5);
