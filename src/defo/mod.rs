@@ -1180,14 +1180,19 @@ fn scatter_range<const D: usize, const NC: usize, A: Accumulate>(
         let w = Stencil::<D>::weights(frac);
         if let (Some(b), Some(v)) = (flat, values.filter(|_| pairs)) {
             // all corners inside, x-neighbours adjacent: one 2·nc-lane update per pair of
-            // corners (vectorised)
-            let s = &v[src * nc..src * nc + nc];
+            // corners. The value is copied to a local twice over first: the compiler cannot
+            // tell that the output span does not alias `values`, and without the copy it
+            // emitted 2·nc scalar read-modify-writes per pair.
+            let mut sv = [0f32; 16];
+            sv[..nc].copy_from_slice(&v[src * nc..src * nc + nc]);
+            sv.copy_within(..nc, nc);
+            let mut wv = [0f32; 16];
             for c in (0..(1 << D)).step_by(2) {
-                let (w0, w1) = (w[c], w[c + 1]);
-                let (lo, hi) = buf.span((b + st.offsets[c]) * nc, 2 * nc).split_at_mut(nc);
-                for k in 0..nc {
-                    lo[k] += w0 * s[k];
-                    hi[k] += w1 * s[k];
+                wv[..nc].fill(w[c]);
+                wv[nc..2 * nc].fill(w[c + 1]);
+                let dst = buf.span((b + st.offsets[c]) * nc, 2 * nc);
+                for ((d, &x), &wk) in dst.iter_mut().zip(&sv[..2 * nc]).zip(&wv[..2 * nc]) {
+                    *d += wk * x;
                 }
             }
             continue;
