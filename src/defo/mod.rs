@@ -799,7 +799,7 @@ impl<const D: usize> Target<D> {
 
 /// Columns per node of the fused scatter of [`ForwardAdvection::prepare_push`]: the D values
 /// and their weight (column D). (Padding to 8 columns in 4D, for whole-vector corner pairs,
-/// measured 12% slower: the scatter is bound by the bytes it moves.)
+/// measured 12% slower, though that was before the pair updates were vectorised.)
 pub const fn fused_columns(d: usize) -> usize {
     d + 1
 }
