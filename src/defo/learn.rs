@@ -156,13 +156,7 @@ pub fn refine_loss_and_grad<const D: usize>(
     let st = Stencil::of(psi_t);
     let wst = Stencil::new(w_dims, [1.0; D]);
     let dims = st.dims();
-    let ratio: [f32; D] = std::array::from_fn(|a| {
-        if dims[a] > 1 && w_dims[a] > 1 {
-            (w_dims[a] - 1) as f32 / (dims[a] - 1) as f32
-        } else {
-            0.0
-        }
-    });
+    let nearest = super::regions(dims, w_dims);
     let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / psi_t.spacing()[a] as f32);
     let nx = dims[0];
     let nw = wst.num_nodes();
@@ -177,11 +171,7 @@ pub fn refine_loss_and_grad<const D: usize>(
                 let mut idx = st.unlinear(row * nx);
                 for (k, (o, &ph)) in out.iter_mut().zip(phi).enumerate() {
                     idx[0] = k;
-                    let mut j = 0usize;
-                    for a in 0..D {
-                        let c = ((idx[a] as f32 * ratio[a]).round() as usize).min(w_dims[a] - 1);
-                        j += c * wst.strides()[a];
-                    }
+                    let j: usize = (0..D).map(|a| nearest[a][idx[a]] * wst.strides()[a]).sum();
                     let wj = &w[j * D..j * D + D];
                     let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - wj[a] * inv_h[a]);
                     let (psi, gp) = st.sample_sdf_grad(data, &q);

@@ -804,6 +804,9 @@ pub const fn fused_columns(d: usize) -> usize {
     d + 1
 }
 
+/// Values of one corner pair in the scatter at most: two nodes of the fused columns in 4D.
+const PAIR_LANES: usize = 2 * fused_columns(4);
+
 /// Weights below this count as "received nothing" in the forward advection.
 const EMPTY_WEIGHT: f32 = 1e-6;
 
@@ -816,8 +819,7 @@ const EMPTY_WEIGHT: f32 = 1e-6;
 #[derive(Debug, Clone)]
 pub struct ForwardAdvection<const D: usize> {
     st: Stencil<D>,
-    /// Per source node: the floor of its target's index, the fractions, and the linear index of
-    /// that floor node when all 2^D corners are inside the grid (None: outside entirely).
+    /// Per source node: where it pushes to ([`Target`]).
     targets: Vec<Target<D>>,
     weight: Vec<f32>,
     fill_cells: Vec<u32>,
@@ -1154,7 +1156,6 @@ fn scatter_cols<const D: usize, A: Accumulate>(
         3 => scatter_range::<D, 3, A>(st, targets, values, range, buf),
         4 => scatter_range::<D, 4, A>(st, targets, values, range, buf),
         5 => scatter_range::<D, 5, A>(st, targets, values, range, buf),
-        8 => scatter_range::<D, 8, A>(st, targets, values, range, buf),
         _ => unreachable!("scatter with {nc} columns"),
     }
 }
@@ -1183,10 +1184,10 @@ fn scatter_range<const D: usize, const NC: usize, A: Accumulate>(
             // corners. The value is copied to a local twice over first: the compiler cannot
             // tell that the output span does not alias `values`, and without the copy it
             // emitted 2·nc scalar read-modify-writes per pair.
-            let mut sv = [0f32; 16];
+            let mut sv = [0f32; PAIR_LANES];
             sv[..nc].copy_from_slice(&v[src * nc..src * nc + nc]);
             sv.copy_within(..nc, nc);
-            let mut wv = [0f32; 16];
+            let mut wv = [0f32; PAIR_LANES];
             for c in (0..(1 << D)).step_by(2) {
                 wv[..nc].fill(w[c]);
                 wv[nc..2 * nc].fill(w[c + 1]);
@@ -1388,27 +1389,35 @@ pub fn apply_sequential<const D: usize>(
     Ok(cur)
 }
 
+/// The regions χ_j of Eq. 21 along each axis: for node i of a grid with `dims` nodes, the
+/// nearest node of a refinement grid with `w_dims` nodes over the same box. One definition for
+/// generation ([`refine`]) and training (`learn::refine_loss_and_grad`).
+pub(crate) fn regions<const D: usize>(dims: [usize; D], w_dims: [usize; D]) -> [Vec<usize>; D] {
+    std::array::from_fn(|a| {
+        let ratio = if dims[a] > 1 && w_dims[a] > 1 {
+            (w_dims[a] - 1) as f64 / (dims[a] - 1) as f64
+        } else {
+            0.0
+        };
+        (0..dims[a])
+            .map(|i| ((i as f64 * ratio).round() as usize).min(w_dims[a] - 1))
+            .collect()
+    })
+}
+
 /// The refinement of Eq. 20–21: ψ(x) = ψ̃(x − w_j) with w piecewise constant, w_j the vector of
-/// the node of `w`'s grid nearest to x (its region χ_j).
+/// the node of `w`'s grid nearest to x (its region χ_j, [`regions`]).
 pub fn refine<const D: usize>(psi: &Grid<D>, w: &Grid<D>) -> Result<Grid<D>, DefoError> {
     check_scalar(psi, "surface")?;
     check_deformation(w, "refinement field")?;
     check_same_box(psi, w, "surface and refinement field")?;
     let st = Stencil::of(psi);
-    let ratio: [f32; D] = std::array::from_fn(|a| (psi.spacing()[a] / w.spacing()[a]) as f32);
     let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / psi.spacing()[a] as f32);
     let ws = Stencil::of(w);
     let (wd, data) = (w.data(), psi.data());
     let mut out = psi.zeros_like(1);
     let nx = st.dims()[0];
-    // the nearest node of w's grid along each axis, per node of ψ's
-    let nearest: Vec<Vec<usize>> = (0..D)
-        .map(|a| {
-            (0..st.dims()[a])
-                .map(|i| ((i as f32 * ratio[a]).round() as usize).min(ws.dims[a] - 1))
-                .collect()
-        })
-        .collect();
+    let nearest = regions(st.dims(), ws.dims());
     let fast = kernels::avx2_fma();
     out.data_mut().par_chunks_mut(nx).enumerate().for_each_init(
         || vec![0f32; nx * D],
