@@ -1,9 +1,12 @@
-//! The inner loop of every advection: a signed distance field sampled multilinearly along one
-//! x-row of its own grid, at positions displaced from the row's nodes. With AVX2 and FMA (checked
-//! at run time; the build itself targets baseline x86-64) eight nodes are done at once with
-//! gathers; elsewhere, and for grids too large for 32-bit gather indices, the scalar
-//! [`Stencil::sample_sdf`] runs. Both give the same values up to the rounding of fused
-//! multiply-adds.
+//! The inner loops of the advections and the alignment, eight nodes at a time with AVX2 and FMA
+//! (checked at run time; the build itself targets baseline x86-64):
+//! - [`sample_sdf_row`]: a signed distance field sampled multilinearly along one x-row of its
+//!   own grid, at positions displaced from the row's nodes (gathers);
+//! - [`sample_vec_at`]: a 4-component deformation sampled at arbitrary positions (each x-pair
+//!   of corners is one 8-float load).
+//!
+//! Elsewhere, and for grids too large for 32-bit indices, the scalar [`Stencil`] samplers run.
+//! Both give the same values up to the rounding of fused multiply-adds.
 
 use super::Stencil;
 
@@ -56,6 +59,31 @@ fn scalar<const D: usize>(
         });
         out[i] = st.sample_sdf(data, &q);
     }
+}
+
+/// Eight positions `q` along axis `a` (index units): clamped to the grid (returned, for the
+/// distance outside it), the cell index clamped to 0..=n−2 and added to `base` times the axis
+/// stride, and the fraction within the cell (returned), as in [`Stencil::sample`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn locate_axis<const D: usize>(
+    st: &Stencil<D>,
+    a: usize,
+    q: std::arch::x86_64::__m256,
+    base: &mut std::arch::x86_64::__m256i,
+) -> (std::arch::x86_64::__m256, std::arch::x86_64::__m256) {
+    use std::arch::x86_64::*;
+    let x = _mm256_min_ps(
+        _mm256_max_ps(q, _mm256_setzero_ps()),
+        _mm256_set1_ps(st.hi[a]),
+    );
+    let i = _mm256_min_epi32(_mm256_cvttps_epi32(x), _mm256_set1_epi32(st.imax[a] as i32));
+    *base = _mm256_add_epi32(
+        *base,
+        _mm256_mullo_epi32(i, _mm256_set1_epi32(st.strides[a] as i32)),
+    );
+    (x, _mm256_sub_ps(x, _mm256_cvtepi32_ps(i)))
 }
 
 /// The multilinear weights of the 2^(D−1) x-pairs of corners over axes 1..D, eight positions
@@ -119,15 +147,10 @@ unsafe fn row_avx2<const D: usize>(
                 _mm256_set1_ps(idx[a] as f32)
             };
             let q = _mm256_sub_ps(at, _mm256_loadu_ps(disp.as_ptr().add(a * nx + i0)));
-            let x = _mm256_min_ps(_mm256_max_ps(q, zero), _mm256_set1_ps(st.hi[a]));
+            let (x, f) = locate_axis(st, a, q, &mut base);
+            frac[a] = f;
             let e = _mm256_mul_ps(_mm256_sub_ps(q, x), _mm256_set1_ps(st.spacing[a]));
             d2 = _mm256_fmadd_ps(e, e, d2);
-            let i = _mm256_min_epi32(_mm256_cvttps_epi32(x), _mm256_set1_epi32(st.imax[a] as i32));
-            frac[a] = _mm256_sub_ps(x, _mm256_cvtepi32_ps(i));
-            base = _mm256_add_epi32(
-                base,
-                _mm256_mullo_epi32(i, _mm256_set1_epi32(st.strides[a] as i32)),
-            );
         }
         let w = pair_weights(&frac);
         let mut acc = zero;
@@ -228,13 +251,7 @@ unsafe fn vec4_avx2<const D: usize>(
         let mut frac = [zero; D];
         for a in 0..D {
             let qa = _mm256_loadu_ps(q.as_ptr().add(a * n + j0));
-            let x = _mm256_min_ps(_mm256_max_ps(qa, zero), _mm256_set1_ps(st.hi[a]));
-            let i = _mm256_min_epi32(_mm256_cvttps_epi32(x), _mm256_set1_epi32(st.imax[a] as i32));
-            frac[a] = _mm256_sub_ps(x, _mm256_cvtepi32_ps(i));
-            b = _mm256_add_epi32(
-                b,
-                _mm256_mullo_epi32(i, _mm256_set1_epi32(st.strides[a] as i32)),
-            );
+            frac[a] = locate_axis(st, a, qa, &mut b).1;
         }
         let w = pair_weights(&frac);
         _mm256_storeu_si256(base.as_mut_ptr().cast(), b);
