@@ -4,6 +4,9 @@
 //! run; and `flow` between two 40^4 SDFs (time and loss reduction).
 //!
 //!     cargo bench --bench defo
+//!
+//! `DEFO_BENCH_APPLY_ONLY=1` skips the flow; `DEFO_BENCH_PROFILE=align|set|advect` only loops
+//! that phase 300 times and prints its time (for `perf record` and A/B runs of two builds).
 
 use liquid::defo::flow::{optical_flow, scaled_dims, FlowParams};
 use liquid::defo::{advect_sdf, align, align_into, Deformer};
@@ -143,7 +146,8 @@ fn main() {
             match phase.as_str() {
                 "align" => align_into(&us, &mut al, &mut scratch).unwrap(),
                 "set" => d.set_beta(&beta).unwrap(),
-                _ => d.advect(out.data_mut()),
+                "advect" => d.advect(out.data_mut()),
+                other => panic!("DEFO_BENCH_PROFILE is align, set or advect, not {other:?}"),
             }
         }
         println!("{phase}: {:.2} ms each", t.elapsed().as_secs_f64() / 0.3);
