@@ -5,11 +5,11 @@
 //!
 //!     cargo bench --bench defo
 //!
-//! `DEFO_BENCH_APPLY_ONLY=1` skips the flow; `DEFO_BENCH_PROFILE=align|set|advect` only loops
+//! `DEFO_BENCH_APPLY_ONLY=1` skips the flow; `DEFO_BENCH_PROFILE=align|set|advect|refine` only loops
 //! that phase 300 times and prints its time (for `perf record` and A/B runs of two builds).
 
 use liquid::defo::flow::{optical_flow, scaled_dims, FlowParams};
-use liquid::defo::{advect_sdf, align, align_into, Deformer};
+use liquid::defo::{advect_sdf, align, align_into, refine, Deformer};
 use liquid::metrics::sdf_l2;
 use liquid::Grid;
 use std::time::Instant;
@@ -135,19 +135,23 @@ fn main() {
         .collect();
     let beta = [0.5f32, 0.8, 0.3];
 
-    // DEFO_BENCH_PROFILE=align|set|advect: only that phase, 300 times (for `perf record`)
+    // DEFO_BENCH_PROFILE=align|set|advect|refine: only that phase, 300 times (for `perf record`)
     if let Ok(phase) = std::env::var("DEFO_BENCH_PROFILE") {
         let mut d = Deformer::new(psi0.clone(), align(&us).unwrap()).unwrap();
         let (mut al, mut scratch) = (Vec::new(), Vec::new());
         let mut out = psi0.zeros_like(1);
         d.set_beta(&beta).unwrap();
+        let w = smooth_field(10, 4.0, 0.03);
         let t = Instant::now();
         for _ in 0..300 {
             match phase.as_str() {
                 "align" => align_into(&us, &mut al, &mut scratch).unwrap(),
                 "set" => d.set_beta(&beta).unwrap(),
                 "advect" => d.advect(out.data_mut()),
-                other => panic!("DEFO_BENCH_PROFILE is align, set or advect, not {other:?}"),
+                "refine" => out = refine(&psi0, &w).unwrap(),
+                other => {
+                    panic!("DEFO_BENCH_PROFILE is align, set, advect or refine, not {other:?}")
+                }
             }
         }
         println!("{phase}: {:.2} ms each", t.elapsed().as_secs_f64() / 0.3);

@@ -3,7 +3,9 @@
 //! - [`sample_sdf_row`]: a signed distance field sampled multilinearly along one x-row of its
 //!   own grid, at positions displaced from the row's nodes (gathers);
 //! - [`sample_vec_at`]: a 4-component deformation sampled at arbitrary positions (each x-pair
-//!   of corners is one 8-float load).
+//!   of corners is one 8-float load);
+//! - [`sample_sdf_shifted`]: a run of consecutive nodes of an x-row all displaced by one vector
+//!   (the refinement's regions): shared weights and plain loads, no gathers.
 //!
 //! Elsewhere, and for grids too large for 32-bit indices, the scalar [`Stencil`] samplers run.
 //! Both give the same values up to the rounding of fused multiply-adds.
@@ -279,6 +281,175 @@ unsafe fn vec4_avx2<const D: usize>(
     lanes
 }
 
+/// The sampling terms one displacement `disp` (index units) shares across every node it moves:
+/// per axis the cell shift s_a = ⌊−disp_a⌋ and fraction f_a = −disp_a − s_a (node i lies in
+/// cell i + s_a at fraction f_a), and the 2^D multilinear weights, split by the x-corner.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Shift<const D: usize> {
+    disp: [f32; D],
+    s: [i64; D],
+    lo: [f32; 8],
+    hi: [f32; 8],
+}
+
+/// The 2^(D−1) multilinear weights over axes 1..D for fractions `frac` (frac[0] unused).
+#[inline(always)]
+fn yzt_weights<const D: usize>(frac: &[f32; D]) -> [f32; 8] {
+    let mut w = [0f32; 8];
+    w[0] = 1.0;
+    let mut len = 1;
+    for &f in &frac[1..] {
+        for c in 0..len {
+            let v = w[c];
+            w[c] = v * (1.0 - f);
+            w[c + len] = v * f;
+        }
+        len *= 2;
+    }
+    w
+}
+
+impl<const D: usize> Shift<D> {
+    pub(crate) fn new(disp: [f32; D]) -> Self {
+        let s: [f32; D] = std::array::from_fn(|a| (-disp[a]).floor());
+        let f: [f32; D] = std::array::from_fn(|a| -disp[a] - s[a]);
+        let w = yzt_weights(&f);
+        Shift {
+            disp,
+            s: std::array::from_fn(|a| s[a] as i64),
+            lo: std::array::from_fn(|c| w[c] * (1.0 - f[0])),
+            hi: std::array::from_fn(|c| w[c] * f[0]),
+        }
+    }
+}
+
+/// `row[i] = ψ(q)` for the nodes i in `run` of the x-row at `idx` (idx[0] ignored), every node
+/// displaced by the same vector `sh` (index units): q = (i − disp_0, idx_1 − disp_1, …), ψ
+/// extrapolated outside the grid as in [`Stencil::sample_sdf`]. With one displacement the cell
+/// fractions are the same for all nodes and the corners of consecutive nodes are consecutive in
+/// memory, so the blend runs eight nodes at a time on plain loads with the shared weights of
+/// `sh`. A row whose cells on axes 1..D are clamped to the grid recomputes those weights; nodes
+/// whose x-position leaves the grid's cells, and grids one node wide along x, take the scalar
+/// sampler. Eight nodes are stored at a time, so up to seven values of `row` after the run are
+/// overwritten: call it for the runs of a row in increasing order. Call it inside
+/// [`maybe_avx2`] for 256-bit vectors.
+#[inline(always)]
+pub(crate) fn sample_sdf_shifted<const D: usize>(
+    st: &Stencil<D>,
+    data: &[f32],
+    idx: &[usize; D],
+    sh: &Shift<D>,
+    row: &mut [f32],
+    run: std::ops::Range<usize>,
+) {
+    assert_eq!(
+        data.len(),
+        st.num_nodes(),
+        "field does not match the stencil"
+    );
+    let disp = &sh.disp;
+    let at = |i: usize| -> [f32; D] {
+        std::array::from_fn(|a| (if a == 0 { i } else { idx[a] }) as f32 - disp[a])
+    };
+    if st.dims[0] < 2 {
+        for i in run {
+            row[i] = st.sample_sdf(data, &at(i));
+        }
+        return;
+    }
+    // axes 1..D: the shared cells and weights where the row's cells are inner ones
+    let mut base = 0usize;
+    let mut inner = true;
+    for a in 1..D {
+        let c = idx[a] as i64 + sh.s[a];
+        if st.dims[a] < 2 || c < 0 || c > st.imax[a] as i64 {
+            inner = false;
+            break;
+        }
+        base += c as usize * st.strides[a];
+    }
+    if inner {
+        return blend_x(st, data, base, 0.0, sh.s[0], &sh.lo, &sh.hi, row, run, at);
+    }
+    // else as `Stencil::locate_outside`, the same for every node of the run
+    let (mut base, mut d2) = (0usize, 0f32);
+    let mut frac = [0f32; D];
+    for a in 1..D {
+        let q = idx[a] as f32 - disp[a];
+        let x = q.clamp(0.0, st.hi[a]);
+        let e = (q - x) * st.spacing[a];
+        d2 += e * e;
+        let c = (x as usize).min(st.imax[a]);
+        frac[a] = x - c as f32;
+        base += c * st.strides[a];
+    }
+    let w = yzt_weights(&frac);
+    let fx = -disp[0] - sh.s[0] as f32;
+    let lo: [f32; 8] = std::array::from_fn(|c| w[c] * (1.0 - fx));
+    let hi: [f32; 8] = std::array::from_fn(|c| w[c] * fx);
+    blend_x(st, data, base, d2.sqrt(), sh.s[0], &lo, &hi, row, run, at);
+}
+
+/// The x-part of [`sample_sdf_shifted`]: node i blends the corner rows at `base` from cell
+/// i + s with the weights `lo` and `hi`, plus the distance `out_d` outside the grid along axes
+/// 1..D; nodes whose cell leaves 0..=n−2 take the scalar sampler at `at(i)`, after the vector
+/// chunks (whose stores may reach past them).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn blend_x<const D: usize>(
+    st: &Stencil<D>,
+    data: &[f32],
+    base: usize,
+    out_d: f32,
+    s: i64,
+    lo: &[f32; 8],
+    hi: &[f32; 8],
+    row: &mut [f32],
+    run: std::ops::Range<usize>,
+    at: impl Fn(usize) -> [f32; D],
+) {
+    let half = 1usize << (D - 1);
+    let offs: [usize; 8] = std::array::from_fn(|c| if c < half { st.offsets[c << 1] } else { 0 });
+    let (start, end) = (run.start, run.end);
+    // nodes with 0 ≤ i + s ≤ nx − 2
+    let f0 = (-s).clamp(start as i64, end as i64) as usize;
+    let f1 = (st.dims[0] as i64 - 1 - s).clamp(f0 as i64, end as i64) as usize;
+    let mut i = f0;
+    while i < f1 {
+        let m = (f1 - i).min(8);
+        let p = base + (i as i64 + s) as usize;
+        if p + offs[half - 1] + 9 <= data.len() {
+            let mut acc = [0f32; 8];
+            for c in 0..half {
+                let r = &data[p + offs[c]..][..9];
+                let (a, b) = (lo[c], hi[c]);
+                for l in 0..8 {
+                    acc[l] += a * r[l] + b * r[l + 1];
+                }
+            }
+            if out_d > 0.0 {
+                for v in &mut acc {
+                    *v += out_d.copysign(*v);
+                }
+            }
+            if i + 8 <= row.len() {
+                // one 8-wide store; the lanes past the run are rewritten by what follows
+                row[i..i + 8].copy_from_slice(&acc);
+            } else {
+                row[i..i + m].copy_from_slice(&acc[..m]);
+            }
+        } else {
+            for k in i..i + m {
+                row[k] = st.sample_sdf(data, &at(k));
+            }
+        }
+        i += m;
+    }
+    for i in (start..f0).chain(f1..end) {
+        row[i] = st.sample_sdf(data, &at(i));
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -355,5 +526,66 @@ mod tests {
         agrees([19, 6, 4]);
         agrees([16, 5, 4, 3]);
         agrees([11, 4, 1, 3]);
+    }
+
+    /// Runs of nodes sharing one displacement against the scalar sampler, with displacements
+    /// that reach outside the grid on every axis, integer displacements, and run lengths that
+    /// are and are not multiples of eight.
+    fn shifted_agrees<const D: usize>(dims: [usize; D]) {
+        let g = Grid::<D>::from_fn(dims, [0.0; D], [0.1; D], |p| {
+            let r: f64 = p.iter().map(|x| (x - 0.4) * (x - 0.4)).sum::<f64>().sqrt();
+            (r - 0.3 + 0.05 * (7.0 * p[0]).sin()) as f32
+        })
+        .unwrap();
+        let st = Stencil::of(&g);
+        let nx = dims[0];
+        let (mut worst, mut runs) = (0f32, 0);
+        for row in 0..g.num_nodes() / nx {
+            let idx = st.unlinear(row * nx);
+            // the whole row, run after run (each run's eight-wide stores may reach into the
+            // next), then checked node by node
+            let mut fast = vec![0f32; nx];
+            let mut slow = vec![0f32; nx];
+            let mut start = 0;
+            let mut k = row;
+            while start < nx {
+                let len = (1 + (k * 7) % 11).min(nx - start);
+                let disp: [f32; D] = std::array::from_fn(|a| {
+                    let v = 2.5 * ((k * 13 + a * 5) as f32 * 0.71).sin();
+                    if k % 5 == 0 {
+                        v.round()
+                    } else {
+                        v
+                    }
+                });
+                maybe_avx2(avx2_fma(), || {
+                    let run = start..start + len;
+                    sample_sdf_shifted(&st, g.data(), &idx, &Shift::new(disp), &mut fast, run)
+                });
+                for (j, s) in slow[start..start + len].iter_mut().enumerate() {
+                    let q: [f32; D] = std::array::from_fn(|a| {
+                        (if a == 0 { start + j } else { idx[a] }) as f32 - disp[a]
+                    });
+                    *s = st.sample_sdf(g.data(), &q);
+                }
+                start += len;
+                k += 1;
+                runs += 1;
+            }
+            for (f, s) in fast.iter().zip(&slow) {
+                worst = worst.max((f - s).abs());
+            }
+        }
+        assert!(nx == 1 || runs > 2 * g.num_nodes() / nx, "{runs} runs");
+        assert!(worst < 2e-6, "{dims:?}: {worst}");
+    }
+
+    #[test]
+    fn shifted_runs_match_the_scalar_sampler() {
+        shifted_agrees([23, 5]);
+        shifted_agrees([19, 6, 4]);
+        shifted_agrees([16, 5, 4, 3]);
+        shifted_agrees([11, 4, 1, 3]);
+        shifted_agrees([1, 5, 6]);
     }
 }

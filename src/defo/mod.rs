@@ -1418,24 +1418,45 @@ pub fn refine<const D: usize>(psi: &Grid<D>, w: &Grid<D>) -> Result<Grid<D>, Def
     let mut out = psi.zeros_like(1);
     let nx = st.dims()[0];
     let nearest = regions(st.dims(), ws.dims());
+    // the runs of consecutive x-nodes in one region: (first node, region along x)
+    let mut runs: Vec<(usize, usize)> = Vec::new();
+    for (i, &k) in nearest[0].iter().enumerate() {
+        if runs.last().is_none_or(|r| r.1 != k) {
+            runs.push((i, k));
+        }
+    }
+    // one displacement per region, with the sampling terms it shares
+    let shifts: Vec<kernels::Shift<D>> = wd
+        .chunks_exact(D)
+        .map(|wj| kernels::Shift::new(std::array::from_fn(|a| wj[a] * inv_h[a])))
+        .collect();
     let fast = kernels::avx2_fma();
-    out.data_mut().par_chunks_mut(nx).enumerate().for_each_init(
-        || vec![0f32; nx * D],
-        |disp, (row, o)| {
-            let idx = st.unlinear(row * nx);
-            // the row's region χ_j over axes 1..D, then the nearest node along x
-            let j_row: usize = (1..D).map(|a| nearest[a][idx[a]] * ws.strides[a]).sum();
+    // (x, y)-planes in parallel, their rows in order
+    let ny = if D > 1 { st.dims()[1] } else { 1 };
+    out.data_mut()
+        .par_chunks_mut(nx * ny)
+        .enumerate()
+        .for_each(|(plane, o)| {
+            let mut idx = st.unlinear(plane * nx * ny);
+            // the plane's region χ_j over axes 2..D
+            let j_plane: usize = (2..D).map(|a| nearest[a][idx[a]] * ws.strides[a]).sum();
             kernels::maybe_avx2(fast, || {
-                for (i, &k) in nearest[0].iter().enumerate() {
-                    let j = j_row + k;
-                    for a in 0..D {
-                        disp[a * nx + i] = wd[j * D + a] * inv_h[a];
+                for (y, row) in o.chunks_exact_mut(nx).enumerate() {
+                    let j_row = if D > 1 {
+                        idx[1] = y;
+                        j_plane + nearest[1][y] * ws.strides[1]
+                    } else {
+                        0
+                    };
+                    // along x, one displacement per run
+                    for (r, &(i0, k)) in runs.iter().enumerate() {
+                        let i1 = runs.get(r + 1).map_or(nx, |n| n.0);
+                        let sh = &shifts[j_row + k];
+                        kernels::sample_sdf_shifted(&st, data, &idx, sh, row, i0..i1);
                     }
                 }
             });
-            kernels::sample_sdf_row(&st, data, &idx, disp, o);
-        },
-    );
+        });
     Ok(out)
 }
 

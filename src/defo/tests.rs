@@ -307,6 +307,59 @@ fn refinement_is_piecewise_constant() {
     }
 }
 
+/// `refine` against a node-by-node brute force: the nearest node j of w's grid found by
+/// scanning all of them (world distance), then ψ̃ sampled at x − w_j. Grids of unequal sides
+/// whose boxes differ in spacing per axis, w large enough to leave the grid.
+fn refine_brute_force<const D: usize>(dims: [usize; D], w_dims: [usize; D]) {
+    let spacing: [f64; D] = std::array::from_fn(|a| 1.0 / (dims[a] - 1) as f64);
+    let psi = Grid::<D>::from_fn(dims, [0.0; D], spacing, |p| {
+        let r: f64 = p
+            .iter()
+            .map(|x| (x - 0.45) * (x - 0.45))
+            .sum::<f64>()
+            .sqrt();
+        (r - 0.3 + 0.04 * (9.0 * p[0]).sin() * (5.0 * p[D - 1]).cos()) as f32
+    })
+    .unwrap();
+    let w_spacing: [f64; D] = std::array::from_fn(|a| 1.0 / (w_dims[a] - 1) as f64);
+    let w = Grid::<D>::from_fn_comps(w_dims, [0.0; D], w_spacing, D, |p, o| {
+        for (a, v) in o.iter_mut().enumerate() {
+            *v = (0.3 * (4.0 * p[(a + 1) % D] + a as f64).sin() * (3.0 * p[a]).cos()) as f32;
+        }
+    })
+    .unwrap();
+    let out = refine(&psi, &w).unwrap();
+    let st = Stencil::of(&psi);
+    let ws = Stencil::of(&w);
+    let mut worst = 0f32;
+    for lin in 0..psi.num_nodes() {
+        let idx = st.unlinear(lin);
+        let x: [f64; D] = std::array::from_fn(|a| idx[a] as f64 * spacing[a]);
+        let mut best = (f64::MAX, 0);
+        for j in 0..w.num_nodes() {
+            let jdx = ws.unlinear(j);
+            let d2: f64 = (0..D)
+                .map(|a| (jdx[a] as f64 * w_spacing[a] - x[a]).powi(2))
+                .sum();
+            // ties (a node half-way between two) go to the upper node, as rounding does
+            if d2 < best.0 - 1e-12 || (d2 - best.0).abs() <= 1e-12 {
+                best = (d2, j);
+            }
+        }
+        let wj = &w.data()[best.1 * D..best.1 * D + D];
+        let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - wj[a] / spacing[a] as f32);
+        worst = worst.max((out.data()[lin] - st.sample_sdf(psi.data(), &q)).abs());
+    }
+    assert!(worst < 2e-6, "{dims:?} / {w_dims:?}: {worst}");
+}
+
+#[test]
+fn refinement_matches_brute_force() {
+    refine_brute_force([23, 9], [6, 4]);
+    refine_brute_force([17, 8, 7], [5, 3, 4]);
+    refine_brute_force([21, 6, 5, 7], [6, 3, 2, 3]);
+}
+
 fn translation_check<const D: usize>(n: usize, defo_n: usize, t: [f64; D], r: f64) {
     let c: [f64; D] = std::array::from_fn(|_| 0.5);
     let ct: [f64; D] = std::array::from_fn(|a| c[a] + t[a]);
