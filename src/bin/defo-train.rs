@@ -151,6 +151,10 @@ enum Cmd {
         /// Also evaluate grids the model was trained on.
         #[arg(long)]
         include_training: bool,
+        /// Also fit β to each sample by K Adam steps on the loss alone, starting from the
+        /// parameter network's β: the lowest loss the deformations allow, the network's ceiling.
+        #[arg(long, value_name = "K", default_value_t = 0)]
+        fit_beta: usize,
         /// JSON instead of the table.
         #[arg(long)]
         json: bool,
@@ -279,9 +283,10 @@ fn run(args: Args) -> anyhow::Result<()> {
             model,
             test,
             include_training,
+            fit_beta,
             json,
         } => {
-            let r = train::eval(&model, &test, include_training).map_err(usage)?;
+            let r = train::eval(&model, &test, include_training, fit_beta).map_err(usage)?;
             if json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
@@ -312,6 +317,14 @@ fn run(args: Args) -> anyhow::Result<()> {
                     r.full,
                     pct(Some(r.full_fraction))
                 );
+                if r.fitted_beta.is_some() {
+                    println!(
+                        "{:<34} {:>12} {:>12}",
+                        "beta fitted per sample (ceiling)",
+                        num(r.fitted_beta),
+                        pct(r.fitted_beta_fraction)
+                    );
+                }
                 println!(
                     "{:<34} {:>12} {:>12}",
                     "PCA, mean + 4 eigenvectors",

@@ -634,6 +634,44 @@ fn param_loss<const D: usize>(
     Ok(mean(&l))
 }
 
+/// Mean over samples of the lowest loss that `steps` Adam steps on β alone reach from the
+/// parameter network's β (the Eq. 18 gradient; step 0.02, the usual moment decays).
+fn fitted_beta_loss<const D: usize>(
+    m: &mut Model<D>,
+    s: &Samples<D>,
+    width: f32,
+    steps: usize,
+) -> Result<f64, RunError> {
+    let betas = m.betas(&s.alphas)?;
+    let mode = m.json.gradient;
+    let mut scratch = vec![0f32; m.deformer.psi0().num_nodes()];
+    let (lr, b1, b2, eps) = (0.02f64, 0.9f64, 0.999f64, 1e-8f64);
+    let mut l = Vec::new();
+    for ((b0, g), name) in betas.iter().zip(&s.grids).zip(&s.names) {
+        let mut beta: Vec<f64> = b0.iter().map(|&x| x as f64).collect();
+        let (mut mom, mut var) = (vec![0.0; beta.len()], vec![0.0; beta.len()]);
+        let mut best = f64::INFINITY;
+        for t in 1..=steps {
+            let bf: Vec<f32> = beta.iter().map(|&x| x as f32).collect();
+            let (loss, grad) = m
+                .deformer
+                .loss_and_beta_grad(&bf, g.data(), width, mode, &mut scratch)
+                .map_err(|e| RunError::Defo(name.clone(), e))?;
+            best = best.min(loss);
+            for k in 0..beta.len() {
+                mom[k] = b1 * mom[k] + (1.0 - b1) * grad[k];
+                var[k] = b2 * var[k] + (1.0 - b2) * grad[k] * grad[k];
+                let mh = mom[k] / (1.0 - b1.powi(t as i32));
+                let vh = var[k] / (1.0 - b2.powi(t as i32));
+                beta[k] -= lr * mh / (vh.sqrt() + eps);
+            }
+        }
+        log::info!("{name}: fitted β {beta:.3?}, loss {best:.4}");
+        l.push(best);
+    }
+    Ok(mean(&l))
+}
+
 /// Mean loss of the full method over samples.
 fn full_loss<const D: usize>(
     m: &mut Model<D>,
@@ -703,19 +741,30 @@ pub struct EvalReport {
     pub full: f64,
     pub pca: Option<f64>,
     pub interpolation: Option<f64>,
+    /// `--fit-beta K`: β fitted to each sample by K Adam steps from the network's β — what the
+    /// deformations allow at best, the parameter network's ceiling.
+    pub fitted_beta: Option<f64>,
     pub parameter_network_fraction: f64,
     pub full_fraction: f64,
     pub pca_fraction: Option<f64>,
     pub interpolation_fraction: Option<f64>,
+    pub fitted_beta_fraction: Option<f64>,
 }
 
 /// `eval --model M TEST_DIR`: the files of TEST_DIR that the model was not trained on.
-pub fn eval(model: &Path, test: &Path, include_training: bool) -> Result<EvalReport, RunError> {
+/// `fit_beta` > 0 also fits β to every sample by that many Adam steps (the parameter network's
+/// ceiling).
+pub fn eval(
+    model: &Path,
+    test: &Path,
+    include_training: bool,
+    fit_beta: usize,
+) -> Result<EvalReport, RunError> {
     let json: ModelJson = io::read_json(&model.join(MODEL_JSON))?;
     match json.dim {
-        2 => eval_dim::<2>(model, test, include_training),
-        3 => eval_dim::<3>(model, test, include_training),
-        _ => eval_dim::<4>(model, test, include_training),
+        2 => eval_dim::<2>(model, test, include_training, fit_beta),
+        3 => eval_dim::<3>(model, test, include_training, fit_beta),
+        _ => eval_dim::<4>(model, test, include_training, fit_beta),
     }
 }
 
@@ -723,6 +772,7 @@ fn eval_dim<const D: usize>(
     dir: &Path,
     test: &Path,
     include_training: bool,
+    fit_beta: usize,
 ) -> Result<EvalReport, RunError> {
     let mut m = Model::<D>::load(dir)?;
     let psi0 = m.deformer.psi0().clone();
@@ -754,6 +804,11 @@ fn eval_dim<const D: usize>(
     );
     let parameter_network = param_loss(&mut m, &s, width)?;
     let full = full_loss(&mut m, &s, width)?;
+    let fitted_beta = if fit_beta > 0 {
+        Some(fitted_beta_loss(&mut m, &s, width, fit_beta)?)
+    } else {
+        None
+    };
     // baselines from the training data
     let data = PathBuf::from(&m.json.data_dir);
     let (pca, interpolation) = match read_samples::<D>(&data, &psi0, n, Some(&m.json.train)) {
@@ -782,10 +837,12 @@ fn eval_dim<const D: usize>(
         full,
         pca,
         interpolation,
+        fitted_beta,
         parameter_network_fraction: frac(parameter_network),
         full_fraction: frac(full),
         pca_fraction: pca.map(frac),
         interpolation_fraction: interpolation.map(frac),
+        fitted_beta_fraction: fitted_beta.map(frac),
     })
 }
 

@@ -108,6 +108,26 @@ fn synthetic_sweep_fit_generate_eval() {
     assert!(p < 0.5, "parameter network at {p} of the undeformed loss");
     assert!(full < p, "full {full} vs parameter network {p}");
     assert!(r["interpolation_fraction"].as_f64().unwrap() > full);
+    assert!(r["fitted_beta"].is_null(), "no β fit unless asked");
+    // β fitted per sample from the network's: lower than the network's loss, not below zero
+    let r = ok(&run_tool(
+        "defo-train",
+        &d,
+        &[
+            "eval",
+            "--model",
+            "model",
+            "sdfs",
+            "--fit-beta",
+            "20",
+            "--json",
+        ],
+    ));
+    let fitted = r["fitted_beta_fraction"].as_f64().unwrap();
+    assert!(
+        fitted > 0.0 && fitted < p,
+        "fitted β {fitted} vs the network's {p}"
+    );
 
     // a generated SDF for a training α matches that sample better than ψ0 does
     let a = "0.6,0.4";
