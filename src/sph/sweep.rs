@@ -5,7 +5,10 @@
 //! { "scene": "drop-2d", "spacing": 0.01, "duration": 1.0, "fps": 30,
 //!   "params": [ { "name": "drop_x", "steps": 5 }, { "name": "drop_size", "values": [0, 0.5, 1] } ] }
 //! ```
-//! `steps: n` means n evenly spaced values from 0 to 1 (n = 1: 0.5).
+//! `steps: n` means n evenly spaced values from 0 to 1 (n = 1: 0.5). These are the run's α, as
+//! recorded in its metadata and used for learning. `"range": [a, b]` maps α to the scene's own
+//! normalised parameter a + α·(b − a) (default [0, 1]): `[1, 0]` reverses a parameter (paper A's
+//! 4D ψ0 at α = 0 is the largest drop), `[0.2, 0.6]` samples part of its physical range.
 
 use super::scene::{preset, Scene, SceneError};
 use serde::{Deserialize, Serialize};
@@ -18,6 +21,9 @@ pub struct SweepParam {
     pub values: Option<Vec<f64>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub steps: Option<usize>,
+    /// The scene's normalised values at α = 0 and α = 1 (default [0, 1]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub range: Option<[f64; 2]>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -84,9 +90,29 @@ impl Sweep {
         Ok(out)
     }
 
-    /// The scene of entry `index`.
+    /// The scene of entry `index`: each α mapped through its parameter's `range`; the scene's
+    /// recorded α are the sweep's (equal to the scene's own where no range is given).
     pub fn scene(&self, index: usize) -> Result<Scene, SceneError> {
-        let mut s = preset(&self.scene)?.scene(&self.entry(index)?, self.spacing)?;
+        let entry = self.entry(index)?;
+        let mut mapped = Vec::with_capacity(entry.len());
+        for ((name, a), p) in entry.iter().zip(&self.params) {
+            let [lo, hi] = p.range.unwrap_or([0.0, 1.0]);
+            if ![lo, hi].iter().all(|v| (0.0..=1.0).contains(v)) {
+                return Err(SceneError::Invalid(format!(
+                    "sweep parameter '{name}': 'range' [{lo}, {hi}] must lie in [0, 1]"
+                )));
+            }
+            mapped.push((name.clone(), lo + a * (hi - lo)));
+        }
+        let pre = preset(&self.scene)?;
+        let mut s = pre.scene(&mapped, self.spacing)?;
+        if let Some(alpha) = s.alpha.as_mut() {
+            for (name, a) in &entry {
+                if let Some(k) = pre.params.iter().position(|q| q.name == name) {
+                    alpha[k] = *a;
+                }
+            }
+        }
         if let Some(d) = self.duration {
             s.duration = d;
         }
@@ -128,5 +154,28 @@ mod tests {
         assert!(s.entry(6).is_err());
         assert_eq!(s.scene(5).unwrap().alpha, Some(vec![1.0, 1.0]));
         assert_eq!(Sweep::run_name(17), "run_00017");
+    }
+
+    #[test]
+    fn a_range_maps_alpha_to_the_scene_and_keeps_alpha_recorded() {
+        let s: Sweep = serde_json::from_str(
+            r#"{"scene": "drop-2d", "params": [{"name": "drop_size", "steps": 3, "range": [1, 0.5]}]}"#,
+        )
+        .unwrap();
+        let plain = preset("drop-2d").unwrap();
+        for (i, scene_alpha) in [(0, 1.0), (1, 0.75), (2, 0.5)] {
+            let sc = s.scene(i).unwrap();
+            // drop_x keeps its default α; drop_size is recorded as the sweep's α
+            assert_eq!(sc.alpha, Some(vec![0.5, i as f64 / 2.0]));
+            let direct = plain
+                .scene(&[("drop_size".into(), scene_alpha)], None)
+                .unwrap();
+            assert_eq!(sc.params, direct.params, "entry {i}");
+        }
+        let bad: Sweep = serde_json::from_str(
+            r#"{"scene": "drop-2d", "params": [{"name": "drop_size", "steps": 2, "range": [0, 2]}]}"#,
+        )
+        .unwrap();
+        assert!(bad.scene(0).unwrap_err().to_string().contains("'range'"));
     }
 }
