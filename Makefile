@@ -18,7 +18,7 @@ help:
 	@echo "make demo       the main job on a small embedded default (outputs in $(OUT)/)"
 	@echo "make demo-data  the demo's files only (no tables printed; make -q demo-data: up to date?)"
 	@echo "make paper-a-2d paper A's fig. 4 ablation on a 20 x 20 drop-2d sweep (about 10 minutes)"
-	@echo "make paper-a-4d the same on a 3 x 3 x 3 drop-3d sweep as 40^4 space-time SDFs (about 15 minutes)"
+	@echo "make paper-a-4d the same on a 3 x 3 x 3 drop-3d sweep as 40^4 space-time SDFs (about 10 minutes)"
 	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break at 200 fps, r = 9, both variants (about 20 minutes)"
 	@echo "make paper-b-3d paper B's Table 1 in 3D: a dam break, r = 8, both variants (about 35 minutes)"
 	@echo "make bench-io   I/O throughput against numpy"
@@ -198,7 +198,8 @@ $(PA2)/eval.txt: $(PA2)/model/model.json
 paper-a-2d: $(PA2)/eval.txt
 	@cat $(PA2)/eval.txt
 	@echo "paper A (Liquid 2D, 2156 samples of 100^2): parameter network 59.4%, full 26.6% of the undeformed loss"
-# paper A, 4D: a 3 x 3 x 3 sweep of drop-3d (drop x, y, size), each run a 40^4 space-time SDF,
+# paper A, 4D: a 3 x 3 x 3 sweep of drop-3d (drop x, y, size; the size range reversed so that
+# psi0, alpha = 0, is the largest drop in one corner, as in the paper), each run a 40^4 space-time SDF,
 # end-point deformations on 20^4, a 12^4 refinement field (the paper: 5 x 5 x 5 and more at 40^4
 # with 10^4; this is what fits 2 cores in minutes)
 PA4       := $(OUT)/paper-a-4d

@@ -357,20 +357,9 @@ fn fit_dim<const D: usize>(
         let mut channels = o.channels.clone();
         channels.push(D);
         let all = read_samples::<D>(data, &psi0, n, None)?;
-        let order = shuffled(all.names.len(), o.seed);
-        let nval = if all.names.len() >= 5 {
-            ((all.names.len() as f64 * o.val_fraction).round() as usize).min(all.names.len() - 1)
-        } else {
-            0
-        };
-        let mut validation: Vec<String> = order[..nval]
-            .iter()
-            .map(|&i| all.names[i].clone())
-            .collect();
-        let mut train: Vec<String> = order[nval..]
-            .iter()
-            .map(|&i| all.names[i].clone())
-            .collect();
+        let (val_idx, train_idx) = split(&all.alphas, o.val_fraction, o.seed);
+        let mut validation: Vec<String> = val_idx.iter().map(|&i| all.names[i].clone()).collect();
+        let mut train: Vec<String> = train_idx.iter().map(|&i| all.names[i].clone()).collect();
         validation.sort();
         train.sort();
         let json = ModelJson {
@@ -974,6 +963,38 @@ pub fn jacobi_eigen(mut a: Vec<f64>, n: usize) -> (Vec<f64>, Vec<f64>) {
 
 /// Mean loss of the multilinear interpolation of the 2^N corner SDFs (the training grids nearest
 /// the corners of [0, 1]^N); None when some corner is farther than 0.05 from every sample.
+/// The validation and training indices of samples with these α: `fraction` of them (none for
+/// fewer than 5 samples), chosen by `seed`. Samples at the parameter cube's corners always train:
+/// the end-point deformations were computed from them, and the corner-interpolation baseline is
+/// built from them.
+fn split(alphas: &[Vec<f32>], fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
+    let n = alphas.len();
+    let (corners, candidates): (Vec<usize>, Vec<usize>) = shuffled(n, seed)
+        .into_iter()
+        .partition(|&i| near_corner(&alphas[i]));
+    let nval = if n >= 5 {
+        ((n as f64 * fraction).round() as usize).min(candidates.len())
+    } else {
+        0
+    };
+    let train = corners
+        .into_iter()
+        .chain(candidates[nval..].iter().copied());
+    (candidates[..nval].to_vec(), train.collect())
+}
+
+/// How near (Euclidean, in α) a sample must be to a corner of the parameter cube to stand for it.
+const CORNER_TOL: f32 = 0.05;
+
+/// Whether α lies within [`CORNER_TOL`] of a corner of [0, 1]^N.
+fn near_corner(a: &[f32]) -> bool {
+    a.iter()
+        .map(|&x| x.min(1.0 - x).powi(2))
+        .sum::<f32>()
+        .sqrt()
+        <= CORNER_TOL
+}
+
 fn corner_interpolation<const D: usize>(
     train: &Samples<D>,
     test: &Samples<D>,
@@ -998,7 +1019,7 @@ fn corner_interpolation<const D: usize>(
                 })
                 .min_by(|x, y| x.1.total_cmp(&y.1))
                 .expect("training samples");
-            (d.sqrt() <= 0.05).then_some(i)
+            (d.sqrt() <= CORNER_TOL).then_some(i)
         })
         .collect::<Option<_>>()?;
     let p = train.grids[0].num_nodes();
@@ -1025,6 +1046,34 @@ fn corner_interpolation<const D: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn split_holds_out_the_fraction_and_never_a_corner() {
+        // a 6 × 6 α grid: 4 corners among 36 samples, 4 held out
+        let alphas: Vec<Vec<f32>> = (0..36)
+            .map(|k| vec![(k / 6) as f32 / 5.0, (k % 6) as f32 / 5.0])
+            .collect();
+        for seed in 0..50 {
+            let (val, train) = split(&alphas, 0.1, seed);
+            assert_eq!(val.len(), 4, "seed {seed}");
+            let mut all: Vec<usize> = val.iter().chain(&train).copied().collect();
+            all.sort();
+            assert_eq!(
+                all,
+                (0..36).collect::<Vec<_>>(),
+                "a partition (seed {seed})"
+            );
+            for c in [0, 5, 30, 35] {
+                assert!(train.contains(&c), "corner {c} held out (seed {seed})");
+            }
+        }
+        // the held-out set depends on the seed
+        assert_ne!(split(&alphas, 0.1, 0).0, split(&alphas, 0.1, 1).0);
+        assert!(
+            split(&alphas[..4], 0.5, 0).0.is_empty(),
+            "too few to hold out"
+        );
+    }
 
     #[test]
     fn jacobi_finds_the_eigenpairs_of_a_known_matrix() {

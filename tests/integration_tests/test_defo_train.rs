@@ -86,6 +86,17 @@ fn synthetic_sweep_fit_generate_eval() {
         (s["train"].as_u64(), s["validation"].as_u64()),
         (Some(32), Some(4))
     );
+    // the four corners of the parameter square always train (the end-point deformations were
+    // computed from them)
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("model/model.json")).unwrap())
+            .unwrap();
+    for c in ["sdf_000.npz", "sdf_005.npz", "sdf_030.npz", "sdf_035.npz"] {
+        assert!(
+            json["train"].as_array().unwrap().iter().any(|n| n == c),
+            "{c} is not in the training set"
+        );
+    }
     for f in [
         "model.safetensors",
         "model.json",
