@@ -204,6 +204,8 @@ paper-a-2d: $(PA2)/eval.txt
 # with 10^4; this is what fits 2 cores in minutes)
 PA4       := $(OUT)/paper-a-4d
 PA4_SWEEP := testdata/paper_a_drop3d_sweep.json
+PA4_STEPS_PARAM ?= 600
+PA4_STEPS_DEFO  ?= 300
 $(PA4)/runs.stamp: $(PA4_SWEEP) | $(BIN)/sph-sim
 	seq 0 $$(( $$(python3 -c "import json,math; print(math.prod(p['steps'] for p in json.load(open('$(PA4_SWEEP)'))['params']))") - 1 )) | xargs -P 1 -I{} $(BIN)/sph-sim sweep $(PA4_SWEEP) --index {} -o $(PA4)/runs --quiet
 	touch $@
@@ -215,7 +217,7 @@ $(PA4)/aligned/deformations.json: $(PA4)/sdfs.stamp | $(BIN)/optical-flow-defo
 	$(BIN)/optical-flow-defo align $(PA4)/defos -o $(PA4)/aligned --vtk --quiet
 $(PA4)/model/model.json: $(PA4)/aligned/deformations.json | $(BIN)/defo-train
 	$(BIN)/defo-train fit $(PA4)/sdfs --psi0 $(PA4)/sdfs/run_00000.npz --aligned $(PA4)/aligned \
-	  -o $(PA4)/model --steps-param 600 --steps-defo 300 --batch 2 --defo-res 10 --val-fraction 0.2 --quiet
+	  -o $(PA4)/model --steps-param $(PA4_STEPS_PARAM) --steps-defo $(PA4_STEPS_DEFO) --batch 2 --defo-res 10 --val-fraction 0.2 --quiet
 $(PA4)/eval.txt: $(PA4)/model/model.json
 	$(BIN)/defo-train eval --model $(PA4)/model $(PA4)/sdfs > $@
 paper-a-4d: $(PA4)/eval.txt
