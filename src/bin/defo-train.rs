@@ -38,7 +38,8 @@ const EXAMPLES: &str = "Examples:
   defo-train fit sdfs/ --psi0 sdfs/run_00000.npz --aligned aligned/ -o model/ --steps-param 2000 --steps-defo 1000
   defo-train generate --model model/ --alpha 0.3,0.7 -o new.npz --vtk --mesh   # new.vti, new_surface.vtp
   defo-train generate --model model/ --alphas alphas.txt -o generated/     # one α per line
-  defo-train eval --model model/ test-sdfs/ --json";
+  defo-train eval --model model/ test-sdfs/ --json
+  defo-train eval --model model/ sdfs/ --fit-beta 40   # also β fitted per grid: the parameter network's ceiling";
 
 #[derive(Debug, Subcommand)]
 enum Cmd {
