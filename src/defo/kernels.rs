@@ -455,14 +455,19 @@ mod tests {
     use super::*;
     use crate::grid::Grid;
 
-    /// The vector path against the scalar one on rows with displacements reaching outside the
-    /// grid, in 2D, 3D and 4D, for row lengths that leave a scalar tail.
-    fn agrees<const D: usize>(dims: [usize; D]) {
-        let g = Grid::<D>::from_fn(dims, [0.0; D], [0.1; D], |p| {
+    /// A sphere's SDF with a ripple along x, spacing 0.1.
+    fn wavy_sphere<const D: usize>(dims: [usize; D]) -> Grid<D> {
+        Grid::<D>::from_fn(dims, [0.0; D], [0.1; D], |p| {
             let r: f64 = p.iter().map(|x| (x - 0.4) * (x - 0.4)).sum::<f64>().sqrt();
             (r - 0.3 + 0.05 * (7.0 * p[0]).sin()) as f32
         })
-        .unwrap();
+        .unwrap()
+    }
+
+    /// The vector path against the scalar one on rows with displacements reaching outside the
+    /// grid, in 2D, 3D and 4D, for row lengths that leave a scalar tail.
+    fn agrees<const D: usize>(dims: [usize; D]) {
+        let g = wavy_sphere(dims);
         let st = Stencil::of(&g);
         let nx = dims[0];
         let mut worst = 0f32;
@@ -532,11 +537,7 @@ mod tests {
     /// that reach outside the grid on every axis, integer displacements, and run lengths that
     /// are and are not multiples of eight.
     fn shifted_agrees<const D: usize>(dims: [usize; D]) {
-        let g = Grid::<D>::from_fn(dims, [0.0; D], [0.1; D], |p| {
-            let r: f64 = p.iter().map(|x| (x - 0.4) * (x - 0.4)).sum::<f64>().sqrt();
-            (r - 0.3 + 0.05 * (7.0 * p[0]).sin()) as f32
-        })
-        .unwrap();
+        let g = wavy_sphere(dims);
         let st = Stencil::of(&g);
         let nx = dims[0];
         let (mut worst, mut runs) = (0f32, 0);
