@@ -961,8 +961,6 @@ pub fn jacobi_eigen(mut a: Vec<f64>, n: usize) -> (Vec<f64>, Vec<f64>) {
     ((0..n).map(|i| a[i * n + i]).collect(), v)
 }
 
-/// Mean loss of the multilinear interpolation of the 2^N corner SDFs (the training grids nearest
-/// the corners of [0, 1]^N); None when some corner is farther than 0.05 from every sample.
 /// The validation and training indices of samples with these α: `fraction` of them (none for
 /// fewer than 5 samples), chosen by `seed`. Samples at the parameter cube's corners always train:
 /// the end-point deformations were computed from them, and the corner-interpolation baseline is
@@ -995,6 +993,8 @@ fn near_corner(a: &[f32]) -> bool {
         <= CORNER_TOL
 }
 
+/// Mean loss of the multilinear interpolation of the 2^N corner SDFs (the training grids nearest
+/// the corners of [0, 1]^N); None when some corner is farther than [`CORNER_TOL`] from every sample.
 fn corner_interpolation<const D: usize>(
     train: &Samples<D>,
     test: &Samples<D>,
