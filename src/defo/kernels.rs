@@ -292,21 +292,14 @@ pub(crate) struct Shift<const D: usize> {
     hi: [f32; 8],
 }
 
-/// The 2^(D−1) multilinear weights over axes 1..D for fractions `frac` (frac[0] unused).
+/// The 2^(D−1) multilinear weights over axes 1..D for fractions `frac` (frac[0] unused): the
+/// even corners of [`Stencil::weights`] with no fraction along x.
 #[inline(always)]
 fn yzt_weights<const D: usize>(frac: &[f32; D]) -> [f32; 8] {
-    let mut w = [0f32; 8];
-    w[0] = 1.0;
-    let mut len = 1;
-    for &f in &frac[1..] {
-        for c in 0..len {
-            let v = w[c];
-            w[c] = v * (1.0 - f);
-            w[c + len] = v * f;
-        }
-        len *= 2;
-    }
-    w
+    let mut f = *frac;
+    f[0] = 0.0;
+    let w = Stencil::<D>::weights(&f);
+    std::array::from_fn(|c| if c < 1 << (D - 1) { w[c << 1] } else { 0.0 })
 }
 
 impl<const D: usize> Shift<D> {
@@ -371,18 +364,11 @@ pub(crate) fn sample_sdf_shifted<const D: usize>(
     if inner {
         return blend_x(st, data, base, 0.0, sh.s[0], &sh.lo, &sh.hi, row, run, at);
     }
-    // else as `Stencil::locate_outside`, the same for every node of the run
-    let (mut base, mut d2) = (0usize, 0f32);
-    let mut frac = [0f32; D];
-    for a in 1..D {
-        let q = idx[a] as f32 - disp[a];
-        let x = q.clamp(0.0, st.hi[a]);
-        let e = (q - x) * st.spacing[a];
-        d2 += e * e;
-        let c = (x as usize).min(st.imax[a]);
-        frac[a] = x - c as f32;
-        base += c * st.strides[a];
-    }
+    // else located over axes 1..D (x at node 0, which adds nothing), the same for every node
+    // of the run
+    let mut q = at(0);
+    q[0] = 0.0;
+    let (base, frac, d2) = st.locate_outside(&q);
     let w = yzt_weights(&frac);
     let fx = -disp[0] - sh.s[0] as f32;
     let lo: [f32; 8] = std::array::from_fn(|c| w[c] * (1.0 - fx));
