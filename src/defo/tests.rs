@@ -309,8 +309,10 @@ fn refinement_is_piecewise_constant() {
 
 /// `refine` against a node-by-node brute force: the nearest node j of w's grid found by
 /// scanning all of them (world distance), then ψ̃ sampled at x − w_j. Grids of unequal sides
-/// whose boxes differ in spacing per axis, w large enough to leave the grid.
-fn refine_brute_force<const D: usize>(dims: [usize; D], w_dims: [usize; D]) {
+/// whose boxes differ in spacing per axis; w of amplitude `amp` (world units, the box is the
+/// unit cube): large, most blocks leave the grid (the row-by-row sampler), small, most stay
+/// inside (the separable block sampler).
+fn refine_brute_force<const D: usize>(dims: [usize; D], w_dims: [usize; D], amp: f64) {
     let spacing: [f64; D] = std::array::from_fn(|a| 1.0 / (dims[a] - 1) as f64);
     let psi = Grid::<D>::from_fn(dims, [0.0; D], spacing, |p| {
         let r: f64 = p
@@ -324,7 +326,7 @@ fn refine_brute_force<const D: usize>(dims: [usize; D], w_dims: [usize; D]) {
     let w_spacing: [f64; D] = std::array::from_fn(|a| 1.0 / (w_dims[a] - 1) as f64);
     let w = Grid::<D>::from_fn_comps(w_dims, [0.0; D], w_spacing, D, |p, o| {
         for (a, v) in o.iter_mut().enumerate() {
-            *v = (0.3 * (4.0 * p[(a + 1) % D] + a as f64).sin() * (3.0 * p[a]).cos()) as f32;
+            *v = (amp * (4.0 * p[(a + 1) % D] + a as f64).sin() * (3.0 * p[a]).cos()) as f32;
         }
     })
     .unwrap();
@@ -355,9 +357,14 @@ fn refine_brute_force<const D: usize>(dims: [usize; D], w_dims: [usize; D]) {
 
 #[test]
 fn refinement_matches_brute_force() {
-    refine_brute_force([23, 9], [6, 4]);
-    refine_brute_force([17, 8, 7], [5, 3, 4]);
-    refine_brute_force([21, 6, 5, 7], [6, 3, 2, 3]);
+    for amp in [0.3, 0.02] {
+        refine_brute_force([23, 9], [6, 4], amp);
+        refine_brute_force([17, 8, 7], [5, 3, 4], amp);
+        refine_brute_force([21, 6, 5, 7], [6, 3, 2, 3], amp);
+    }
+    // regions longer than eight nodes along x, a 1D grid
+    refine_brute_force([41, 12], [3, 5], 0.01);
+    refine_brute_force([30], [4], 0.02);
 }
 
 fn translation_check<const D: usize>(n: usize, defo_n: usize, t: [f64; D], r: f64) {
