@@ -155,4 +155,74 @@ fn main() {
     );
     println!("| candle ops: matmul + index_select + index_add (reference) | {r:.3} | 1 |");
     println!("(loss + |∂L/∂w1|² agree: {a:.6e} vs {b:.6e})");
+
+    // inference: defo-train generate's deformation network for one α (32·3^4 → 16·6^4 →
+    // 4·12^4), forward only, median of 31
+    let g1 = ConvTranspose {
+        input: vec![3; 4],
+        c_in: 32,
+        c_out: 16,
+        kernel: 4,
+        stride: 2,
+        padding: 1,
+    };
+    let g2 = ConvTranspose {
+        input: vec![6; 4],
+        c_in: 16,
+        c_out: 4,
+        kernel: 4,
+        stride: 2,
+        padding: 1,
+    };
+    // ReLU'd activations: about half zero, as in the network
+    let xg = var(32 * 81, &[1, 32, 3, 3, 3, 3], 4)
+        .as_tensor()
+        .relu()
+        .unwrap();
+    let (v1, v2) = (
+        var(32 * 16 * 256, &[32, 16, 256], 5),
+        var(16 * 4 * 256, &[16, 4, 256], 6),
+    );
+    let forward = |custom: bool| {
+        let y = if custom {
+            let h = g1.apply(&xg, v1.as_tensor()).unwrap().relu().unwrap();
+            g2.apply(&h, v2.as_tensor()).unwrap()
+        } else {
+            let h = composed(&g1, &xg, v1.as_tensor()).relu().unwrap();
+            composed(&g2, &h, v2.as_tensor())
+        };
+        y.sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap() as f64
+    };
+    let median = |custom: bool| {
+        let mut t: Vec<f64> = (0..31)
+            .map(|_| {
+                let t0 = Instant::now();
+                std::hint::black_box(forward(custom));
+                t0.elapsed().as_secs_f64()
+            })
+            .collect();
+        t.sort_by(f64::total_cmp);
+        t[15]
+    };
+    let (tf, rf) = (median(true), median(false));
+    println!();
+    println!("generate's deformation network 32·3^4 → 16·6^4 → 4·12^4, forward only, batch 1");
+    println!();
+    println!("| implementation | ms (median of 31) | ratio to the reference |");
+    println!("|---|---|---|");
+    println!("| nn::convt custom op | {:.2} | {:.3} |", 1e3 * tf, tf / rf);
+    println!(
+        "| candle ops: matmul + index_select + index_add (reference) | {:.2} | 1 |",
+        1e3 * rf
+    );
+    println!(
+        "(outputs agree: {:.6e} vs {:.6e})",
+        forward(true),
+        forward(false)
+    );
 }

@@ -39,28 +39,6 @@ impl ConvTranspose {
         self.kernel.pow(self.dim() as u32)
     }
 
-    /// Per axis, per output index: the (input index, tap) pairs that reach it.
-    fn gather_table(&self) -> Vec<Vec<Vec<(usize, usize)>>> {
-        let out = self.output();
-        (0..self.dim())
-            .map(|a| {
-                (0..out[a])
-                    .map(|y| {
-                        (0..self.kernel)
-                            .filter_map(|k| {
-                                let t = y + self.padding;
-                                (t >= k
-                                    && (t - k) % self.stride == 0
-                                    && (t - k) / self.stride < self.input[a])
-                                    .then(|| ((t - k) / self.stride, k))
-                            })
-                            .collect()
-                    })
-                    .collect()
-            })
-            .collect()
-    }
-
     /// Per axis, per input index: the (output index, tap) pairs it reaches.
     fn scatter_table(&self) -> Vec<Vec<Vec<(usize, usize)>>> {
         let out = self.output();
@@ -84,12 +62,6 @@ impl ConvTranspose {
     fn weight_by_tap(&self, w: &[f32]) -> Vec<f32> {
         let (ci, co) = (self.c_in, self.c_out);
         self.relayout(w, |k, i, o| (k * ci + i) * co + o)
-    }
-
-    /// Weight [C_in, C_out, K^D] re-laid as [K^D, C_out, C_in].
-    fn weight_by_tap_out(&self, w: &[f32]) -> Vec<f32> {
-        let (ci, co) = (self.c_in, self.c_out);
-        self.relayout(w, |k, i, o| (k * co + o) * ci + i)
     }
 
     /// The weight with element (i, o, k) moved to `at(k, i, o)`.
@@ -207,67 +179,61 @@ impl ConvTranspose {
 
     /// The forward pass: input [B, C_in, N_in], weight [C_in, C_out, K^D] → [B, C_out, N_out].
     ///
-    /// Each output node gathers its 2^D-ish taps (the gather table). With 8 output channels or
-    /// more, each tap adds x·W_k as a C_out-wide update; with fewer (the last layer, which
-    /// emits the D components), each output channel keeps a C_in-wide running product instead,
-    /// reduced once per node, so the vector lanes stay full. Rows along x run compiled for
+    /// Scatter form: each input node adds x·W_k to the outputs its taps reach. Along x those
+    /// are consecutive nodes, so with the weight laid out [taps over axes 1..D, C_in, tap x,
+    /// C_out] one (input node, taps over axes 1..D) pair updates one contiguous span of
+    /// (taps x)·C_out outputs (channels last), kept in registers while the input's channels
+    /// are summed — and channels that are zero (most, after a ReLU) are skipped. The input
+    /// nodes are split among the workers, each with its own output buffer (summed at the
+    /// end), or, for batches of at least one sample per worker, the samples. Compiled for
     /// AVX2+FMA where the CPU has them.
     pub fn forward(&self, input: &[f32], weight: &[f32], batch: usize) -> Vec<f32> {
-        let (ci, co) = (self.c_in, self.c_out);
+        let (ci, co, k) = (self.c_in, self.c_out, self.kernel);
         let nin: usize = self.input.iter().product();
         let out_dims = self.output();
         let nout: usize = out_dims.iter().product();
         let x = Self::channels_last(input, batch, ci, nin);
-        let few = co < 8;
-        let w = if few {
-            self.weight_by_tap_out(weight)
-        } else {
-            self.weight_by_tap(weight)
+        let w = self.relayout(weight, |tap, i, o| {
+            ((tap / k * ci + i) * k + tap % k) * co + o
+        });
+        let plan = Scatter {
+            conv: self,
+            table: self.scatter_table(),
+            out_strides: Self::strides(&out_dims),
+            w,
         };
-        let table = self.gather_table();
-        let in_strides = Self::strides(&self.input);
-        let mut out = vec![0f32; batch * nout * co];
-        let row = out_dims[0];
         let fast = crate::simd::avx2_fma();
-        out.par_chunks_mut(row * co).enumerate().for_each_init(
-            || vec![0f32; ci * co],
-            |acc, (r, orow)| {
-                crate::simd::maybe_avx2(fast, || {
-                    for (xk, o) in orow.chunks_exact_mut(co).enumerate() {
-                        let j = r * row + xk;
-                        let (b, y) = (j / nout, j % nout);
-                        let idx = Self::unlinear(y, &out_dims);
-                        let lists = Self::lists(&table, &idx, self.dim());
-                        let combos = &lists[..self.dim()];
-                        if few {
-                            acc.fill(0.0);
-                            Self::for_each_combo(combos, &in_strides, self.kernel, |xi, k| {
-                                let xs = &x[(b * nin + xi) * ci..(b * nin + xi + 1) * ci];
-                                let wk = &w[k * co * ci..(k + 1) * co * ci];
-                                for (a, wr) in acc.chunks_exact_mut(ci).zip(wk.chunks_exact(ci)) {
-                                    for ((a, &xv), &wv) in a.iter_mut().zip(xs).zip(wr) {
-                                        *a += xv * wv;
-                                    }
-                                }
-                            });
-                            for (ov, a) in o.iter_mut().zip(acc.chunks_exact(ci)) {
-                                *ov = a.iter().sum();
-                            }
-                            continue;
+        let mut out = vec![0f32; batch * nout * co];
+        let workers = rayon::current_num_threads().clamp(1, 8);
+        if batch >= workers {
+            out.par_chunks_mut(nout * co)
+                .zip(x.par_chunks(nin * ci))
+                .for_each(|(o, xb)| plan.run(fast, xb, 0..nin, o));
+        } else {
+            let chunk = nin.div_ceil(workers);
+            for (o, xb) in out.chunks_mut(nout * co).zip(x.chunks(nin * ci)) {
+                let parts: Vec<Vec<f32>> = (0..workers)
+                    .into_par_iter()
+                    .map(|t| {
+                        let mut buf = vec![0f32; nout * co];
+                        plan.run(
+                            fast,
+                            xb,
+                            (t * chunk).min(nin)..((t + 1) * chunk).min(nin),
+                            &mut buf,
+                        );
+                        buf
+                    })
+                    .collect();
+                o.par_chunks_mut(4096).enumerate().for_each(|(j, o)| {
+                    for p in &parts {
+                        for (y, &v) in o.iter_mut().zip(&p[j * 4096..]) {
+                            *y += v;
                         }
-                        Self::for_each_combo(combos, &in_strides, self.kernel, |xi, k| {
-                            let xs = &x[(b * nin + xi) * ci..(b * nin + xi + 1) * ci];
-                            for (i, &xv) in xs.iter().enumerate() {
-                                let wr = &w[(k * ci + i) * co..(k * ci + i + 1) * co];
-                                for (ov, &wv) in o.iter_mut().zip(wr) {
-                                    *ov += xv * wv;
-                                }
-                            }
-                        });
                     }
-                })
-            },
-        );
+                });
+            }
+        }
         Self::channels_first(&out, batch, co, nout)
     }
 
@@ -363,6 +329,126 @@ impl ConvTranspose {
     /// gradients for both.
     pub fn apply(&self, input: &Tensor, weight: &Tensor) -> candle_core::Result<Tensor> {
         input.apply_op2(weight, self.clone())
+    }
+}
+
+/// The forward pass's plan ([`ConvTranspose::forward`]).
+struct Scatter<'a> {
+    conv: &'a ConvTranspose,
+    /// Per axis, per input index: the (output index, tap) pairs it reaches.
+    table: Vec<Vec<Vec<(usize, usize)>>>,
+    out_strides: Vec<usize>,
+    /// The weight as [taps over axes 1..D, C_in, tap x, C_out].
+    w: Vec<f32>,
+}
+
+impl Scatter<'_> {
+    /// Adds the contributions of the input nodes `nodes` of one sample `x` (channels last)
+    /// into `out` (channels last), compiled for AVX2 and FMA where `fast` (a function of its
+    /// own, so that the loops are, whatever the inliner decides).
+    fn run(&self, fast: bool, x: &[f32], nodes: std::ops::Range<usize>, out: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn avx2(
+                s: &Scatter<'_>,
+                x: &[f32],
+                nodes: std::ops::Range<usize>,
+                out: &mut [f32],
+            ) {
+                s.body(x, nodes, out)
+            }
+            if fast {
+                // SAFETY: `fast` comes from `avx2_fma`: the CPU has AVX2 and FMA.
+                return unsafe { avx2(self, x, nodes, out) };
+            }
+        }
+        let _ = fast;
+        self.body(x, nodes, out)
+    }
+
+    #[inline(always)]
+    fn body(&self, x: &[f32], nodes: std::ops::Range<usize>, out: &mut [f32]) {
+        let c = self.conv;
+        let (ci, co, k, d) = (c.c_in, c.c_out, c.kernel, c.dim());
+        let mut nz: Vec<(usize, f32)> = Vec::with_capacity(ci);
+        for n in nodes {
+            nz.clear();
+            nz.extend(
+                x[n * ci..(n + 1) * ci]
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, &v)| v != 0.0)
+                    .map(|(i, &v)| (i, v)),
+            );
+            let idx = ConvTranspose::unlinear(n, &c.input);
+            let lists = ConvTranspose::lists(&self.table, &idx, d);
+            // along x: consecutive outputs from the first reached, consecutive taps
+            let Some(&(y0, k0)) = lists[0].first() else {
+                continue;
+            };
+            if nz.is_empty() || lists[1..d].iter().any(|l| l.is_empty()) {
+                continue;
+            }
+            let span = lists[0].len() * co;
+            let mut pos = [0usize; 4];
+            loop {
+                let (mut y, mut tap, mut kstride) = (y0, 0usize, 1usize);
+                for a in 1..d {
+                    let (ya, ka) = lists[a][pos[a]];
+                    y += ya * self.out_strides[a];
+                    tap += ka * kstride;
+                    kstride *= k;
+                }
+                let w = &self.w[(tap * ci * k + k0) * co..];
+                let o = &mut out[y * co..y * co + span];
+                match span {
+                    4 => accumulate::<4>(&nz, w, k * co, o),
+                    8 => accumulate::<8>(&nz, w, k * co, o),
+                    12 => accumulate::<12>(&nz, w, k * co, o),
+                    16 => accumulate::<16>(&nz, w, k * co, o),
+                    32 => accumulate::<32>(&nz, w, k * co, o),
+                    64 => accumulate::<64>(&nz, w, k * co, o),
+                    _ => {
+                        for &(i, v) in &nz {
+                            for (y, &wv) in o.iter_mut().zip(&w[i * k * co..i * k * co + span]) {
+                                *y += v * wv;
+                            }
+                        }
+                    }
+                }
+                let mut a = 1;
+                loop {
+                    if a >= d {
+                        break;
+                    }
+                    pos[a] += 1;
+                    if pos[a] < lists[a].len() {
+                        break;
+                    }
+                    pos[a] = 0;
+                    a += 1;
+                }
+                if a >= d {
+                    break;
+                }
+            }
+        }
+    }
+}
+
+/// `out[..L] += Σ_(i, v) v · w[i·stride..][..L]`, the sum kept in registers.
+#[inline(always)]
+fn accumulate<const L: usize>(nz: &[(usize, f32)], w: &[f32], stride: usize, out: &mut [f32]) {
+    let mut acc = [0f32; L];
+    for &(i, v) in nz {
+        let wr: &[f32; L] = w[i * stride..i * stride + L].try_into().unwrap();
+        for j in 0..L {
+            acc[j] += v * wr[j];
+        }
+    }
+    for (o, a) in out[..L].iter_mut().zip(&acc) {
+        *o += a;
     }
 }
 
@@ -469,13 +555,20 @@ mod tests {
 
     #[test]
     fn forward_matches_the_direct_loop_in_1d_to_4d() {
-        // c_out 2 takes the per-channel product path, 9 the C_out-wide one
-        for c_out in [2, 9] {
+        // three workers: batches of 1 and 2 split the input nodes among them, 3 the samples;
+        // x-spans of 1 to 4 taps times 1 to 16 channels (the unrolled lengths and others); half
+        // the inputs zero (skipped), as after a ReLU
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        for c_out in [1, 2, 3, 4, 9, 16] {
             for (input, k, s, p) in [
                 (vec![5], 3, 2, 1),
                 (vec![3, 4], 4, 2, 1),
                 (vec![2, 3, 2], 2, 2, 0),
                 (vec![2, 3, 2, 3], 4, 2, 1),
+                (vec![4, 2, 3, 2], 4, 2, 1),
             ] {
                 let c = ConvTranspose {
                     input,
@@ -486,13 +579,18 @@ mod tests {
                     padding: p,
                 };
                 let nin: usize = c.input.iter().product();
-                let x = random(2 * 3 * nin, 1);
-                let w = random(3 * c_out * k.pow(c.dim() as u32), 2);
-                let a = c.forward(&x, &w, 2);
-                let b = direct(&c, &x, &w, 2);
-                assert_eq!(a.len(), b.len());
-                for (u, v) in a.iter().zip(&b) {
-                    assert!((u - v).abs() < 1e-5, "{:?}, {c_out}: {u} vs {v}", c.input);
+                for batch in [1, 2, 3] {
+                    let x: Vec<f32> = random(batch * 3 * nin, 1)
+                        .into_iter()
+                        .map(|v| v.max(0.0))
+                        .collect();
+                    let w = random(3 * c_out * k.pow(c.dim() as u32), 2);
+                    let a = pool.install(|| c.forward(&x, &w, batch));
+                    let b = direct(&c, &x, &w, batch);
+                    assert_eq!(a.len(), b.len());
+                    for (u, v) in a.iter().zip(&b) {
+                        assert!((u - v).abs() < 1e-5, "{:?}, {c_out}: {u} vs {v}", c.input);
+                    }
                 }
             }
         }
