@@ -634,7 +634,7 @@ pub fn advect_sdf_into<const D: usize>(
             scratch,
             |(line, row_u, disp), (row, o)| {
                 let idx = st.unlinear(row * nx);
-                kernels::maybe_avx2(fast, || {
+                kernels::maybe_avx2(fast, #[inline(always)] || {
                     up.row(u, &idx, line, row_u);
                     to_disp(row_u, disp);
                 });
@@ -649,10 +649,10 @@ pub fn advect_sdf_into<const D: usize>(
         || (scratch(), vec![0f32; up.from[0] * up.from[1] * D]),
         |((line, row_u, disp), plane), (p, o)| {
             let mut idx = st.unlinear(p * nx * ny);
-            kernels::maybe_avx2(fast, || up.plane(u, &idx, plane));
+            kernels::maybe_avx2(fast, #[inline(always)] || up.plane(u, &idx, plane));
             for (iy, o) in o.chunks_exact_mut(nx).enumerate() {
                 idx[1] = iy;
-                kernels::maybe_avx2(fast, || {
+                kernels::maybe_avx2(fast, #[inline(always)] || {
                     up.row_of_plane(plane, iy, line, row_u);
                     to_disp(row_u, disp);
                 });
@@ -725,7 +725,7 @@ pub fn align_into<const D: usize>(
                     let first = b * block;
                     let len = o.len() / D;
                     let q = &mut q[..len * D];
-                    kernels::maybe_avx2(fast, || {
+                    kernels::maybe_avx2(fast, #[inline(always)] || {
                         let mut idx = st.unlinear(first);
                         for j in 0..len {
                             for a in 0..D {
@@ -876,7 +876,7 @@ impl<const D: usize> ForwardAdvection<D> {
             .par_chunks_mut(nx)
             .enumerate()
             .for_each(|(row, ts)| {
-                kernels::maybe_avx2(fast, || {
+                kernels::maybe_avx2(fast, #[inline(always)] || {
                     let mut idx = st.unlinear(row * nx);
                     'node: for (i, t) in ts.iter_mut().enumerate() {
                         idx[0] = i;
@@ -961,7 +961,7 @@ impl<const D: usize> ForwardAdvection<D> {
                     let lo = (slab * thick * area).min(n);
                     let hi = ((slab + 1) * thick * area).min(n);
                     let mut acc = shared;
-                    kernels::maybe_avx2(fast, || {
+                    kernels::maybe_avx2(fast, #[inline(always)] || {
                         scatter_cols(&st, targets, values, nc, lo..hi, &mut acc)
                     });
                 });
@@ -974,7 +974,7 @@ impl<const D: usize> ForwardAdvection<D> {
             .par_iter_mut()
             .enumerate()
             .for_each(|(k, buf)| {
-                kernels::maybe_avx2(fast, || {
+                kernels::maybe_avx2(fast, #[inline(always)] || {
                     buf.clear();
                     buf.resize(n * nc, 0.0);
                     let lo = (k * chunk).min(n);
@@ -1064,7 +1064,7 @@ impl<const D: usize> ForwardAdvection<D> {
             .zip(out.par_chunks_mut(4096 * D))
             .zip(scratch.par_chunks(4096 * nc))
             .for_each(|((w, o), s)| {
-                kernels::maybe_avx2(fast, || {
+                kernels::maybe_avx2(fast, #[inline(always)] || {
                     for ((w, o), s) in w
                         .iter_mut()
                         .zip(o.chunks_exact_mut(D))
@@ -1304,7 +1304,7 @@ impl<const D: usize> Deformer<D> {
             .zip(self.vinv.par_chunks_mut(B * D))
             .enumerate()
             .for_each(|(j, (s, v))| {
-                kernels::maybe_avx2(fast, || {
+                kernels::maybe_avx2(fast, #[inline(always)] || {
                     let off = j * B * D;
                     v.fill(0.0);
                     let mut sum = [0f32; B * 4];
@@ -1440,7 +1440,7 @@ pub fn refine<const D: usize>(psi: &Grid<D>, w: &Grid<D>) -> Result<Grid<D>, Def
             let mut idx = st.unlinear(plane * nx * ny);
             // the plane's region χ_j over axes 2..D
             let j_plane: usize = (2..D).map(|a| nearest[a][idx[a]] * ws.strides[a]).sum();
-            kernels::maybe_avx2(fast, || {
+            kernels::maybe_avx2(fast, #[inline(always)] || {
                 for (y, row) in o.chunks_exact_mut(nx).enumerate() {
                     let j_row = if D > 1 {
                         idx[1] = y;
