@@ -634,10 +634,14 @@ pub fn advect_sdf_into<const D: usize>(
             scratch,
             |(line, row_u, disp), (row, o)| {
                 let idx = st.unlinear(row * nx);
-                kernels::maybe_avx2(fast, #[inline(always)] || {
-                    up.row(u, &idx, line, row_u);
-                    to_disp(row_u, disp);
-                });
+                kernels::maybe_avx2(
+                    fast,
+                    #[inline(always)]
+                    || {
+                        up.row(u, &idx, line, row_u);
+                        to_disp(row_u, disp);
+                    },
+                );
                 kernels::sample_sdf_row(&st, data, &idx, disp, o);
             },
         );
@@ -649,13 +653,21 @@ pub fn advect_sdf_into<const D: usize>(
         || (scratch(), vec![0f32; up.from[0] * up.from[1] * D]),
         |((line, row_u, disp), plane), (p, o)| {
             let mut idx = st.unlinear(p * nx * ny);
-            kernels::maybe_avx2(fast, #[inline(always)] || up.plane(u, &idx, plane));
+            kernels::maybe_avx2(
+                fast,
+                #[inline(always)]
+                || up.plane(u, &idx, plane),
+            );
             for (iy, o) in o.chunks_exact_mut(nx).enumerate() {
                 idx[1] = iy;
-                kernels::maybe_avx2(fast, #[inline(always)] || {
-                    up.row_of_plane(plane, iy, line, row_u);
-                    to_disp(row_u, disp);
-                });
+                kernels::maybe_avx2(
+                    fast,
+                    #[inline(always)]
+                    || {
+                        up.row_of_plane(plane, iy, line, row_u);
+                        to_disp(row_u, disp);
+                    },
+                );
                 kernels::sample_sdf_row(&st, data, &idx, disp, o);
             }
         },
@@ -725,22 +737,27 @@ pub fn align_into<const D: usize>(
                     let first = b * block;
                     let len = o.len() / D;
                     let q = &mut q[..len * D];
-                    kernels::maybe_avx2(fast, #[inline(always)] || {
-                        let mut idx = st.unlinear(first);
-                        for j in 0..len {
-                            for a in 0..D {
-                                q[a * len + j] = idx[a] as f32 - s[(first + j) * D + a] * inv_h[a];
-                            }
-                            // next node in x-fastest order
-                            for a in 0..D {
-                                idx[a] += 1;
-                                if idx[a] < dims[a] {
-                                    break;
+                    kernels::maybe_avx2(
+                        fast,
+                        #[inline(always)]
+                        || {
+                            let mut idx = st.unlinear(first);
+                            for j in 0..len {
+                                for a in 0..D {
+                                    q[a * len + j] =
+                                        idx[a] as f32 - s[(first + j) * D + a] * inv_h[a];
                                 }
-                                idx[a] = 0;
+                                // next node in x-fastest order
+                                for a in 0..D {
+                                    idx[a] += 1;
+                                    if idx[a] < dims[a] {
+                                        break;
+                                    }
+                                    idx[a] = 0;
+                                }
                             }
-                        }
-                    });
+                        },
+                    );
                     kernels::sample_vec_at(&st, u.data(), q, o);
                 },
             );
@@ -876,33 +893,37 @@ impl<const D: usize> ForwardAdvection<D> {
             .par_chunks_mut(nx)
             .enumerate()
             .for_each(|(row, ts)| {
-                kernels::maybe_avx2(fast, #[inline(always)] || {
-                    let mut idx = st.unlinear(row * nx);
-                    'node: for (i, t) in ts.iter_mut().enumerate() {
-                        idx[0] = i;
-                        let lin = row * nx + i;
-                        let mut base = [0i32; D];
-                        let mut frac = [0f32; D];
-                        let mut inside = true;
-                        let mut flat = 0usize;
-                        for a in 0..D {
-                            let q = idx[a] as f32 + vinv[lin * D + a] * inv_h[a];
-                            if dims[a] == 1 {
-                                continue;
+                kernels::maybe_avx2(
+                    fast,
+                    #[inline(always)]
+                    || {
+                        let mut idx = st.unlinear(row * nx);
+                        'node: for (i, t) in ts.iter_mut().enumerate() {
+                            idx[0] = i;
+                            let lin = row * nx + i;
+                            let mut base = [0i32; D];
+                            let mut frac = [0f32; D];
+                            let mut inside = true;
+                            let mut flat = 0usize;
+                            for a in 0..D {
+                                let q = idx[a] as f32 + vinv[lin * D + a] * inv_h[a];
+                                if dims[a] == 1 {
+                                    continue;
+                                }
+                                if !(q > -1.0 && q < dims[a] as f32) {
+                                    *t = Target::NONE;
+                                    continue 'node;
+                                }
+                                let f = q.floor();
+                                base[a] = f as i32;
+                                frac[a] = q - f;
+                                inside &= base[a] >= 0 && (base[a] as usize) + 1 < dims[a];
+                                flat += (base[a].max(0) as usize) * st.strides[a];
                             }
-                            if !(q > -1.0 && q < dims[a] as f32) {
-                                *t = Target::NONE;
-                                continue 'node;
-                            }
-                            let f = q.floor();
-                            base[a] = f as i32;
-                            frac[a] = q - f;
-                            inside &= base[a] >= 0 && (base[a] as usize) + 1 < dims[a];
-                            flat += (base[a].max(0) as usize) * st.strides[a];
+                            *t = Target::new(base, frac, inside.then_some(flat));
                         }
-                        *t = Target::new(base, frac, inside.then_some(flat));
-                    }
-                })
+                    },
+                )
             });
         self.plan_slabs();
     }
@@ -961,9 +982,11 @@ impl<const D: usize> ForwardAdvection<D> {
                     let lo = (slab * thick * area).min(n);
                     let hi = ((slab + 1) * thick * area).min(n);
                     let mut acc = shared;
-                    kernels::maybe_avx2(fast, #[inline(always)] || {
-                        scatter_cols(&st, targets, values, nc, lo..hi, &mut acc)
-                    });
+                    kernels::maybe_avx2(
+                        fast,
+                        #[inline(always)]
+                        || scatter_cols(&st, targets, values, nc, lo..hi, &mut acc),
+                    );
                 });
             }
             return;
@@ -974,13 +997,17 @@ impl<const D: usize> ForwardAdvection<D> {
             .par_iter_mut()
             .enumerate()
             .for_each(|(k, buf)| {
-                kernels::maybe_avx2(fast, #[inline(always)] || {
-                    buf.clear();
-                    buf.resize(n * nc, 0.0);
-                    let lo = (k * chunk).min(n);
-                    let hi = ((k + 1) * chunk).min(n);
-                    scatter_cols(&st, targets, values, nc, lo..hi, &mut buf.as_mut_slice());
-                })
+                kernels::maybe_avx2(
+                    fast,
+                    #[inline(always)]
+                    || {
+                        buf.clear();
+                        buf.resize(n * nc, 0.0);
+                        let lo = (k * chunk).min(n);
+                        let hi = ((k + 1) * chunk).min(n);
+                        scatter_cols(&st, targets, values, nc, lo..hi, &mut buf.as_mut_slice());
+                    },
+                )
             });
         let parts = &self.partial;
         out.par_chunks_mut(4096).enumerate().for_each(|(j, o)| {
@@ -1064,16 +1091,20 @@ impl<const D: usize> ForwardAdvection<D> {
             .zip(out.par_chunks_mut(4096 * D))
             .zip(scratch.par_chunks(4096 * nc))
             .for_each(|((w, o), s)| {
-                kernels::maybe_avx2(fast, #[inline(always)] || {
-                    for ((w, o), s) in w
-                        .iter_mut()
-                        .zip(o.chunks_exact_mut(D))
-                        .zip(s.chunks_exact(nc))
-                    {
-                        o.copy_from_slice(&s[..D]);
-                        *w = s[D];
-                    }
-                })
+                kernels::maybe_avx2(
+                    fast,
+                    #[inline(always)]
+                    || {
+                        for ((w, o), s) in w
+                            .iter_mut()
+                            .zip(o.chunks_exact_mut(D))
+                            .zip(s.chunks_exact(nc))
+                        {
+                            o.copy_from_slice(&s[..D]);
+                            *w = s[D];
+                        }
+                    },
+                )
             });
         self.plan_fill();
         self.finish(out);
@@ -1082,14 +1113,13 @@ impl<const D: usize> ForwardAdvection<D> {
     /// Normalises scattered sums by the received weight and fills the empty nodes.
     fn finish(&self, out: &mut [f32]) {
         let w = &self.weight;
-        out.par_chunks_mut(D)
-            .zip(w.par_iter())
-            .for_each(|(o, &wt)| {
-                if wt > EMPTY_WEIGHT {
-                    let inv = 1.0 / wt;
+        const B: usize = 4096;
+        out.par_chunks_mut(B * D)
+            .zip(w.par_chunks(B))
+            .for_each(|(o, w)| {
+                for (o, &wt) in o.chunks_exact_mut(D).zip(w) {
+                    let inv = if wt > EMPTY_WEIGHT { 1.0 / wt } else { 0.0 };
                     o.iter_mut().for_each(|v| *v *= inv);
-                } else {
-                    o.iter_mut().for_each(|v| *v = 0.0);
                 }
             });
         for (k, &cell) in self.fill_cells.iter().enumerate() {
@@ -1304,26 +1334,30 @@ impl<const D: usize> Deformer<D> {
             .zip(self.vinv.par_chunks_mut(B * D))
             .enumerate()
             .for_each(|(j, (s, v))| {
-                kernels::maybe_avx2(fast, #[inline(always)] || {
-                    let off = j * B * D;
-                    v.fill(0.0);
-                    let mut sum = [0f32; B * 4];
-                    let sum = &mut sum[..v.len()];
-                    for (u, &bt) in us.iter().zip(beta) {
-                        let u = &u[off..off + v.len()];
-                        for ((a, b), &x) in sum.iter_mut().zip(v.iter_mut()).zip(u) {
-                            *a += bt * x;
-                            *b -= (1.0 - bt) * x;
+                kernels::maybe_avx2(
+                    fast,
+                    #[inline(always)]
+                    || {
+                        let off = j * B * D;
+                        v.fill(0.0);
+                        let mut sum = [0f32; B * 4];
+                        let sum = &mut sum[..v.len()];
+                        for (u, &bt) in us.iter().zip(beta) {
+                            let u = &u[off..off + v.len()];
+                            for ((a, b), &x) in sum.iter_mut().zip(v.iter_mut()).zip(u) {
+                                *a += bt * x;
+                                *b -= (1.0 - bt) * x;
+                            }
                         }
-                    }
-                    for (o, a) in s
-                        .chunks_exact_mut(fused_columns(D))
-                        .zip(sum.chunks_exact(D))
-                    {
-                        o[..D].copy_from_slice(a);
-                        o[D] = 1.0;
-                    }
-                })
+                        for (o, a) in s
+                            .chunks_exact_mut(fused_columns(D))
+                            .zip(sum.chunks_exact(D))
+                        {
+                            o[..D].copy_from_slice(a);
+                            o[D] = 1.0;
+                        }
+                    },
+                )
             });
         self.fa
             .prepare_push(&self.vinv, &self.vsum, &mut self.scratch, &mut self.vfin);
@@ -1440,22 +1474,26 @@ pub fn refine<const D: usize>(psi: &Grid<D>, w: &Grid<D>) -> Result<Grid<D>, Def
             let mut idx = st.unlinear(plane * nx * ny);
             // the plane's region χ_j over axes 2..D
             let j_plane: usize = (2..D).map(|a| nearest[a][idx[a]] * ws.strides[a]).sum();
-            kernels::maybe_avx2(fast, #[inline(always)] || {
-                for (y, row) in o.chunks_exact_mut(nx).enumerate() {
-                    let j_row = if D > 1 {
-                        idx[1] = y;
-                        j_plane + nearest[1][y] * ws.strides[1]
-                    } else {
-                        0
-                    };
-                    // along x, one displacement per run
-                    for (r, &(i0, k)) in runs.iter().enumerate() {
-                        let i1 = runs.get(r + 1).map_or(nx, |n| n.0);
-                        let sh = &shifts[j_row + k];
-                        kernels::sample_sdf_shifted(&st, data, &idx, sh, row, i0..i1);
+            kernels::maybe_avx2(
+                fast,
+                #[inline(always)]
+                || {
+                    for (y, row) in o.chunks_exact_mut(nx).enumerate() {
+                        let j_row = if D > 1 {
+                            idx[1] = y;
+                            j_plane + nearest[1][y] * ws.strides[1]
+                        } else {
+                            0
+                        };
+                        // along x, one displacement per run
+                        for (r, &(i0, k)) in runs.iter().enumerate() {
+                            let i1 = runs.get(r + 1).map_or(nx, |n| n.0);
+                            let sh = &shifts[j_row + k];
+                            kernels::sample_sdf_shifted(&st, data, &idx, sh, row, i0..i1);
+                        }
                     }
-                }
-            });
+                },
+            );
         });
     Ok(out)
 }
