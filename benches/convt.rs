@@ -84,35 +84,34 @@ fn composed(c: &ConvTranspose, x: &Tensor, w: &Tensor) -> Tensor {
     y.t().unwrap().contiguous().unwrap().reshape(shape).unwrap()
 }
 
-fn timed(f: impl Fn() -> f64) -> (f64, f64) {
+/// A 4D transposed convolution of the networks' shape: kernel 4, stride 2, padding 1.
+fn layer(n: usize, c_in: usize, c_out: usize) -> ConvTranspose {
+    ConvTranspose {
+        input: vec![n; 4],
+        c_in,
+        c_out,
+        kernel: 4,
+        stride: 2,
+        padding: 1,
+    }
+}
+
+/// The median time of `reps` runs of `f`, and its last result.
+fn timed(reps: usize, f: impl Fn() -> f64) -> (f64, f64) {
     let mut times = Vec::new();
     let mut last = 0.0;
-    for _ in 0..5 {
+    for _ in 0..reps {
         let t = Instant::now();
         last = f();
         times.push(t.elapsed().as_secs_f64());
     }
     times.sort_by(f64::total_cmp);
-    (times[2], last)
+    (times[reps / 2], last)
 }
 
 fn main() {
-    let c1 = ConvTranspose {
-        input: vec![5; 4],
-        c_in: 32,
-        c_out: 16,
-        kernel: 4,
-        stride: 2,
-        padding: 1,
-    };
-    let c2 = ConvTranspose {
-        input: vec![10; 4],
-        c_in: 16,
-        c_out: 4,
-        kernel: 4,
-        stride: 2,
-        padding: 1,
-    };
+    let c1 = layer(5, 32, 16);
+    let c2 = layer(10, 16, 4);
     let x = var(32 * 625, &[1, 32, 5, 5, 5, 5], 1);
     let w1 = var(32 * 16 * 256, &[32, 16, 256], 2);
     let w2 = var(16 * 4 * 256, &[16, 4, 256], 3);
@@ -140,8 +139,8 @@ fn main() {
             .unwrap();
         loss.to_scalar::<f32>().unwrap() as f64 + gw.to_scalar::<f32>().unwrap() as f64
     };
-    let (t, a) = timed(|| run(true));
-    let (r, b) = timed(|| run(false));
+    let (t, a) = timed(5, || run(true));
+    let (r, b) = timed(5, || run(false));
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!(
         "4D transposed convolutions 32·5^4 → 16·10^4 → 4·20^4, forward + backward, {cores} cores"
@@ -158,22 +157,8 @@ fn main() {
 
     // inference: defo-train generate's deformation network for one α (32·3^4 → 16·6^4 →
     // 4·12^4), forward only, median of 31
-    let g1 = ConvTranspose {
-        input: vec![3; 4],
-        c_in: 32,
-        c_out: 16,
-        kernel: 4,
-        stride: 2,
-        padding: 1,
-    };
-    let g2 = ConvTranspose {
-        input: vec![6; 4],
-        c_in: 16,
-        c_out: 4,
-        kernel: 4,
-        stride: 2,
-        padding: 1,
-    };
+    let g1 = layer(3, 32, 16);
+    let g2 = layer(6, 16, 4);
     // ReLU'd activations: about half zero, as in the network
     let xg = var(32 * 81, &[1, 32, 3, 3, 3, 3], 4)
         .as_tensor()
@@ -198,18 +183,7 @@ fn main() {
             .to_scalar::<f32>()
             .unwrap() as f64
     };
-    let median = |custom: bool| {
-        let mut t: Vec<f64> = (0..31)
-            .map(|_| {
-                let t0 = Instant::now();
-                std::hint::black_box(forward(custom));
-                t0.elapsed().as_secs_f64()
-            })
-            .collect();
-        t.sort_by(f64::total_cmp);
-        t[15]
-    };
-    let (tf, rf) = (median(true), median(false));
+    let ((tf, yf), (rf, yr)) = (timed(31, || forward(true)), timed(31, || forward(false)));
     println!();
     println!("generate's deformation network 32·3^4 → 16·6^4 → 4·12^4, forward only, batch 1");
     println!();
@@ -220,9 +194,5 @@ fn main() {
         "| candle ops: matmul + index_select + index_add (reference) | {:.2} | 1 |",
         1e3 * rf
     );
-    println!(
-        "(outputs agree: {:.6e} vs {:.6e})",
-        forward(true),
-        forward(false)
-    );
+    println!("(outputs agree: {yf:.6e} vs {yr:.6e})");
 }
