@@ -174,6 +174,8 @@ pub struct Model<const D: usize> {
     param: ParamNet,
     defo: DefoNet,
     deformer: Deformer<D>,
+    /// ψ̃ of the last `generate`, kept so that the next one reuses its buffer.
+    psi_t: Option<Grid<D>>,
 }
 
 impl<const D: usize> Model<D> {
@@ -189,6 +191,7 @@ impl<const D: usize> Model<D> {
             param,
             defo,
             deformer,
+            psi_t: None,
         })
     }
 
@@ -266,12 +269,20 @@ impl<const D: usize> Model<D> {
     /// The full method for one α: ψ = ψ̃(x − w) with ψ̃ = ψ0(x − v_fin(f_p(α))).
     pub fn generate(&mut self, alpha: &[f32]) -> Result<Grid<D>, RunError> {
         let beta = self.betas(&[alpha.to_vec()])?.remove(0);
-        let psi_t = self.deform(&beta)?;
         if self.json.steps_defo == 0 {
-            return Ok(psi_t);
+            return self.deform(&beta);
         }
+        let de = |e| RunError::Defo("deformation".into(), e);
+        self.deformer.set_beta(&beta).map_err(de)?;
+        let mut psi_t = match self.psi_t.take() {
+            Some(g) => g,
+            None => self.deformer.psi0().zeros_like(1),
+        };
+        self.deformer.advect(psi_t.data_mut());
         let w = self.refinements(&[alpha.to_vec()])?.remove(0);
-        refine(&psi_t, &w).map_err(|e| RunError::Defo("refinement".into(), e))
+        let out = refine(&psi_t, &w).map_err(|e| RunError::Defo("refinement".into(), e));
+        self.psi_t = Some(psi_t);
+        out
     }
 }
 

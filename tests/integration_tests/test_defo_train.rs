@@ -157,8 +157,9 @@ fn synthetic_sweep_fit_generate_eval() {
     assert!(sdf_l2(&g, &truth, w) < 0.5 * sdf_l2(&sample([0.0, 0.0]), &truth, w));
     assert!(d.join("gen.vti").is_file());
 
-    // the batch form
-    std::fs::write(d.join("alphas.txt"), "0.1, 0.9\n# comment\n0.5 0.5\n").unwrap();
+    // the batch form: one model generating one SDF after the other (its buffers reused)
+    // gives each α what it gives alone
+    std::fs::write(d.join("alphas.txt"), "0.1, 0.9\n# comment\n0.6 0.4\n").unwrap();
     ok(&run_tool(
         "defo-train",
         &d,
@@ -172,7 +173,9 @@ fn synthetic_sweep_fit_generate_eval() {
             "gen",
         ],
     ));
-    assert!(d.join("gen/sdf_00001.npz").is_file());
+    let second = read_grid(&d.join("gen/sdf_00001.npz")).unwrap();
+    assert_eq!(second.alpha, Some(vec![0.6, 0.4]));
+    assert_eq!(second.grid.as_dim::<2>().unwrap().data(), g.data());
 
     // resume continues the steps
     let mut more = fit.to_vec();
