@@ -376,6 +376,114 @@ pub(crate) fn sample_sdf_shifted<const D: usize>(
     blend_x(st, data, base, d2.sqrt(), sh.s[0], &lo, &hi, row, run, at);
 }
 
+/// The runs of two consecutive x-rows (at `idx` and one node up along y) that lie in the same
+/// regions, so every run's displacement is shared by both: `runs` (first node, region along
+/// x; each run ends where the next starts), `shifts[j_row + k]` the displacement of region k.
+/// Where a run's cells are inside the grid for both rows and the CPU has AVX2 and FMA, four
+/// nodes of each row fill one vector (the two rows' corner loads side by side), so the 2^D
+/// shared weights serve eight nodes; other runs take [`sample_sdf_shifted`] row by row. Same
+/// stores as [`sample_sdf_shifted`] (call it for whole rows).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn sample_row_pair<const D: usize>(
+    st: &Stencil<D>,
+    data: &[f32],
+    idx: &[usize; D],
+    runs: &[(usize, usize)],
+    shifts: &[Shift<D>],
+    j_row: usize,
+    row0: &mut [f32],
+    row1: &mut [f32],
+) {
+    let mut up = *idx;
+    up[1] += 1;
+    let nx = st.dims[0];
+    #[cfg(target_arch = "x86_64")]
+    if D >= 2 && avx2_fma() && nx >= 2 && data.len() == st.num_nodes() && up[1] < st.dims[1] {
+        // SAFETY: AVX2 and FMA are there (checked); `pair_avx2` checks every run's loads
+        // against the grid and stores only into the rows.
+        unsafe { pair_avx2(st, data, idx, &up, runs, shifts, j_row, row0, row1) };
+        return;
+    }
+    for (r, &(i0, k)) in runs.iter().enumerate() {
+        let i1 = runs.get(r + 1).map_or(nx, |n| n.0);
+        sample_sdf_shifted(st, data, idx, &shifts[j_row + k], row0, i0..i1);
+        sample_sdf_shifted(st, data, &up, &shifts[j_row + k], row1, i0..i1);
+    }
+}
+
+/// [`sample_row_pair`] with AVX2 and FMA.
+///
+/// # Safety
+/// Needs AVX2 and FMA, D ≥ 2, `data.len() == st.num_nodes()`, rows of the grid's x-length.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn pair_avx2<const D: usize>(
+    st: &Stencil<D>,
+    data: &[f32],
+    idx: &[usize; D],
+    up: &[usize; D],
+    runs: &[(usize, usize)],
+    shifts: &[Shift<D>],
+    j_row: usize,
+    row0: &mut [f32],
+    row1: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let half = 1usize << (D - 1);
+    let nx = st.dims[0];
+    let n = data.len();
+    let src = data.as_ptr();
+    let offs: [usize; 8] = std::array::from_fn(|c| if c < half { st.offsets[c << 1] } else { 0 });
+    let (sy, far) = (st.strides[1], st.offsets[(half - 1) << 1]);
+    for (r, &(i0, k)) in runs.iter().enumerate() {
+        let i1 = runs.get(r + 1).map_or(nx, |n| n.0);
+        let sh = &shifts[j_row + k];
+        // both rows' cells inside on axes 1..D (the upper row one node further on y), and x
+        let mut base = 0i64;
+        let mut inner =
+            (i0 as i64 + sh.s[0]) >= 0 && (i1 as i64 - 1 + sh.s[0]) <= st.imax[0] as i64;
+        for a in 1..D {
+            let c = idx[a] as i64 + sh.s[a];
+            let top = if a == 1 { c + 1 } else { c };
+            inner &= st.dims[a] >= 2 && c >= 0 && top <= st.imax[a] as i64;
+            base += c * st.strides[a] as i64;
+        }
+        let p = base + i0 as i64 + sh.s[0];
+        // four nodes a chunk: the last chunk's loads reach p + sy + far + 4·chunks
+        let span = (i1 - i0).div_ceil(4) * 4;
+        if !inner || p < 0 || p as usize + sy + far + span + 1 > n {
+            sample_sdf_shifted(st, data, idx, sh, row0, i0..i1);
+            sample_sdf_shifted(st, data, up, sh, row1, i0..i1);
+            continue;
+        }
+        let p = p as usize;
+        let mut i = i0;
+        while i < i1 {
+            let q = p + (i - i0);
+            let (mut a0, mut a1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+            for c in 0..half {
+                let r = src.add(q + offs[c]);
+                let v0 = _mm256_loadu2_m128(r.add(sy), r);
+                let v1 = _mm256_loadu2_m128(r.add(sy + 1), r.add(1));
+                a0 = _mm256_fmadd_ps(_mm256_set1_ps(sh.lo[c]), v0, a0);
+                a1 = _mm256_fmadd_ps(_mm256_set1_ps(sh.hi[c]), v1, a1);
+            }
+            let v = _mm256_add_ps(a0, a1);
+            if i + 4 <= nx {
+                _mm_storeu_ps(row0[i..i + 4].as_mut_ptr(), _mm256_castps256_ps128(v));
+                _mm_storeu_ps(row1[i..i + 4].as_mut_ptr(), _mm256_extractf128_ps::<1>(v));
+            } else {
+                let mut t = [0f32; 8];
+                _mm256_storeu_ps(t.as_mut_ptr(), v);
+                row0[i..].copy_from_slice(&t[..nx - i]);
+                row1[i..].copy_from_slice(&t[4..4 + nx - i]);
+            }
+            i += 4;
+        }
+    }
+}
+
 /// The x-part of [`sample_sdf_shifted`]: node i blends the corner rows at `base` from cell
 /// i + s with the weights `lo` and `hi`, plus the distance `out_d` outside the grid along axes
 /// 1..D; nodes whose cell leaves 0..=n−2 take the scalar sampler at `at(i)`, after the vector

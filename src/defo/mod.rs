@@ -1478,19 +1478,29 @@ pub fn refine<const D: usize>(psi: &Grid<D>, w: &Grid<D>) -> Result<Grid<D>, Def
                 fast,
                 #[inline(always)]
                 || {
-                    for (y, row) in o.chunks_exact_mut(nx).enumerate() {
+                    let mut y = 0;
+                    while y < ny {
                         let j_row = if D > 1 {
                             idx[1] = y;
                             j_plane + nearest[1][y] * ws.strides[1]
                         } else {
                             0
                         };
+                        // two rows of one region row at a time where they are
+                        if D > 1 && y + 1 < ny && nearest[1][y + 1] == nearest[1][y] {
+                            let (a, b) = o[y * nx..(y + 2) * nx].split_at_mut(nx);
+                            kernels::sample_row_pair(&st, data, &idx, &runs, &shifts, j_row, a, b);
+                            y += 2;
+                            continue;
+                        }
                         // along x, one displacement per run
+                        let row = &mut o[y * nx..(y + 1) * nx];
                         for (r, &(i0, k)) in runs.iter().enumerate() {
                             let i1 = runs.get(r + 1).map_or(nx, |n| n.0);
                             let sh = &shifts[j_row + k];
                             kernels::sample_sdf_shifted(&st, data, &idx, sh, row, i0..i1);
                         }
+                        y += 1;
                     }
                 },
             );
