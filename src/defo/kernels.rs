@@ -5,7 +5,9 @@
 //! - [`sample_vec_at`]: a 4-component deformation sampled at arbitrary positions (each x-pair
 //!   of corners is one 8-float load);
 //! - [`sample_sdf_shifted`]: a run of consecutive nodes of an x-row all displaced by one vector
-//!   (the refinement's regions): shared weights and plain loads, no gathers.
+//!   (the refinement's regions): shared weights and plain loads, no gathers;
+//! - [`sample_row_pair`]: the same for two x-rows of one region row, four nodes of each per
+//!   vector, so a run's weights serve eight nodes.
 //!
 //! Elsewhere, and for grids too large for 32-bit indices, the scalar [`Stencil`] samplers run.
 //! Both give the same values up to the rounding of fused multiply-adds.
