@@ -108,7 +108,8 @@ impl ConvTranspose {
     }
 
     /// Enumerates the cartesian product of per-axis (index, tap) lists: calls f(linear index,
-    /// linear tap).
+    /// linear tap). Inlined, so that it runs compiled for AVX2 inside the forward pass's kernel.
+    #[inline(always)]
     fn for_each_combo(
         lists: &[&[(usize, usize)]],
         strides: &[usize],
@@ -391,48 +392,34 @@ impl Scatter<'_> {
                 continue;
             }
             let span = lists[0].len() * co;
-            let mut pos = [0usize; 4];
-            loop {
-                let (mut y, mut tap, mut kstride) = (y0, 0usize, 1usize);
-                for a in 1..d {
-                    let (ya, ka) = lists[a][pos[a]];
-                    y += ya * self.out_strides[a];
-                    tap += ka * kstride;
-                    kstride *= k;
-                }
-                let w = &self.w[(tap * ci * k + k0) * co..];
-                let o = &mut out[y * co..y * co + span];
-                match span {
-                    4 => accumulate::<4>(&nz, w, k * co, o),
-                    8 => accumulate::<8>(&nz, w, k * co, o),
-                    12 => accumulate::<12>(&nz, w, k * co, o),
-                    16 => accumulate::<16>(&nz, w, k * co, o),
-                    32 => accumulate::<32>(&nz, w, k * co, o),
-                    64 => accumulate::<64>(&nz, w, k * co, o),
-                    _ => {
-                        for &(i, v) in &nz {
-                            for (y, &wv) in o.iter_mut().zip(&w[i * k * co..i * k * co + span]) {
-                                *y += v * wv;
+            // the taps over axes 1..D: output offset y, tap index over those axes
+            ConvTranspose::for_each_combo(
+                &lists[1..d],
+                &self.out_strides[1..],
+                k,
+                #[inline(always)]
+                |y, tap| {
+                    let y = y0 + y;
+                    let w = &self.w[(tap * ci * k + k0) * co..];
+                    let o = &mut out[y * co..y * co + span];
+                    match span {
+                        4 => accumulate::<4>(&nz, w, k * co, o),
+                        8 => accumulate::<8>(&nz, w, k * co, o),
+                        12 => accumulate::<12>(&nz, w, k * co, o),
+                        16 => accumulate::<16>(&nz, w, k * co, o),
+                        32 => accumulate::<32>(&nz, w, k * co, o),
+                        64 => accumulate::<64>(&nz, w, k * co, o),
+                        _ => {
+                            for &(i, v) in &nz {
+                                let wr = &w[i * k * co..i * k * co + span];
+                                for (y, &wv) in o.iter_mut().zip(wr) {
+                                    *y += v * wv;
+                                }
                             }
                         }
                     }
-                }
-                let mut a = 1;
-                loop {
-                    if a >= d {
-                        break;
-                    }
-                    pos[a] += 1;
-                    if pos[a] < lists[a].len() {
-                        break;
-                    }
-                    pos[a] = 0;
-                    a += 1;
-                }
-                if a >= d {
-                    break;
-                }
-            }
+                },
+            );
         }
     }
 }
