@@ -379,8 +379,8 @@ pub(crate) fn sample_sdf_shifted<const D: usize>(
 }
 
 /// The runs of two consecutive x-rows (at `idx` and one node up along y) that lie in the same
-/// regions, so every run's displacement is shared by both: `runs` (first node, region along
-/// x; each run ends where the next starts), `shifts[j_row + k]` the displacement of region k.
+/// regions, so every run's displacement is shared by both: `runs` (first node, end, region k
+/// along x), `shifts[j_row + k]` the displacement of region k.
 /// Where a run's cells are inside the grid for both rows and the CPU has AVX2 and FMA, four
 /// nodes of each row fill one vector (the two rows' corner loads side by side), so the 2^D
 /// shared weights serve eight nodes; other runs take [`sample_sdf_shifted`] row by row. Same
@@ -390,7 +390,7 @@ pub(crate) fn sample_row_pair<const D: usize>(
     st: &Stencil<D>,
     data: &[f32],
     idx: &[usize; D],
-    runs: &[(usize, usize)],
+    runs: &[(usize, usize, usize)],
     shifts: &[Shift<D>],
     j_row: usize,
     row0: &mut [f32],
@@ -400,14 +400,20 @@ pub(crate) fn sample_row_pair<const D: usize>(
     up[1] += 1;
     let nx = st.dims[0];
     #[cfg(target_arch = "x86_64")]
-    if D >= 2 && avx2_fma() && nx >= 2 && data.len() == st.num_nodes() && up[1] < st.dims[1] {
+    if D >= 2
+        && avx2_fma()
+        && nx >= 2
+        && data.len() == st.num_nodes()
+        && up[1] < st.dims[1]
+        && row0.len() == nx
+        && row1.len() == nx
+    {
         // SAFETY: AVX2 and FMA are there (checked); `pair_avx2` checks every run's loads
         // against the grid and stores only into the rows.
         unsafe { pair_avx2(st, data, idx, &up, runs, shifts, j_row, row0, row1) };
         return;
     }
-    for (r, &(i0, k)) in runs.iter().enumerate() {
-        let i1 = runs.get(r + 1).map_or(nx, |n| n.0);
+    for &(i0, i1, k) in runs {
         sample_sdf_shifted(st, data, idx, &shifts[j_row + k], row0, i0..i1);
         sample_sdf_shifted(st, data, &up, &shifts[j_row + k], row1, i0..i1);
     }
@@ -425,7 +431,7 @@ unsafe fn pair_avx2<const D: usize>(
     data: &[f32],
     idx: &[usize; D],
     up: &[usize; D],
-    runs: &[(usize, usize)],
+    runs: &[(usize, usize, usize)],
     shifts: &[Shift<D>],
     j_row: usize,
     row0: &mut [f32],
@@ -438,8 +444,7 @@ unsafe fn pair_avx2<const D: usize>(
     let src = data.as_ptr();
     let offs: [usize; 8] = std::array::from_fn(|c| if c < half { st.offsets[c << 1] } else { 0 });
     let (sy, far) = (st.strides[1], st.offsets[(half - 1) << 1]);
-    for (r, &(i0, k)) in runs.iter().enumerate() {
-        let i1 = runs.get(r + 1).map_or(nx, |n| n.0);
+    for &(i0, i1, k) in runs {
         let sh = &shifts[j_row + k];
         // both rows' cells inside on axes 1..D (the upper row one node further on y), and x
         let mut base = 0i64;

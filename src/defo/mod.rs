@@ -1452,11 +1452,12 @@ pub fn refine<const D: usize>(psi: &Grid<D>, w: &Grid<D>) -> Result<Grid<D>, Def
     let mut out = psi.zeros_like(1);
     let nx = st.dims()[0];
     let nearest = regions(st.dims(), ws.dims());
-    // the runs of consecutive x-nodes in one region: (first node, region along x)
-    let mut runs: Vec<(usize, usize)> = Vec::new();
+    // the runs of consecutive x-nodes in one region: (first node, end, region along x)
+    let mut runs: Vec<(usize, usize, usize)> = Vec::new();
     for (i, &k) in nearest[0].iter().enumerate() {
-        if runs.last().is_none_or(|r| r.1 != k) {
-            runs.push((i, k));
+        match runs.last_mut() {
+            Some(r) if r.2 == k => r.1 = i + 1,
+            _ => runs.push((i, i + 1, k)),
         }
     }
     // one displacement per region, with the sampling terms it shares
@@ -1495,8 +1496,7 @@ pub fn refine<const D: usize>(psi: &Grid<D>, w: &Grid<D>) -> Result<Grid<D>, Def
                         }
                         // along x, one displacement per run
                         let row = &mut o[y * nx..(y + 1) * nx];
-                        for (r, &(i0, k)) in runs.iter().enumerate() {
-                            let i1 = runs.get(r + 1).map_or(nx, |n| n.0);
+                        for &(i0, i1, k) in &runs {
                             let sh = &shifts[j_row + k];
                             kernels::sample_sdf_shifted(&st, data, &idx, sh, row, i0..i1);
                         }
