@@ -1393,10 +1393,18 @@ impl<const D: usize> Deformer<D> {
 
     /// ψ̃ as a new grid for weights β.
     pub fn deform(&mut self, beta: &[f32]) -> Result<Grid<D>, DefoError> {
-        self.set_beta(beta)?;
         let mut out = self.psi0.zeros_like(1);
-        self.advect(out.data_mut());
+        self.deform_into(beta, &mut out)?;
         Ok(out)
+    }
+
+    /// ψ̃ for weights β into `out` (a grid like ψ0's, e.g. the last call's).
+    pub fn deform_into(&mut self, beta: &[f32], out: &mut Grid<D>) -> Result<(), DefoError> {
+        check_scalar(out, "output")?;
+        check_same_grid(&self.psi0, out, "psi0 and the output")?;
+        self.set_beta(beta)?;
+        self.advect(out.data_mut());
+        Ok(())
     }
 }
 

@@ -272,13 +272,13 @@ impl<const D: usize> Model<D> {
         if self.json.steps_defo == 0 {
             return self.deform(&beta);
         }
-        let de = |e| RunError::Defo("deformation".into(), e);
-        self.deformer.set_beta(&beta).map_err(de)?;
         let mut psi_t = match self.psi_t.take() {
             Some(g) => g,
             None => self.deformer.psi0().zeros_like(1),
         };
-        self.deformer.advect(psi_t.data_mut());
+        self.deformer
+            .deform_into(&beta, &mut psi_t)
+            .map_err(|e| RunError::Defo("deformation".into(), e))?;
         let w = self.refinements(&[alpha.to_vec()])?.remove(0);
         let out = refine(&psi_t, &w).map_err(|e| RunError::Defo("refinement".into(), e));
         self.psi_t = Some(psi_t);
