@@ -261,18 +261,18 @@ fn run(args: Args) -> anyhow::Result<()> {
             output,
             mesh,
         } => {
-            let (list, outs) = match alphas {
+            let (list, outs, dir) = match alphas {
                 Some(f) => {
                     let list = read_alphas(&f)?;
-                    liquid::io::create_dir_all(&output)?;
                     let outs = (0..list.len())
                         .map(|i| output.join(format!("sdf_{i:05}.npz")))
                         .collect();
-                    (list, outs)
+                    (list, outs, Some(output.as_path()))
                 }
-                None => (vec![alpha], vec![output.clone()]),
+                None => (vec![alpha], vec![output.clone()], None),
             };
-            let secs = train::generate(&model, &list, &outs, args.vtk.vtk, mesh).map_err(usage)?;
+            let secs =
+                train::generate(&model, &list, &outs, dir, args.vtk.vtk, mesh).map_err(usage)?;
             log::info!(
                 "{} SDF(s), {:.1} ms each (networks + deformation) -> {}",
                 list.len(),

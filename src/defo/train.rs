@@ -685,19 +685,21 @@ fn full_loss<const D: usize>(
     Ok(mean(&l))
 }
 
-/// `generate --model M --alpha …` for one or many α: the grids, in order.
+/// `generate --model M --alpha …` for one or many α: the grids, in order. `out_dir` (the batch
+/// form's directory) is created once the model has loaded and every α has been checked.
 pub fn generate(
     model: &Path,
     alphas: &[Vec<f64>],
     outs: &[PathBuf],
+    out_dir: Option<&Path>,
     vtk: bool,
     mesh: bool,
 ) -> Result<f64, RunError> {
     let json: ModelJson = io::read_json(&model.join(MODEL_JSON))?;
     match json.dim {
-        2 => generate_dim::<2>(model, alphas, outs, vtk, mesh),
-        3 => generate_dim::<3>(model, alphas, outs, vtk, mesh),
-        _ => generate_dim::<4>(model, alphas, outs, vtk, mesh),
+        2 => generate_dim::<2>(model, alphas, outs, out_dir, vtk, mesh),
+        3 => generate_dim::<3>(model, alphas, outs, out_dir, vtk, mesh),
+        _ => generate_dim::<4>(model, alphas, outs, out_dir, vtk, mesh),
     }
 }
 
@@ -705,12 +707,16 @@ fn generate_dim<const D: usize>(
     dir: &Path,
     alphas: &[Vec<f64>],
     outs: &[PathBuf],
+    out_dir: Option<&Path>,
     vtk: bool,
     mesh: bool,
 ) -> Result<f64, RunError> {
     let mut m = Model::<D>::load(dir)?;
     for a in alphas {
         check_alpha(a, m.json.net.n).map_err(RunError::Usage)?;
+    }
+    if let Some(d) = out_dir {
+        io::create_dir_all(d)?;
     }
     let mut seconds = 0.0;
     for (a, out) in alphas.iter().zip(outs) {

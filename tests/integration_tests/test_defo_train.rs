@@ -200,6 +200,25 @@ fn synthetic_sweep_fit_generate_eval() {
         2,
         "1 entries",
     );
+    // the batch form checks every α before it makes its directory
+    std::fs::write(d.join("bad_alphas.txt"), "0.1, 0.9\n0.5\n").unwrap();
+    fails(
+        &o(&[
+            "generate",
+            "--model",
+            "model",
+            "--alphas",
+            "bad_alphas.txt",
+            "-o",
+            "gen_bad",
+        ]),
+        2,
+        "1 entries",
+    );
+    assert!(
+        !d.join("gen_bad").exists(),
+        "no output directory on bad input"
+    );
     std::fs::create_dir_all(d.join("odd")).unwrap();
     let small = Grid::<2>::zeros([10, 10], [0.0; 2], [0.1; 2], 1).unwrap();
     write_grid(&d.join("odd/a.npz"), &small, Some(&[0.5, 0.5])).unwrap();
