@@ -6,8 +6,9 @@
 //!   of corners is one 8-float load);
 //! - [`sample_sdf_shifted`]: a run of consecutive nodes of an x-row all displaced by one vector
 //!   (the refinement's regions): shared weights and plain loads, no gathers;
-//! - [`sample_row_pair`]: the same for two x-rows of one region row, four nodes of each per
-//!   vector, so a run's weights serve eight nodes.
+//! - [`sample_rows`]: the same for the runs of one x-row, or of two x-rows of one region row
+//!   (four nodes of each per vector, so a run's weights serve eight nodes), with nodes just
+//!   outside the grid in the vector path too.
 //!
 //! Elsewhere, and for grids too large for 32-bit indices, the scalar [`Stencil`] samplers run.
 //! Both give the same values up to the rounding of fused multiply-adds.
@@ -290,6 +291,9 @@ unsafe fn vec4_avx2<const D: usize>(
 pub(crate) struct Shift<const D: usize> {
     disp: [f32; D],
     s: [i64; D],
+    f: [f32; D],
+    /// the weights over axes 1..D, and those times 1 − f_0 and f_0
+    w: [f32; 8],
     lo: [f32; 8],
     hi: [f32; 8],
 }
@@ -312,6 +316,8 @@ impl<const D: usize> Shift<D> {
         Shift {
             disp,
             s: std::array::from_fn(|a| s[a] as i64),
+            f,
+            w,
             lo: std::array::from_fn(|c| w[c] * (1.0 - f[0])),
             hi: std::array::from_fn(|c| w[c] * f[0]),
         }
@@ -378,15 +384,55 @@ pub(crate) fn sample_sdf_shifted<const D: usize>(
     blend_x(st, data, base, d2.sqrt(), sh.s[0], &lo, &hi, row, run, at);
 }
 
-/// The runs of two consecutive x-rows (at `idx` and one node up along y) that lie in the same
-/// regions, so every run's displacement is shared by both: `runs` (first node, end, region k
-/// along x), `shifts[j_row + k]` the displacement of region k.
-/// Where a run's cells are inside the grid for both rows and the CPU has AVX2 and FMA, four
-/// nodes of each row fill one vector (the two rows' corner loads side by side), so the 2^D
-/// shared weights serve eight nodes; other runs take [`sample_sdf_shifted`] row by row. Same
-/// stores as [`sample_sdf_shifted`] (call it for whole rows).
+/// Where one row of a run samples over axes 1..D: the linear index of its cell's first node
+/// over those axes, the 2^(D−1) multilinear weights, and the squared world distance from the
+/// row's position to the grid box along them (0 inside).
+#[derive(Debug, Clone, Copy)]
+struct RowCell {
+    base: usize,
+    w: [f32; 8],
+    d2: f32,
+}
+
+/// [`RowCell`] of the row at `idx` displaced by `sh`: the shift's own cells and weights on the
+/// axes where its cell is an inner one, else clamped to the grid as in
+/// [`Stencil::sample_sdf`] (which then also measures the distance outside).
+#[inline(always)]
+fn locate_row<const D: usize>(st: &Stencil<D>, idx: &[usize; D], sh: &Shift<D>) -> RowCell {
+    let (mut base, mut d2, mut clamped) = (0usize, 0f32, false);
+    let mut frac = [0f32; D];
+    for a in 1..D {
+        let c = idx[a] as i64 + sh.s[a];
+        if st.dims[a] >= 2 && c >= 0 && c <= st.imax[a] as i64 {
+            base += c as usize * st.strides[a];
+            frac[a] = sh.f[a];
+        } else {
+            clamped = true;
+            let q = idx[a] as f32 - sh.disp[a];
+            let x = q.clamp(0.0, st.hi[a]);
+            let e = (q - x) * st.spacing[a];
+            d2 += e * e;
+            let i = (x as usize).min(st.imax[a]);
+            frac[a] = x - i as f32;
+            base += i * st.strides[a];
+        }
+    }
+    let w = if clamped { yzt_weights(&frac) } else { sh.w };
+    RowCell { base, w, d2 }
+}
+
+/// The regions' runs along one x-row (at `idx`), or along two consecutive x-rows (`row1`: the
+/// row one node up along y, in the same regions): `runs` (first node, end, region k along x),
+/// `shifts[j_row + k]` the displacement of region k (index units), ψ extrapolated outside the
+/// grid as in [`Stencil::sample_sdf`]. Where the CPU has AVX2 and FMA, one vector holds eight
+/// nodes of a row, or four nodes of each of the two rows when both rows' cells along y are
+/// inner ones (so they share the run's weights); either way the run's 2^D weights serve the
+/// whole vector, on plain loads. Nodes whose x-position lies up to one cell outside the grid's
+/// cells, and rows clamped to the grid on axes 1..D, stay in the vector path (per-lane x
+/// weights, the distance outside added); only runs reaching further out, and grids one node
+/// wide along x, take [`sample_sdf_shifted`]. Call it for whole rows.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn sample_row_pair<const D: usize>(
+pub(crate) fn sample_rows<const D: usize>(
     st: &Stencil<D>,
     data: &[f32],
     idx: &[usize; D],
@@ -394,39 +440,46 @@ pub(crate) fn sample_row_pair<const D: usize>(
     shifts: &[Shift<D>],
     j_row: usize,
     row0: &mut [f32],
-    row1: &mut [f32],
+    mut row1: Option<&mut [f32]>,
 ) {
     let mut up = *idx;
-    up[1] += 1;
+    if D > 1 {
+        up[1] += 1;
+    }
     let nx = st.dims[0];
+    assert!(
+        row1.is_none() || (D >= 2 && up[1] < st.dims[1]),
+        "a second row past the grid"
+    );
     #[cfg(target_arch = "x86_64")]
-    if D >= 2
-        && avx2_fma()
+    if avx2_fma()
         && nx >= 2
         && data.len() == st.num_nodes()
-        && up[1] < st.dims[1]
         && row0.len() == nx
-        && row1.len() == nx
+        && row1.as_ref().is_none_or(|r| r.len() == nx)
     {
-        // SAFETY: AVX2 and FMA are there (checked); `pair_avx2` checks every run's loads
-        // against the grid and stores only into the rows.
-        unsafe { pair_avx2(st, data, idx, &up, runs, shifts, j_row, row0, row1) };
+        // SAFETY: AVX2 and FMA are there (checked); `rows_avx2` checks every run's loads
+        // against the grid and stores only into the rows, whose lengths are checked above.
+        unsafe { rows_avx2(st, data, idx, &up, runs, shifts, j_row, row0, row1) };
         return;
     }
     for &(i0, i1, k) in runs {
         sample_sdf_shifted(st, data, idx, &shifts[j_row + k], row0, i0..i1);
-        sample_sdf_shifted(st, data, &up, &shifts[j_row + k], row1, i0..i1);
+        if let Some(r) = row1.as_deref_mut() {
+            sample_sdf_shifted(st, data, &up, &shifts[j_row + k], r, i0..i1);
+        }
     }
 }
 
-/// [`sample_row_pair`] with AVX2 and FMA.
+/// [`sample_rows`] with AVX2 and FMA.
 ///
 /// # Safety
-/// Needs AVX2 and FMA, D ≥ 2, `data.len() == st.num_nodes()`, rows of the grid's x-length.
+/// Needs AVX2 and FMA, `data.len() == st.num_nodes()`, rows of the grid's x-length (≥ 2), and
+/// `row1` only with D ≥ 2 and `up` inside the grid.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn pair_avx2<const D: usize>(
+unsafe fn rows_avx2<const D: usize>(
     st: &Stencil<D>,
     data: &[f32],
     idx: &[usize; D],
@@ -435,60 +488,145 @@ unsafe fn pair_avx2<const D: usize>(
     shifts: &[Shift<D>],
     j_row: usize,
     row0: &mut [f32],
-    row1: &mut [f32],
+    mut row1: Option<&mut [f32]>,
 ) {
+    let nx = st.dims[0] as i64;
+    for &(i0, i1, k) in runs {
+        let sh = &shifts[j_row + k];
+        let (j0, j1) = (i0 as i64 + sh.s[0], i1 as i64 - 1 + sh.s[0]);
+        // cells up to one node outside along x stay in the vector path
+        let x_ok = j0 >= -1 && j1 <= nx - 1;
+        let c0 = locate_row(st, idx, sh);
+        let done = match row1.as_deref_mut() {
+            Some(r1) => {
+                // both rows' cells along y inner: the same weights and distance, one row apart
+                let cy = idx[1] as i64 + sh.s[1];
+                let paired = st.dims[1] >= 2 && cy >= 0 && cy < st.imax[1] as i64;
+                if x_ok && paired {
+                    debug_assert_eq!(c0.base + st.strides[1], locate_row(st, up, sh).base);
+                    run_avx2::<D, true>(st, data, &c0, sh, i0, i1, row0, Some(r1))
+                } else {
+                    x_ok && run_avx2::<D, false>(st, data, &c0, sh, i0, i1, row0, None) && {
+                        let c1 = locate_row(st, up, sh);
+                        run_avx2::<D, false>(st, data, &c1, sh, i0, i1, r1, None)
+                    }
+                }
+            }
+            None => x_ok && run_avx2::<D, false>(st, data, &c0, sh, i0, i1, row0, None),
+        };
+        if !done {
+            sample_sdf_shifted(st, data, idx, sh, row0, i0..i1);
+            if let Some(r) = row1.as_deref_mut() {
+                sample_sdf_shifted(st, data, up, sh, r, i0..i1);
+            }
+        }
+    }
+}
+
+/// One run of [`rows_avx2`]: eight nodes of `row0` per vector, or (`PAIR`) four of `row0` and
+/// the same four of `row1`, whose cell is one node further along y with the same weights.
+/// Returns false, having stored nothing, where the run's loads would leave the grid's data.
+///
+/// # Safety
+/// As [`rows_avx2`]; the run's x-cells within −1..=n−1.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+#[allow(clippy::too_many_arguments)]
+unsafe fn run_avx2<const D: usize, const PAIR: bool>(
+    st: &Stencil<D>,
+    data: &[f32],
+    cell: &RowCell,
+    sh: &Shift<D>,
+    i0: usize,
+    i1: usize,
+    row0: &mut [f32],
+    mut row1: Option<&mut [f32]>,
+) -> bool {
     use std::arch::x86_64::*;
     let half = 1usize << (D - 1);
     let nx = st.dims[0];
     let n = data.len();
-    let src = data.as_ptr();
+    let step = if PAIR { 4 } else { 8 };
+    let dy = if PAIR { st.strides[1] } else { 0 };
+    let far = st.offsets[(half - 1) << 1];
     let offs: [usize; 8] = std::array::from_fn(|c| if c < half { st.offsets[c << 1] } else { 0 });
-    let (sy, far) = (st.strides[1], st.offsets[(half - 1) << 1]);
-    for &(i0, i1, k) in runs {
-        let sh = &shifts[j_row + k];
-        // both rows' cells inside on axes 1..D (the upper row one node further on y), and x
-        let mut base = 0i64;
-        let mut inner =
-            (i0 as i64 + sh.s[0]) >= 0 && (i1 as i64 - 1 + sh.s[0]) <= st.imax[0] as i64;
-        for a in 1..D {
-            let c = idx[a] as i64 + sh.s[a];
-            let top = if a == 1 { c + 1 } else { c };
-            inner &= st.dims[a] >= 2 && c >= 0 && top <= st.imax[a] as i64;
-            base += c * st.strides[a] as i64;
+    let j0 = i0 as i64 + sh.s[0];
+    let p = cell.base as i64 + j0;
+    // the last chunk's loads reach p + span + far + dy
+    let span = (i1 - i0).div_ceil(step) * step;
+    if p < 0 || p as usize + dy + far + span + 1 > n {
+        return false;
+    }
+    let p = p as usize;
+    let src = data.as_ptr();
+    let fx = sh.f[0];
+    // nodes outside the cells along x, or a row outside along axes 1..D: per-lane terms
+    let edge = j0 < 0 || i1 as i64 - 1 + sh.s[0] > nx as i64 - 2 || cell.d2 > 0.0;
+    let iota = if PAIR {
+        _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 0.0, 1.0, 2.0, 3.0)
+    } else {
+        _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0)
+    };
+    let (lo_in, hi_in) = (_mm256_set1_ps(1.0 - fx), _mm256_set1_ps(fx));
+    let w: [__m256; 8] = std::array::from_fn(|c| _mm256_set1_ps(cell.w[c]));
+    let mut i = i0;
+    while i < i1 {
+        let q = p + (i - i0);
+        let (mut a0, mut a1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+        for c in 0..half {
+            let r = src.add(q + offs[c]);
+            let (v0, v1) = if PAIR {
+                (
+                    _mm256_loadu2_m128(r.add(dy), r),
+                    _mm256_loadu2_m128(r.add(dy + 1), r.add(1)),
+                )
+            } else {
+                (_mm256_loadu_ps(r), _mm256_loadu_ps(r.add(1)))
+            };
+            a0 = _mm256_fmadd_ps(w[c], v0, a0);
+            a1 = _mm256_fmadd_ps(w[c], v1, a1);
         }
-        let p = base + i0 as i64 + sh.s[0];
-        // four nodes a chunk: the last chunk's loads reach p + sy + far + 4·chunks
-        let span = (i1 - i0).div_ceil(4) * 4;
-        if !inner || p < 0 || p as usize + sy + far + span + 1 > n {
-            sample_sdf_shifted(st, data, idx, sh, row0, i0..i1);
-            sample_sdf_shifted(st, data, up, sh, row1, i0..i1);
-            continue;
-        }
-        let p = p as usize;
-        let mut i = i0;
-        while i < i1 {
-            let q = p + (i - i0);
-            let (mut a0, mut a1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
-            for c in 0..half {
-                let r = src.add(q + offs[c]);
-                let v0 = _mm256_loadu2_m128(r.add(sy), r);
-                let v1 = _mm256_loadu2_m128(r.add(sy + 1), r.add(1));
-                a0 = _mm256_fmadd_ps(_mm256_set1_ps(sh.lo[c]), v0, a0);
-                a1 = _mm256_fmadd_ps(_mm256_set1_ps(sh.hi[c]), v1, a1);
-            }
-            let v = _mm256_add_ps(a0, a1);
+        let v = if edge {
+            // lane cells j: j < 0 takes node 0 (the upper corner), j > n − 2 node n − 1 (the
+            // lower one), each with its distance along x; then the distance outside, if any
+            let j = _mm256_add_ps(_mm256_set1_ps((j0 + (i - i0) as i64) as f32), iota);
+            let left = _mm256_cmp_ps::<_CMP_LT_OQ>(j, _mm256_setzero_ps());
+            let right = _mm256_cmp_ps::<_CMP_GT_OQ>(j, _mm256_set1_ps(nx as f32 - 2.0));
+            let one = _mm256_set1_ps(1.0);
+            let zero = _mm256_setzero_ps();
+            let lo = _mm256_blendv_ps(_mm256_blendv_ps(lo_in, zero, left), one, right);
+            let hi = _mm256_blendv_ps(_mm256_blendv_ps(hi_in, one, left), zero, right);
+            let v = _mm256_fmadd_ps(hi, a1, _mm256_mul_ps(lo, a0));
+            let x = _mm256_add_ps(j, hi_in);
+            let xc = _mm256_min_ps(_mm256_max_ps(x, zero), _mm256_set1_ps(st.hi[0]));
+            let e = _mm256_mul_ps(_mm256_sub_ps(x, xc), _mm256_set1_ps(st.spacing[0]));
+            let dist = _mm256_sqrt_ps(_mm256_fmadd_ps(e, e, _mm256_set1_ps(cell.d2)));
+            let sign = _mm256_and_ps(v, _mm256_set1_ps(-0.0));
+            _mm256_add_ps(v, _mm256_or_ps(dist, sign))
+        } else {
+            _mm256_fmadd_ps(hi_in, a1, _mm256_mul_ps(lo_in, a0))
+        };
+        let mut t = [0f32; 8];
+        if PAIR {
+            let r1 = row1.as_deref_mut().unwrap_unchecked();
             if i + 4 <= nx {
                 _mm_storeu_ps(row0[i..i + 4].as_mut_ptr(), _mm256_castps256_ps128(v));
-                _mm_storeu_ps(row1[i..i + 4].as_mut_ptr(), _mm256_extractf128_ps::<1>(v));
+                _mm_storeu_ps(r1[i..i + 4].as_mut_ptr(), _mm256_extractf128_ps::<1>(v));
             } else {
-                let mut t = [0f32; 8];
                 _mm256_storeu_ps(t.as_mut_ptr(), v);
                 row0[i..].copy_from_slice(&t[..nx - i]);
-                row1[i..].copy_from_slice(&t[4..4 + nx - i]);
+                r1[i..].copy_from_slice(&t[4..4 + nx - i]);
             }
-            i += 4;
+        } else if i + 8 <= nx {
+            _mm256_storeu_ps(row0[i..i + 8].as_mut_ptr(), v);
+        } else {
+            _mm256_storeu_ps(t.as_mut_ptr(), v);
+            row0[i..].copy_from_slice(&t[..nx - i]);
         }
+        i += step;
     }
+    true
 }
 
 /// The x-part of [`sample_sdf_shifted`]: node i blends the corner rows at `base` from cell

@@ -1496,19 +1496,12 @@ pub fn refine<const D: usize>(psi: &Grid<D>, w: &Grid<D>) -> Result<Grid<D>, Def
                             0
                         };
                         // two rows of one region row at a time where they are
-                        if D > 1 && y + 1 < ny && nearest[1][y + 1] == nearest[1][y] {
-                            let (a, b) = o[y * nx..(y + 2) * nx].split_at_mut(nx);
-                            kernels::sample_row_pair(&st, data, &idx, &runs, &shifts, j_row, a, b);
-                            y += 2;
-                            continue;
-                        }
-                        // along x, one displacement per run
-                        let row = &mut o[y * nx..(y + 1) * nx];
-                        for &(i0, i1, k) in &runs {
-                            let sh = &shifts[j_row + k];
-                            kernels::sample_sdf_shifted(&st, data, &idx, sh, row, i0..i1);
-                        }
-                        y += 1;
+                        let pair = D > 1 && y + 1 < ny && nearest[1][y + 1] == nearest[1][y];
+                        let rows = if pair { 2 } else { 1 };
+                        let (a, b) = o[y * nx..(y + rows) * nx].split_at_mut(nx);
+                        let b = if pair { Some(b) } else { None };
+                        kernels::sample_rows(&st, data, &idx, &runs, &shifts, j_row, a, b);
+                        y += rows;
                     }
                 },
             );
