@@ -573,7 +573,9 @@ unsafe fn run_avx2<const D: usize, const PAIR: bool>(
     let mut i = i0;
     while i < i1 {
         let q = p + (i - i0);
-        let (mut a0, mut a1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+        // four chains of sums (even and odd corner rows, lower and upper x-node), so that
+        // the run's few chunks do not wait on one long chain of dependent multiply-adds
+        let mut acc = [_mm256_setzero_ps(); 4];
         for c in 0..half {
             let r = src.add(q + offs[c]);
             let (v0, v1) = if PAIR {
@@ -584,9 +586,12 @@ unsafe fn run_avx2<const D: usize, const PAIR: bool>(
             } else {
                 (_mm256_loadu_ps(r), _mm256_loadu_ps(r.add(1)))
             };
-            a0 = _mm256_fmadd_ps(w[c], v0, a0);
-            a1 = _mm256_fmadd_ps(w[c], v1, a1);
+            let k = 2 * (c & 1);
+            acc[k] = _mm256_fmadd_ps(w[c], v0, acc[k]);
+            acc[k + 1] = _mm256_fmadd_ps(w[c], v1, acc[k + 1]);
         }
+        let a0 = _mm256_add_ps(acc[0], acc[2]);
+        let a1 = _mm256_add_ps(acc[1], acc[3]);
         let v = if edge {
             // lane cells j: j < 0 takes node 0 (the upper corner), j > n − 2 node n − 1 (the
             // lower one), each with its distance along x; then the distance outside, if any
