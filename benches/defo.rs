@@ -5,7 +5,7 @@
 //!
 //!     cargo bench --bench defo
 //!
-//! `DEFO_BENCH_APPLY_ONLY=1` skips the flow; `DEFO_BENCH_PROFILE=align|set|advect|refine` only loops
+//! `DEFO_BENCH_APPLY_ONLY=1` skips the flow; `DEFO_BENCH_PROFILE=align|set|vfin|advect|refine` only loops
 //! that phase 300 times and prints its time (for `perf record` and A/B runs of two builds).
 
 use liquid::defo::flow::{optical_flow, scaled_dims, FlowParams};
@@ -135,7 +135,7 @@ fn main() {
         .collect();
     let beta = [0.5f32, 0.8, 0.3];
 
-    // DEFO_BENCH_PROFILE=align|set|advect|refine: only that phase, 300 times (for `perf record`)
+    // DEFO_BENCH_PROFILE=align|set|vfin|advect|refine: only that phase, 300 times (for `perf record`)
     if let Ok(phase) = std::env::var("DEFO_BENCH_PROFILE") {
         let mut d = Deformer::new(psi0.clone(), align(&us).unwrap()).unwrap();
         let (mut al, mut scratch) = (Vec::new(), Vec::new());
@@ -147,10 +147,13 @@ fn main() {
             match phase.as_str() {
                 "align" => align_into(&us, &mut al, &mut scratch).unwrap(),
                 "set" => d.set_beta(&beta).unwrap(),
+                "vfin" => d.set_vfin(&beta).unwrap(),
                 "advect" => d.advect(out.data_mut()),
                 "refine" => out = refine(&psi0, &w).unwrap(),
                 other => {
-                    panic!("DEFO_BENCH_PROFILE is align, set, advect or refine, not {other:?}")
+                    panic!(
+                        "DEFO_BENCH_PROFILE is align, set, vfin, advect or refine, not {other:?}"
+                    )
                 }
             }
         }

@@ -803,6 +803,33 @@ impl<const D: usize> Target<D> {
         Target { base, frac, flat }
     }
 
+    /// Where the node at `idx` pushes to with the offset `vinv` (D values, world units;
+    /// `inv_h` the inverse spacing): outside when any coordinate misses (−1, n) on an axis of
+    /// two nodes or more.
+    #[inline(always)]
+    fn of(st: &Stencil<D>, idx: &[usize; D], vinv: &[f32], inv_h: &[f32; D]) -> Self {
+        let dims = st.dims;
+        let mut base = [0i32; D];
+        let mut frac = [0f32; D];
+        let mut inside = true;
+        let mut flat = 0usize;
+        for a in 0..D {
+            let q = idx[a] as f32 + vinv[a] * inv_h[a];
+            if dims[a] == 1 {
+                continue;
+            }
+            if !(q > -1.0 && q < dims[a] as f32) {
+                return Self::NONE;
+            }
+            let f = q.floor();
+            base[a] = f as i32;
+            frac[a] = q - f;
+            inside &= base[a] >= 0 && (base[a] as usize) + 1 < dims[a];
+            flat += (base[a].max(0) as usize) * st.strides[a];
+        }
+        Self::new(base, frac, inside.then_some(flat))
+    }
+
     /// (base, fractions, the floor node's index when every corner is inside), or None.
     #[inline(always)]
     fn get(&self) -> Option<(&[i32; D], &[f32; D], Option<usize>)> {
@@ -845,6 +872,8 @@ pub struct ForwardAdvection<const D: usize> {
     partial: Vec<Vec<f32>>,
     /// Slab thickness (planes along the last axis) of the parallel scatter, if it applies.
     slab: Option<usize>,
+    /// Whether `targets` hold the last offsets (not after [`Self::prepare_push_sums`]).
+    targets_valid: bool,
 }
 
 impl<const D: usize> ForwardAdvection<D> {
@@ -860,6 +889,7 @@ impl<const D: usize> ForwardAdvection<D> {
             fill_nbrs: Vec::new(),
             partial: Vec::new(),
             slab: None,
+            targets_valid: false,
         }
     }
 
@@ -871,6 +901,12 @@ impl<const D: usize> ForwardAdvection<D> {
     /// Number of nodes that received nothing and were filled in.
     pub fn filled_in(&self) -> usize {
         self.fill_cells.len()
+    }
+
+    /// The slab thickness of the last scatter (planes along the last axis), if it ran
+    /// slab-parallel.
+    pub fn slab_thickness(&self) -> Option<usize> {
+        self.slab
     }
 
     /// Sets the offsets v_inv (D components per node, world units).
@@ -885,9 +921,8 @@ impl<const D: usize> ForwardAdvection<D> {
     /// The targets of every node for `vinv`, and the slab plan of the scatter.
     fn set_targets(&mut self, vinv: &[f32]) {
         let st = self.st;
-        let dims = st.dims();
         let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / st.spacing[a]);
-        let nx = dims[0];
+        let nx = st.dims()[0];
         let fast = kernels::avx2_fma();
         self.targets
             .par_chunks_mut(nx)
@@ -898,33 +933,15 @@ impl<const D: usize> ForwardAdvection<D> {
                     #[inline(always)]
                     || {
                         let mut idx = st.unlinear(row * nx);
-                        'node: for (i, t) in ts.iter_mut().enumerate() {
+                        for (i, t) in ts.iter_mut().enumerate() {
                             idx[0] = i;
                             let lin = row * nx + i;
-                            let mut base = [0i32; D];
-                            let mut frac = [0f32; D];
-                            let mut inside = true;
-                            let mut flat = 0usize;
-                            for a in 0..D {
-                                let q = idx[a] as f32 + vinv[lin * D + a] * inv_h[a];
-                                if dims[a] == 1 {
-                                    continue;
-                                }
-                                if !(q > -1.0 && q < dims[a] as f32) {
-                                    *t = Target::NONE;
-                                    continue 'node;
-                                }
-                                let f = q.floor();
-                                base[a] = f as i32;
-                                frac[a] = q - f;
-                                inside &= base[a] >= 0 && (base[a] as usize) + 1 < dims[a];
-                                flat += (base[a].max(0) as usize) * st.strides[a];
-                            }
-                            *t = Target::new(base, frac, inside.then_some(flat));
+                            *t = Target::of(&st, &idx, &vinv[lin * D..lin * D + D], &inv_h);
                         }
                     },
                 )
             });
+        self.targets_valid = true;
         self.plan_slabs();
     }
 
@@ -934,8 +951,8 @@ impl<const D: usize> ForwardAdvection<D> {
     fn plan_slabs(&mut self) {
         let last = D - 1;
         let planes = self.st.dims[last];
-        self.slab = None;
         if planes < 4 {
+            self.slab = None;
             return;
         }
         let area = self.st.num_nodes() / planes;
@@ -953,7 +970,17 @@ impl<const D: usize> ForwardAdvection<D> {
             })
             .max()
             .unwrap_or(0) as usize;
-        let thick = (2 * reach).max(1);
+        self.plan_slabs_for(reach);
+    }
+
+    /// The slab plan for targets at most `reach` planes from their sources along the last axis.
+    fn plan_slabs_for(&mut self, reach: usize) {
+        let planes = self.st.dims[D - 1];
+        self.slab = None;
+        if planes < 4 {
+            return;
+        }
+        let thick = reach.saturating_mul(2).max(1);
         let workers = rayon::current_num_threads().max(1);
         if planes.div_ceil(thick) >= 2 * workers.min(2) {
             self.slab = Some(thick);
@@ -967,55 +994,13 @@ impl<const D: usize> ForwardAdvection<D> {
     /// cannot reach the same node). Otherwise each worker scatters into its own buffer and the
     /// buffers are summed.
     fn scatter(&mut self, values: Option<&[f32]>, nc: usize, out: &mut [f32]) {
-        let st = self.st;
-        let n = st.num_nodes();
-        let targets = &self.targets;
-        let fast = kernels::avx2_fma();
-        let workers = rayon::current_num_threads().clamp(1, 8);
-        if let Some(thick) = self.slab {
-            let area = n / st.dims[D - 1];
-            let slabs = st.dims[D - 1].div_ceil(thick);
-            out.par_chunks_mut(4096).for_each(|o| o.fill(0.0));
-            let shared = SharedOut(out.as_mut_ptr(), out.len());
-            for parity in 0..2 {
-                (parity..slabs).into_par_iter().step_by(2).for_each(|slab| {
-                    let lo = (slab * thick * area).min(n);
-                    let hi = ((slab + 1) * thick * area).min(n);
-                    let mut acc = shared;
-                    kernels::maybe_avx2(
-                        fast,
-                        #[inline(always)]
-                        || scatter_cols(&st, targets, values, nc, lo..hi, &mut acc),
-                    );
-                });
-            }
-            return;
-        }
-        self.partial.resize_with(workers, Vec::new);
-        let chunk = n.div_ceil(workers);
-        self.partial
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(k, buf)| {
-                kernels::maybe_avx2(
-                    fast,
-                    #[inline(always)]
-                    || {
-                        buf.clear();
-                        buf.resize(n * nc, 0.0);
-                        let lo = (k * chunk).min(n);
-                        let hi = ((k + 1) * chunk).min(n);
-                        scatter_cols(&st, targets, values, nc, lo..hi, &mut buf.as_mut_slice());
-                    },
-                )
-            });
-        let parts = &self.partial;
-        out.par_chunks_mut(4096).enumerate().for_each(|(j, o)| {
-            let off = j * 4096;
-            for (i, y) in o.iter_mut().enumerate() {
-                *y = parts.iter().map(|p| p[off + i]).sum();
-            }
-        });
+        assert!(self.targets_valid, "forward advection: no targets set");
+        let sources = Tabled {
+            targets: &self.targets,
+            values,
+            nc,
+        };
+        scatter_sources(&self.st, self.slab, &mut self.partial, nc, &sources, out);
     }
 
     /// Orders the nodes that received nothing into layers: each is filled from neighbours
@@ -1085,6 +1070,53 @@ impl<const D: usize> ForwardAdvection<D> {
         self.set_targets(vinv);
         scratch.resize(n * nc, 0.0);
         self.scatter(Some(values), nc, scratch);
+        self.take_sums(scratch, out);
+    }
+
+    /// [`Self::prepare_push`] of v_sum by v_inv (Eq. 8–10), both computed node by node from the
+    /// aligned deformations `us` (D values per node each) and the weights `beta`: no table of
+    /// targets and no v_sum or v_inv buffers, what generation needs; the same numbers.
+    /// `reach` bounds how many planes along the last axis a target lies from its source
+    /// (checked: a target beyond it panics). Leaves no targets for [`Self::push`].
+    pub fn prepare_push_sums(
+        &mut self,
+        us: &[&[f32]],
+        beta: &[f32],
+        reach: usize,
+        scratch: &mut Vec<f32>,
+        out: &mut [f32],
+    ) {
+        let n = self.st.num_nodes();
+        let nc = fused_columns(D);
+        assert_eq!(us.len(), beta.len(), "one weight per deformation");
+        assert!(
+            us.iter().all(|u| u.len() == n * D),
+            "deformations on the grid"
+        );
+        self.targets_valid = false;
+        self.plan_slabs_for(reach);
+        scratch.resize(n * nc, 0.0);
+        let sources = Sums {
+            us,
+            beta,
+            inv_h: std::array::from_fn(|a| 1.0 / self.st.spacing[a]),
+            reach,
+        };
+        scatter_sources(
+            &self.st,
+            self.slab,
+            &mut self.partial,
+            nc,
+            &sources,
+            scratch,
+        );
+        self.take_sums(scratch, out);
+    }
+
+    /// The fused scatter's sums (`scratch`, [`fused_columns`] per node) into the weights and
+    /// `out`, then the fill-in plan and the normalisation.
+    fn take_sums(&mut self, scratch: &[f32], out: &mut [f32]) {
+        let nc = fused_columns(D);
         let fast = kernels::avx2_fma();
         self.weight
             .par_chunks_mut(4096)
@@ -1136,6 +1168,156 @@ impl<const D: usize> ForwardAdvection<D> {
             }
         }
     }
+}
+
+/// What [`scatter_sources`] scatters: the sources of a node range, each to its target.
+trait Sources<const D: usize>: Sync {
+    /// Scatters the sources `range` into `buf`; inlined into the caller's AVX2 context.
+    fn scatter<A: Accumulate>(&self, st: &Stencil<D>, range: std::ops::Range<usize>, buf: &mut A);
+}
+
+/// Kept targets with values (`nc` per node; `None`: the constant 1).
+struct Tabled<'a, const D: usize> {
+    targets: &'a [Target<D>],
+    values: Option<&'a [f32]>,
+    nc: usize,
+}
+
+impl<const D: usize> Sources<D> for Tabled<'_, D> {
+    #[inline(always)]
+    fn scatter<A: Accumulate>(&self, st: &Stencil<D>, range: std::ops::Range<usize>, buf: &mut A) {
+        scatter_cols(st, self.targets, self.values, self.nc, range, buf);
+    }
+}
+
+/// Eq. 8–10 straight from the aligned deformations u*_i and weights β: each node pushes
+/// v_sum = Σ β_i u*_i and its weight 1 to its target by v_inv = −Σ (1 − β_i) u*_i, summed in
+/// the same order as [`Deformer::set_beta`] (so the same numbers), with no table of targets.
+struct Sums<'a, const D: usize> {
+    us: &'a [&'a [f32]],
+    beta: &'a [f32],
+    inv_h: [f32; D],
+    /// planes along the last axis a target lies from its source at most (checked)
+    reach: usize,
+}
+
+impl<const D: usize> Sources<D> for Sums<'_, D> {
+    #[inline(always)]
+    fn scatter<A: Accumulate>(&self, st: &Stencil<D>, range: std::ops::Range<usize>, buf: &mut A) {
+        match D {
+            1 => self.scatter_nc::<2, A>(st, range, buf),
+            2 => self.scatter_nc::<3, A>(st, range, buf),
+            3 => self.scatter_nc::<4, A>(st, range, buf),
+            _ => self.scatter_nc::<5, A>(st, range, buf),
+        }
+    }
+}
+
+impl<const D: usize> Sums<'_, D> {
+    #[inline(always)]
+    fn scatter_nc<const NC: usize, A: Accumulate>(
+        &self,
+        st: &Stencil<D>,
+        range: std::ops::Range<usize>,
+        buf: &mut A,
+    ) {
+        assert_eq!(NC, fused_columns(D), "columns of the fused scatter");
+        if range.is_empty() {
+            return;
+        }
+        let last = D - 1;
+        let pairs = st.dims[0] > 1;
+        let mut idx = st.unlinear(range.start);
+        for src in range {
+            let mut v = [0f32; NC];
+            let mut vinv = [0f32; D];
+            for (u, &bt) in self.us.iter().zip(self.beta) {
+                let u = &u[src * D..src * D + D];
+                for a in 0..D {
+                    v[a] += bt * u[a];
+                    vinv[a] -= (1.0 - bt) * u[a];
+                }
+            }
+            v[D] = 1.0;
+            let t = Target::of(st, &idx, &vinv, &self.inv_h);
+            if let Some((b, ..)) = t.get() {
+                let p = idx[last] as i32;
+                assert!(
+                    (b[last] - p).abs().max((b[last] + 1 - p).abs()) as usize <= self.reach,
+                    "forward advection: a target beyond its bound"
+                );
+            }
+            scatter_one::<D, NC, A>(st, &t, Some(&v), pairs, buf);
+            // the next node's index
+            for a in 0..D {
+                idx[a] += 1;
+                if idx[a] < st.dims[a] {
+                    break;
+                }
+                idx[a] = 0;
+            }
+        }
+    }
+}
+
+/// Scatters `sources` into `out` (`nc` per node, summed). With a slab plan (`slab`: targets
+/// stay within half a slab of their sources along the last axis), the sources are cut into
+/// slabs along it and the even, then the odd slabs are done in parallel straight into `out`
+/// (slabs done at the same time cannot reach the same node). Otherwise each worker scatters
+/// into its own buffer of `partial` and the buffers are summed.
+fn scatter_sources<const D: usize, S: Sources<D>>(
+    st: &Stencil<D>,
+    slab: Option<usize>,
+    partial: &mut Vec<Vec<f32>>,
+    nc: usize,
+    sources: &S,
+    out: &mut [f32],
+) {
+    let n = st.num_nodes();
+    assert_eq!(out.len(), n * nc, "scatter output");
+    let fast = kernels::avx2_fma();
+    let workers = rayon::current_num_threads().clamp(1, 8);
+    if let Some(thick) = slab {
+        let area = n / st.dims[D - 1];
+        let slabs = st.dims[D - 1].div_ceil(thick);
+        out.par_chunks_mut(4096).for_each(|o| o.fill(0.0));
+        let shared = SharedOut(out.as_mut_ptr(), out.len());
+        for parity in 0..2 {
+            (parity..slabs).into_par_iter().step_by(2).for_each(|slab| {
+                let lo = (slab * thick * area).min(n);
+                let hi = ((slab + 1) * thick * area).min(n);
+                let mut acc = shared;
+                kernels::maybe_avx2(
+                    fast,
+                    #[inline(always)]
+                    || sources.scatter(st, lo..hi, &mut acc),
+                );
+            });
+        }
+        return;
+    }
+    partial.resize_with(workers, Vec::new);
+    let chunk = n.div_ceil(workers);
+    partial.par_iter_mut().enumerate().for_each(|(k, buf)| {
+        kernels::maybe_avx2(
+            fast,
+            #[inline(always)]
+            || {
+                buf.clear();
+                buf.resize(n * nc, 0.0);
+                let lo = (k * chunk).min(n);
+                let hi = ((k + 1) * chunk).min(n);
+                sources.scatter(st, lo..hi, &mut buf.as_mut_slice());
+            },
+        )
+    });
+    let parts = &*partial;
+    out.par_chunks_mut(4096).enumerate().for_each(|(j, o)| {
+        let off = j * 4096;
+        for (i, y) in o.iter_mut().enumerate() {
+            *y = parts.iter().map(|p| p[off + i]).sum();
+        }
+    });
 }
 
 /// Where [`scatter_range`] adds: spans of the output.
@@ -1200,59 +1382,74 @@ fn scatter_range<const D: usize, const NC: usize, A: Accumulate>(
     range: std::ops::Range<usize>,
     buf: &mut A,
 ) {
-    let nc = NC;
     let pairs = st.dims[0] > 1;
     let lo = range.start;
     for (src, t) in targets[range].iter().enumerate() {
         let src = src + lo;
-        let Some((base, frac, flat)) = t.get() else {
-            continue;
-        };
-        let w = Stencil::<D>::weights(frac);
-        if let (Some(b), Some(v)) = (flat, values.filter(|_| pairs)) {
-            // all corners inside, x-neighbours adjacent: one 2·nc-lane update per pair of
-            // corners. The value is copied to a local twice over first: the compiler cannot
-            // tell that the output span does not alias `values`, and without the copy it
-            // emitted 2·nc scalar read-modify-writes per pair.
-            let mut sv = [0f32; PAIR_LANES];
-            sv[..nc].copy_from_slice(&v[src * nc..src * nc + nc]);
-            sv.copy_within(..nc, nc);
-            let mut wv = [0f32; PAIR_LANES];
-            for c in (0..(1 << D)).step_by(2) {
-                wv[..nc].fill(w[c]);
-                wv[nc..2 * nc].fill(w[c + 1]);
-                let dst = buf.span((b + st.offsets[c]) * nc, 2 * nc);
-                for ((d, &x), &wk) in dst.iter_mut().zip(&sv[..2 * nc]).zip(&wv[..2 * nc]) {
-                    *d += wk * x;
-                }
+        let v = values.map(|v| &v[src * NC..src * NC + NC]);
+        scatter_one::<D, NC, A>(st, t, v, pairs, buf);
+    }
+}
+
+/// One source's push: `value` (`NC` numbers; `None`: the constant 1 in one column) times the
+/// multilinear weights of its target, added at the target's corners; `pairs`: x-neighbours
+/// are adjacent (x has two nodes or more).
+#[inline(always)]
+fn scatter_one<const D: usize, const NC: usize, A: Accumulate>(
+    st: &Stencil<D>,
+    t: &Target<D>,
+    value: Option<&[f32]>,
+    pairs: bool,
+    buf: &mut A,
+) {
+    let nc = NC;
+    let Some((base, frac, flat)) = t.get() else {
+        return;
+    };
+    let w = Stencil::<D>::weights(frac);
+    if let (Some(b), Some(v), true) = (flat, value, pairs) {
+        // all corners inside, x-neighbours adjacent: one 2·nc-lane update per pair of
+        // corners. The value is copied to a local twice over first: the compiler cannot
+        // tell that the output span does not alias `values`, and without the copy it
+        // emitted 2·nc scalar read-modify-writes per pair.
+        let mut sv = [0f32; PAIR_LANES];
+        sv[..nc].copy_from_slice(&v[..nc]);
+        sv.copy_within(..nc, nc);
+        let mut wv = [0f32; PAIR_LANES];
+        for c in (0..(1 << D)).step_by(2) {
+            wv[..nc].fill(w[c]);
+            wv[nc..2 * nc].fill(w[c + 1]);
+            let dst = buf.span((b + st.offsets[c]) * nc, 2 * nc);
+            for ((d, &x), &wk) in dst.iter_mut().zip(&sv[..2 * nc]).zip(&wv[..2 * nc]) {
+                *d += wk * x;
             }
+        }
+        return;
+    }
+    'corner: for (c, &wc) in w.iter().enumerate().take(1 << D) {
+        if wc == 0.0 {
             continue;
         }
-        'corner: for (c, &wc) in w.iter().enumerate().take(1 << D) {
-            if wc == 0.0 {
-                continue;
-            }
-            let lin = match flat {
-                Some(b) => b + st.offsets[c],
-                None => {
-                    let mut lin = 0usize;
-                    for a in 0..D {
-                        let i = base[a] + ((c >> a) & 1) as i32;
-                        if i < 0 || i as usize >= st.dims[a] {
-                            continue 'corner;
-                        }
-                        lin += i as usize * st.strides[a];
+        let lin = match flat {
+            Some(b) => b + st.offsets[c],
+            None => {
+                let mut lin = 0usize;
+                for a in 0..D {
+                    let i = base[a] + ((c >> a) & 1) as i32;
+                    if i < 0 || i as usize >= st.dims[a] {
+                        continue 'corner;
                     }
-                    lin
+                    lin += i as usize * st.strides[a];
                 }
-            };
-            let dst = buf.span(lin * nc, nc);
-            match values {
-                None => dst[0] += wc,
-                Some(v) => {
-                    for (d, &x) in dst.iter_mut().zip(&v[src * nc..src * nc + nc]) {
-                        *d += wc * x;
-                    }
+                lin
+            }
+        };
+        let dst = buf.span(lin * nc, nc);
+        match value {
+            None => dst[0] += wc,
+            Some(v) => {
+                for (d, &x) in dst.iter_mut().zip(&v[..nc]) {
+                    *d += wc * x;
                 }
             }
         }
@@ -1272,6 +1469,9 @@ pub struct Deformer<const D: usize> {
     vinv: Vec<f32>,
     vfin: Vec<f32>,
     up: Resampler<D>,
+    /// Per deformation, its largest component along the last axis (index units): bounds how
+    /// far the forward advection pushes along that axis (`deform_into`).
+    reach_u: Vec<f32>,
     /// ∂v_fin/∂β_i per deformation (training scratch, see `learn`).
     dv: Vec<Vec<f32>>,
 }
@@ -1289,8 +1489,17 @@ impl<const D: usize> Deformer<D> {
         }
         check_same_box(&psi0, first, "psi0 and the deformations")?;
         let n = first.num_nodes();
+        let inv_h = 1.0 / first.spacing()[D - 1] as f32;
+        let reach_u = ustar
+            .iter()
+            .map(|u| {
+                let last = u.data().iter().skip(D - 1).step_by(D);
+                last.fold(0f32, |m, &x| m.max(x.abs())) * inv_h
+            })
+            .collect();
         Ok(Deformer {
             fa: ForwardAdvection::new(first.dims(), first.spacing()),
+            reach_u,
             up: Resampler::new(first.dims(), psi0.dims(), D),
             vsum: vec![0.0; n * fused_columns(D)],
             scratch: Vec::new(),
@@ -1398,12 +1607,40 @@ impl<const D: usize> Deformer<D> {
         Ok(out)
     }
 
-    /// ψ̃ for weights β into `out` (a grid like ψ0's, e.g. the last call's).
+    /// ψ̃ for weights β into `out` (a grid like ψ0's, e.g. the last call's), by
+    /// [`Self::set_vfin`] and [`Self::advect`].
     pub fn deform_into(&mut self, beta: &[f32], out: &mut Grid<D>) -> Result<(), DefoError> {
         check_scalar(out, "output")?;
         check_same_grid(&self.psi0, out, "psi0 and the output")?;
-        self.set_beta(beta)?;
+        self.set_vfin(beta)?;
         self.advect(out.data_mut());
+        Ok(())
+    }
+
+    /// v_fin for weights β as by [`Self::set_beta`] (the same numbers), without its buffers
+    /// and table of targets ([`ForwardAdvection::prepare_push_sums`]): what generation needs.
+    /// Afterwards [`Self::vfin`] is current, but v_sum, v_inv and the forward advection's
+    /// targets are not (`set_beta` sets them).
+    pub fn set_vfin(&mut self, beta: &[f32]) -> Result<(), DefoError> {
+        if beta.len() != self.ustar.len() || beta.iter().any(|b| !b.is_finite()) {
+            return Err(DefoError::Invalid(format!(
+                "{} weights β for {} deformations, or a weight not finite",
+                beta.len(),
+                self.ustar.len()
+            )));
+        }
+        // |v_inv| along the last axis ≤ Σ |1 − β_i| max |u*_i|; a target's floor node and the
+        // one above it lie at most that, rounded up, plus one planes away (with a margin for
+        // rounding)
+        let bound: f32 = beta
+            .iter()
+            .zip(&self.reach_u)
+            .map(|(b, m)| (1.0 - b).abs() * m)
+            .sum();
+        let reach = ((bound * (1.0 + 1e-5) + 1e-3).ceil() as usize).saturating_add(1);
+        let us: Vec<&[f32]> = self.ustar.iter().map(|u| u.data()).collect();
+        self.fa
+            .prepare_push_sums(&us, beta, reach, &mut self.scratch, &mut self.vfin);
         Ok(())
     }
 }
@@ -1450,14 +1687,27 @@ pub(crate) fn regions<const D: usize>(dims: [usize; D], w_dims: [usize; D]) -> [
 /// The refinement of Eq. 20–21: ψ(x) = ψ̃(x − w_j) with w piecewise constant, w_j the vector of
 /// the node of `w`'s grid nearest to x (its region χ_j, [`regions`]).
 pub fn refine<const D: usize>(psi: &Grid<D>, w: &Grid<D>) -> Result<Grid<D>, DefoError> {
+    let mut out = psi.zeros_like(1);
+    refine_into(psi, w, &mut out)?;
+    Ok(out)
+}
+
+/// [`refine`] into `out` (a grid like `psi`'s, e.g. the last call's: no new memory to fault in
+/// per call).
+pub fn refine_into<const D: usize>(
+    psi: &Grid<D>,
+    w: &Grid<D>,
+    out: &mut Grid<D>,
+) -> Result<(), DefoError> {
     check_scalar(psi, "surface")?;
     check_deformation(w, "refinement field")?;
     check_same_box(psi, w, "surface and refinement field")?;
+    check_scalar(out, "output")?;
+    check_same_grid(psi, out, "surface and the output")?;
     let st = Stencil::of(psi);
     let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / psi.spacing()[a] as f32);
     let ws = Stencil::of(w);
     let (wd, data) = (w.data(), psi.data());
-    let mut out = psi.zeros_like(1);
     let nx = st.dims()[0];
     let nearest = regions(st.dims(), ws.dims());
     // the runs of consecutive x-nodes in one region: (first node, end, region along x)
@@ -1506,7 +1756,7 @@ pub fn refine<const D: usize>(psi: &Grid<D>, w: &Grid<D>) -> Result<Grid<D>, Def
                 },
             );
         });
-    Ok(out)
+    Ok(())
 }
 
 mod kernels;

@@ -452,3 +452,66 @@ fn mismatched_inputs_are_rejected() {
     let e = Deformer::new(a, vec![shifted]).unwrap_err();
     assert!(e.to_string().contains("different boxes"), "{e}");
 }
+
+/// `deform` (v_fin straight from the u*_i, no table of targets) against `set_beta` + `advect`
+/// (the training path): the same v_fin and ψ̃ up to the order of the scatter's sums, in 1D–4D,
+/// for weights inside and outside [0, 1], deformations reaching outside the grid (empty
+/// nodes filled in), and grids with and without the slab-parallel scatter.
+fn fused_matches_tabled<const D: usize>(n: usize, defo_n: usize, amp: f64) -> [bool; 2] {
+    let psi0 = sphere::<D>(n, [0.45; D], 0.3);
+    let us: Vec<Grid<D>> = (0..3)
+        .map(|i| {
+            field::<D>(defo_n, |p| {
+                std::array::from_fn(|a| {
+                    amp * (3.0 * p[(a + 1) % D] + i as f64 + a as f64).sin() * (2.0 * p[a]).cos()
+                })
+            })
+        })
+        .collect();
+    let mut d = Deformer::new(psi0.clone(), align(&us).unwrap()).unwrap();
+    let mut seen = [false; 2];
+    for beta in [[0.2f32, 0.7, 1.0], [1.3, -0.4, 0.5]] {
+        let fused = d.deform(&beta).unwrap();
+        let vfin_fused = d.vfin().to_vec();
+        // (filled in, slab-parallel) in the fused call
+        seen[0] |= d.forward_advection().filled_in() > 0;
+        seen[1] |= d.forward_advection().slab_thickness().is_some();
+        d.set_beta(&beta).unwrap();
+        let mut tabled = psi0.zeros_like(1);
+        d.advect(tabled.data_mut());
+        let worst_v = vfin_fused
+            .iter()
+            .zip(d.vfin())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        let worst = fused
+            .data()
+            .iter()
+            .zip(tabled.data())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(
+            worst_v < 1e-5 && worst < 1e-5,
+            "{D}D {beta:?}: {worst_v} {worst}"
+        );
+    }
+    seen
+}
+
+#[test]
+fn fused_forward_advection_matches_the_tabled_one() {
+    let large = [
+        fused_matches_tabled::<1>(40, 30, 0.2),
+        fused_matches_tabled::<2>(30, 24, 0.25),
+        fused_matches_tabled::<3>(14, 12, 0.25),
+        fused_matches_tabled::<4>(9, 9, 0.1),
+    ];
+    assert!(large.iter().all(|s| s[0]), "fill-in not covered: {large:?}");
+    // small deformations: the slab-parallel scatter
+    for seen in [
+        fused_matches_tabled::<2>(30, 40, 0.02),
+        fused_matches_tabled::<4>(16, 16, 0.02),
+    ] {
+        assert!(seen[1], "slab-parallel scatter not covered");
+    }
+}

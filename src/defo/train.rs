@@ -8,7 +8,7 @@
 use super::learn::{grid_loss, refine_loss_and_grad, BetaGradient};
 use super::nets::{DefoNet, NetConfig, ParamNet};
 use super::run::{read_aligned, read_dim, RunError};
-use super::{refine, Deformer};
+use super::{refine_into, Deformer};
 use crate::grid::{AnyGrid, Grid};
 use crate::io::grid::{read_grid, write_grid, write_grid_vtk};
 use crate::io::{self, IoError};
@@ -176,6 +176,8 @@ pub struct Model<const D: usize> {
     deformer: Deformer<D>,
     /// ψ̃ of the last `generate`, kept so that the next one reuses its buffer.
     psi_t: Option<Grid<D>>,
+    /// the last generated SDF's buffer
+    out: Option<Grid<D>>,
 }
 
 impl<const D: usize> Model<D> {
@@ -192,6 +194,7 @@ impl<const D: usize> Model<D> {
             defo,
             deformer,
             psi_t: None,
+            out: None,
         })
     }
 
@@ -266,23 +269,35 @@ impl<const D: usize> Model<D> {
             .map_err(|e| RunError::Defo("deformation".into(), e))
     }
 
-    /// The full method for one α: ψ = ψ̃(x − w) with ψ̃ = ψ0(x − v_fin(f_p(α))).
-    pub fn generate(&mut self, alpha: &[f32]) -> Result<Grid<D>, RunError> {
+    /// The full method for one α: ψ = ψ̃(x − w) with ψ̃ = ψ0(x − v_fin(f_p(α))). The result
+    /// lives in the model's buffer until the next call (which reuses it, as it does ψ̃'s).
+    pub fn generate(&mut self, alpha: &[f32]) -> Result<&Grid<D>, RunError> {
         let beta = self.betas(&[alpha.to_vec()])?.remove(0);
-        if self.json.steps_defo == 0 {
-            return self.deform(&beta);
-        }
-        let mut psi_t = match self.psi_t.take() {
+        let defo_err = |what: &str| {
+            let what = what.to_string();
+            move |e| RunError::Defo(what, e)
+        };
+        let mut out = match self.out.take() {
             Some(g) => g,
             None => self.deformer.psi0().zeros_like(1),
         };
-        self.deformer
-            .deform_into(&beta, &mut psi_t)
-            .map_err(|e| RunError::Defo("deformation".into(), e))?;
-        let w = self.refinements(&[alpha.to_vec()])?.remove(0);
-        let out = refine(&psi_t, &w).map_err(|e| RunError::Defo("refinement".into(), e));
-        self.psi_t = Some(psi_t);
-        out
+        if self.json.steps_defo == 0 {
+            self.deformer
+                .deform_into(&beta, &mut out)
+                .map_err(defo_err("deformation"))?;
+        } else {
+            let mut psi_t = match self.psi_t.take() {
+                Some(g) => g,
+                None => self.deformer.psi0().zeros_like(1),
+            };
+            self.deformer
+                .deform_into(&beta, &mut psi_t)
+                .map_err(defo_err("deformation"))?;
+            let w = self.refinements(&[alpha.to_vec()])?.remove(0);
+            refine_into(&psi_t, &w, &mut out).map_err(defo_err("refinement"))?;
+            self.psi_t = Some(psi_t);
+        }
+        Ok(self.out.insert(out))
     }
 }
 
@@ -724,13 +739,15 @@ fn generate_dim<const D: usize>(
         let clock = std::time::Instant::now();
         let g = m.generate(&af)?;
         seconds += clock.elapsed().as_secs_f64();
-        write_grid(out, &g, Some(a))?;
-        let any = AnyGrid::from_dim(g);
-        if mesh {
-            io::grid::write_surface_vtk(&out.with_extension(""), &any)?;
-        }
-        if vtk {
-            write_grid_vtk(&out.with_extension(""), &any, "sdf")?;
+        write_grid(out, g, Some(a))?;
+        if mesh || vtk {
+            let any = AnyGrid::from_dim(g.clone());
+            if mesh {
+                io::grid::write_surface_vtk(&out.with_extension(""), &any)?;
+            }
+            if vtk {
+                write_grid_vtk(&out.with_extension(""), &any, "sdf")?;
+            }
         }
     }
     Ok(seconds / alphas.len().max(1) as f64)
