@@ -841,6 +841,23 @@ impl<const D: usize> Target<D> {
     }
 }
 
+/// The slab thickness of the parallel scatter for `planes` planes, slabs at least `min` thick,
+/// and `workers` workers: of the thicknesses that leave at least two slabs per parity (for
+/// two workers), the one whose two rounds of parallel slabs (even, then odd) finish first —
+/// each parity takes ⌈slabs / workers⌉ slab-times — the thinnest of equals. E.g. 20 planes,
+/// at least 4 thick, 2 workers: 5 (2 + 2 slabs, 10 plane-times) rather than 4 (3 + 2 slabs,
+/// 3 rounds, 12 plane-times). None when no thickness leaves enough slabs.
+fn slab_thickness(planes: usize, min: usize, workers: usize) -> Option<usize> {
+    let need = 2 * workers.clamp(1, 2);
+    (min.max(1)..=planes)
+        .filter(|&t| planes.div_ceil(t) >= need)
+        .min_by_key(|&t| {
+            let slabs = planes.div_ceil(t);
+            let rounds = slabs.div_ceil(2).div_ceil(workers) + (slabs / 2).div_ceil(workers);
+            (rounds * t, t)
+        })
+}
+
 /// Columns per node of the fused scatter of [`ForwardAdvection::prepare_push`]: the D values
 /// and their weight (column D). (Padding to 8 columns in 4D, for whole-vector corner pairs,
 /// measured 12% slower, though that was before the pair updates were vectorised.)
@@ -980,11 +997,8 @@ impl<const D: usize> ForwardAdvection<D> {
         if planes < 4 {
             return;
         }
-        let thick = reach.saturating_mul(2).max(1);
         let workers = rayon::current_num_threads().max(1);
-        if planes.div_ceil(thick) >= 2 * workers.min(2) {
-            self.slab = Some(thick);
-        }
+        self.slab = slab_thickness(planes, reach.saturating_mul(2).max(1), workers);
     }
 
     /// Scatters `values` (`nc` per node; `None`: the constant 1) to the targets, summed into

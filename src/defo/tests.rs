@@ -515,3 +515,16 @@ fn fused_forward_advection_matches_the_tabled_one() {
         assert!(seen[1], "slab-parallel scatter not covered");
     }
 }
+
+#[test]
+fn slab_thickness_balances_the_two_rounds() {
+    // 20 planes, at least 4 thick, 2 workers: 4 slabs of 5 (2 + 2) beat 5 of 4 (3 + 2)
+    assert_eq!(slab_thickness(20, 4, 2), Some(5));
+    // already balanced: the minimum
+    assert_eq!(slab_thickness(16, 4, 2), Some(4));
+    // one worker: any split costs the whole; the thinnest
+    assert_eq!(slab_thickness(20, 4, 1), Some(4));
+    // too thick for two slabs per parity
+    assert_eq!(slab_thickness(12, 4, 2), None);
+    assert_eq!(slab_thickness(3, 1, 2), None);
+}
