@@ -495,7 +495,7 @@ unsafe fn rows_avx2<const D: usize>(
         let sh = &shifts[j_row + k];
         let (j0, j1) = (i0 as i64 + sh.s[0], i1 as i64 - 1 + sh.s[0]);
         // cells up to one node outside along x stay in the vector path
-        let x_ok = j0 >= -1 && j1 <= nx - 1;
+        let x_ok = j0 >= -1 && j1 < nx;
         let c0 = locate_row(st, idx, sh);
         let done = match row1.as_deref_mut() {
             Some(r1) => {
