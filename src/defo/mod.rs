@@ -1636,11 +1636,18 @@ impl<const D: usize> Deformer<D> {
     /// Afterwards [`Self::vfin`] is current, but v_sum, v_inv and the forward advection's
     /// targets are not (`set_beta` sets them).
     pub fn set_vfin(&mut self, beta: &[f32]) -> Result<(), DefoError> {
-        if beta.len() != self.ustar.len() || beta.iter().any(|b| !b.is_finite()) {
+        if beta.len() != self.ustar.len() {
             return Err(DefoError::Invalid(format!(
-                "{} weights β for {} deformations, or a weight not finite",
+                "{} weights β for {} deformations",
                 beta.len(),
                 self.ustar.len()
+            )));
+        }
+        if let Some(i) = beta.iter().position(|b| !b.is_finite()) {
+            return Err(DefoError::Invalid(format!(
+                "weight β_{} is {} (not finite)",
+                i + 1,
+                beta[i]
             )));
         }
         // |v_inv| along the last axis ≤ Σ |1 − β_i| max |u*_i|; a target's floor node and the

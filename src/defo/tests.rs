@@ -448,6 +448,11 @@ fn mismatched_inputs_are_rejected() {
         .unwrap()
         .set_beta(&[1.0, 2.0]);
     assert!(e.unwrap_err().to_string().contains("2 weights"));
+    let mut d = Deformer::new(a.clone(), vec![w.clone()]).unwrap();
+    let e = d.deform(&[1.0, 2.0]).unwrap_err();
+    assert!(e.to_string().contains("2 weights"), "{e}");
+    let e = d.deform(&[f32::NAN]).unwrap_err();
+    assert!(e.to_string().contains("β_1 is NaN"), "{e}");
     let shifted = Grid::zeros([8, 8], [0.1, 0.0], [1.0 / 7.0; 2], 2).unwrap();
     let e = Deformer::new(a, vec![shifted]).unwrap_err();
     assert!(e.to_string().contains("different boxes"), "{e}");
