@@ -1537,9 +1537,8 @@ impl<const D: usize> Deformer<D> {
         self.ustar.len()
     }
 
-    /// v_sum = Σ β_i u*_i (Eq. 8), v_inv = −Σ (1 − β_i) u*_i (Eq. 9) and v_fin by the forward
-    /// advection v_fin(x + v_inv(x)) = v_sum(x) (Eq. 10).
-    pub fn set_beta(&mut self, beta: &[f32]) -> Result<(), DefoError> {
+    /// One finite weight β_i per deformation.
+    fn check_weights(&self, beta: &[f32]) -> Result<(), DefoError> {
         if beta.len() != self.ustar.len() {
             return Err(DefoError::Invalid(format!(
                 "{} weights β for {} deformations",
@@ -1547,6 +1546,20 @@ impl<const D: usize> Deformer<D> {
                 self.ustar.len()
             )));
         }
+        match beta.iter().position(|b| !b.is_finite()) {
+            Some(i) => Err(DefoError::Invalid(format!(
+                "weight β_{} is {} (not finite)",
+                i + 1,
+                beta[i]
+            ))),
+            None => Ok(()),
+        }
+    }
+
+    /// v_sum = Σ β_i u*_i (Eq. 8), v_inv = −Σ (1 − β_i) u*_i (Eq. 9) and v_fin by the forward
+    /// advection v_fin(x + v_inv(x)) = v_sum(x) (Eq. 10).
+    pub fn set_beta(&mut self, beta: &[f32]) -> Result<(), DefoError> {
+        self.check_weights(beta)?;
         let us: Vec<&[f32]> = self.ustar.iter().map(|u| u.data()).collect();
         let fast = kernels::avx2_fma();
         // v_sum with a weight column of ones (for the fused scatter) and v_inv, per block of
@@ -1636,20 +1649,7 @@ impl<const D: usize> Deformer<D> {
     /// Afterwards [`Self::vfin`] is current, but v_sum, v_inv and the forward advection's
     /// targets are not (`set_beta` sets them).
     pub fn set_vfin(&mut self, beta: &[f32]) -> Result<(), DefoError> {
-        if beta.len() != self.ustar.len() {
-            return Err(DefoError::Invalid(format!(
-                "{} weights β for {} deformations",
-                beta.len(),
-                self.ustar.len()
-            )));
-        }
-        if let Some(i) = beta.iter().position(|b| !b.is_finite()) {
-            return Err(DefoError::Invalid(format!(
-                "weight β_{} is {} (not finite)",
-                i + 1,
-                beta[i]
-            )));
-        }
+        self.check_weights(beta)?;
         // |v_inv| along the last axis ≤ Σ |1 − β_i| max |u*_i|; a target's floor node and the
         // one above it lie at most that, rounded up, plus one planes away (with a margin for
         // rounding)
