@@ -408,12 +408,9 @@ fn locate_row<const D: usize>(st: &Stencil<D>, idx: &[usize; D], sh: &Shift<D>) 
             frac[a] = sh.f[a];
         } else {
             clamped = true;
-            let q = idx[a] as f32 - sh.disp[a];
-            let x = q.clamp(0.0, st.hi[a]);
-            let e = (q - x) * st.spacing[a];
+            let (i, f, e) = st.locate_on(a, idx[a] as f32 - sh.disp[a]);
             d2 += e * e;
-            let i = (x as usize).min(st.imax[a]);
-            frac[a] = x - i as f32;
+            frac[a] = f;
             base += i * st.strides[a];
         }
     }
@@ -544,6 +541,9 @@ unsafe fn run_avx2<const D: usize, const PAIR: bool>(
     mut row1: Option<&mut [f32]>,
 ) -> bool {
     use std::arch::x86_64::*;
+    if PAIR && row1.is_none() {
+        return false;
+    }
     let half = 1usize << (D - 1);
     let nx = st.dims[0];
     let n = data.len();
@@ -614,6 +614,7 @@ unsafe fn run_avx2<const D: usize, const PAIR: bool>(
         };
         let mut t = [0f32; 8];
         if PAIR {
+            // SAFETY: PAIR runs return above without a second row
             let r1 = row1.as_deref_mut().unwrap_unchecked();
             if i + 4 <= nx {
                 _mm_storeu_ps(row0[i..i + 4].as_mut_ptr(), _mm256_castps256_ps128(v));

@@ -105,14 +105,21 @@ impl<const D: usize> Stencil<D> {
         let mut frac = [0f32; D];
         let mut d2 = 0.0;
         for a in 0..D {
-            let x = q[a].clamp(0.0, self.hi[a]);
-            let e = (q[a] - x) * self.spacing[a];
+            let (i, f, e) = self.locate_on(a, q[a]);
             d2 += e * e;
-            let i = (x as usize).min(self.imax[a]);
-            frac[a] = x - i as f32;
+            frac[a] = f;
             base += i * self.strides[a];
         }
         (base, frac, d2)
+    }
+
+    /// Along axis `a`: the cell of coordinate `q` clamped to the grid (0..=n−2, 0 on an axis of
+    /// one node), the fraction within it, and the world distance from `q` to the grid.
+    #[inline(always)]
+    fn locate_on(&self, a: usize, q: f32) -> (usize, f32, f32) {
+        let x = q.clamp(0.0, self.hi[a]);
+        let i = (x as usize).min(self.imax[a]);
+        (i, x - i as f32, (q - x) * self.spacing[a])
     }
 
     /// The 2^D multilinear weights; bit a of the corner number selects the upper node on axis a.
@@ -1089,7 +1096,9 @@ impl<const D: usize> ForwardAdvection<D> {
 
     /// [`Self::prepare_push`] of v_sum by v_inv (Eq. 8–10), both computed node by node from the
     /// aligned deformations `us` (D values per node each) and the weights `beta`: no table of
-    /// targets and no v_sum or v_inv buffers, what generation needs; the same numbers.
+    /// targets and no v_sum or v_inv buffers, what generation needs. The same values and
+    /// targets; where the slab plan differs from the tabled one (it comes from a bound here),
+    /// the sums at a node add up in another order (differences of rounding).
     /// `reach` bounds how many planes along the last axis a target lies from its source
     /// (checked: a target beyond it panics). Leaves no targets for [`Self::push`].
     pub fn prepare_push_sums(
@@ -1205,8 +1214,9 @@ impl<const D: usize> Sources<D> for Tabled<'_, D> {
 }
 
 /// Eq. 8–10 straight from the aligned deformations u*_i and weights β: each node pushes
-/// v_sum = Σ β_i u*_i and its weight 1 to its target by v_inv = −Σ (1 − β_i) u*_i, summed in
-/// the same order as [`Deformer::set_beta`] (so the same numbers), with no table of targets.
+/// v_sum = Σ β_i u*_i and its weight 1 to its target by v_inv = −Σ (1 − β_i) u*_i, both summed
+/// in the same order as [`Deformer::set_beta`] (so the same values and targets), with no table
+/// of targets.
 struct Sums<'a, const D: usize> {
     us: &'a [&'a [f32]],
     beta: &'a [f32],
@@ -1644,7 +1654,8 @@ impl<const D: usize> Deformer<D> {
         Ok(())
     }
 
-    /// v_fin for weights β as by [`Self::set_beta`] (the same numbers), without its buffers
+    /// v_fin for weights β as by [`Self::set_beta`] (up to the order of the scatter's sums, see
+    /// [`ForwardAdvection::prepare_push_sums`]), without its buffers
     /// and table of targets ([`ForwardAdvection::prepare_push_sums`]): what generation needs.
     /// Afterwards [`Self::vfin`] is current, but v_sum, v_inv and the forward advection's
     /// targets are not (`set_beta` sets them).

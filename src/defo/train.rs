@@ -273,10 +273,6 @@ impl<const D: usize> Model<D> {
     /// lives in the model's buffer until the next call (which reuses it, as it does ψ̃'s).
     pub fn generate(&mut self, alpha: &[f32]) -> Result<&Grid<D>, RunError> {
         let beta = self.betas(&[alpha.to_vec()])?.remove(0);
-        let defo_err = |what: &str| {
-            let what = what.to_string();
-            move |e| RunError::Defo(what, e)
-        };
         let mut out = match self.out.take() {
             Some(g) => g,
             None => self.deformer.psi0().zeros_like(1),
@@ -284,7 +280,7 @@ impl<const D: usize> Model<D> {
         if self.json.steps_defo == 0 {
             self.deformer
                 .deform_into(&beta, &mut out)
-                .map_err(defo_err("deformation"))?;
+                .map_err(|e| RunError::Defo("deformation".into(), e))?;
         } else {
             let mut psi_t = match self.psi_t.take() {
                 Some(g) => g,
@@ -292,9 +288,10 @@ impl<const D: usize> Model<D> {
             };
             self.deformer
                 .deform_into(&beta, &mut psi_t)
-                .map_err(defo_err("deformation"))?;
+                .map_err(|e| RunError::Defo("deformation".into(), e))?;
             let w = self.refinements(&[alpha.to_vec()])?.remove(0);
-            refine_into(&psi_t, &w, &mut out).map_err(defo_err("refinement"))?;
+            refine_into(&psi_t, &w, &mut out)
+                .map_err(|e| RunError::Defo("refinement".into(), e))?;
             self.psi_t = Some(psi_t);
         }
         Ok(self.out.insert(out))
