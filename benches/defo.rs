@@ -6,10 +6,13 @@
 //!     cargo bench --bench defo
 //!
 //! `DEFO_BENCH_APPLY_ONLY=1` skips the flow; `DEFO_BENCH_PROFILE=align|set|vfin|advect|refine` only loops
-//! that phase 300 times and prints its time (for `perf record` and A/B runs of two builds).
+//! that phase 300 times and prints its time (for `perf record` and A/B runs of two builds);
+//! with `DEFO_BENCH_MODEL=DIR` on a `defo-train fit` model's ψ0 and aligned deformations
+//! (real flows, e.g. `demo-out/paper-a-4d/model` from `make paper-a-4d`).
 
 use liquid::defo::flow::{optical_flow, scaled_dims, FlowParams};
 use liquid::defo::{advect_sdf, align, align_into, refine, Deformer};
+use liquid::io::grid::read_grid;
 use liquid::metrics::sdf_l2;
 use liquid::Grid;
 use std::time::Instant;
@@ -137,17 +140,35 @@ fn main() {
 
     // DEFO_BENCH_PROFILE=align|set|vfin|advect|refine: only that phase, 300 times (for `perf record`)
     if let Ok(phase) = std::env::var("DEFO_BENCH_PROFILE") {
-        let mut d = Deformer::new(psi0.clone(), align(&us).unwrap()).unwrap();
+        // DEFO_BENCH_MODEL=DIR: a defo-train model's ψ0 and aligned deformations instead
+        let (psi0, us, ustar) = match std::env::var_os("DEFO_BENCH_MODEL") {
+            Some(dir) => {
+                let dir = std::path::PathBuf::from(dir);
+                let read = |name: &str| {
+                    let f = read_grid(&dir.join(name)).expect("model grid");
+                    f.grid.as_dim::<4>().expect("a 4D model").clone()
+                };
+                let ustar: Vec<Grid<4>> = (1..)
+                    .map(|i| dir.join(format!("ustar_{i}.npz")))
+                    .take_while(|p| p.exists())
+                    .map(|p| read(p.file_name().unwrap().to_str().unwrap()))
+                    .collect();
+                (read("psi0.npz"), ustar.clone(), ustar)
+            }
+            None => (psi0.clone(), us.clone(), align(&us).unwrap()),
+        };
+        let beta = &beta[..ustar.len()];
+        let mut d = Deformer::new(psi0.clone(), ustar).unwrap();
         let (mut al, mut scratch) = (Vec::new(), Vec::new());
         let mut out = psi0.zeros_like(1);
-        d.set_beta(&beta).unwrap();
+        d.set_beta(beta).unwrap();
         let w = smooth_field(10, 4.0, 0.03);
         let t = Instant::now();
         for _ in 0..300 {
             match phase.as_str() {
                 "align" => align_into(&us, &mut al, &mut scratch).unwrap(),
-                "set" => d.set_beta(&beta).unwrap(),
-                "vfin" => d.set_vfin(&beta).unwrap(),
+                "set" => d.set_beta(beta).unwrap(),
+                "vfin" => d.set_vfin(beta).unwrap(),
                 "advect" => d.advect(out.data_mut()),
                 "refine" => out = refine(&psi0, &w).unwrap(),
                 other => {

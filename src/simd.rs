@@ -15,6 +15,22 @@ pub(crate) fn avx2_fma() -> bool {
     }
 }
 
+/// Whether this CPU has AVX-512F and AVX-512VL besides AVX2 and FMA (for the few kernels with
+/// an AVX-512 path; the rest stay 256-bit).
+#[inline]
+pub(crate) fn avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        avx2_fma()
+            && std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512vl")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// Runs `f`, compiled for AVX2 and FMA when `fast` (from [`avx2_fma`]) says the CPU has them:
 /// what `f` inlines (the grid loops and samplers) is then vectorised with 256-bit registers.
 #[inline(always)]

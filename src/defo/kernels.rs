@@ -15,7 +15,7 @@
 
 use super::Stencil;
 
-pub(crate) use crate::simd::{avx2_fma, maybe_avx2};
+pub(crate) use crate::simd::{avx2_fma, avx512, maybe_avx2};
 
 /// `out[i] = ψ(q_i)` for the nodes `i = 0..out.len()` of the x-row at `idx` (idx[0] ignored),
 /// with q_i = (i − disp[0][i], idx_1 − disp[1][i], …) in index units, ψ extrapolated outside
@@ -38,9 +38,15 @@ pub(crate) fn sample_sdf_row<const D: usize>(
     #[cfg(target_arch = "x86_64")]
     {
         if data.len() < i32::MAX as usize && avx2_fma() {
-            // SAFETY: the CPU has AVX2 and FMA (checked above); lengths are asserted above and
-            // every gathered index stays inside the grid (see `row_avx2`).
-            let done = unsafe { row_avx2(st, data, idx, disp, out) };
+            // SAFETY: the CPU has AVX2 and FMA, and AVX-512F/VL for `row_avx512` (checked);
+            // lengths are asserted above and every index stays inside the grid (see `row_body`).
+            let (done, _) = unsafe {
+                if avx512() {
+                    row_avx512(st, data, idx, disp, out)
+                } else {
+                    row_avx2(st, data, idx, disp, out)
+                }
+            };
             scalar(st, data, idx, disp, out, done);
             return;
         }
@@ -113,21 +119,61 @@ unsafe fn pair_weights<const D: usize>(
     w
 }
 
-/// Eight nodes at a time; returns how many nodes it did (a multiple of 8).
+/// The entry points of [`row_body`], one per instruction set: `$window` turns the window path
+/// on; the CPU must have `$features`.
+macro_rules! row_entry {
+    ($(#[$doc:meta])* $name:ident, $features:literal, $window:literal) => {
+        $(#[$doc])*
+        ///
+        /// # Safety
+        /// As [`row_body`], and the CPU must have the features this is compiled for.
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        unsafe fn $name<const D: usize>(
+            st: &Stencil<D>,
+            data: &[f32],
+            idx: &[usize; D],
+            disp: &[f32],
+            out: &mut [f32],
+        ) -> (usize, usize) {
+            row_body::<D, $window>(st, data, idx, disp, out)
+        }
+    };
+}
+
+row_entry!(
+    /// [`row_body`] with gathers only (AVX2, FMA).
+    row_avx2, "avx2,fma", false
+);
+row_entry!(
+    /// [`row_body`] with the window path (AVX2, FMA, AVX-512F and AVX-512VL).
+    row_avx512, "avx2,fma,avx512f,avx512vl", true
+);
+
+/// Eight nodes at a time; returns how many nodes it did (all, or a multiple of 8 in rows
+/// shorter than 8) and in how many chunks of eight it took the window path.
+///
+/// The corners are gathered, each x-pair as one 64-bit element — except, with `WINDOW`, in
+/// chunks whose eight positions share their cells on axes 1..D (the same 2^(D−1) rows of the
+/// grid, common where the displacement is smooth: 63% of the chunks of a trained 4D drop
+/// model) and whose x-cells lie within 15 of the first lane's: then each row's 16 floats from
+/// that cell on are two plain loads, and both corners of every lane are picked from them by
+/// one two-register permutation each (AVX-512VL `vpermt2ps`). Same arithmetic, same values.
 ///
 /// # Safety
-/// Needs AVX2 and FMA, `data.len() == st.num_nodes() < i32::MAX` and `disp.len() == D·out.len()`.
-/// Every cell index is clamped to 0..=n−2 on axes with n ≥ 2 (0 otherwise), as in
-/// [`Stencil::sample_sdf`], so base + corner offset + x step is a node of the grid.
+/// Needs AVX2 and FMA (with `WINDOW`, AVX-512F and VL), `data.len() == st.num_nodes() <
+/// i32::MAX` and `disp.len() == D·out.len()`. Every cell index is clamped to 0..=n−2 on axes
+/// with n ≥ 2 (0 otherwise), as in [`Stencil::sample_sdf`], so base + corner offset + x step is
+/// a node of the grid; a window is read only where all its 16 floats are inside `data`.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn row_avx2<const D: usize>(
+#[inline(always)]
+unsafe fn row_body<const D: usize, const WINDOW: bool>(
     st: &Stencil<D>,
     data: &[f32],
     idx: &[usize; D],
     disp: &[f32],
     out: &mut [f32],
-) -> usize {
+) -> (usize, usize) {
     use std::arch::x86_64::*;
     let nx = out.len();
     let lanes = nx / 8 * 8;
@@ -140,11 +186,17 @@ unsafe fn row_avx2<const D: usize>(
     let paired = st.dims[0] > 1;
     let order = _mm256_setr_epi32(0, 1, 4, 5, 2, 3, 6, 7);
     let ptr = data.as_ptr();
-    let mut i0 = 0;
-    while i0 < lanes {
+    // the window path reads 16 floats from each row's first corner on
+    let window_end = st.offsets[(half - 1) << 1] + 16;
+    let mut windows = 0;
+    // chunks of eight from the row's start, and one more ending at the row's end where it
+    // does not end on a chunk (overlapping the last: the same values again)
+    let tail = (lanes < nx && nx >= 8).then_some(nx - 8);
+    for i0 in (0..lanes).step_by(8).chain(tail) {
         let mut base = _mm256_setzero_si256();
         let mut d2 = zero;
         let mut frac = [zero; D];
+        let mut ix = _mm256_setzero_si256();
         for a in 0..D {
             let at = if a == 0 {
                 _mm256_add_ps(_mm256_set1_ps(i0 as f32), iota)
@@ -153,13 +205,45 @@ unsafe fn row_avx2<const D: usize>(
             };
             let q = _mm256_sub_ps(at, _mm256_loadu_ps(disp.as_ptr().add(a * nx + i0)));
             let (x, f) = locate_axis(st, a, q, &mut base);
+            if a == 0 {
+                ix = _mm256_cvtps_epi32(_mm256_sub_ps(x, f));
+            }
             frac[a] = f;
             let e = _mm256_mul_ps(_mm256_sub_ps(q, x), _mm256_set1_ps(st.spacing[a]));
             d2 = _mm256_fmadd_ps(e, e, d2);
         }
         let w = pair_weights(&frac);
         let mut acc = zero;
-        if paired {
+        // the window path: every lane's cells on axes 1..D those of lane 0, its x-cell 0..=14
+        // cells after lane 0's, and the 16 floats of each row inside the grid
+        let window = if WINDOW && paired {
+            let first = _mm256_cvtsi256_si32(base) as usize;
+            let dx = _mm256_sub_epi32(ix, _mm256_broadcastd_epi32(_mm256_castsi256_si128(ix)));
+            let rows = _mm256_sub_epi32(base, ix);
+            let same =
+                _mm256_cmpeq_epi32(rows, _mm256_broadcastd_epi32(_mm256_castsi256_si128(rows)));
+            let near = _mm256_andnot_si256(
+                _mm256_cmpgt_epi32(dx, _mm256_set1_epi32(14)),
+                _mm256_cmpgt_epi32(dx, _mm256_set1_epi32(-1)),
+            );
+            let ok = _mm256_movemask_epi8(_mm256_and_si256(same, near)) == -1
+                && first + window_end <= data.len();
+            ok.then_some((first, dx))
+        } else {
+            None
+        };
+        if let Some((first, dx)) = window {
+            let dx1 = _mm256_add_epi32(dx, _mm256_set1_epi32(1));
+            for (c, wc) in w.iter().enumerate().take(half) {
+                let row = ptr.add(first + st.offsets[c << 1]);
+                let (lo, hi) = (_mm256_loadu_ps(row), _mm256_loadu_ps(row.add(8)));
+                let p0 = _mm256_permutex2var_ps(lo, dx, hi);
+                let p1 = _mm256_permutex2var_ps(lo, dx1, hi);
+                let v = _mm256_fmadd_ps(frac[0], _mm256_sub_ps(p1, p0), p0);
+                acc = _mm256_fmadd_ps(*wc, v, acc);
+            }
+            windows += 1;
+        } else if paired {
             // each x-pair (p0, p1) is gathered as one 64-bit element, four lanes per gather (half
             // the loads of two 8-lane gathers); de-interleaving leaves the lanes in the order
             // 0 1 4 5 2 3 6 7, so the fractions and weights are put in that order too and the
@@ -189,9 +273,8 @@ unsafe fn row_avx2<const D: usize>(
         let dist = _mm256_sqrt_ps(d2);
         let signed = _mm256_or_ps(dist, _mm256_and_ps(acc, sign));
         _mm256_storeu_ps(out.as_mut_ptr().add(i0), _mm256_add_ps(acc, signed));
-        i0 += 8;
     }
-    lanes
+    (if tail.is_some() { nx } else { lanes }, windows)
 }
 
 /// `out[j·D..(j+1)·D] = u(q_j)` for the `n = out.len() / D` positions `q_j` (index units,
@@ -695,6 +778,81 @@ fn blend_x<const D: usize>(
     }
 }
 
+/// `out[i] = scale · (t[lo_i] + frac_i · (t[lo_i + step] − t[lo_i]))`: one component row of a
+/// linear resampling from the source row `t` ([`super::Resampler::x_rows`]). Sixteen outputs
+/// per two-table permutation where the CPU has AVX-512F and `t` has at most 32 values,
+/// otherwise one at a time; the same arithmetic either way.
+#[inline(always)]
+pub(crate) fn lerp_row(
+    t: &[f32],
+    lo: &[u32],
+    frac: &[f32],
+    step: usize,
+    scale: f32,
+    out: &mut [f32],
+) {
+    let n = out.len();
+    assert!(
+        lo.len() >= n && frac.len() >= n,
+        "a source node per target node"
+    );
+    assert!(
+        lo[..n].iter().all(|&i| (i as usize) + step < t.len()),
+        "source nodes inside the row"
+    );
+    #[cfg(target_arch = "x86_64")]
+    {
+        if t.len() <= 32 && avx512() {
+            // SAFETY: the CPU has AVX-512F (checked); the lengths and indices are asserted above
+            unsafe { lerp_row_avx512(t, lo, frac, step, scale, out) };
+            return;
+        }
+    }
+    for ((y, &i0), &f) in out.iter_mut().zip(lo).zip(frac) {
+        let (p, q) = (t[i0 as usize], t[i0 as usize + step]);
+        *y = scale * (p + f * (q - p));
+    }
+}
+
+/// # Safety
+/// The CPU must have AVX-512F; `t.len() ≤ 32`, `lo` and `frac` at least `out.len()` long, and
+/// every `lo_i + step` inside `t`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn lerp_row_avx512(
+    t: &[f32],
+    lo: &[u32],
+    frac: &[f32],
+    step: usize,
+    scale: f32,
+    out: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let mut table = [0f32; 32];
+    table[..t.len()].copy_from_slice(t);
+    let (t0, t1) = (
+        _mm512_loadu_ps(table.as_ptr()),
+        _mm512_loadu_ps(table.as_ptr().add(16)),
+    );
+    let (s, st) = (_mm512_set1_ps(scale), _mm512_set1_epi32(step as i32));
+    let n = out.len();
+    let mut i = 0;
+    while i < n {
+        let m: __mmask16 = if n - i >= 16 {
+            0xffff
+        } else {
+            (1u16 << (n - i)) - 1
+        };
+        let i0 = _mm512_maskz_loadu_epi32(m, lo.as_ptr().add(i).cast());
+        let f = _mm512_maskz_loadu_ps(m, frac.as_ptr().add(i));
+        let p = _mm512_permutex2var_ps(t0, i0, t1);
+        let q = _mm512_permutex2var_ps(t0, _mm512_add_epi32(i0, st), t1);
+        let y = _mm512_mul_ps(s, _mm512_fmadd_ps(f, _mm512_sub_ps(q, p), p));
+        _mm512_mask_storeu_ps(out.as_mut_ptr().add(i), m, y);
+        i += 16;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -768,6 +926,95 @@ mod tests {
         vec_agrees([2, 3, 1, 4]);
         vec_agrees([9, 5, 4]);
         vec_agrees([9, 5]);
+    }
+
+    /// The window path (AVX-512) against the gathers (AVX2) and the scalar sampler on smooth
+    /// displacements, where most chunks share their rows, and on rough ones near the grid's
+    /// end, where some cannot: the same values bit for bit, and both kinds of chunk seen.
+    fn windows_agree<const D: usize>(dims: [usize; D]) -> (usize, usize) {
+        let g = wavy_sphere(dims);
+        let st = Stencil::of(&g);
+        let nx = dims[0];
+        let (mut windows, mut chunks) = (0, 0);
+        for row in 0..g.num_nodes() / nx {
+            let idx = st.unlinear(row * nx);
+            let smooth = row % 3 != 0;
+            let disp: Vec<f32> = (0..D * nx)
+                .map(|k| {
+                    let (a, i) = (k / nx, k % nx);
+                    if smooth {
+                        0.7 * (a as f32 + 1.0) + 0.03 * i as f32 + 0.2 * (row as f32 * 0.3).sin()
+                    } else {
+                        -2.0 + 2.5 * ((k * 37 + row * 11) as f32 * 0.37).sin()
+                    }
+                })
+                .collect();
+            let (mut a, mut b, mut slow) = (vec![0f32; nx], vec![0f32; nx], vec![0f32; nx]);
+            // SAFETY: checked by the callers (AVX-512F/VL); lengths as `sample_sdf_row` asserts
+            let (da, w) = unsafe { row_avx512(&st, g.data(), &idx, &disp, &mut a) };
+            let (db, _) = unsafe { row_avx2(&st, g.data(), &idx, &disp, &mut b) };
+            assert_eq!(da, db);
+            scalar(&st, g.data(), &idx, &disp, &mut slow, 0);
+            for i in 0..da {
+                assert_eq!(
+                    a[i].to_bits(),
+                    b[i].to_bits(),
+                    "{dims:?} row {row} node {i}"
+                );
+                assert!((a[i] - slow[i]).abs() < 2e-6, "{dims:?} row {row} node {i}");
+            }
+            windows += w;
+            chunks += da.div_ceil(8);
+        }
+        (windows, chunks)
+    }
+
+    #[test]
+    fn window_path_matches_the_gathers() {
+        if !avx512() {
+            eprintln!("no AVX-512F/VL on this CPU: the window path is not compiled in here");
+            return;
+        }
+        for (w, c) in [
+            windows_agree([21, 5]),
+            windows_agree([19, 6, 4]),
+            windows_agree([16, 5, 4, 3]),
+            windows_agree([13, 4, 3, 5]),
+        ] {
+            assert!(w > 0 && w < c, "windows in {w} of {c} chunks");
+        }
+    }
+
+    /// [`lerp_row`] against its formula, for source rows the permutation path takes (up to 32
+    /// values) and one it does not, with target rows that end inside a vector.
+    #[test]
+    fn lerp_rows_match_the_formula() {
+        for (ni, no) in [(20usize, 41usize), (32, 63), (33, 40), (2, 5), (1, 7)] {
+            let t: Vec<f32> = (0..ni).map(|i| (i as f32 * 0.7).sin()).collect();
+            let step = (ni > 1) as usize;
+            let (lo, frac): (Vec<u32>, Vec<f32>) = (0..no)
+                .map(|i| {
+                    let x = if no > 1 && ni > 1 {
+                        i as f64 * (ni - 1) as f64 / (no - 1) as f64
+                    } else {
+                        0.0
+                    };
+                    let i0 = (x.floor() as usize).min(ni.saturating_sub(2));
+                    (i0 as u32, (x - i0 as f64) as f32)
+                })
+                .unzip();
+            let mut out = vec![f32::NAN; no];
+            lerp_row(&t, &lo, &frac, step, 1.5, &mut out);
+            for i in 0..no {
+                let (p, q) = (t[lo[i] as usize], t[lo[i] as usize + step]);
+                let want = 1.5 * (p + frac[i] * (q - p));
+                assert!(
+                    (out[i] - want).abs() < 1e-6,
+                    "{ni}→{no} node {i}: {} vs {want}",
+                    out[i]
+                );
+            }
+        }
     }
 
     #[test]

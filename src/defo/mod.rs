@@ -374,22 +374,21 @@ impl<const D: usize> Resampler<D> {
     /// `line` (from[0]·ncomp) receives the source x-line blended over the other axes, `out`
     /// (to[0]·ncomp) the row.
     pub fn row(&self, src: &[f32], idx: &[usize; D], line: &mut [f32], out: &mut [f32]) {
-        self.blend_from(src, idx, 1, line);
+        let len = self.from[0] * self.ncomp;
+        self.blend_from(src, idx, 1, len, line);
         self.lerp_x(line, out);
     }
 
-    /// `dst` (the source's block of axes below `first`, ncomp per node) = the source blended
-    /// over axes `first..D` at the target node `idx`.
+    /// `dst` (one block of `len` values) = the blocks of `src` blended over axes `first..D` at
+    /// the target node `idx`, `src` holding one block per source node of those axes (axis
+    /// `first` fastest).
     #[inline]
-    fn blend_from(&self, src: &[f32], idx: &[usize; D], first: usize, dst: &mut [f32]) {
-        let nc = self.ncomp;
-        let block: usize = self.from[..first].iter().product();
-        let len = block * nc;
+    fn blend_from(&self, src: &[f32], idx: &[usize; D], first: usize, len: usize, dst: &mut [f32]) {
         dst.iter_mut().for_each(|v| *v = 0.0);
         for corner in 0..(1usize << (D - first)) {
             let mut w = 1.0f32;
             let mut off = 0usize;
-            let mut stride = block;
+            let mut stride = 1;
             for a in first..D {
                 let (i0, f) = self.tables[a][idx[a]];
                 let up = (corner >> (a - first)) & 1 == 1;
@@ -401,7 +400,7 @@ impl<const D: usize> Resampler<D> {
             if w == 0.0 {
                 continue;
             }
-            for (l, &x) in dst.iter_mut().zip(&src[off * nc..off * nc + len]) {
+            for (l, &x) in dst.iter_mut().zip(&src[off * len..off * len + len]) {
                 *l += w * x;
             }
         }
@@ -451,32 +450,67 @@ impl<const D: usize> Resampler<D> {
         }
     }
 
-    /// The source field blended over axes 2..D at the target node `idx` (idx[0], idx[1]
-    /// ignored): `plane` receives from[0]·from[1]·ncomp values, from which
+    /// Every source x-row resampled along x, component-major: `rows` receives, per source row
+    /// (nodes along axes 1..D, axis 1 fastest), ncomp rows of to[0] values, component k scaled
+    /// by `scale[k]` — what [`Self::plane_of_rows`] blends.
+    pub fn x_rows(&self, src: &[f32], scale: &[f32], rows: &mut Vec<f32>) {
+        let (nc, ni, no) = (self.ncomp, self.from[0], self.to[0]);
+        assert_eq!(scale.len(), nc, "one scale per component");
+        let n_rows: usize = self.from[1..].iter().product();
+        assert_eq!(src.len(), n_rows * ni * nc, "source field");
+        rows.resize(n_rows * nc * no, 0.0);
+        // the lower source node and the fraction of every target node (the upper node is the
+        // next one, or the same on an axis of one node)
+        let (lo, frac): (Vec<u32>, Vec<f32>) =
+            self.tables[0].iter().map(|&(i, f)| (i as u32, f)).unzip();
+        let step = (ni > 1) as usize;
+        rows.par_chunks_mut(nc * no)
+            .zip(src.par_chunks(ni * nc))
+            .with_min_len(64)
+            .for_each_init(
+                || vec![0f32; ni * nc],
+                |line, (o, s)| {
+                    // the source row component-major, then one target row per component
+                    for (j, v) in s.chunks_exact(nc).enumerate() {
+                        for (k, &x) in v.iter().enumerate() {
+                            line[k * ni + j] = x;
+                        }
+                    }
+                    for ((ok, lk), &sk) in
+                        o.chunks_exact_mut(no).zip(line.chunks_exact(ni)).zip(scale)
+                    {
+                        kernels::lerp_row(lk, &lo, &frac, step, sk, ok);
+                    }
+                },
+            );
+    }
+
+    /// The x-rows of [`Self::x_rows`] blended over axes 2..D at the target node `idx` (idx[0],
+    /// idx[1] ignored): `plane` receives from[1] rows of ncomp·to[0] values, from which
     /// [`Self::row_of_plane`] makes every target row of that (x, y) plane. Per target plane
     /// this blends 2^(D−2) source planes once instead of 2^(D−1) lines per row.
     #[inline]
-    pub fn plane(&self, src: &[f32], idx: &[usize; D], plane: &mut [f32]) {
+    pub fn plane_of_rows(&self, rows: &[f32], idx: &[usize; D], plane: &mut [f32]) {
         assert!(D >= 3, "planes of grids with 3 or more axes");
-        self.blend_from(src, idx, 2, plane);
+        let len = self.from[1] * self.ncomp * self.to[0];
+        self.blend_from(rows, idx, 2, len, plane);
     }
 
-    /// Target row `iy` of a plane from [`Self::plane`]: blended along y into `line`
-    /// (from[0]·ncomp), then along x into `out` (to[0]·ncomp).
+    /// Target row `iy` of a plane from [`Self::plane_of_rows`], blended along y: `out`
+    /// receives ncomp component rows of to[0] values.
     #[inline]
-    pub fn row_of_plane(&self, plane: &[f32], iy: usize, line: &mut [f32], out: &mut [f32]) {
-        let lx = self.from[0] * self.ncomp;
+    pub fn row_of_plane(&self, plane: &[f32], iy: usize, out: &mut [f32]) {
+        let lx = self.ncomp * self.to[0];
         let (i0, f) = self.tables[1][iy];
         let a = &plane[i0 * lx..(i0 + 1) * lx];
         if self.from[1] == 1 {
-            line.copy_from_slice(a);
+            out.copy_from_slice(a);
         } else {
             let b = &plane[(i0 + 1) * lx..(i0 + 2) * lx];
-            for ((l, &p), &q) in line.iter_mut().zip(a).zip(b) {
+            for ((l, &p), &q) in out.iter_mut().zip(a).zip(b) {
                 *l = p + f * (q - p);
             }
         }
-        self.lerp_x(line, out);
     }
 
     /// Resamples `src` (dims `from`) into `dst` (dims `to`).
@@ -605,14 +639,15 @@ pub fn check_scalar<const D: usize>(g: &Grid<D>, what: &str) -> Result<(), DefoE
 }
 
 /// ψ(x) = ψ0(x − s·u(x)) for `u` (D components) on a grid spanning the same box as ψ0 at any
-/// resolution, written into `out` (ψ0's layout). `up` maps u's grid to ψ0's: in 3D and 4D u is
-/// blended over the axes beyond y once per (x, y) plane of ψ0, then per row along y and x (in
-/// 2D per row), so no fine copy of u is made; ψ0 is then sampled along the row eight nodes at a
-/// time where the CPU has AVX2 (`kernels`).
+/// resolution, written into `out` (ψ0's layout). `up` maps u's grid to ψ0's (its scratch keeps
+/// u's x-rows): in 3D and 4D u is resampled along x once per source row, blended over the axes
+/// beyond y once per (x, y) plane of ψ0 and along y per row (in 2D blended and resampled per
+/// row), so no fine copy of u is made; ψ0 is then sampled along the row eight nodes at a time
+/// where the CPU has AVX2 (`kernels`).
 pub fn advect_sdf_into<const D: usize>(
     psi0: &Grid<D>,
     u: &[f32],
-    up: &Resampler<D>,
+    up: &mut Resampler<D>,
     scale: f32,
     out: &mut [f32],
 ) {
@@ -654,38 +689,41 @@ pub fn advect_sdf_into<const D: usize>(
         );
         return;
     }
-    // by (x, y) planes: u blended over the other axes once per plane, then per row along y, x
+    // u resampled along x once per source row (component-major, in index units), then per
+    // (x, y) plane blended over the axes beyond y, and per row along y
     let ny = st.dims()[1];
+    let mut rows = std::mem::take(&mut up.scratch[0]);
+    up.x_rows(u, &inv_h, &mut rows);
+    let upr = &*up;
+    let lx = D * nx;
     out.par_chunks_mut(nx * ny).enumerate().for_each_init(
-        || (scratch(), vec![0f32; up.from[0] * up.from[1] * D]),
-        |((line, row_u, disp), plane), (p, o)| {
+        || (vec![0f32; upr.from[1] * lx], vec![0f32; lx]),
+        |(plane, disp), (p, o)| {
             let mut idx = st.unlinear(p * nx * ny);
             kernels::maybe_avx2(
                 fast,
                 #[inline(always)]
-                || up.plane(u, &idx, plane),
+                || upr.plane_of_rows(&rows, &idx, plane),
             );
             for (iy, o) in o.chunks_exact_mut(nx).enumerate() {
                 idx[1] = iy;
                 kernels::maybe_avx2(
                     fast,
                     #[inline(always)]
-                    || {
-                        up.row_of_plane(plane, iy, line, row_u);
-                        to_disp(row_u, disp);
-                    },
+                    || upr.row_of_plane(plane, iy, disp),
                 );
                 kernels::sample_sdf_row(&st, data, &idx, disp, o);
             }
         },
     );
+    up.scratch[0] = rows;
 }
 
 /// ψ(x) = ψ0(x − s·u(x)) as a new grid.
 pub fn advect_sdf<const D: usize>(psi0: &Grid<D>, u: &Grid<D>, s: f32) -> Grid<D> {
-    let up = Resampler::new(u.dims(), psi0.dims(), D);
+    let mut up = Resampler::new(u.dims(), psi0.dims(), D);
     let mut out = psi0.zeros_like(1);
-    advect_sdf_into(psi0, u.data(), &up, s, out.data_mut());
+    advect_sdf_into(psi0, u.data(), &mut up, s, out.data_mut());
     out
 }
 
@@ -1629,7 +1667,7 @@ impl<const D: usize> Deformer<D> {
 
     /// ψ̃(x) = ψ0(x − v_fin(x)) (Eq. 11) into `out` (ψ0's layout).
     pub fn advect(&mut self, out: &mut [f32]) {
-        advect_sdf_into(&self.psi0, &self.vfin, &self.up, 1.0, out);
+        advect_sdf_into(&self.psi0, &self.vfin, &mut self.up, 1.0, out);
     }
 
     /// ∂v_fin/∂β_i by the same forward advection as v_fin (Eq. 18), into `out`.
