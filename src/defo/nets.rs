@@ -11,11 +11,12 @@
 //! initialisers draw from an unseeded generator) and live in one `VarMap` under the prefixes
 //! `param.` and `defo.`, so that one `model.safetensors` holds both.
 
-use crate::nn::convt::ConvTranspose;
+use crate::nn::convt::{ConvTranspose, Scatter};
 use crate::nn::{register, uniform, Dense};
 use crate::spatial::SplitMix64;
 use candle_core::{DType, Device, Result, Tensor, Var};
 use candle_nn::VarMap;
+use rayon::prelude::*;
 
 /// Architecture and sizes, stored in `model.json`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -157,6 +158,35 @@ impl DefoNet {
         sample.flatten_all()?.to_vec1::<f32>()
     }
 
+    /// The network for inference in plain Rust ([`DefoInference`]), with the current weights.
+    pub fn inference(&self) -> Result<DefoInference> {
+        let dense = |l: &Dense| -> Result<DenseRows> {
+            let w = l.weight();
+            Ok(DenseRows {
+                n_in: w.dims()[1],
+                w: w.flatten_all()?.to_vec1()?,
+                b: l.bias().to_vec1()?,
+            })
+        };
+        let convs = self
+            .convs
+            .iter()
+            .map(|(op, w, b)| {
+                Ok((
+                    op.prepare(&w.as_tensor().flatten_all()?.to_vec1()?),
+                    b.as_tensor().to_vec1()?,
+                ))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(DefoInference {
+            l1: dense(&self.l1)?,
+            l2: dense(&self.l2)?,
+            c0: self.c.channels[0],
+            convs,
+            cell: self.c.cell.clone(),
+        })
+    }
+
     pub fn vars(&self) -> Vec<Var> {
         let mut v = [self.l1.vars(), self.l2.vars()].concat();
         for (_, w, b) in &self.convs {
@@ -167,9 +197,120 @@ impl DefoNet {
     }
 }
 
+/// A dense layer's weight [n_out, n_in] (rows) and bias, copied out of candle.
+#[derive(Debug, Clone)]
+struct DenseRows {
+    n_in: usize,
+    w: Vec<f32>,
+    b: Vec<f32>,
+}
+
+impl DenseRows {
+    /// max(0, W x + b) or W x + b.
+    fn apply(&self, x: &[f32], relu: bool) -> Vec<f32> {
+        self.w
+            .chunks_exact(self.n_in)
+            .zip(&self.b)
+            .map(|(row, &b)| {
+                let y = b + row.iter().zip(x).map(|(w, v)| w * v).sum::<f32>();
+                if relu {
+                    y.max(0.0)
+                } else {
+                    y
+                }
+            })
+            .collect()
+    }
+}
+
+/// [`DefoNet::forward`] for one α without candle, what `generate` runs: the weights copied
+/// and the transposed convolutions' plans made once ([`ConvTranspose::prepare`]), activations
+/// kept channels last between the layers, so the result comes out in the grid's layout (nodes
+/// × D, x fastest) with no transposition. The same operations as the candle graph, in
+/// another order of summation (differences of rounding).
+#[derive(Debug, Clone)]
+pub struct DefoInference {
+    l1: DenseRows,
+    l2: DenseRows,
+    c0: usize,
+    convs: Vec<(Scatter, Vec<f32>)>,
+    cell: Vec<f32>,
+}
+
+impl DefoInference {
+    /// w = f_d(α) as grid data (nodes × D, x fastest, world units).
+    pub fn forward(&self, alpha: &[f32]) -> Vec<f32> {
+        let h = self.l1.apply(alpha, false);
+        let h: Vec<f32> = h.iter().map(|v| v.max(0.0)).collect();
+        let x = self.l2.apply(&h, true);
+        // [C0, nodes] → [nodes, C0]
+        let n0 = x.len() / self.c0;
+        let mut cur: Vec<f32> = (0..n0 * self.c0)
+            .map(|j| x[(j % self.c0) * n0 + j / self.c0])
+            .collect();
+        let last = self.convs.len() - 1;
+        for (k, (plan, bias)) in self.convs.iter().enumerate() {
+            let c = plan.conv();
+            let nout: usize = c.output().iter().product();
+            let mut out = vec![0f32; nout * c.c_out];
+            plan.forward_one(&cur, &mut out);
+            let scale: Vec<f32> = if k == last {
+                self.cell.clone()
+            } else {
+                vec![1.0; c.c_out]
+            };
+            out.par_chunks_mut(4096 * c.c_out).for_each(|o| {
+                for node in o.chunks_exact_mut(c.c_out) {
+                    for ((v, &b), &s) in node.iter_mut().zip(bias).zip(&scale) {
+                        let y = *v + b;
+                        *v = if k == last { y * s } else { y.max(0.0) };
+                    }
+                }
+            });
+            cur = out;
+        }
+        cur
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The plain-Rust inference against the candle graph, with nonzero biases everywhere (the
+    /// initial ones are zero) and an α that makes some ReLUs cut.
+    #[test]
+    fn inference_matches_the_candle_forward() {
+        let vm = VarMap::new();
+        let c = NetConfig {
+            n: 3,
+            dim: 4,
+            hidden_param: 16,
+            hidden_defo: 8,
+            base: vec![2, 3, 2, 2],
+            channels: vec![5, 3, 4],
+            cell: vec![0.1, 0.2, 0.3, 0.4],
+        };
+        let mut rng = SplitMix64(7);
+        let d = DefoNet::new(&vm, &c, &mut rng).unwrap();
+        for v in d.vars() {
+            if v.as_tensor().rank() == 1 {
+                let n = v.as_tensor().dims()[0];
+                let b = Tensor::from_vec(uniform(&mut rng, n, 0.5), n, &Device::Cpu).unwrap();
+                v.set(&b).unwrap();
+            }
+        }
+        let alpha = [0.3f32, 0.9, 0.1];
+        let a = Tensor::from_vec(alpha.to_vec(), (1, 3), &Device::Cpu).unwrap();
+        let want = DefoNet::grid_data(&d.forward(&a).unwrap(), 0).unwrap();
+        let got = d.inference().unwrap().forward(&alpha);
+        assert_eq!(got.len(), want.len());
+        let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
+        assert!(scale > 0.0);
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert!((g - w).abs() <= 1e-5 * scale, "value {i}: {g} vs {w}");
+        }
+    }
 
     #[test]
     fn networks_have_the_documented_shapes_and_start_at_beta_equals_alpha() {

@@ -6,7 +6,7 @@
 //! (`ustar_%d.npz`), so that it is self-contained.
 
 use super::learn::{grid_loss, refine_loss_and_grad, BetaGradient};
-use super::nets::{DefoNet, NetConfig, ParamNet};
+use super::nets::{DefoInference, DefoNet, NetConfig, ParamNet};
 use super::run::{read_aligned, read_dim, RunError};
 use super::{refine_into, Deformer};
 use crate::grid::{AnyGrid, Grid};
@@ -178,6 +178,9 @@ pub struct Model<const D: usize> {
     psi_t: Option<Grid<D>>,
     /// the last generated SDF's buffer
     out: Option<Grid<D>>,
+    /// The deformation network for inference, made from the weights on the first `generate`;
+    /// dropped whenever they change (`fit`'s optimiser steps).
+    defo_inf: Option<DefoInference>,
 }
 
 impl<const D: usize> Model<D> {
@@ -195,6 +198,7 @@ impl<const D: usize> Model<D> {
             deformer,
             psi_t: None,
             out: None,
+            defo_inf: None,
         })
     }
 
@@ -270,9 +274,12 @@ impl<const D: usize> Model<D> {
     }
 
     /// The full method for one α: ψ = ψ̃(x − w) with ψ̃ = ψ0(x − v_fin(f_p(α))). The result
-    /// lives in the model's buffer until the next call (which reuses it, as it does ψ̃'s).
+    /// lives in the model's buffer until the next call (which reuses it, as it does ψ̃'s). The
+    /// deformation network runs alongside the assembly of ψ̃ (they are independent), in plain
+    /// Rust ([`DefoInference`]).
     pub fn generate(&mut self, alpha: &[f32]) -> Result<&Grid<D>, RunError> {
         let beta = self.betas(&[alpha.to_vec()])?.remove(0);
+        let deformation = |e| RunError::Defo("deformation".into(), e);
         let mut out = match self.out.take() {
             Some(g) => g,
             None => self.deformer.psi0().zeros_like(1),
@@ -280,16 +287,23 @@ impl<const D: usize> Model<D> {
         if self.json.steps_defo == 0 {
             self.deformer
                 .deform_into(&beta, &mut out)
-                .map_err(|e| RunError::Defo("deformation".into(), e))?;
+                .map_err(deformation)?;
         } else {
+            if self.defo_inf.is_none() {
+                let inf = self.defo.inference();
+                self.defo_inf = Some(inf.map_err(nn_err("deformation network"))?);
+            }
             let mut psi_t = match self.psi_t.take() {
                 Some(g) => g,
                 None => self.deformer.psi0().zeros_like(1),
             };
-            self.deformer
-                .deform_into(&beta, &mut psi_t)
-                .map_err(|e| RunError::Defo("deformation".into(), e))?;
-            let w = self.refinements(&[alpha.to_vec()])?.remove(0);
+            let (deformer, inf) = (&mut self.deformer, self.defo_inf.as_ref());
+            let (done, w) = rayon::join(
+                || deformer.deform_into(&beta, &mut psi_t),
+                || inf.map(|n| n.forward(alpha)),
+            );
+            done.map_err(deformation)?;
+            let w = self.w_grid_like(w.expect("the inference network, made above"));
             refine_into(&psi_t, &w, &mut out)
                 .map_err(|e| RunError::Defo("refinement".into(), e))?;
             self.psi_t = Some(psi_t);
@@ -546,6 +560,8 @@ fn fit_dim<const D: usize>(
                 .and_then(|t| t + reg)
                 .map_err(&e)?;
             opt.backward_step(&surrogate).map_err(&e)?;
+            // the inference copy of the network is stale now
+            model.defo_inf = None;
             losses.push(l);
             model.json.steps_defo += 1;
             bar.inc(1);

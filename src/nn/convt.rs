@@ -189,20 +189,11 @@ impl ConvTranspose {
     /// end), or, for batches of at least one sample per worker, the samples. Compiled for
     /// AVX2+FMA where the CPU has them.
     pub fn forward(&self, input: &[f32], weight: &[f32], batch: usize) -> Vec<f32> {
-        let (ci, co, k) = (self.c_in, self.c_out, self.kernel);
+        let (ci, co) = (self.c_in, self.c_out);
         let nin: usize = self.input.iter().product();
-        let out_dims = self.output();
-        let nout: usize = out_dims.iter().product();
+        let nout: usize = self.output().iter().product();
         let x = Self::channels_last(input, batch, ci, nin);
-        let w = self.relayout(weight, |tap, i, o| {
-            ((tap / k * ci + i) * k + tap % k) * co + o
-        });
-        let plan = Scatter {
-            conv: self,
-            table: self.scatter_table(),
-            out_strides: Self::strides(&out_dims),
-            w,
-        };
+        let plan = self.prepare(weight);
         let fast = crate::simd::avx2_fma();
         let mut out = vec![0f32; batch * nout * co];
         let workers = rayon::current_num_threads().clamp(1, 8);
@@ -211,31 +202,31 @@ impl ConvTranspose {
                 .zip(x.par_chunks(nin * ci))
                 .for_each(|(o, xb)| plan.run(fast, xb, 0..nin, o));
         } else {
-            let chunk = nin.div_ceil(workers);
             for (o, xb) in out.chunks_mut(nout * co).zip(x.chunks(nin * ci)) {
-                let parts: Vec<Vec<f32>> = (0..workers)
-                    .into_par_iter()
-                    .map(|t| {
-                        let mut buf = vec![0f32; nout * co];
-                        plan.run(
-                            fast,
-                            xb,
-                            (t * chunk).min(nin)..((t + 1) * chunk).min(nin),
-                            &mut buf,
-                        );
-                        buf
-                    })
-                    .collect();
-                o.par_chunks_mut(4096).enumerate().for_each(|(j, o)| {
-                    for p in &parts {
-                        for (y, &v) in o.iter_mut().zip(&p[j * 4096..]) {
-                            *y += v;
-                        }
-                    }
-                });
+                plan.forward_one(xb, o);
             }
         }
         Self::channels_first(&out, batch, co, nout)
+    }
+
+    /// The forward pass's plan for `weight` ([C_in, C_out, K^D]): for running it on many
+    /// inputs with [`Scatter::forward_one`] (inference), the weight re-laid once.
+    pub fn prepare(&self, weight: &[f32]) -> Scatter {
+        let (ci, co, k) = (self.c_in, self.c_out, self.kernel);
+        assert_eq!(
+            weight.len(),
+            ci * co * self.taps(),
+            "transposed convolution weight"
+        );
+        let w = self.relayout(weight, |tap, i, o| {
+            ((tap / k * ci + i) * k + tap % k) * co + o
+        });
+        Scatter {
+            conv: self.clone(),
+            table: self.scatter_table(),
+            out_strides: Self::strides(&self.output()),
+            w,
+        }
     }
 
     /// ∂L/∂input from ∂L/∂output.
@@ -333,9 +324,10 @@ impl ConvTranspose {
     }
 }
 
-/// The forward pass's plan ([`ConvTranspose::forward`]).
-struct Scatter<'a> {
-    conv: &'a ConvTranspose,
+/// The forward pass's plan ([`ConvTranspose::forward`], [`ConvTranspose::prepare`]).
+#[derive(Debug, Clone)]
+pub struct Scatter {
+    conv: ConvTranspose,
     /// Per axis, per input index: the (output index, tap) pairs it reaches.
     table: Vec<Vec<Vec<(usize, usize)>>>,
     out_strides: Vec<usize>,
@@ -343,7 +335,43 @@ struct Scatter<'a> {
     w: Vec<f32>,
 }
 
-impl Scatter<'_> {
+impl Scatter {
+    /// The geometry it runs.
+    pub fn conv(&self) -> &ConvTranspose {
+        &self.conv
+    }
+
+    /// One sample, channels last: `x` [N_in, C_in] → `out` [N_out, C_out] (overwritten). The
+    /// input nodes are split among the workers, each with its own output buffer, summed at the
+    /// end.
+    pub fn forward_one(&self, x: &[f32], out: &mut [f32]) {
+        let c = &self.conv;
+        let nin: usize = c.input.iter().product();
+        let nout: usize = c.output().iter().product();
+        assert_eq!(x.len(), nin * c.c_in, "transposed convolution input");
+        assert_eq!(out.len(), nout * c.c_out, "transposed convolution output");
+        let fast = crate::simd::avx2_fma();
+        let workers = rayon::current_num_threads().clamp(1, 8);
+        let chunk = nin.div_ceil(workers);
+        let parts: Vec<Vec<f32>> = (0..workers)
+            .into_par_iter()
+            .map(|t| {
+                let mut buf = vec![0f32; out.len()];
+                let nodes = (t * chunk).min(nin)..((t + 1) * chunk).min(nin);
+                self.run(fast, x, nodes, &mut buf);
+                buf
+            })
+            .collect();
+        out.par_chunks_mut(4096).enumerate().for_each(|(j, o)| {
+            o.fill(0.0);
+            for p in &parts {
+                for (y, &v) in o.iter_mut().zip(&p[j * 4096..]) {
+                    *y += v;
+                }
+            }
+        });
+    }
+
     /// Adds the contributions of the input nodes `nodes` of one sample `x` (channels last)
     /// into `out` (channels last), compiled for AVX2 and FMA where `fast` (a function of its
     /// own, so that the loops are, whatever the inliner decides).
@@ -351,12 +379,7 @@ impl Scatter<'_> {
         #[cfg(target_arch = "x86_64")]
         {
             #[target_feature(enable = "avx2,fma")]
-            unsafe fn avx2(
-                s: &Scatter<'_>,
-                x: &[f32],
-                nodes: std::ops::Range<usize>,
-                out: &mut [f32],
-            ) {
+            unsafe fn avx2(s: &Scatter, x: &[f32], nodes: std::ops::Range<usize>, out: &mut [f32]) {
                 s.body(x, nodes, out)
             }
             if fast {
@@ -370,7 +393,7 @@ impl Scatter<'_> {
 
     #[inline(always)]
     fn body(&self, x: &[f32], nodes: std::ops::Range<usize>, out: &mut [f32]) {
-        let c = self.conv;
+        let c = &self.conv;
         let (ci, co, k, d) = (c.c_in, c.c_out, c.kernel, c.dim());
         let mut nz: Vec<(usize, f32)> = Vec::with_capacity(ci);
         for n in nodes {
