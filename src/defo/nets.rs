@@ -277,20 +277,25 @@ impl DefoInference {
 mod tests {
     use super::*;
 
+    /// A small 4D configuration for three parameters.
+    fn small_4d(base: Vec<usize>, channels: Vec<usize>, cell: Vec<f32>) -> NetConfig {
+        NetConfig {
+            n: 3,
+            dim: 4,
+            hidden_param: 16,
+            hidden_defo: 8,
+            base,
+            channels,
+            cell,
+        }
+    }
+
     /// The plain-Rust inference against the candle graph, with nonzero biases everywhere (the
     /// initial ones are zero) and an α that makes some ReLUs cut.
     #[test]
     fn inference_matches_the_candle_forward() {
         let vm = VarMap::new();
-        let c = NetConfig {
-            n: 3,
-            dim: 4,
-            hidden_param: 16,
-            hidden_defo: 8,
-            base: vec![2, 3, 2, 2],
-            channels: vec![5, 3, 4],
-            cell: vec![0.1, 0.2, 0.3, 0.4],
-        };
+        let c = small_4d(vec![2, 3, 2, 2], vec![5, 3, 4], vec![0.1, 0.2, 0.3, 0.4]);
         let mut rng = SplitMix64(7);
         let d = DefoNet::new(&vm, &c, &mut rng).unwrap();
         for v in d.vars() {
@@ -315,15 +320,7 @@ mod tests {
     #[test]
     fn networks_have_the_documented_shapes_and_start_at_beta_equals_alpha() {
         let vm = VarMap::new();
-        let c = NetConfig {
-            n: 3,
-            dim: 4,
-            hidden_param: 16,
-            hidden_defo: 8,
-            base: vec![2, 2, 3, 2],
-            channels: vec![4, 3, 4],
-            cell: vec![0.1; 4],
-        };
+        let c = small_4d(vec![2, 2, 3, 2], vec![4, 3, 4], vec![0.1; 4]);
         let mut rng = SplitMix64(1);
         let p = ParamNet::new(&vm, &c, &mut rng).unwrap();
         let d = DefoNet::new(&vm, &c, &mut rng).unwrap();
