@@ -1477,10 +1477,11 @@ fn scatter_one<const D: usize, const NC: usize, A: Accumulate>(
         let mut sv = [0f32; PAIR_LANES];
         sv[..nc].copy_from_slice(&v[..nc]);
         sv.copy_within(..nc, nc);
-        let mut wv = [0f32; PAIR_LANES];
         for c in (0..(1 << D)).step_by(2) {
-            wv[..nc].fill(w[c]);
-            wv[nc..2 * nc].fill(w[c + 1]);
+            // the pair's weights lane by lane, built as one array (filled in two halves on the
+            // stack, its wide loads stalled on the narrower stores)
+            let (w0, w1) = (w[c], w[c + 1]);
+            let wv: [f32; PAIR_LANES] = std::array::from_fn(|k| if k < nc { w0 } else { w1 });
             let dst = buf.span((b + st.offsets[c]) * nc, 2 * nc);
             for ((d, &x), &wk) in dst.iter_mut().zip(&sv[..2 * nc]).zip(&wv[..2 * nc]) {
                 *d += wk * x;
