@@ -1068,9 +1068,7 @@ impl<const D: usize> ForwardAdvection<D> {
         let st = self.st;
         let n = st.num_nodes();
         let mut filled: Vec<bool> = self.weight.iter().map(|&w| w > EMPTY_WEIGHT).collect();
-        self.fill_cells.clear();
-        self.fill_start.clear();
-        self.fill_nbrs.clear();
+        self.clear_fill();
         if !filled.iter().any(|&f| f) {
             return;
         }
@@ -1103,6 +1101,13 @@ impl<const D: usize> ForwardAdvection<D> {
             frontier = rest;
         }
         self.fill_start.push(self.fill_nbrs.len() as u32);
+    }
+
+    /// No node to fill in.
+    fn clear_fill(&mut self) {
+        self.fill_cells.clear();
+        self.fill_start.clear();
+        self.fill_nbrs.clear();
     }
 
     /// Pushes `values` (D components per node) forward: `out` = the normalised, filled-in
@@ -1175,32 +1180,45 @@ impl<const D: usize> ForwardAdvection<D> {
     }
 
     /// The fused scatter's sums (`scratch`, [`fused_columns`] per node) into the weights and
-    /// `out`, then the fill-in plan and the normalisation.
+    /// `out`, normalised in the same pass, then the fill-in (planned only where some node
+    /// received nothing).
     fn take_sums(&mut self, scratch: &[f32], out: &mut [f32]) {
         let nc = fused_columns(D);
         let fast = kernels::avx2_fma();
-        self.weight
+        let empty: usize = self
+            .weight
             .par_chunks_mut(4096)
             .zip(out.par_chunks_mut(4096 * D))
             .zip(scratch.par_chunks(4096 * nc))
-            .for_each(|((w, o), s)| {
+            .map(|((w, o), s)| {
                 kernels::maybe_avx2(
                     fast,
                     #[inline(always)]
                     || {
+                        let mut empty = 0;
                         for ((w, o), s) in w
                             .iter_mut()
                             .zip(o.chunks_exact_mut(D))
                             .zip(s.chunks_exact(nc))
                         {
-                            o.copy_from_slice(&s[..D]);
                             *w = s[D];
+                            empty += (s[D] <= EMPTY_WEIGHT) as usize;
+                            let inv = if s[D] > EMPTY_WEIGHT { 1.0 / s[D] } else { 0.0 };
+                            for (o, &v) in o.iter_mut().zip(&s[..D]) {
+                                *o = v * inv;
+                            }
                         }
+                        empty
                     },
                 )
-            });
-        self.plan_fill();
-        self.finish(out);
+            })
+            .sum();
+        if empty > 0 {
+            self.plan_fill();
+        } else {
+            self.clear_fill();
+        }
+        self.fill_in(out);
     }
 
     /// Normalises scattered sums by the received weight and fills the empty nodes.
@@ -1215,6 +1233,11 @@ impl<const D: usize> ForwardAdvection<D> {
                     o.iter_mut().for_each(|v| *v *= inv);
                 }
             });
+        self.fill_in(out);
+    }
+
+    /// Fills the nodes that received nothing, layer by layer ([`Self::plan_fill`]).
+    fn fill_in(&self, out: &mut [f32]) {
         for (k, &cell) in self.fill_cells.iter().enumerate() {
             let (s, e) = (self.fill_start[k] as usize, self.fill_start[k + 1] as usize);
             let mut acc = [0f32; D];
