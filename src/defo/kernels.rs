@@ -40,14 +40,14 @@ pub(crate) fn sample_sdf_row<const D: usize>(
         if data.len() < i32::MAX as usize && avx2_fma() {
             // SAFETY: the CPU has AVX2 and FMA, and AVX-512F/VL for `row_avx512` (checked);
             // lengths are asserted above and every index stays inside the grid (see `row_body`).
-            let (done, _) = unsafe {
+            let done = unsafe {
                 if avx512() {
-                    row_avx512(st, data, idx, disp, out)
+                    row16_avx512(st, data, idx, disp, out)
                 } else {
                     row_avx2(st, data, idx, disp, out)
                 }
             };
-            scalar(st, data, idx, disp, out, done);
+            scalar(st, data, idx, disp, out, done.nodes);
             return;
         }
     }
@@ -119,39 +119,33 @@ unsafe fn pair_weights<const D: usize>(
     w
 }
 
-/// The entry points of [`row_body`], one per instruction set: `$window` turns the window path
-/// on; the CPU must have `$features`.
-macro_rules! row_entry {
-    ($(#[$doc:meta])* $name:ident, $features:literal, $window:literal) => {
-        $(#[$doc])*
-        ///
-        /// # Safety
-        /// As [`row_body`], and the CPU must have the features this is compiled for.
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = $features)]
-        unsafe fn $name<const D: usize>(
-            st: &Stencil<D>,
-            data: &[f32],
-            idx: &[usize; D],
-            disp: &[f32],
-            out: &mut [f32],
-        ) -> (usize, usize) {
-            row_body::<D, $window>(st, data, idx, disp, out)
-        }
-    };
+/// [`row_body`] with gathers only.
+///
+/// # Safety
+/// As [`row_body`]; the CPU must have AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn row_avx2<const D: usize>(
+    st: &Stencil<D>,
+    data: &[f32],
+    idx: &[usize; D],
+    disp: &[f32],
+    out: &mut [f32],
+) -> RowDone {
+    row_body::<D, false>(st, data, idx, disp, out)
 }
 
-row_entry!(
-    /// [`row_body`] with gathers only (AVX2, FMA).
-    row_avx2, "avx2,fma", false
-);
-row_entry!(
-    /// [`row_body`] with the window path (AVX2, FMA, AVX-512F and AVX-512VL).
-    row_avx512, "avx2,fma,avx512f,avx512vl", true
-);
+/// What a row kernel did: the nodes (from the row's start), and of its chunks counted in
+/// eights, how many in all and how many by the window path.
+#[cfg(target_arch = "x86_64")]
+#[derive(Debug, Clone, Copy)]
+struct RowDone {
+    nodes: usize,
+    eights: usize,
+    windows: usize,
+}
 
-/// Eight nodes at a time; returns how many nodes it did (all, or a multiple of 8 in rows
-/// shorter than 8) and in how many chunks of eight it took the window path.
+/// Eight nodes at a time; does all the nodes, or a multiple of 8 in rows shorter than 8.
 ///
 /// The corners are gathered, each x-pair as one 64-bit element — except, with `WINDOW`, in
 /// chunks whose eight positions share their cells on axes 1..D (the same 2^(D−1) rows of the
@@ -173,13 +167,223 @@ unsafe fn row_body<const D: usize, const WINDOW: bool>(
     idx: &[usize; D],
     disp: &[f32],
     out: &mut [f32],
-) -> (usize, usize) {
-    use std::arch::x86_64::*;
+) -> RowDone {
     let nx = out.len();
     let lanes = nx / 8 * 8;
+    // chunks of eight from the row's start, and one more ending at the row's end where it
+    // does not end on a chunk (overlapping the last: the same values again)
+    let tail = (lanes < nx && nx >= 8).then_some(nx - 8);
+    let mut done = RowDone {
+        nodes: if tail.is_some() { nx } else { lanes },
+        eights: 0,
+        windows: 0,
+    };
+    for i0 in (0..lanes).step_by(8).chain(tail) {
+        done.windows += chunk8::<D, WINDOW>(st, data, idx, disp, out, i0) as usize;
+        done.eights += 1;
+    }
+    done
+}
+
+/// [`row_body`] sixteen nodes at a time (AVX-512): chunks whose 16 positions share their rows
+/// on axes 1..D and whose x-cells lie within 30 of the first lane's blend from a 32-float
+/// window of each row (two loads, `vpermt2ps` on 512-bit registers), so the per-chunk work
+/// of locating and weighting serves twice the nodes; any other chunk is done as two chunks of
+/// eight ([`chunk8`]). Same arithmetic, same values. Rows shorter than 16 take [`row_body`].
+///
+/// # Safety
+/// As [`row_body`]; the CPU must have AVX2, FMA, AVX-512F and AVX-512VL.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
+unsafe fn row16_avx512<const D: usize>(
+    st: &Stencil<D>,
+    data: &[f32],
+    idx: &[usize; D],
+    disp: &[f32],
+    out: &mut [f32],
+) -> RowDone {
+    use std::arch::x86_64::*;
+    let nx = out.len();
+    if nx < 16 || st.dims[0] < 2 {
+        return row_body::<D, true>(st, data, idx, disp, out);
+    }
+    let half = 1usize << (D - 1);
+    let iota = _mm512_setr_ps(
+        0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0, 15.0,
+    );
+    let zero = _mm512_setzero_ps();
+    let ptr = data.as_ptr();
+    let window_end = st.offsets[(half - 1) << 1] + 32;
+    let lanes = nx / 16 * 16;
+    let tail = (lanes < nx).then_some(nx - 16);
+    let lane0 = |v: __m512i| _mm512_broadcastd_epi32(_mm512_castsi512_si128(v));
+    let mut done = RowDone {
+        nodes: nx,
+        eights: 0,
+        windows: 0,
+    };
+    for i0 in (0..lanes).step_by(16).chain(tail) {
+        done.eights += 2;
+        let mut base = _mm512_setzero_si512();
+        let mut d2 = zero;
+        let mut frac = [zero; D];
+        let mut ix = _mm512_setzero_si512();
+        for a in 0..D {
+            let at = if a == 0 {
+                _mm512_add_ps(_mm512_set1_ps(i0 as f32), iota)
+            } else {
+                _mm512_set1_ps(idx[a] as f32)
+            };
+            let q = _mm512_sub_ps(at, _mm512_loadu_ps(disp.as_ptr().add(a * nx + i0)));
+            // as `locate_axis`
+            let x = _mm512_min_ps(_mm512_max_ps(q, zero), _mm512_set1_ps(st.hi[a]));
+            let i = _mm512_min_epi32(_mm512_cvttps_epi32(x), _mm512_set1_epi32(st.imax[a] as i32));
+            base = _mm512_add_epi32(
+                base,
+                _mm512_mullo_epi32(i, _mm512_set1_epi32(st.strides[a] as i32)),
+            );
+            frac[a] = _mm512_sub_ps(x, _mm512_cvtepi32_ps(i));
+            if a == 0 {
+                ix = i;
+            }
+            let e = _mm512_mul_ps(_mm512_sub_ps(q, x), _mm512_set1_ps(st.spacing[a]));
+            d2 = _mm512_fmadd_ps(e, e, d2);
+        }
+        let first = _mm_cvtsi128_si32(_mm512_castsi512_si128(base)) as usize;
+        let dx = _mm512_sub_epi32(ix, lane0(ix));
+        let rows = _mm512_sub_epi32(base, ix);
+        let ok = _mm512_cmpeq_epi32_mask(rows, lane0(rows)) == 0xffff
+            && _mm512_cmple_epu32_mask(dx, _mm512_set1_epi32(30)) == 0xffff
+            && first + window_end <= data.len();
+        if !ok {
+            // as two chunks of eight, from the positions located here
+            for (h, i) in [(0, i0), (1, i0 + 8)] {
+                let (lo256, hi256) = (
+                    |v: __m512| _mm512_castps512_ps256(v),
+                    |v: __m512| _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(v))),
+                );
+                let (lo_i, hi_i) = (
+                    |v: __m512i| _mm512_castsi512_si256(v),
+                    |v: __m512i| _mm512_extracti64x4_epi64::<1>(v),
+                );
+                let cells = if h == 0 {
+                    Cells8 {
+                        base: lo_i(base),
+                        ix: lo_i(ix),
+                        frac: frac.map(lo256),
+                        d2: lo256(d2),
+                    }
+                } else {
+                    Cells8 {
+                        base: hi_i(base),
+                        ix: hi_i(ix),
+                        frac: frac.map(hi256),
+                        d2: hi256(d2),
+                    }
+                };
+                done.windows += blend8::<D, true>(st, data, cells, out, i) as usize;
+            }
+            continue;
+        }
+        // the multilinear weights of the x-pairs, as `pair_weights`
+        let mut w = [zero; 8];
+        w[0] = _mm512_set1_ps(1.0);
+        let mut len = 1;
+        for f in frac.iter().skip(1) {
+            for c in 0..len {
+                w[c + len] = _mm512_mul_ps(w[c], *f);
+                w[c] = _mm512_sub_ps(w[c], w[c + len]);
+            }
+            len *= 2;
+        }
+        let dx1 = _mm512_add_epi32(dx, _mm512_set1_epi32(1));
+        let mut acc = zero;
+        for (c, wc) in w.iter().enumerate().take(half) {
+            let row = ptr.add(first + st.offsets[c << 1]);
+            let (lo, hi) = (_mm512_loadu_ps(row), _mm512_loadu_ps(row.add(16)));
+            let p0 = _mm512_permutex2var_ps(lo, dx, hi);
+            let p1 = _mm512_permutex2var_ps(lo, dx1, hi);
+            let v = _mm512_fmadd_ps(frac[0], _mm512_sub_ps(p1, p0), p0);
+            acc = _mm512_fmadd_ps(*wc, v, acc);
+        }
+        // ψ + sign(ψ)·distance to the box (0 inside)
+        let dist = _mm512_sqrt_ps(d2);
+        let sign = _mm512_and_si512(_mm512_castps_si512(acc), _mm512_set1_epi32(i32::MIN));
+        let signed = _mm512_castsi512_ps(_mm512_or_si512(_mm512_castps_si512(dist), sign));
+        _mm512_storeu_ps(out.as_mut_ptr().add(i0), _mm512_add_ps(acc, signed));
+        done.windows += 2;
+    }
+    done
+}
+
+/// Nodes `i0..i0 + 8` of [`row_body`]'s row; returns whether it took the window path.
+///
+/// # Safety
+/// As [`row_body`], and `i0 + 8 ≤ out.len()`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn chunk8<const D: usize, const WINDOW: bool>(
+    st: &Stencil<D>,
+    data: &[f32],
+    idx: &[usize; D],
+    disp: &[f32],
+    out: &mut [f32],
+    i0: usize,
+) -> bool {
+    use std::arch::x86_64::*;
+    let nx = out.len();
+    let iota = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+    let zero = _mm256_setzero_ps();
+    let mut base = _mm256_setzero_si256();
+    let mut d2 = zero;
+    let mut frac = [zero; D];
+    let mut ix = _mm256_setzero_si256();
+    for a in 0..D {
+        let at = if a == 0 {
+            _mm256_add_ps(_mm256_set1_ps(i0 as f32), iota)
+        } else {
+            _mm256_set1_ps(idx[a] as f32)
+        };
+        let q = _mm256_sub_ps(at, _mm256_loadu_ps(disp.as_ptr().add(a * nx + i0)));
+        let (x, f) = locate_axis(st, a, q, &mut base);
+        if a == 0 {
+            ix = _mm256_cvtps_epi32(_mm256_sub_ps(x, f));
+        }
+        frac[a] = f;
+        let e = _mm256_mul_ps(_mm256_sub_ps(q, x), _mm256_set1_ps(st.spacing[a]));
+        d2 = _mm256_fmadd_ps(e, e, d2);
+    }
+    blend8::<D, WINDOW>(st, data, Cells8 { base, ix, frac, d2 }, out, i0)
+}
+
+/// Eight located positions: the floor nodes' linear indices and x-cells, the fractions, and
+/// the squared distance outside the grid.
+#[cfg(target_arch = "x86_64")]
+struct Cells8<const D: usize> {
+    base: std::arch::x86_64::__m256i,
+    ix: std::arch::x86_64::__m256i,
+    frac: [std::arch::x86_64::__m256; D],
+    d2: std::arch::x86_64::__m256,
+}
+
+/// The blend and store of [`chunk8`] for located positions; returns whether it took the
+/// window path.
+///
+/// # Safety
+/// As [`chunk8`].
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn blend8<const D: usize, const WINDOW: bool>(
+    st: &Stencil<D>,
+    data: &[f32],
+    cells: Cells8<D>,
+    out: &mut [f32],
+    i0: usize,
+) -> bool {
+    use std::arch::x86_64::*;
+    let Cells8 { base, ix, frac, d2 } = cells;
     let half = 1usize << (D - 1);
     let step = _mm256_set1_epi32((st.dims[0] > 1) as i32);
-    let iota = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
     let zero = _mm256_setzero_ps();
     let sign = _mm256_set1_ps(-0.0);
     // x-neighbours are adjacent floats when x has two nodes or more
@@ -188,93 +392,66 @@ unsafe fn row_body<const D: usize, const WINDOW: bool>(
     let ptr = data.as_ptr();
     // the window path reads 16 floats from each row's first corner on
     let window_end = st.offsets[(half - 1) << 1] + 16;
-    let mut windows = 0;
-    // chunks of eight from the row's start, and one more ending at the row's end where it
-    // does not end on a chunk (overlapping the last: the same values again)
-    let tail = (lanes < nx && nx >= 8).then_some(nx - 8);
-    for i0 in (0..lanes).step_by(8).chain(tail) {
-        let mut base = _mm256_setzero_si256();
-        let mut d2 = zero;
-        let mut frac = [zero; D];
-        let mut ix = _mm256_setzero_si256();
-        for a in 0..D {
-            let at = if a == 0 {
-                _mm256_add_ps(_mm256_set1_ps(i0 as f32), iota)
-            } else {
-                _mm256_set1_ps(idx[a] as f32)
-            };
-            let q = _mm256_sub_ps(at, _mm256_loadu_ps(disp.as_ptr().add(a * nx + i0)));
-            let (x, f) = locate_axis(st, a, q, &mut base);
-            if a == 0 {
-                ix = _mm256_cvtps_epi32(_mm256_sub_ps(x, f));
-            }
-            frac[a] = f;
-            let e = _mm256_mul_ps(_mm256_sub_ps(q, x), _mm256_set1_ps(st.spacing[a]));
-            d2 = _mm256_fmadd_ps(e, e, d2);
+    let w = pair_weights(&frac);
+    let mut acc = zero;
+    // the window path: every lane's cells on axes 1..D those of lane 0, its x-cell 0..=14
+    // cells after lane 0's, and the 16 floats of each row inside the grid
+    let window = if WINDOW && paired {
+        let first = _mm256_cvtsi256_si32(base) as usize;
+        let dx = _mm256_sub_epi32(ix, _mm256_broadcastd_epi32(_mm256_castsi256_si128(ix)));
+        let rows = _mm256_sub_epi32(base, ix);
+        let same = _mm256_cmpeq_epi32(rows, _mm256_broadcastd_epi32(_mm256_castsi256_si128(rows)));
+        let near = _mm256_andnot_si256(
+            _mm256_cmpgt_epi32(dx, _mm256_set1_epi32(14)),
+            _mm256_cmpgt_epi32(dx, _mm256_set1_epi32(-1)),
+        );
+        let ok = _mm256_movemask_epi8(_mm256_and_si256(same, near)) == -1
+            && first + window_end <= data.len();
+        ok.then_some((first, dx))
+    } else {
+        None
+    };
+    if let Some((first, dx)) = window {
+        let dx1 = _mm256_add_epi32(dx, _mm256_set1_epi32(1));
+        for (c, wc) in w.iter().enumerate().take(half) {
+            let row = ptr.add(first + st.offsets[c << 1]);
+            let (lo, hi) = (_mm256_loadu_ps(row), _mm256_loadu_ps(row.add(8)));
+            let p0 = _mm256_permutex2var_ps(lo, dx, hi);
+            let p1 = _mm256_permutex2var_ps(lo, dx1, hi);
+            let v = _mm256_fmadd_ps(frac[0], _mm256_sub_ps(p1, p0), p0);
+            acc = _mm256_fmadd_ps(*wc, v, acc);
         }
-        let w = pair_weights(&frac);
-        let mut acc = zero;
-        // the window path: every lane's cells on axes 1..D those of lane 0, its x-cell 0..=14
-        // cells after lane 0's, and the 16 floats of each row inside the grid
-        let window = if WINDOW && paired {
-            let first = _mm256_cvtsi256_si32(base) as usize;
-            let dx = _mm256_sub_epi32(ix, _mm256_broadcastd_epi32(_mm256_castsi256_si128(ix)));
-            let rows = _mm256_sub_epi32(base, ix);
-            let same =
-                _mm256_cmpeq_epi32(rows, _mm256_broadcastd_epi32(_mm256_castsi256_si128(rows)));
-            let near = _mm256_andnot_si256(
-                _mm256_cmpgt_epi32(dx, _mm256_set1_epi32(14)),
-                _mm256_cmpgt_epi32(dx, _mm256_set1_epi32(-1)),
-            );
-            let ok = _mm256_movemask_epi8(_mm256_and_si256(same, near)) == -1
-                && first + window_end <= data.len();
-            ok.then_some((first, dx))
-        } else {
-            None
-        };
-        if let Some((first, dx)) = window {
-            let dx1 = _mm256_add_epi32(dx, _mm256_set1_epi32(1));
-            for (c, wc) in w.iter().enumerate().take(half) {
-                let row = ptr.add(first + st.offsets[c << 1]);
-                let (lo, hi) = (_mm256_loadu_ps(row), _mm256_loadu_ps(row.add(8)));
-                let p0 = _mm256_permutex2var_ps(lo, dx, hi);
-                let p1 = _mm256_permutex2var_ps(lo, dx1, hi);
-                let v = _mm256_fmadd_ps(frac[0], _mm256_sub_ps(p1, p0), p0);
-                acc = _mm256_fmadd_ps(*wc, v, acc);
-            }
-            windows += 1;
-        } else if paired {
-            // each x-pair (p0, p1) is gathered as one 64-bit element, four lanes per gather (half
-            // the loads of two 8-lane gathers); de-interleaving leaves the lanes in the order
-            // 0 1 4 5 2 3 6 7, so the fractions and weights are put in that order too and the
-            // result is put back (the order is its own inverse)
-            let fx = _mm256_permutevar8x32_ps(frac[0], order);
-            for (c, wc) in w.iter().enumerate().take(half) {
-                let at = _mm256_add_epi32(base, _mm256_set1_epi32(st.offsets[c << 1] as i32));
-                let lo = _mm256_i32gather_pd::<4>(ptr.cast(), _mm256_castsi256_si128(at));
-                let hi = _mm256_i32gather_pd::<4>(ptr.cast(), _mm256_extracti128_si256::<1>(at));
-                let (lo, hi) = (_mm256_castpd_ps(lo), _mm256_castpd_ps(hi));
-                let p0 = _mm256_shuffle_ps::<0b10_00_10_00>(lo, hi);
-                let p1 = _mm256_shuffle_ps::<0b11_01_11_01>(lo, hi);
-                let v = _mm256_fmadd_ps(fx, _mm256_sub_ps(p1, p0), p0);
-                acc = _mm256_fmadd_ps(_mm256_permutevar8x32_ps(*wc, order), v, acc);
-            }
-            acc = _mm256_permutevar8x32_ps(acc, order);
-        } else {
-            for (c, wc) in w.iter().enumerate().take(half) {
-                let at = _mm256_add_epi32(base, _mm256_set1_epi32(st.offsets[c << 1] as i32));
-                let p0 = _mm256_i32gather_ps::<4>(ptr, at);
-                let p1 = _mm256_i32gather_ps::<4>(ptr, _mm256_add_epi32(at, step));
-                let v = _mm256_fmadd_ps(frac[0], _mm256_sub_ps(p1, p0), p0);
-                acc = _mm256_fmadd_ps(*wc, v, acc);
-            }
+    } else if paired {
+        // each x-pair (p0, p1) is gathered as one 64-bit element, four lanes per gather (half
+        // the loads of two 8-lane gathers); de-interleaving leaves the lanes in the order
+        // 0 1 4 5 2 3 6 7, so the fractions and weights are put in that order too and the
+        // result is put back (the order is its own inverse)
+        let fx = _mm256_permutevar8x32_ps(frac[0], order);
+        for (c, wc) in w.iter().enumerate().take(half) {
+            let at = _mm256_add_epi32(base, _mm256_set1_epi32(st.offsets[c << 1] as i32));
+            let lo = _mm256_i32gather_pd::<4>(ptr.cast(), _mm256_castsi256_si128(at));
+            let hi = _mm256_i32gather_pd::<4>(ptr.cast(), _mm256_extracti128_si256::<1>(at));
+            let (lo, hi) = (_mm256_castpd_ps(lo), _mm256_castpd_ps(hi));
+            let p0 = _mm256_shuffle_ps::<0b10_00_10_00>(lo, hi);
+            let p1 = _mm256_shuffle_ps::<0b11_01_11_01>(lo, hi);
+            let v = _mm256_fmadd_ps(fx, _mm256_sub_ps(p1, p0), p0);
+            acc = _mm256_fmadd_ps(_mm256_permutevar8x32_ps(*wc, order), v, acc);
         }
-        // ψ + sign(ψ)·distance to the box (0 inside)
-        let dist = _mm256_sqrt_ps(d2);
-        let signed = _mm256_or_ps(dist, _mm256_and_ps(acc, sign));
-        _mm256_storeu_ps(out.as_mut_ptr().add(i0), _mm256_add_ps(acc, signed));
+        acc = _mm256_permutevar8x32_ps(acc, order);
+    } else {
+        for (c, wc) in w.iter().enumerate().take(half) {
+            let at = _mm256_add_epi32(base, _mm256_set1_epi32(st.offsets[c << 1] as i32));
+            let p0 = _mm256_i32gather_ps::<4>(ptr, at);
+            let p1 = _mm256_i32gather_ps::<4>(ptr, _mm256_add_epi32(at, step));
+            let v = _mm256_fmadd_ps(frac[0], _mm256_sub_ps(p1, p0), p0);
+            acc = _mm256_fmadd_ps(*wc, v, acc);
+        }
     }
-    (if tail.is_some() { nx } else { lanes }, windows)
+    // ψ + sign(ψ)·distance to the box (0 inside)
+    let dist = _mm256_sqrt_ps(d2);
+    let signed = _mm256_or_ps(dist, _mm256_and_ps(acc, sign));
+    _mm256_storeu_ps(out.as_mut_ptr().add(i0), _mm256_add_ps(acc, signed));
+    window.is_some()
 }
 
 /// `out[j·D..(j+1)·D] = u(q_j)` for the `n = out.len() / D` positions `q_j` (index units,
@@ -928,7 +1105,8 @@ mod tests {
         vec_agrees([9, 5]);
     }
 
-    /// The window path (AVX-512) against the gathers (AVX2) and the scalar sampler on smooth
+    /// The window paths (AVX-512: sixteen lanes, eight in rows shorter than 16 and where a
+    /// sixteen fails) against the gathers (AVX2) and the scalar sampler on smooth
     /// displacements, where most chunks share their rows, and on rough ones near the grid's
     /// end, where some cannot: the same values bit for bit, and both kinds of chunk seen.
     fn windows_agree<const D: usize>(dims: [usize; D]) -> (usize, usize) {
@@ -951,11 +1129,11 @@ mod tests {
                 .collect();
             let (mut a, mut b, mut slow) = (vec![0f32; nx], vec![0f32; nx], vec![0f32; nx]);
             // SAFETY: checked by the callers (AVX-512F/VL); lengths as `sample_sdf_row` asserts
-            let (da, w) = unsafe { row_avx512(&st, g.data(), &idx, &disp, &mut a) };
-            let (db, _) = unsafe { row_avx2(&st, g.data(), &idx, &disp, &mut b) };
-            assert_eq!(da, db);
+            let da = unsafe { row16_avx512(&st, g.data(), &idx, &disp, &mut a) };
+            let db = unsafe { row_avx2(&st, g.data(), &idx, &disp, &mut b) };
+            assert_eq!(da.nodes, db.nodes);
             scalar(&st, g.data(), &idx, &disp, &mut slow, 0);
-            for i in 0..da {
+            for i in 0..da.nodes {
                 assert_eq!(
                     a[i].to_bits(),
                     b[i].to_bits(),
@@ -963,8 +1141,8 @@ mod tests {
                 );
                 assert!((a[i] - slow[i]).abs() < 2e-6, "{dims:?} row {row} node {i}");
             }
-            windows += w;
-            chunks += da.div_ceil(8);
+            windows += da.windows;
+            chunks += da.eights;
         }
         (windows, chunks)
     }
@@ -980,6 +1158,9 @@ mod tests {
             windows_agree([19, 6, 4]),
             windows_agree([16, 5, 4, 3]),
             windows_agree([13, 4, 3, 5]),
+            windows_agree([37, 4, 3]),
+            windows_agree([41, 3, 3, 3]),
+            windows_agree([32, 3, 2, 2]),
         ] {
             assert!(w > 0 && w < c, "windows in {w} of {c} chunks");
         }
