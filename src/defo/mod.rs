@@ -1814,7 +1814,8 @@ pub fn refine_into<const D: usize>(
     }
     // one displacement per region, with the sampling terms it shares
     let shifts: Vec<kernels::Shift<D>> = wd
-        .chunks_exact(D)
+        .par_chunks_exact(D)
+        .with_min_len(512)
         .map(|wj| kernels::Shift::new(std::array::from_fn(|a| wj[a] * inv_h[a])))
         .collect();
     let fast = kernels::avx2_fma();
