@@ -178,8 +178,8 @@ pub struct Model<const D: usize> {
     psi_t: Option<Grid<D>>,
     /// the last generated SDF's buffer
     out: Option<Grid<D>>,
-    /// The deformation network for inference, made from the weights on the first `generate`;
-    /// dropped whenever they change (`fit`'s optimiser steps).
+    /// The deformation network for inference, made from the weights when the model is loaded
+    /// (or by the next `generate`); dropped whenever they change (`fit`'s optimiser steps).
     defo_inf: Option<DefoInference>,
 }
 
@@ -223,6 +223,9 @@ impl<const D: usize> Model<D> {
             Deformer::new(psi0, us).map_err(|e| RunError::Defo(dir.display().to_string(), e))?;
         let mut m = Self::build(json, deformer)?;
         io::load_weights(&mut m.varmap, &dir.join(MODEL_WEIGHTS))?;
+        if m.json.steps_defo > 0 {
+            m.prepare_inference()?;
+        }
         Ok(m)
     }
 
@@ -273,6 +276,14 @@ impl<const D: usize> Model<D> {
             .map_err(|e| RunError::Defo("deformation".into(), e))
     }
 
+    /// The deformation network for inference from the current weights ([`DefoInference`]):
+    /// made when a model is loaded, and again by the first `generate` after training steps.
+    fn prepare_inference(&mut self) -> Result<(), RunError> {
+        let inf = self.defo.inference();
+        self.defo_inf = Some(inf.map_err(nn_err("deformation network"))?);
+        Ok(())
+    }
+
     /// The full method for one α: ψ = ψ̃(x − w) with ψ̃ = ψ0(x − v_fin(f_p(α))). The result
     /// lives in the model's buffer until the next call (which reuses it, as it does ψ̃'s). The
     /// deformation network runs alongside the assembly of ψ̃ (they are independent), in plain
@@ -290,8 +301,7 @@ impl<const D: usize> Model<D> {
                 .map_err(deformation)?;
         } else {
             if self.defo_inf.is_none() {
-                let inf = self.defo.inference();
-                self.defo_inf = Some(inf.map_err(nn_err("deformation network"))?);
+                self.prepare_inference()?;
             }
             let mut psi_t = match self.psi_t.take() {
                 Some(g) => g,
