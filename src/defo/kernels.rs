@@ -958,7 +958,7 @@ fn blend_x<const D: usize>(
 /// `out[i] = scale · (t[lo_i] + frac_i · (t[lo_i + step] − t[lo_i]))`: one component row of a
 /// linear resampling from the source row `t` ([`super::Resampler::x_rows`]). Sixteen outputs
 /// per two-table permutation where the CPU has AVX-512F and `t` has at most 32 values,
-/// otherwise one at a time; the same arithmetic either way.
+/// otherwise one at a time; the same arithmetic (unfused) and values either way.
 #[inline(always)]
 pub(crate) fn lerp_row(
     t: &[f32],
@@ -1024,7 +1024,8 @@ unsafe fn lerp_row_avx512(
         let f = _mm512_maskz_loadu_ps(m, frac.as_ptr().add(i));
         let p = _mm512_permutex2var_ps(t0, i0, t1);
         let q = _mm512_permutex2var_ps(t0, _mm512_add_epi32(i0, st), t1);
-        let y = _mm512_mul_ps(s, _mm512_fmadd_ps(f, _mm512_sub_ps(q, p), p));
+        // not fused, as the scalar loop: the same values on CPUs without AVX-512
+        let y = _mm512_mul_ps(s, _mm512_add_ps(p, _mm512_mul_ps(f, _mm512_sub_ps(q, p))));
         _mm512_mask_storeu_ps(out.as_mut_ptr().add(i), m, y);
         i += 16;
     }
@@ -1189,11 +1190,7 @@ mod tests {
             for i in 0..no {
                 let (p, q) = (t[lo[i] as usize], t[lo[i] as usize + step]);
                 let want = 1.5 * (p + frac[i] * (q - p));
-                assert!(
-                    (out[i] - want).abs() < 1e-6,
-                    "{ni}→{no} node {i}: {} vs {want}",
-                    out[i]
-                );
+                assert_eq!(out[i].to_bits(), want.to_bits(), "{ni}→{no} node {i}");
             }
         }
     }
