@@ -257,18 +257,6 @@ impl<const D: usize> Model<D> {
             .map_err(&e)
     }
 
-    /// w = f_d(α) for each α, as grids.
-    pub fn refinements(&self, alphas: &[Vec<f32>]) -> Result<Vec<Grid<D>>, RunError> {
-        let e = nn_err("deformation network");
-        let out = self
-            .defo
-            .forward(&tensor2(alphas).map_err(&e)?)
-            .map_err(&e)?;
-        (0..alphas.len())
-            .map(|i| Ok(self.w_grid_like(DefoNet::grid_data(&out, i).map_err(&e)?)))
-            .collect()
-    }
-
     /// ψ0 deformed by the weighted deformations only (β = f_p(α)).
     pub fn deform(&mut self, beta: &[f32]) -> Result<Grid<D>, RunError> {
         self.deformer
@@ -307,13 +295,17 @@ impl<const D: usize> Model<D> {
                 Some(g) => g,
                 None => self.deformer.psi0().zeros_like(1),
             };
-            let (deformer, inf) = (&mut self.deformer, self.defo_inf.as_ref());
+            let inf = self
+                .defo_inf
+                .as_ref()
+                .expect("the inference network, made above");
+            let deformer = &mut self.deformer;
             let (done, w) = rayon::join(
                 || deformer.deform_into(&beta, &mut psi_t),
-                || inf.map(|n| n.forward(alpha)),
+                || inf.forward(alpha),
             );
             done.map_err(deformation)?;
-            let w = self.w_grid_like(w.expect("the inference network, made above"));
+            let w = self.w_grid_like(w);
             refine_into(&psi_t, &w, &mut out)
                 .map_err(|e| RunError::Defo("refinement".into(), e))?;
             self.psi_t = Some(psi_t);
