@@ -240,9 +240,7 @@ pub struct DefoInference {
 impl DefoInference {
     /// w = f_d(α) as grid data (nodes × D, x fastest, world units).
     pub fn forward(&self, alpha: &[f32]) -> Vec<f32> {
-        let h = self.l1.apply(alpha, false);
-        let h: Vec<f32> = h.iter().map(|v| v.max(0.0)).collect();
-        let x = self.l2.apply(&h, true);
+        let x = self.l2.apply(&self.l1.apply(alpha, true), true);
         // [C0, nodes] → [nodes, C0]
         let n0 = x.len() / self.c0;
         let mut cur: Vec<f32> = (0..n0 * self.c0)
@@ -254,16 +252,16 @@ impl DefoInference {
             let nout: usize = c.output().iter().product();
             let mut out = vec![0f32; nout * c.c_out];
             plan.forward_one(&cur, &mut out);
-            let scale: Vec<f32> = if k == last {
-                self.cell.clone()
-            } else {
-                vec![1.0; c.c_out]
-            };
+            // + bias, then ReLU between the layers, the cell scale after the last
             out.par_chunks_mut(4096 * c.c_out).for_each(|o| {
                 for node in o.chunks_exact_mut(c.c_out) {
-                    for ((v, &b), &s) in node.iter_mut().zip(bias).zip(&scale) {
+                    for (j, (v, &b)) in node.iter_mut().zip(bias).enumerate() {
                         let y = *v + b;
-                        *v = if k == last { y * s } else { y.max(0.0) };
+                        *v = if k == last {
+                            y * self.cell[j]
+                        } else {
+                            y.max(0.0)
+                        };
                     }
                 }
             });
@@ -295,7 +293,8 @@ mod tests {
     #[test]
     fn inference_matches_the_candle_forward() {
         let vm = VarMap::new();
-        let c = small_4d(vec![2, 3, 2, 2], vec![5, 3, 4], vec![0.1, 0.2, 0.3, 0.4]);
+        // hidden channels (6) more than the output's D (4)
+        let c = small_4d(vec![2, 3, 2, 2], vec![5, 6, 4], vec![0.1, 0.2, 0.3, 0.4]);
         let mut rng = SplitMix64(7);
         let d = DefoNet::new(&vm, &c, &mut rng).unwrap();
         for v in d.vars() {
