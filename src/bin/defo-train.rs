@@ -210,6 +210,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             resume,
             json,
         } => {
+            cli::check_outputs(&[&data, &psi0, &aligned], &[("-o", &output)])?;
             if tanh_width.is_some_and(|w| !(w > 0.0))
                 || hidden == 0
                 || hidden_defo == 0
@@ -261,9 +262,15 @@ fn run(args: Args) -> anyhow::Result<()> {
             output,
             mesh,
         } => {
+            let mut inputs = vec![model.as_path()];
+            inputs.extend(alphas.as_deref());
+            cli::check_outputs(&inputs, &[("-o", &output)])?;
             let (list, outs, dir) = match alphas {
                 Some(f) => {
                     let list = read_alphas(&f)?;
+                    if list.is_empty() {
+                        return Err(cli::usage(format!("{}: lists no alpha", f.display())));
+                    }
                     let outs = (0..list.len())
                         .map(|i| output.join(format!("sdf_{i:05}.npz")))
                         .collect();

@@ -77,6 +77,12 @@ enum Cmd {
     /// Paper B's Table 2 on whole sequences: generated frames against dense ground-truth
     /// samples (index-aligned over time), by nearest-neighbour assignment.
     Surface { generated: PathBuf, truth: PathBuf },
+    /// Points outside the tank or inside obstacles (meta.json's domain and scene.obstacles) and
+    /// clumping (fraction of points within 0.25 spacings of another), per frame.
+    Clean {
+        /// A sequence directory.
+        seq: PathBuf,
+    },
     /// Latent-space temporal frequency ∫ x·f(x) dx of a latent dump [S, T, D] (.npy).
     Latent { dump: PathBuf },
 }
@@ -146,6 +152,24 @@ fn run(args: Args) -> anyhow::Result<()> {
                 .join(" ")
         ),
     };
+    let inputs: Vec<&std::path::Path> = match &args.cmd {
+        Cmd::Points { a, b, .. } => vec![a, b],
+        Cmd::Sdf { a, b, baseline, .. } => {
+            let mut v = vec![a.as_path(), b.as_path()];
+            v.extend(baseline.as_deref());
+            v
+        }
+        Cmd::Sim { seq } | Cmd::Clean { seq } => vec![seq],
+        Cmd::Temporal { generated, truth } | Cmd::Surface { generated, truth } => {
+            vec![generated, truth]
+        }
+        Cmd::Latent { dump } => vec![dump],
+    };
+    let outs: Vec<(&str, &std::path::Path)> = [("--csv", &args.csv), ("--plot", &args.plot)]
+        .into_iter()
+        .filter_map(|(f, p)| p.as_deref().map(|p| (f, p)))
+        .collect();
+    cli::check_outputs(&inputs, &outs)?;
     match &args.cmd {
         Cmd::Points { a, b, eps } => {
             if !(*eps > 0.0) {
@@ -165,6 +189,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             emit(&[report::sdf(a, b, baseline.as_deref(), *tanh_width)?], &o)
         }
         Cmd::Sim { seq } => emit(&report::sim(seq)?, &o),
+        Cmd::Clean { seq } => emit(&report::clean(seq)?, &o),
         Cmd::Temporal { generated, truth } => emit(&[report::table1(generated, truth)?], &o),
         Cmd::Surface { generated, truth } => emit(&[report::surface(generated, truth)?], &o),
         Cmd::Latent { dump } => {

@@ -189,6 +189,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             flow,
             json,
         } => {
+            cli::check_outputs(&[&a, &b], &[("-o", &output)])?;
             let s = defo::flow(&a, &b, &output, &flow.options(vtk)?).map_err(usage)?;
             log::info!(
                 "u on {:?} nodes: tanh loss {:.4e} -> {:.4e} ({:.1}% of before) in {:.2} s -> {}",
@@ -210,6 +211,10 @@ fn run(args: Args) -> anyhow::Result<()> {
             output,
             flow,
         } => {
+            let mut inputs: Vec<&std::path::Path> = targets.iter().map(|t| t.as_path()).collect();
+            inputs.extend(psi0.as_deref());
+            inputs.extend(corners_from.as_deref());
+            cli::check_outputs(&inputs, &[("-o", &output)])?;
             let opts = flow.options(vtk)?;
             let (psi0, targets) = match corners_from {
                 Some(dir) => defo::corners_from(&dir).map_err(usage)?,
@@ -224,6 +229,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             );
         }
         Cmd::Align { dir, output } => {
+            cli::check_outputs(&[&dir], &[("-o", &output)])?;
             let files = defo::align_dir(&dir, &output, vtk).map_err(usage)?;
             log::info!(
                 "{} aligned deformations -> {}",
@@ -240,6 +246,13 @@ fn run(args: Args) -> anyhow::Result<()> {
             save_vfin,
             output,
         } => {
+            let mut inputs = vec![psi0.as_path()];
+            inputs.extend(aligned.as_deref());
+            inputs.extend(sequential.as_deref());
+            inputs.extend(refine.as_deref());
+            let mut outs = vec![("-o", output.as_path())];
+            outs.extend(save_vfin.as_deref().map(|p| ("--save-vfin", p)));
+            cli::check_outputs(&inputs, &outs)?;
             if beta.iter().any(|b| !b.is_finite()) {
                 return Err(cli::usage("--beta values must be finite numbers"));
             }

@@ -159,6 +159,9 @@ fn run(args: Args) -> anyhow::Result<()> {
             patches_per_frame,
             smooth,
         } => {
+            let mut inputs = vec![hires.as_path()];
+            inputs.extend(lowres.as_deref());
+            cli::check_outputs(&inputs, &[("-o", &output)])?;
             pa.check()?;
             let o = PairOptions {
                 factor,
@@ -195,6 +198,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             stride,
             surface_only,
         } => {
+            cli::check_outputs(&[&seq], &[("-o", &output)])?;
             pa.check()?;
             if stride.is_some_and(|s| !(s > 0.0)) {
                 return Err(cli::usage("--stride must be positive"));

@@ -198,6 +198,9 @@ fn run(args: Args) -> anyhow::Result<()> {
             resume,
             json,
         } => {
+            let mut inputs = vec![pairs.as_path()];
+            inputs.extend(val.as_deref());
+            cli::check_outputs(&inputs, &[("-o", &output)])?;
             let o = FitOptions {
                 epochs,
                 batch,
@@ -243,6 +246,11 @@ fn run(args: Args) -> anyhow::Result<()> {
             plot,
             json,
         } => {
+            let outs: Vec<(&str, &std::path::Path)> = [("--save", &save), ("--plot", &plot)]
+                .into_iter()
+                .filter_map(|(f, p)| p.as_deref().map(|p| (f, p)))
+                .collect();
+            cli::check_outputs(&[&model, &pairs], &outs)?;
             let r =
                 up::eval(&model, &pairs, batch, save.as_deref(), plot.as_deref()).map_err(usage)?;
             if json {
@@ -269,6 +277,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             ply,
             json,
         } => {
+            cli::check_outputs(&[&model, &seq], &[("-o", &output)])?;
             if radius.is_some_and(|r| !(r > 0.0))
                 || stride.is_some_and(|s| !(s > 0.0))
                 || !(band > 0.0)
@@ -292,12 +301,13 @@ fn run(args: Args) -> anyhow::Result<()> {
             };
             let s = up::run(&model, &seq, &output, &o).map_err(usage)?;
             log::info!(
-                "{} frames: {} → {} points ({:.1} patches per frame, {} passed through), {:.2} s ({:.2} s network, {:.0} points/s) -> {}",
+                "{} frames: {} → {} points ({:.1} patches per frame, {} passed through, {} projected back into the tank), {:.2} s ({:.2} s network, {:.0} points/s) -> {}",
                 s.frames,
                 s.input_points,
                 s.output_points,
                 s.mean_patches,
                 s.passed_through,
+                s.projected,
                 s.seconds,
                 s.network_seconds,
                 s.points_per_second,

@@ -97,6 +97,9 @@ const EXAMPLES: &str = "Examples:
 
 fn run(args: Args) -> anyhow::Result<()> {
     cli::setup(TOOL, &args.common)?;
+    let mut outs = vec![("-o", args.output.as_path())];
+    outs.extend(args.mesh.as_deref().map(|m| ("--mesh", m)));
+    cli::check_outputs(&[&args.input], &outs)?;
     if args.supersample == 0 || !(args.radius_scale > 0.0) || !(args.kernel_radius >= 1.0) {
         return Err(cli::usage(
             "--supersample must be ≥ 1, --radius-scale > 0 and --kernel-radius ≥ 1",

@@ -232,12 +232,21 @@ fn run(args: Args) -> anyhow::Result<()> {
             out,
             solver,
         }) => {
-            let sw: Sweep = liquid::io::read_json(&sweep)?;
-            let n = sw.len().with_context(|| sweep.display().to_string())?;
             let base = out
                 .output
                 .clone()
                 .ok_or_else(|| cli::usage("an output directory is required: -o DIR"))?;
+            let sw: Sweep = liquid::io::read_json(&sweep)?;
+            let n = sw.len().with_context(|| sweep.display().to_string())?;
+            // the runs are written into OUT/run_%05d: none of them may be or hold the sweep file
+            let holder = liquid::io::outputs::entry_holding(&base, &sweep);
+            if let Some(i) = holder.as_deref().and_then(|h| h.strip_prefix("run_")) {
+                if let Ok(i) = i.parse::<usize>() {
+                    if i < n && index.is_none_or(|j| j == i) {
+                        cli::check_outputs(&[&sweep], &[("-o", &base.join(Sweep::run_name(i)))])?;
+                    }
+                }
+            }
             let opts = solver.options()?;
             let indices: Vec<usize> = match index {
                 Some(i) => vec![i],
@@ -258,6 +267,9 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         None => {
             let r = args.run;
+            if let (Some(f), Some(o)) = (&r.scene_file, &r.out.output) {
+                cli::check_outputs(&[f], &[("-o", o)])?;
+            }
             let mut scene =
                 match (&r.scene, &r.scene_file) {
                     (Some(name), None) => sph::preset(name)?.scene(&r.params, r.spacing)?,

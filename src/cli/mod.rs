@@ -3,6 +3,7 @@
 
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
+use std::path::Path;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::OnceLock;
@@ -47,11 +48,18 @@ pub fn parse_frames(s: &str) -> Result<(usize, Option<usize>, usize), String> {
                 .map_err(|_| format!("'{p}' in '{s}' is not a frame number"))
         }
     };
-    match parts.as_slice() {
-        [a, b] | [a, b, ""] => Ok((num(a)?.unwrap_or(0), num(b)?, 1)),
-        [a, b, c] => Ok((num(a)?.unwrap_or(0), num(b)?, num(c)?.unwrap_or(1))),
-        _ => Err(format!("'{s}' is not A:B or A:B:S")),
+    let (a, b, step) = match parts.as_slice() {
+        [a, b] | [a, b, ""] => (num(a)?.unwrap_or(0), num(b)?, 1),
+        [a, b, c] => (num(a)?.unwrap_or(0), num(b)?, num(c)?.unwrap_or(1)),
+        _ => return Err(format!("'{s}' is not A:B or A:B:S")),
+    };
+    if step == 0 {
+        return Err(format!("'{s}': the step S must be at least 1"));
     }
+    if b.is_some_and(|b| b <= a) {
+        return Err(format!("'{s}' selects no frame (B is exclusive and must exceed A)"));
+    }
+    Ok((a, b, step))
 }
 
 /// An error in how the tool was called (exit code 2), found after argument parsing.
@@ -62,6 +70,32 @@ pub struct UsageError(pub String);
 /// Returns a [`UsageError`] as an `anyhow::Error`.
 pub fn usage(msg: impl Into<String>) -> anyhow::Error {
     UsageError(msg.into()).into()
+}
+
+/// The usage check every tool makes before it reads or writes anything: no output (`(flag,
+/// path)`) is, contains or lies inside an input, so that a run can never overwrite or delete its
+/// own input (paths are compared resolved: absolute, through symbolic links). `-` (a pipe) is
+/// never compared.
+pub fn check_outputs(inputs: &[&Path], outputs: &[(&str, &Path)]) -> anyhow::Result<()> {
+    for &(flag, out) in outputs {
+        if out.as_os_str() == "-" {
+            continue;
+        }
+        for &input in inputs {
+            if input.as_os_str() == "-" {
+                continue;
+            }
+            if let Some(o) = crate::io::outputs::overlap(out, input) {
+                return Err(usage(format!(
+                    "{}: the output ({flag}) {} {}; choose an output apart from the inputs",
+                    out.display(),
+                    o.describe(),
+                    input.display()
+                )));
+            }
+        }
+    }
+    Ok(())
 }
 
 static QUIET: AtomicBool = AtomicBool::new(false);

@@ -8,6 +8,7 @@ use super::flow::{optical_flow, scaled_dims, FlowParams, LevelReport};
 use super::{align, apply_sequential, refine, DefoError, Deformer};
 use crate::grid::{AnyGrid, Grid};
 use crate::io::grid::{read_alpha, read_grid, write_grid, write_grid_vtk};
+use crate::io::outputs::StagedDir;
 use crate::io::{self, IoError};
 use crate::metrics::sdf_l2;
 use std::path::{Path, PathBuf};
@@ -255,7 +256,19 @@ pub fn endpoints(
         ));
     }
     let f = read_grid(psi0)?;
-    crate::with_grid!(&f.grid, g => endpoints_dim(g, psi0, targets, out_dir, o))
+    let staged = StagedDir::create(out_dir)?;
+    let mut s = crate::with_grid!(&f.grid, g => endpoints_dim(g, psi0, targets, staged.path(), o))?;
+    s.files = s.files.iter().map(|p| staged.rebase(p)).collect();
+    staged.commit(is_set_file)?;
+    Ok(s)
+}
+
+/// The files a deformation set directory consists of (for replacing an earlier set).
+fn is_set_file(name: &str) -> bool {
+    name == MANIFEST
+        || ["u_", "psi_", "ustar_"]
+            .iter()
+            .any(|p| name.strip_prefix(p).is_some_and(|r| r.starts_with(|c: char| c.is_ascii_digit())))
 }
 
 fn endpoints_dim<const D: usize>(
@@ -400,7 +413,8 @@ fn align_dim<const D: usize>(
 ) -> Result<Vec<PathBuf>, RunError> {
     let (set, us) = read_set::<D>(dir, END_POINT, "the output of 'endpoints'")?;
     let aligned = align(&us).map_err(at(dir.display()))?;
-    io::create_dir_all(out_dir)?;
+    let staged = StagedDir::create(out_dir)?;
+    let out_dir = staged.path();
     let mut names = Vec::new();
     let mut paths = Vec::new();
     for (i, u) in aligned.iter().enumerate() {
@@ -416,6 +430,8 @@ fn align_dim<const D: usize>(
         ..set
     };
     io::write_json(&out_dir.join(MANIFEST), &out)?;
+    let paths = paths.iter().map(|p| staged.rebase(p)).collect();
+    staged.commit(is_set_file)?;
     Ok(paths)
 }
 

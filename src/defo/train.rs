@@ -11,6 +11,7 @@ use super::run::{read_aligned, read_dim, RunError};
 use super::{refine_into, Deformer};
 use crate::grid::{AnyGrid, Grid};
 use crate::io::grid::{read_grid, write_grid, write_grid_vtk};
+use crate::io::outputs::StagedDir;
 use crate::io::{self, IoError};
 use crate::spatial::{shuffled, SplitMix64};
 use candle_core::{Device, Tensor};
@@ -745,11 +746,20 @@ fn generate_dim<const D: usize>(
     for a in alphas {
         check_alpha(a, m.json.net.n).map_err(RunError::Usage)?;
     }
-    if let Some(d) = out_dir {
-        io::create_dir_all(d)?;
-    }
+    // a directory of SDFs is built beside its target and moved into it once complete
+    let staged = out_dir.map(StagedDir::create).transpose()?;
+    let outs: Vec<PathBuf> = match &staged {
+        Some(s) => outs
+            .iter()
+            .map(|o| match o.strip_prefix(s.target()) {
+                Ok(rel) => s.path().join(rel),
+                Err(_) => o.clone(),
+            })
+            .collect(),
+        None => outs.to_vec(),
+    };
     let mut seconds = 0.0;
-    for (a, out) in alphas.iter().zip(outs) {
+    for (a, out) in alphas.iter().zip(&outs) {
         let af: Vec<f32> = a.iter().map(|&x| x as f32).collect();
         let clock = std::time::Instant::now();
         let g = m.generate(&af)?;
@@ -764,6 +774,9 @@ fn generate_dim<const D: usize>(
                 write_grid_vtk(&out.with_extension(""), &any, "sdf")?;
             }
         }
+    }
+    if let Some(s) = staged {
+        s.commit(|name| name.starts_with("sdf_"))?;
     }
     Ok(seconds / alphas.len().max(1) as f64)
 }

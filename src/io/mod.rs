@@ -14,6 +14,7 @@
 pub mod frame;
 pub mod grid;
 pub mod npy;
+pub mod outputs;
 pub mod patches;
 pub mod ply;
 pub mod sequence;
@@ -143,13 +144,29 @@ impl AtomicFile {
                 format!("cannot write: directory {} does not exist", dir.display()),
             ));
         }
+        if target.is_dir() {
+            return Err(IoError::format(
+                target,
+                "is a directory (the output here is a file)",
+            ));
+        }
         let name = target
             .file_name()
             .ok_or_else(|| IoError::format(target, "not a file name"))?
             .to_string_lossy()
             .into_owned();
         let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
-        let file = File::create(&tmp).map_err(|e| IoError::os(&tmp, e))?;
+        // errors name the output, not the hidden temporary file
+        let file = File::create(&tmp).map_err(|e| {
+            IoError::format(
+                target,
+                format!(
+                    "cannot write in {}: {}",
+                    dir.display(),
+                    describe_os_error(&e)
+                ),
+            )
+        })?;
         Ok(AtomicFile {
             target: target.to_path_buf(),
             tmp,
@@ -167,11 +184,15 @@ impl AtomicFile {
     /// more than the write itself on long sequences).
     pub fn commit(mut self) -> Result<()> {
         let writer = self.writer.take().expect("writer present until commit");
-        let file = writer
-            .into_inner()
-            .map_err(|e| IoError::os(&self.target, e.into_error()))?;
+        let file = writer.into_inner().map_err(|e| {
+            let _ = std::fs::remove_file(&self.tmp);
+            IoError::os(&self.target, e.into_error())
+        })?;
         drop(file);
-        std::fs::rename(&self.tmp, &self.target).map_err(|e| IoError::os(&self.target, e))
+        std::fs::rename(&self.tmp, &self.target).map_err(|e| {
+            let _ = std::fs::remove_file(&self.tmp);
+            IoError::os(&self.target, e)
+        })
     }
 
     fn writer(&mut self) -> &mut BufWriter<File> {
@@ -342,6 +363,33 @@ mod tests {
         let e = grid::write_surface_vtk(&d.join("u"), &AnyGrid::D3(u)).unwrap_err();
         assert!(e.to_string().contains("scalar grid"), "{e}");
         assert!(!d.join("u_surface.vtp").exists());
+    }
+
+    #[test]
+    fn a_directory_or_unwritable_folder_in_the_way_leaves_no_temporary_file() {
+        let d = tmpdir("in-the-way");
+        std::fs::create_dir_all(d.join("out.npz")).unwrap();
+        let e = write_atomic(&d.join("out.npz"), |w| w.write_all(b"x")).unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("out.npz: is a directory"), "{msg}");
+        assert_eq!(std::fs::read_dir(&d).unwrap().count(), 1, "left a file behind");
+        // a rename that fails (here: onto a non-empty directory made after the check) cleans up
+        let f = AtomicFile::create(&d.join("late")).unwrap();
+        std::fs::create_dir_all(d.join("late/x")).unwrap();
+        assert!(f.commit().is_err());
+        assert_eq!(std::fs::read_dir(&d).unwrap().count(), 2, "left a file behind");
+        // an unwritable folder: the message names the output, not the hidden temporary file
+        // (root writes anywhere, so this part only checks a real permission error)
+        let ro = d.join("ro");
+        std::fs::create_dir_all(&ro).unwrap();
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o555)).unwrap();
+        if let Err(e) = AtomicFile::create(&ro.join("out.npz")) {
+            let msg = e.to_string();
+            assert!(msg.starts_with(&format!("{}: ", ro.join("out.npz").display())), "{msg}");
+            assert!(!msg.contains(".tmp"), "{msg}");
+        }
+        std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o755)).unwrap();
     }
 
     #[test]

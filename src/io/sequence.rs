@@ -35,6 +35,24 @@ pub struct Meta {
 }
 
 impl Meta {
+    /// The solid boxes `(min, max)` inside the domain, as sph-sim records them
+    /// (`scene.scene.obstacles`); none for sequences written by other tools.
+    pub fn obstacles(&self) -> Vec<(Vec<f64>, Vec<f64>)> {
+        let corner = |v: &Value| -> Option<Vec<f64>> {
+            v.as_array()?.iter().map(|x| x.as_f64()).collect()
+        };
+        self.scene
+            .get("scene")
+            .and_then(|s| s.get("obstacles"))
+            .and_then(|o| o.as_array())
+            .map(|list| {
+                list.iter()
+                    .filter_map(|b| Some((corner(b.get("min")?)?, corner(b.get("max")?)?)))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
     /// A meta record for `tool` with this crate's version and the process's arguments.
     pub fn new(
         tool: &str,
@@ -234,6 +252,11 @@ pub struct SequenceWriter {
     pvd: Vec<(f64, PathBuf)>,
 }
 
+/// Whether a file name is one of a sequence's own files (frames of every kind, `frames.pvd`).
+pub fn is_sequence_file(name: &str) -> bool {
+    super::outputs::is_series_file(name, "frame_", &[".npz", ".vtp", ".ply"], &["frames.pvd"])
+}
+
 /// Removes what a previous run left in `dir` (frame files of every kind, `frames.pvd`), so a
 /// fresh run never mixes with stale frames. Other files are left alone.
 pub fn remove_sequence_files(dir: &Path) -> Result<()> {
@@ -242,13 +265,7 @@ pub fn remove_sequence_files(dir: &Path) -> Result<()> {
     }
     for entry in std::fs::read_dir(dir).map_err(|e| IoError::os(dir, e))? {
         let entry = entry.map_err(|e| IoError::os(dir, e))?;
-        let name = entry.file_name().to_string_lossy().into_owned();
-        let stem_ok = |ext: &str| {
-            name.strip_suffix(ext)
-                .and_then(|s| s.strip_prefix("frame_"))
-                .is_some_and(|d| d.len() >= 5 && d.bytes().all(|b| b.is_ascii_digit()))
-        };
-        if name == "frames.pvd" || stem_ok(".npz") || stem_ok(".vtp") || stem_ok(".ply") {
+        if is_sequence_file(&entry.file_name().to_string_lossy()) {
             std::fs::remove_file(entry.path()).map_err(|e| IoError::os(&entry.path(), e))?;
         }
     }

@@ -460,6 +460,61 @@ pub fn latent(path: &Path) -> Result<f64, ReportError> {
         .ok_or_else(|| ReportError::Mismatch(format!("{}: empty latent dump", path.display())))
 }
 
+/// One frame of `clean`: how much of a sequence lies where liquid cannot be, and how clumped it is.
+#[derive(Debug, Clone, Serialize)]
+pub struct CleanFrame {
+    pub frame: usize,
+    pub particles: usize,
+    /// Points outside the tank (meta.json's domain) or inside an obstacle (`scene.obstacles`).
+    pub outside: usize,
+    /// The farthest of them from the region, in particle spacings (0 when none).
+    pub max_outside_spacings: f64,
+    /// Fraction of points with another point closer than 0.25 particle spacings.
+    pub clumped: f64,
+}
+
+/// `clean SEQ`: per frame, the points outside the tank or inside obstacles, and the clumping
+/// (fraction of points within 0.25 spacings of another; the spacing is meta.json's).
+pub fn clean(dir: &Path) -> Result<Vec<CleanFrame>, ReportError> {
+    let seq = Sequence::open(dir)?;
+    let meta = seq.meta();
+    let mpath = dir.join("meta.json");
+    fn frame<const D: usize>(
+        k: usize,
+        pos: &[[f32; D]],
+        meta: &io::sequence::Meta,
+        mpath: &Path,
+    ) -> Result<CleanFrame, ReportError> {
+        use crate::points::confine::{clumped_fraction, Confinement};
+        let c = Confinement::<D>::new(&meta.domain_min, &meta.domain_max, &meta.obstacles(), 0.0)
+            .map_err(|e| IoError::format(mpath, e))?;
+        let s = meta.spacing as f32;
+        let (mut outside, mut far) = (0usize, 0f64);
+        for p in pos {
+            if !c.contains(p) {
+                outside += 1;
+                let mut q = *p;
+                c.project(&mut q);
+                let d = crate::vecn::norm2(crate::vecn::sub(q, *p)).sqrt() as f64;
+                far = far.max(d / s as f64);
+            }
+        }
+        Ok(CleanFrame {
+            frame: k,
+            particles: pos.len(),
+            outside,
+            max_outside_spacings: far,
+            clumped: clumped_fraction(pos, 0.25 * s),
+        })
+    }
+    (0..seq.len())
+        .map(|k| match seq.read(k)? {
+            Cloud::D2(p) => frame(k, &p.pos, meta, &mpath),
+            Cloud::D3(p) => frame(k, &p.pos, meta, &mpath),
+        })
+        .collect()
+}
+
 /// Table 2 of paper B on two sequence directories (ground-truth frames index-aligned in time).
 pub fn surface(gen: &Path, gt: &Path) -> Result<super::temporal::Table2, ReportError> {
     let (fa, fb) = (frame_list(gen)?, frame_list(gt)?);

@@ -4,6 +4,7 @@
 
 use super::{resample_axis, sdf_from_particles, stack, LevelSetParams, Placement, SdfError};
 use crate::grid::{AnyGrid, Grid};
+use crate::io::outputs::StagedDir;
 use crate::io::sequence::Sequence;
 use crate::io::{self, IoError};
 use crate::particles::Cloud;
@@ -173,35 +174,56 @@ pub fn run(input: &Path, out: &Path, opts: &SdfOptions) -> Result<Summary, RunEr
     if opts.mesh.is_some() {
         return Err(RunError::Usage("--mesh applies to a single frame".into()));
     }
-    if input.is_dir() && !input.join("meta.json").exists() {
-        let runs = io::list_dir(input, |p| p.is_dir() && p.join("meta.json").is_file())?;
-        if runs.is_empty() {
-            // let the sequence reader give its precise error (no frames, no meta.json)
-            Sequence::open(input)?;
-        }
-        io::create_dir_all(out)?;
-        let results: Vec<Result<Summary, RunError>> = runs
-            .par_iter()
-            .map(|r| {
-                let name = r.file_name().unwrap_or_default();
-                let target = if opts.stack {
-                    out.join(name).with_extension("npz")
-                } else {
-                    out.join(name)
-                };
-                run_sequence(r, &target, opts)
-            })
-            .collect();
-        let mut total = Summary::default();
-        for r in results {
-            let s = r?;
-            total.grids += s.grids;
-            total.dims = s.dims;
-            total.outputs.extend(s.outputs);
-        }
-        return Ok(total);
+    let sweep = input.is_dir() && !input.join("meta.json").exists();
+    if !input.is_dir() || (!sweep && opts.stack) {
+        return run_sequence(input, out, opts);
     }
-    run_sequence(input, out, opts)
+    // a directory output: built beside `out` and moved into it once complete, so a failure
+    // leaves an earlier result as it was
+    let staged = StagedDir::create(out)?;
+    let mut s = if sweep {
+        run_sweep(input, staged.path(), opts)?
+    } else {
+        run_sequence(input, staged.path(), opts)?
+    };
+    s.outputs = s.outputs.iter().map(|p| staged.rebase(p)).collect();
+    staged.commit(|name| {
+        if sweep {
+            name.starts_with("run_")
+        } else {
+            name.starts_with("sdf_") || name == "sdf.pvd"
+        }
+    })?;
+    Ok(s)
+}
+
+/// A directory of sequences `run_*`: one output per run, in parallel.
+fn run_sweep(input: &Path, out: &Path, opts: &SdfOptions) -> Result<Summary, RunError> {
+    let runs = io::list_dir(input, |p| p.is_dir() && p.join("meta.json").is_file())?;
+    if runs.is_empty() {
+        // let the sequence reader give its precise error (no frames, no meta.json)
+        Sequence::open(input)?;
+    }
+    let results: Vec<Result<Summary, RunError>> = runs
+        .par_iter()
+        .map(|r| {
+            let name = r.file_name().unwrap_or_default();
+            let target = if opts.stack {
+                out.join(name).with_extension("npz")
+            } else {
+                out.join(name)
+            };
+            run_sequence(r, &target, opts)
+        })
+        .collect();
+    let mut total = Summary::default();
+    for r in results {
+        let s = r?;
+        total.grids += s.grids;
+        total.dims = s.dims;
+        total.outputs.extend(s.outputs);
+    }
+    Ok(total)
 }
 
 fn run_frame(input: &Path, out: &Path, opts: &SdfOptions) -> Result<Summary, RunError> {

@@ -326,6 +326,56 @@ fn bad_input_is_refused() {
             .all(|n| !n.starts_with("frame") && !n.ends_with(".pvd")),
         "{left:?}"
     );
+    // a failed run over an earlier good output leaves that output exactly as it was, and no
+    // staging directory behind
+    let good = ok_json(&u(&[
+        "run", "--model", "m3", "lo", "-o", "up-good", "--vtk", "--json", "--quiet",
+    ]));
+    assert_eq!(good["frames"], 4);
+    let listing = |dir: &Path| -> Vec<(String, Vec<u8>)> {
+        let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| {
+                let e = e.unwrap();
+                (
+                    e.file_name().into_string().unwrap(),
+                    std::fs::read(e.path()).unwrap(),
+                )
+            })
+            .collect();
+        v.sort();
+        v
+    };
+    let before = listing(&d.join("up-good"));
+    assert!(before.len() >= 9, "4 frames, 4 .vtp, frames.pvd, meta.json");
+    fails(
+        &u(&["run", "--model", "m3", "lo-cut", "-o", "up-good", "--vtk"]),
+        1,
+        "frame_00002.npz",
+    );
+    assert!(listing(&d.join("up-good")) == before, "the earlier output changed");
+    let hidden: Vec<String> = std::fs::read_dir(&d)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(hidden.is_empty(), "{hidden:?}");
+    // a successful rerun over it with fewer frames replaces it: no stale frames remain
+    ok_json(&u(&[
+        "run", "--model", "m3", "lo", "-o", "up-good", "--frames", "0:2", "--quiet",
+    ]));
+    let after = Sequence::open(&d.join("up-good")).unwrap();
+    assert_eq!(after.len(), 2);
+    assert!(!d.join("up-good/frame_00003.vtp").exists());
+    assert!(!d.join("up-good/frames.pvd").exists());
+    // its own input as the output: refused before anything is touched
+    let lo_before = listing(&d.join("lo"));
+    fails(
+        &u(&["run", "--model", "m3", "lo", "-o", "lo"]),
+        2,
+        "is the input",
+    );
+    assert!(listing(&d.join("lo")) == lo_before);
     fails(
         &u(&["run", "--model", "m3", "lo", "-o", "up3", "--radius", "0"]),
         2,

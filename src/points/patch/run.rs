@@ -6,6 +6,7 @@ use super::{
     Pair, PairParams, PatchError, Tracked, BAND,
 };
 use crate::io::patches::{write_decomposition, PatchBatch};
+use crate::io::outputs::StagedDir;
 use crate::io::sequence::Sequence;
 use crate::io::vtk::{pad3, write_points_vtp, write_pvd, PointArray};
 use crate::io::{self, IoError};
@@ -410,10 +411,20 @@ pub fn decompose(
     o: &DecomposeOptions,
 ) -> Result<DecomposeSummary, RunError> {
     let s = Sequence::open(seq)?;
-    match s.meta().dim {
-        2 => decompose_dim::<2>(&s, out, o),
-        _ => decompose_dim::<3>(&s, out, o),
-    }
+    // built beside `out` and moved into it once complete
+    let staged = StagedDir::create(out)?;
+    let mut sum = match s.meta().dim {
+        2 => decompose_dim::<2>(&s, staged.path(), o),
+        _ => decompose_dim::<3>(&s, staged.path(), o),
+    }?;
+    sum.files = sum.files.iter().map(|p| staged.rebase(p)).collect();
+    staged.commit(|name| {
+        name == PATCHES_META
+            || ["patches_", "centres", "points"]
+                .iter()
+                .any(|p| name.starts_with(p))
+    })?;
+    Ok(sum)
 }
 
 fn decompose_dim<const D: usize>(

@@ -4,12 +4,14 @@
 use super::loss::{patch_loss, LossTerms, LossWeights, Matching};
 use super::{Batch, NetConfig, UpsampleNet, Variant};
 use crate::io::patches::{read_patch_batch, write_patch_batch, PatchBatch};
-use crate::io::sequence::{remove_sequence_files, Meta, Sequence, SequenceWriter};
+use crate::io::outputs::StagedDir;
+use crate::io::sequence::{is_sequence_file, Meta, Sequence, SequenceWriter};
 use crate::io::{self, IoError};
 use crate::particles::Particles;
 use crate::points::patch::run::{
     frame_range, read_tracked, DecomposeOptions, RunError as PatchRunError,
 };
+use crate::points::confine::Confinement;
 use crate::points::patch::{Decomposer, PAD};
 use crate::spatial::shuffled;
 use crate::vecn;
@@ -621,6 +623,9 @@ pub struct RunSummary {
     /// Input points no patch generated from (surface-only interior, or cut from a full patch):
     /// replaced by a regular sub-cell pattern of r points (r = m^D) or passed through.
     pub passed_through: usize,
+    /// Output points that left the tank or entered an obstacle (meta.json's domain and
+    /// `scene.obstacles`) and were projected back, half an output spacing inside.
+    pub projected: usize,
     pub truncated_patches: usize,
     pub seconds: f64,
     /// Of which: the network.
@@ -641,17 +646,16 @@ pub fn run(model: &Path, lo: &Path, out: &Path, o: &RunOptions) -> Result<RunSum
             m.json.net.dim
         )));
     }
-    // frames of an earlier run in `out` would mix with this one's; and a run that fails part-way
-    // leaves no frames (nor a frames.pvd that a Makefile would take for a finished stage)
-    remove_sequence_files(out)?;
-    let r = match m.json.net.dim {
-        2 => run_dim::<2>(&m, &seq, out, o),
-        _ => run_dim::<3>(&m, &seq, out, o),
-    };
-    if r.is_err() {
-        let _ = remove_sequence_files(out);
-    }
-    r
+    // built beside `out` and moved into it once complete: a run that fails part-way leaves an
+    // earlier run's frames as they were (and no frames.pvd a Makefile would take for a finished
+    // stage); on success the earlier run's extra frames go
+    let staged = StagedDir::create(out)?;
+    let s = match m.json.net.dim {
+        2 => run_dim::<2>(&m, &seq, staged.path(), o),
+        _ => run_dim::<3>(&m, &seq, staged.path(), o),
+    }?;
+    staged.commit(is_sequence_file)?;
+    Ok(s)
 }
 
 /// The r points standing for an input point no patch covered: a regular m^D sub-cell pattern
@@ -700,12 +704,24 @@ fn run_dim<const D: usize>(
         meta.domain_max.clone(),
     );
     up.alpha = meta.alpha.clone();
+    // the scene (tank, obstacles) carries over, so that the output can be checked against it
+    up.scene = meta.scene.clone();
+    // generated points stay where liquid can be: inside the tank, outside its obstacles, half an
+    // output spacing from every wall
+    let confine = Confinement::<D>::new(
+        &meta.domain_min,
+        &meta.domain_max,
+        &meta.obstacles(),
+        0.5 * up.spacing as f32,
+    )
+    .map_err(|e| IoError::format(&seq.dir().join("meta.json"), e))?;
     let mut writer = SequenceWriter::create(out, up, o.vtk)?.with_ply(o.ply);
     // velocities as the network saw them in training: displacement per training frame interval
     let vscale_dt = m.json.dt;
     let bar = crate::cli::progress(frames.len() as u64, "frames");
     let (mut n_in, mut n_out, mut patches, mut passed, mut truncated) = (0, 0, 0usize, 0, 0);
     let mut generated = 0usize;
+    let mut projected = 0usize;
     let mut net_time = 0.0;
     for (k, &fi) in frames.iter().enumerate() {
         let fr = read_tracked::<D>(seq, fi)?;
@@ -797,6 +813,10 @@ fn run_dim<const D: usize>(
                 }
             }
         }
+        projected += pos
+            .par_iter_mut()
+            .map(|p| confine.project(p) as usize)
+            .sum::<usize>();
         n_in += fr.pos.len();
         n_out += pos.len();
         let parts = Particles {
@@ -817,6 +837,7 @@ fn run_dim<const D: usize>(
         output_points: n_out,
         mean_patches: patches as f64 / frames.len().max(1) as f64,
         passed_through: passed,
+        projected,
         truncated_patches: truncated,
         seconds: clock.elapsed().as_secs_f64(),
         network_seconds: net_time,

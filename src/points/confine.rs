@@ -1,0 +1,241 @@
+//! Where liquid points may be: the tank's interior minus its solid obstacles (axis-aligned
+//! boxes, as sph-sim's scenes have them). Generated points that leave it are projected back
+//! (`pc-upsample run`), and `eval-metrics clean` counts the points of any sequence outside it.
+//! Paper B's network knows nothing of walls; this is our addition, so that upsampled liquid never
+//! sits inside a wall or below the floor.
+
+/// The region, with every wall moved inwards (and every obstacle grown) by `margin`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Confinement<const D: usize> {
+    lo: [f32; D],
+    hi: [f32; D],
+    obstacles: Vec<([f32; D], [f32; D])>,
+}
+
+impl<const D: usize> Confinement<D> {
+    /// From the domain corners and the obstacle boxes `(min, max)`, each `D` long (entries of
+    /// other lengths are an error naming them), with walls `margin` thick.
+    pub fn new(
+        domain_min: &[f64],
+        domain_max: &[f64],
+        obstacles: &[(Vec<f64>, Vec<f64>)],
+        margin: f32,
+    ) -> Result<Self, String> {
+        let corner = |v: &[f64], what: &str| -> Result<[f32; D], String> {
+            if v.len() != D || v.iter().any(|x| !x.is_finite()) {
+                return Err(format!("{what} {v:?} is not {D} finite numbers"));
+            }
+            Ok(std::array::from_fn(|a| v[a] as f32))
+        };
+        let (dlo, dhi) = (
+            corner(domain_min, "domain_min")?,
+            corner(domain_max, "domain_max")?,
+        );
+        if !(margin >= 0.0) {
+            return Err(format!("margin {margin} is not ≥ 0"));
+        }
+        let mut lo = dlo;
+        let mut hi = dhi;
+        for a in 0..D {
+            if !(dlo[a] < dhi[a]) {
+                return Err(format!(
+                    "the domain {domain_min:?} .. {domain_max:?} is empty along axis {a}"
+                ));
+            }
+            // a margin wider than half the tank would leave nothing: keep the middle plane
+            let m = margin.min(0.5 * (dhi[a] - dlo[a]));
+            lo[a] += m;
+            hi[a] -= m;
+        }
+        let obstacles = obstacles
+            .iter()
+            .enumerate()
+            .map(|(i, (a, b))| {
+                let (mut a, mut b) = (
+                    corner(a, &format!("obstacles[{i}].min"))?,
+                    corner(b, &format!("obstacles[{i}].max"))?,
+                );
+                for k in 0..D {
+                    a[k] -= margin;
+                    b[k] += margin;
+                }
+                Ok((a, b))
+            })
+            .collect::<Result<_, String>>()?;
+        Ok(Confinement { lo, hi, obstacles })
+    }
+
+    /// Whether `p` lies in the region (on its boundary counts as inside).
+    pub fn contains(&self, p: &[f32; D]) -> bool {
+        (0..D).all(|a| p[a] >= self.lo[a] && p[a] <= self.hi[a])
+            && !self.obstacles.iter().any(|o| strictly_inside(p, o))
+    }
+
+    /// Moves `p` to a near point of the region: clamped into the tank, then, if inside a solid,
+    /// moved to the nearest of the points reached by one (else two) moves onto a face of an
+    /// obstacle, along one axis each, that lie in the region. Returns whether it moved.
+    pub fn project(&self, p: &mut [f32; D]) -> bool {
+        if self.contains(p) {
+            return false;
+        }
+        self.clamp(p);
+        if self.contains(p) {
+            return true;
+        }
+        let from = *p;
+        let dist2 = |q: &[f32; D]| (0..D).map(|a| (q[a] - from[a]).powi(2)).sum::<f32>();
+        let mut frontier = vec![from];
+        for _round in 0..2 {
+            let mut next = Vec::new();
+            let mut best: Option<[f32; D]> = None;
+            for q in &frontier {
+                for o in &self.obstacles {
+                    for a in 0..D {
+                        for face in [o.0[a], o.1[a]] {
+                            let mut c = *q;
+                            c[a] = face;
+                            self.clamp(&mut c);
+                            if self.contains(&c) {
+                                if best.is_none_or(|b| dist2(&c) < dist2(&b)) {
+                                    best = Some(c);
+                                }
+                            } else {
+                                next.push(c);
+                            }
+                        }
+                    }
+                }
+            }
+            if let Some(b) = best {
+                *p = b;
+                return true;
+            }
+            frontier = next;
+        }
+        true
+    }
+
+    fn clamp(&self, p: &mut [f32; D]) {
+        for a in 0..D {
+            p[a] = p[a].clamp(self.lo[a], self.hi[a]);
+        }
+    }
+}
+
+fn strictly_inside<const D: usize>(p: &[f32; D], o: &([f32; D], [f32; D])) -> bool {
+    (0..D).all(|a| p[a] > o.0[a] && p[a] < o.1[a])
+}
+
+/// The fraction of points that have another point closer than `dist` (clumping; brute force
+/// within a cell grid of cell size `dist`).
+pub fn clumped_fraction<const D: usize>(pos: &[[f32; D]], dist: f32) -> f64 {
+    if pos.len() < 2 || !(dist > 0.0) {
+        return 0.0;
+    }
+    let grid = crate::spatial::CellGrid::<D>::build(dist, pos);
+    let d2 = dist * dist;
+    use rayon::prelude::*;
+    let n = (0..pos.len())
+        .into_par_iter()
+        .filter(|&i| {
+            let mut near = false;
+            grid.for_each_neighbor(pos, pos[i], dist, |j, _, r2| {
+                if j as usize != i && r2 < d2 {
+                    near = true;
+                }
+            });
+            near
+        })
+        .count();
+    n as f64 / pos.len() as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tank() -> Confinement<2> {
+        // a 1 × 1 tank with a step [0, 0.4] × [0, 0.3] on its floor, walls 0.01 thick
+        Confinement::new(
+            &[0.0, 0.0],
+            &[1.0, 1.0],
+            &[(vec![0.0, 0.0], vec![0.4, 0.3])],
+            0.01,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn points_inside_stay_and_points_outside_come_back_to_the_nearest_face() {
+        let c = tank();
+        let mut p = [0.5, 0.5];
+        assert!(!c.project(&mut p));
+        assert_eq!(p, [0.5, 0.5]);
+        // below the floor: onto the floor's margin
+        let mut p = [0.7, -0.2];
+        assert!(c.project(&mut p));
+        assert_eq!(p, [0.7, 0.01]);
+        // beyond the right wall and the ceiling
+        let mut p = [1.3, 1.2];
+        assert!(c.project(&mut p));
+        assert_eq!(p, [0.99, 0.99]);
+        // inside the step, nearer its top (0.3 + 0.01) than its right face (0.4 + 0.01)
+        let mut p = [0.2, 0.28];
+        assert!(c.project(&mut p));
+        assert!((p[0] - 0.2).abs() < 1e-6 && (p[1] - 0.31).abs() < 1e-6, "{p:?}");
+        // nearer its right face; its left face is flush with the tank wall and not a way out
+        let mut p = [0.395, 0.1];
+        assert!(c.project(&mut p));
+        assert!((p[0] - 0.41).abs() < 1e-6 && (p[1] - 0.1).abs() < 1e-6, "{p:?}");
+        let mut p = [0.005, 0.1];
+        assert!(c.project(&mut p));
+        assert!(c.contains(&p), "{p:?}");
+        assert!((p[0] - 0.41).abs() < 1e-6 || (p[1] - 0.31).abs() < 1e-6, "{p:?}");
+        for p in [[0.5f32, 0.0], [0.2, 0.2], [1.0, 0.5]] {
+            assert!(!c.contains(&p), "{p:?}");
+        }
+    }
+
+    #[test]
+    fn every_projected_point_is_contained() {
+        let c = Confinement::<3>::new(
+            &[0.0; 3],
+            &[1.0, 0.6, 0.5],
+            &[
+                (vec![0.2, 0.0, 0.0], vec![0.5, 0.2, 0.5]),
+                (vec![0.5, 0.0, 0.0], vec![0.7, 0.35, 0.5]),
+            ],
+            0.02,
+        )
+        .unwrap();
+        let mut rng = crate::spatial::SplitMix64(7);
+        for _ in 0..20000 {
+            let mut p: [f32; 3] =
+                std::array::from_fn(|_| (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32 * 1.6 - 0.3);
+            c.project(&mut p);
+            assert!(c.contains(&p), "{p:?}");
+        }
+    }
+
+    #[test]
+    fn bad_corners_are_named() {
+        let e = Confinement::<3>::new(&[0.0; 3], &[1.0, 1.0], &[], 0.0).unwrap_err();
+        assert!(e.contains("domain_max"), "{e}");
+        let e = Confinement::<2>::new(&[0.0; 2], &[1.0; 2], &[(vec![0.0], vec![1.0])], 0.0)
+            .unwrap_err();
+        assert!(e.contains("obstacles[0].min"), "{e}");
+        assert!(Confinement::<2>::new(&[0.0; 2], &[0.0, 1.0], &[], 0.0).is_err());
+    }
+
+    #[test]
+    fn clumping_counts_points_with_a_close_neighbour() {
+        // a lattice of spacing 1 with two extra points 0.1 from lattice points
+        let mut pos: Vec<[f32; 2]> = (0..100).map(|i| [(i % 10) as f32, (i / 10) as f32]).collect();
+        pos.push([3.1, 3.0]);
+        pos.push([5.0, 5.1]);
+        let f = clumped_fraction(&pos, 0.25);
+        assert!((f - 4.0 / 102.0).abs() < 1e-12, "{f}");
+        assert_eq!(clumped_fraction(&pos[..100], 0.25), 0.0);
+        assert_eq!(clumped_fraction(&pos[..100], 1.01), 1.0);
+    }
+}

@@ -1,0 +1,124 @@
+//! docs/GUARANTEES.md, through the binaries: no tool writes over, into or around its own input
+//! (a usage error before anything is read or written), and file outputs leave no temporary
+//! file behind when the target is in the way.
+use super::{fails_with, run_tool, workdir};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Every file under `dir` with its bytes.
+fn snapshot(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).unwrap().display().to_string();
+                out.insert(rel, std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn an_output_that_is_inside_or_around_an_input_is_a_usage_error() {
+    let d = workdir("guard-overlap");
+    // the inputs need not be valid: the check comes before anything is read
+    for f in [
+        "f.npz",
+        "a.npz",
+        "b.npz",
+        "psi0.npz",
+        "pairs.npz",
+        "alphas.txt",
+        "seq/frame_00000.npz",
+        "seq/meta.json",
+        "set/deformations.json",
+        "set/u_1.npz",
+        "model/model.json",
+        "model/psi0.npz",
+        "data/run_00000/sdf_00010.npz",
+        "aligned/deformations.json",
+        "scene/scene.json",
+    ] {
+        let p = d.join(f);
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(&p, format!("input {f}")).unwrap();
+    }
+    std::fs::create_dir_all(d.join("runs/run_00001")).unwrap();
+    std::fs::copy(
+        concat!(env!("CARGO_MANIFEST_DIR"), "/testdata/demo_drop2d_sweep.json"),
+        d.join("runs/run_00001/sweep.json"),
+    )
+    .unwrap();
+    let before = snapshot(&d);
+    let cases: &[(&str, &[&str], &str)] = &[
+        ("sph-sim", &["--scene-file", "scene/scene.json", "-o", "scene"], "contains"),
+        ("sph-sim", &["sweep", "runs/run_00001/sweep.json", "-o", "runs"], "contains"),
+        ("sph-sim", &["sweep", "runs/run_00001/sweep.json", "--index", "1", "-o", "runs"], "contains"),
+        ("sdf-from-particles", &["f.npz", "-o", "f.npz"], "is the input"),
+        ("sdf-from-particles", &["f.npz", "-o", "./x/../f.npz"], "is the input"),
+        ("sdf-from-particles", &["f.npz", "-o", "g.npz", "--mesh", "f.npz"], "--mesh"),
+        ("sdf-from-particles", &["seq", "-o", "seq/frame_00000.npz"], "lies inside"),
+        ("sdf-from-particles", &["seq", "-o", "."], "contains"),
+        ("optical-flow-defo", &["flow", "a.npz", "b.npz", "-o", "a.npz"], "is the input"),
+        ("optical-flow-defo", &["flow", "a.npz", "b.npz", "-o", "b.npz"], "is the input"),
+        ("optical-flow-defo", &["endpoints", "--psi0", "psi0.npz", "--targets", "a.npz", "-o", "."], "contains"),
+        ("optical-flow-defo", &["endpoints", "--corners-from", "data", "-o", "data/defos"], "lies inside"),
+        ("optical-flow-defo", &["align", "set", "-o", "set"], "is the input"),
+        ("optical-flow-defo", &["apply", "psi0.npz", "--aligned", "set", "--beta", "1", "-o", "psi0.npz"], "is the input"),
+        ("optical-flow-defo", &["apply", "psi0.npz", "--aligned", "set", "--beta", "1", "-o", "out.npz", "--save-vfin", "set/u_1.npz"], "--save-vfin"),
+        ("defo-train", &["generate", "--model", "model", "--alpha", "0.5", "-o", "model/psi0.npz"], "lies inside"),
+        ("defo-train", &["generate", "--model", "model", "--alphas", "alphas.txt", "-o", "model"], "is the input"),
+        ("defo-train", &["fit", "data", "--psi0", "psi0.npz", "--aligned", "aligned", "-o", "data/model"], "lies inside"),
+        ("defo-train", &["fit", "data", "--psi0", "psi0.npz", "--aligned", "aligned", "-o", "aligned"], "is the input"),
+        ("pc-patch", &["pairs", "seq", "-o", "seq/frame_00000.npz"], "lies inside"),
+        ("pc-patch", &["decompose", "seq", "-o", "seq"], "is the input"),
+        ("pc-upsample", &["run", "--model", "model", "seq", "-o", "seq"], "is the input"),
+        ("pc-upsample", &["run", "--model", "model", "seq", "-o", "model"], "is the input"),
+        ("pc-upsample", &["eval", "--model", "model", "pairs.npz", "--save", "pairs.npz"], "is the input"),
+        ("pc-upsample", &["eval", "--model", "model", "pairs.npz", "--plot", "model/curves.png"], "lies inside"),
+        ("pc-upsample", &["fit", "pairs.npz", "-o", "pairs.npz"], "is the input"),
+        ("eval-metrics", &["--csv", "a.npz", "points", "a.npz", "b.npz"], "is the input"),
+        ("eval-metrics", &["--plot", "seq/plot.png", "sim", "seq"], "lies inside"),
+    ];
+    for (tool, args, what) in cases {
+        let out = run_tool(tool, &d, args);
+        fails_with(tool, &out, 2, what);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("the output ("), "{tool} {args:?}: {err}");
+        assert_eq!(snapshot(&d), before, "{tool} {args:?} changed its inputs");
+    }
+    // beside an input is fine: the check is not a blanket refusal
+    let out = run_tool("sdf-from-particles", &d, &["f.npz", "-o", "g.npz"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("f.npz"), "{err}");
+    assert!(!d.join("g.npz").exists());
+}
+
+#[test]
+fn a_directory_in_the_way_of_a_file_output_leaves_no_temporary_file() {
+    let d = workdir("guard-tmp");
+    let p: Vec<[f32; 3]> = (0..216)
+        .map(|i| [(i % 6) as f32, ((i / 6) % 6) as f32, (i / 36) as f32])
+        .map(|c| [0.3 + 0.04 * c[0], 0.3 + 0.04 * c[1], 0.3 + 0.04 * c[2]])
+        .collect();
+    liquid::io::frame::write_frame(&d.join("f.npz"), &liquid::Particles::<3>::at_rest(p)).unwrap();
+    std::fs::create_dir_all(d.join("out.npz")).unwrap();
+    let out = run_tool(
+        "sdf-from-particles",
+        &d,
+        &["f.npz", "-o", "out.npz", "--res", "16", "--spacing", "0.04"],
+    );
+    fails_with("sdf-from-particles", &out, 1, "out.npz: is a directory");
+    let names: Vec<String> = std::fs::read_dir(&d)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(names.iter().all(|n| !n.starts_with('.')), "{names:?}");
+    assert_eq!(std::fs::read_dir(d.join("out.npz")).unwrap().count(), 0);
+}
