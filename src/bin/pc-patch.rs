@@ -178,7 +178,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             };
             let s = patch::pairs(&hires, lowres.as_deref(), &output, &o).map_err(usage)?;
             log::info!(
-                "{} pairs from {} centre frames (r = {}, R = {:.4}, mean k {:.0}, mean n {:.0}, point ratio {:.2}) in {:.2} s -> {}",
+                "{} pairs from {} centre frames (r = {}, R = {:.4}, mean k {:.0}, mean n {:.0}, point ratio {:.2}, target motion per frame {:.3} R median, {:.3} R 95th percentile) in {:.2} s -> {}",
                 s.patches,
                 s.centre_frames,
                 s.factor,
@@ -186,6 +186,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                 s.mean_k,
                 s.mean_n,
                 s.point_ratio,
+                s.motion_median,
+                s.motion_p95,
                 s.seconds,
                 output.display()
             );

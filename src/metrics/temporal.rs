@@ -232,7 +232,10 @@ pub struct Table2 {
     pub velocity_error: f64,
     /// The same for second differences.
     pub acceleration_error: f64,
-    /// Variance over samples and frames of the subset sizes' first and second differences.
+    /// Variance over samples and frames of the first and second differences of the relative
+    /// density: the subset size over the frame's mean subset size (|Ỹ^t| / |Y^t|), so that 1 is
+    /// the even density the paper asks for and clouds of different sizes (a low-res input, an
+    /// upsampled output) compare on one scale.
     pub density_d1_variance: f64,
     pub density_d2_variance: f64,
     pub frames: usize,
@@ -266,7 +269,10 @@ pub fn table2<const D: usize>(gen: &[Vec<[f32; D]>], gt: &[Vec<[f32; D]>]) -> Ta
             let mean = (0..n)
                 .map(|j| (cnt[j] > 0.0).then(|| std::array::from_fn(|k| sum[j][k] / cnt[j])))
                 .collect();
-            (mean, cnt)
+            // relative density: 1 where the points are as dense as on average
+            let per_sample = gen[t].len() as f64 / n.max(1) as f64;
+            let density = cnt.iter().map(|c| c / per_sample.max(f64::MIN_POSITIVE)).collect();
+            (mean, density)
         })
         .collect();
     let (mut ve, mut nve, mut ae, mut nae) = (0.0, 0usize, 0.0, 0usize);
@@ -351,5 +357,34 @@ mod table2_tests {
         let frozen: Vec<Vec<[f32; 2]>> = (0..5).map(|_| gen[0].clone()).collect();
         let m = table2(&frozen, &gt);
         assert!(m.velocity_error > 0.0);
+    }
+
+    #[test]
+    fn density_variance_is_relative_to_the_mean_count() {
+        // samples on a line; the generated cloud puts 1 or 3 points on a sample, alternating
+        // over time: relative densities 0.5 / 1.5, first differences ±1 on every sample
+        let gt: Vec<Vec<[f32; 2]>> = (0..4)
+            .map(|_| (0..8).map(|i| [i as f32, 0.0]).collect())
+            .collect();
+        let gen = |copies: usize| -> Vec<Vec<[f32; 2]>> {
+            (0..4)
+                .map(|t| {
+                    (0..8)
+                        .flat_map(|i| {
+                            let k = if (i + t) % 2 == 0 { 1 } else { 3 };
+                            std::iter::repeat_n([i as f32, 0.01], k * copies)
+                        })
+                        .collect()
+                })
+                .collect()
+        };
+        let one = table2(&gen(1), &gt);
+        // d1 = ±1 with mean 0: variance 1; d2 = ±2·(…) alternating: (1.5 − 2·0.5 + 1.5) − … = ±2
+        assert!((one.density_d1_variance - 1.0).abs() < 1e-12, "{one:?}");
+        assert!((one.density_d2_variance - 4.0).abs() < 1e-12, "{one:?}");
+        // the same pattern with every point doubled: the same relative densities
+        let two = table2(&gen(2), &gt);
+        assert_eq!(one.density_d1_variance, two.density_d1_variance);
+        assert_eq!(one.density_d2_variance, two.density_d2_variance);
     }
 }

@@ -231,6 +231,29 @@ fn tracked_members<const D: usize>(
     (out, truncated)
 }
 
+/// How far the targets move per frame relative to their patch centre, in patch radii: the
+/// median and the 95th percentile over every target point of every pair and both frame steps
+/// (t − 1 → t, t → t + 1). Paper B's temporal losses assume this is well under one radius; data
+/// written at too low a frame rate shows up here first. `None` without targets.
+pub fn target_motion<const D: usize>(pairs: &[&Pair<D>], n_max: usize) -> Option<(f64, f64)> {
+    let mut d: Vec<f32> = Vec::new();
+    for p in pairs {
+        for f in 0..2 {
+            for row in 0..p.n {
+                let (a, b) = ((f * n_max + row) * D, ((f + 1) * n_max + row) * D);
+                let m: f32 = (0..D).map(|k| (p.y[b + k] - p.y[a + k]).powi(2)).sum();
+                d.push(m.sqrt());
+            }
+        }
+    }
+    if d.is_empty() {
+        return None;
+    }
+    d.sort_by(f32::total_cmp);
+    let q = |x: f64| d[((x * (d.len() - 1) as f64).round() as usize).min(d.len() - 1)] as f64;
+    Some((q(0.5), q(0.95)))
+}
+
 /// The training pair around the particle `center_id` of the low-res frames; None when the
 /// centre is not in all three frames.
 pub fn extract_pair<const D: usize>(

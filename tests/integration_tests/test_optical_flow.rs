@@ -42,6 +42,11 @@ fn flow_endpoints_align_apply_chain() {
     )
     .unwrap();
     write_grid(&d.join("c2.npz"), &disc([0.6, 0.5], 0.2), Some(&[1.0, 1.0])).unwrap();
+    // the corner SDFs as a directory (an output inside it would be refused)
+    std::fs::create_dir_all(d.join("corners")).unwrap();
+    for f in ["psi0.npz", "c1.npz", "c2.npz"] {
+        std::fs::copy(d.join(f), d.join("corners").join(f)).unwrap();
+    }
 
     let out = run_tool(
         "optical-flow-defo",
@@ -67,7 +72,7 @@ fn flow_endpoints_align_apply_chain() {
         &[
             "endpoints",
             "--corners-from",
-            ".",
+            "corners",
             "-o",
             "defos",
             "--res",

@@ -3,7 +3,7 @@
 
 use super::{
     downsample_subset, extract_pair, pair_centers, smoothed_subset, DecomposeParams, Decomposer,
-    Pair, PairParams, PatchError, Tracked, BAND,
+    target_motion, Pair, PairParams, PatchError, Tracked, BAND,
 };
 use crate::io::patches::{write_decomposition, PatchBatch};
 use crate::io::outputs::StagedDir;
@@ -73,7 +73,14 @@ pub struct PairSummary {
     pub seconds: f64,
     /// Of which: choosing centres and extracting patches (no reading, down-sampling, writing).
     pub extract_seconds: f64,
+    /// Target motion per frame relative to the patch centre, in patch radii (median, 95th
+    /// percentile): paper B's temporal losses want it well under 0.1.
+    pub motion_median: f64,
+    pub motion_p95: f64,
 }
+
+/// Median target motion per frame (patch radii) above which `pairs` warns.
+pub const MOTION_WARN: f64 = 0.1;
 
 fn tracked<const D: usize>(p: Particles<D>) -> Result<Tracked<D>, PatchError> {
     Tracked::new(p.pos, p.vel, p.id)
@@ -248,6 +255,14 @@ fn pairs_dim<const D: usize>(
         write_pair_sample(out, &pairs, k_max, n_max, radius)?;
     }
     let cnt = pairs.len();
+    let refs: Vec<&Pair<D>> = pairs.iter().map(|p| &p.1).collect();
+    let (motion_median, motion_p95) = target_motion(&refs, n_max).unwrap_or((0.0, 0.0));
+    if motion_median > MOTION_WARN {
+        log::warn!(
+            "{}: the targets move {motion_median:.3} patch radii per frame relative to their centre (median; 95th percentile {motion_p95:.3}), above {MOTION_WARN}: write the simulation at a higher frame rate (or use a larger --radius), or the temporal losses will dominate",
+            shi.dir().display()
+        );
+    }
     let it = pairs.iter().filter(|p| p.1.input_truncated).count();
     let tt = pairs.iter().filter(|p| p.1.target_truncated).count();
     if it + tt > 0 {
@@ -269,6 +284,8 @@ fn pairs_dim<const D: usize>(
         target_truncated: tt,
         seconds: clock.elapsed().as_secs_f64(),
         extract_seconds,
+        motion_median,
+        motion_p95,
     })
 }
 

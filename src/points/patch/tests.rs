@@ -255,3 +255,26 @@ fn bad_settings_and_ids_are_refused() {
     let e = Tracked::<2>::new(vec![[0.0; 2]; 2], vec![[0.0; 2]; 2], Some(vec![3, 3])).unwrap_err();
     assert!(e.to_string().contains("twice"));
 }
+
+#[test]
+fn target_motion_is_the_displacement_relative_to_the_centre_in_radii() {
+    // one pair, 1D, n_max 4 with 2 targets: the first moves 0.1 then 0.3 radii, the second
+    // stands still relative to the centre
+    let mut y = vec![0f32; 3 * 4];
+    (y[0], y[4], y[8]) = (0.5, 0.6, 0.9);
+    (y[1], y[5], y[9]) = (-0.2, -0.2, -0.2);
+    let p = Pair::<1> {
+        x: vec![],
+        k: 0,
+        y,
+        n: 2,
+        center: [[0.0]; 3],
+        center_vel: [[0.0]; 3],
+        input_truncated: false,
+        target_truncated: false,
+    };
+    // displacements {0.1, 0.3, 0, 0}: sorted 0, 0, 0.1, 0.3; the median at index round(1.5) = 2
+    let (med, p95) = target_motion(&[&p], 4).unwrap();
+    assert!((med - 0.1).abs() < 1e-6 && (p95 - 0.3).abs() < 1e-6, "{med} {p95}");
+    assert!(target_motion::<1>(&[], 4).is_none());
+}
