@@ -138,6 +138,11 @@ demo: demo-data
 	@sed 's/^/  /' $(OUT)/table1-3d.txt
 	@echo "  (paper B, 3D: previous work 0.0948 0.494 10.558 0.325 1.299 0.19 0.365; full 0.0346 0.00406 3.848 8.04e-4 2.0e-6 0.00179 7.09e-4)"
 	@python3 -c "import json; m = json.load(open('$(OUT)/up3d/meta.json')); print('  upsampled run: $(OUT)/up3d (%s, spacing %.4f)' % (m['tool'], m['spacing']))"
+	@echo "make demo: paper B's Table 2 terms against the high-res run (eval-metrics surface; relative density) and clean outputs (eval-metrics clean):"
+	@python3 scripts/table2.py $(BIN)/eval-metrics $(OUT)/dam3d-high low-res=$(OUT)/dam3d-low upsampled=$(OUT)/up3d | sed 's/^/  /'
+	@echo "  (at the demo's scale, 8 epochs of a half-width network on 68 pairs written at 50 fps, the upsampled run"
+	@echo "   has a 10x steadier density than its input but larger velocity and acceleration errors and more clumping"
+	@echo "   than the high-res run; no point is left outside the tank: pc-upsample projects them back)"
 
 # paper B, Table 1: training pairs from a high-res dam break (low-res input by Poisson-disk
 # down-sampling after smoothing, as the paper does), held out: the pairs of the last fifth of

@@ -111,6 +111,19 @@ fn make_demo_prints_tables_is_incremental_and_paraview_opens_every_output() {
     let n = numbers(full);
     assert_eq!(n.len(), 7, "{full}");
     assert!(n.iter().all(|v| v.is_finite() && *v >= 0.0), "{full}");
+    // Table 2 terms and the clean-output checks: numbers, and no upsampled point outside the tank
+    for label in ["| low-res |", "| upsampled |"] {
+        let row = t
+            .lines()
+            .find(|l| l.trim_start().starts_with(label))
+            .unwrap_or_else(|| panic!("no Table 2 row {label}:\n{t}"));
+        let n = numbers(row);
+        assert_eq!(n.len(), 6, "{row}");
+        assert!(n.iter().all(|v| v.is_finite() && *v >= 0.0), "{row}");
+        if label.contains("upsampled") {
+            assert_eq!(n[4], 0.0, "points outside the tank: {row}");
+        }
+    }
 
     // nothing to do after a full run
     let q = make(&out, &["-q", "demo-data"]);
