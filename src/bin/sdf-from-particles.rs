@@ -100,6 +100,11 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut outs = vec![("-o", args.output.as_path())];
     outs.extend(args.mesh.as_deref().map(|m| ("--mesh", m)));
     cli::check_outputs(&[&args.input], &outs)?;
+    if args.spacing.is_some_and(|s| !(s > 0.0 && s.is_finite()))
+        || args.dx.is_some_and(|h| !(h > 0.0 && h.is_finite()))
+    {
+        return Err(cli::usage("--spacing and --dx must be positive numbers"));
+    }
     if args.supersample == 0 || !(args.radius_scale > 0.0) || !(args.kernel_radius >= 1.0) {
         return Err(cli::usage(
             "--supersample must be ≥ 1, --radius-scale > 0 and --kernel-radius ≥ 1",

@@ -6,7 +6,11 @@ use rayon::prelude::*;
 /// buffers, so a per-step rebuild allocates nothing once the sizes have settled.
 #[derive(Debug, Clone)]
 pub struct CellGrid<const D: usize> {
+    /// 1 / the cell size in use: the requested one, coarsened where the points' bounds would
+    /// need more cells than [`CellGrid::max_cells`] (a far outlier, a tiny radius).
     inv_cell: f32,
+    /// 1 / the requested cell size.
+    base_inv_cell: f32,
     lo: [f32; D],
     dims: [usize; D],
     cell_start: Vec<u32>,
@@ -20,6 +24,7 @@ impl<const D: usize> CellGrid<D> {
         assert!(cell > 0.0 && cell.is_finite());
         CellGrid {
             inv_cell: 1.0 / cell,
+            base_inv_cell: 1.0 / cell,
             lo: [0.0; D],
             dims: [1; D],
             cell_start: vec![0, 0],
@@ -52,6 +57,11 @@ impl<const D: usize> CellGrid<D> {
         l
     }
 
+    /// The most cells a grid of `n` points gets: 8 per point, at least 2^16, at most 2^31.
+    pub fn max_cells(n: usize) -> usize {
+        n.saturating_mul(8).clamp(1 << 16, 1 << 31)
+    }
+
     /// Re-bins `pts` (bounds taken from the points).
     pub fn rebuild(&mut self, pts: &[[f32; D]]) {
         let mut lo = [f32::INFINITY; D];
@@ -67,6 +77,19 @@ impl<const D: usize> CellGrid<D> {
             hi = [0.0; D];
         }
         self.lo = lo;
+        // cells of the requested size, unless the bounds would need more than max_cells of
+        // them: then coarser cells (queries stay exact, they only visit more candidates)
+        let cap = Self::max_cells(pts.len()) as f64;
+        let mut inv = self.base_inv_cell as f64;
+        let count = |inv: f64| -> f64 {
+            (0..D)
+                .map(|a| (((hi[a] - lo[a]) as f64 * inv).floor() + 1.0).max(1.0))
+                .product()
+        };
+        while count(inv) > cap {
+            inv *= 0.5;
+        }
+        self.inv_cell = inv as f32;
         self.dims = std::array::from_fn(|a| {
             (((hi[a] - lo[a]) * self.inv_cell).floor() as usize + 1).max(1)
         });
@@ -226,6 +249,36 @@ mod tests {
     fn neighbours_equal_brute_force_2d_3d() {
         brute_force_matches::<2>();
         brute_force_matches::<3>();
+    }
+
+    #[test]
+    fn a_far_outlier_or_a_tiny_cell_coarsens_the_grid_and_queries_stay_exact() {
+        // 200 points in a unit box plus one at 1e10: cells of 0.01 would need 1e12 per axis
+        let mut pts: Vec<[f32; 3]> = (0..200)
+            .map(|i| {
+                let h = (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+                std::array::from_fn(|a| ((h >> (16 * a)) & 0xffff) as f32 / 65536.0)
+            })
+            .collect();
+        pts.push([1e10, 0.5, 0.5]);
+        for cell in [0.01f32, 1e-9] {
+            let g = CellGrid::build(cell, &pts);
+            assert!(g.dims.iter().product::<usize>() <= CellGrid::<3>::max_cells(pts.len()));
+            for q in [[0.5f32, 0.5, 0.5], [0.1, 0.9, 0.3]] {
+                let mut found = Vec::new();
+                g.for_each_neighbor(&pts, q, 0.2, |j, _, _| found.push(j));
+                found.sort();
+                let want: Vec<u32> = (0..pts.len() as u32)
+                    .filter(|&j| crate::vecn::norm2(crate::vecn::sub(q, pts[j as usize])) < 0.2 * 0.2)
+                    .collect();
+                assert_eq!(found, want, "cell {cell}, query {q:?}");
+            }
+        }
+        // ordinary bounds keep the requested cell size after a coarsened rebuild
+        let mut g = CellGrid::build(0.1, &pts);
+        assert!(g.inv_cell < 10.0);
+        g.rebuild(&pts[..200]);
+        assert_eq!(g.inv_cell, 10.0);
     }
 
     #[test]

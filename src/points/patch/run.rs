@@ -74,12 +74,13 @@ pub struct PairSummary {
     /// Of which: choosing centres and extracting patches (no reading, down-sampling, writing).
     pub extract_seconds: f64,
     /// Target motion per frame relative to the patch centre, in patch radii (median, 95th
-    /// percentile): paper B's temporal losses want it well under 0.1.
+    /// percentile): paper B's temporal losses want it well under a radius; `pairs` warns when
+    /// the 95th percentile exceeds 0.1.
     pub motion_median: f64,
     pub motion_p95: f64,
 }
 
-/// Median target motion per frame (patch radii) above which `pairs` warns.
+/// The 95th percentile of the target motion per frame (patch radii) above which `pairs` warns.
 pub const MOTION_WARN: f64 = 0.1;
 
 fn tracked<const D: usize>(p: Particles<D>) -> Result<Tracked<D>, PatchError> {
@@ -257,9 +258,9 @@ fn pairs_dim<const D: usize>(
     let cnt = pairs.len();
     let refs: Vec<&Pair<D>> = pairs.iter().map(|p| &p.1).collect();
     let (motion_median, motion_p95) = target_motion(&refs, n_max).unwrap_or((0.0, 0.0));
-    if motion_median > MOTION_WARN {
+    if motion_p95 > MOTION_WARN {
         log::warn!(
-            "{}: the targets move {motion_median:.3} patch radii per frame relative to their centre (median; 95th percentile {motion_p95:.3}), above {MOTION_WARN}: write the simulation at a higher frame rate (or use a larger --radius), or the temporal losses will dominate",
+            "{}: the targets move up to {motion_p95:.3} patch radii per frame relative to their centre (95th percentile; median {motion_median:.3}), above {MOTION_WARN}: write the simulation at a higher frame rate (or use a larger --radius), or the temporal losses will dominate",
             shi.dir().display()
         );
     }
