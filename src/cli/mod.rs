@@ -57,7 +57,9 @@ pub fn parse_frames(s: &str) -> Result<(usize, Option<usize>, usize), String> {
         return Err(format!("'{s}': the step S must be at least 1"));
     }
     if b.is_some_and(|b| b <= a) {
-        return Err(format!("'{s}' selects no frame (B is exclusive and must exceed A)"));
+        return Err(format!(
+            "'{s}' selects no frame (B is exclusive and must exceed A)"
+        ));
     }
     Ok((a, b, step))
 }

@@ -266,9 +266,10 @@ pub fn endpoints(
 /// The files a deformation set directory consists of (for replacing an earlier set).
 fn is_set_file(name: &str) -> bool {
     name == MANIFEST
-        || ["u_", "psi_", "ustar_"]
-            .iter()
-            .any(|p| name.strip_prefix(p).is_some_and(|r| r.starts_with(|c: char| c.is_ascii_digit())))
+        || ["u_", "psi_", "ustar_"].iter().any(|p| {
+            name.strip_prefix(p)
+                .is_some_and(|r| r.starts_with(|c: char| c.is_ascii_digit()))
+        })
 }
 
 fn endpoints_dim<const D: usize>(

@@ -372,12 +372,20 @@ mod tests {
         let e = write_atomic(&d.join("out.npz"), |w| w.write_all(b"x")).unwrap_err();
         let msg = e.to_string();
         assert!(msg.contains("out.npz: is a directory"), "{msg}");
-        assert_eq!(std::fs::read_dir(&d).unwrap().count(), 1, "left a file behind");
+        assert_eq!(
+            std::fs::read_dir(&d).unwrap().count(),
+            1,
+            "left a file behind"
+        );
         // a rename that fails (here: onto a non-empty directory made after the check) cleans up
         let f = AtomicFile::create(&d.join("late")).unwrap();
         std::fs::create_dir_all(d.join("late/x")).unwrap();
         assert!(f.commit().is_err());
-        assert_eq!(std::fs::read_dir(&d).unwrap().count(), 2, "left a file behind");
+        assert_eq!(
+            std::fs::read_dir(&d).unwrap().count(),
+            2,
+            "left a file behind"
+        );
         // an unwritable folder: the message names the output, not the hidden temporary file
         // (root writes anywhere, so this part only checks a real permission error)
         let ro = d.join("ro");
@@ -386,7 +394,10 @@ mod tests {
         std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o555)).unwrap();
         if let Err(e) = AtomicFile::create(&ro.join("out.npz")) {
             let msg = e.to_string();
-            assert!(msg.starts_with(&format!("{}: ", ro.join("out.npz").display())), "{msg}");
+            assert!(
+                msg.starts_with(&format!("{}: ", ro.join("out.npz").display())),
+                "{msg}"
+            );
             assert!(!msg.contains(".tmp"), "{msg}");
         }
         std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o755)).unwrap();

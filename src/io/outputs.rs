@@ -173,8 +173,7 @@ impl StagedDir {
     /// have (an earlier run's extra frames); other files in it are left alone.
     pub fn commit(mut self, stale: impl Fn(&str) -> bool) -> Result<()> {
         if !self.target.exists() {
-            std::fs::rename(&self.stage, &self.target)
-                .map_err(|e| IoError::os(&self.target, e))?;
+            std::fs::rename(&self.stage, &self.target).map_err(|e| IoError::os(&self.target, e))?;
             self.committed = true;
             return Ok(());
         }
@@ -266,7 +265,10 @@ mod tests {
         std::os::unix::fs::symlink(&seq, d.join("link")).unwrap();
         assert_eq!(overlap(&d.join("link"), &seq), Some(Overlap::Same));
         assert_eq!(
-            overlap(&d.join("link/frame_00000.npz"), &seq.join("frame_00000.npz")),
+            overlap(
+                &d.join("link/frame_00000.npz"),
+                &seq.join("frame_00000.npz")
+            ),
             Some(Overlap::Same)
         );
     }
@@ -276,7 +278,12 @@ mod tests {
         let d = tmpdir("staged");
         let out = d.join("out");
         std::fs::create_dir_all(&out).unwrap();
-        for f in ["frame_00000.npz", "frame_00001.npz", "frame_00002.npz", "notes.txt"] {
+        for f in [
+            "frame_00000.npz",
+            "frame_00001.npz",
+            "frame_00002.npz",
+            "notes.txt",
+        ] {
             std::fs::write(out.join(f), b"old").unwrap();
         }
         // a failure: the staging directory goes, the old output stays whole
@@ -318,17 +325,35 @@ mod tests {
         assert_eq!(names(&fresh), vec!["a.npz"]);
         // a file in the way is an error naming it
         std::fs::write(d.join("file"), b"x").unwrap();
-        let e = StagedDir::create(&d.join("file")).err().unwrap().to_string();
+        let e = StagedDir::create(&d.join("file"))
+            .err()
+            .unwrap()
+            .to_string();
         assert!(e.contains("not a directory"), "{e}");
         assert!(StagedDir::create(Path::new(".")).is_err());
     }
 
     #[test]
     fn series_names() {
-        assert!(is_series_file("frame_00003.npz", "frame_", &[".npz", ".vtp"], &[]));
-        assert!(is_series_file("frame_123456.vtp", "frame_", &[".npz", ".vtp"], &[]));
+        assert!(is_series_file(
+            "frame_00003.npz",
+            "frame_",
+            &[".npz", ".vtp"],
+            &[]
+        ));
+        assert!(is_series_file(
+            "frame_123456.vtp",
+            "frame_",
+            &[".npz", ".vtp"],
+            &[]
+        ));
         assert!(!is_series_file("frame_3.npz", "frame_", &[".npz"], &[]));
         assert!(!is_series_file("notes.txt", "frame_", &[".npz"], &[]));
-        assert!(is_series_file("frames.pvd", "frame_", &[".npz"], &["frames.pvd"]));
+        assert!(is_series_file(
+            "frames.pvd",
+            "frame_",
+            &[".npz"],
+            &["frames.pvd"]
+        ));
     }
 }

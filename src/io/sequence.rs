@@ -38,9 +38,8 @@ impl Meta {
     /// The solid boxes `(min, max)` inside the domain, as sph-sim records them
     /// (`scene.scene.obstacles`); none for sequences written by other tools.
     pub fn obstacles(&self) -> Vec<(Vec<f64>, Vec<f64>)> {
-        let corner = |v: &Value| -> Option<Vec<f64>> {
-            v.as_array()?.iter().map(|x| x.as_f64()).collect()
-        };
+        let corner =
+            |v: &Value| -> Option<Vec<f64>> { v.as_array()?.iter().map(|x| x.as_f64()).collect() };
         self.scene
             .get("scene")
             .and_then(|s| s.get("obstacles"))

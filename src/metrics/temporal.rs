@@ -271,7 +271,10 @@ pub fn table2<const D: usize>(gen: &[Vec<[f32; D]>], gt: &[Vec<[f32; D]>]) -> Ta
                 .collect();
             // relative density: 1 where the points are as dense as on average
             let per_sample = gen[t].len() as f64 / n.max(1) as f64;
-            let density = cnt.iter().map(|c| c / per_sample.max(f64::MIN_POSITIVE)).collect();
+            let density = cnt
+                .iter()
+                .map(|c| c / per_sample.max(f64::MIN_POSITIVE))
+                .collect();
             (mean, density)
         })
         .collect();

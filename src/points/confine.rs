@@ -182,15 +182,24 @@ mod tests {
         // inside the step, nearer its top (0.3 + 0.01) than its right face (0.4 + 0.01)
         let mut p = [0.2, 0.28];
         assert!(c.project(&mut p));
-        assert!((p[0] - 0.2).abs() < 1e-6 && (p[1] - 0.31).abs() < 1e-6, "{p:?}");
+        assert!(
+            (p[0] - 0.2).abs() < 1e-6 && (p[1] - 0.31).abs() < 1e-6,
+            "{p:?}"
+        );
         // nearer its right face; its left face is flush with the tank wall and not a way out
         let mut p = [0.395, 0.1];
         assert!(c.project(&mut p));
-        assert!((p[0] - 0.41).abs() < 1e-6 && (p[1] - 0.1).abs() < 1e-6, "{p:?}");
+        assert!(
+            (p[0] - 0.41).abs() < 1e-6 && (p[1] - 0.1).abs() < 1e-6,
+            "{p:?}"
+        );
         let mut p = [0.005, 0.1];
         assert!(c.project(&mut p));
         assert!(c.contains(&p), "{p:?}");
-        assert!((p[0] - 0.41).abs() < 1e-6 || (p[1] - 0.31).abs() < 1e-6, "{p:?}");
+        assert!(
+            (p[0] - 0.41).abs() < 1e-6 || (p[1] - 0.31).abs() < 1e-6,
+            "{p:?}"
+        );
         for p in [[0.5f32, 0.0], [0.2, 0.2], [1.0, 0.5]] {
             assert!(!c.contains(&p), "{p:?}");
         }
@@ -210,8 +219,9 @@ mod tests {
         .unwrap();
         let mut rng = crate::spatial::SplitMix64(7);
         for _ in 0..20000 {
-            let mut p: [f32; 3] =
-                std::array::from_fn(|_| (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32 * 1.6 - 0.3);
+            let mut p: [f32; 3] = std::array::from_fn(|_| {
+                (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32 * 1.6 - 0.3
+            });
             c.project(&mut p);
             assert!(c.contains(&p), "{p:?}");
         }
@@ -230,7 +240,9 @@ mod tests {
     #[test]
     fn clumping_counts_points_with_a_close_neighbour() {
         // a lattice of spacing 1 with two extra points 0.1 from lattice points
-        let mut pos: Vec<[f32; 2]> = (0..100).map(|i| [(i % 10) as f32, (i / 10) as f32]).collect();
+        let mut pos: Vec<[f32; 2]> = (0..100)
+            .map(|i| [(i % 10) as f32, (i / 10) as f32])
+            .collect();
         pos.push([3.1, 3.0]);
         pos.push([5.0, 5.1]);
         let f = clumped_fraction(&pos, 0.25);

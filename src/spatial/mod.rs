@@ -269,7 +269,9 @@ mod tests {
                 g.for_each_neighbor(&pts, q, 0.2, |j, _, _| found.push(j));
                 found.sort();
                 let want: Vec<u32> = (0..pts.len() as u32)
-                    .filter(|&j| crate::vecn::norm2(crate::vecn::sub(q, pts[j as usize])) < 0.2 * 0.2)
+                    .filter(|&j| {
+                        crate::vecn::norm2(crate::vecn::sub(q, pts[j as usize])) < 0.2 * 0.2
+                    })
                     .collect();
                 assert_eq!(found, want, "cell {cell}, query {q:?}");
             }

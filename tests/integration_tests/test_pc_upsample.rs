@@ -353,7 +353,10 @@ fn bad_input_is_refused() {
         1,
         "frame_00002.npz",
     );
-    assert!(listing(&d.join("up-good")) == before, "the earlier output changed");
+    assert!(
+        listing(&d.join("up-good")) == before,
+        "the earlier output changed"
+    );
     let hidden: Vec<String> = std::fs::read_dir(&d)
         .unwrap()
         .map(|e| e.unwrap().file_name().into_string().unwrap())

@@ -2,11 +2,11 @@
 //! patch files of a whole sequence).
 
 use super::{
-    downsample_subset, extract_pair, pair_centers, smoothed_subset, DecomposeParams, Decomposer,
-    target_motion, Pair, PairParams, PatchError, Tracked, BAND,
+    downsample_subset, extract_pair, pair_centers, smoothed_subset, target_motion, DecomposeParams,
+    Decomposer, Pair, PairParams, PatchError, Tracked, BAND,
 };
-use crate::io::patches::{write_decomposition, PatchBatch};
 use crate::io::outputs::StagedDir;
+use crate::io::patches::{write_decomposition, PatchBatch};
 use crate::io::sequence::Sequence;
 use crate::io::vtk::{pad3, write_points_vtp, write_pvd, PointArray};
 use crate::io::{self, IoError};

@@ -275,6 +275,9 @@ fn target_motion_is_the_displacement_relative_to_the_centre_in_radii() {
     };
     // displacements {0.1, 0.3, 0, 0}: sorted 0, 0, 0.1, 0.3; the median at index round(1.5) = 2
     let (med, p95) = target_motion(&[&p], 4).unwrap();
-    assert!((med - 0.1).abs() < 1e-6 && (p95 - 0.3).abs() < 1e-6, "{med} {p95}");
+    assert!(
+        (med - 0.1).abs() < 1e-6 && (p95 - 0.3).abs() < 1e-6,
+        "{med} {p95}"
+    );
     assert!(target_motion::<1>(&[], 4).is_none());
 }

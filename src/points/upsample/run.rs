@@ -3,15 +3,15 @@
 
 use super::loss::{patch_loss, LossTerms, LossWeights, Matching};
 use super::{Batch, NetConfig, UpsampleNet, Variant};
-use crate::io::patches::{read_patch_batch, write_patch_batch, PatchBatch};
 use crate::io::outputs::StagedDir;
+use crate::io::patches::{read_patch_batch, write_patch_batch, PatchBatch};
 use crate::io::sequence::{is_sequence_file, Meta, Sequence, SequenceWriter};
 use crate::io::{self, IoError};
 use crate::particles::Particles;
+use crate::points::confine::Confinement;
 use crate::points::patch::run::{
     frame_range, read_tracked, DecomposeOptions, RunError as PatchRunError,
 };
-use crate::points::confine::Confinement;
 use crate::points::patch::{Decomposer, PAD};
 use crate::spatial::shuffled;
 use crate::vecn;
