@@ -749,13 +749,7 @@ fn generate_dim<const D: usize>(
     // a directory of SDFs is built beside its target and moved into it once complete
     let staged = out_dir.map(StagedDir::create).transpose()?;
     let outs: Vec<PathBuf> = match &staged {
-        Some(s) => outs
-            .iter()
-            .map(|o| match o.strip_prefix(s.target()) {
-                Ok(rel) => s.path().join(rel),
-                Err(_) => o.clone(),
-            })
-            .collect(),
+        Some(s) => outs.iter().map(|o| s.staged(o)).collect(),
         None => outs.to_vec(),
     };
     let mut seconds = 0.0;

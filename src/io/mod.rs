@@ -307,7 +307,8 @@ pub(crate) fn extension(path: &Path) -> String {
 mod tests {
     use super::*;
 
-    fn tmpdir(name: &str) -> PathBuf {
+    /// A fresh, empty directory for one test of `io` or its submodules.
+    pub(super) fn tmpdir(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("liquid-io-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
@@ -386,21 +387,22 @@ mod tests {
             2,
             "left a file behind"
         );
-        // an unwritable folder: the message names the output, not the hidden temporary file
-        // (root writes anywhere, so this part only checks a real permission error)
-        let ro = d.join("ro");
-        std::fs::create_dir_all(&ro).unwrap();
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o555)).unwrap();
-        if let Err(e) = AtomicFile::create(&ro.join("out.npz")) {
-            let msg = e.to_string();
-            assert!(
-                msg.starts_with(&format!("{}: ", ro.join("out.npz").display())),
-                "{msg}"
-            );
-            assert!(!msg.contains(".tmp"), "{msg}");
-        }
-        std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o755)).unwrap();
+        // the temporary file cannot be created (its name, longer than the target's, is over the
+        // file system's 255 bytes; this fails for root too): the message names the output, not
+        // the hidden temporary file
+        let long = d.join("x".repeat(250));
+        let msg = AtomicFile::create(&long)
+            .err()
+            .expect("too long")
+            .to_string();
+        assert!(msg.starts_with(&format!("{}: ", long.display())), "{msg}");
+        assert!(msg.contains("cannot write in"), "{msg}");
+        assert!(!msg.contains(".tmp"), "{msg}");
+        assert_eq!(
+            std::fs::read_dir(&d).unwrap().count(),
+            2,
+            "left a file behind"
+        );
     }
 
     #[test]

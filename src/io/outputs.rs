@@ -154,15 +154,19 @@ impl StagedDir {
         &self.stage
     }
 
-    /// The final directory.
-    pub fn target(&self) -> &Path {
-        &self.target
-    }
-
     /// `p` (a path inside the staging directory) as it will be named after commit.
     pub fn rebase(&self, p: &Path) -> PathBuf {
         match p.strip_prefix(&self.stage) {
             Ok(rel) => self.target.join(rel),
+            Err(_) => p.to_path_buf(),
+        }
+    }
+
+    /// `p` (a path inside the target) as it is named while the output is being built: the
+    /// inverse of [`StagedDir::rebase`].
+    pub fn staged(&self, p: &Path) -> PathBuf {
+        match p.strip_prefix(&self.target) {
+            Ok(rel) => self.stage.join(rel),
             Err(_) => p.to_path_buf(),
         }
     }
@@ -229,14 +233,8 @@ pub fn is_series_file(name: &str, prefix: &str, exts: &[&str], names: &[&str]) -
 
 #[cfg(test)]
 mod tests {
+    use super::super::tests::tmpdir;
     use super::*;
-
-    fn tmpdir(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("liquid-outputs-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        d
-    }
 
     #[test]
     fn overlap_compares_resolved_paths() {
@@ -308,6 +306,10 @@ mod tests {
         assert_eq!(
             s.rebase(&s.path().join("frame_00001.npz")),
             out.join("frame_00001.npz")
+        );
+        assert_eq!(
+            s.staged(&out.join("frame_00001.npz")),
+            s.path().join("frame_00001.npz")
         );
         s.commit(|n| is_series_file(n, "frame_", &[".npz"], &[]))
             .unwrap();

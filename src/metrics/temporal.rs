@@ -382,7 +382,8 @@ mod table2_tests {
                 .collect()
         };
         let one = table2(&gen(1), &gt);
-        // d1 = ±1 with mean 0: variance 1; d2 = ±2·(…) alternating: (1.5 − 2·0.5 + 1.5) − … = ±2
+        // d1 = ±1 with mean 0: variance 1; d2 = 1.5 − 2·0.5 + 1.5 = 2 or 0.5 − 2·1.5 + 0.5 = −2:
+        // variance 4
         assert!((one.density_d1_variance - 1.0).abs() < 1e-12, "{one:?}");
         assert!((one.density_d2_variance - 4.0).abs() < 1e-12, "{one:?}");
         // the same pattern with every point doubled: the same relative densities
