@@ -6,7 +6,8 @@
 //!     cargo bench --bench upsample
 //!     python3 scripts/bench_upsample_torch.py
 //!
-//! UPSAMPLE_BENCH_REPS sets the repetitions (default 3).
+//! UPSAMPLE_BENCH_REPS sets the repetitions (default 3); UPSAMPLE_BENCH_STEP_ONLY=1 runs only the
+//! training step (for a profiler).
 
 use liquid::io::patches::PatchBatch;
 use liquid::points::patch::PAD;
@@ -113,8 +114,9 @@ fn main() {
     for p in 0..b {
         x.extend_from_slice(&pb.x[p * stride + k_max * 6..p * stride + 2 * k_max * 6]);
     }
+    let step_only = std::env::var("UPSAMPLE_BENCH_STEP_ONLY").is_ok();
     let (mut t_plan, mut t_fwd) = (f64::INFINITY, f64::INFINITY);
-    for _ in 0..reps {
+    for _ in 0..if step_only { 0 } else { reps } {
         let t = Instant::now();
         let batch = Batch::new(&net, x.clone());
         t_plan = t_plan.min(t.elapsed().as_secs_f64());
@@ -134,6 +136,7 @@ fn main() {
     if std::env::var("UPSAMPLE_BENCH_INFER_ONLY").is_ok() {
         return;
     }
+    if !step_only
     // the network alone on 4 patch-frames: forward, backward of Σ y·g (g fixed), Adam
     {
         use candle_nn::{AdamW, Optimizer, ParamsAdamW};

@@ -37,7 +37,10 @@ const EXAMPLES: &str = "Examples:
   pc-upsample fit pairs.npz --val val.npz -o model/ --epochs 10
   pc-upsample fit pairs.npz -o model-pw/ --variant previous-work     # Table 1's baseline
   pc-upsample eval --model model/ test.npz                            # Table 1's terms
-  pc-upsample run --model model/ runs/lo -o runs/up --vtk             # then open runs/up/frames.pvd";
+  pc-upsample run --model model/ runs/lo -o runs/up --vtk             # then open runs/up/frames.pvd
+  # split by frames (one line per job, e.g. a SLURM array task), the same output as one process:
+  pc-patch decompose runs/lo -o runs/lo-patches --radius 0.05
+  pc-upsample run --model model/ runs/lo --patches runs/lo-patches --part --frames 0:50 -o runs/up";
 
 #[derive(Debug, Subcommand)]
 enum Cmd {
@@ -126,19 +129,35 @@ enum Cmd {
         #[arg(short, long, value_name = "DIR")]
         output: PathBuf,
         /// Patch radius in world units (default: the training data's).
-        #[arg(long, value_name = "W")]
+        #[arg(long, value_name = "W", conflicts_with = "patches")]
         radius: Option<f32>,
         /// Minimum distance between new patch centres (default: the radius).
-        #[arg(long, value_name = "W")]
+        #[arg(long, value_name = "W", conflicts_with = "patches")]
         stride: Option<f32>,
         /// Width of the surface band patch centres come from, in particle spacings.
-        #[arg(long, value_name = "N", default_value_t = 1.0)]
+        #[arg(
+            long,
+            value_name = "N",
+            default_value_t = 1.0,
+            conflicts_with = "patches"
+        )]
         band: f32,
         /// Upsample only the surface band; interior points become a regular sub-cell pattern of
         /// r points (r = m^D), or pass through.
-        #[arg(long)]
+        #[arg(long, conflicts_with = "patches")]
         surface_only: bool,
-        /// Frames A:B:S (B exclusive).
+        /// Use this decomposition of the whole sequence (`pc-patch decompose SEQ -o DIR`)
+        /// instead of computing one over the frames this run reads; its radius, stride and band
+        /// apply.
+        #[arg(long, value_name = "DIR")]
+        patches: Option<PathBuf>,
+        /// One part of a run split by frames (needs --patches and --frames A:B): the frames go
+        /// into OUT beside the other parts' under the decomposition's frame numbers, each
+        /// written as it is done, and meta.json / frames.pvd describe the whole sequence; once
+        /// every part has run, OUT is what one process without --frames would have written.
+        #[arg(long)]
+        part: bool,
+        /// Frames A:B:S (B exclusive; with --patches a range A:B of the decomposition's frames).
         #[arg(long, value_name = "A:B:S", value_parser = cli::parse_frames)]
         frames: Option<(usize, Option<usize>, usize)>,
         /// Patches per network call.
@@ -271,13 +290,17 @@ fn run(args: Args) -> anyhow::Result<()> {
             stride,
             band,
             surface_only,
+            patches,
+            part,
             frames,
             batch,
             vtk,
             ply,
             json,
         } => {
-            cli::check_outputs(&[&model, &seq], &[("-o", &output)])?;
+            let mut inputs: Vec<&std::path::Path> = vec![&model, &seq];
+            inputs.extend(patches.as_deref());
+            cli::check_outputs(&inputs, &[("-o", &output)])?;
             if radius.is_some_and(|r| !(r > 0.0))
                 || stride.is_some_and(|s| !(s > 0.0))
                 || !(band > 0.0)
@@ -295,6 +318,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                     seed,
                     vtk: false,
                 },
+                patches,
+                part,
                 batch,
                 vtk,
                 ply,

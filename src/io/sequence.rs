@@ -249,6 +249,8 @@ pub struct SequenceWriter {
     vtk: bool,
     ply: bool,
     pvd: Vec<(f64, PathBuf)>,
+    /// frames.pvd was written for the whole series up front ([`SequenceWriter::join`]).
+    fixed_pvd: bool,
 }
 
 /// Whether a file name is one of a sequence's own files (frames of every kind, `frames.pvd`).
@@ -282,7 +284,41 @@ impl SequenceWriter {
             vtk,
             ply: false,
             pvd: Vec::new(),
+            fixed_pvd: false,
         })
+    }
+
+    /// A sequence of `total` frames written by several processes, each writing some of them
+    /// (a run split by frames): an existing meta.json must equal `meta` (the parts of one run
+    /// write the same one); with `vtk`, frames.pvd lists all `total` frames now, so every part
+    /// writes the same file and ParaView finds the whole series once every part is done.
+    pub fn join(dir: &Path, meta: Meta, vtk: bool, total: usize) -> Result<Self> {
+        let path = dir.join("meta.json");
+        meta.validate(&path)?;
+        if path.is_file() {
+            let old: serde_json::Value = super::read_json(&path)?;
+            let new = serde_json::to_value(&meta)
+                .map_err(|e| IoError::format(&path, format!("cannot encode: {e}")))?;
+            if old != new {
+                return Err(IoError::format(
+                    &path,
+                    "written by another run (model, input, settings or command line differ): \
+                     the parts of a split run must share all but --frames",
+                ));
+            }
+        }
+        let mut w = SequenceWriter::create(dir, meta, vtk)?;
+        if vtk {
+            w.pvd = (0..total)
+                .map(|i| {
+                    let t = i as f64 * w.meta.dt_frame;
+                    (t, dir.join(frame_name(i)).with_extension("vtp"))
+                })
+                .collect();
+            super::vtk::write_pvd(&dir.join("frames.pvd"), &w.pvd)?;
+            w.fixed_pvd = true;
+        }
+        Ok(w)
     }
 
     /// Also write each frame as binary PLY.
@@ -327,6 +363,9 @@ impl SequenceWriter {
         if self.vtk {
             let vtp = path.with_extension("vtp");
             super::vtk::write_particles_vtp(&vtp, p)?;
+            if self.fixed_pvd {
+                return Ok(path);
+            }
             self.pvd.retain(|(t, _)| *t < i as f64 * self.meta.dt_frame);
             self.pvd.push((i as f64 * self.meta.dt_frame, vtp));
             super::vtk::write_pvd(&self.dir.join("frames.pvd"), &self.pvd)?;

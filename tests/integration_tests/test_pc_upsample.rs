@@ -385,3 +385,155 @@ fn bad_input_is_refused() {
         "--radius",
     );
 }
+
+/// Every file of `dir` (names and bytes), meta.json's `args` left out.
+fn dir_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .map(|p| {
+            let name = p.file_name().unwrap().to_string_lossy().to_string();
+            let mut bytes = std::fs::read(&p).unwrap();
+            if name == "meta.json" {
+                let mut v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+                v["args"] = serde_json::Value::Null;
+                bytes = v.to_string().into_bytes();
+            }
+            (name, bytes)
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+#[test]
+fn a_run_split_by_frames_writes_what_one_process_writes() {
+    let d = workdir("pcu-split");
+    setup(&d);
+    let u = |a: &[&str]| run_tool("pc-upsample", &d, a);
+    ok_json(&u(&[
+        "fit",
+        "pairs.npz",
+        "-o",
+        "model",
+        "--epochs",
+        "1",
+        "--width-scale",
+        "0.125",
+        "--json",
+        "--quiet",
+    ]));
+    // the decomposition of the whole sequence, once (at the model's patch radius)
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("model/model.json")).unwrap())
+            .unwrap();
+    let radius = m["radius"].as_f64().unwrap().to_string();
+    ok_json(&run_tool(
+        "pc-patch",
+        &d,
+        &[
+            "decompose",
+            "lo",
+            "-o",
+            "dec",
+            "--radius",
+            &radius,
+            "--json",
+            "-q",
+        ],
+    ));
+    // `run --model model lo --patches dec` and more
+    let dec = |more: &[&str]| {
+        let mut a = vec!["run", "--model", "model", "lo", "--patches", "dec"];
+        a.extend_from_slice(more);
+        u(&a)
+    };
+    let one = ok_json(&dec(&["-o", "one", "--vtk", "--json", "-q"]));
+    assert_eq!(one["frames"], 4);
+    // two parts, the later one first; each writes only its frames
+    let part = |frames: &str| {
+        dec(&[
+            "--part", "--frames", frames, "-o", "split", "--vtk", "--json", "-q",
+        ])
+    };
+    let p2 = ok_json(&part("2:4"));
+    assert_eq!(p2["frames"], 2);
+    assert!(d.join("split/frame_00002.npz").is_file() && !d.join("split/frame_00000.npz").exists());
+    ok_json(&part("0:2"));
+    let (a, b) = (dir_files(&d.join("one")), dir_files(&d.join("split")));
+    assert_eq!(
+        a.iter().map(|x| &x.0).collect::<Vec<_>>(),
+        b.iter().map(|x| &x.0).collect::<Vec<_>>()
+    );
+    for ((name, x), (_, y)) in a.iter().zip(&b) {
+        assert!(x == y, "{name} differs between one process and the parts");
+    }
+    // meta.json names the one-process command the parts make up
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("split/meta.json")).unwrap()).unwrap();
+    let args: Vec<&str> = meta["args"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert_eq!(
+        &args[1..],
+        [
+            "run",
+            "--model",
+            "model",
+            "lo",
+            "--patches",
+            "dec",
+            "-o",
+            "split",
+            "--vtk",
+            "--json",
+            "-q"
+        ]
+    );
+    // the joined output opens as one sequence of all the input's frames
+    let lo = Sequence::open(&d.join("lo")).unwrap();
+    let up = Sequence::open(&d.join("split")).unwrap();
+    assert_eq!(up.len(), lo.len());
+    // a part of another run (different flags) is refused, and the output is left as it was
+    let before = dir_files(&d.join("split"));
+    fails(
+        &dec(&["--part", "--frames", "0:1", "-o", "split", "--ply"]),
+        1,
+        "written by another run",
+    );
+    assert!(dir_files(&d.join("split")) == before);
+    // --part needs --patches; with --patches the frame step is the decomposition's
+    fails(
+        &u(&[
+            "run", "--model", "model", "lo", "--part", "--frames", "0:2", "-o", "x",
+        ]),
+        2,
+        "--patches",
+    );
+    fails(&dec(&["--frames", "0:4:2", "-o", "x"]), 2, "frame step");
+    fails(
+        &dec(&["--frames", "7:9", "-o", "x"]),
+        2,
+        "no frame of the range",
+    );
+    // a decomposition of another sequence (more frames than this one has)
+    write_moving_ball(&d.join("short"), 2, 0.04, 0.02);
+    fails(
+        &u(&[
+            "run",
+            "--model",
+            "model",
+            "short",
+            "--patches",
+            "dec",
+            "-o",
+            "x",
+        ]),
+        1,
+        "decomposition of another sequence",
+    );
+    assert!(!d.join("x").exists());
+}

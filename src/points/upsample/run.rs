@@ -4,15 +4,17 @@
 use super::loss::{patch_loss, LossTerms, LossWeights, Matching};
 use super::{Batch, NetConfig, UpsampleNet, Variant};
 use crate::io::outputs::StagedDir;
+use crate::io::patches::read_decomposition;
 use crate::io::patches::{read_patch_batch, write_patch_batch, PatchBatch};
 use crate::io::sequence::{is_sequence_file, Meta, Sequence, SequenceWriter};
 use crate::io::{self, IoError};
 use crate::particles::Particles;
 use crate::points::confine::Confinement;
 use crate::points::patch::run::{
-    frame_range, read_tracked, DecomposeOptions, RunError as PatchRunError,
+    frame_range, read_tracked, DecomposeOptions, PatchesMeta, RunError as PatchRunError,
+    PATCHES_META,
 };
-use crate::points::patch::{Decomposer, PAD};
+use crate::points::patch::{Decomposer, Decomposition, PAD};
 use crate::spatial::shuffled;
 use crate::vecn;
 use candle_core::{Device, Tensor};
@@ -607,6 +609,13 @@ pub fn eval(
 #[derive(Debug, Clone)]
 pub struct RunOptions {
     pub decompose: DecomposeOptions,
+    /// The decomposition of the whole sequence, written by `pc-patch decompose`, instead of one
+    /// computed over the frames this run reads (`decompose`'s patch settings are then unused).
+    pub patches: Option<PathBuf>,
+    /// One part of a run split by frames (needs `patches`): the frames are written into the
+    /// output beside other parts' under the decomposition's frame numbers, each as it is done;
+    /// meta.json and frames.pvd describe the whole sequence, as one process would write them.
+    pub part: bool,
     /// Patches per network call.
     pub batch: usize,
     pub vtk: bool,
@@ -646,6 +655,22 @@ pub fn run(model: &Path, lo: &Path, out: &Path, o: &RunOptions) -> Result<RunSum
             m.json.net.dim
         )));
     }
+    if o.part {
+        if o.patches.is_none() {
+            return Err(RunError::Usage(
+                "--part needs --patches: every part must use the decomposition of the whole \
+                 sequence (pc-patch decompose), or the parts' patches would not join up"
+                    .into(),
+            ));
+        }
+        // each frame lands atomically beside the other parts' frames; a failed part leaves the
+        // frames it finished, to be rerun
+        io::create_dir_all(out)?;
+        return match m.json.net.dim {
+            2 => run_dim::<2>(&m, &seq, out, o),
+            _ => run_dim::<3>(&m, &seq, out, o),
+        };
+    }
     // built beside `out` and moved into it once complete: a run that fails part-way leaves an
     // earlier run's frames as they were (and no frames.pvd a Makefile would take for a finished
     // stage); on success the earlier run's extra frames go
@@ -676,6 +701,72 @@ fn sub_cells<const D: usize>(p: [f32; D], s: f32, r: usize) -> Vec<[f32; D]> {
         .collect()
 }
 
+/// The frames a decomposition directory holds, checked against the sequence it is used with.
+struct ReadPatches {
+    dir: PathBuf,
+    meta: PatchesMeta,
+}
+
+impl ReadPatches {
+    fn open(dir: &Path, seq: &Sequence, dim: usize) -> Result<Self, RunError> {
+        let path = dir.join(PATCHES_META);
+        let meta: PatchesMeta = io::read_json(&path)?;
+        let bad = |m: String| -> Result<Self, RunError> { Err(IoError::format(&path, m).into()) };
+        if meta.dim != dim {
+            return bad(format!(
+                "a {}D decomposition, the sequence {} is {dim}D",
+                meta.dim,
+                seq.dir().display()
+            ));
+        }
+        if !(meta.radius.is_finite() && meta.radius > 0.0) {
+            return bad(format!("radius {} is not a positive number", meta.radius));
+        }
+        if meta.frames.is_empty() || !meta.frames.windows(2).all(|w| w[0] < w[1]) {
+            return bad("'frames' must list increasing frame numbers".into());
+        }
+        if let Some(&last) = meta.frames.last().filter(|&&l| l >= seq.len()) {
+            return bad(format!(
+                "covers frame {last}, but {} has {} frames: a decomposition of another sequence?",
+                seq.dir().display(),
+                seq.len()
+            ));
+        }
+        Ok(ReadPatches {
+            dir: dir.to_path_buf(),
+            meta,
+        })
+    }
+
+    /// The frame step of the decomposition (1 when it has one frame).
+    fn step(&self) -> usize {
+        self.meta
+            .frames
+            .get(1)
+            .map_or(1, |&b| b - self.meta.frames[0])
+    }
+
+    fn read<const D: usize>(&self, k: usize, points: usize) -> Result<Decomposition<D>, RunError> {
+        let path = self.dir.join(format!("patches_{k:05}.npz"));
+        Ok(read_decomposition::<D>(&path, points)?.0)
+    }
+}
+
+/// The command line of the one-process run a part belongs to (`--part` and `--frames` dropped),
+/// so that every part writes the same meta.json.
+fn whole_run_args(args: &[String]) -> Vec<String> {
+    let mut out = Vec::with_capacity(args.len());
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        if a == "--frames" {
+            it.next();
+        } else if a != "--part" && !a.starts_with("--frames=") {
+            out.push(a.clone());
+        }
+    }
+    out
+}
+
 fn run_dim<const D: usize>(
     m: &Model,
     seq: &Sequence,
@@ -690,19 +781,62 @@ fn run_dim<const D: usize>(
     if dopt.radius.is_none() {
         dopt.radius = Some(m.json.radius);
     }
-    let params = dopt.params(meta.spacing as f32);
-    let radius = params.radius;
-    let mut dec = Decomposer::<D>::new(params)
-        .map_err(|e| PatchRunError::Patch(seq.dir().display().to_string(), e))?;
-    let frames = frame_range(seq.len(), dopt.frames);
+    let read = o
+        .patches
+        .as_deref()
+        .map(|p| ReadPatches::open(p, seq, D))
+        .transpose()?;
+    // the input frames, the decomposition's file for each (when read), and the output numbers
+    let (frames, files, numbers, frame_step, radius, mut dec) = match &read {
+        None => {
+            let params = dopt.params(meta.spacing as f32);
+            let dec = Decomposer::<D>::new(params)
+                .map_err(|e| PatchRunError::Patch(seq.dir().display().to_string(), e))?;
+            let frames = frame_range(seq.len(), dopt.frames);
+            let numbers: Vec<usize> = (0..frames.len()).collect();
+            let step = dopt.frames.2.max(1);
+            (frames, vec![], numbers, step, params.radius, Some(dec))
+        }
+        Some(rp) => {
+            let (a, b, s) = dopt.frames;
+            if s != 1 {
+                return Err(RunError::Usage(format!(
+                    "--frames {a}:…:{s}: with --patches the frame step is the decomposition's \
+                     (pc-patch decompose --frames); choose a range A:B"
+                )));
+            }
+            let b = b.unwrap_or(usize::MAX);
+            let files: Vec<usize> = (0..rp.meta.frames.len())
+                .filter(|&k| (a..b).contains(&rp.meta.frames[k]))
+                .collect();
+            if files.is_empty() {
+                return Err(RunError::Usage(format!(
+                    "--frames: no frame of the range is in the decomposition {} (frames {}..={})",
+                    rp.dir.display(),
+                    rp.meta.frames[0],
+                    rp.meta.frames[rp.meta.frames.len() - 1]
+                )));
+            }
+            let frames = files.iter().map(|&k| rp.meta.frames[k]).collect();
+            let numbers = if o.part {
+                files.clone()
+            } else {
+                (0..files.len()).collect()
+            };
+            (frames, files, numbers, rp.step(), rp.meta.radius, None)
+        }
+    };
     let mut up = Meta::new(
         "pc-upsample",
         D,
-        meta.dt_frame * dopt.frames.2.max(1) as f64,
+        meta.dt_frame * frame_step as f64,
         meta.spacing / (r as f64).powf(1.0 / D as f64),
         meta.domain_min.clone(),
         meta.domain_max.clone(),
     );
+    if o.part {
+        up.args = whole_run_args(&up.args);
+    }
     up.alpha = meta.alpha.clone();
     // the scene (tank, obstacles) carries over, so that the output can be checked against it
     up.scene = meta.scene.clone();
@@ -715,7 +849,15 @@ fn run_dim<const D: usize>(
         0.5 * up.spacing as f32,
     )
     .map_err(|e| IoError::format(&seq.dir().join("meta.json"), e))?;
-    let mut writer = SequenceWriter::create(out, up, o.vtk)?.with_ply(o.ply);
+    let mut writer = if o.part {
+        let total = read
+            .as_ref()
+            .map_or(frames.len(), |rp| rp.meta.frames.len());
+        SequenceWriter::join(out, up, o.vtk, total)?
+    } else {
+        SequenceWriter::create(out, up, o.vtk)?
+    }
+    .with_ply(o.ply);
     // velocities as the network saw them in training: displacement per training frame interval
     let vscale_dt = m.json.dt;
     let bar = crate::cli::progress(frames.len() as u64, "frames");
@@ -725,7 +867,13 @@ fn run_dim<const D: usize>(
     let mut net_time = 0.0;
     for (k, &fi) in frames.iter().enumerate() {
         let fr = read_tracked::<D>(seq, fi)?;
-        let d = dec.step(&fr);
+        let d = match dec.as_mut() {
+            Some(dec) => dec.step(&fr),
+            None => read
+                .as_ref()
+                .expect("patches")
+                .read::<D>(files[k], fr.pos.len())?,
+        };
         let np = d.centers.len();
         patches += np;
         // the rows of every patch: its members (the k_max nearest if more), normalised
@@ -827,7 +975,7 @@ fn run_dim<const D: usize>(
             id: None,
             source: Some(source),
         };
-        writer.write(k, &parts)?;
+        writer.write(numbers[k], &parts)?;
         bar.inc(1);
     }
     bar.finish_and_clear();
