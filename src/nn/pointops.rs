@@ -134,12 +134,13 @@ fn column_sums(x: &[f32], c: usize, sign: f32) -> Vec<f32> {
 }
 
 /// The backward pass of a gather: an [n, c] matrix with, for every entry e of the output rows
-/// of each segment (`per` entries per output row), w·src added to row `idx[e]`, where
-/// (src, w) = `entry(e)`. Segments write disjoint row ranges, so they run in parallel.
+/// of each segment (entries `first(seg.out[s])..first(seg.out[s + 1])` for segment s), w·src
+/// added to row `idx[e]`, where (src, w) = `entry(e)`. Segments write disjoint row ranges, so
+/// they run in parallel.
 fn scatter_rows<'a>(
     seg: &Segments,
     idx: &[u32],
-    per: usize,
+    first: impl Fn(usize) -> usize + Sync,
     n: usize,
     c: usize,
     entry: impl Fn(usize) -> (&'a [f32], f32) + Sync,
@@ -150,7 +151,7 @@ fn scatter_rows<'a>(
         .enumerate()
         .for_each(|(s, rows)| {
             let base = seg.inp[s];
-            for e in seg.out[s] * per..seg.out[s + 1] * per {
+            for e in first(seg.out[s])..first(seg.out[s + 1]) {
                 let i = idx[e] as usize - base;
                 let (src, w) = entry(e);
                 for (a, v) in rows[i * c..(i + 1) * c].iter_mut().zip(src) {
@@ -236,14 +237,51 @@ impl CustomOp2 for BiasTanh {
     }
 }
 
-/// y[m·K + j] = tanh(p[idx[m·K + j]] − q[m]) for p [N, C], q [M, C]: the first layer of a
-/// set-abstraction level over its M groups of K members.
+/// y[e] = tanh(p[idx[e]] − q[m]) for the entries e of group m, `starts[m]..starts[m + 1]`, with
+/// p [N, C], q [M, C]: the first layer of a set-abstraction level over its M groups. Groups hold
+/// distinct members (a ball with fewer points than the group size is not padded by repetition:
+/// the max-pool over a repeated row is the same, and the rows would cost as much as real ones).
 #[derive(Debug, Clone)]
 pub struct GroupTanh {
     pub idx: Arc<Vec<u32>>,
-    pub k: usize,
+    /// M + 1 entry offsets, from 0 to `idx.len()`.
+    pub starts: Arc<Vec<usize>>,
     /// `out` in groups.
     pub seg: Arc<Segments>,
+}
+
+/// Entry offsets of M groups of K members each.
+pub fn uniform_starts(m: usize, k: usize) -> Arc<Vec<usize>> {
+    Arc::new((0..=m).map(|i| i * k).collect())
+}
+
+/// Whether `starts` are M + 1 non-decreasing offsets from 0 to `len` with no empty group.
+fn valid_starts(starts: &[usize], m: usize, len: usize) -> bool {
+    starts.len() == m + 1
+        && starts.first() == Some(&0)
+        && starts.last() == Some(&len)
+        && starts.windows(2).all(|w| w[0] < w[1])
+}
+
+/// The rows of `x` ([rows, c]) split at `starts`, one chunk per group.
+fn group_chunks<'a>(x: &'a [f32], starts: &[usize], c: usize) -> Vec<&'a [f32]> {
+    starts.windows(2).map(|w| &x[w[0] * c..w[1] * c]).collect()
+}
+
+/// The group members' indices, one slice per group.
+fn group_chunks_idx<'a>(idx: &'a [u32], starts: &[usize]) -> Vec<&'a [u32]> {
+    starts.windows(2).map(|w| &idx[w[0]..w[1]]).collect()
+}
+
+/// The same split of a mutable matrix.
+fn group_chunks_mut<'a>(mut x: &'a mut [f32], starts: &[usize], c: usize) -> Vec<&'a mut [f32]> {
+    let mut out = Vec::with_capacity(starts.len().saturating_sub(1));
+    for w in starts.windows(2) {
+        let (a, rest) = x.split_at_mut((w[1] - w[0]) * c);
+        out.push(a);
+        x = rest;
+    }
+    out
 }
 
 impl GroupTanh {
@@ -266,21 +304,24 @@ impl CustomOp2 for GroupTanh {
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let (n, c) = rows_cols(l1, "group-tanh")?;
         let (m, c2) = rows_cols(l2, "group-tanh")?;
-        let k = self.k;
-        if c2 != c || self.idx.len() != m * k || self.idx.iter().any(|&i| i as usize >= n) {
+        let e = self.idx.len();
+        if c2 != c || !valid_starts(&self.starts, m, e) || self.idx.iter().any(|&i| i as usize >= n)
+        {
             candle_core::bail!(
-                "group-tanh: p [{n}, {c}], q [{m}, {c2}] and {} indices for K = {k}",
-                self.idx.len()
+                "group-tanh: p [{n}, {c}], q [{m}, {c2}], {e} indices and {} group offsets",
+                self.starts.len()
             );
         }
         let (p, q) = (
             contiguous(s1, l1, "group-tanh")?,
             contiguous(s2, l2, "group-tanh")?,
         );
-        let mut y = vec![0f32; m * k * c];
-        y.par_chunks_mut(k * c)
+        let mut y = vec![0f32; e * c];
+        let idx = group_chunks_idx(&self.idx, &self.starts);
+        group_chunks_mut(&mut y, &self.starts, c)
+            .into_par_iter()
             .zip(q.par_chunks(c))
-            .zip(self.idx.par_chunks(k))
+            .zip(idx)
             .for_each(|((y, qm), idx)| {
                 for (yr, &i) in y.chunks_exact_mut(c).zip(idx) {
                     let pr = &p[i as usize * c..(i as usize + 1) * c];
@@ -289,7 +330,7 @@ impl CustomOp2 for GroupTanh {
                     }
                 }
             });
-        Ok((CpuStorage::F32(y), Shape::from((m * k, c))))
+        Ok((CpuStorage::F32(y), Shape::from((e, c))))
     }
 
     fn bwd(
@@ -301,12 +342,11 @@ impl CustomOp2 for GroupTanh {
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
         let (n, c) = p.dims2()?;
         let (m, _) = q.dims2()?;
-        let k = self.k;
         let d = with_data(grad, |g| with_data(res, |y| dtanh(g, y)))??;
         // dq[m] = −Σ_j d[m, j]
         let mut gq = vec![0f32; m * c];
         gq.par_chunks_mut(c)
-            .zip(d.par_chunks(k * c))
+            .zip(group_chunks(&d, &self.starts, c))
             .for_each(|(gq, dm)| {
                 for row in dm.chunks_exact(c) {
                     for (g, v) in gq.iter_mut().zip(row) {
@@ -315,22 +355,29 @@ impl CustomOp2 for GroupTanh {
                 }
             });
         // dp[idx[m, j]] += d[m, j], per patch
-        let gp = scatter_rows(&self.seg, &self.idx, k, n, c, |e| {
-            (&d[e * c..(e + 1) * c], 1.0)
-        });
+        let starts = &self.starts;
+        let gp = scatter_rows(
+            &self.seg,
+            &self.idx,
+            |g| starts[g],
+            n,
+            c,
+            |e| (&d[e * c..(e + 1) * c], 1.0),
+        );
         Ok((Some(tensor(gp, (n, c), p)?), Some(tensor(gq, (m, c), q)?)))
     }
 }
 
-/// y[m] = tanh(max_j z[m·K + j] + b) for z [M·K, C], b [C]: a level's last layer and max-pool.
-#[derive(Debug, Clone, Copy)]
+/// y[m] = tanh(max_e z[e] + b) over the rows e of group m (`starts[m]..starts[m + 1]`, as in
+/// [`GroupTanh`]) for z [E, C], b [C]: a level's last layer and max-pool.
+#[derive(Debug, Clone)]
 pub struct MaxBiasTanh {
-    pub k: usize,
+    pub starts: Arc<Vec<usize>>,
 }
 
 impl MaxBiasTanh {
     pub fn apply(&self, z: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
-        z.contiguous()?.apply_op2(&b.contiguous()?, *self)
+        z.contiguous()?.apply_op2(&b.contiguous()?, self.clone())
     }
 }
 
@@ -364,21 +411,25 @@ impl CustomOp2 for MaxBiasTanh {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (mk, c) = rows_cols(l1, "max-bias-tanh")?;
-        let k = self.k;
+        let (e, c) = rows_cols(l1, "max-bias-tanh")?;
         let (z, b) = (
             contiguous(s1, l1, "max-bias-tanh")?,
             contiguous(s2, l2, "max-bias-tanh")?,
         );
-        if k == 0 || mk % k != 0 || b.len() != c {
-            candle_core::bail!("max-bias-tanh: {mk} rows for K = {k}, bias of {}", b.len());
+        let m = self.starts.len().saturating_sub(1);
+        if !valid_starts(&self.starts, m, e) || b.len() != c {
+            candle_core::bail!(
+                "max-bias-tanh: {e} rows, {} group offsets, bias of {}",
+                self.starts.len(),
+                b.len()
+            );
         }
-        let m = mk / k;
         let mut y = vec![0f32; m * c];
-        y.par_chunks_mut(c).zip(z.par_chunks(k * c)).for_each_init(
+        let zs = group_chunks(z, &self.starts, c);
+        y.par_chunks_mut(c).zip(zs).for_each_init(
             || vec![0u32; c],
             |arg, (y, zm)| {
-                argmax_rows(zm, k, c, arg, y);
+                argmax_rows(zm, zm.len() / c, c, arg, y);
                 for (y, b) in y.iter_mut().zip(b) {
                     *y = tanh(*y + b);
                 }
@@ -394,19 +445,19 @@ impl CustomOp2 for MaxBiasTanh {
         res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
-        let (mk, c) = z.dims2()?;
-        let k = self.k;
+        let (e, c) = z.dims2()?;
         let d = with_data(grad, |g| with_data(res, |y| dtanh(g, y)))??;
         let gb = column_sums(&d, c, 1.0);
-        let mut gz = vec![0f32; mk * c];
+        let mut gz = vec![0f32; e * c];
         with_data(z, |zs| {
-            gz.par_chunks_mut(k * c)
-                .zip(zs.par_chunks(k * c))
+            group_chunks_mut(&mut gz, &self.starts, c)
+                .into_par_iter()
+                .zip(group_chunks(zs, &self.starts, c))
                 .zip(d.par_chunks(c))
                 .for_each_init(
                     || (vec![0u32; c], vec![0f32; c]),
                     |(arg, max), ((gz, zm), dm)| {
-                        argmax_rows(zm, k, c, arg, max);
+                        argmax_rows(zm, zm.len() / c, c, arg, max);
                         for (ch, (&j, v)) in arg.iter().zip(dm).enumerate() {
                             gz[j as usize * c + ch] = *v;
                         }
@@ -414,7 +465,7 @@ impl CustomOp2 for MaxBiasTanh {
                 );
         })?;
         Ok((
-            Some(tensor(gz, (mk, c), z)?),
+            Some(tensor(gz, (e, c), z)?),
             Some(Tensor::from_vec(gb, c, b.device())?),
         ))
     }
@@ -476,9 +527,14 @@ impl CustomOp1 for Interp {
         let (n, c) = f.dims2()?;
         let t = self.t;
         let gf = with_data(grad, |g| {
-            scatter_rows(&self.seg, &self.idx, t, n, c, |e| {
-                (&g[(e / t) * c..(e / t + 1) * c], self.w[e])
-            })
+            scatter_rows(
+                &self.seg,
+                &self.idx,
+                |q| q * t,
+                n,
+                c,
+                |e| (&g[(e / t) * c..(e / t + 1) * c], self.w[e]),
+            )
         })?;
         Ok(Some(tensor(gf, (n, c), f)?))
     }
@@ -578,7 +634,7 @@ mod tests {
         let (p, q) = (var(12, 3, 4), var(5, 3, 5));
         let op = GroupTanh {
             idx: Arc::new(idx.clone()),
-            k,
+            starts: uniform_starts(5, k),
             seg: Arc::new(seg),
         };
         let fused = op.apply(p.as_tensor(), q.as_tensor()).unwrap();
@@ -603,9 +659,11 @@ mod tests {
             var(5 * k, 3, 7),
             Var::from_vec(rand(3, 8), 3, &Device::Cpu).unwrap(),
         );
-        let fused = MaxBiasTanh { k }
-            .apply(z.as_tensor(), b.as_tensor())
-            .unwrap();
+        let fused = MaxBiasTanh {
+            starts: uniform_starts(5, k),
+        }
+        .apply(z.as_tensor(), b.as_tensor())
+        .unwrap();
         let plain = z
             .as_tensor()
             .reshape((5, k, 3))
@@ -653,7 +711,7 @@ mod tests {
         let (idx, seg) = two_patches(k);
         let op = GroupTanh {
             idx: Arc::new(idx),
-            k,
+            starts: uniform_starts(5, k),
             seg: Arc::new(seg),
         };
         let pv = rand(12 * 3, 14);
@@ -687,5 +745,64 @@ mod tests {
             let fd = (f(&a) - f(&b)) / (2.0 * h as f64);
             assert!((fd - g[i] as f64).abs() < 1e-3, "{i}: {fd} vs {}", g[i]);
         }
+    }
+
+    /// Groups of uneven sizes give what PointNet++'s padding (repeating a group's first member
+    /// up to K) gives, in the values and in the gradients of p, q and the bias.
+    #[test]
+    fn uneven_groups_match_groups_padded_by_repetition() {
+        let k = 4;
+        // two patches: rows 0..7 and 7..12; groups 0..3 and 3..5
+        let seg = Segments {
+            inp: vec![0, 7, 12],
+            out: vec![0, 3, 5],
+        };
+        let groups: [&[u32]; 5] = [&[2, 0, 5], &[1], &[6, 3, 4, 0], &[9, 7], &[11, 8, 10]];
+        let idx: Vec<u32> = groups.iter().flat_map(|g| g.iter().copied()).collect();
+        let mut starts = vec![0];
+        for g in &groups {
+            starts.push(starts.last().unwrap() + g.len());
+        }
+        // PointNet++ repeats a short group's first member
+        let padded: Vec<u32> = groups
+            .iter()
+            .flat_map(|g| (0..k).map(move |j| if j < g.len() { g[j] } else { g[0] }))
+            .collect();
+        let (p, q) = (var(12, 3, 21), var(5, 3, 22));
+        let b = Var::from_vec(rand(3, 23), 3, &Device::Cpu).unwrap();
+        let chain = |idx: Vec<u32>, starts: Arc<Vec<usize>>| {
+            let g = GroupTanh {
+                idx: Arc::new(idx),
+                starts: starts.clone(),
+                seg: Arc::new(seg.clone()),
+            }
+            .apply(p.as_tensor(), q.as_tensor())
+            .unwrap();
+            let y = MaxBiasTanh { starts }.apply(&g, b.as_tensor()).unwrap();
+            let w = Tensor::from_vec(rand(15, 24), (5, 3), &Device::Cpu).unwrap();
+            let grads = (&y * w).unwrap().sum_all().unwrap().backward().unwrap();
+            let gs: Vec<Vec<f32>> = [&p, &q, &b]
+                .iter()
+                .map(|v| vec(grads.get(v).unwrap()))
+                .collect();
+            (vec(&y), gs)
+        };
+        let (y1, g1) = chain(idx, Arc::new(starts));
+        let (y2, g2) = chain(padded, uniform_starts(5, k));
+        close(&y1, &y2, 1e-7);
+        for (a, b) in g1.iter().zip(&g2) {
+            close(a, b, 1e-6);
+        }
+        // an empty group is an error, not a max over nothing
+        let q3 = var(3, 3, 25);
+        let bad = GroupTanh {
+            idx: Arc::new(vec![0, 1, 2]),
+            starts: Arc::new(vec![0, 2, 2, 3]),
+            seg: Arc::new(Segments {
+                inp: vec![0, 12],
+                out: vec![0, 3],
+            }),
+        };
+        assert!(bad.apply(p.as_tensor(), q3.as_tensor()).is_err());
     }
 }

@@ -11,8 +11,9 @@
 //!
 //! Levels ([`Level`]): ⌈k·groups⌉ centres (all points at the first level, then farthest-point
 //! sampling from the point nearest the patch centre), each grouping the `nsample` nearest points
-//! of the previous level within the level's radius (the centre itself pads short groups; max-pool
-//! ignores duplicates); a shared MLP on [x_j − c, f_j] with max-pool. Each level's features are
+//! of the previous level within the level's radius (a ball with fewer points gives a smaller
+//! group: PointNet++ pads it by repeating a member, which the max-pool ignores but the MLP pays
+//! for — at 3 low-res spacings the first level's balls hold about 2 points of 32); a shared MLP on [x_j − c, f_j] with max-pool. Each level's features are
 //! reduced to `reduce` (64) by a shared layer and interpolated back to the input points (3
 //! nearest centres, inverse distance); the concatenation (256) feeds r branches of shared layers
 //! (256, 128), then shared layers (64, D) with tanh everywhere, added to the input positions
@@ -221,8 +222,9 @@ fn keep_nearest(found: &mut Vec<(f32, u32)>, k: usize) {
     found.sort_unstable_by(cmp);
 }
 
-/// The `k` nearest of `pos` within `radius` of `c` (by distance, then index); short lists are
-/// padded with the nearest.
+/// The `k` nearest of `pos` within `radius` of `c` (by distance, then index), at least the
+/// nearest one. A short list is not padded (PointNet++ repeats the nearest member: the same
+/// max-pool, at the cost of K rows per group however few points the ball holds).
 fn ball_query(pos: &[f32], dim: usize, c: &[f32], radius: f32, k: usize, out: &mut Vec<u32>) {
     let r2 = radius * radius;
     let mut found: Vec<(f32, u32)> = pos
@@ -233,10 +235,16 @@ fn ball_query(pos: &[f32], dim: usize, c: &[f32], radius: f32, k: usize, out: &m
             (d <= r2).then_some((d, i as u32))
         })
         .collect();
-    keep_nearest(&mut found, k);
-    let first = found.first().map_or(0, |f| f.1);
+    if found.is_empty() {
+        // not reached for centres that are points of `pos`; the nearest point otherwise
+        found = pos
+            .chunks_exact(dim)
+            .enumerate()
+            .map(|(i, p)| (d2(p, c), i as u32))
+            .collect();
+    }
+    keep_nearest(&mut found, k.max(1));
     out.extend(found.iter().map(|f| f.1));
-    out.extend(std::iter::repeat_n(first, k - found.len()));
 }
 
 /// Up to `t` nearest centres of `q` with normalised inverse-distance weights.
@@ -273,9 +281,17 @@ const INTERP_NN: usize = 3;
 /// One patch's grouping, in local indices.
 struct PatchPlan {
     rows: Vec<u32>,
-    /// Per level: centre indices into the previous level's points, centre positions, group
-    /// members (local to the previous level), and the propagation to the input points.
-    levels: Vec<(Vec<f32>, Vec<u32>, Vec<u32>, Vec<f32>)>,
+    /// Per level: centre positions, group members (local to the previous level), the group
+    /// sizes, and the propagation to the input points.
+    levels: Vec<PatchLevel>,
+}
+
+struct PatchLevel {
+    cpos: Vec<f32>,
+    members: Vec<u32>,
+    sizes: Vec<u32>,
+    interp_idx: Vec<u32>,
+    interp_w: Vec<f32>,
 }
 
 fn plan_patch(cfg: &NetConfig, x: &[f32]) -> PatchPlan {
@@ -303,8 +319,11 @@ fn plan_patch(cfg: &NetConfig, x: &[f32]) -> PatchPlan {
             .flat_map(|&c| prev[c * dim..(c + 1) * dim].iter().copied())
             .collect();
         let mut members = Vec::with_capacity(centres.len() * cfg.nsample);
+        let mut sizes = Vec::with_capacity(centres.len());
         for c in cpos.chunks_exact(dim) {
+            let before = members.len();
             ball_query(&prev, dim, c, l.radius, cfg.nsample, &mut members);
+            sizes.push((members.len() - before) as u32);
         }
         let (mut idx, mut w) = (Vec::new(), Vec::new());
         if li > 0 {
@@ -312,7 +331,13 @@ fn plan_patch(cfg: &NetConfig, x: &[f32]) -> PatchPlan {
                 nearest_weights(&cpos, dim, q, INTERP_NN, &mut idx, &mut w);
             }
         }
-        levels.push((cpos.clone(), members, idx, w));
+        levels.push(PatchLevel {
+            cpos: cpos.clone(),
+            members,
+            sizes,
+            interp_idx: idx,
+            interp_w: w,
+        });
         prev = cpos;
     }
     PatchPlan { rows, levels }
@@ -336,22 +361,26 @@ impl Plan {
         for li in 0..cfg.levels.len() {
             let mut centre_pos = Vec::new();
             let mut idx = Vec::new();
+            let mut starts = vec![0usize];
             let mut off = vec![0usize];
             let mut iidx = Vec::new();
             let mut iw = Vec::new();
             for (p, pp) in patches.iter().enumerate() {
-                let (cpos, members, ni, nw) = &pp.levels[li];
+                let pl = &pp.levels[li];
                 let base_prev = prev_off[p] as u32;
                 let base_c = *off.last().unwrap() as u32;
-                centre_pos.extend_from_slice(cpos);
-                idx.extend(members.iter().map(|&m| base_prev + m));
-                iidx.extend(ni.iter().map(|&m| base_c + m));
-                iw.extend_from_slice(nw);
-                off.push(off.last().unwrap() + cpos.len() / cfg.dim);
+                centre_pos.extend_from_slice(&pl.cpos);
+                idx.extend(pl.members.iter().map(|&m| base_prev + m));
+                for &n in &pl.sizes {
+                    starts.push(starts.last().unwrap() + n as usize);
+                }
+                iidx.extend(pl.interp_idx.iter().map(|&m| base_c + m));
+                iw.extend_from_slice(&pl.interp_w);
+                off.push(off.last().unwrap() + pl.cpos.len() / cfg.dim);
             }
             let group = GroupTanh {
                 idx: Arc::new(idx),
-                k: cfg.nsample,
+                starts: Arc::new(starts),
                 seg: Arc::new(Segments {
                     inp: prev_off.clone(),
                     out: off.clone(),
@@ -520,7 +549,10 @@ impl UpsampleNet {
                 h = BiasTanh::apply(&h.matmul(&layer.weight().t()?)?, layer.bias())?;
             }
             let z = h.matmul(&l.layers[last].weight().t()?)?;
-            let feat = MaxBiasTanh { k: cfg.nsample }.apply(&z, l.layers[last].bias())?;
+            let feat = MaxBiasTanh {
+                starts: lp.group.starts.clone(),
+            }
+            .apply(&z, l.layers[last].bias())?;
             let red = BiasTanh::apply(&feat.matmul(&l.reduce.weight().t()?)?, l.reduce.bias())?;
             ups.push(match &lp.interp {
                 Some(op) => op.apply(&red)?,
