@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build test demo demo-data bench bench-io bench-sph clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d
+.PHONY: all build test demo demo-data bench bench-io bench-sph bench-million clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d
 
 all: build
 
@@ -23,6 +23,7 @@ help:
 	@echo "make paper-b-3d paper B's Table 1 in 3D: a dam break, r = 8, both variants (about 35 minutes)"
 	@echo "make bench-io   I/O throughput against numpy"
 	@echo "make bench-sph  sph-sim on SPlisHSPlasH's dam-break scene (two sizes, about 5 minutes)"
+	@echo "make bench-million pc-upsample run on 512,000 particles per frame, Table 3's scale (about 6 minutes)"
 
 build:
 	$(CARGO) build --release --bins
@@ -236,6 +237,9 @@ bench-sph: | $(BIN)/sph-sim
 
 bench-io:
 	$(CARGO) bench --bench io
+
+bench-million: | $(BIN)/sph-sim $(BIN)/pc-patch $(BIN)/pc-upsample
+	scripts/bench_million.sh $(BIN) $(OUT)/bench-million 3
 
 clean:
 	rm -rf $(OUT)

@@ -905,7 +905,11 @@ fn run_dim<const D: usize>(
         let mut source = Vec::new();
         let mut covered = vec![false; fr.pos.len()];
         let order: Vec<usize> = (0..np).collect();
-        for chunk in order.chunks(o.batch.max(1)) {
+        for (ci, chunk) in order.chunks(o.batch.max(1)).enumerate() {
+            // a frame of a million points takes a minute: say how far into it the run is
+            if ci % 16 == 0 {
+                bar.set_message(format!("frame {fi}: {}/{np} patches", ci * o.batch.max(1)));
+            }
             let mut x = vec![PAD; chunk.len() * k_max * f];
             for (bi, &p) in chunk.iter().enumerate() {
                 let c = d.centers[p];
