@@ -6,7 +6,8 @@
 //!     cargo bench --bench upsample
 //!     python3 scripts/bench_upsample_torch.py
 //!
-//! UPSAMPLE_BENCH_REPS sets the repetitions (default 3); UPSAMPLE_BENCH_STEP_ONLY=1 runs only the
+//! UPSAMPLE_BENCH_REPS sets the repetitions (default 3), UPSAMPLE_BENCH_POINTS the real points
+//! per patch (default 900; a patch of radius 3 input spacings holds about 120); UPSAMPLE_BENCH_STEP_ONLY=1 runs only the
 //! training step (for a profiler).
 
 use liquid::io::patches::PatchBatch;
@@ -50,7 +51,12 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(3);
-    let (k_max, n_max, r, k, b) = (1280, 10240, 8, 900, 4);
+    let (k_max, n_max, r, b) = (1280, 10240, 8, 4);
+    let k: usize = std::env::var("UPSAMPLE_BENCH_POINTS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(900)
+        .clamp(1, k_max);
     let mut rng = Rng(1);
     let mut pb = PatchBatch {
         dim: 3,
