@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build test demo demo-data bench bench-io bench-sph bench-million clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d
+.PHONY: all build test demo demo-data bench bench-io bench-sph bench-million clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d fig7
 
 all: build
 
@@ -21,6 +21,7 @@ help:
 	@echo "make paper-a-4d the same on a 3 x 3 x 3 drop-3d sweep as 40^4 space-time SDFs (about 10 minutes)"
 	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break at 200 fps, r = 9, both variants (about 20 minutes)"
 	@echo "make paper-b-3d paper B's Table 1 in 3D: a dam break, r = 8, both variants (about 35 minutes)"
+	@echo "make fig7       paper B's fig. 7: latent-space temporal frequency with and without temporal loss (about 5 minutes after make demo)"
 	@echo "make bench-io   I/O throughput against numpy"
 	@echo "make bench-sph  sph-sim on SPlisHSPlasH's dam-break scene (two sizes, about 5 minutes)"
 	@echo "make bench-million pc-upsample run on 512,000 particles per frame, Table 3's scale (about 6 minutes)"
@@ -180,6 +181,33 @@ paper-b-3d: $(PB3)/table1.txt
 	@cat $<
 	@echo "paper B, 3D: previous work 0.0948 0.494 10.558 0.325 1.299 0.19 0.365; full 0.0346 0.00406 3.848 8.04e-4 2.0e-6 0.00179 7.09e-4"
 paper-b: paper-b-2d paper-b-3d
+
+# paper B's fig. 7 (appendix C): the latent code at the centre of patches that follow 100
+# particles over 50 frames of a longer low-res dam break, for the demo's full model and the same
+# model trained without the temporal losses (γ = μ = 0), in frame order and shuffled
+FIG7 := $(OUT)/fig7
+$(FIG7)/lo/frames.pvd: | $(BIN)/sph-sim
+	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.01143 --duration 1.0 --fps 50 -o $(@D) --vtk --quiet
+$(FIG7)/no-temporal/model.json: $(OUT)/pairs3d.npz $(OUT)/pairs3d-test.npz | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample fit $(OUT)/pairs3d.npz --val $(OUT)/pairs3d-test.npz -o $(@D) --gamma 0 --mu 0 $(PB_FIT)
+$(FIG7)/table.txt: $(OUT)/up3d-model/model.json $(FIG7)/no-temporal/model.json $(FIG7)/lo/frames.pvd | $(BIN)/eval-metrics
+	@set -e; for m in with:$(OUT)/up3d-model without:$(FIG7)/no-temporal; do \
+	  for order in ordered shuffled; do \
+	    flag=$$([ $$order = shuffled ] && echo --shuffle-frames || true); \
+	    $(BIN)/pc-upsample latent --model $${m#*:} $(FIG7)/lo --frames 0:50 --sequences 100 $$flag -o $(FIG7)/latent-$${m%%:*}-$$order.npy --quiet; \
+	  done; \
+	done
+	@{ echo "| latent temporal frequency ∫ x·f(x) dx | frames in order | frames shuffled |"; \
+	  echo "|---|---|---|"; \
+	  for v in with without; do \
+	    a=$$($(BIN)/eval-metrics latent $(FIG7)/latent-$$v-ordered.npy --json | python3 -c "import json,sys; print('%.2f' % json.load(sys.stdin)['latent_frequency'])"); \
+	    b=$$($(BIN)/eval-metrics latent $(FIG7)/latent-$$v-shuffled.npy --json | python3 -c "import json,sys; print('%.2f' % json.load(sys.stdin)['latent_frequency'])"); \
+	    echo "| ours, $$v temporal loss | $$a | $$b |"; \
+	  done; \
+	  echo "| paper, with temporal loss | 16.98 | 28.44 |"; \
+	  echo "| paper, without temporal loss | 36.56 | 35.24 |"; } > $@
+fig7: $(FIG7)/table.txt
+	@cat $<
 .PRECIOUS: $(PB2)/%/model.json $(PB3)/%/model.json
 
 # paper A, 2D: a 20 x 20 sweep of drop-2d (drop x and size), the SDF of frame 10 of every run

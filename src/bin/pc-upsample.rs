@@ -38,6 +38,7 @@ const EXAMPLES: &str = "Examples:
   pc-upsample fit pairs.npz -o model-pw/ --variant previous-work     # Table 1's baseline
   pc-upsample eval --model model/ test.npz                            # Table 1's terms
   pc-upsample run --model model/ runs/lo -o runs/up --vtk             # then open runs/up/frames.pvd
+  pc-upsample latent --model model/ runs/lo --frames 0:50 -o latent.npy && eval-metrics latent latent.npy
   # split by frames (one line per job, e.g. a SLURM array task), the same output as one process:
   pc-patch decompose runs/lo -o runs/lo-patches --radius 0.05
   pc-upsample run --model model/ runs/lo --patches runs/lo-patches --part --frames 0:50 -o runs/up";
@@ -115,6 +116,35 @@ enum Cmd {
         #[arg(long, value_name = "PNG")]
         plot: Option<PathBuf>,
         /// Print the report as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Dump the latent code at the centre of patches that follow S particles over T frames
+    /// (appendix C): a float32 NPY [S, T, L] (L = 4 levels × 64) for `eval-metrics latent`.
+    Latent {
+        /// The model directory (`fit`'s output).
+        #[arg(long, value_name = "DIR")]
+        model: PathBuf,
+        /// The low-resolution sequence.
+        seq: PathBuf,
+        /// Output .npy file.
+        #[arg(short, long, value_name = "NPY")]
+        output: PathBuf,
+        /// Trajectories S: particles of the first frame present in every frame, those in the
+        /// surface band first (as the decomposition's centres), in seeded random order.
+        #[arg(long, value_name = "S", default_value_t = 100)]
+        sequences: usize,
+        /// Frames A:B:S (B exclusive); T is their count (paper: 50).
+        #[arg(long, value_name = "A:B:S", value_parser = cli::parse_frames)]
+        frames: Option<(usize, Option<usize>, usize)>,
+        /// Put the T frames in one random order (appendix C's control: what the measure gives
+        /// for temporally incoherent codes).
+        #[arg(long)]
+        shuffle_frames: bool,
+        /// Patches per network call.
+        #[arg(long, value_name = "B", default_value_t = 16)]
+        batch: usize,
+        /// Print the summary as JSON on stdout.
         #[arg(long)]
         json: bool,
     },
@@ -281,6 +311,36 @@ fn run(args: Args) -> anyhow::Result<()> {
                 };
                 println!("{}", table(label, r.patches, &r.terms));
             }
+        }
+        Cmd::Latent {
+            model,
+            seq,
+            output,
+            sequences,
+            frames,
+            shuffle_frames,
+            batch,
+            json,
+        } => {
+            cli::check_outputs(&[&model, &seq], &[("-o", &output)])?;
+            let o = up::LatentOptions {
+                sequences,
+                frames: frames.unwrap_or((0, None, 1)),
+                shuffle: shuffle_frames,
+                seed,
+                batch,
+            };
+            let s = up::latent(&model, &seq, &output, &o).map_err(usage)?;
+            log::info!(
+                "latent codes of {} trajectories ({} starting in the surface band) × {} frames × {} features in {:.2} s -> {}",
+                s.sequences,
+                s.surface_centres,
+                s.frames,
+                s.features,
+                s.seconds,
+                output.display()
+            );
+            emit(json, &s)?;
         }
         Cmd::Run {
             model,

@@ -537,3 +537,166 @@ fn a_run_split_by_frames_writes_what_one_process_writes() {
     );
     assert!(!d.join("x").exists());
 }
+
+fn read_f32_npy(path: &Path) -> (Vec<usize>, Vec<f32>) {
+    match liquid::io::npy::read_npy(path).unwrap() {
+        liquid::io::npy::AnyArray::F32(a) => (a.shape().to_vec(), a.iter().copied().collect()),
+        _ => panic!("{}: not float32", path.display()),
+    }
+}
+
+#[test]
+fn latent_codes_follow_particles_and_ignore_a_translation() {
+    let d = workdir("pcu-latent");
+    setup(&d);
+    let u = |a: &[&str]| run_tool("pc-upsample", &d, a);
+    ok_json(&u(&[
+        "fit",
+        "pairs.npz",
+        "-o",
+        "model",
+        "--epochs",
+        "1",
+        "--width-scale",
+        "0.125",
+        "--quiet",
+    ]));
+    // a lattice block translated by exactly representable steps: every patch sees the same
+    // relative positions and velocities in every frame, so its code cannot change
+    let s = 0.0625f32;
+    let mut w = liquid::io::sequence::SequenceWriter::create(
+        &d.join("block"),
+        liquid::io::sequence::Meta::new("test", 3, 0.02, s as f64, vec![0.0; 3], vec![2.0; 3]),
+        false,
+    )
+    .unwrap();
+    let v = [0.015625f32, 0.0, 0.0078125];
+    for f in 0..5 {
+        let pos: Vec<[f32; 3]> = (0..6 * 6 * 6)
+            .map(|i| [(i % 6) as f32, ((i / 6) % 6) as f32, (i / 36) as f32])
+            .map(|c| std::array::from_fn(|a| 0.5 + s * c[a] + f as f32 * v[a]))
+            .collect();
+        let mut p = liquid::Particles::<3>::at_rest(pos);
+        p.vel = vec![[v[0] / 0.02, 0.0, v[2] / 0.02]; p.pos.len()];
+        w.write(f, &p).unwrap();
+    }
+    let j = ok_json(&u(&[
+        "latent",
+        "--model",
+        "model",
+        "block",
+        "--sequences",
+        "12",
+        "-o",
+        "block.npy",
+        "--json",
+        "-q",
+    ]));
+    assert_eq!(
+        (j["sequences"].as_u64(), j["frames"].as_u64()),
+        (Some(12), Some(5))
+    );
+    assert!(j["surface_centres"].as_u64().unwrap() > 0, "{j}");
+    let (shape, z) = read_f32_npy(&d.join("block.npy"));
+    let l = shape[2];
+    assert_eq!(shape, [12, 5, 4 * 8], "4 levels × 64·0.125 features");
+    for si in 0..12 {
+        let row = |t: usize| &z[(si * 5 + t) * l..(si * 5 + t + 1) * l];
+        for t in 1..5 {
+            assert!(row(t) == row(0), "trajectory {si} changed at frame {t}");
+        }
+    }
+    assert!(
+        (1..12).any(|si| z[si * 5 * l..si * 5 * l + l] != z[..l]),
+        "different particles have different codes"
+    );
+    // the rotating ball: codes change over time; --shuffle-frames permutes each trajectory's
+    // frames by one permutation, and the frequency measure tells the two apart
+    ok_json(&u(&[
+        "latent",
+        "--model",
+        "model",
+        "lo",
+        "--sequences",
+        "8",
+        "-o",
+        "ball.npy",
+        "--json",
+        "-q",
+    ]));
+    ok_json(&u(&[
+        "latent",
+        "--model",
+        "model",
+        "lo",
+        "--sequences",
+        "8",
+        "--shuffle-frames",
+        "-o",
+        "ball-shuffled.npy",
+        "--json",
+        "-q",
+    ]));
+    let (sh, a) = read_f32_npy(&d.join("ball.npy"));
+    let (_, b) = read_f32_npy(&d.join("ball-shuffled.npy"));
+    let (t_n, l) = (sh[1], sh[2]);
+    assert!(a[..l] != a[l..2 * l], "the rotating ball's codes change");
+    let perm: Vec<usize> = (0..t_n)
+        .map(|t| {
+            (0..t_n)
+                .find(|&q| b[t * l..(t + 1) * l] == a[q * l..(q + 1) * l])
+                .expect("a shuffled frame is one of the frames")
+        })
+        .collect();
+    assert_ne!(perm, (0..t_n).collect::<Vec<_>>());
+    for s in 0..sh[0] {
+        for (t, &q) in perm.iter().enumerate() {
+            let o = s * t_n * l;
+            assert!(b[o + t * l..o + (t + 1) * l] == a[o + q * l..o + (q + 1) * l]);
+        }
+    }
+    let freq = |f: &str| {
+        ok_json(&run_tool("eval-metrics", &d, &["latent", f, "--json"]))["latent_frequency"]
+            .as_f64()
+            .unwrap()
+    };
+    let (fa, fb) = (freq("ball.npy"), freq("ball-shuffled.npy"));
+    assert!(fa.is_finite() && fb.is_finite() && fa != fb, "{fa} {fb}");
+    // bad requests
+    fails(
+        &u(&[
+            "latent",
+            "--model",
+            "model",
+            "lo",
+            "--sequences",
+            "0",
+            "-o",
+            "x.npy",
+        ]),
+        2,
+        "--sequences",
+    );
+    fails(
+        &u(&[
+            "latent", "--model", "model", "lo", "--frames", "0:1", "-o", "x.npy",
+        ]),
+        2,
+        "at least 2 frames",
+    );
+    fails(
+        &u(&[
+            "latent",
+            "--model",
+            "model",
+            "lo",
+            "--sequences",
+            "100000",
+            "-o",
+            "x.npy",
+        ]),
+        2,
+        "present in all",
+    );
+    assert!(!d.join("x.npy").exists());
+}

@@ -996,3 +996,178 @@ fn run_dim<const D: usize>(
         points_per_second: generated as f64 / net_time.max(1e-9),
     })
 }
+
+/// Settings of `latent`.
+#[derive(Debug, Clone)]
+pub struct LatentOptions {
+    /// Patch-centre trajectories (S).
+    pub sequences: usize,
+    /// Input frames A:B:S; T is their count.
+    pub frames: (usize, Option<usize>, usize),
+    /// Shuffle the T frames of every trajectory (one permutation): appendix C's control.
+    pub shuffle: bool,
+    pub seed: u64,
+    pub batch: usize,
+}
+
+/// What `latent` wrote.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct LatentSummary {
+    pub sequences: usize,
+    pub frames: usize,
+    pub features: usize,
+    /// Of the trajectories: those whose centre particle lies in the surface band at the first
+    /// frame (chosen first, as the decomposition's centres are).
+    pub surface_centres: usize,
+    pub seconds: f64,
+}
+
+/// `latent --model M SEQ -o DUMP.npy`: the network's latent code (the concatenated,
+/// interpolated level features, appendix C) at the centre of a patch that follows one particle,
+/// for S particles over T frames: a float32 array [S, T, L] for `eval-metrics latent`.
+pub fn latent(
+    model: &Path,
+    seq: &Path,
+    out: &Path,
+    o: &LatentOptions,
+) -> Result<LatentSummary, RunError> {
+    let m = Model::load(model)?;
+    let seq = Sequence::open(seq)?;
+    if seq.meta().dim != m.json.net.dim {
+        return Err(RunError::Usage(format!(
+            "{}: a {}D sequence, the model is {}D",
+            seq.dir().display(),
+            seq.meta().dim,
+            m.json.net.dim
+        )));
+    }
+    match m.json.net.dim {
+        2 => latent_dim::<2>(&m, &seq, out, o),
+        _ => latent_dim::<3>(&m, &seq, out, o),
+    }
+}
+
+fn latent_dim<const D: usize>(
+    m: &Model,
+    seq: &Sequence,
+    out: &Path,
+    o: &LatentOptions,
+) -> Result<LatentSummary, RunError> {
+    let clock = Instant::now();
+    let frames = frame_range(seq.len(), o.frames);
+    if frames.len() < 2 || o.sequences == 0 {
+        return Err(RunError::Usage(format!(
+            "--frames selects {} frames of {} and --sequences is {}: need at least 2 frames and \
+             1 sequence",
+            frames.len(),
+            seq.dir().display(),
+            o.sequences
+        )));
+    }
+    let tracked: Vec<_> = frames
+        .iter()
+        .map(|&fi| read_tracked::<D>(seq, fi))
+        .collect::<Result<_, _>>()?;
+    // particles present in every frame, surface-band ones first, each group in seeded order
+    let first = &tracked[0];
+    let spacing = seq.meta().spacing as f32;
+    let flags = crate::points::surface::surface_flags(&first.pos, spacing);
+    let order = shuffled(first.len(), o.seed);
+    let present = |i: &usize| tracked.iter().all(|t| t.find(first.ids[*i]).is_some());
+    let surface: Vec<usize> = order
+        .iter()
+        .copied()
+        .filter(|&i| flags[i])
+        .filter(present)
+        .collect();
+    let interior = order.iter().copied().filter(|&i| !flags[i]).filter(present);
+    let anchors: Vec<i64> = surface
+        .iter()
+        .copied()
+        .chain(interior)
+        .take(o.sequences)
+        .map(|i| first.ids[i])
+        .collect();
+    if anchors.len() < o.sequences {
+        return Err(RunError::Usage(format!(
+            "{}: only {} particles are present in all {} frames, --sequences is {}",
+            seq.dir().display(),
+            anchors.len(),
+            frames.len(),
+            o.sequences
+        )));
+    }
+    let surface_centres = anchors.len().min(surface.len());
+    let cfg = &m.json.net;
+    let (k_max, f, radius) = (cfg.k_max, cfg.features, m.json.radius);
+    let (s_n, t_n) = (anchors.len(), frames.len());
+    let mut dump: Vec<Vec<f32>> = vec![Vec::new(); s_n * t_n];
+    let mut width = 0;
+    let bar = crate::cli::progress(t_n as u64, "frames");
+    for (t, fr) in tracked.iter().enumerate() {
+        let grid = crate::spatial::CellGrid::build(0.5 * radius, &fr.pos);
+        let inv_r = 1.0 / radius;
+        for (c0, chunk) in anchors.chunks(o.batch.max(1)).enumerate() {
+            let mut x = vec![PAD; chunk.len() * k_max * f];
+            for (bi, &id) in chunk.iter().enumerate() {
+                let a = fr.find(id).expect("present in every frame");
+                let (c, vc) = (fr.pos[a], fr.vel[a]);
+                // the patch around the particle, nearest first (the particle itself is row 0)
+                let mut mem: Vec<(f32, u32)> = Vec::new();
+                grid.for_each_neighbor(&fr.pos, c, radius, |j, _, d2| mem.push((d2, j)));
+                mem.sort_by(|p, q| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1)));
+                if let Some(pos) = mem.iter().position(|&(_, j)| j as usize == a) {
+                    mem.swap(0, pos);
+                }
+                mem.truncate(k_max);
+                for (row, &(_, j)) in mem.iter().enumerate() {
+                    let j = j as usize;
+                    let o = (bi * k_max + row) * f;
+                    let dx = vecn::scale(vecn::sub(fr.pos[j], c), inv_r);
+                    let dv = vecn::scale(vecn::sub(fr.vel[j], vc), m.json.dt * inv_r);
+                    x[o..o + D].copy_from_slice(&dx);
+                    x[o + D..o + f].fill(0.0);
+                    if f >= 2 * D {
+                        x[o + D..o + 2 * D].copy_from_slice(&dv);
+                    }
+                }
+            }
+            let batch = Batch::new(cfg, x);
+            let z = m.net.latent(&batch).map_err(nn_err("latent code"))?;
+            width = z.dims().get(1).copied().unwrap_or(0);
+            let z: Vec<f32> = z
+                .flatten_all()
+                .and_then(|t| t.to_vec1())
+                .map_err(nn_err("latent code"))?;
+            for bi in 0..chunk.len() {
+                // the patch's first real row is the centre particle
+                let q = batch.plan.points[bi];
+                let s = c0 * o.batch.max(1) + bi;
+                dump[s * t_n + t] = z[q * width..(q + 1) * width].to_vec();
+            }
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let perm: Vec<usize> = if o.shuffle {
+        shuffled(t_n, o.seed ^ 0x5DEE_CE66)
+    } else {
+        (0..t_n).collect()
+    };
+    let mut flat = Vec::with_capacity(s_n * t_n * width);
+    for s in 0..s_n {
+        for &t in &perm {
+            flat.extend_from_slice(&dump[s * t_n + t]);
+        }
+    }
+    let arr = ndarray::Array::from_shape_vec(ndarray::IxDyn(&[s_n, t_n, width]), flat)
+        .map_err(|e| IoError::format(out, e.to_string()))?;
+    io::npy::write_npy(out, &io::npy::AnyArray::F32(arr))?;
+    Ok(LatentSummary {
+        sequences: s_n,
+        frames: t_n,
+        features: width,
+        surface_centres,
+        seconds: clock.elapsed().as_secs_f64(),
+    })
+}
