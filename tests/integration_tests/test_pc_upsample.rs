@@ -386,6 +386,27 @@ fn bad_input_is_refused() {
     );
 }
 
+/// [`setup`] and a tiny model (one epoch, widths × 0.125) in `d/model`.
+fn setup_model(d: &Path) {
+    setup(d);
+    ok_json(&run_tool(
+        "pc-upsample",
+        d,
+        &[
+            "fit",
+            "pairs.npz",
+            "-o",
+            "model",
+            "--epochs",
+            "1",
+            "--width-scale",
+            "0.125",
+            "--json",
+            "--quiet",
+        ],
+    ));
+}
+
 /// Every file of `dir` (names and bytes), meta.json's `args` left out.
 fn dir_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     let mut out: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
@@ -409,20 +430,8 @@ fn dir_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
 #[test]
 fn a_run_split_by_frames_writes_what_one_process_writes() {
     let d = workdir("pcu-split");
-    setup(&d);
+    setup_model(&d);
     let u = |a: &[&str]| run_tool("pc-upsample", &d, a);
-    ok_json(&u(&[
-        "fit",
-        "pairs.npz",
-        "-o",
-        "model",
-        "--epochs",
-        "1",
-        "--width-scale",
-        "0.125",
-        "--json",
-        "--quiet",
-    ]));
     // the decomposition of the whole sequence, once (at the model's patch radius)
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("model/model.json")).unwrap())
@@ -548,19 +557,8 @@ fn read_f32_npy(path: &Path) -> (Vec<usize>, Vec<f32>) {
 #[test]
 fn latent_codes_follow_particles_and_ignore_a_translation() {
     let d = workdir("pcu-latent");
-    setup(&d);
+    setup_model(&d);
     let u = |a: &[&str]| run_tool("pc-upsample", &d, a);
-    ok_json(&u(&[
-        "fit",
-        "pairs.npz",
-        "-o",
-        "model",
-        "--epochs",
-        "1",
-        "--width-scale",
-        "0.125",
-        "--quiet",
-    ]));
     // a lattice block translated by exactly representable steps: every patch sees the same
     // relative positions and velocities in every frame, so its code cannot change
     let s = 0.0625f32;
