@@ -21,7 +21,8 @@ const TOOL: &str = "eval-metrics";
 /// plus the mean). Output: a table on stdout, or --json; --csv FILE writes one row per frame.
 ///
 /// `temporal GEN GT`: paper B's Table 1 on patch batches; `surface GEN GT`: its Table 2 on whole
-/// sequences; `latent DUMP`: the latent-space temporal frequency. Not built yet: --plot.
+/// sequences; `latent DUMP`: the latent-space temporal frequency (a dump from `pc-upsample
+/// latent`). --plot draws the per-frame values of a sequence comparison into a PNG.
 #[derive(Debug, Parser)]
 #[command(name = "eval-metrics", version, after_help = EXAMPLES)]
 struct Args {
