@@ -263,25 +263,10 @@ fn valid_starts(starts: &[usize], m: usize, len: usize) -> bool {
         && starts.windows(2).all(|w| w[0] < w[1])
 }
 
-/// The rows of `x` ([rows, c]) split at `starts`, one chunk per group.
-fn group_chunks<'a>(x: &'a [f32], starts: &[usize], c: usize) -> Vec<&'a [f32]> {
+/// The rows of `x` ([rows, c]) split at `starts`, one chunk per group (the read-only
+/// counterpart of [`split_rows`]).
+fn group_chunks<'a, T>(x: &'a [T], starts: &[usize], c: usize) -> Vec<&'a [T]> {
     starts.windows(2).map(|w| &x[w[0] * c..w[1] * c]).collect()
-}
-
-/// The group members' indices, one slice per group.
-fn group_chunks_idx<'a>(idx: &'a [u32], starts: &[usize]) -> Vec<&'a [u32]> {
-    starts.windows(2).map(|w| &idx[w[0]..w[1]]).collect()
-}
-
-/// The same split of a mutable matrix.
-fn group_chunks_mut<'a>(mut x: &'a mut [f32], starts: &[usize], c: usize) -> Vec<&'a mut [f32]> {
-    let mut out = Vec::with_capacity(starts.len().saturating_sub(1));
-    for w in starts.windows(2) {
-        let (a, rest) = x.split_at_mut((w[1] - w[0]) * c);
-        out.push(a);
-        x = rest;
-    }
-    out
 }
 
 impl GroupTanh {
@@ -317,8 +302,8 @@ impl CustomOp2 for GroupTanh {
             contiguous(s2, l2, "group-tanh")?,
         );
         let mut y = vec![0f32; e * c];
-        let idx = group_chunks_idx(&self.idx, &self.starts);
-        group_chunks_mut(&mut y, &self.starts, c)
+        let idx = group_chunks(&self.idx, &self.starts, 1);
+        split_rows(&mut y, &self.starts, c)
             .into_par_iter()
             .zip(q.par_chunks(c))
             .zip(idx)
@@ -450,7 +435,7 @@ impl CustomOp2 for MaxBiasTanh {
         let gb = column_sums(&d, c, 1.0);
         let mut gz = vec![0f32; e * c];
         with_data(z, |zs| {
-            group_chunks_mut(&mut gz, &self.starts, c)
+            split_rows(&mut gz, &self.starts, c)
                 .into_par_iter()
                 .zip(group_chunks(zs, &self.starts, c))
                 .zip(d.par_chunks(c))

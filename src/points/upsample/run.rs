@@ -643,8 +643,8 @@ pub struct RunSummary {
     pub points_per_second: f64,
 }
 
-/// `run --model M LOWRES -o OUT`.
-pub fn run(model: &Path, lo: &Path, out: &Path, o: &RunOptions) -> Result<RunSummary, RunError> {
+/// The model and the low-res sequence it is applied to, of the same dimension.
+fn open_model_and_sequence(model: &Path, lo: &Path) -> Result<(Model, Sequence), RunError> {
     let m = Model::load(model)?;
     let seq = Sequence::open(lo)?;
     if seq.meta().dim != m.json.net.dim {
@@ -655,6 +655,35 @@ pub fn run(model: &Path, lo: &Path, out: &Path, o: &RunOptions) -> Result<RunSum
             m.json.net.dim
         )));
     }
+    Ok((m, seq))
+}
+
+/// Writes the members `rows` of a patch centred on (c, vc) into its k_max input rows `x` as
+/// training normalised them: position (p − c)/R, velocity (v − vc)·dt/R when the model has
+/// velocity features, other features zero.
+fn fill_patch_rows<const D: usize>(
+    x: &mut [f32],
+    f: usize,
+    fr: &crate::points::patch::Tracked<D>,
+    rows: impl Iterator<Item = usize>,
+    (c, vc): ([f32; D], [f32; D]),
+    radius: f32,
+    dt: f32,
+) {
+    let inv_r = 1.0 / radius;
+    for (row, j) in rows.enumerate() {
+        let o = row * f;
+        x[o..o + D].copy_from_slice(&vecn::scale(vecn::sub(fr.pos[j], c), inv_r));
+        x[o + D..o + f].fill(0.0);
+        if f >= 2 * D {
+            x[o + D..o + 2 * D].copy_from_slice(&vecn::scale(vecn::sub(fr.vel[j], vc), dt * inv_r));
+        }
+    }
+}
+
+/// `run --model M LOWRES -o OUT`.
+pub fn run(model: &Path, lo: &Path, out: &Path, o: &RunOptions) -> Result<RunSummary, RunError> {
+    let (m, seq) = open_model_and_sequence(model, lo)?;
     if o.part {
         if o.patches.is_none() {
             return Err(RunError::Usage(
@@ -876,8 +905,7 @@ fn run_dim<const D: usize>(
         };
         let np = d.centers.len();
         patches += np;
-        // the rows of every patch: its members (the k_max nearest if more), normalised
-        let inv_r = 1.0 / radius;
+        // the rows of every patch: its members (the k_max nearest if more)
         let kept: Vec<Vec<usize>> = (0..np)
             .into_par_iter()
             .map(|p| {
@@ -912,20 +940,10 @@ fn run_dim<const D: usize>(
             }
             let mut x = vec![PAD; chunk.len() * k_max * f];
             for (bi, &p) in chunk.iter().enumerate() {
-                let c = d.centers[p];
                 let vc = fr.find(d.anchors[p]).map_or([0f32; D], |i| fr.vel[i]);
-                for (row, &j) in kept[p].iter().enumerate() {
-                    let o = (bi * k_max + row) * f;
-                    let dx = vecn::scale(vecn::sub(fr.pos[j], c), inv_r);
-                    let dv = vecn::scale(vecn::sub(fr.vel[j], vc), vscale_dt * inv_r);
-                    x[o..o + D].copy_from_slice(&dx);
-                    if f >= 2 * D {
-                        x[o + D..o + 2 * D].copy_from_slice(&dv);
-                        x[o + 2 * D..o + f].fill(0.0);
-                    } else {
-                        x[o + D..o + f].fill(0.0);
-                    }
-                }
+                let xp = &mut x[bi * k_max * f..(bi + 1) * k_max * f];
+                let rows = kept[p].iter().copied();
+                fill_patch_rows(xp, f, &fr, rows, (d.centers[p], vc), radius, vscale_dt);
             }
             let t = Instant::now();
             let (batch, y) = m.forward(x)?;
@@ -1031,16 +1049,7 @@ pub fn latent(
     out: &Path,
     o: &LatentOptions,
 ) -> Result<LatentSummary, RunError> {
-    let m = Model::load(model)?;
-    let seq = Sequence::open(seq)?;
-    if seq.meta().dim != m.json.net.dim {
-        return Err(RunError::Usage(format!(
-            "{}: a {}D sequence, the model is {}D",
-            seq.dir().display(),
-            seq.meta().dim,
-            m.json.net.dim
-        )));
-    }
+    let (m, seq) = open_model_and_sequence(model, seq)?;
     match m.json.net.dim {
         2 => latent_dim::<2>(&m, &seq, out, o),
         _ => latent_dim::<3>(&m, &seq, out, o),
@@ -1106,7 +1115,6 @@ fn latent_dim<const D: usize>(
     let bar = crate::cli::progress(t_n as u64, "frames");
     for (t, fr) in tracked.iter().enumerate() {
         let grid = crate::spatial::CellGrid::build(0.5 * radius, &fr.pos);
-        let inv_r = 1.0 / radius;
         for (c0, chunk) in anchors.chunks(o.batch.max(1)).enumerate() {
             let mut x = vec![PAD; chunk.len() * k_max * f];
             for (bi, &id) in chunk.iter().enumerate() {
@@ -1120,17 +1128,9 @@ fn latent_dim<const D: usize>(
                     mem.swap(0, pos);
                 }
                 mem.truncate(k_max);
-                for (row, &(_, j)) in mem.iter().enumerate() {
-                    let j = j as usize;
-                    let o = (bi * k_max + row) * f;
-                    let dx = vecn::scale(vecn::sub(fr.pos[j], c), inv_r);
-                    let dv = vecn::scale(vecn::sub(fr.vel[j], vc), m.json.dt * inv_r);
-                    x[o..o + D].copy_from_slice(&dx);
-                    x[o + D..o + f].fill(0.0);
-                    if f >= 2 * D {
-                        x[o + D..o + 2 * D].copy_from_slice(&dv);
-                    }
-                }
+                let xp = &mut x[bi * k_max * f..(bi + 1) * k_max * f];
+                let rows = mem.iter().map(|&(_, j)| j as usize);
+                fill_patch_rows(xp, f, fr, rows, (c, vc), radius, m.json.dt);
             }
             let batch = Batch::new(cfg, x);
             let z = m.net.latent(&batch).map_err(nn_err("latent code"))?;
