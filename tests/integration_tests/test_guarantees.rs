@@ -58,229 +58,128 @@ fn an_output_that_is_inside_or_around_an_input_is_a_usage_error() {
     )
     .unwrap();
     let before = snapshot(&d);
-    let cases: &[(&str, &[&str], &str)] = &[
+    // (tool, arguments split at spaces, what the message names)
+    let cases: &[(&str, &str, &str)] = &[
         (
             "sph-sim",
-            &["--scene-file", "scene/scene.json", "-o", "scene"],
+            "--scene-file scene/scene.json -o scene",
             "contains",
         ),
         (
             "sph-sim",
-            &["sweep", "runs/run_00001/sweep.json", "-o", "runs"],
+            "sweep runs/run_00001/sweep.json -o runs",
             "contains",
         ),
         (
             "sph-sim",
-            &[
-                "sweep",
-                "runs/run_00001/sweep.json",
-                "--index",
-                "1",
-                "-o",
-                "runs",
-            ],
+            "sweep runs/run_00001/sweep.json --index 1 -o runs",
             "contains",
         ),
+        ("sdf-from-particles", "f.npz -o f.npz", "is the input"),
         (
             "sdf-from-particles",
-            &["f.npz", "-o", "f.npz"],
+            "f.npz -o ./x/../f.npz",
             "is the input",
         ),
         (
             "sdf-from-particles",
-            &["f.npz", "-o", "./x/../f.npz"],
-            "is the input",
-        ),
-        (
-            "sdf-from-particles",
-            &["f.npz", "-o", "g.npz", "--mesh", "f.npz"],
+            "f.npz -o g.npz --mesh f.npz",
             "--mesh",
         ),
         (
             "sdf-from-particles",
-            &["seq", "-o", "seq/frame_00000.npz"],
+            "seq -o seq/frame_00000.npz",
             "lies inside",
         ),
-        ("sdf-from-particles", &["seq", "-o", "."], "contains"),
+        ("sdf-from-particles", "seq -o .", "contains"),
         (
             "optical-flow-defo",
-            &["flow", "a.npz", "b.npz", "-o", "a.npz"],
+            "flow a.npz b.npz -o a.npz",
             "is the input",
         ),
         (
             "optical-flow-defo",
-            &["flow", "a.npz", "b.npz", "-o", "b.npz"],
+            "flow a.npz b.npz -o b.npz",
             "is the input",
         ),
         (
             "optical-flow-defo",
-            &[
-                "endpoints",
-                "--psi0",
-                "psi0.npz",
-                "--targets",
-                "a.npz",
-                "-o",
-                ".",
-            ],
+            "endpoints --psi0 psi0.npz --targets a.npz -o .",
             "contains",
         ),
         (
             "optical-flow-defo",
-            &["endpoints", "--corners-from", "data", "-o", "data/defos"],
+            "endpoints --corners-from data -o data/defos",
             "lies inside",
         ),
+        ("optical-flow-defo", "align set -o set", "is the input"),
         (
             "optical-flow-defo",
-            &["align", "set", "-o", "set"],
+            "apply psi0.npz --aligned set --beta 1 -o psi0.npz",
             "is the input",
         ),
         (
             "optical-flow-defo",
-            &[
-                "apply",
-                "psi0.npz",
-                "--aligned",
-                "set",
-                "--beta",
-                "1",
-                "-o",
-                "psi0.npz",
-            ],
-            "is the input",
-        ),
-        (
-            "optical-flow-defo",
-            &[
-                "apply",
-                "psi0.npz",
-                "--aligned",
-                "set",
-                "--beta",
-                "1",
-                "-o",
-                "out.npz",
-                "--save-vfin",
-                "set/u_1.npz",
-            ],
+            "apply psi0.npz --aligned set --beta 1 -o out.npz --save-vfin set/u_1.npz",
             "--save-vfin",
         ),
         (
             "defo-train",
-            &[
-                "generate",
-                "--model",
-                "model",
-                "--alpha",
-                "0.5",
-                "-o",
-                "model/psi0.npz",
-            ],
+            "generate --model model --alpha 0.5 -o model/psi0.npz",
             "lies inside",
         ),
         (
             "defo-train",
-            &[
-                "generate",
-                "--model",
-                "model",
-                "--alphas",
-                "alphas.txt",
-                "-o",
-                "model",
-            ],
+            "generate --model model --alphas alphas.txt -o model",
             "is the input",
         ),
         (
             "defo-train",
-            &[
-                "fit",
-                "data",
-                "--psi0",
-                "psi0.npz",
-                "--aligned",
-                "aligned",
-                "-o",
-                "data/model",
-            ],
+            "fit data --psi0 psi0.npz --aligned aligned -o data/model",
             "lies inside",
         ),
         (
             "defo-train",
-            &[
-                "fit",
-                "data",
-                "--psi0",
-                "psi0.npz",
-                "--aligned",
-                "aligned",
-                "-o",
-                "aligned",
-            ],
+            "fit data --psi0 psi0.npz --aligned aligned -o aligned",
             "is the input",
         ),
         (
             "pc-patch",
-            &["pairs", "seq", "-o", "seq/frame_00000.npz"],
+            "pairs seq -o seq/frame_00000.npz",
             "lies inside",
         ),
+        ("pc-patch", "decompose seq -o seq", "is the input"),
         (
-            "pc-patch",
-            &["decompose", "seq", "-o", "seq"],
+            "pc-upsample",
+            "run --model model seq -o seq",
             "is the input",
         ),
         (
             "pc-upsample",
-            &["run", "--model", "model", "seq", "-o", "seq"],
+            "run --model model seq -o model",
             "is the input",
         ),
         (
             "pc-upsample",
-            &["run", "--model", "model", "seq", "-o", "model"],
+            "eval --model model pairs.npz --save pairs.npz",
             "is the input",
         ),
         (
             "pc-upsample",
-            &[
-                "eval",
-                "--model",
-                "model",
-                "pairs.npz",
-                "--save",
-                "pairs.npz",
-            ],
-            "is the input",
-        ),
-        (
-            "pc-upsample",
-            &[
-                "eval",
-                "--model",
-                "model",
-                "pairs.npz",
-                "--plot",
-                "model/curves.png",
-            ],
+            "eval --model model pairs.npz --plot model/curves.png",
             "lies inside",
         ),
-        (
-            "pc-upsample",
-            &["fit", "pairs.npz", "-o", "pairs.npz"],
-            "is the input",
-        ),
+        ("pc-upsample", "fit pairs.npz -o pairs.npz", "is the input"),
         (
             "eval-metrics",
-            &["--csv", "a.npz", "points", "a.npz", "b.npz"],
+            "--csv a.npz points a.npz b.npz",
             "is the input",
         ),
-        (
-            "eval-metrics",
-            &["--plot", "seq/plot.png", "sim", "seq"],
-            "lies inside",
-        ),
+        ("eval-metrics", "--plot seq/plot.png sim seq", "lies inside"),
     ];
     for (tool, args, what) in cases {
-        let out = run_tool(tool, &d, args);
+        let args: Vec<&str> = args.split_whitespace().collect();
+        let out = run_tool(tool, &d, &args);
         fails_with(tool, &out, 2, what);
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains("the output ("), "{tool} {args:?}: {err}");
