@@ -112,3 +112,23 @@ pub fn have(program: &str, probe: &[&str]) -> bool {
 pub fn ramp_f32(n: usize) -> Vec<f32> {
     (0..n).map(|k| 0.5 * k as f32).collect()
 }
+
+/// Every file under `dir` with its bytes, and every directory (as `NAME/`, no bytes): a
+/// leftover directory, even an empty one, shows.
+pub fn snapshot(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            let rel = p.strip_prefix(dir).unwrap().display().to_string();
+            if p.is_dir() {
+                out.insert(format!("{rel}/"), Vec::new());
+                stack.push(p);
+            } else {
+                out.insert(rel, std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}

@@ -1,27 +1,7 @@
 //! docs/GUARANTEES.md, through the binaries: no tool writes over, into or around its own input
 //! (a usage error before anything is read or written), and file outputs leave no temporary
 //! file behind when the target is in the way.
-use super::{fails_with, run_tool, workdir};
-use std::collections::BTreeMap;
-use std::path::Path;
-
-/// Every file under `dir` with its bytes.
-fn snapshot(dir: &Path) -> BTreeMap<String, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                let rel = p.strip_prefix(dir).unwrap().display().to_string();
-                out.insert(rel, std::fs::read(&p).unwrap());
-            }
-        }
-    }
-    out
-}
+use super::{fails_with, run_tool, snapshot, workdir};
 
 #[test]
 fn an_output_that_is_inside_or_around_an_input_is_a_usage_error() {

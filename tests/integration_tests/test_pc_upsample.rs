@@ -1,7 +1,7 @@
 //! pc-upsample through the binary: fit on pc-patch pairs of a moving ball, eval, run on a
 //! low-res sequence, and bad input.
 use super::test_pc_patch::write_moving_ball;
-use super::{ok_json, paraview, run_tool, workdir};
+use super::{ok_json, paraview, run_tool, snapshot, workdir};
 use liquid::io::sequence::Sequence;
 use std::path::Path;
 
@@ -332,21 +332,7 @@ fn bad_input_is_refused() {
         "run", "--model", "m3", "lo", "-o", "up-good", "--vtk", "--json", "--quiet",
     ]));
     assert_eq!(good["frames"], 4);
-    let listing = |dir: &Path| -> Vec<(String, Vec<u8>)> {
-        let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
-            .unwrap()
-            .map(|e| {
-                let e = e.unwrap();
-                (
-                    e.file_name().into_string().unwrap(),
-                    std::fs::read(e.path()).unwrap(),
-                )
-            })
-            .collect();
-        v.sort();
-        v
-    };
-    let before = listing(&d.join("up-good"));
+    let before = snapshot(&d.join("up-good"));
     assert!(before.len() >= 9, "4 frames, 4 .vtp, frames.pvd, meta.json");
     fails(
         &u(&["run", "--model", "m3", "lo-cut", "-o", "up-good", "--vtk"]),
@@ -354,7 +340,7 @@ fn bad_input_is_refused() {
         "frame_00002.npz",
     );
     assert!(
-        listing(&d.join("up-good")) == before,
+        snapshot(&d.join("up-good")) == before,
         "the earlier output changed"
     );
     let hidden: Vec<String> = std::fs::read_dir(&d)
@@ -372,13 +358,13 @@ fn bad_input_is_refused() {
     assert!(!d.join("up-good/frame_00003.vtp").exists());
     assert!(!d.join("up-good/frames.pvd").exists());
     // its own input as the output: refused before anything is touched
-    let lo_before = listing(&d.join("lo"));
+    let lo_before = snapshot(&d.join("lo"));
     fails(
         &u(&["run", "--model", "m3", "lo", "-o", "lo"]),
         2,
         "is the input",
     );
-    assert!(listing(&d.join("lo")) == lo_before);
+    assert!(snapshot(&d.join("lo")) == lo_before);
     fails(
         &u(&["run", "--model", "m3", "lo", "-o", "up3", "--radius", "0"]),
         2,
@@ -407,23 +393,14 @@ fn setup_model(d: &Path) {
     ));
 }
 
-/// Every file of `dir` (names and bytes), meta.json's `args` left out.
-fn dir_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .map(|p| {
-            let name = p.file_name().unwrap().to_string_lossy().to_string();
-            let mut bytes = std::fs::read(&p).unwrap();
-            if name == "meta.json" {
-                let mut v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
-                v["args"] = serde_json::Value::Null;
-                bytes = v.to_string().into_bytes();
-            }
-            (name, bytes)
-        })
-        .collect();
-    out.sort();
+/// [`snapshot`] of `dir` with meta.json's `args` left out.
+fn dir_files(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let mut out = snapshot(dir);
+    if let Some(bytes) = out.get_mut("meta.json") {
+        let mut v: serde_json::Value = serde_json::from_slice(bytes).unwrap();
+        v["args"] = serde_json::Value::Null;
+        *bytes = v.to_string().into_bytes();
+    }
     out
 }
 
@@ -470,10 +447,7 @@ fn a_run_split_by_frames_writes_what_one_process_writes() {
     assert!(d.join("split/frame_00002.npz").is_file() && !d.join("split/frame_00000.npz").exists());
     ok_json(&part("0:2"));
     let (a, b) = (dir_files(&d.join("one")), dir_files(&d.join("split")));
-    assert_eq!(
-        a.iter().map(|x| &x.0).collect::<Vec<_>>(),
-        b.iter().map(|x| &x.0).collect::<Vec<_>>()
-    );
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
     for ((name, x), (_, y)) in a.iter().zip(&b) {
         assert!(x == y, "{name} differs between one process and the parts");
     }
