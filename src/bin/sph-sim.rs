@@ -173,7 +173,7 @@ struct Progress {
 impl sph::Observer for Progress {
     fn step(&mut self, time: f64, st: &StepStats) {
         self.steps += 1;
-        if self.steps % 10 == 0 {
+        if self.steps.is_multiple_of(10) {
             let sps = self.steps as f64 / self.clock.elapsed().as_secs_f64().max(1e-9);
             self.bar.set_message(format!(
                 "t={time:.3}s {sps:.0} steps/s {} it, err {:.3}%",
@@ -237,7 +237,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 .clone()
                 .ok_or_else(|| cli::usage("an output directory is required: -o DIR"))?;
             let sw: Sweep = liquid::io::read_json(&sweep)?;
-            let n = sw.len().with_context(|| sweep.display().to_string())?;
+            let n = sw.count().with_context(|| sweep.display().to_string())?;
             // the runs are written into OUT/run_%05d: none of them may be or hold the sweep file
             let holder = liquid::io::outputs::entry_holding(&base, &sweep);
             if let Some(i) = holder.as_deref().and_then(|h| h.strip_prefix("run_")) {

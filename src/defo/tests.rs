@@ -441,7 +441,7 @@ fn mismatched_inputs_are_rejected() {
     let e = optical_flow(&a, &b, [8, 8], &FlowParams::default()).unwrap_err();
     assert!(e.to_string().contains("different grid sizes"), "{e}");
     let u = unit_grid::<2>(8, 3);
-    let e = align(&[u.clone()]).unwrap_err();
+    let e = align(std::slice::from_ref(&u)).unwrap_err();
     assert!(e.to_string().contains("2 components"), "{e}");
     let w = unit_grid::<2>(8, 2);
     let e = Deformer::new(a.clone(), vec![w.clone()])

@@ -619,7 +619,7 @@ fn after_step<const D: usize>(
     val: Option<&Samples<D>>,
     out: &Path,
 ) -> Result<(), RunError> {
-    if step % o.val_every.max(1) == 0 || step == last {
+    if step.is_multiple_of(o.val_every.max(1)) || step == last {
         let width = model.json.tanh_width as f32;
         let val_loss = match (val, stage) {
             (Some(v), Stage::Param) => Some(param_loss(model, v, width)?),
@@ -637,7 +637,7 @@ fn after_step<const D: usize>(
         });
         losses.clear();
     }
-    if o.checkpoint_every > 0 && step % o.checkpoint_every == 0 {
+    if o.checkpoint_every > 0 && step.is_multiple_of(o.checkpoint_every) {
         model.save(out)?;
     }
     Ok(())

@@ -303,6 +303,22 @@ pub(crate) fn extension(path: &Path) -> String {
         .unwrap_or_default()
 }
 
+/// Writes an RGB image as PNG, atomically.
+pub fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
+    let mut f = AtomicFile::create(path)?;
+    {
+        let mut enc = png::Encoder::new(&mut f, width, height);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut w = enc
+            .write_header()
+            .map_err(|e| IoError::format(path, format!("cannot write PNG: {e}")))?;
+        w.write_image_data(rgb)
+            .map_err(|e| IoError::format(path, format!("cannot write PNG: {e}")))?;
+    }
+    f.commit()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -414,20 +430,4 @@ mod tests {
         assert!(msg.starts_with("/nonexistent-dir-xyz/out.npz: "), "{msg}");
         assert!(msg.contains("does not exist"), "{msg}");
     }
-}
-
-/// Writes an RGB image as PNG, atomically.
-pub fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
-    let mut f = AtomicFile::create(path)?;
-    {
-        let mut enc = png::Encoder::new(&mut f, width, height);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let mut w = enc
-            .write_header()
-            .map_err(|e| IoError::format(path, format!("cannot write PNG: {e}")))?;
-        w.write_image_data(rgb)
-            .map_err(|e| IoError::format(path, format!("cannot write PNG: {e}")))?;
-    }
-    f.commit()
 }

@@ -606,7 +606,7 @@ mod tests {
         // A hand-made uint8 NPY: magic, version 1.0, header length, header, data.
         let header = "{'descr': '|u1', 'fortran_order': False, 'shape': (3,), }";
         let mut h = header.to_string();
-        while (10 + h.len() + 1) % 64 != 0 {
+        while !(10 + h.len() + 1).is_multiple_of(64) {
             h.push(' ');
         }
         h.push('\n');

@@ -249,7 +249,8 @@ pub fn table2<const D: usize>(gen: &[Vec<[f32; D]>], gt: &[Vec<[f32; D]>]) -> Ta
     let t_len = gen.len().min(gt.len());
     let n = gt.first().map_or(0, |g| g.len());
     // per frame: subset mean (None when empty) and size
-    let stats: Vec<(Vec<Option<[f64; D]>>, Vec<f64>)> = (0..t_len)
+    type FrameStats<const D: usize> = (Vec<Option<[f64; D]>>, Vec<f64>);
+    let stats: Vec<FrameStats<D>> = (0..t_len)
         .map(|t| {
             let tree: kiddo::ImmutableKdTree<f32, D> =
                 kiddo::ImmutableKdTree::new_from_slice(&gt[t]).expect("non-empty ground truth");

@@ -482,7 +482,7 @@ impl CustomOp1 for Interp {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
         let (n, c) = rows_cols(l, "interp")?;
         let t = self.t;
-        if t == 0 || self.idx.len() % t != 0 || self.w.len() != self.idx.len() {
+        if t == 0 || !self.idx.len().is_multiple_of(t) || self.w.len() != self.idx.len() {
             candle_core::bail!(
                 "interp: {} indices, {} weights, T = {t}",
                 self.idx.len(),

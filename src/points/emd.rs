@@ -103,7 +103,7 @@ fn nearest_lists<const D: usize>(points: &[[f32; D]], queries: &[[f32; D]], k: u
                 )
                 .execute()
                 .into_iter()
-                .map(|r| r.item as u32)
+                .map(|r| r.item)
         })
         .collect()
 }

@@ -98,10 +98,8 @@ pub fn zero_level_set<const D: usize>(phi: &Grid<D>) -> Mesh {
                 return None;
             }
             let mut others = [0usize; 2];
-            let mut k = 0;
-            for b in (0..D).filter(|&b| b != a) {
+            for (k, b) in (0..D).filter(|&b| b != a).enumerate() {
                 others[k] = b;
-                k += 1;
             }
             if others[..D - 1]
                 .iter()

@@ -305,7 +305,7 @@ impl<const D: usize> Iisph<D> {
 
     /// One time step of at most `dt_limit` seconds.
     pub fn step(&mut self, dt_limit: f64) -> Result<StepStats, SolverError> {
-        if self.steps % 16 == 0 {
+        if self.steps.is_multiple_of(16) {
             self.z_sort();
         }
         self.steps += 1;

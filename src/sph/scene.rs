@@ -465,8 +465,7 @@ fn arr<const D: usize>(v: &[f64]) -> [f64; D] {
 
 /// Lattice points of spacing ~`s` on the surface of the box `[lo, hi]`.
 fn box_surface<const D: usize>(lo: [f64; D], hi: [f64; D], s: f64, out: &mut Vec<[f32; D]>) {
-    let n: [usize; D] =
-        std::array::from_fn(|a| (((hi[a] - lo[a]) / s).round() as usize).max(0) + 1);
+    let n: [usize; D] = std::array::from_fn(|a| (((hi[a] - lo[a]) / s).round() as usize) + 1);
     let step: [f64; D] = std::array::from_fn(|a| {
         if n[a] > 1 {
             (hi[a] - lo[a]) / (n[a] - 1) as f64
@@ -587,8 +586,10 @@ impl Scene {
                 return bad(format!("{name} = {v} must be positive"));
             }
         }
-        if !(self.viscosity.is_finite() && self.viscosity >= 0.0)
-            || !(self.xsph.is_finite() && self.xsph >= 0.0)
+        if !(self.viscosity.is_finite()
+            && self.viscosity >= 0.0
+            && self.xsph.is_finite()
+            && self.xsph >= 0.0)
         {
             return bad("viscosity and xsph must be non-negative".into());
         }

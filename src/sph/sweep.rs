@@ -63,17 +63,19 @@ impl SweepParam {
 
 impl Sweep {
     /// Number of entries (runs).
-    pub fn len(&self) -> Result<usize, SceneError> {
+    pub fn count(&self) -> Result<usize, SceneError> {
         let mut n = 1usize;
         for p in &self.params {
-            n *= p.grid()?.len();
+            n = n.checked_mul(p.grid()?.len()).ok_or_else(|| {
+                SceneError::Invalid("the sweep has more entries than can be counted".into())
+            })?;
         }
         Ok(n)
     }
 
     /// The (name, α) values of entry `index`.
     pub fn entry(&self, index: usize) -> Result<Vec<(String, f64)>, SceneError> {
-        let n = self.len()?;
+        let n = self.count()?;
         if index >= n {
             return Err(SceneError::Invalid(format!(
                 "sweep index {index} is out of range: the sweep has {n} entries (0 to {})",
@@ -138,7 +140,7 @@ mod tests {
             r#"{"scene": "drop-2d", "params": [{"name": "drop_x", "steps": 3}, {"name": "drop_size", "values": [0.0, 1.0]}]}"#,
         )
         .unwrap();
-        assert_eq!(s.len().unwrap(), 6);
+        assert_eq!(s.count().unwrap(), 6);
         assert_eq!(
             s.entry(0).unwrap(),
             vec![("drop_x".into(), 0.0), ("drop_size".into(), 0.0)]

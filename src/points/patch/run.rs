@@ -163,7 +163,7 @@ fn pairs_dim<const D: usize>(
         None => s_hi * factor.powf(1.0 / D as f32),
     };
     let radius = o.radius.unwrap_or(o.radius_cells * s_lo);
-    if !(radius > 0.0 && radius.is_finite()) || !(o.band_cells > 0.0) {
+    if !(radius > 0.0 && radius.is_finite() && o.band_cells > 0.0) {
         return Err(RunError::Usage(format!(
             "the patch radius ({radius}) and --band must be positive"
         )));
