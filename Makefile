@@ -45,6 +45,8 @@ lint:
 test:
 	@python3 -c "import numpy" 2>/dev/null || { echo "make test: python3 with numpy is required (pip install numpy)"; exit 1; }
 	LIQUID_REQUIRE_NUMPY=1 $(CARGO) test --release
+	@log=$$(mktemp); if scripts/readme_shell.sh $(BIN) > $$log 2>&1; then tail -n 1 $$log; rm -f $$log; \
+	  else tail -n 30 $$log; echo "make test: README.md's shell block failed (scripts/readme_shell.sh; log above)"; rm -f $$log; exit 1; fi
 
 # Data stages depend on their input files; the tools are order-only prerequisites (built when
 # missing, but a rebuilt tool does not redo the data: `make clean` or delete a stage to redo it).
