@@ -65,7 +65,7 @@ enum Cmd {
             conflicts_with = "corners_from"
         )]
         targets: Vec<PathBuf>,
-        /// Pick ψ0 and the corners from a directory of SDFs by their 'alpha' (nearest).
+        /// Pick ψ0 (alpha = 0) and the corners c_i = e_1+…+e_i from a directory of SDFs by their 'alpha'; a missing corner is an error.
         #[arg(long, value_name = "DIR", conflicts_with = "psi0")]
         corners_from: Option<PathBuf>,
         /// Output directory (u_i.npz, psi_i.npz, deformations.json).

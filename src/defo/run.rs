@@ -166,8 +166,8 @@ pub fn corner(n: usize, i: usize) -> Vec<f64> {
 }
 
 /// Picks ψ0 (α = 0) and the corners c_1 … c_N from the grids in a directory and its immediate
-/// subdirectories (such as a sweep's `run_%05d/`) by their `alpha` (nearest α; a warning when it
-/// is not within 1e-3 of the corner).
+/// subdirectories (such as a sweep's `run_%05d/`) by their `alpha` (within 1e-3 of the corner;
+/// a missing corner is an error that names the nearest grid found).
 pub fn corners_from(dir: &Path) -> Result<(PathBuf, Vec<PathBuf>), RunError> {
     let files = grid_files(dir)?;
     let mut tagged = Vec::new();
@@ -196,22 +196,32 @@ pub fn corners_from(dir: &Path) -> Result<(PathBuf, Vec<PathBuf>), RunError> {
             dir.display()
         );
     }
-    let pick = |c: &[f64]| {
+    let pick = |i: usize| {
+        let c = corner(n, i);
         let (f, a) = tagged
             .iter()
-            .min_by(|x, y| dist(&x.1, c).total_cmp(&dist(&y.1, c)))
+            .min_by(|x, y| dist(&x.1, &c).total_cmp(&dist(&y.1, &c)))
             .expect("non-empty");
-        if dist(a, c) > 1e-3 {
-            log::warn!(
-                "no grid at alpha = {c:?} in {}; using {} (alpha = {a:?})",
-                dir.display(),
-                f.display()
-            );
+        if dist(a, &c) > 1e-3 {
+            let role = if i == 0 {
+                "psi0".to_string()
+            } else {
+                format!("corner c_{i}")
+            };
+            return Err(RunError::from(IoError::format(
+                dir,
+                format!(
+                    "no grid at alpha = {c:?} ({role}; the nearest is {} at alpha = {a:?}): \
+                     --corners-from needs psi0 at alpha = 0 and every corner c_i = e_1 + ... + e_i; \
+                     simulate those sweep entries or give --psi0 and --targets",
+                    f.display()
+                ),
+            )));
         }
-        f.clone()
+        Ok(f.clone())
     };
-    let psi0 = pick(&corner(n, 0));
-    let targets = (1..=n).map(|i| pick(&corner(n, i))).collect();
+    let psi0 = pick(0)?;
+    let targets = (1..=n).map(pick).collect::<Result<_, _>>()?;
     Ok((psi0, targets))
 }
 
@@ -272,6 +282,44 @@ fn is_set_file(name: &str) -> bool {
         })
 }
 
+/// The share of the tanh loss against its corner that a deformation removed.
+impl StepLoss {
+    pub fn removed(&self) -> f64 {
+        if self.before > 0.0 {
+            1.0 - self.after / self.before
+        } else {
+            1.0
+        }
+    }
+}
+
+/// Below this share of its corner's loss removed, `endpoints` warns.
+pub const LITTLE_REMOVED: f64 = 0.5;
+
+/// Prints what u_i did against c_i, and warns with the likely cause and remedy when it removed
+/// little of the loss.
+fn report_step(i: usize, target: &Path, loss: &StepLoss) {
+    let removed = loss.removed();
+    log::info!(
+        "u_{i}: tanh loss against {} {:.4e} -> {:.4e} ({:.0}% removed)",
+        target.display(),
+        loss.before,
+        loss.after,
+        100.0 * removed
+    );
+    if removed < LITTLE_REMOVED {
+        log::warn!(
+            "u_{i} removed only {:.0}% of the loss against {}: most likely psi0 (as deformed so \
+             far) lacks liquid this corner has, and a deformation moves surfaces, it cannot \
+             create liquid: pick as psi0 the configuration with the most liquid (in a sweep: \
+             reverse that parameter's range, e.g. \"range\": [1, 0] for drop_size); if psi0 \
+             has it all, the surfaces move further than the flow reaches: try a finer --res",
+            100.0 * removed.max(0.0),
+            target.display()
+        );
+    }
+}
+
 fn endpoints_dim<const D: usize>(
     psi0: &Grid<D>,
     psi0_path: &Path,
@@ -304,13 +352,7 @@ fn endpoints_dim<const D: usize>(
             before: sdf_l2(&cur, t, w),
             after: sdf_l2(&next, t, w),
         };
-        log::info!(
-            "u_{}: tanh loss against {} {:.4e} -> {:.4e}",
-            i + 1,
-            tp.display(),
-            loss.before,
-            loss.after
-        );
+        report_step(i + 1, tp, &loss);
         let name = format!("u_{}.npz", i + 1);
         let path = out_dir.join(&name);
         write_out(&path, &u, None, o.vtk.then_some("u"))?;

@@ -273,3 +273,110 @@ fn bad_input_is_refused_with_one_line_and_no_output() {
     assert_eq!(out.status.code(), Some(2));
     assert!(!d.join("x.npz").exists() && !d.join("u.npz").exists());
 }
+
+/// `--corners-from` refuses a directory without every corner (naming the nearest grid), and
+/// `endpoints` reports how much of each corner's loss its deformation removed, warning with the
+/// cause when psi0 lacks the liquid a corner has.
+#[test]
+fn endpoints_needs_every_corner_and_says_when_psi0_lacks_liquid() {
+    let d = workdir("ofd-corners");
+    let put = |dir: &str, name: &str, g: &Grid<2>, alpha: [f64; 2]| {
+        std::fs::create_dir_all(d.join(dir)).unwrap();
+        write_grid(&d.join(dir).join(name), g, Some(&alpha)).unwrap();
+    };
+    // four runs along alpha_x = 0 only (the README's old trap): c_1 = (1, 0) is missing
+    for (i, a1) in [0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0].iter().enumerate() {
+        put(
+            "edge",
+            &format!("run_{i}.npz"),
+            &disc([0.3, 0.5], 0.1 + 0.1 * a1),
+            [0.0, *a1],
+        );
+    }
+    let out = run_tool(
+        "optical-flow-defo",
+        &d,
+        &[
+            "endpoints",
+            "--corners-from",
+            "edge",
+            "-o",
+            "defos",
+            "--res",
+            "21",
+        ],
+    );
+    fails(
+        &out,
+        "edge: no grid at alpha = [1.0, 0.0] (corner c_1; the nearest is edge/run_0.npz",
+    );
+    assert!(!d.join("defos").exists());
+
+    // a 2 x 2 drop-2d sweep as 2D+t SDFs: psi0 the smallest drop (the README's old trap) makes
+    // u_2 remove little, and endpoints says why; the size range reversed, it does not warn
+    for (name, range) in [("small", "[0, 1]"), ("large", "[1, 0]")] {
+        let sweep = d.join(format!("{name}.json"));
+        std::fs::write(&sweep, format!(r#"{{"scene": "drop-2d", "spacing": 0.02, "duration": 0.6, "fps": 20,
+            "params": [{{"name": "drop_x", "steps": 2}}, {{"name": "drop_size", "steps": 2, "range": {range}}}]}}"#)).unwrap();
+        for i in 0..4 {
+            let idx = i.to_string();
+            ok_quiet(&run_tool(
+                "sph-sim",
+                &d,
+                &[
+                    "sweep",
+                    &format!("{name}.json"),
+                    "--index",
+                    &idx,
+                    "-o",
+                    &format!("runs-{name}"),
+                    "-q",
+                ],
+            ));
+        }
+        ok_quiet(&run_tool(
+            "sdf-from-particles",
+            &d,
+            &[
+                &format!("runs-{name}"),
+                "--stack",
+                "--res",
+                "40",
+                "-o",
+                &format!("sdfs-{name}"),
+                "-q",
+            ],
+        ));
+        let out = run_tool(
+            "optical-flow-defo",
+            &d,
+            &[
+                "endpoints",
+                "--corners-from",
+                &format!("sdfs-{name}"),
+                "-o",
+                &format!("defos-{name}"),
+                "--res",
+                "41",
+            ],
+        );
+        ok_quiet(&out);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("u_1: tanh loss against") && err.contains("% removed)"),
+            "{err}"
+        );
+        let warned =
+            err.contains("warning: u_2 removed only") && err.contains("cannot create liquid");
+        assert_eq!(warned, name == "small", "{name}: {err}");
+        assert!(!err.contains("warning: u_1"), "{err}");
+    }
+}
+
+fn ok_quiet(out: &std::process::Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
