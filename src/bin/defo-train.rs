@@ -35,11 +35,13 @@ struct Args {
 }
 
 const EXAMPLES: &str = "Examples:
-  defo-train fit sdfs/ --psi0 sdfs/run_00000.npz --aligned aligned/ -o model/ --steps-param 2000 --steps-defo 1000
-  defo-train generate --model model/ --alpha 0.3,0.7 -o new.npz --vtk --mesh   # new.vti, new_surface.vtp
+  defo-train fit sdfs/ --psi0 sdfs/run_00000.npz --aligned aligned/ -o model/ --steps-param 2000
+  # a new SDF and its surface for one α (new.npz, new.vti, new_surface.vtp)
+  defo-train generate --model model/ --alpha 0.3,0.7 -o new.npz --vtk --mesh
   defo-train generate --model model/ --alphas alphas.txt -o generated/     # one α per line
   defo-train eval --model model/ test-sdfs/ --json
-  defo-train eval --model model/ sdfs/ --fit-beta 40   # also β fitted per grid: the parameter network's ceiling";
+  # also β fitted per grid: the parameter network's ceiling
+  defo-train eval --model model/ sdfs/ --fit-beta 40";
 
 #[derive(Debug, Subcommand)]
 enum Cmd {
@@ -241,14 +243,14 @@ fn run(args: Args) -> anyhow::Result<()> {
             };
             let s = train::fit(&data, &psi0, &aligned, &output, &o).map_err(usage)?;
             log::info!(
-                "{} training and {} validation samples, {} + {} steps in {:.1} s, final loss {:?}, validation {:?} -> {}",
+                "{} training and {} validation samples, {} + {} steps in {:.1} s, final loss {}, validation {} -> {}",
                 s.train,
                 s.validation,
                 s.steps_param,
                 s.steps_defo,
                 s.seconds,
-                s.final_loss,
-                s.final_val_loss,
+                s.final_loss.map_or("-".into(), |l| format!("{l:.4e}")),
+                s.final_val_loss.map_or("-".into(), |l| format!("{l:.4e}")),
                 output.display()
             );
             if json {

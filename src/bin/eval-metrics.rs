@@ -53,7 +53,9 @@ const EXAMPLES: &str = "Examples:
 enum Cmd {
     /// Point-cloud metrics of A against B (frames or sequences).
     Points {
+        /// The generated points: a frame (.npz/.npy/.ply) or a sequence directory.
         a: PathBuf,
+        /// The reference points, of the same kind as A.
         b: PathBuf,
         /// Accuracy of the auction EMD (relative ε; the gap is at most ε·diameter²/n).
         #[arg(long, default_value_t = 1e-3)]
@@ -61,7 +63,9 @@ enum Cmd {
     },
     /// SDF metrics of a generated grid A against the reference B.
     Sdf {
+        /// The generated SDF grid (.npz).
         a: PathBuf,
+        /// The reference SDF grid (.npz), on the same grid as A.
         b: PathBuf,
         /// A baseline grid (e.g. ψ0) for the relative losses of paper A, fig. 4.
         #[arg(long)]
@@ -71,13 +75,26 @@ enum Cmd {
         tanh_width: f64,
     },
     /// Per-frame statistics of a simulation sequence.
-    Sim { seq: PathBuf },
+    Sim {
+        /// A simulation sequence directory (frame_%05d.npz + meta.json).
+        seq: PathBuf,
+    },
     /// Paper B's Table 1 (L_S, L_N, L_M, L_2V, L_2A, L_EV, L_EA) on generated vs ground-truth
     /// patch batches (y [B, T, n, D], n [B, T], optional source [B, T, n] for L_M).
-    Temporal { generated: PathBuf, truth: PathBuf },
+    Temporal {
+        /// Generated patch batches (.npz: y, n, optional source), e.g. `pc-upsample eval --save`.
+        generated: PathBuf,
+        /// Ground-truth patch batches (.npz), e.g. `pc-patch pairs` output.
+        truth: PathBuf,
+    },
     /// Paper B's Table 2 on whole sequences: generated frames against dense ground-truth
     /// samples (index-aligned over time), by nearest-neighbour assignment.
-    Surface { generated: PathBuf, truth: PathBuf },
+    Surface {
+        /// The generated sequence directory (e.g. `pc-upsample run` output).
+        generated: PathBuf,
+        /// The dense ground-truth sequence directory, index-aligned with GENERATED over time.
+        truth: PathBuf,
+    },
     /// Points outside the tank or inside obstacles (meta.json's domain and scene.obstacles) and
     /// clumping (fraction of points within 0.25 spacings of another), per frame.
     Clean {
@@ -85,7 +102,10 @@ enum Cmd {
         seq: PathBuf,
     },
     /// Latent-space temporal frequency ∫ x·f(x) dx of a latent dump [S, T, D] (.npy).
-    Latent { dump: PathBuf },
+    Latent {
+        /// A latent dump [S, T, D] (.npy), e.g. `pc-upsample latent` output.
+        dump: PathBuf,
+    },
 }
 
 struct Out<'a> {

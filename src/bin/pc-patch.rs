@@ -29,7 +29,7 @@ struct Args {
 const EXAMPLES: &str = "Examples:
   pc-patch pairs runs/hi --factor 8 --k-max 1280 --n-max 10240 -o pairs.npz    # synthetic low-res
   pc-patch pairs runs/hi --lowres runs/lo -o pairs.npz --vtk                  # a real low-res run
-  pc-patch decompose runs/lo -o patches/ --vtk                                # then open patches/points.pvd";
+  pc-patch decompose runs/lo -o patches/ --vtk         # then open patches/points.pvd";
 
 #[derive(Debug, Subcommand)]
 enum Cmd {

@@ -38,7 +38,9 @@ const EXAMPLES: &str = "Examples:
   pc-upsample fit pairs.npz -o model-pw/ --variant previous-work     # Table 1's baseline
   pc-upsample eval --model model/ test.npz                            # Table 1's terms
   pc-upsample run --model model/ runs/lo -o runs/up --vtk             # then open runs/up/frames.pvd
-  pc-upsample latent --model model/ runs/lo --frames 0:50 -o latent.npy && eval-metrics latent latent.npy
+  # fig. 7's latent codes of 100 patch-centre trajectories, and their temporal frequency
+  pc-upsample latent --model model/ runs/lo --frames 0:50 -o latent.npy
+  eval-metrics latent latent.npy
   # split by frames (one line per job, e.g. a SLURM array task), the same output as one process:
   pc-patch decompose runs/lo -o runs/lo-patches --radius 0.05
   pc-upsample run --model model/ runs/lo --patches runs/lo-patches --part --frames 0:50 -o runs/up";
@@ -83,7 +85,8 @@ enum Cmd {
         #[arg(long, value_name = "W", default_value_t = 0.001)]
         nu: f32,
         /// The EMD matching of the losses: bisect (a bijection, fast), auction (a bijection,
-        /// slow on coinciding outputs), approx (the original's soft approxmatch, O(ñ·n)).
+        /// slow on coinciding outputs), eval (exact on small patches, what `eval` reports),
+        /// approx (the original's soft approxmatch, O(ñ·n)).
         #[arg(long, value_enum, default_value_t = Matching::Bisect)]
         matching: Matching,
         /// Multiply every layer width (1: appendix B's network).

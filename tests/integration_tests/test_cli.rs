@@ -66,3 +66,71 @@ fn usage_errors_exit_2() {
         );
     }
 }
+
+/// The subcommands a tool's help lists under "Commands:" (help excluded).
+fn subcommands(help: &str) -> Vec<String> {
+    help.lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| !l.trim().is_empty())
+        .filter(|l| l.starts_with("  ") && !l.starts_with("   "))
+        .filter_map(|l| l.split_whitespace().next().map(str::to_string))
+        .filter(|c| c != "help")
+        .collect()
+}
+
+/// Every argument and option of every tool and subcommand has a description, and no example
+/// line is wrapped (each starts with a tool's name or is a comment).
+#[test]
+fn every_argument_is_described_and_examples_are_not_wrapped() {
+    let d = workdir("help-text");
+    let mut bad = Vec::new();
+    for tool in TOOLS {
+        let top = String::from_utf8_lossy(&run_tool(tool, &d, &["--help"]).stdout).to_string();
+        let examples = top
+            .lines()
+            .skip_while(|l| !l.starts_with("Examples:"))
+            .skip(1);
+        for l in examples.filter(|l| !l.trim().is_empty()) {
+            let first = l.split_whitespace().next().unwrap_or("");
+            if !(TOOLS.contains(&first) || first == "#") {
+                bad.push(format!("{tool}: wrapped example line '{l}'"));
+            }
+        }
+        let mut cmds = vec![vec![]];
+        cmds.extend(subcommands(&top).into_iter().map(|c| vec![c]));
+        for cmd in cmds {
+            let mut args: Vec<&str> = cmd.iter().map(|s| s.as_str()).collect();
+            args.push("-h");
+            let out = run_tool(tool, &d, &args);
+            assert!(out.status.success(), "{tool} {args:?}");
+            let text = String::from_utf8_lossy(&out.stdout).to_string();
+            let mut section = false;
+            for l in text.lines() {
+                if l == "Arguments:" || l == "Options:" {
+                    section = true;
+                    continue;
+                }
+                if !l.starts_with(' ') {
+                    section = false;
+                }
+                let t = l.trim_start();
+                if section
+                    && l.starts_with("  ")
+                    && !l.starts_with("   ")
+                    && (t.starts_with('-') || t.starts_with('<') || t.starts_with('['))
+                {
+                    let described = t.split("  ").filter(|s| !s.trim().is_empty()).count() > 1;
+                    if !described {
+                        bad.push(format!(
+                            "{tool} {}: '{}' has no description",
+                            cmd.join(" "),
+                            t.trim()
+                        ));
+                    }
+                }
+            }
+        }
+    }
+    assert!(bad.is_empty(), "{}", bad.join("\n"));
+}

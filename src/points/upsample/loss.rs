@@ -27,13 +27,13 @@ use crate::points::emd::{emd_assignment_auction, emd_assignment_bisect, emd_assi
 )]
 #[serde(rename_all = "kebab-case")]
 pub enum Matching {
-    /// A bijection by recursive bisection with exact leaves and swap polishing
-    /// ([`emd_assignment_bisect`]; exact up to its leaf size).
+    /// A bijection by recursive bisection with exact leaves and swap polishing (exact up to
+    /// its leaf size; `emd_assignment_bisect`).
     Bisect,
-    /// A bijection: the exact Hungarian method up to [`EXACT_MAX`] points, the auction
+    /// A bijection: the exact Hungarian method up to `EXACT_MAX` (128) points, the auction
     /// algorithm above (slow when many outputs coincide, as an untrained network's do).
     Auction,
-    /// Exact up to [`EVAL_EXACT_MAX`] points, bisection above: what `eval` reports.
+    /// Exact up to `EVAL_EXACT_MAX` (1500) points, bisection above: what `eval` reports.
     Eval,
     /// Fan et al.'s soft approxmatch (dense, O(ñ·n) per round).
     Approx,
