@@ -377,6 +377,7 @@ pub fn table1(gen: &Path, gt: &Path) -> Result<Table1, ReportError> {
 }
 
 fn table1_dim<const D: usize>(g: &Patches, t: &Patches) -> Table1 {
+    use crate::points::upsample::loss::{patch_loss, LossTerms, LossWeights, Matching};
     let (b, tt) = (g.y.shape()[0], g.y.shape()[1]);
     let frames = |p: &Patches, k: usize, n: usize| -> Vec<Vec<[f32; D]>> {
         (0..tt)
@@ -387,42 +388,54 @@ fn table1_dim<const D: usize>(g: &Patches, t: &Patches) -> Table1 {
             })
             .collect()
     };
+    // the training loss's terms, as `pc-upsample eval` reports them (one convention)
+    let w = LossWeights {
+        gamma: 0.0,
+        mu: 0.0,
+        nu: 0.0,
+        temporal: false,
+        mingling: false,
+        matching: Matching::Eval,
+    };
+    let norm = 1.0 / (t.y.shape()[2].max(1) as f64).powi(2);
     let mut out = Table1 {
         patches: b,
         ..Default::default()
     };
-    let (mut lm, mut lm_n) = (0.0, 0usize);
+    let (mut lm, mut centres) = (0.0, 0usize);
     for k in 0..b {
         let ng = (0..tt).map(|f| g.n[[k, f]] as usize).min().unwrap_or(0);
         let nt = (0..tt).map(|f| t.n[[k, f]] as usize).min().unwrap_or(0);
         let (gf, tf) = (frames(g, k, ng), frames(t, k, nt));
-        let (small, large) = if ng <= nt { (&gf, &tf) } else { (&tf, &gf) };
-        let mut ls = 0.0;
-        for f in 0..tt {
-            if !small[f].is_empty() {
-                ls += super::point_metrics(&small[f], &large[f], 1e-3).emd;
-            }
-            out.l_n += (t.n[[k, f]] as f64 - g.n[[k, f]] as f64).powi(2) / tt as f64;
-        }
-        out.l_s += ls / tt as f64;
-        if ng > 0 && ng <= nt {
-            let m = super::temporal::temporal_metrics(&gf, &tf);
-            out.l_2v += m.l_2v;
-            out.l_2a += m.l_2a;
-            out.l_ev += m.l_ev;
-            out.l_ea += m.l_ea;
-        }
-        if let Some(src) = &g.source {
-            for f in 0..tt {
-                let groups: Vec<usize> = (0..ng).map(|i| src[[k, f, i]].max(0) as usize).collect();
+        // every centre frame c with c ± 1 in range (T = 3: the middle one)
+        let cs: Vec<usize> = (1..tt.saturating_sub(1)).collect();
+        let mut sum = LossTerms::default();
+        for &c in &cs {
+            let gen: [&[[f32; D]]; 3] = std::array::from_fn(|f| &gf[c + f - 1][..]);
+            let tgt: [&[[f32; D]]; 3] = std::array::from_fn(|f| &tf[c + f - 1][..]);
+            let mut terms = patch_loss(gen, tgt, 1, &w, None);
+            terms.l_n *= norm;
+            sum.add(&terms);
+            if let Some(src) = &g.source {
+                let groups: Vec<usize> = (0..ng).map(|i| src[[k, c, i]].max(0) as usize).collect();
                 if !groups.is_empty() {
-                    lm += super::temporal::mingling(&gf[f], &groups);
-                    lm_n += 1;
+                    lm += super::temporal::mingling(&gf[c], &groups);
                 }
             }
         }
+        centres += cs.len();
+        for (o, v) in [
+            (&mut out.l_s, sum.l_s),
+            (&mut out.l_n, sum.l_n),
+            (&mut out.l_2v, sum.l_2v),
+            (&mut out.l_2a, sum.l_2a),
+            (&mut out.l_ev, sum.l_ev),
+            (&mut out.l_ea, sum.l_ea),
+        ] {
+            *o += v;
+        }
     }
-    let bf = b.max(1) as f64;
+    let cf = centres.max(1) as f64;
     for v in [
         &mut out.l_s,
         &mut out.l_n,
@@ -431,9 +444,9 @@ fn table1_dim<const D: usize>(g: &Patches, t: &Patches) -> Table1 {
         &mut out.l_ev,
         &mut out.l_ea,
     ] {
-        *v /= bf;
+        *v /= cf;
     }
-    out.l_m = g.source.as_ref().map(|_| lm / lm_n.max(1) as f64);
+    out.l_m = g.source.as_ref().map(|_| lm / cf);
     out
 }
 

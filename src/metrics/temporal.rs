@@ -1,81 +1,6 @@
-//! Paper B's temporal metrics on patch sequences (Table 1) and the latent-space temporal
-//! frequency (section 4, appendix C).
-//!
-//! A patch sequence is T frames of n generated points ỹ_i^t (index-aligned over time, as the
-//! network's outputs are) and T frames of ground-truth points y_j^t (index-aligned over time,
-//! tracked particles). The EMD mapping φ is computed once per centre frame t between ỹ^t and
-//! y^t and reused for t − 1 and t + 1 (φ(ỹ_i^{t±1}) := y_{φ(i)}^{t±1}), as the original
-//! implementation does.
-
-use crate::points::emd::{emd_assignment_auction, emd_assignment_exact};
-
-/// Table 1's temporal terms, averaged over centre frames (and patches by the caller).
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
-pub struct TemporalMetrics {
-    /// Σ_i |ỹ^{t+1} − ỹ^t|² (Eq. 2).
-    pub l_2v: f64,
-    /// Σ_i |ỹ^{t+1} − 2ỹ^t + ỹ^{t−1}|² (Eq. 3).
-    pub l_2a: f64,
-    /// Σ_i |(ỹ^{t+1} − ỹ^t) − (φ(ỹ^{t+1}) − φ(ỹ^t))|² (Eq. 4).
-    pub l_ev: f64,
-    /// Σ_i |(ỹ^{t+1} − 2ỹ^t + ỹ^{t−1}) − (φ(ỹ^{t+1}) − 2φ(ỹ^t) + φ(ỹ^{t−1}))|² (Eq. 5).
-    pub l_ea: f64,
-    /// Centre frames the velocity terms were averaged over.
-    pub frames: usize,
-}
-
-fn sq<const D: usize>(v: [f32; D]) -> f64 {
-    v.iter().map(|x| (*x as f64).powi(2)).sum()
-}
-
-fn assignment<const D: usize>(gen: &[[f32; D]], gt: &[[f32; D]]) -> Vec<usize> {
-    if gt.len() <= super::EXACT_EMD_MAX {
-        emd_assignment_exact(gen, gt)
-    } else {
-        emd_assignment_auction(gen, gt, 1e-3)
-    }
-}
-
-/// The temporal metrics of one patch sequence: `gen[t]` has n points for every t, `gt[t]` the
-/// same m ≥ n points for every t. Velocity terms use every t with t + 1 in range, acceleration
-/// terms every t with t ± 1 in range; each is averaged over its frames.
-pub fn temporal_metrics<const D: usize>(
-    gen: &[Vec<[f32; D]>],
-    gt: &[Vec<[f32; D]>],
-) -> TemporalMetrics {
-    let t_len = gen.len().min(gt.len());
-    let (mut v, mut a, mut ev, mut ea, mut nv, mut na) = (0.0, 0.0, 0.0, 0.0, 0usize, 0usize);
-    for t in 0..t_len.saturating_sub(1) {
-        let phi = assignment(&gen[t], &gt[t]);
-        let n = gen[t].len();
-        for i in 0..n {
-            let j = phi[i];
-            let dv: [f32; D] = std::array::from_fn(|k| gen[t + 1][i][k] - gen[t][i][k]);
-            let gv: [f32; D] = std::array::from_fn(|k| gt[t + 1][j][k] - gt[t][j][k]);
-            v += sq(dv);
-            ev += sq::<D>(std::array::from_fn(|k| dv[k] - gv[k]));
-            if t >= 1 {
-                let da: [f32; D] = std::array::from_fn(|k| {
-                    gen[t + 1][i][k] - 2.0 * gen[t][i][k] + gen[t - 1][i][k]
-                });
-                let ga: [f32; D] =
-                    std::array::from_fn(|k| gt[t + 1][j][k] - 2.0 * gt[t][j][k] + gt[t - 1][j][k]);
-                a += sq(da);
-                ea += sq::<D>(std::array::from_fn(|k| da[k] - ga[k]));
-            }
-        }
-        nv += 1;
-        na += (t >= 1) as usize;
-    }
-    let div = |x: f64, n: usize| if n > 0 { x / n as f64 } else { f64::NAN };
-    TemporalMetrics {
-        l_2v: div(v, nv),
-        l_2a: div(a, na),
-        l_ev: div(ev, nv),
-        l_ea: div(ea, na),
-        frames: nv,
-    }
-}
+//! Paper B's mingling measure by point groups, the latent-space temporal frequency (section 4,
+//! appendix C) and Table 2 on whole sequences. Table 1's terms on patch batches are the training
+//! loss's (`points::upsample::loss::patch_loss`, one convention; `report::table1`).
 
 /// The mingling loss L_M (Eq. 6): the mean over point groups ψ(i) (the points generated from
 /// the same input point) of |ψ(i)| / Σ_{g ∈ ψ(i)} |mean(ψ(i)) − ỹ_g|; large when groups collapse
@@ -175,22 +100,36 @@ mod tests {
     }
 
     #[test]
-    fn zero_for_equal_sequences_and_scaling_with_a_velocity_offset() {
+    fn table1_terms_vanish_for_equal_sequences_and_scale_with_a_velocity_offset() {
+        use crate::points::upsample::loss::{patch_loss, LossWeights, Matching};
+        let w = LossWeights {
+            gamma: 0.0,
+            mu: 0.0,
+            nu: 0.0,
+            temporal: false,
+            mingling: false,
+            matching: Matching::Eval,
+        };
+        let terms = |gen: &[Vec<[f32; 2]>], gt: &[Vec<[f32; 2]>]| {
+            let g: [&[[f32; 2]]; 3] = std::array::from_fn(|f| &gen[f + 1][..]);
+            let t: [&[[f32; 2]]; 3] = std::array::from_fn(|f| &gt[f + 1][..]);
+            patch_loss(g, t, 1, &w, None)
+        };
         let gt = moving(12, 5, [0.01, 0.0]);
-        let m = temporal_metrics(&gt, &gt);
+        let m = terms(&gt, &gt);
         assert_eq!((m.l_ev, m.l_ea), (0.0, 0.0));
         assert!(
             m.l_2a.abs() < 1e-12,
             "constant velocity: no acceleration, {}",
             m.l_2a
         );
-        assert!((m.l_2v - 12.0 * 1e-4).abs() < 1e-8, "{}", m.l_2v);
-        // generated points drift with an extra constant velocity δ: L_EV = n·|δ|², L_EA = 0
+        assert!((m.l_2v - 1e-4).abs() < 1e-9, "{}", m.l_2v);
+        // generated points drift with an extra constant velocity δ: L_EV = |δ|² per point, L_EA = 0
         for delta in [0.002f32, 0.004] {
             let gen = moving(12, 5, [0.01 + delta, 0.0]);
-            let m = temporal_metrics(&gen, &gt);
+            let m = terms(&gen, &gt);
             assert!(
-                (m.l_ev - 12.0 * (delta as f64).powi(2)).abs() < 1e-8,
+                (m.l_ev - (delta as f64).powi(2)).abs() < 1e-9,
                 "δ = {delta}: {}",
                 m.l_ev
             );

@@ -147,9 +147,9 @@ fn table1_on_patch_batches_and_latent_frequency() {
     assert!(same["l_s"].as_f64().unwrap() < 1e-12);
     assert!(same["l_m"].as_f64().is_some());
     let fast = run("fast.npz");
-    // 8 points, each 0.003 per frame faster: L_EV = 8 · 0.003²
+    // each point 0.003 per frame faster: L_EV = 0.003² (a mean over the points, as in training)
     assert!(
-        (fast["l_ev"].as_f64().unwrap() - 8.0 * 9e-6).abs() < 1e-7,
+        (fast["l_ev"].as_f64().unwrap() - 9e-6).abs() < 1e-10,
         "{fast}"
     );
     let lat = ndarray::Array3::from_shape_fn((4, 32, 2), |(_, t, _)| {

@@ -112,15 +112,12 @@ fn fit_eval_and_run_on_a_moving_ball() {
         &d,
         &["temporal", "gen.npz", "pairs.npz", "--json"],
     ));
-    // the same outputs: L_M agrees with ours (eval-metrics averages it over the three frames)
-    let (lm_ours, lm_theirs) = (
-        ours["terms"]["l_m"].as_f64().unwrap(),
-        t["l_m"].as_f64().unwrap(),
-    );
-    assert!(
-        lm_theirs > 0.0 && (lm_theirs / lm_ours - 1.0).abs() < 0.5,
-        "{ours} vs {t}"
-    );
+    // one convention: eval-metrics' Table 1 of the saved outputs is eval's, term by term (its
+    // L_M from the saved 'source', eval's from the groups of r)
+    for k in ["l_s", "l_n", "l_m", "l_2v", "l_2a", "l_ev", "l_ea"] {
+        let (a, b) = (ours["terms"][k].as_f64().unwrap(), t[k].as_f64().unwrap());
+        assert!(a > 0.0 && (a / b - 1.0).abs() < 1e-6, "{k}: {ours} vs {t}");
+    }
     // run: every input point yields r points (generated, or the sub-cell pattern)
     let r = ok_json(&u(&[
         "run", "--model", "model", "lo", "-o", "up", "--vtk", "--json", "--quiet",
