@@ -19,11 +19,11 @@ help:
 	@echo "make test       the test suite, one real make demo included (needs python3 + numpy; uses pvpython and xvfb-run if present)"
 	@echo "make demo       the main job on a small embedded default (outputs in $(OUT)/)"
 	@echo "make demo-data  the demo's files only (no tables printed; make -q demo-data: up to date?)"
-	@echo "make paper-a-2d paper A's fig. 4 ablation on a 20 x 20 drop-2d sweep (about 10 minutes)"
+	@echo "make paper-a-2d paper A's fig. 4 ablation on a 20 x 20 drop-2d sweep (about 2 minutes alone, 3.5 beside a build)"
 	@echo "make paper-a-4d the same on a 3 x 3 x 3 drop-3d sweep as 40^4 space-time SDFs (about 10 minutes)"
-	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break at 200 fps, r = 9, both variants (about 20 minutes)"
+	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break at 200 fps, r = 9, both variants (about 25 minutes)"
 	@echo "make paper-b-3d paper B's Table 1 in 3D: a dam break, r = 8, both variants (about 35 minutes)"
-	@echo "make fig7       paper B's fig. 7: latent-space temporal frequency with and without temporal loss (about 5 minutes after make demo)"
+	@echo "make fig7       paper B's fig. 7: latent-space temporal frequency with and without temporal loss (15 s after make demo)"
 	@echo "make bench-io   I/O throughput against numpy"
 	@echo "make bench-sph  sph-sim on SPlisHSPlasH's dam-break scene (two sizes, about 5 minutes)"
 	@echo "make bench-million pc-upsample run on 512,000 particles per frame, Table 3's scale (about 6 minutes)"
@@ -121,7 +121,7 @@ $(OUT)/dam3d-high-sdf.npz: $(OUT)/dam3d-high/frames.pvd | $(BIN)/sdf-from-partic
 	$(BIN)/sdf-from-particles $(OUT)/dam3d-high/frame_00010.npz --res 96 --mesh $(OUT)/dam3d-high-surface.vtp -o $@ --vtk --quiet
 # numbers: the high-res dam break's front against Martin & Moyce, the two resolutions' clouds
 $(OUT)/dam3d-high-sim.csv: $(OUT)/dam3d-high/frames.pvd | $(BIN)/eval-metrics
-	$(BIN)/eval-metrics sim $(OUT)/dam3d-high --csv $@ > /dev/null
+	$(BIN)/eval-metrics sim $(OUT)/dam3d-high --csv $@ --plot $(OUT)/dam3d-high-front.png > /dev/null
 
 DEMO_FILES := $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz $(OUT)/dam3d-high-sim.csv $(OUT)/defo2d-beta11.npz $(OUT)/eval2d.txt $(OUT)/gen2d.npz $(OUT)/pairs3d.npz $(OUT)/patches3d/patches.json $(OUT)/table1-3d.txt $(OUT)/up3d/frames.pvd $(OUT)/dam3d-high-sdf.npz
 # every file of the demo; `make -q demo-data` tells whether all are up to date
@@ -141,19 +141,29 @@ demo: demo-data
 	@echo "  $(OUT)/up3d/frames.pvd   (the low-res run upsampled by pc-upsample, r = 8; 'source' per point)"
 	@echo "  $(OUT)/up3d-curves.png   (the upsampler's training curves: L, validation L_S, L_EV, L_EA, L_M per epoch)"
 	@echo
-	@echo "make demo: dam break (high res) per frame, T = t sqrt(2g/a), front x/a, column height y/a ($(OUT)/dam3d-high-sim.csv):"
-	@awk -F, '{ printf "  %-10s %-10s %-14s %s\n", $$2, $$11, $$12, $$13 }' $(OUT)/dam3d-high-sim.csv
+	@echo "make demo: dam break (high res) per frame: front x/a against Martin & Moyce's measured front at T = t sqrt(2g/a)"
+	@echo "           ($(OUT)/dam3d-high-sim.csv; plotted in $(OUT)/dam3d-high-front.png):"
+	@awk -F, 'NR == 1 { for (i = 1; i <= NF; i++) c[$$i] = i; printf "  %-10s %-10s %-10s %-18s %s\n", "time", "T", "front", "Martin & Moyce", "column height"; next } \
+	  { printf "  %-10s %-10s %-10s %-18s %s\n", $$c["time"], $$c["t_dimensionless"], $$c["front"], ($$c["front_martin_moyce"] == "" ? "-" : $$c["front_martin_moyce"]), $$c["column_height"] }' $(OUT)/dam3d-high-sim.csv
+	@echo "  (the 3D run is 10 particles across the column; Martin & Moyce measured a 2.25 in column, n^2 = 2, to T = 3.33)"
 	@echo "make demo: paper A's pre-computed deformations with beta = (1, 1) against the corner alpha = (1, 1)"
 	@echo "           they were made for (l2_tanh_relative: the loss as a fraction of the undeformed psi0's):"
 	@$(BIN)/eval-metrics sdf $(OUT)/defo2d-beta11.npz $(OUT)/sdf2d/run_00015/sdf_00010.npz --baseline $(OUT)/sdf2d/run_00000/sdf_00010.npz | sed 's/^/  /'
-	@echo "make demo: "; sed 's/^/  /' $(OUT)/eval2d.txt
+	@echo "make demo: paper A's fig. 4 ablation (defo-train eval; $(OUT)/eval2d.txt):"; sed 's/^/  /' $(OUT)/eval2d.txt
 	@echo "  (paper A, Liquid 2D: parameter network 59.4%, full 26.6%; make paper-a-2d runs a 20 x 20 sweep)"
+	@echo "  what it shows: the networks more than halve the undeformed loss; PCA wins at this scale because it"
+	@echo "  projects each held-out SDF onto a basis of only 13 training SDFs (it sees the answer); on"
+	@echo "  make paper-a-2d's 400 runs the full method beats PCA (BENCHMARKS.md, fig. 4)"
 	@echo "make demo: paper B's training pairs ($(OUT)/pairs3d.npz, held out: pairs3d-test.npz) and patch decomposition:"
 	@python3 -c "import numpy as np; z = np.load('$(OUT)/pairs3d.npz'); print('  %d pairs, x %s, y %s, mean k %.1f, mean n %.1f' % (len(z['radius']), z['x'].shape, z['y'].shape, z['k'].mean(), z['n'].mean()))"
 	@python3 -c "import json; m = json.load(open('$(OUT)/patches3d/patches.json')); print('  %d frames decomposed, patch radius %.4f' % (len(m['frames']), m['radius']))"
 	@echo "make demo: paper B's Table 1 on the held-out pairs (8 epochs, half-width networks; $(OUT)/table1-3d.txt):"
 	@sed 's/^/  /' $(OUT)/table1-3d.txt
 	@echo "  (paper B, 3D: previous work 0.0948 0.494 10.558 0.325 1.299 0.19 0.365; full 0.0346 0.00406 3.848 8.04e-4 2.0e-6 0.00179 7.09e-4)"
+	@echo "  what it shows: the full method wins L_S, L_N, L_2A, L_EV and L_EA; previous work's lower L_M and L_2V"
+	@echo "  come from its fixed n_max outputs spread over the patch (it has no masking: L_N 0.61), which move little"
+	@echo "  but do not follow the liquid (its L_EV is twice the full method's); 8 epochs on 68 pairs at 50 fps"
+	@echo "  leave every term far above the paper's (make paper-b-3d trains longer)"
 	@python3 -c "import json; m = json.load(open('$(OUT)/up3d/meta.json')); print('  upsampled run: $(OUT)/up3d (%s, spacing %.4f)' % (m['tool'], m['spacing']))"
 	@echo "make demo: paper B's Table 2 terms against the high-res run (eval-metrics surface; relative density) and clean outputs (eval-metrics clean):"
 	@python3 scripts/table2.py $(BIN)/eval-metrics $(OUT)/dam3d-high low-res=$(OUT)/dam3d-low upsampled=$(OUT)/up3d | sed 's/^/  /'

@@ -209,7 +209,22 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
             emit(&[report::sdf(a, b, baseline.as_deref(), *tanh_width)?], &o)
         }
-        Cmd::Sim { seq } => emit(&report::sim(seq)?, &o),
+        Cmd::Sim { seq } => {
+            let rows = report::sim(seq)?;
+            // a dam break's plot: its front against T with Martin & Moyce's measurements
+            if let (Some(path), Some(curves)) = (&args.plot, report::dam_break_curves(&rows)) {
+                let img = liquid::metrics::plot::overlay(
+                    &o.title,
+                    "T = t sqrt(2g/a)",
+                    "x/a, y/a",
+                    &curves,
+                )
+                .map_err(|e| anyhow::anyhow!("{}: cannot draw the plot: {e}", path.display()))?;
+                liquid::io::write_png(path, img.width, img.height, &img.rgb)?;
+                return emit(&rows, &Out { plot: &None, ..o });
+            }
+            emit(&rows, &o)
+        }
         Cmd::Clean { seq } => emit(&report::clean(seq)?, &o),
         Cmd::Temporal { generated, truth } => emit(&[report::table1(generated, truth)?], &o),
         Cmd::Surface { generated, truth } => emit(&[report::surface(generated, truth)?], &o),

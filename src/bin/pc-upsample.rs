@@ -199,9 +199,9 @@ enum Cmd {
         /// Also write .vtp frames and frames.pvd.
         #[arg(long)]
         vtk: bool,
-        /// Also write binary .ply frames.
-        #[arg(long)]
-        ply: bool,
+        /// Also write .ply frames: --ply (binary little-endian) or --ply=ascii.
+        #[arg(long, value_name = "ENCODING", num_args = 0..=1, require_equals = true, default_missing_value = "binary")]
+        ply: Option<liquid::io::ply::PlyEncoding>,
         /// Print the summary as JSON on stdout.
         #[arg(long)]
         json: bool,

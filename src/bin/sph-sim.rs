@@ -13,7 +13,7 @@ const TOOL: &str = "sph-sim";
 ///
 /// Runs a built-in scene (see `sph-sim scenes`) or a JSON scene file and writes a sequence
 /// directory: frame_%05d.npz (pos, vel, rho, p, id) at exact times k/fps plus meta.json; with
-/// --vtk also .vtp frames and frames.pvd for ParaView, with --ply binary PLY frames. Scene
+/// --vtk also .vtp frames and frames.pvd for ParaView, with --ply PLY frames (binary, or --ply=ascii). Scene
 /// parameters are normalised α ∈ [0, 1] (`--param drop_x=0.3`), mapped to the documented
 /// physical ranges. A run that blows up stops with the time and the cause, keeping its frames.
 #[derive(Debug, Parser)]
@@ -62,9 +62,9 @@ struct OutArgs {
     output: Option<PathBuf>,
     #[command(flatten)]
     vtk: VtkArgs,
-    /// Also write each frame as binary PLY.
-    #[arg(long)]
-    ply: bool,
+    /// Also write each frame as .ply: --ply (binary little-endian) or --ply=ascii.
+    #[arg(long, value_name = "ENCODING", num_args = 0..=1, require_equals = true, default_missing_value = "binary")]
+    ply: Option<liquid::io::ply::PlyEncoding>,
     /// Continue the run in OUT from its last complete frame.
     #[arg(long)]
     resume: bool,

@@ -1,5 +1,7 @@
 //! PLY point clouds through ply-rs-bw: vertex `x y z` plus optional float properties
-//! `vx vy vz rho p`. Binary little-endian or ASCII on output; any PLY encoding on input.
+//! `vx vy vz rho p` and int properties `id` (stable particle id) and `source` (in upsampled
+//! frames, the input point each point came from). Binary little-endian or ASCII on output; any
+//! PLY encoding on input.
 //!
 //! PLY has no notion of a 2D cloud: we write 2D clouds with z = 0 and a header comment
 //! `liquid-dim 2`, and read a file back as 2D only when it carries that comment.
@@ -15,14 +17,31 @@ use ply_rs_bw::writer::Writer;
 use std::io::BufReader;
 use std::path::Path;
 
+/// How PLY frames are written (`--ply`, `--ply=ascii`).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum PlyEncoding {
+    /// Binary little-endian (compact; the default).
+    Binary,
+    /// ASCII (readable, about 3x larger).
+    Ascii,
+}
+
 /// The properties we read and write, in file order.
 const NAMES: [&str; 8] = ["x", "y", "z", "vx", "vy", "vz", "rho", "p"];
 const DIM_COMMENT: &str = "liquid-dim 2";
 
-/// One vertex; `vals` follows [`NAMES`], `seen` records which properties the file had.
+/// The integer properties, in file order (after [`NAMES`]).
+const INT_NAMES: [&str; 2] = ["id", "source"];
+
+/// One vertex; `vals` follows [`NAMES`], `ints` [`INT_NAMES`]; `seen` records which float
+/// properties the file had.
 #[derive(Debug, Clone, Copy)]
 struct Vertex {
     vals: [f32; 8],
+    ints: [i64; 2],
     seen: u8,
 }
 
@@ -34,6 +53,7 @@ impl PropertyAccess for Vertex {
     fn new() -> Self {
         Vertex {
             vals: [0.0; 8],
+            ints: [0; 2],
             seen: 0,
         }
     }
@@ -53,6 +73,20 @@ impl PropertyAccess for Vertex {
         name: &str,
         property: ply_rs_bw::ply::Property,
     ) -> ply_rs_bw::ply::PropertyAccessResult {
+        if let Some(k) = INT_NAMES.iter().position(|n| *n == name) {
+            use ply_rs_bw::ply::Property as P;
+            let v = match property {
+                P::Char(v) => v as i64,
+                P::UChar(v) => v as i64,
+                P::Short(v) => v as i64,
+                P::UShort(v) => v as i64,
+                P::Int(v) => v as i64,
+                P::UInt(v) => v as i64,
+                _ => return ply_rs_bw::ply::PropertyAccessResult::Ignored,
+            };
+            self.ints[k] = v;
+            return ply_rs_bw::ply::PropertyAccessResult::Set;
+        }
         // integer-typed coordinates and colours: keep what we know, ignore the rest
         if let (Some(_), Some(v)) = (slot(name), property.to_f32_lossy()) {
             return self.set_float(name, v);
@@ -61,6 +95,12 @@ impl PropertyAccess for Vertex {
     }
     fn get_float(&self, name: &str) -> Option<f32> {
         slot(name).map(|i| self.vals[i])
+    }
+    fn get_int(&self, name: &str) -> Option<i32> {
+        INT_NAMES
+            .iter()
+            .position(|n| *n == name)
+            .map(|k| self.ints[k] as i32)
     }
 }
 
@@ -119,6 +159,16 @@ pub fn read_ply(path: &Path) -> Result<Cloud> {
     let cloud = if is_2d {
         Cloud::D2(particles_from_vertices::<2>(&vertices, has))
     } else {
+        if !vertices.is_empty() && vertices.iter().all(|v| v.vals[2] == 0.0) {
+            return Err(IoError::format(
+                path,
+                format!(
+                    "every vertex has z = 0 but the header lacks the comment '{DIM_COMMENT}': \
+                     a 2D cloud? add 'comment {DIM_COMMENT}' to the header (or convert it to \
+                     .npz with a [N, 2] 'pos') to read it as 2D"
+                ),
+            ));
+        }
         Cloud::D3(particles_from_vertices::<3>(&vertices, has))
     };
     Ok(cloud)
@@ -137,13 +187,14 @@ fn particles_from_vertices<const D: usize>(
         .map(|x| std::array::from_fn(|a| x.vals[3 + a]))
         .collect();
     let scalar = |i: usize| has(NAMES[i]).then(|| v.iter().map(|x| x.vals[i]).collect());
+    let int = |k: usize| has(INT_NAMES[k]).then(|| v.iter().map(|x| x.ints[k]).collect());
     Particles {
         pos,
         vel,
         rho: scalar(6),
         p: scalar(7),
-        id: None,
-        source: None,
+        id: int(0),
+        source: int(1),
     }
 }
 
@@ -179,6 +230,24 @@ pub fn write_ply<const D: usize>(path: &Path, p: &Particles<D>, ascii: bool) -> 
             PropertyDef::new(name, PropertyType::Scalar(ScalarType::Float)),
         );
     }
+    let ints: [Option<&Vec<i64>>; 2] = [p.id.as_ref(), p.source.as_ref()];
+    for (k, col) in ints.iter().enumerate() {
+        let Some(col) = col else { continue };
+        if let Some(bad) = col.iter().find(|v| i32::try_from(**v).is_err()) {
+            return Err(IoError::format(
+                path,
+                format!(
+                    "'{}' value {bad} does not fit PLY's 32-bit int",
+                    INT_NAMES[k]
+                ),
+            ));
+        }
+        let name = INT_NAMES[k].to_string();
+        def.properties.insert(
+            name.clone(),
+            PropertyDef::new(name, PropertyType::Scalar(ScalarType::Int)),
+        );
+    }
     header.elements.insert("vertex".to_string(), def.clone());
 
     let writer = Writer::<Vertex>::new();
@@ -196,6 +265,11 @@ pub fn write_ply<const D: usize>(path: &Path, p: &Particles<D>, ascii: bool) -> 
         }
         if let Some(pr) = &p.p {
             v.vals[7] = pr[i];
+        }
+        for (k, col) in ints.iter().enumerate() {
+            if let Some(col) = col {
+                v.ints[k] = col[i];
+            }
         }
         if ascii {
             writer.write_ascii_element(&mut f, &v, &def).map_err(werr)?;

@@ -247,7 +247,7 @@ pub struct SequenceWriter {
     dir: PathBuf,
     meta: Meta,
     vtk: bool,
-    ply: bool,
+    ply: Option<super::ply::PlyEncoding>,
     pvd: Vec<(f64, PathBuf)>,
     /// frames.pvd was written for the whole series up front ([`SequenceWriter::join`]).
     fixed_pvd: bool,
@@ -282,7 +282,7 @@ impl SequenceWriter {
             dir: dir.to_path_buf(),
             meta,
             vtk,
-            ply: false,
+            ply: None,
             pvd: Vec::new(),
             fixed_pvd: false,
         })
@@ -321,8 +321,8 @@ impl SequenceWriter {
         Ok(w)
     }
 
-    /// Also write each frame as binary PLY.
-    pub fn with_ply(mut self, ply: bool) -> Self {
+    /// Also write each frame as PLY (binary or ASCII).
+    pub fn with_ply(mut self, ply: Option<super::ply::PlyEncoding>) -> Self {
         self.ply = ply;
         self
     }
@@ -357,8 +357,9 @@ impl SequenceWriter {
             ));
         }
         super::frame::write_frame(&path, p)?;
-        if self.ply {
-            super::ply::write_ply(&path.with_extension("ply"), p, false)?;
+        if let Some(enc) = self.ply {
+            let ascii = enc == super::ply::PlyEncoding::Ascii;
+            super::ply::write_ply(&path.with_extension("ply"), p, ascii)?;
         }
         if self.vtk {
             let vtp = path.with_extension("vtp");

@@ -191,6 +191,9 @@ pub struct SimFrame {
     pub column_height: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub t_dimensionless: Option<f64>,
+    /// Martin & Moyce's measured front at this T (n² = 2 columns, T ≤ 3.33).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub front_martin_moyce: Option<f64>,
 }
 
 /// Scene facts the simulation metrics need.
@@ -203,6 +206,45 @@ pub struct SimContext {
     pub domain_min_x: f64,
     /// The dam-break column width a, for dam-break scenes.
     pub dam_width: Option<f64>,
+    /// The column's height over its width (Martin & Moyce's n²).
+    pub dam_aspect: Option<f64>,
+}
+
+/// Martin & Moyce (1952), Table 2: the surge front Z = x/a of a collapsing column of n² = 2
+/// (a = 2.25 in) at T = t·sqrt(2g/a), with the initial Z = 1 at T = 0.
+pub const MARTIN_MOYCE_FRONT: [(f64, f64); 16] = [
+    (0.0, 1.0),
+    (0.41, 1.11),
+    (0.84, 1.22),
+    (1.19, 1.44),
+    (1.43, 1.67),
+    (1.63, 1.89),
+    (1.83, 2.11),
+    (1.98, 2.33),
+    (2.20, 2.56),
+    (2.32, 2.78),
+    (2.51, 3.00),
+    (2.65, 3.22),
+    (2.83, 3.44),
+    (2.98, 3.67),
+    (3.11, 3.89),
+    (3.33, 4.11),
+];
+
+/// Martin & Moyce's measured front Z at T (linear between their points), for an n² = 2 column;
+/// `None` beyond their last measurement (T = 3.33).
+pub fn martin_moyce_front(t: f64) -> Option<f64> {
+    let m = &MARTIN_MOYCE_FRONT;
+    if !(t >= 0.0 && t <= m[m.len() - 1].0) {
+        return None;
+    }
+    let i = m
+        .iter()
+        .position(|&(x, _)| x >= t)
+        .unwrap_or(m.len() - 1)
+        .max(1);
+    let ((t0, z0), (t1, z1)) = (m[i - 1], m[i]);
+    Some(z0 + (z1 - z0) * (t - t0) / (t1 - t0))
 }
 
 /// Statistics of one frame.
@@ -277,12 +319,27 @@ pub fn sim_frame<const D: usize>(
         front,
         column_height: column,
         t_dimensionless: tdim,
+        front_martin_moyce: tdim
+            .filter(|_| ctx.dam_aspect.is_some_and(|n2| (n2 - 2.0).abs() < 0.1))
+            .and_then(martin_moyce_front),
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn martin_moyce_front_hits_the_table_and_interpolates() {
+        assert_eq!(martin_moyce_front(0.0), Some(1.0));
+        assert_eq!(martin_moyce_front(1.43), Some(1.67));
+        assert_eq!(martin_moyce_front(3.33), Some(4.11));
+        let mid = martin_moyce_front(0.5 * (2.20 + 2.32)).unwrap();
+        assert!((mid - 0.5 * (2.56 + 2.78)).abs() < 1e-12, "{mid}");
+        assert_eq!(martin_moyce_front(3.4), None);
+        assert_eq!(martin_moyce_front(-0.1), None);
+        assert_eq!(martin_moyce_front(f64::NAN), None);
+    }
 
     #[test]
     fn point_metrics_by_hand() {

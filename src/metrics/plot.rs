@@ -78,3 +78,99 @@ pub fn curves(
         rgb,
     })
 }
+
+/// One curve of an overlay plot: its name, points, and whether it is drawn as markers (measured
+/// reference data) rather than a line.
+pub struct Curve {
+    pub name: String,
+    pub points: Vec<(f64, f64)>,
+    pub markers: bool,
+}
+
+/// Plots curves on one pair of axes with a legend (e.g. a simulated dam-break front against
+/// Martin & Moyce's measurements).
+pub fn overlay(
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    curves: &[Curve],
+) -> Result<Image, String> {
+    let _ = register_font("sans-serif", FontStyle::Normal, FONT);
+    let (w, h) = (900u32, 560u32);
+    let mut rgb = vec![255u8; (w * h * 3) as usize];
+    let pts = || {
+        curves
+            .iter()
+            .flat_map(|c| c.points.iter())
+            .filter(|p| p.0.is_finite() && p.1.is_finite())
+    };
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for &(x, y) in pts() {
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    if !(x1 > x0) || !(y1 > y0) {
+        return Err("nothing to plot: the curves have no spread".into());
+    }
+    let pad = 0.05 * (y1 - y0);
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let mut chart = ChartBuilder::on(&root)
+            .margin(15)
+            .caption(title, ("sans-serif", 22))
+            .x_label_area_size(45)
+            .y_label_area_size(70)
+            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
+            .map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc(y_label)
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|e| e.to_string())?;
+        let colours = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK];
+        for (k, c) in curves.iter().enumerate() {
+            let colour = colours[k % colours.len()];
+            let finite = c
+                .points
+                .iter()
+                .cloned()
+                .filter(|p| p.0.is_finite() && p.1.is_finite());
+            if c.markers {
+                chart
+                    .draw_series(finite.map(|p| Circle::new(p, 4, colour.filled())))
+                    .map_err(|e| e.to_string())?
+                    .label(c.name.clone())
+                    .legend(move |(x, y)| Circle::new((x + 10, y), 4, colour.filled()));
+            } else {
+                chart
+                    .draw_series(LineSeries::new(finite, colour.stroke_width(2)))
+                    .map_err(|e| e.to_string())?
+                    .label(c.name.clone())
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+                    });
+            }
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()
+            .map_err(|e| e.to_string())?;
+        root.present().map_err(|e| e.to_string())?;
+    }
+    Ok(Image {
+        width: w,
+        height: h,
+        rgb,
+    })
+}

@@ -142,13 +142,20 @@ pub fn sim(dir: &Path) -> Result<Vec<SimFrame>, ReportError> {
         .and_then(|s| s.get("name"))
         .and_then(|n| n.as_str())
         .unwrap_or("");
-    let dam_width = if name.starts_with("dam-break") {
+    // the dam-break column's width a and height / width (Martin & Moyce's n²)
+    let extent = |axis: usize| {
         scene
             .and_then(|s| s.get("fluid_boxes"))
             .and_then(|b| b.get(0))
-            .and_then(|b| Some(b.get("max")?.get(0)?.as_f64()? - b.get("min")?.get(0)?.as_f64()?))
+            .and_then(|b| {
+                Some(b.get("max")?.get(axis)?.as_f64()? - b.get("min")?.get(axis)?.as_f64()?)
+            })
+    };
+    let (dam_width, dam_aspect) = if name.starts_with("dam-break") {
+        let a = extent(0);
+        (a, a.zip(extent(1)).map(|(a, h)| h / a))
     } else {
-        None
+        (None, None)
     };
     let ctx = SimContext {
         rho0: num("rho0").unwrap_or(1000.0),
@@ -157,6 +164,7 @@ pub fn sim(dir: &Path) -> Result<Vec<SimFrame>, ReportError> {
         floor: meta.domain_min[1],
         domain_min_x: meta.domain_min[0],
         dam_width,
+        dam_aspect,
     };
     (0..seq.len())
         .map(|k| {
@@ -205,13 +213,39 @@ pub fn flatten<T: Serialize>(row: &T) -> Vec<(String, String)> {
     out
 }
 
+/// The rows' columns (every field any row has, in first-seen order) and each row's values in
+/// that order (empty where a row lacks the field, e.g. a reference that ends before the run).
+fn columns<T: Serialize>(rows: &[T]) -> (Vec<String>, Vec<Vec<(String, String)>>) {
+    let flat: Vec<Vec<(String, String)>> = rows.iter().map(flatten).collect();
+    let mut heads: Vec<String> = Vec::new();
+    for r in &flat {
+        for (k, _) in r {
+            if !heads.contains(k) {
+                heads.push(k.clone());
+            }
+        }
+    }
+    let aligned = flat
+        .iter()
+        .map(|r| {
+            heads
+                .iter()
+                .map(|h| {
+                    let v = r.iter().find(|(k, _)| k == h).map(|(_, v)| v.clone());
+                    (h.clone(), v.unwrap_or_default())
+                })
+                .collect()
+        })
+        .collect();
+    (heads, aligned)
+}
+
 /// A readable fixed-width table of rows.
 pub fn table<T: Serialize>(rows: &[T]) -> String {
-    let flat: Vec<Vec<(String, String)>> = rows.iter().map(flatten).collect();
-    let Some(first) = flat.first() else {
+    let (heads, flat) = columns(rows);
+    if flat.is_empty() {
         return String::new();
-    };
-    let heads: Vec<&String> = first.iter().map(|(k, _)| k).collect();
+    }
     let width: Vec<usize> = (0..heads.len())
         .map(|c| {
             flat.iter()
@@ -237,15 +271,11 @@ pub fn table<T: Serialize>(rows: &[T]) -> String {
 
 /// CSV text of rows (header line, one line per row).
 pub fn csv<T: Serialize>(rows: &[T]) -> String {
-    let flat: Vec<Vec<(String, String)>> = rows.iter().map(flatten).collect();
-    let Some(first) = flat.first() else {
+    let (heads, flat) = columns(rows);
+    if flat.is_empty() {
         return String::new();
-    };
-    let mut s = first
-        .iter()
-        .map(|(k, _)| k.clone())
-        .collect::<Vec<_>>()
-        .join(",");
+    }
+    let mut s = heads.join(",");
     s.push('\n');
     for r in &flat {
         s.push_str(
@@ -576,6 +606,39 @@ pub fn surface(gen: &Path, gt: &Path) -> Result<super::temporal::Table2, ReportE
 
 /// The per-frame curves of rows for plotting: x = row index, one series per numeric field that
 /// changes over the rows (counters such as frame, time and sizes excluded), at most 6.
+/// A dam break's front x/a (and column height y/a) against T = t·sqrt(2g/a), with Martin &
+/// Moyce's measured front for n² = 2 columns; `None` when the rows are not a dam break's.
+pub fn dam_break_curves(rows: &[SimFrame]) -> Option<Vec<super::plot::Curve>> {
+    use super::plot::Curve;
+    let pts = |f: fn(&SimFrame) -> Option<f64>| -> Vec<(f64, f64)> {
+        rows.iter()
+            .filter_map(|r| Some((r.t_dimensionless?, f(r)?)))
+            .collect()
+    };
+    let front = pts(|r| r.front);
+    if front.len() < 2 {
+        return None;
+    }
+    let mut curves = vec![Curve {
+        name: "front x/a (this run)".into(),
+        points: front,
+        markers: false,
+    }];
+    if rows.iter().any(|r| r.front_martin_moyce.is_some()) {
+        curves.push(Curve {
+            name: "front, Martin & Moyce 1952 (n² = 2, measured)".into(),
+            points: super::MARTIN_MOYCE_FRONT.to_vec(),
+            markers: true,
+        });
+    }
+    curves.push(Curve {
+        name: "column height y/a (this run)".into(),
+        points: pts(|r| r.column_height),
+        markers: false,
+    });
+    Some(curves)
+}
+
 pub fn curves<T: Serialize>(rows: &[T]) -> (Vec<f64>, Vec<(String, Vec<f64>)>) {
     let skip = [
         "frame",

@@ -206,7 +206,7 @@ fn simulate_sampled<const D: usize>(
 #[derive(Debug, Clone, Copy, Default)]
 pub struct OutputOptions {
     pub vtk: bool,
-    pub ply: bool,
+    pub ply: Option<crate::io::ply::PlyEncoding>,
     /// Continue the run already in the directory from its last frame.
     pub resume: bool,
 }

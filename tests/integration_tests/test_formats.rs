@@ -42,23 +42,42 @@ fn frame_npz_round_trip_2d_3d() {
 #[test]
 fn frame_ply_round_trip_binary_and_ascii() {
     let d = workdir("frame-ply");
+    // PLY carries x y z vx vy vz rho p and the int properties id and source
     let mut p3 = sample_particles::<3>(13, true);
     write_frame(&d.join("a.ply"), &p3).unwrap();
-    assert!(std::fs::read(d.join("a.ply"))
-        .unwrap()
-        .starts_with(b"ply\nformat binary_little_endian 1.0\n"));
-    // PLY carries x y z vx vy vz rho p; ids are not part of it
-    p3.id = None;
-    p3.source = None;
+    let bytes = std::fs::read(d.join("a.ply")).unwrap();
+    assert!(bytes.starts_with(b"ply\nformat binary_little_endian 1.0\n"));
+    let head = String::from_utf8_lossy(&bytes[..400]).to_string();
+    assert!(
+        head.contains("property int id\nproperty int source\n"),
+        "{head}"
+    );
     assert_eq!(read_frame(&d.join("a.ply")).unwrap(), Cloud::D3(p3.clone()));
     liquid::io::ply::write_ply(&d.join("b.ply"), &p3, true).unwrap();
     let text = std::fs::read_to_string(d.join("b.ply")).unwrap();
     assert!(text.starts_with("ply\nformat ascii 1.0\n"), "{text}");
-    assert_eq!(read_frame(&d.join("b.ply")).unwrap(), Cloud::D3(p3));
+    assert_eq!(read_frame(&d.join("b.ply")).unwrap(), Cloud::D3(p3.clone()));
+    // an id beyond PLY's 32-bit int is refused, naming the file
+    p3.id.as_mut().unwrap()[3] = 1 << 40;
+    let e = liquid::io::ply::write_ply(&d.join("big.ply"), &p3, false).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("big.ply: 'id' value 1099511627776 does not fit"),
+        "{e}"
+    );
+    assert!(!d.join("big.ply").exists());
     // 2D clouds are written with z = 0 and come back as 2D
     let p2 = sample_particles::<2>(5, false);
     write_frame(&d.join("c.ply"), &p2).unwrap();
     assert_eq!(read_frame(&d.join("c.ply")).unwrap(), Cloud::D2(p2));
+    // a flat z = 0 cloud without that comment (written elsewhere) is not taken for 3D silently
+    let flat = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n1 0 0\n0 1 0\n";
+    std::fs::write(d.join("flat.ply"), flat).unwrap();
+    let e = read_frame(&d.join("flat.ply")).unwrap_err().to_string();
+    assert!(
+        e.contains("flat.ply: every vertex has z = 0") && e.contains("liquid-dim 2"),
+        "{e}"
+    );
 }
 
 #[test]

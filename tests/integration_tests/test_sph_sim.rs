@@ -149,6 +149,38 @@ fn dam_break_front_follows_martin_and_moyce() {
         "front off by {:.1}% at best shift ΔT = {shift}",
         100.0 * e
     );
+    // eval-metrics sim prints Martin & Moyce's front beside ours (this test's own copy of their
+    // table, interpolated), up to their last point, and plots both against T
+    let out = run_tool(
+        "eval-metrics",
+        &d,
+        &["sim", "run", "--json", "--plot", "front.png"],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let rows = v["frames"].as_array().unwrap();
+    let mut compared = 0;
+    for r in rows {
+        let t = r["t_dimensionless"].as_f64().unwrap();
+        let mm = r.get("front_martin_moyce").and_then(|x| x.as_f64());
+        if t < tm[0] || t > tm[tm.len() - 1] {
+            assert_eq!(mm.is_some(), t < tm[0], "T = {t}: {r}");
+            continue;
+        }
+        let k = tm.iter().position(|&x| x >= t).unwrap().max(1);
+        let want = zm[k - 1] + (zm[k] - zm[k - 1]) * (t - tm[k - 1]) / (tm[k] - tm[k - 1]);
+        assert!(
+            (mm.unwrap() - want).abs() < 1e-9,
+            "T = {t}: {mm:?} vs {want}"
+        );
+        compared += 1;
+    }
+    assert!(compared > 20, "{compared}");
+    assert!(std::fs::metadata(d.join("front.png")).unwrap().len() > 10_000);
 }
 
 fn check_invariants<const D: usize>(

@@ -619,7 +619,7 @@ pub struct RunOptions {
     /// Patches per network call.
     pub batch: usize,
     pub vtk: bool,
-    pub ply: bool,
+    pub ply: Option<crate::io::ply::PlyEncoding>,
 }
 
 /// What `run` did.
