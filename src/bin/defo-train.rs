@@ -267,6 +267,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             let mut inputs = vec![model.as_path()];
             inputs.extend(alphas.as_deref());
             cli::check_outputs(&inputs, &[("-o", &output)])?;
+            cli::side_outputs_need_a_name(&output, &[("--vtk", args.vtk.vtk), ("--mesh", mesh)])?;
             let (list, outs, dir) = match alphas {
                 Some(f) => {
                     let list = read_alphas(&f)?;

@@ -131,6 +131,9 @@ fn emit<T: Serialize>(rows: &[T], o: &Out) -> anyhow::Result<()> {
             .map_err(|e| anyhow::anyhow!("{}: cannot draw the plot: {e}", path.display()))?;
         liquid::io::write_png(path, img.width, img.height, &img.rgb)?;
     }
+    if csv.as_deref().is_some_and(liquid::io::is_stdio) {
+        return Ok(()); // `--csv -`: the CSV is the output
+    }
     let mut out = std::io::stdout().lock();
     if json {
         let v = if rows.len() == 1 {

@@ -190,6 +190,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             json,
         } => {
             cli::check_outputs(&[&a, &b], &[("-o", &output)])?;
+            cli::side_outputs_need_a_name(&output, &[("--vtk", vtk)])?;
             let s = defo::flow(&a, &b, &output, &flow.options(vtk)?).map_err(usage)?;
             log::info!(
                 "u on {:?} nodes: tanh loss {:.4e} -> {:.4e} ({:.1}% of before) in {:.2} s -> {}",
@@ -253,6 +254,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             let mut outs = vec![("-o", output.as_path())];
             outs.extend(save_vfin.as_deref().map(|p| ("--save-vfin", p)));
             cli::check_outputs(&inputs, &outs)?;
+            cli::side_outputs_need_a_name(&output, &[("--vtk", vtk)])?;
             if beta.iter().any(|b| !b.is_finite()) {
                 return Err(cli::usage("--beta values must be finite numbers"));
             }

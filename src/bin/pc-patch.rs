@@ -162,6 +162,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             let mut inputs = vec![hires.as_path()];
             inputs.extend(lowres.as_deref());
             cli::check_outputs(&inputs, &[("-o", &output)])?;
+            cli::side_outputs_need_a_name(&output, &[("--vtk", vtk)])?;
             pa.check()?;
             let o = PairOptions {
                 factor,

@@ -100,6 +100,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut outs = vec![("-o", args.output.as_path())];
     outs.extend(args.mesh.as_deref().map(|m| ("--mesh", m)));
     cli::check_outputs(&[&args.input], &outs)?;
+    cli::side_outputs_need_a_name(&args.output, &[("--vtk", args.vtk.vtk)])?;
     if args.spacing.is_some_and(|s| !(s > 0.0 && s.is_finite()))
         || args.dx.is_some_and(|h| !(h > 0.0 && h.is_finite()))
     {

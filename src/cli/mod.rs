@@ -100,6 +100,20 @@ pub fn check_outputs(inputs: &[&Path], outputs: &[(&str, &Path)]) -> anyhow::Res
     Ok(())
 }
 
+/// Side outputs named after the output (`OUT.vti`, `OUT_surface.vtp`, ...) need a named output:
+/// with `-o -` (standard output) any of `flags` that is set is a usage error, before any work.
+pub fn side_outputs_need_a_name(output: &Path, flags: &[(&str, bool)]) -> anyhow::Result<()> {
+    if crate::io::is_stdio(output) {
+        if let Some((flag, _)) = flags.iter().find(|f| f.1) {
+            return Err(usage(format!(
+                "{flag} writes files named after the output, which -o - (standard output) does \
+                 not have: give -o a file name"
+            )));
+        }
+    }
+    Ok(())
+}
+
 static QUIET: AtomicBool = AtomicBool::new(false);
 
 fn multi() -> &'static MultiProgress {

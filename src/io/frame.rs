@@ -12,10 +12,16 @@ const POS_SHAPE: &str = "[N, 2] or [N, 3]";
 /// Reads a particle frame (`.npz`, `.npy` or `.ply`). Rejects empty clouds, NaN/infinity in
 /// positions and velocities, and per-particle arrays whose length differs from `pos`.
 pub fn read_frame(path: &Path) -> Result<Cloud> {
-    let cloud = match extension(path).as_str() {
+    let cloud = match super::input_kind(path)?.as_str() {
         "npz" => read_npz_frame(path)?,
         "npy" => read_npy_frame(path)?,
         "ply" => super::ply::read_ply(path)?,
+        _ if super::is_stdio(path) => {
+            return Err(IoError::format(
+                path,
+                "standard input is not a particle frame (expected NPZ, NPY or PLY bytes)",
+            ))
+        }
         other => {
             return Err(IoError::format(
                 path,

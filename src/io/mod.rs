@@ -10,6 +10,10 @@
 //! Every writer is atomic ([`AtomicFile`]): data goes to a hidden temporary file in the target
 //! directory and is renamed onto the final name only once complete, so a failure never leaves a
 //! half-written file under the final name.
+//!
+//! The path `-` is standard input for a reader of one file (read whole, its type told by its
+//! first bytes) and standard output for a writer of one file (buffered and written on commit, so
+//! a failure writes nothing; NPZ unless the writer's format is fixed).
 
 pub mod frame;
 pub mod grid;
@@ -123,17 +127,112 @@ impl IoError {
 
 pub type Result<T, E = IoError> = std::result::Result<T, E>;
 
+/// Whether a path names standard input or output (`-`).
+pub fn is_stdio(path: &Path) -> bool {
+    path.as_os_str() == "-"
+}
+
+/// Standard input, read whole on first use (one reader per process can have it).
+pub(crate) fn stdin_bytes() -> Result<&'static [u8]> {
+    static DATA: std::sync::OnceLock<std::result::Result<Vec<u8>, String>> =
+        std::sync::OnceLock::new();
+    let data = DATA.get_or_init(|| {
+        let mut v = Vec::new();
+        std::io::Read::read_to_end(&mut std::io::stdin().lock(), &mut v)
+            .map(|_| v)
+            .map_err(|e| describe_os_error(&e))
+    });
+    match data {
+        Ok(v) if v.is_empty() => Err(IoError::format(Path::new("-"), "standard input is empty")),
+        Ok(v) => Ok(v),
+        Err(e) => Err(IoError::format(
+            Path::new("-"),
+            format!("cannot read standard input: {e}"),
+        )),
+    }
+}
+
+/// The type of an input file: its extension, or for `-` what its first bytes say (`npz`,
+/// `npy`, `ply`, `json`; empty when unknown).
+pub(crate) fn input_kind(path: &Path) -> Result<String> {
+    if !is_stdio(path) {
+        return Ok(extension(path));
+    }
+    let b = stdin_bytes()?;
+    let kind = if b.starts_with(b"PK\x03\x04") || b.starts_with(b"PK\x05\x06") {
+        "npz"
+    } else if b.starts_with(b"\x93NUMPY") {
+        "npy"
+    } else if b.starts_with(b"ply") {
+        "ply"
+    } else if b.trim_ascii_start().starts_with(b"{") {
+        "json"
+    } else {
+        ""
+    };
+    Ok(kind.to_string())
+}
+
+/// Where an [`AtomicFile`] goes until commit.
+enum Sink {
+    File(BufWriter<File>),
+    /// Standard output, buffered whole (NPZ writers seek).
+    Stdout(std::io::Cursor<Vec<u8>>),
+}
+
+impl Write for Sink {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        match self {
+            Sink::File(f) => f.write(buf),
+            Sink::Stdout(c) => c.write(buf),
+        }
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        match self {
+            Sink::File(f) => f.flush(),
+            Sink::Stdout(_) => Ok(()),
+        }
+    }
+}
+
+impl Seek for Sink {
+    fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
+        match self {
+            Sink::File(f) => f.seek(pos),
+            Sink::Stdout(c) => c.seek(pos),
+        }
+    }
+}
+
 /// A file being written under a temporary name; [`AtomicFile::commit`] renames it onto the final
-/// path. Dropping it without commit deletes the temporary file.
+/// path. Dropping it without commit deletes the temporary file. The target `-` is standard
+/// output, written on commit.
 pub struct AtomicFile {
     target: PathBuf,
     tmp: PathBuf,
-    writer: Option<BufWriter<File>>,
+    writer: Option<Sink>,
 }
 
 impl AtomicFile {
     /// Creates the temporary file beside `target`. The parent directory must exist.
     pub fn create(target: &Path) -> Result<Self> {
+        if is_stdio(target) {
+            return Ok(AtomicFile {
+                target: target.to_path_buf(),
+                tmp: PathBuf::new(),
+                writer: Some(Sink::Stdout(std::io::Cursor::new(Vec::new()))),
+            });
+        }
+        // side outputs named after `-o -` (`-.vti`, `-_surface.vtp`) have no real name
+        if target.file_name().is_some_and(|n| {
+            n.to_string_lossy().starts_with("-.") || n.to_string_lossy().starts_with("-_")
+        }) {
+            return Err(IoError::format(
+                target,
+                "a side output (--vtk, --mesh, ...) of an output written to standard output \
+                 has no name: give -o a file name to write it",
+            ));
+        }
         let dir = match target.parent() {
             Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
             _ => PathBuf::from("."),
@@ -170,7 +269,7 @@ impl AtomicFile {
         Ok(AtomicFile {
             target: target.to_path_buf(),
             tmp,
-            writer: Some(BufWriter::with_capacity(1 << 20, file)),
+            writer: Some(Sink::File(BufWriter::with_capacity(1 << 20, file))),
         })
     }
 
@@ -183,7 +282,16 @@ impl AtomicFile {
     /// killed process; not fsynced (durability across power loss is not a goal: it would cost
     /// more than the write itself on long sequences).
     pub fn commit(mut self) -> Result<()> {
-        let writer = self.writer.take().expect("writer present until commit");
+        let writer = match self.writer.take().expect("writer present until commit") {
+            Sink::File(f) => f,
+            Sink::Stdout(c) => {
+                let mut out = std::io::stdout().lock();
+                return out
+                    .write_all(c.get_ref())
+                    .and_then(|_| out.flush())
+                    .map_err(|e| IoError::os(&self.target, e));
+            }
+        };
         let file = writer.into_inner().map_err(|e| {
             let _ = std::fs::remove_file(&self.tmp);
             IoError::os(&self.target, e.into_error())
@@ -195,7 +303,7 @@ impl AtomicFile {
         })
     }
 
-    fn writer(&mut self) -> &mut BufWriter<File> {
+    fn writer(&mut self) -> &mut Sink {
         self.writer.as_mut().expect("writer present until commit")
     }
 }
@@ -220,9 +328,10 @@ impl Seek for AtomicFile {
 
 impl Drop for AtomicFile {
     fn drop(&mut self) {
-        if self.writer.is_some() {
-            self.writer = None;
-            let _ = std::fs::remove_file(&self.tmp);
+        if let Some(w) = self.writer.take() {
+            if matches!(w, Sink::File(_)) {
+                let _ = std::fs::remove_file(&self.tmp);
+            }
         }
     }
 }
@@ -297,7 +406,11 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
 }
 
 /// The lower-case extension of a path ("npz", "ply", …), or "" if none.
+/// A path's lower-case extension; `-` (standard output) counts as `npz`.
 pub(crate) fn extension(path: &Path) -> String {
+    if is_stdio(path) {
+        return "npz".into();
+    }
     path.extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default()

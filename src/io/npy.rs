@@ -210,6 +210,13 @@ fn npy_error(path: &Path, name: &str, e: ReadNpyError) -> IoError {
 
 /// Reads a single-array `.npy` file.
 pub fn read_npy(path: &Path) -> Result<AnyArray> {
+    if super::is_stdio(path) {
+        let mut r = std::io::Cursor::new(super::stdin_bytes()?);
+        return read_any(path, "", |attempt| {
+            r.seek(SeekFrom::Start(0)).map_err(ReadNpyError::Io)?;
+            read_attempt(&mut r, attempt)
+        });
+    }
     let file = File::open(path).map_err(|e| IoError::os(path, e))?;
     if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
         return Err(IoError::format(path, "file is empty"));
@@ -238,19 +245,39 @@ pub fn write_npy(path: &Path, array: &AnyArray) -> Result<()> {
 /// mapping; [`NpzIn::read_many`] decodes several arrays in parallel.
 pub struct NpzIn {
     path: PathBuf,
-    map: memmap2::Mmap,
+    map: Bytes,
     names: Vec<String>,
+}
+
+/// An NPZ archive's bytes: a file's mapping or standard input.
+enum Bytes {
+    Map(memmap2::Mmap),
+    Stdin(&'static [u8]),
+}
+
+impl std::ops::Deref for Bytes {
+    type Target = [u8];
+    fn deref(&self) -> &[u8] {
+        match self {
+            Bytes::Map(m) => m,
+            Bytes::Stdin(s) => s,
+        }
+    }
 }
 
 impl NpzIn {
     pub fn open(path: &Path) -> Result<Self> {
-        let file = File::open(path).map_err(|e| IoError::os(path, e))?;
-        if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
-            return Err(IoError::format(path, "file is empty"));
-        }
-        // SAFETY: the mapping is read-only; a file truncated by another process while we read
-        // it is outside what this tool supports (as for every mmap-based reader).
-        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| IoError::os(path, e))?;
+        let map = if super::is_stdio(path) {
+            Bytes::Stdin(super::stdin_bytes()?)
+        } else {
+            let file = File::open(path).map_err(|e| IoError::os(path, e))?;
+            if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
+                return Err(IoError::format(path, "file is empty"));
+            }
+            // SAFETY: the mapping is read-only; a file truncated by another process while we
+            // read it is outside what this tool supports (as for every mmap-based reader).
+            Bytes::Map(unsafe { memmap2::Mmap::map(&file) }.map_err(|e| IoError::os(path, e))?)
+        };
         let mut zip = NpzReader::new(std::io::Cursor::new(&map[..])).map_err(|e| {
             IoError::format(
                 path,

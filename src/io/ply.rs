@@ -106,8 +106,12 @@ impl PropertyAccess for Vertex {
 
 /// Reads a PLY point cloud (the `vertex` element; other elements are ignored).
 pub fn read_ply(path: &Path) -> Result<Cloud> {
-    let file = std::fs::File::open(path).map_err(|e| IoError::os(path, e))?;
-    let mut reader = ply_rs_bw::parser::Reader::new(BufReader::new(file));
+    let source: Box<dyn std::io::Read> = if super::is_stdio(path) {
+        Box::new(super::stdin_bytes()?)
+    } else {
+        Box::new(std::fs::File::open(path).map_err(|e| IoError::os(path, e))?)
+    };
+    let mut reader = ply_rs_bw::parser::Reader::new(BufReader::new(source));
     let parser = Parser::<Vertex>::new();
     let header = parser
         .read_header(&mut reader)

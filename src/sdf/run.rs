@@ -163,7 +163,7 @@ fn write_any(
 /// Runs the pipeline from `input` (a frame file, a sequence directory, or a directory of
 /// sequences `run_*`) into `out`.
 pub fn run(input: &Path, out: &Path, opts: &SdfOptions) -> Result<Summary, RunError> {
-    if input.is_file() {
+    if input.is_file() || io::is_stdio(input) {
         if opts.stack {
             return Err(RunError::Usage(
                 "--stack needs a sequence directory, not a single frame".into(),

@@ -49,6 +49,27 @@ pub fn run_tool(tool: &str, dir: &Path, args: &[&str]) -> Output {
         .expect("tool starts")
 }
 
+/// Runs a tool in `dir` with `args`, `stdin` on its standard input.
+pub fn run_tool_with_stdin(tool: &str, dir: &Path, args: &[&str], stdin: &[u8]) -> Output {
+    use std::io::Write;
+    let mut child = Command::new(bin(tool))
+        .current_dir(dir)
+        .args(args)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("tool starts");
+    let mut pipe = child.stdin.take().expect("stdin");
+    let data = stdin.to_vec();
+    let writer = std::thread::spawn(move || {
+        let _ = pipe.write_all(&data); // a tool may exit before reading it all
+    });
+    let out = child.wait_with_output().expect("tool runs");
+    writer.join().unwrap();
+    out
+}
+
 /// Asserts success and returns stdout parsed as JSON (Null when it is not JSON).
 pub fn ok_json(out: &Output) -> serde_json::Value {
     assert!(

@@ -134,3 +134,110 @@ fn every_argument_is_described_and_examples_are_not_wrapped() {
     }
     assert!(bad.is_empty(), "{}", bad.join("\n"));
 }
+
+/// `-` is standard input for a one-file input (its type told by its bytes) and standard output
+/// for a one-file output: the same bytes as through files; `--csv -` prints only the CSV; side
+/// outputs of `-o -` and bytes that are no frame are clear errors that write nothing.
+#[test]
+fn dash_is_standard_input_and_output() {
+    use super::run_tool_with_stdin;
+    let d = workdir("stdio");
+    let ok = |o: &std::process::Output| {
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    ok(&run_tool(
+        "sph-sim",
+        &d,
+        &[
+            "--scene",
+            "dam-break-3d",
+            "--spacing",
+            "0.0115",
+            "--duration",
+            "0.04",
+            "--fps",
+            "50",
+            "-o",
+            "lo",
+            "-q",
+        ],
+    ));
+    let frame = std::fs::read(d.join("lo/frame_00002.npz")).unwrap();
+    ok(&run_tool(
+        "sdf-from-particles",
+        &d,
+        &["lo/frame_00002.npz", "-o", "file.npz", "--res", "24", "-q"],
+    ));
+    let file = std::fs::read(d.join("file.npz")).unwrap();
+    // frame file -> stdout, stdin -> file, stdin -> stdout: the same grid bytes
+    let o = run_tool(
+        "sdf-from-particles",
+        &d,
+        &["lo/frame_00002.npz", "-o", "-", "--res", "24", "-q"],
+    );
+    ok(&o);
+    assert_eq!(o.stdout, file);
+    let o = run_tool_with_stdin(
+        "sdf-from-particles",
+        &d,
+        &["-", "-o", "in.npz", "--res", "24", "-q"],
+        &frame,
+    );
+    ok(&o);
+    assert_eq!(std::fs::read(d.join("in.npz")).unwrap(), file);
+    let o = run_tool_with_stdin(
+        "sdf-from-particles",
+        &d,
+        &["-", "-o", "-", "--res", "24", "-q"],
+        &frame,
+    );
+    ok(&o);
+    assert_eq!(o.stdout, file);
+    // a pipe of two tools: the flow of the piped grid onto itself is zero
+    let o = run_tool_with_stdin(
+        "optical-flow-defo",
+        &d,
+        &["flow", "-", "file.npz", "-o", "u.npz", "--json", "-q"],
+        &file,
+    );
+    let s = super::ok_json(&o);
+    assert_eq!(s["loss_before"].as_f64(), Some(0.0), "{s}");
+    // --csv -: the CSV alone on stdout
+    let o = run_tool_with_stdin(
+        "eval-metrics",
+        &d,
+        &["points", "lo/frame_00001.npz", "-", "--csv", "-"],
+        &frame,
+    );
+    ok(&o);
+    let text = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(
+        text.starts_with("n_a,n_b,emd,") && text.lines().count() == 2,
+        "{text}"
+    );
+    // side outputs of -o -: a usage error before anything is written
+    let o = run_tool(
+        "sdf-from-particles",
+        &d,
+        &["lo/frame_00002.npz", "-o", "-", "--vtk"],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(o.stdout.is_empty());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("--vtk writes files named after the output")
+    );
+    // bytes that are no frame, and nothing at all
+    let o = run_tool_with_stdin(
+        "sdf-from-particles",
+        &d,
+        &["-", "-o", "x.npz"],
+        b"garbage\n",
+    );
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("-: standard input is not a particle frame")
+    );
+    let o = run_tool_with_stdin("sdf-from-particles", &d, &["-", "-o", "x.npz"], b"");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("-: standard input is empty"));
+    assert!(!d.join("x.npz").exists());
+}
