@@ -34,7 +34,9 @@ const EXAMPLES: &str = "Examples:
   sph-sim --scene drop-3d --param drop_x=0.3 --param drop_size=0.7 --spacing 0.02 -o runs/drop
   sph-sim --scene-file my_scene.json -o runs/mine --vtk
   sph-sim sweep sweep.json --index 17 -o runs/sweep
-  sph-sim scenes";
+  sph-sim scenes
+  # another solver's particle files (SPlisHSPlasH, DualSPHysics, ParaView) as a sequence
+  sph-sim import vtk/ParticleData_Fluid_*.vtk --fps 25 --spacing 0.02 -o runs/imported";
 
 #[derive(Debug, Subcommand)]
 enum Cmd {
@@ -53,6 +55,29 @@ enum Cmd {
     },
     /// List the built-in scenes and their parameters.
     Scenes,
+    /// Convert another solver's particle files (one per frame: .vtk legacy, .vtp, .vtu, or
+    /// .npz/.npy/.ply) into a sequence directory; frames in the order of the number in their
+    /// names; velocity, density, pressure and id taken from arrays of the usual names.
+    Import {
+        /// The frame files (a shell glob is fine: they are put in numeric order).
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Frames per second of the series (1 / time between frames).
+        #[arg(long)]
+        fps: f64,
+        /// The particle spacing (rest distance) of the simulation, in its length unit.
+        #[arg(long)]
+        spacing: f64,
+        /// The dimension: 3, or 2 for clouds in the z = const plane (x and y are kept).
+        #[arg(long, default_value_t = 3)]
+        dim: usize,
+        /// Output sequence directory.
+        #[arg(short, long, value_name = "DIR")]
+        output: PathBuf,
+        /// Also write .vtp frames and frames.pvd.
+        #[arg(long)]
+        vtk: bool,
+    },
 }
 
 #[derive(Debug, ClapArgs)]
@@ -224,6 +249,41 @@ fn run(args: Args) -> anyhow::Result<()> {
                     );
                 }
             }
+            Ok(())
+        }
+        Some(Cmd::Import {
+            files,
+            fps,
+            spacing,
+            dim,
+            output,
+            vtk,
+        }) => {
+            let inputs: Vec<&std::path::Path> = files.iter().map(|f| f.as_path()).collect();
+            cli::check_outputs(&inputs, &[("-o", &output)])?;
+            if !(fps > 0.0 && fps.is_finite()) || !(spacing > 0.0 && spacing.is_finite()) {
+                return Err(cli::usage("--fps and --spacing must be positive"));
+            }
+            if dim != 2 && dim != 3 {
+                return Err(cli::usage("--dim must be 2 or 3"));
+            }
+            let bar = cli::progress(files.len() as u64, "frames");
+            let s = liquid::io::import::import_series(
+                &files,
+                &output,
+                dim,
+                1.0 / fps,
+                spacing,
+                vtk,
+                |k| bar.set_position(k as u64),
+            )?;
+            bar.finish_and_clear();
+            log::info!(
+                "{} frames ({} particles in the first) -> {}",
+                s.frames,
+                s.particles_first,
+                output.display()
+            );
             Ok(())
         }
         Some(Cmd::Sweep {

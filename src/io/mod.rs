@@ -17,6 +17,7 @@
 
 pub mod frame;
 pub mod grid;
+pub mod import;
 pub mod npy;
 pub mod outputs;
 pub mod patches;

@@ -1,5 +1,9 @@
 //! Sequences: a directory of `frame_%05d.npz` (numbered from 0 without gaps) plus `meta.json`;
-//! with `--vtk` also `frame_%05d.vtp` and a `frames.pvd` time series.
+//! with `--vtk` also `frame_%05d.vtp` and a `frames.pvd` time series. A directory of
+//! `frame_%05d.ply` (and no `.npz` frames) is read as a sequence too. Of `meta.json`, readers
+//! need only `dim`, `dt_frame` and `spacing` (data converted from other solvers has no
+//! provenance); a missing domain defaults to the particles' bounds over all frames, padded by
+//! two spacings.
 
 use super::{IoError, Result};
 use crate::particles::{Cloud, Particles};
@@ -10,9 +14,11 @@ use std::path::{Path, PathBuf};
 /// `meta.json`: what produced a sequence and how to place it in space and time.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Meta {
-    /// The tool that wrote the sequence.
+    /// The tool that wrote the sequence (empty for data made elsewhere).
+    #[serde(default)]
     pub tool: String,
     /// That tool's version.
+    #[serde(default)]
     pub version: String,
     /// Its command line.
     #[serde(default)]
@@ -23,8 +29,10 @@ pub struct Meta {
     pub dt_frame: f64,
     /// Particle spacing (world units).
     pub spacing: f64,
-    /// Domain corners (world units), `dim` entries each.
+    /// Domain corners (world units), `dim` entries each (on reading, empty: from the frames).
+    #[serde(default)]
     pub domain_min: Vec<f64>,
+    #[serde(default)]
     pub domain_max: Vec<f64>,
     /// Normalised scene parameters α, if the run is part of a sweep.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -123,8 +131,8 @@ pub fn frame_name(i: usize) -> String {
     format!("frame_{i:05}.npz")
 }
 
-fn frame_index(name: &str) -> Option<usize> {
-    let digits = name.strip_prefix("frame_")?.strip_suffix(".npz")?;
+fn frame_index(name: &str, ext: &str) -> Option<usize> {
+    let digits = name.strip_prefix("frame_")?.strip_suffix(ext)?;
     if digits.len() >= 5 && digits.bytes().all(|b| b.is_ascii_digit()) {
         digits.parse().ok()
     } else {
@@ -132,9 +140,24 @@ fn frame_index(name: &str) -> Option<usize> {
     }
 }
 
-/// The frame files of a sequence directory in order; errors on a missing directory, no
-/// frames, or a gap in the numbering.
+/// The frame files of a sequence directory in order (`frame_%05d.npz`, or `frame_%05d.ply` when
+/// there are no `.npz` frames); errors on a missing directory, no frames, or a gap in the
+/// numbering.
 pub fn list_frames(dir: &Path) -> Result<Vec<PathBuf>> {
+    match list_frames_ext(dir, ".npz") {
+        Err(IoError::Format { ref msg, .. }) if msg.starts_with("no frame_") => {
+            list_frames_ext(dir, ".ply").map_err(|e| match e {
+                IoError::Format { ref msg, .. } if msg.starts_with("no frame_") => {
+                    IoError::format(dir, "no frame_NNNNN.npz (or .ply) files in this directory")
+                }
+                other => other,
+            })
+        }
+        other => other,
+    }
+}
+
+fn list_frames_ext(dir: &Path, ext: &str) -> Result<Vec<PathBuf>> {
     if !dir.is_dir() {
         let msg = if dir.exists() {
             "not a directory (expected a sequence directory)"
@@ -146,7 +169,7 @@ pub fn list_frames(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut idx = Vec::new();
     for entry in std::fs::read_dir(dir).map_err(|e| IoError::os(dir, e))? {
         let entry = entry.map_err(|e| IoError::os(dir, e))?;
-        if let Some(i) = entry.file_name().to_str().and_then(frame_index) {
+        if let Some(i) = entry.file_name().to_str().and_then(|n| frame_index(n, ext)) {
             idx.push(i);
         }
     }
@@ -154,7 +177,7 @@ pub fn list_frames(dir: &Path) -> Result<Vec<PathBuf>> {
     if idx.is_empty() {
         return Err(IoError::format(
             dir,
-            "no frame_NNNNN.npz files in this directory",
+            format!("no frame_NNNNN{ext} files in this directory"),
         ));
     }
     if let Some(dup) = idx.windows(2).find(|w| w[0] == w[1]) {
@@ -168,14 +191,17 @@ pub fn list_frames(dir: &Path) -> Result<Vec<PathBuf>> {
             dir,
             format!(
                 "{} is missing: frames must be numbered from 0 without gaps (found {} frames, numbers {} to {})",
-                frame_name(missing),
+                Path::new(&frame_name(missing)).with_extension(&ext[1..]).display(),
                 idx.len(),
                 idx[0],
                 idx[idx.len() - 1]
             ),
         ));
     }
-    Ok(idx.into_iter().map(|i| dir.join(frame_name(i))).collect())
+    Ok(idx
+        .into_iter()
+        .map(|i| dir.join(frame_name(i)).with_extension(&ext[1..]))
+        .collect())
 }
 
 /// An existing sequence on disk.
@@ -194,16 +220,49 @@ impl Sequence {
         if !meta_path.is_file() {
             return Err(IoError::format(
                 &meta_path,
-                "missing: a sequence directory needs its meta.json",
+                "missing: a sequence directory needs its meta.json; for data made elsewhere \
+                 '{\"dim\": 3, \"dt_frame\": 0.02, \"spacing\": 0.01}' (seconds between frames, \
+                 particle spacing) suffices",
             ));
         }
-        let meta: Meta = super::read_json(&meta_path)?;
+        let mut meta: Meta = super::read_json(&meta_path)?;
+        let domain_given = !(meta.domain_min.is_empty() && meta.domain_max.is_empty());
+        if !domain_given {
+            // a placeholder that passes validation; replaced by the frames' bounds below
+            meta.domain_min = vec![0.0; meta.dim];
+            meta.domain_max = vec![1.0; meta.dim];
+        }
         meta.validate(&meta_path)?;
-        Ok(Sequence {
+        let mut seq = Sequence {
             dir: dir.to_path_buf(),
             meta,
             frames,
-        })
+        };
+        if !domain_given {
+            let (lo, hi) = seq.bounds()?;
+            let pad = 2.0 * seq.meta.spacing;
+            seq.meta.domain_min = lo.iter().map(|x| x - pad).collect();
+            seq.meta.domain_max = hi.iter().map(|x| x + pad).collect();
+        }
+        Ok(seq)
+    }
+
+    /// The particles' bounds over all frames.
+    fn bounds(&self) -> Result<(Vec<f64>, Vec<f64>)> {
+        let d = self.meta.dim;
+        let (mut lo, mut hi) = (vec![f64::INFINITY; d], vec![f64::NEG_INFINITY; d]);
+        for i in 0..self.len() {
+            let c = self.read(i)?;
+            crate::with_cloud!(&c, p => {
+                for x in &p.pos {
+                    for a in 0..d {
+                        lo[a] = lo[a].min(x[a] as f64);
+                        hi[a] = hi[a].max(x[a] as f64);
+                    }
+                }
+            });
+        }
+        Ok((lo, hi))
     }
 
     pub fn dir(&self) -> &Path {

@@ -319,12 +319,21 @@ fn buffer_data(path: &Path, name: &str, b: IOBuffer) -> Result<ArrayData> {
 fn import(path: &Path) -> Result<Vtk> {
     // vtkio's reader can panic on some inputs (inline LZ4): turn that into an error.
     let owned = path.to_path_buf();
+    let hint = if matches!(super::extension(path).as_str(), "vtp" | "vtu") {
+        "; XML files with zlib-compressed or raw appended data (ParaView's default) are not \
+         supported: save with Compressor None and Data Mode Binary or Ascii, or as legacy .vtk"
+    } else {
+        ""
+    };
     match std::panic::catch_unwind(move || Vtk::import(&owned)) {
         Ok(Ok(v)) => Ok(v),
-        Ok(Err(e)) => Err(IoError::format(path, format!("cannot read VTK file ({e})"))),
+        Ok(Err(e)) => Err(IoError::format(
+            path,
+            format!("cannot read VTK file ({e}){hint}"),
+        )),
         Err(_) => Err(IoError::format(
             path,
-            "cannot read VTK file (the reader failed on its content)",
+            format!("cannot read VTK file (the reader failed on its content){hint}"),
         )),
     }
 }
@@ -332,50 +341,163 @@ fn import(path: &Path) -> Result<Vtk> {
 fn attributes(path: &Path, attrs: Vec<Attribute>) -> Result<Vec<PointArray>> {
     let mut arrays = Vec::new();
     for a in attrs {
-        if let Attribute::DataArray(d) = a {
-            let ncomp = match d.elem {
-                ElementType::Vectors | ElementType::Normals => 3,
-                ElementType::Scalars { num_comp, .. } => num_comp as usize,
-                ElementType::Generic(n) => n as usize,
-                _ => 1,
-            };
-            let data = buffer_data(path, &d.name, d.data)?;
-            arrays.push(PointArray {
-                name: d.name,
-                ncomp,
-                data,
-            });
+        match a {
+            Attribute::DataArray(d) => {
+                let ncomp = match d.elem {
+                    ElementType::Vectors | ElementType::Normals => 3,
+                    ElementType::Scalars { num_comp, .. } => num_comp as usize,
+                    ElementType::Generic(n) => n as usize,
+                    _ => 1,
+                };
+                let data = buffer_data(path, &d.name, d.data)?;
+                arrays.push(PointArray {
+                    name: d.name,
+                    ncomp,
+                    data,
+                });
+            }
+            // legacy files keep all but the active arrays in a FIELD block
+            Attribute::Field { data_array, .. } => {
+                for f in data_array {
+                    let data = buffer_data(path, &f.name, f.data)?;
+                    arrays.push(PointArray {
+                        name: f.name,
+                        ncomp: f.elem as usize,
+                        data,
+                    });
+                }
+            }
         }
     }
     Ok(arrays)
 }
 
-/// Reads a `.vtp` point cloud with its point data.
+/// Reads a point cloud with its point data from a `.vtp`, or from a legacy `.vtk` / XML `.vtu`
+/// (PolyData or UnstructuredGrid, as SPlisHSPlasH's and DualSPHysics' particle exports are).
 pub fn read_vtp(path: &Path) -> Result<VtpContent> {
     let vtk = import(path)?;
-    let piece = match vtk.data {
-        DataSet::PolyData { mut pieces, .. } if pieces.len() == 1 => match pieces.remove(0) {
-            Piece::Inline(p) => *p,
-            _ => {
-                return Err(IoError::format(
-                    path,
-                    "only inline VTP pieces are supported",
-                ))
-            }
-        },
-        _ => return Err(IoError::format(path, "not a single-piece PolyData file")),
+    let single = |n: usize| {
+        IoError::format(
+            path,
+            format!("{n} pieces: only single-piece, inline point data is supported"),
+        )
     };
-    let pts = piece
-        .points
+    let (points, verts, data) = match vtk.data {
+        DataSet::PolyData { mut pieces, .. } => match (pieces.len(), pieces.pop()) {
+            (1, Some(Piece::Inline(p))) => {
+                let verts = p.verts.as_ref().map_or(0, |v| v.num_cells());
+                (p.points, verts, p.data)
+            }
+            (n, _) => return Err(single(n)),
+        },
+        DataSet::UnstructuredGrid { mut pieces, .. } => match (pieces.len(), pieces.pop()) {
+            (1, Some(Piece::Inline(p))) => {
+                let verts = p.cells.types.len();
+                (p.points, verts, p.data)
+            }
+            (n, _) => return Err(single(n)),
+        },
+        _ => {
+            return Err(IoError::format(
+                path,
+                "not a PolyData or UnstructuredGrid file (no particles)",
+            ))
+        }
+    };
+    let pts = points
         .cast_into::<f32>()
         .ok_or_else(|| IoError::format(path, "points are not numeric"))?;
     let points = pts.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-    let verts = piece.verts.map_or(0, |v| v.num_cells());
     Ok(VtpContent {
         points,
         verts,
-        arrays: attributes(path, piece.data.point)?,
+        arrays: attributes(path, data.point)?,
     })
+}
+
+/// Point-data names other solvers use, per quantity (compared case-insensitively).
+const VELOCITY_NAMES: [&str; 6] = ["vel", "velocity", "velocities", "v", "u", "velocity_mag3"];
+const DENSITY_NAMES: [&str; 4] = ["rho", "density", "rhop", "densities"];
+const PRESSURE_NAMES: [&str; 3] = ["p", "pressure", "press"];
+const ID_NAMES: [&str; 4] = ["id", "ids", "idp", "particle_id"];
+
+/// A particle frame from a VTK particle file (`.vtp`, `.vtu` or legacy `.vtk`): positions,
+/// and velocity, density, pressure and id where an array of a known name holds them (others are
+/// ignored). `dim` 2 keeps x and y (z must then be one constant).
+pub fn read_vtk_particles(path: &Path, dim: usize) -> Result<crate::particles::Cloud> {
+    use crate::particles::{Cloud, Particles};
+    let c = read_vtp(path)?;
+    let n = c.points.len();
+    let find = |names: &[&str], ncomp: usize| {
+        c.arrays.iter().find(|a| {
+            a.ncomp == ncomp
+                && a.data.len() == n * ncomp
+                && names.iter().any(|m| a.name.eq_ignore_ascii_case(m))
+        })
+    };
+    let vel = find(&VELOCITY_NAMES, 3).map(|a| a.data.to_f64());
+    let scalar = |names: &[&str]| {
+        find(names, 1).map(|a| {
+            a.data
+                .to_f64()
+                .iter()
+                .map(|&x| x as f32)
+                .collect::<Vec<f32>>()
+        })
+    };
+    let id = find(&ID_NAMES, 1).map(|a| a.data.to_f64().iter().map(|&x| x as i64).collect());
+    fn build<const D: usize>(
+        c: &VtpContent,
+        vel: &Option<Vec<f64>>,
+        rho: Option<Vec<f32>>,
+        p: Option<Vec<f32>>,
+        id: Option<Vec<i64>>,
+    ) -> Particles<D> {
+        Particles {
+            pos: c
+                .points
+                .iter()
+                .map(|x| std::array::from_fn(|a| x[a]))
+                .collect(),
+            vel: match vel {
+                Some(v) => v
+                    .chunks_exact(3)
+                    .map(|x| std::array::from_fn(|a| x[a] as f32))
+                    .collect(),
+                None => vec![[0.0; D]; c.points.len()],
+            },
+            rho,
+            p,
+            id,
+            source: None,
+        }
+    }
+    let (rho, p) = (scalar(&DENSITY_NAMES), scalar(&PRESSURE_NAMES));
+    let cloud = match dim {
+        2 => {
+            if let Some(z) = c.points.first().map(|x| x[2]) {
+                if c.points.iter().any(|x| x[2] != z) {
+                    return Err(IoError::format(
+                        path,
+                        "--dim 2 but the points' z varies: not a 2D cloud",
+                    ));
+                }
+            }
+            Cloud::D2(build::<2>(&c, &vel, rho, p, id))
+        }
+        3 => Cloud::D3(build::<3>(&c, &vel, rho, p, id)),
+        d => {
+            return Err(IoError::format(
+                path,
+                format!("dimension {d}: expected 2 or 3"),
+            ))
+        }
+    };
+    if cloud.is_empty() {
+        return Err(IoError::format(path, "no particles"));
+    }
+    crate::with_cloud!(&cloud, q => q.check().map_err(|m| IoError::format(path, m)))?;
+    Ok(cloud)
 }
 
 /// Node counts, origin, spacing and point-data arrays of a `.vti`.

@@ -548,3 +548,123 @@ fn bad_scenes_and_blow_ups_are_clear_errors() {
         .len();
     assert!(kept >= 2, "frames before the blow-up are kept ({kept})");
 }
+
+/// `sph-sim import` turns particle files written by VTK's own writers (ParaView's pvpython: the
+/// legacy exports of SPlisHSPlasH and DualSPHysics, uncompressed XML) into a sequence that the
+/// other tools read, with velocity, density and id carried over; and a sequence written elsewhere
+/// needs no provenance in meta.json, and may be a directory of PLY frames.
+#[test]
+fn import_turns_other_solvers_vtk_files_into_a_sequence() {
+    let d = workdir("sph-import");
+    // data made elsewhere: PLY frames and a meta.json of dim, dt_frame and spacing only
+    sim(
+        &d,
+        &[
+            "--scene",
+            "dam-break-3d",
+            "--spacing",
+            "0.0115",
+            "--duration",
+            "0.06",
+            "--fps",
+            "50",
+            "-o",
+            "ours",
+            "--ply",
+            "-q",
+        ],
+    );
+    std::fs::create_dir_all(d.join("plyseq")).unwrap();
+    for k in 0..4 {
+        let name = format!("frame_{k:05}.ply");
+        std::fs::copy(d.join("ours").join(&name), d.join("plyseq").join(&name)).unwrap();
+    }
+    std::fs::write(
+        d.join("plyseq/meta.json"),
+        r#"{"dim": 3, "dt_frame": 0.02, "spacing": 0.0115}"#,
+    )
+    .unwrap();
+    let seq = Sequence::open(&d.join("plyseq")).unwrap();
+    assert_eq!(seq.len(), 4);
+    // the domain: the particles' bounds over all frames, padded by two spacings
+    let mut lo = f64::INFINITY;
+    for k in 0..4 {
+        let Cloud::D3(p) = seq.read(k).unwrap() else {
+            panic!("3D")
+        };
+        lo = lo.min(p.pos.iter().map(|q| q[0]).fold(f32::INFINITY, f32::min) as f64);
+    }
+    assert!(
+        (seq.meta().domain_min[0] - (lo - 2.0 * 0.0115)).abs() < 1e-6,
+        "{:?}",
+        seq.meta().domain_min
+    );
+    let out = run_tool("eval-metrics", &d, &["sim", "plyseq", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    if !super::paraview() {
+        return;
+    }
+    let script =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/write_foreign_vtk.py");
+    std::fs::create_dir_all(d.join("vtk")).unwrap();
+    let o = std::process::Command::new("pvpython")
+        .arg(&script)
+        .arg(d.join("vtk"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for (pattern, name) in [
+        ("ParticleData_Fluid_", "spl"),
+        ("PartFluid_", "dsph"),
+        ("frame", "xml"),
+    ] {
+        let mut files: Vec<String> = std::fs::read_dir(d.join("vtk"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|f| f.starts_with(pattern))
+            .map(|f| format!("vtk/{f}"))
+            .collect();
+        files.reverse(); // the order given does not matter: the numbers in the names do
+        let mut args = vec!["import"];
+        args.extend(files.iter().map(|s| s.as_str()));
+        args.extend(["--fps", "25", "--spacing", "0.02", "-o", name, "-q"]);
+        let out = run_tool("sph-sim", &d, &args);
+        assert!(
+            out.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let seq = Sequence::open(&d.join(name)).unwrap();
+        assert_eq!((seq.len(), seq.meta().dt_frame), (4, 0.04), "{name}");
+        for k in 0..4 {
+            let Cloud::D3(p) = seq.read(k).unwrap() else {
+                panic!("3D")
+            };
+            assert_eq!(p.len(), 125);
+            // the block moved 0.01 per frame: frames are in the files' numeric order
+            let xmin = p.pos.iter().map(|q| q[0]).fold(f32::INFINITY, f32::min);
+            assert!(
+                (xmin - 0.01 * k as f32).abs() < 1e-6,
+                "{name} frame {k}: {xmin}"
+            );
+            assert_eq!(p.vel[7], [0.25, 0.0, 0.0], "{name}");
+            assert_eq!(p.rho.as_ref().unwrap()[7], 1007.0, "{name}");
+            assert_eq!(p.id.as_ref().unwrap()[7], 7, "{name}");
+        }
+        let out = run_tool(
+            "pc-patch",
+            &d,
+            &["decompose", name, "-o", &format!("{name}-dec"), "-q"],
+        );
+        assert!(
+            out.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}

@@ -1,0 +1,121 @@
+//! Particle series written by other solvers, converted into sequences: one VTK particle file per
+//! frame (`.vtk` legacy, `.vtp`, `.vtu`: SPlisHSPlasH's and DualSPHysics' exports, ParaView's
+//! writers) or particle frames we read anyway (`.npz`, `.npy`, `.ply`).
+
+use super::outputs::StagedDir;
+use super::sequence::{Meta, SequenceWriter};
+use super::{IoError, Result};
+use crate::particles::Cloud;
+use std::path::{Path, PathBuf};
+
+/// What `import` did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ImportSummary {
+    pub frames: usize,
+    pub particles_first: usize,
+    pub domain_min: Vec<f64>,
+    pub domain_max: Vec<f64>,
+}
+
+/// The files in frame order: by the last run of digits in their names (`Fluid_2.vtk` before
+/// `Fluid_10.vtk`), then by name.
+pub fn frame_order(files: &[PathBuf]) -> Vec<PathBuf> {
+    let key = |p: &PathBuf| {
+        let name = p
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let digits: String = name
+            .rsplit(|c: char| !c.is_ascii_digit())
+            .find(|s| !s.is_empty())
+            .unwrap_or("")
+            .to_string();
+        (digits.parse::<u128>().ok(), name)
+    };
+    let mut v = files.to_vec();
+    v.sort_by_key(key);
+    v
+}
+
+fn read_one(path: &Path, dim: usize) -> Result<Cloud> {
+    let kind = super::extension(path);
+    let cloud = match kind.as_str() {
+        "vtk" | "vtp" | "vtu" => super::vtk::read_vtk_particles(path, dim)?,
+        _ => super::frame::read_frame(path)?,
+    };
+    if cloud.dim() != dim {
+        return Err(IoError::format(
+            path,
+            format!("the frame is {}D, but --dim is {dim}", cloud.dim()),
+        ));
+    }
+    Ok(cloud)
+}
+
+/// Converts `files` (one frame each, put in [`frame_order`]) into the sequence `out`: frames
+/// `dt` seconds apart, particle spacing `spacing`; the domain is the particles' bounds over all
+/// frames padded by two spacings. Written beside `out` and moved in on success.
+pub fn import_series(
+    files: &[PathBuf],
+    out: &Path,
+    dim: usize,
+    dt: f64,
+    spacing: f64,
+    vtk: bool,
+    mut progress: impl FnMut(usize),
+) -> Result<ImportSummary> {
+    if files.is_empty() {
+        return Err(IoError::format(out, "no input files to import"));
+    }
+    let files = frame_order(files);
+    // first pass: bounds (frames are read twice rather than held in memory)
+    let (mut lo, mut hi) = (vec![f64::INFINITY; dim], vec![f64::NEG_INFINITY; dim]);
+    let mut first = 0;
+    for (k, f) in files.iter().enumerate() {
+        let c = read_one(f, dim)?;
+        if k == 0 {
+            first = c.len();
+        }
+        crate::with_cloud!(&c, p => for x in &p.pos {
+            for a in 0..dim {
+                lo[a] = lo[a].min(x[a] as f64);
+                hi[a] = hi[a].max(x[a] as f64);
+            }
+        });
+    }
+    let pad = 2.0 * spacing;
+    let domain_min: Vec<f64> = lo.iter().map(|x| x - pad).collect();
+    let domain_max: Vec<f64> = hi.iter().map(|x| x + pad).collect();
+    let mut meta = Meta::new(
+        "sph-sim import",
+        dim,
+        dt,
+        spacing,
+        domain_min.clone(),
+        domain_max.clone(),
+    );
+    meta.scene.insert(
+        "imported_from".into(),
+        serde_json::json!(files
+            .iter()
+            .map(|f| f.display().to_string())
+            .collect::<Vec<_>>()),
+    );
+    let staged = StagedDir::create(out)?;
+    let mut w = SequenceWriter::create(staged.path(), meta, vtk)?;
+    for (k, f) in files.iter().enumerate() {
+        match read_one(f, dim)? {
+            Cloud::D2(p) => w.write(k, &p)?,
+            Cloud::D3(p) => w.write(k, &p)?,
+        };
+        progress(k + 1);
+    }
+    drop(w);
+    staged.commit(super::sequence::is_sequence_file)?;
+    Ok(ImportSummary {
+        frames: files.len(),
+        particles_first: first,
+        domain_min,
+        domain_max,
+    })
+}
