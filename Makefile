@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build install lint test demo demo-data bench bench-io bench-sph bench-million clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d fig7
+.PHONY: all build install lint check-pysph test demo demo-data bench bench-io bench-sph bench-million clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d fig7
 
 all: build
 
@@ -37,6 +37,11 @@ install: build
 	install -d $(DESTDIR)$(PREFIX)/bin
 	install -m 755 $(addprefix $(BIN)/,$(TOOLS)) $(DESTDIR)$(PREFIX)/bin/
 	@echo "installed $(TOOLS) into $(DESTDIR)$(PREFIX)/bin"
+
+# the PySPH conversion test: installs pysph (builds from source, several minutes) and runs it
+check-pysph:
+	python3 -c "import pysph" 2>/dev/null || python3 -m pip install pysph
+	$(CARGO) test --release --test integration a_pysph_run -- --nocapture
 
 lint:
 	$(CARGO) fmt --check

@@ -668,3 +668,69 @@ fn import_turns_other_solvers_vtk_files_into_a_sequence() {
         );
     }
 }
+
+/// scripts/pysph_to_sequence.py on a real PySPH run (its 2D dam break example, briefly): evenly
+/// spaced frames that the tools read, frame 0 equal to PySPH's first dump. Runs where pysph is
+/// installed (`make check-pysph` installs it; it is not in CI: it builds from source for minutes).
+#[test]
+fn a_pysph_run_converts_into_a_sequence() {
+    if !super::have("python3", &["-c", "import pysph"]) {
+        eprintln!("skipping the PySPH conversion: pysph not installed (make check-pysph)");
+        return;
+    }
+    let d = workdir("pysph");
+    let run = r#"
+import sys
+from pysph.examples.dam_break_2d import DamBreak2D
+DamBreak2D().run(["--tf", "0.05", "--pfreq", "40", "--dx", "0.04", "-d", sys.argv[1], "-q"])
+"#;
+    let o = std::process::Command::new("python3")
+        .args(["-c", run, d.join("out").to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let script =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/pysph_to_sequence.py");
+    let o = std::process::Command::new("python3")
+        .arg(&script)
+        .args([
+            d.join("out").to_str().unwrap(),
+            "-o",
+            d.join("seq").to_str().unwrap(),
+            "--fps",
+            "100",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let seq = Sequence::open(&d.join("seq")).unwrap();
+    assert_eq!((seq.meta().dim, seq.meta().dt_frame), (2, 0.01));
+    assert!(
+        (seq.meta().spacing - 0.04).abs() < 1e-6,
+        "{}",
+        seq.meta().spacing
+    );
+    assert_eq!(seq.len(), 6, "t = 0 … 0.05 at 100 fps");
+    // frame 0 is PySPH's first dump: the fluid block's corner particle at (dx, dx)
+    let Cloud::D2(p) = seq.read(0).unwrap() else {
+        panic!("2D")
+    };
+    assert!(
+        (p.pos[0][0] - 0.04).abs() < 1e-6 && (p.pos[0][1] - 0.04).abs() < 1e-6,
+        "{:?}",
+        p.pos[0]
+    );
+    assert!(p.vel.iter().all(|v| v == &[0.0, 0.0]));
+    let out = run_tool("eval-metrics", &d, &["sim", "seq", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = run_tool("pc-patch", &d, &["decompose", "seq", "-o", "dec", "-q"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
