@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build install lint check-pysph test demo demo-data bench bench-io bench-sph bench-million clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d fig7
+.PHONY: all build install lint check-pysph previews test demo demo-data bench bench-io bench-sph bench-million clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d fig7
 
 all: build
 
@@ -16,6 +16,7 @@ help:
 	@echo "make build      release build of the seven tools ($(BIN)/)"
 	@echo "make install    the seven tools into PREFIX/bin (default ~/.local/bin; PREFIX=/usr/local for all users)"
 	@echo "make lint       cargo fmt --check and cargo clippy -D warnings (CI runs it)"
+	@echo "make previews   PNGs of every demo stage rendered by ParaView, and a ParaView state file (after make demo: 15 s)"
 	@echo "make test       the test suite, one real make demo included (needs python3 + numpy; uses pvpython and xvfb-run if present)"
 	@echo "make demo       the main job on a small embedded default (outputs in $(OUT)/)"
 	@echo "make demo-data  the demo's files only (no tables printed; make -q demo-data: up to date?)"
@@ -37,6 +38,13 @@ install: build
 	install -d $(DESTDIR)$(PREFIX)/bin
 	install -m 755 $(addprefix $(BIN)/,$(TOOLS)) $(DESTDIR)$(PREFIX)/bin/
 	@echo "installed $(TOOLS) into $(DESTDIR)$(PREFIX)/bin"
+
+# PNG previews of every stage of the demo, rendered by ParaView from the shipped manifest, and a
+# ParaView state file (previews/demo.pvsm) that opens the main 3D outputs side by side
+previews: demo-data
+	@command -v pvpython >/dev/null || { echo "make previews: needs ParaView's pvpython (Debian: apt-get install paraview python3-paraview xvfb)"; exit 1; }
+	$(if $(DISPLAY),,xvfb-run -a) pvpython scripts/previews.py testdata/previews.json $(OUT) $(OUT)/previews
+	@echo "make previews: $(OUT)/previews/*.png; open $(OUT)/previews/demo.pvsm in ParaView (File > Load State)"
 
 # the PySPH conversion test: installs pysph (builds from source, several minutes) and runs it
 check-pysph:
