@@ -261,7 +261,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         }) => {
             let inputs: Vec<&std::path::Path> = files.iter().map(|f| f.as_path()).collect();
             cli::check_outputs(&inputs, &[("-o", &output)])?;
-            if !(fps > 0.0 && fps.is_finite()) || !(spacing > 0.0 && spacing.is_finite()) {
+            if !(fps > 0.0 && fps.is_finite() && spacing > 0.0 && spacing.is_finite()) {
                 return Err(cli::usage("--fps and --spacing must be positive"));
             }
             if dim != 2 && dim != 3 {

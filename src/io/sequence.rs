@@ -441,9 +441,10 @@ mod tests {
     #[test]
     fn frame_names_parse() {
         assert_eq!(frame_name(3), "frame_00003.npz");
-        assert_eq!(frame_index("frame_00003.npz"), Some(3));
-        assert_eq!(frame_index("frame_123456.npz"), Some(123456));
-        assert_eq!(frame_index("frame_3.npz"), None);
-        assert_eq!(frame_index("frame_00003.vtp"), None);
+        assert_eq!(frame_index("frame_00003.npz", ".npz"), Some(3));
+        assert_eq!(frame_index("frame_123456.npz", ".npz"), Some(123456));
+        assert_eq!(frame_index("frame_3.npz", ".npz"), None);
+        assert_eq!(frame_index("frame_00003.vtp", ".npz"), None);
+        assert_eq!(frame_index("frame_00003.ply", ".ply"), Some(3));
     }
 }

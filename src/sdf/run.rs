@@ -56,6 +56,9 @@ pub struct Summary {
     pub outputs: Vec<PathBuf>,
 }
 
+/// Particle spacings the grid extends beyond the domain's walls.
+pub const WALL_PAD: f64 = 2.0;
+
 fn placement<const D: usize>(
     opts: &SdfOptions,
     domain: Option<(&[f64], &[f64])>,
@@ -76,9 +79,11 @@ fn placement<const D: usize>(
                 std::array::from_fn(|a| b[D + a]),
             )
         }
+        // the domain plus two spacings beyond its walls: liquid touching a wall gets a closed
+        // surface (the SDF turns positive outside), not a contour cut open at the grid's edge
         (None, Some((lo, hi))) => (
-            std::array::from_fn(|a| lo[a]),
-            std::array::from_fn(|a| hi[a]),
+            std::array::from_fn(|a| lo[a] - WALL_PAD * s),
+            std::array::from_fn(|a| hi[a] + WALL_PAD * s),
         ),
         (None, None) => {
             let (plo, phi) = super::bounds(pos);

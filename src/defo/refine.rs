@@ -1,0 +1,95 @@
+//! The refinement of Eq. 20–21: ψ(x) = ψ̃(x − w_j), w piecewise constant over regions χ_j.
+
+use super::*;
+
+/// The regions χ_j of Eq. 21 along each axis: for node i of a grid with `dims` nodes, the
+/// nearest node of a refinement grid with `w_dims` nodes over the same box. One definition for
+/// generation ([`refine`]) and training (`learn::refine_loss_and_grad`).
+pub(crate) fn regions<const D: usize>(dims: [usize; D], w_dims: [usize; D]) -> [Vec<usize>; D] {
+    std::array::from_fn(|a| {
+        let ratio = if dims[a] > 1 && w_dims[a] > 1 {
+            (w_dims[a] - 1) as f64 / (dims[a] - 1) as f64
+        } else {
+            0.0
+        };
+        (0..dims[a])
+            .map(|i| ((i as f64 * ratio).round() as usize).min(w_dims[a] - 1))
+            .collect()
+    })
+}
+
+/// The refinement of Eq. 20–21: ψ(x) = ψ̃(x − w_j) with w piecewise constant, w_j the vector of
+/// the node of `w`'s grid nearest to x (its region χ_j, [`regions`]).
+pub fn refine<const D: usize>(psi: &Grid<D>, w: &Grid<D>) -> Result<Grid<D>, DefoError> {
+    let mut out = psi.zeros_like(1);
+    refine_into(psi, w, &mut out)?;
+    Ok(out)
+}
+
+/// [`refine`] into `out` (a grid like `psi`'s, e.g. the last call's: no new memory to fault in
+/// per call).
+pub fn refine_into<const D: usize>(
+    psi: &Grid<D>,
+    w: &Grid<D>,
+    out: &mut Grid<D>,
+) -> Result<(), DefoError> {
+    check_scalar(psi, "surface")?;
+    check_deformation(w, "refinement field")?;
+    check_same_box(psi, w, "surface and refinement field")?;
+    check_scalar(out, "output")?;
+    check_same_grid(psi, out, "surface and the output")?;
+    let st = Stencil::of(psi);
+    let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / psi.spacing()[a] as f32);
+    let ws = Stencil::of(w);
+    let (wd, data) = (w.data(), psi.data());
+    let nx = st.dims()[0];
+    let nearest = regions(st.dims(), ws.dims());
+    // the runs of consecutive x-nodes in one region: (first node, end, region along x)
+    let mut runs: Vec<(usize, usize, usize)> = Vec::new();
+    for (i, &k) in nearest[0].iter().enumerate() {
+        match runs.last_mut() {
+            Some(r) if r.2 == k => r.1 = i + 1,
+            _ => runs.push((i, i + 1, k)),
+        }
+    }
+    // one displacement per region, with the sampling terms it shares
+    let shifts: Vec<kernels::Shift<D>> = wd
+        .par_chunks_exact(D)
+        .with_min_len(512)
+        .map(|wj| kernels::Shift::new(std::array::from_fn(|a| wj[a] * inv_h[a])))
+        .collect();
+    let fast = kernels::avx2_fma();
+    // (x, y)-planes in parallel, their rows in order
+    let ny = if D > 1 { st.dims()[1] } else { 1 };
+    out.data_mut()
+        .par_chunks_mut(nx * ny)
+        .enumerate()
+        .for_each(|(plane, o)| {
+            let mut idx = st.unlinear(plane * nx * ny);
+            // the plane's region χ_j over axes 2..D
+            let j_plane: usize = (2..D).map(|a| nearest[a][idx[a]] * ws.strides[a]).sum();
+            kernels::maybe_avx2(
+                fast,
+                #[inline(always)]
+                || {
+                    let mut y = 0;
+                    while y < ny {
+                        let j_row = if D > 1 {
+                            idx[1] = y;
+                            j_plane + nearest[1][y] * ws.strides[1]
+                        } else {
+                            0
+                        };
+                        // two rows of one region row at a time where they are
+                        let pair = D > 1 && y + 1 < ny && nearest[1][y + 1] == nearest[1][y];
+                        let rows = if pair { 2 } else { 1 };
+                        let (a, b) = o[y * nx..(y + rows) * nx].split_at_mut(nx);
+                        let b = if pair { Some(b) } else { None };
+                        kernels::sample_rows(&st, data, &idx, &runs, &shifts, j_row, a, b);
+                        y += rows;
+                    }
+                },
+            );
+        });
+    Ok(())
+}
