@@ -270,13 +270,13 @@ fn sequence_errors_gap_missing_meta_missing_dir_dim() {
     std::fs::remove_file(dir.join("meta.json")).unwrap();
     let msg = err_of(Sequence::open(&dir));
     assert!(
-        msg.ends_with("meta.json: missing: a sequence directory needs its meta.json"),
+        msg.contains("meta.json: missing: a sequence directory needs its meta.json; for data made elsewhere"),
         "{msg}"
     );
     let msg = err_of(Sequence::open(&d.join("nope")));
     assert!(msg.ends_with("nope: no such directory"), "{msg}");
     let msg = err_of(list_frames(&d));
-    assert!(msg.contains("no frame_NNNNN.npz files"), "{msg}");
+    assert!(msg.contains("no frame_NNNNN.npz (or .ply) files"), "{msg}");
     // an invalid meta.json is named with what is wrong
     std::fs::write(dir.join("meta.json"), r#"{"tool":"x","version":"0","dim":4,"dt_frame":0.1,"spacing":0.1,"domain_min":[0],"domain_max":[1]}"#).unwrap();
     let msg = err_of(Sequence::open(&dir));
