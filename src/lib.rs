@@ -23,6 +23,7 @@ pub mod particles;
 
 pub use grid::{AnyGrid, Grid, Grid2, Grid3, Grid4, GridError};
 pub use particles::{Cloud, Particles};
+pub mod mesh;
 pub mod metrics;
 pub mod nn;
 pub mod points;

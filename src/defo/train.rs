@@ -762,7 +762,8 @@ fn generate_dim<const D: usize>(
         if mesh || vtk {
             let any = AnyGrid::from_dim(g.clone());
             if mesh {
-                io::grid::write_surface_vtk(&out.with_extension(""), &any)?;
+                let s = crate::sdf::mesh::surfaces(&any).map_err(|m| IoError::format(out, m))?;
+                io::grid::write_surface_vtk(&out.with_extension(""), &s)?;
             }
             if vtk {
                 write_grid_vtk(&out.with_extension(""), &any, "sdf")?;

@@ -422,6 +422,40 @@ impl<const D: usize> Grid<D> {
     }
 }
 
+impl Grid<4> {
+    /// The 3D slice of a 4D grid at time node `k`: one grid, or for 4-component vectors the
+    /// spatial 3-vector and the time component.
+    pub fn time_slice(&self, k: usize) -> Vec<Grid<3>> {
+        let g = self;
+        let [nx, ny, nz, _] = g.dims();
+        let nc = g.ncomp();
+        let n3 = nx * ny * nz;
+        let block = &g.data()[k * n3 * nc..(k + 1) * n3 * nc];
+        let o = g.origin();
+        let h = g.spacing();
+        let make = |nc: usize, data: Vec<f32>| {
+            Grid::from_vec(
+                [nx, ny, nz],
+                [o[0], o[1], o[2]],
+                [h[0], h[1], h[2]],
+                nc,
+                data,
+            )
+            .expect("slice of a valid grid")
+        };
+        if nc == 4 {
+            let spatial = block
+                .chunks_exact(4)
+                .flat_map(|c| [c[0], c[1], c[2]])
+                .collect();
+            let temporal = block.chunks_exact(4).map(|c| c[3]).collect();
+            vec![make(3, spatial), make(1, temporal)]
+        } else {
+            vec![make(nc, block.to_vec())]
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

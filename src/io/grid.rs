@@ -154,7 +154,7 @@ pub fn write_grid_vtk(stem: &Path, grid: &AnyGrid, name: &str) -> Result<PathBuf
             let mut entries = Vec::new();
             for k in 0..g.dims()[3] {
                 let p = with_ext(&format!("_t{k:05}.vti"));
-                let slices = time_slice(g, k);
+                let slices = g.time_slice(k);
                 match slices.as_slice() {
                     [s] => super::vtk::write_grid_vti(&p, s, name)?,
                     [s, t] => {
@@ -172,66 +172,30 @@ pub fn write_grid_vtk(stem: &Path, grid: &AnyGrid, name: &str) -> Result<PathBuf
 }
 
 /// Writes the zero level set of a scalar grid (surface nets, `sdf::mesh`) for ParaView and
-/// returns the file to open: a 2D grid's contour lines or a 3D grid's triangles become
-/// `stem_surface.vtp`; a 4D grid's surfaces, one per time node, become `stem_surface_t00000.vtp`,
-/// … plus `stem_surface.pvd` at the same times as [`write_grid_vtk`]'s slices.
-pub fn write_surface_vtk(stem: &Path, grid: &AnyGrid) -> Result<PathBuf> {
-    use crate::sdf::mesh::zero_level_set;
+/// returns the file to open: one surface becomes `stem_surface.vtp`; a time series (a 4D grid's
+/// surfaces from `sdf::mesh::surfaces`) `stem_surface_t00000.vtp`, … plus `stem_surface.pvd`.
+pub fn write_surface_vtk(stem: &Path, s: &crate::mesh::Surfaces) -> Result<PathBuf> {
     let with_ext = |ext: &str| with_suffix(stem, ext);
-    let nc = crate::with_grid!(grid, g => g.ncomp());
-    if nc != 1 {
-        return Err(IoError::format(
-            &with_ext("_surface.vtp"),
-            format!("a surface needs a scalar grid, not {nc} components"),
-        ));
-    }
-    let p = with_ext("_surface.vtp");
-    match grid {
-        AnyGrid::D2(g) => super::vtk::write_mesh_vtp(&p, &zero_level_set(g))?,
-        AnyGrid::D3(g) => super::vtk::write_mesh_vtp(&p, &zero_level_set(g))?,
-        AnyGrid::D4(g) => {
+    match &s.times {
+        None => {
+            let p = with_ext("_surface.vtp");
+            let m = s
+                .meshes
+                .first()
+                .ok_or_else(|| IoError::format(&p, "no surface to write"))?;
+            super::vtk::write_mesh_vtp(&p, m)?;
+            Ok(p)
+        }
+        Some(times) => {
             let mut entries = Vec::new();
-            for k in 0..g.dims()[3] {
+            for (k, (m, t)) in s.meshes.iter().zip(times).enumerate() {
                 let pk = with_ext(&format!("_surface_t{k:05}.vtp"));
-                let slice = time_slice(g, k).remove(0);
-                super::vtk::write_mesh_vtp(&pk, &zero_level_set(&slice))?;
-                entries.push((g.origin()[3] + k as f64 * g.spacing()[3], pk));
+                super::vtk::write_mesh_vtp(&pk, m)?;
+                entries.push((*t, pk));
             }
             let pvd = with_ext("_surface.pvd");
             super::vtk::write_pvd(&pvd, &entries)?;
-            return Ok(pvd);
+            Ok(pvd)
         }
-    }
-    Ok(p)
-}
-
-/// The 3D slice of a 4D grid at time node `k`: one grid, or for 4-component vectors the
-/// spatial 3-vector and the time component.
-fn time_slice(g: &Grid<4>, k: usize) -> Vec<Grid<3>> {
-    let [nx, ny, nz, _] = g.dims();
-    let nc = g.ncomp();
-    let n3 = nx * ny * nz;
-    let block = &g.data()[k * n3 * nc..(k + 1) * n3 * nc];
-    let o = g.origin();
-    let h = g.spacing();
-    let make = |nc: usize, data: Vec<f32>| {
-        Grid::from_vec(
-            [nx, ny, nz],
-            [o[0], o[1], o[2]],
-            [h[0], h[1], h[2]],
-            nc,
-            data,
-        )
-        .expect("slice of a valid grid")
-    };
-    if nc == 4 {
-        let spatial = block
-            .chunks_exact(4)
-            .flat_map(|c| [c[0], c[1], c[2]])
-            .collect();
-        let temporal = block.chunks_exact(4).map(|c| c[3]).collect();
-        vec![make(3, spatial), make(1, temporal)]
-    } else {
-        vec![make(nc, block.to_vec())]
     }
 }

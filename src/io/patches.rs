@@ -3,7 +3,7 @@
 
 use super::npy::{check_shape, into_flat, NpzIn, NpzOut};
 use super::{IoError, Result};
-use crate::points::patch::{Decomposition, PAD};
+use crate::particles::decomposition::{Decomposition, PAD};
 use ndarray::{Array0, Array1, ArrayD, IxDyn};
 use std::path::Path;
 

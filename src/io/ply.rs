@@ -287,7 +287,7 @@ pub fn write_ply<const D: usize>(path: &Path, p: &Particles<D>, ascii: bool) -> 
 }
 
 /// Writes a triangle mesh as binary little-endian PLY (`vertex` x y z, `face` vertex_indices).
-pub fn write_mesh_ply(path: &Path, m: &crate::sdf::mesh::Mesh) -> Result<()> {
+pub fn write_mesh_ply(path: &Path, m: &crate::mesh::Mesh) -> Result<()> {
     use std::io::Write;
     if m.cell_size != 3 {
         return Err(IoError::format(

@@ -542,7 +542,7 @@ pub fn read_vti(path: &Path) -> Result<VtiContent> {
 }
 
 /// Writes a mesh as `.vtp`: triangles as `polys` (cell size 3) or segments as `lines` (2).
-pub fn write_mesh_vtp(path: &Path, m: &crate::sdf::mesh::Mesh) -> Result<()> {
+pub fn write_mesh_vtp(path: &Path, m: &crate::mesh::Mesh) -> Result<()> {
     let n = m.cells.len() as u64;
     let k = m.cell_size as u64;
     let connectivity: Vec<u64> = m

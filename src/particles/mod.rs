@@ -1,6 +1,8 @@
 //! Particle frames in 2 and 3 dimensions: one generic type, [`Particles<D>`], and [`Cloud`] for
 //! a frame whose dimension is known only at run time (read from a file).
 
+pub mod decomposition;
+
 /// One frame of particles in `D` dimensions. All per-particle vectors have the same length; use
 /// [`Particles::check`] after building one by hand.
 #[derive(Debug, Clone, PartialEq, Default)]

@@ -6,15 +6,7 @@
 use crate::grid::Grid;
 use rayon::prelude::*;
 
-/// A triangle mesh (3D) or a set of line segments (2D) with vertices padded to 3D.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Mesh {
-    pub vertices: Vec<[f32; 3]>,
-    /// Triangles (3D) or segments (2D, third index unused and equal to the second).
-    pub cells: Vec<[u32; 3]>,
-    /// 2 for segments, 3 for triangles.
-    pub cell_size: usize,
-}
+pub use crate::mesh::{Mesh, Surfaces};
 
 /// Extracts the zero level set of a 2D or 3D scalar grid.
 pub fn zero_level_set<const D: usize>(phi: &Grid<D>) -> Mesh {
@@ -172,6 +164,41 @@ impl Mesh {
             })
             .sum()
     }
+}
+
+/// The zero level set of a scalar grid for viewing: one mesh of a 2D or 3D grid, or one per
+/// time node of a 4D grid (times `origin_t + k·spacing_t`).
+pub fn surfaces(grid: &crate::grid::AnyGrid) -> Result<Surfaces, String> {
+    use crate::grid::AnyGrid;
+    let nc = crate::with_grid!(grid, g => g.ncomp());
+    if nc != 1 {
+        return Err(format!(
+            "a surface needs a scalar grid, not {nc} components"
+        ));
+    }
+    Ok(match grid {
+        AnyGrid::D2(g) => Surfaces {
+            meshes: vec![zero_level_set(g)],
+            times: None,
+        },
+        AnyGrid::D3(g) => Surfaces {
+            meshes: vec![zero_level_set(g)],
+            times: None,
+        },
+        AnyGrid::D4(g) => {
+            let n = g.dims()[3];
+            Surfaces {
+                meshes: (0..n)
+                    .map(|k| zero_level_set(&g.time_slice(k).remove(0)))
+                    .collect(),
+                times: Some(
+                    (0..n)
+                        .map(|k| g.origin()[3] + k as f64 * g.spacing()[3])
+                        .collect(),
+                ),
+            }
+        }
+    })
 }
 
 #[cfg(test)]

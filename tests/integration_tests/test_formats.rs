@@ -270,7 +270,9 @@ fn sequence_errors_gap_missing_meta_missing_dir_dim() {
     std::fs::remove_file(dir.join("meta.json")).unwrap();
     let msg = err_of(Sequence::open(&dir));
     assert!(
-        msg.contains("meta.json: missing: a sequence directory needs its meta.json; for data made elsewhere"),
+        msg.contains(
+            "meta.json: missing: a sequence directory needs its meta.json; for data made elsewhere"
+        ),
         "{msg}"
     );
     let msg = err_of(Sequence::open(&d.join("nope")));

@@ -145,8 +145,16 @@ fn stacking_slices_equal_the_frames_and_metadata_is_right() {
     // the domain [0, 1]³ plus two particle spacings (0.05) beyond each wall, 20 cells
     assert_eq!(g4.dims(), [21, 21, 21, 4]);
     let near = |a: [f64; 4], b: [f64; 4]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-12);
-    assert!(near(g4.origin(), [-0.1, -0.1, -0.1, 0.0]), "{:?}", g4.origin());
-    assert!(near(g4.spacing(), [0.06, 0.06, 0.06, 0.1]), "{:?}", g4.spacing());
+    assert!(
+        near(g4.origin(), [-0.1, -0.1, -0.1, 0.0]),
+        "{:?}",
+        g4.origin()
+    );
+    assert!(
+        near(g4.spacing(), [0.06, 0.06, 0.06, 0.1]),
+        "{:?}",
+        g4.spacing()
+    );
     for k in 0..4 {
         let AnyGrid::D3(f) = read_grid(&d.join(format!("frames/sdf_{k:05}.npz")))
             .unwrap()
