@@ -12,6 +12,7 @@ import json
 import os
 import sys
 
+from pvutil import drawn_pixels
 from paraview.simple import (AssignViewToLayout, ColorBy, Contour, CreateLayout, CreateView,
                              Delete, OpenDataFile, Outline, SaveScreenshot, SaveState,
                              SetActiveView, Show, Text)
@@ -20,16 +21,6 @@ manifest_path, data_dir, out_dir = sys.argv[1:4]
 with open(manifest_path) as f:
     manifest = json.load(f)
 os.makedirs(out_dir, exist_ok=True)
-
-
-def drawn_pixels(png):
-    from vtkmodules.vtkIOImage import vtkPNGReader
-    from vtkmodules.util.numpy_support import vtk_to_numpy
-    r = vtkPNGReader()
-    r.SetFileName(png)
-    r.Update()
-    rgb = vtk_to_numpy(r.GetOutput().GetPointData().GetScalars())
-    return int((rgb != rgb[0]).any(axis=1).sum())
 
 
 def show(entry, view):

@@ -16,6 +16,7 @@ import json
 import os
 import sys
 
+from pvutil import drawn_pixels
 from paraview.simple import OpenDataFile, UpdatePipeline
 
 args = sys.argv[1:]
@@ -28,18 +29,6 @@ manifest_path = args[0]
 with open(manifest_path) as f:
     manifest = json.load(f)
 base = os.path.dirname(os.path.abspath(manifest_path))
-
-def drawn_pixels(png):
-    """Pixels of a rendered PNG that differ from its corner (background) pixel."""
-    from vtkmodules.vtkIOImage import vtkPNGReader
-    from vtkmodules.util.numpy_support import vtk_to_numpy
-
-    r = vtkPNGReader()
-    r.SetFileName(png)
-    r.Update()
-    rgb = vtk_to_numpy(r.GetOutput().GetPointData().GetScalars())
-    return int((rgb != rgb[0]).any(axis=1).sum())
-
 
 failures = []
 for entry in manifest:

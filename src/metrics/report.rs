@@ -407,7 +407,7 @@ pub fn table1(gen: &Path, gt: &Path) -> Result<Table1, ReportError> {
 }
 
 fn table1_dim<const D: usize>(g: &Patches, t: &Patches) -> Table1 {
-    use crate::points::upsample::loss::{patch_loss, LossTerms, LossWeights, Matching};
+    use crate::points::upsample::loss::{patch_loss, LossTerms, LossWeights};
     let (b, tt) = (g.y.shape()[0], g.y.shape()[1]);
     let frames = |p: &Patches, k: usize, n: usize| -> Vec<Vec<[f32; D]>> {
         (0..tt)
@@ -419,14 +419,7 @@ fn table1_dim<const D: usize>(g: &Patches, t: &Patches) -> Table1 {
             .collect()
     };
     // the training loss's terms, as `pc-upsample eval` reports them (one convention)
-    let w = LossWeights {
-        gamma: 0.0,
-        mu: 0.0,
-        nu: 0.0,
-        temporal: false,
-        mingling: false,
-        matching: Matching::Eval,
-    };
+    let w = LossWeights::evaluation();
     let norm = 1.0 / (t.y.shape()[2].max(1) as f64).powi(2);
     let mut out = Table1 {
         patches: b,

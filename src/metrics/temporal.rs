@@ -101,15 +101,8 @@ mod tests {
 
     #[test]
     fn table1_terms_vanish_for_equal_sequences_and_scale_with_a_velocity_offset() {
-        use crate::points::upsample::loss::{patch_loss, LossWeights, Matching};
-        let w = LossWeights {
-            gamma: 0.0,
-            mu: 0.0,
-            nu: 0.0,
-            temporal: false,
-            mingling: false,
-            matching: Matching::Eval,
-        };
+        use crate::points::upsample::loss::{patch_loss, LossWeights};
+        let w = LossWeights::evaluation();
         let terms = |gen: &[Vec<[f32; 2]>], gt: &[Vec<[f32; 2]>]| {
             let g: [&[[f32; 2]]; 3] = std::array::from_fn(|f| &gen[f + 1][..]);
             let t: [&[[f32; 2]]; 3] = std::array::from_fn(|f| &gt[f + 1][..]);

@@ -63,6 +63,20 @@ pub struct LossWeights {
     pub matching: Matching,
 }
 
+impl LossWeights {
+    /// For reporting Table 1 (no gradients taken): the exact EMD of `eval`, no weights.
+    pub fn evaluation() -> Self {
+        LossWeights {
+            gamma: 0.0,
+            mu: 0.0,
+            nu: 0.0,
+            temporal: false,
+            mingling: false,
+            matching: Matching::Eval,
+        }
+    }
+}
+
 /// Table 1's terms for one patch (or averaged over patches).
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LossTerms {
