@@ -6,7 +6,6 @@ use liquid::defo::learn::BetaGradient;
 use liquid::defo::run::RunError;
 use liquid::defo::train::{self, FitOptions};
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 const TOOL: &str = "defo-train";
 
@@ -354,16 +353,4 @@ fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn main() -> ExitCode {
-    let args = Args::parse();
-    cli::main(TOOL, || run(args))
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn cli_is_consistent() {
-        use clap::CommandFactory;
-        super::Args::command().debug_assert();
-    }
-}
+liquid::tool_main!(TOOL, Args, run);

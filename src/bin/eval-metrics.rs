@@ -6,7 +6,6 @@ use liquid::metrics::report;
 use serde::Serialize;
 use std::io::Write;
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 const TOOL: &str = "eval-metrics";
 
@@ -246,16 +245,4 @@ fn run(args: Args) -> anyhow::Result<()> {
     }
 }
 
-fn main() -> ExitCode {
-    let args = Args::parse();
-    cli::main(TOOL, || run(args))
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn cli_is_consistent() {
-        use clap::CommandFactory;
-        super::Args::command().debug_assert();
-    }
-}
+liquid::tool_main!(TOOL, Args, run);

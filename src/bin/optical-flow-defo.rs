@@ -5,7 +5,6 @@ use liquid::cli::{self, CommonArgs, VtkArgs};
 use liquid::defo::flow::FlowParams;
 use liquid::defo::run::{self as defo, ApplyOptions, FlowOptions, Method, RunError};
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 const TOOL: &str = "optical-flow-defo";
 
@@ -283,16 +282,4 @@ fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn main() -> ExitCode {
-    let args = Args::parse();
-    cli::main(TOOL, || run(args))
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn cli_is_consistent() {
-        use clap::CommandFactory;
-        super::Args::command().debug_assert();
-    }
-}
+liquid::tool_main!(TOOL, Args, run);

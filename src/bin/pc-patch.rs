@@ -4,7 +4,6 @@ use clap::{Parser, Subcommand};
 use liquid::cli::{self, CommonArgs, VtkArgs};
 use liquid::points::patch::run::{self as patch, DecomposeOptions, PairOptions, RunError};
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 const TOOL: &str = "pc-patch";
 
@@ -232,16 +231,4 @@ fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn main() -> ExitCode {
-    let args = Args::parse();
-    cli::main(TOOL, || run(args))
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn cli_is_consistent() {
-        use clap::CommandFactory;
-        super::Args::command().debug_assert();
-    }
-}
+liquid::tool_main!(TOOL, Args, run);

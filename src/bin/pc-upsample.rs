@@ -7,7 +7,6 @@ use liquid::points::upsample::loss::{LossTerms, Matching};
 use liquid::points::upsample::run::{self as up, FitOptions, RunError, RunOptions};
 use liquid::points::upsample::Variant;
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 const TOOL: &str = "pc-upsample";
 
@@ -407,17 +406,4 @@ fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn main() -> ExitCode {
-    liquid::nn::keep_freed_memory();
-    let args = Args::parse();
-    cli::main(TOOL, || run(args))
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn cli_is_consistent() {
-        use clap::CommandFactory;
-        super::Args::command().debug_assert();
-    }
-}
+liquid::tool_main!(TOOL, Args, run, before = liquid::nn::keep_freed_memory());

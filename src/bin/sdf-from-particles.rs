@@ -4,7 +4,6 @@ use clap::Parser;
 use liquid::cli::{self, CommonArgs, VtkArgs};
 use liquid::sdf::run::{self as sdfrun, RunError, SdfOptions};
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 const TOOL: &str = "sdf-from-particles";
 
@@ -141,16 +140,4 @@ fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn main() -> ExitCode {
-    let args = Args::parse();
-    cli::main(TOOL, || run(args))
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn cli_is_consistent() {
-        use clap::CommandFactory;
-        super::Args::command().debug_assert();
-    }
-}
+liquid::tool_main!(TOOL, Args, run);

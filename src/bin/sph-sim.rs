@@ -5,7 +5,6 @@ use clap::{Args as ClapArgs, Parser, Subcommand};
 use liquid::cli::{self, CommonArgs, VtkArgs};
 use liquid::sph::{self, sweep::Sweep, OutputOptions, Scene, SimOptions, StepStats};
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 const TOOL: &str = "sph-sim";
 
@@ -358,16 +357,4 @@ fn run(args: Args) -> anyhow::Result<()> {
     }
 }
 
-fn main() -> ExitCode {
-    let args = Args::parse();
-    cli::main(TOOL, || run(args))
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn cli_is_consistent() {
-        use clap::CommandFactory;
-        super::Args::command().debug_assert();
-    }
-}
+liquid::tool_main!(TOOL, Args, run);

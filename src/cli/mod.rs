@@ -189,6 +189,64 @@ pub fn is_quiet() -> bool {
     QUIET.load(Ordering::Relaxed)
 }
 
+/// Parses a tool's arguments and runs it through [`main`]. A usage error of the parser is one
+/// line, `tool: error: …`, with exit code 2 (help and version print as usual).
+pub fn main_with<A: clap::Parser>(
+    tool: &str,
+    run: impl FnOnce(A) -> anyhow::Result<()>,
+) -> ExitCode {
+    match A::try_parse() {
+        Ok(args) => main(tool, || run(args)),
+        Err(e) => parse_error(tool, e),
+    }
+}
+
+fn parse_error(tool: &str, e: clap::Error) -> ExitCode {
+    use clap::error::ErrorKind;
+    if matches!(
+        e.kind(),
+        ErrorKind::DisplayHelp
+            | ErrorKind::DisplayVersion
+            | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+    ) {
+        e.exit();
+    }
+    let text = e.render().to_string();
+    // the message and its details, without the usage block, tips and the pointer to --help
+    let parts: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .filter(|l| !l.is_empty() && !l.starts_with("tip:"))
+        .collect();
+    let msg = parts.join(" ");
+    let msg = msg.strip_prefix("error: ").unwrap_or(&msg);
+    eprintln!("{tool}: error: {msg} (see {tool} --help)");
+    ExitCode::from(2)
+}
+
+/// The `main` of a tool binary: parses `Args`, runs `run` through [`main_with`], and adds the
+/// unit test that checks the argument definitions (`clap`'s `debug_assert`).
+#[macro_export]
+macro_rules! tool_main {
+    ($tool:expr, $args:ty, $run:path $(, before = $before:expr)?) => {
+        fn main() -> std::process::ExitCode {
+            $($before;)?
+            $crate::cli::main_with::<$args>($tool, $run)
+        }
+
+        #[cfg(test)]
+        mod cli_tests {
+            use super::*;
+
+            #[test]
+            fn cli_is_consistent() {
+                <$args as clap::CommandFactory>::command().debug_assert();
+            }
+        }
+    };
+}
+
 /// Runs a tool's `run` and turns its result into the exit code: 0 on success or a broken pipe,
 /// 2 for a [`UsageError`], 1 for anything else, printed as `tool: error: …` on one line.
 pub fn main(tool: &str, run: impl FnOnce() -> anyhow::Result<()>) -> ExitCode {

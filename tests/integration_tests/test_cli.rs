@@ -241,3 +241,26 @@ fn dash_is_standard_input_and_output() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("-: standard input is empty"));
     assert!(!d.join("x.npz").exists());
 }
+
+/// The argument parser's errors are one line that names the tool, with exit code 2.
+#[test]
+fn parser_errors_are_one_line_naming_the_tool() {
+    let d = workdir("parse-errors");
+    for tool in TOOLS {
+        let out = run_tool(tool, &d, &["--no-such-flag"]);
+        assert_eq!(out.status.code(), Some(2), "{tool}");
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert_eq!(err.trim_end().lines().count(), 1, "{tool}: {err}");
+        assert!(
+            err.starts_with(&format!("{tool}: error: unexpected argument '--no-such-flag'")),
+            "{tool}: {err}"
+        );
+    }
+    let out = run_tool("sph-sim", &d, &["--scene", "drop-2d", "-o", "x", "--ply=bogus"]);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        err.trim_end().lines().count() == 1 && err.contains("[possible values: binary, ascii]"),
+        "{err}"
+    );
+}
