@@ -7,7 +7,7 @@
 use super::flow::{optical_flow, scaled_dims, FlowParams, LevelReport};
 use super::{align, apply_sequential, refine, DefoError, Deformer};
 use crate::grid::{AnyGrid, Grid};
-use crate::io::grid::{read_alpha, read_grid, write_grid, write_grid_vtk};
+use crate::io::grid::{read_alpha, read_grid, write_grid_st, write_grid_vtk_st};
 use crate::io::outputs::StagedDir;
 use crate::io::{self, IoError};
 use crate::metrics::sdf_l2;
@@ -107,15 +107,18 @@ fn vtk_stem(path: &Path) -> PathBuf {
     path.with_extension("")
 }
 
+/// Writes a grid (and its ParaView files for `vtk`); `st`: the last axis is time (as in the
+/// input it was made from).
 fn write_out<const D: usize>(
     path: &Path,
     g: &Grid<D>,
     alpha: Option<&[f64]>,
     vtk: Option<&str>,
+    st: bool,
 ) -> Result<(), RunError> {
-    write_grid(path, g, alpha)?;
+    write_grid_st(path, g, alpha, st)?;
     if let Some(name) = vtk {
-        write_grid_vtk(&vtk_stem(path), &AnyGrid::from_dim(g.clone()), name)?;
+        write_grid_vtk_st(&vtk_stem(path), &AnyGrid::from_dim(g.clone()), name, st)?;
     }
     Ok(())
 }
@@ -130,7 +133,7 @@ fn defo_dims<const D: usize>(sdf: &Grid<D>, res: Option<usize>) -> [usize; D] {
 /// `flow A B -o U`.
 pub fn flow(a: &Path, b: &Path, out: &Path, o: &FlowOptions) -> Result<FlowSummary, RunError> {
     let fa = read_grid(a)?;
-    crate::with_grid!(&fa.grid, g => flow_dim(g, a, b, out, o))
+    crate::with_grid!(&fa.grid, g => flow_dim(g, a, b, out, o, fa.time_axis))
 }
 
 fn flow_dim<const D: usize>(
@@ -139,6 +142,7 @@ fn flow_dim<const D: usize>(
     b: &Path,
     out: &Path,
     o: &FlowOptions,
+    st: bool,
 ) -> Result<FlowSummary, RunError> {
     let (gb, _) = read_dim::<D>(b, a)?;
     let what = format!("{} -> {}", a.display(), b.display());
@@ -148,7 +152,7 @@ fn flow_dim<const D: usize>(
     let w = Some(o.tanh_width);
     let loss_before = sdf_l2(ga, &gb, w);
     let loss_after = sdf_l2(&super::advect_sdf(ga, &u, 1.0), &gb, w);
-    write_out(out, &u, None, o.vtk.then_some("u"))?;
+    write_out(out, &u, None, o.vtk.then_some("u"), st)?;
     Ok(FlowSummary {
         sdf_dims: ga.dims().to_vec(),
         defo_dims: u.dims().to_vec(),
@@ -267,7 +271,7 @@ pub fn endpoints(
     }
     let f = read_grid(psi0)?;
     let staged = StagedDir::create(out_dir)?;
-    let mut s = crate::with_grid!(&f.grid, g => endpoints_dim(g, psi0, targets, staged.path(), o))?;
+    let mut s = crate::with_grid!(&f.grid, g => endpoints_dim(g, psi0, targets, staged.path(), o, f.time_axis))?;
     s.files = s.files.iter().map(|p| staged.rebase(p)).collect();
     staged.commit(is_set_file)?;
     Ok(s)
@@ -326,6 +330,7 @@ fn endpoints_dim<const D: usize>(
     targets: &[PathBuf],
     out_dir: &Path,
     o: &FlowOptions,
+    st: bool,
 ) -> Result<EndpointSummary, RunError> {
     let tg: Vec<Grid<D>> = targets
         .iter()
@@ -355,12 +360,13 @@ fn endpoints_dim<const D: usize>(
         report_step(i + 1, tp, &loss);
         let name = format!("u_{}.npz", i + 1);
         let path = out_dir.join(&name);
-        write_out(&path, &u, None, o.vtk.then_some("u"))?;
+        write_out(&path, &u, None, o.vtk.then_some("u"), st)?;
         write_out(
             &out_dir.join(format!("psi_{}.npz", i + 1)),
             &next,
             None,
             o.vtk.then_some("sdf"),
+            st,
         )?;
         names.push(name);
         files.push(path);
@@ -455,6 +461,7 @@ fn align_dim<const D: usize>(
     vtk: bool,
 ) -> Result<Vec<PathBuf>, RunError> {
     let (set, us) = read_set::<D>(dir, END_POINT, "the output of 'endpoints'")?;
+    let st = read_grid(&dir.join(&set.files[0]))?.time_axis;
     let aligned = align(&us).map_err(at(dir.display()))?;
     let staged = StagedDir::create(out_dir)?;
     let out_dir = staged.path();
@@ -463,7 +470,7 @@ fn align_dim<const D: usize>(
     for (i, u) in aligned.iter().enumerate() {
         let name = format!("ustar_{}.npz", i + 1);
         let p = out_dir.join(&name);
-        write_out(&p, u, None, vtk.then_some("ustar"))?;
+        write_out(&p, u, None, vtk.then_some("ustar"), st)?;
         names.push(name);
         paths.push(p);
     }
@@ -514,7 +521,7 @@ pub fn apply(
     o: &ApplyOptions,
 ) -> Result<ApplySummary, RunError> {
     let f = read_grid(psi0)?;
-    crate::with_grid!(&f.grid, g => apply_dim(g, psi0, set, out, o))
+    crate::with_grid!(&f.grid, g => apply_dim(g, psi0, set, out, o, f.time_axis))
 }
 
 fn apply_dim<const D: usize>(
@@ -523,6 +530,7 @@ fn apply_dim<const D: usize>(
     dir: &Path,
     out: &Path,
     o: &ApplyOptions,
+    st: bool,
 ) -> Result<ApplySummary, RunError> {
     let w = match &o.refine {
         Some(p) => Some(read_dim::<D>(p, psi0_path)?.0),
@@ -552,9 +560,9 @@ fn apply_dim<const D: usize>(
     if let Some(p) = &o.save_vfin {
         let v =
             vfin.ok_or_else(|| RunError::Usage("--save-vfin needs the aligned method".into()))?;
-        write_out(p, &v, None, o.vtk.then_some("v_fin"))?;
+        write_out(p, &v, None, o.vtk.then_some("v_fin"), st)?;
     }
-    write_out(out, &result, None, o.vtk.then_some("sdf"))?;
+    write_out(out, &result, None, o.vtk.then_some("sdf"), st)?;
     Ok(ApplySummary {
         dims: result.dims().to_vec(),
         deformations: n,

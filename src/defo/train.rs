@@ -10,7 +10,7 @@ use super::nets::{DefoInference, DefoNet, NetConfig, ParamNet};
 use super::run::{read_aligned, read_dim, RunError};
 use super::{refine_into, Deformer};
 use crate::grid::{AnyGrid, Grid};
-use crate::io::grid::{read_grid, write_grid, write_grid_vtk};
+use crate::io::grid::{read_grid, write_grid, write_grid_st, write_grid_vtk_st};
 use crate::io::outputs::StagedDir;
 use crate::io::{self, IoError};
 use crate::spatial::{shuffled, SplitMix64};
@@ -743,6 +743,8 @@ fn generate_dim<const D: usize>(
     mesh: bool,
 ) -> Result<f64, RunError> {
     let mut m = Model::<D>::load(dir)?;
+    // a 2D+t model generates 2D+t grids (as its ψ0 is)
+    let st = read_grid(&dir.join(&m.json.psi0))?.time_axis;
     for a in alphas {
         check_alpha(a, m.json.net.n).map_err(RunError::Usage)?;
     }
@@ -758,15 +760,16 @@ fn generate_dim<const D: usize>(
         let clock = std::time::Instant::now();
         let g = m.generate(&af)?;
         seconds += clock.elapsed().as_secs_f64();
-        write_grid(out, g, Some(a))?;
+        write_grid_st(out, g, Some(a), st)?;
         if mesh || vtk {
             let any = AnyGrid::from_dim(g.clone());
             if mesh {
-                let s = crate::sdf::mesh::surfaces(&any).map_err(|m| IoError::format(out, m))?;
+                let s =
+                    crate::sdf::mesh::surfaces(&any, st).map_err(|m| IoError::format(out, m))?;
                 io::grid::write_surface_vtk(&out.with_extension(""), &s)?;
             }
             if vtk {
-                write_grid_vtk(&out.with_extension(""), &any, "sdf")?;
+                write_grid_vtk_st(&out.with_extension(""), &any, "sdf", st)?;
             }
         }
     }

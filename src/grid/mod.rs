@@ -422,37 +422,51 @@ impl<const D: usize> Grid<D> {
     }
 }
 
+/// The slice of a space-time grid `g` (time the last axis) at time node `k`, a grid of the `E =
+/// D − 1` spatial axes: one grid, or for D-component vectors the spatial (D−1)-vector and the
+/// time component.
+fn time_slice_of<const D: usize, const E: usize>(g: &Grid<D>, k: usize) -> Vec<Grid<E>> {
+    assert_eq!(E + 1, D, "a slice drops the time axis");
+    let dims = g.dims();
+    let nc = g.ncomp();
+    let n: usize = dims[..E].iter().product();
+    let block = &g.data()[k * n * nc..(k + 1) * n * nc];
+    let (o, h) = (g.origin(), g.spacing());
+    let make = |nc: usize, data: Vec<f32>| {
+        Grid::from_vec(
+            std::array::from_fn(|a| dims[a]),
+            std::array::from_fn(|a| o[a]),
+            std::array::from_fn(|a| h[a]),
+            nc,
+            data,
+        )
+        .expect("slice of a valid grid")
+    };
+    if nc == D {
+        let spatial = block
+            .chunks_exact(D)
+            .flat_map(|c| c[..E].to_vec())
+            .collect();
+        let temporal = block.chunks_exact(D).map(|c| c[E]).collect();
+        vec![make(E, spatial), make(1, temporal)]
+    } else {
+        vec![make(nc, block.to_vec())]
+    }
+}
+
 impl Grid<4> {
-    /// The 3D slice of a 4D grid at time node `k`: one grid, or for 4-component vectors the
-    /// spatial 3-vector and the time component.
+    /// The 3D slice at time node `k`: one grid, or for 4-component vectors the spatial 3-vector
+    /// and the time component.
     pub fn time_slice(&self, k: usize) -> Vec<Grid<3>> {
-        let g = self;
-        let [nx, ny, nz, _] = g.dims();
-        let nc = g.ncomp();
-        let n3 = nx * ny * nz;
-        let block = &g.data()[k * n3 * nc..(k + 1) * n3 * nc];
-        let o = g.origin();
-        let h = g.spacing();
-        let make = |nc: usize, data: Vec<f32>| {
-            Grid::from_vec(
-                [nx, ny, nz],
-                [o[0], o[1], o[2]],
-                [h[0], h[1], h[2]],
-                nc,
-                data,
-            )
-            .expect("slice of a valid grid")
-        };
-        if nc == 4 {
-            let spatial = block
-                .chunks_exact(4)
-                .flat_map(|c| [c[0], c[1], c[2]])
-                .collect();
-            let temporal = block.chunks_exact(4).map(|c| c[3]).collect();
-            vec![make(3, spatial), make(1, temporal)]
-        } else {
-            vec![make(nc, block.to_vec())]
-        }
+        time_slice_of(self, k)
+    }
+}
+
+impl Grid<3> {
+    /// The 2D slice at node `k` of the last axis, for a 2D+t space-time grid: one grid, or for
+    /// 3-component vectors the spatial 2-vector and the time component.
+    pub fn time_slice(&self, k: usize) -> Vec<Grid<2>> {
+        time_slice_of(self, k)
     }
 }
 

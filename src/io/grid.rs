@@ -15,6 +15,9 @@ pub struct GridFile {
     pub grid: AnyGrid,
     /// The normalised parameters α of the simulation it came from, if recorded.
     pub alpha: Option<Vec<f64>>,
+    /// The last axis is time (always for 4D grids; for 3D grids a 2D+t space-time SDF, marked
+    /// by the optional array `time_axis` = [1]).
+    pub time_axis: bool,
 }
 
 /// Reads a grid NPZ, checking that `values`, `origin` and `spacing` agree.
@@ -56,12 +59,18 @@ pub fn read_grid(path: &Path) -> Result<GridFile> {
     };
     let origin = super::npy::into_flat(origin);
     let spacing = super::npy::into_flat(spacing);
+    let time_axis = d == 4
+        || (z.has("time_axis") && z.read_i64("time_axis")?.iter().next().copied() == Some(1));
     let grid = match d {
         2 => AnyGrid::D2(grid_from_values::<2>(path, &origin, &spacing, values)?),
         3 => AnyGrid::D3(grid_from_values::<3>(path, &origin, &spacing, values)?),
         _ => AnyGrid::D4(grid_from_values::<4>(path, &origin, &spacing, values)?),
     };
-    Ok(GridFile { grid, alpha })
+    Ok(GridFile {
+        grid,
+        alpha,
+        time_axis,
+    })
 }
 
 fn grid_from_values<const D: usize>(
@@ -111,6 +120,16 @@ pub fn read_alpha(path: &Path) -> Result<Option<Vec<f64>>> {
 
 /// Writes a grid NPZ atomically.
 pub fn write_grid<const D: usize>(path: &Path, g: &Grid<D>, alpha: Option<&[f64]>) -> Result<()> {
+    write_grid_st(path, g, alpha, false)
+}
+
+/// [`write_grid`], marking a 2D+t grid's last axis as time (`time_axis` = [1]) with `time_axis`.
+pub fn write_grid_st<const D: usize>(
+    path: &Path,
+    g: &Grid<D>,
+    alpha: Option<&[f64]>,
+    time_axis: bool,
+) -> Result<()> {
     let mut shape: Vec<usize> = g.dims().iter().rev().copied().collect();
     if g.ncomp() > 1 {
         shape.push(g.ncomp());
@@ -122,6 +141,9 @@ pub fn write_grid<const D: usize>(path: &Path, g: &Grid<D>, alpha: Option<&[f64]
     z.add_f64("spacing", &Array1::from(g.spacing().to_vec()))?;
     if let Some(a) = alpha {
         z.add_f64("alpha", &Array1::from(a.to_vec()))?;
+    }
+    if time_axis && D == 3 {
+        z.add_i64("time_axis", &Array1::from(vec![1i64]))?;
     }
     z.finish()
 }
@@ -138,7 +160,33 @@ fn with_suffix(stem: &Path, suffix: &str) -> PathBuf {
 /// time node, at time `origin_t + k·spacing_t`) plus `stem.pvd`. For 4D vector grids the
 /// spatial components form `name` and the time component becomes `name_t`.
 pub fn write_grid_vtk(stem: &Path, grid: &AnyGrid, name: &str) -> Result<PathBuf> {
+    write_grid_vtk_st(stem, grid, name, false)
+}
+
+/// [`write_grid_vtk`]; a 2D+t grid (`time_axis`, 3D) becomes `stem_t00000.vti`, … (one 2D slice
+/// per time node) plus `stem.pvd`, as 4D grids do, instead of one 3D `.vti` with time as z.
+pub fn write_grid_vtk_st(
+    stem: &Path,
+    grid: &AnyGrid,
+    name: &str,
+    time_axis: bool,
+) -> Result<PathBuf> {
     let with_ext = |ext: &str| with_suffix(stem, ext);
+    if let (AnyGrid::D3(g), true) = (grid, time_axis) {
+        let mut entries = Vec::new();
+        for k in 0..g.dims()[2] {
+            let p = with_ext(&format!("_t{k:05}.vti"));
+            match g.time_slice(k).as_slice() {
+                [s] => super::vtk::write_grid_vti(&p, s, name)?,
+                [s, t] => super::vtk::write_grid_vti_pair(&p, s, name, t, &format!("{name}_t"))?,
+                _ => unreachable!(),
+            }
+            entries.push((g.origin()[2] + k as f64 * g.spacing()[2], p));
+        }
+        let pvd = with_ext(".pvd");
+        super::vtk::write_pvd(&pvd, &entries)?;
+        return Ok(pvd);
+    }
     match grid {
         AnyGrid::D2(g) => {
             let p = with_ext(".vti");

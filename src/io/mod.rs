@@ -475,7 +475,7 @@ mod tests {
             (r - 0.3 - 0.1 * (p[3] + 0.6)) as f32
         })
         .unwrap();
-        let s = crate::sdf::mesh::surfaces(&AnyGrid::D4(g.clone())).unwrap();
+        let s = crate::sdf::mesh::surfaces(&AnyGrid::D4(g.clone()), true).unwrap();
         let pvd = grid::write_surface_vtk(&d.join("s"), &s).unwrap();
         assert_eq!(pvd, d.join("s_surface.pvd"));
         let entries = vtk::read_pvd(&pvd).unwrap();
@@ -492,7 +492,7 @@ mod tests {
         assert!(sizes[0] < sizes[1] && sizes[1] < sizes[2], "{sizes:?}");
         // a vector grid has no surface
         let u = Grid::<3>::zeros([4, 4, 4], [0.0; 3], [0.1; 3], 3).unwrap();
-        let e = crate::sdf::mesh::surfaces(&AnyGrid::D3(u)).unwrap_err();
+        let e = crate::sdf::mesh::surfaces(&AnyGrid::D3(u), false).unwrap_err();
         assert!(e.contains("scalar grid"), "{e}");
         assert!(!d.join("u_surface.vtp").exists());
     }

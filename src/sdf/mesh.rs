@@ -167,8 +167,9 @@ impl Mesh {
 }
 
 /// The zero level set of a scalar grid for viewing: one mesh of a 2D or 3D grid, or one per
-/// time node of a 4D grid (times `origin_t + k·spacing_t`).
-pub fn surfaces(grid: &crate::grid::AnyGrid) -> Result<Surfaces, String> {
+/// time node of a 4D grid or of a 2D+t grid (`time_axis`, 3D: contour lines per time node), at
+/// times `origin_t + k·spacing_t`.
+pub fn surfaces(grid: &crate::grid::AnyGrid, time_axis: bool) -> Result<Surfaces, String> {
     use crate::grid::AnyGrid;
     let nc = crate::with_grid!(grid, g => g.ncomp());
     if nc != 1 {
@@ -181,6 +182,19 @@ pub fn surfaces(grid: &crate::grid::AnyGrid) -> Result<Surfaces, String> {
             meshes: vec![zero_level_set(g)],
             times: None,
         },
+        AnyGrid::D3(g) if time_axis => {
+            let n = g.dims()[2];
+            Surfaces {
+                meshes: (0..n)
+                    .map(|k| zero_level_set(&g.time_slice(k).remove(0)))
+                    .collect(),
+                times: Some(
+                    (0..n)
+                        .map(|k| g.origin()[2] + k as f64 * g.spacing()[2])
+                        .collect(),
+                ),
+            }
+        }
         AnyGrid::D3(g) => Surfaces {
             meshes: vec![zero_level_set(g)],
             times: None,

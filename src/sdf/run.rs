@@ -151,16 +151,23 @@ fn vtk_stem(out: &Path) -> PathBuf {
     out.with_extension("")
 }
 
+/// Writes a grid (and with `vtk` its ParaView files); `time_axis`: a space-time grid.
 fn write_any(
     out: &Path,
     g: AnyGrid,
     alpha: Option<&[f64]>,
     vtk: bool,
+    time_axis: bool,
 ) -> Result<Vec<PathBuf>, RunError> {
-    crate::with_grid!(&g, x => io::grid::write_grid(out, x, alpha))?;
+    crate::with_grid!(&g, x => io::grid::write_grid_st(out, x, alpha, time_axis))?;
     let mut files = vec![out.to_path_buf()];
     if vtk {
-        files.push(io::grid::write_grid_vtk(&vtk_stem(out), &g, "phi")?);
+        files.push(io::grid::write_grid_vtk_st(
+            &vtk_stem(out),
+            &g,
+            "phi",
+            time_axis,
+        )?);
     }
     Ok(files)
 }
@@ -285,6 +292,7 @@ fn frame_to_file<const D: usize>(
         any,
         meta.and_then(|m| m.alpha.as_deref()),
         opts.vtk,
+        false,
     )?);
     Ok((dims, files))
 }
@@ -342,7 +350,7 @@ fn sequence_dim<const D: usize, const E: usize>(
         }
         let dims = g.dims().to_vec();
         let any = AnyGrid::from_dim(g);
-        let files = write_any(out, any, meta.alpha.as_deref(), opts.vtk)?;
+        let files = write_any(out, any, meta.alpha.as_deref(), opts.vtk, true)?;
         return Ok(Summary {
             grids: 1,
             dims,
@@ -358,7 +366,7 @@ fn sequence_dim<const D: usize, const E: usize>(
         dims = g.dims().to_vec();
         let path = out.join(format!("sdf_{k:05}.npz"));
         let any = AnyGrid::from_dim(g);
-        let files = write_any(&path, any, meta.alpha.as_deref(), opts.vtk)?;
+        let files = write_any(&path, any, meta.alpha.as_deref(), opts.vtk, false)?;
         if opts.vtk {
             pvd.push((k as f64 * meta.dt_frame, files[1].clone()));
         }

@@ -252,11 +252,17 @@ fn parser_errors_are_one_line_naming_the_tool() {
         let err = String::from_utf8_lossy(&out.stderr).to_string();
         assert_eq!(err.trim_end().lines().count(), 1, "{tool}: {err}");
         assert!(
-            err.starts_with(&format!("{tool}: error: unexpected argument '--no-such-flag'")),
+            err.starts_with(&format!(
+                "{tool}: error: unexpected argument '--no-such-flag'"
+            )),
             "{tool}: {err}"
         );
     }
-    let out = run_tool("sph-sim", &d, &["--scene", "drop-2d", "-o", "x", "--ply=bogus"]);
+    let out = run_tool(
+        "sph-sim",
+        &d,
+        &["--scene", "drop-2d", "-o", "x", "--ply=bogus"],
+    );
     let err = String::from_utf8_lossy(&out.stderr).to_string();
     assert_eq!(out.status.code(), Some(2));
     assert!(

@@ -380,3 +380,82 @@ fn ok_quiet(out: &std::process::Output) {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// A 2D+t SDF (a stacked 2D sequence) is marked as space-time in its NPZ and written for
+/// ParaView as a series of 2D slices (not one 3D image with time as z), and so are the
+/// deformations and surfaces derived from it.
+#[test]
+fn space_time_grids_of_2d_runs_are_series_of_2d_slices() {
+    let d = workdir("ofd-2dt");
+    std::fs::write(
+        d.join("sweep.json"),
+        r#"{"scene": "drop-2d", "spacing": 0.03, "duration": 0.3, "fps": 20,
+            "params": [{"name": "drop_x", "steps": 2}, {"name": "drop_size", "steps": 2, "range": [1, 0]}]}"#,
+    )
+    .unwrap();
+    for i in ["0", "1", "2", "3"] {
+        let o = run_tool(
+            "sph-sim",
+            &d,
+            &["sweep", "sweep.json", "--index", i, "-o", "runs", "-q"],
+        );
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let o = run_tool(
+        "sdf-from-particles",
+        &d,
+        &[
+            "runs", "--stack", "--res", "24", "-o", "sdfs", "--vtk", "-q",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let f = read_grid(&d.join("sdfs/run_00000.npz")).unwrap();
+    assert!(f.time_axis);
+    let liquid::grid::AnyGrid::D3(g) = &f.grid else {
+        panic!("2D+t is a 3D grid")
+    };
+    let nt = g.dims()[2];
+    let check_series = |pvd: &str| {
+        let entries = liquid::io::vtk::read_pvd(&d.join(pvd)).unwrap();
+        assert_eq!(entries.len(), nt, "{pvd}");
+        for (k, (t, vti)) in entries.iter().enumerate() {
+            assert!((t - (g.origin()[2] + k as f64 * g.spacing()[2])).abs() < 1e-9);
+            let v = liquid::io::vtk::read_vti(vti).unwrap();
+            assert_eq!(v.dims, [g.dims()[0], g.dims()[1], 1], "{pvd}: a 2D slice");
+        }
+    };
+    check_series("sdfs/run_00000.pvd");
+    let o = run_tool(
+        "optical-flow-defo",
+        &d,
+        &[
+            "endpoints",
+            "--corners-from",
+            "sdfs",
+            "-o",
+            "defos",
+            "--res",
+            "13",
+            "--vtk",
+            "-q",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(read_grid(&d.join("defos/psi_1.npz")).unwrap().time_axis);
+    check_series("defos/psi_1.pvd");
+    // a plain 3D grid stays one image
+    let o = run_tool(
+        "sdf-from-particles",
+        &d,
+        &[
+            "runs/run_00000/frame_00002.npz",
+            "-o",
+            "one.npz",
+            "--vtk",
+            "-q",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!read_grid(&d.join("one.npz")).unwrap().time_axis);
+    assert!(d.join("one.vti").is_file());
+}
