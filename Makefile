@@ -164,9 +164,9 @@ demo: demo-data
 	@$(BIN)/eval-metrics sdf $(OUT)/defo2d-beta11.npz $(OUT)/sdf2d/run_00015/sdf_00010.npz --baseline $(OUT)/sdf2d/run_00000/sdf_00010.npz | sed 's/^/  /'
 	@echo "make demo: paper A's fig. 4 ablation (defo-train eval; $(OUT)/eval2d.txt):"; sed 's/^/  /' $(OUT)/eval2d.txt
 	@echo "  (paper A, Liquid 2D: parameter network 59.4%, full 26.6%; make paper-a-2d runs a 20 x 20 sweep)"
-	@echo "  what it shows: the networks more than halve the undeformed loss; PCA wins at this scale because it"
-	@echo "  projects each held-out SDF onto a basis of only 13 training SDFs (it sees the answer); on"
-	@echo "  make paper-a-2d's 400 runs the full method beats PCA (BENCHMARKS.md, fig. 4)"
+	@echo "  what it shows: the deformation network takes the loss well below the parameter network's alone;"
+	@echo "  PCA wins at this scale because it projects each held-out SDF onto a basis of only 13 training SDFs"
+	@echo "  (it sees the answer); on make paper-a-2d's 400 runs the full method beats PCA (BENCHMARKS.md, fig. 4)"
 	@echo "make demo: paper B's training pairs ($(OUT)/pairs3d.npz, held out: pairs3d-test.npz) and patch decomposition:"
 	@python3 -c "import numpy as np; z = np.load('$(OUT)/pairs3d.npz'); print('  %d pairs, x %s, y %s, mean k %.1f, mean n %.1f' % (len(z['radius']), z['x'].shape, z['y'].shape, z['k'].mean(), z['n'].mean()))"
 	@python3 -c "import json; m = json.load(open('$(OUT)/patches3d/patches.json')); print('  %d frames decomposed, patch radius %.4f' % (len(m['frames']), m['radius']))"
