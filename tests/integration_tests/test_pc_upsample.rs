@@ -669,3 +669,51 @@ fn latent_codes_follow_particles_and_ignore_a_translation() {
     );
     assert!(!d.join("x.npy").exists());
 }
+
+/// Non-finite hyper-parameters are refused before training (they used to hang the EMD), and a
+/// model whose weights or model.json hold unusable numbers is refused on loading, naming the
+/// file (a NaN weight used to hang `eval`).
+#[test]
+fn non_finite_settings_and_models_are_refused() {
+    let d = workdir("pcu-nonfinite");
+    setup_model(&d);
+    let u = |a: &[&str]| run_tool("pc-upsample", &d, a);
+    for (flag, v) in [
+        ("--gamma", "nan"),
+        ("--mu", "-1"),
+        ("--nu", "inf"),
+        ("--lr", "inf"),
+        ("--decay", "nan"),
+    ] {
+        let out = u(&["fit", "pairs.npz", "-o", "m", &format!("{flag}={v}")]);
+        assert_eq!(out.status.code(), Some(2), "{flag} {v}");
+        assert!(!d.join("m").exists());
+    }
+    // a NaN weight
+    std::fs::create_dir_all(d.join("bad")).unwrap();
+    std::fs::copy(d.join("model/model.json"), d.join("bad/model.json")).unwrap();
+    let mut w = std::fs::read(d.join("model/model.safetensors")).unwrap();
+    let header = u64::from_le_bytes(w[..8].try_into().unwrap()) as usize;
+    w[8 + header..12 + header].copy_from_slice(&f32::NAN.to_le_bytes());
+    std::fs::write(d.join("bad/model.safetensors"), &w).unwrap();
+    fails(
+        &u(&["eval", "--model", "bad", "pairs.npz"]),
+        1,
+        "bad/model.safetensors: weight",
+    );
+    // model.json with dt 0
+    let mut j: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("model/model.json")).unwrap()).unwrap();
+    j["dt"] = serde_json::json!(0.0);
+    std::fs::write(d.join("bad/model.json"), j.to_string()).unwrap();
+    std::fs::copy(
+        d.join("model/model.safetensors"),
+        d.join("bad/model.safetensors"),
+    )
+    .unwrap();
+    fails(
+        &u(&["eval", "--model", "bad", "pairs.npz"]),
+        1,
+        "bad/model.json: 'dt' is 0",
+    );
+}

@@ -36,10 +36,46 @@ pub enum RunError {
     Usage(String),
     #[error("{0}: {1}")]
     Network(String, candle_core::Error),
+    /// The work itself failed (e.g. a training whose loss went non-finite).
+    #[error("{0}")]
+    Failed(String),
 }
 
 fn nn_err(what: &str) -> impl Fn(candle_core::Error) -> RunError + '_ {
     move |e| RunError::Network(what.to_string(), e)
+}
+
+impl ModelJson {
+    /// Values a model cannot work with: non-finite or negative loss weights, a learning rate,
+    /// radius or frame time that is not a positive number.
+    pub fn check(&self) -> Result<(), String> {
+        let w = &self.loss;
+        for (name, v) in [
+            ("loss.gamma", w.gamma),
+            ("loss.mu", w.mu),
+            ("loss.nu", w.nu),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("'{name}' is {v}, expected a finite number >= 0"));
+            }
+        }
+        for (name, v) in [
+            ("radius", self.radius as f64),
+            ("dt", self.dt as f64),
+            ("lr", self.lr),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("'{name}' is {v}, expected a positive number"));
+            }
+        }
+        if !(self.decay.is_finite() && self.decay >= 0.0) {
+            return Err(format!(
+                "'decay' is {}, expected a finite number >= 0",
+                self.decay
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// One epoch's record in `model.json`.
@@ -98,8 +134,28 @@ impl Model {
             .into());
         }
         json.net.validate().map_err(|e| IoError::format(&mj, e))?;
+        json.check().map_err(|e| IoError::format(&mj, e))?;
         let mut m = Model::new(json)?;
-        io::load_weights(&mut m.varmap, &dir.join(MODEL_WEIGHTS))?;
+        let wpath = dir.join(MODEL_WEIGHTS);
+        io::load_weights(&mut m.varmap, &wpath)?;
+        // a non-finite weight would make every later number NaN (and the EMD loop on NaN points)
+        let vars = m.varmap.data().lock().expect("varmap lock").clone();
+        let mut names: Vec<&String> = vars.keys().collect();
+        names.sort();
+        for name in names {
+            let v: Vec<f32> = vars[name]
+                .as_tensor()
+                .flatten_all()
+                .and_then(|t| t.to_vec1())
+                .map_err(nn_err("reading the weights"))?;
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(IoError::format(
+                    &wpath,
+                    format!("weight '{name}' holds NaN or infinity: the model is unusable"),
+                )
+                .into());
+            }
+        }
         Ok(m)
     }
 
@@ -425,10 +481,21 @@ pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunEr
             "--epochs and --batch must be positive".into(),
         ));
     }
-    if !(o.lr > 0.0) || !(o.decay >= 0.0) || !(o.width_scale > 0.0) || o.factor == Some(0) {
+    let finite_nonneg = |v: Option<f32>| v.is_none_or(|x| x.is_finite() && x >= 0.0);
+    if !(o.lr > 0.0 && o.lr.is_finite())
+        || !(o.decay >= 0.0 && o.decay.is_finite())
+        || !(o.width_scale > 0.0 && o.width_scale.is_finite())
+        || o.factor == Some(0)
+    {
         return Err(RunError::Usage(
-            "--lr and --width-scale must be positive, --decay non-negative, --factor at least 1"
+            "--lr and --width-scale must be positive numbers, --decay a non-negative one, \
+             --factor at least 1"
                 .into(),
+        ));
+    }
+    if !(finite_nonneg(o.gamma) && finite_nonneg(o.mu) && finite_nonneg(Some(o.nu))) {
+        return Err(RunError::Usage(
+            "--gamma, --mu and --nu must be finite numbers >= 0".into(),
         ));
     }
     let pb = read_patch_batch(pairs)?;
@@ -488,6 +555,22 @@ pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunEr
             }
             let t = trainer.step(&mut model, &pb, chunk)?;
             let mean = LossTerms::mean(&t);
+            if !mean.total.is_finite() {
+                bar.finish_and_clear();
+                let kept = match model.json.history.last() {
+                    Some(e) => format!(
+                        "{} keeps the checkpoint of epoch {}",
+                        out.display(),
+                        e.epoch
+                    ),
+                    None => "no checkpoint was written".to_string(),
+                };
+                return Err(RunError::Failed(format!(
+                    "training diverged at epoch {epoch}, step {}: the loss is {} ({kept}); \
+                     lower --lr",
+                    model.json.steps, mean.total
+                )));
+            }
             bar.set_message(format!(
                 "epoch {epoch} L {:.4} (L_S {:.4} L_EV {:.2e} L_EA {:.2e} L_M {:.2})",
                 mean.total, mean.l_s, mean.l_ev, mean.l_ea, mean.l_m
