@@ -353,12 +353,15 @@ fn fit_dim<const D: usize>(
 ) -> Result<FitSummary, RunError> {
     let clock = std::time::Instant::now();
     if o.batch == 0
-        || !(o.lr > 0.0)
+        || !(o.lr > 0.0 && o.lr.is_finite())
+        || !(o.gamma1 >= 0.0 && o.gamma1.is_finite())
         || o.channels.is_empty()
         || !(0.0..1.0).contains(&o.val_fraction)
     {
         return Err(RunError::Usage(
-            "--batch ≥ 1, --lr > 0, --channels non-empty and --val-fraction in [0, 1)".into(),
+            "--batch ≥ 1, --lr a positive number, --gamma1 a finite number ≥ 0, --channels \
+             non-empty and --val-fraction in [0, 1)"
+                .into(),
         ));
     }
     let us = read_aligned::<D>(aligned)?;
@@ -619,6 +622,21 @@ fn after_step<const D: usize>(
     val: Option<&Samples<D>>,
     out: &Path,
 ) -> Result<(), RunError> {
+    if let Some(bad) = losses.last().filter(|l| !l.is_finite()) {
+        let kept = if out.join(MODEL_JSON).is_file() {
+            format!("{} keeps its last checkpoint", out.display())
+        } else {
+            "no checkpoint was written".into()
+        };
+        return Err(RunError::Network(format!(
+            "training diverged at step {step} of the {} network: the loss is {bad} ({kept}); \
+             lower --lr",
+            match stage {
+                Stage::Param => "parameter",
+                Stage::Defo => "deformation",
+            }
+        )));
+    }
     if step.is_multiple_of(o.val_every.max(1)) || step == last {
         let width = model.json.tanh_width as f32;
         let val_loss = match (val, stage) {

@@ -251,3 +251,54 @@ fn synthetic_sweep_fit_generate_eval() {
     );
     assert!(!d.join("x.npz").exists());
 }
+
+/// A training whose loss turns non-finite stops with an error and writes no model with nulls
+/// (it used to exit 0 with a model.json that could not be loaded); non-finite settings are
+/// usage errors.
+#[test]
+fn a_diverging_training_stops_with_an_error() {
+    let d = workdir("dt-diverge");
+    write_sweep(&d.join("sdfs"));
+    ok(&run_tool(
+        "optical-flow-defo",
+        &d,
+        &[
+            "endpoints",
+            "--corners-from",
+            "sdfs",
+            "-o",
+            "defos",
+            "--res",
+            "24",
+            "-q",
+        ],
+    ));
+    ok(&run_tool(
+        "optical-flow-defo",
+        &d,
+        &["align", "defos", "-o", "aligned", "-q"],
+    ));
+    let fit = |extra: &[&str]| {
+        let mut a = vec![
+            "fit",
+            "sdfs",
+            "--psi0",
+            "sdfs/sdf_000.npz",
+            "--aligned",
+            "aligned",
+            "-o",
+            "model",
+            "--steps-param",
+            "40",
+            "--steps-defo",
+            "20",
+            "-q",
+        ];
+        a.extend_from_slice(extra);
+        run_tool("defo-train", &d, &a)
+    };
+    fails(&fit(&["--lr", "1e6"]), 1, "training diverged at step");
+    assert!(!d.join("model/model.json").exists());
+    fails(&fit(&["--gamma1", "nan"]), 2, "--gamma1 a finite number");
+    fails(&fit(&["--lr", "inf"]), 2, "--lr a positive number");
+}
