@@ -482,11 +482,13 @@ pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunEr
         ));
     }
     let finite_nonneg = |v: Option<f32>| v.is_none_or(|x| x.is_finite() && x >= 0.0);
-    if !(o.lr > 0.0 && o.lr.is_finite())
-        || !(o.decay >= 0.0 && o.decay.is_finite())
-        || !(o.width_scale > 0.0 && o.width_scale.is_finite())
-        || o.factor == Some(0)
-    {
+    let positive = |v: f64| v > 0.0 && v.is_finite();
+    let settings_ok = positive(o.lr)
+        && o.decay >= 0.0
+        && o.decay.is_finite()
+        && positive(o.width_scale as f64)
+        && o.factor != Some(0);
+    if !settings_ok {
         return Err(RunError::Usage(
             "--lr and --width-scale must be positive numbers, --decay a non-negative one, \
              --factor at least 1"
