@@ -352,6 +352,11 @@ fn fit_dim<const D: usize>(
     o: &FitOptions,
 ) -> Result<FitSummary, RunError> {
     let clock = std::time::Instant::now();
+    if o.defo_res.is_some_and(|r| r < 4) {
+        return Err(RunError::Usage(
+            "--defo-res must be at least 4 (nodes per axis of the generated deformation)".into(),
+        ));
+    }
     if o.batch == 0
         || !(o.lr > 0.0 && o.lr.is_finite())
         || !(o.gamma1 >= 0.0 && o.gamma1.is_finite())

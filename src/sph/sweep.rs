@@ -64,6 +64,14 @@ impl SweepParam {
 impl Sweep {
     /// Number of entries (runs).
     pub fn count(&self) -> Result<usize, SceneError> {
+        for (k, p) in self.params.iter().enumerate() {
+            if self.params[..k].iter().any(|q| q.name == p.name) {
+                return Err(SceneError::Invalid(format!(
+                    "sweep parameter '{}' is listed twice",
+                    p.name
+                )));
+            }
+        }
         let mut n = 1usize;
         for p in &self.params {
             n = n.checked_mul(p.grid()?.len()).ok_or_else(|| {
@@ -132,6 +140,20 @@ impl Sweep {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_parameter_listed_twice_is_an_error() {
+        let sw: Sweep = serde_json::from_str(
+            r#"{"scene": "drop-2d", "params": [{"name": "drop_x", "steps": 2}, {"name": "drop_x", "steps": 3}]}"#,
+        )
+        .unwrap();
+        let e = sw.count().unwrap_err().to_string();
+        assert!(
+            e.contains("sweep parameter 'drop_x' is listed twice"),
+            "{e}"
+        );
+        assert!(sw.entry(0).is_err());
+    }
+
     use super::*;
 
     #[test]

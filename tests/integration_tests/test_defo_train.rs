@@ -301,4 +301,10 @@ fn a_diverging_training_stops_with_an_error() {
     assert!(!d.join("model/model.json").exists());
     fails(&fit(&["--gamma1", "nan"]), 2, "--gamma1 a finite number");
     fails(&fit(&["--lr", "inf"]), 2, "--lr a positive number");
+    // --defo-res below 4 was silently raised to 4
+    fails(
+        &fit(&["--defo-res", "0"]),
+        2,
+        "--defo-res must be at least 4",
+    );
 }
