@@ -422,51 +422,42 @@ impl<const D: usize> Grid<D> {
     }
 }
 
-/// The slice of a space-time grid `g` (time the last axis) at time node `k`, a grid of the `E =
-/// D − 1` spatial axes: one grid, or for D-component vectors the spatial (D−1)-vector and the
-/// time component.
-fn time_slice_of<const D: usize, const E: usize>(g: &Grid<D>, k: usize) -> Vec<Grid<E>> {
-    assert_eq!(E + 1, D, "a slice drops the time axis");
-    let dims = g.dims();
-    let nc = g.ncomp();
-    let n: usize = dims[..E].iter().product();
-    let block = &g.data()[k * n * nc..(k + 1) * n * nc];
-    let (o, h) = (g.origin(), g.spacing());
-    let make = |nc: usize, data: Vec<f32>| {
-        Grid::from_vec(
-            std::array::from_fn(|a| dims[a]),
-            std::array::from_fn(|a| o[a]),
-            std::array::from_fn(|a| h[a]),
-            nc,
-            data,
-        )
-        .expect("slice of a valid grid")
-    };
-    if nc == D {
-        let spatial = block
-            .chunks_exact(D)
-            .flat_map(|c| c[..E].to_vec())
-            .collect();
-        let temporal = block.chunks_exact(D).map(|c| c[E]).collect();
-        vec![make(E, spatial), make(1, temporal)]
-    } else {
-        vec![make(nc, block.to_vec())]
-    }
-}
-
-impl Grid<4> {
-    /// The 3D slice at time node `k`: one grid, or for 4-component vectors the spatial 3-vector
+impl<const D: usize> Grid<D> {
+    /// The slice of a space-time grid (time the last axis) at time node `k`, a grid of the
+    /// `E = D − 1` spatial axes: one grid, or for D-component vectors the spatial (D−1)-vector
     /// and the time component.
-    pub fn time_slice(&self, k: usize) -> Vec<Grid<3>> {
-        time_slice_of(self, k)
+    pub fn time_slice<const E: usize>(&self, k: usize) -> Vec<Grid<E>> {
+        assert_eq!(E + 1, D, "a slice drops the time axis");
+        let dims = self.dims();
+        let nc = self.ncomp();
+        let n: usize = dims[..E].iter().product();
+        let block = &self.data()[k * n * nc..(k + 1) * n * nc];
+        let (o, h) = (self.origin(), self.spacing());
+        let make = |nc: usize, data: Vec<f32>| {
+            Grid::from_vec(
+                std::array::from_fn(|a| dims[a]),
+                std::array::from_fn(|a| o[a]),
+                std::array::from_fn(|a| h[a]),
+                nc,
+                data,
+            )
+            .expect("slice of a valid grid")
+        };
+        if nc == D {
+            let spatial = block
+                .chunks_exact(D)
+                .flat_map(|c| c[..E].to_vec())
+                .collect();
+            let temporal = block.chunks_exact(D).map(|c| c[E]).collect();
+            vec![make(E, spatial), make(1, temporal)]
+        } else {
+            vec![make(nc, block.to_vec())]
+        }
     }
-}
 
-impl Grid<3> {
-    /// The 2D slice at node `k` of the last axis, for a 2D+t space-time grid: one grid, or for
-    /// 3-component vectors the spatial 2-vector and the time component.
-    pub fn time_slice(&self, k: usize) -> Vec<Grid<2>> {
-        time_slice_of(self, k)
+    /// The time of node `k` along the last (time) axis of a space-time grid.
+    pub fn time_of(&self, k: usize) -> f64 {
+        self.origin()[D - 1] + k as f64 * self.spacing()[D - 1]
     }
 }
 

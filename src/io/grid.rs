@@ -171,52 +171,35 @@ pub fn write_grid_vtk_st(
     name: &str,
     time_axis: bool,
 ) -> Result<PathBuf> {
-    let with_ext = |ext: &str| with_suffix(stem, ext);
-    if let (AnyGrid::D3(g), true) = (grid, time_axis) {
-        let mut entries = Vec::new();
-        for k in 0..g.dims()[2] {
-            let p = with_ext(&format!("_t{k:05}.vti"));
-            match g.time_slice(k).as_slice() {
-                [s] => super::vtk::write_grid_vti(&p, s, name)?,
-                [s, t] => super::vtk::write_grid_vti_pair(&p, s, name, t, &format!("{name}_t"))?,
-                _ => unreachable!(),
-            }
-            entries.push((g.origin()[2] + k as f64 * g.spacing()[2], p));
-        }
-        let pvd = with_ext(".pvd");
-        super::vtk::write_pvd(&pvd, &entries)?;
-        return Ok(pvd);
-    }
+    let p = with_suffix(stem, ".vti");
     match grid {
-        AnyGrid::D2(g) => {
-            let p = with_ext(".vti");
-            super::vtk::write_grid_vti(&p, g, name)?;
-            Ok(p)
-        }
-        AnyGrid::D3(g) => {
-            let p = with_ext(".vti");
-            super::vtk::write_grid_vti(&p, g, name)?;
-            Ok(p)
-        }
-        AnyGrid::D4(g) => {
-            let mut entries = Vec::new();
-            for k in 0..g.dims()[3] {
-                let p = with_ext(&format!("_t{k:05}.vti"));
-                let slices = g.time_slice(k);
-                match slices.as_slice() {
-                    [s] => super::vtk::write_grid_vti(&p, s, name)?,
-                    [s, t] => {
-                        super::vtk::write_grid_vti_pair(&p, s, name, t, &format!("{name}_t"))?
-                    }
-                    _ => unreachable!(),
-                }
-                entries.push((g.origin()[3] + k as f64 * g.spacing()[3], p));
-            }
-            let pvd = with_ext(".pvd");
-            super::vtk::write_pvd(&pvd, &entries)?;
-            Ok(pvd)
-        }
+        AnyGrid::D3(g) if time_axis => write_slices_vtk::<3, 2>(stem, g, name),
+        AnyGrid::D4(g) => write_slices_vtk::<4, 3>(stem, g, name),
+        AnyGrid::D2(g) => super::vtk::write_grid_vti(&p, g, name).map(|_| p),
+        AnyGrid::D3(g) => super::vtk::write_grid_vti(&p, g, name).map(|_| p),
     }
+}
+
+/// A space-time grid as `stem_t00000.vti`, … (one slice per time node; a vector grid's spatial
+/// components as `name`, its time component as `name_t`) plus `stem.pvd`.
+fn write_slices_vtk<const D: usize, const E: usize>(
+    stem: &Path,
+    g: &Grid<D>,
+    name: &str,
+) -> Result<PathBuf> {
+    let mut entries = Vec::new();
+    for k in 0..g.dims()[D - 1] {
+        let p = with_suffix(stem, &format!("_t{k:05}.vti"));
+        match g.time_slice::<E>(k).as_slice() {
+            [s] => super::vtk::write_grid_vti(&p, s, name)?,
+            [s, t] => super::vtk::write_grid_vti_pair(&p, s, name, t, &format!("{name}_t"))?,
+            _ => unreachable!("a slice is one grid or a vector and its time component"),
+        }
+        entries.push((g.time_of(k), p));
+    }
+    let pvd = with_suffix(stem, ".pvd");
+    super::vtk::write_pvd(&pvd, &entries)?;
+    Ok(pvd)
 }
 
 /// Writes the zero level set of a scalar grid (surface nets, `sdf::mesh`) for ParaView and

@@ -76,12 +76,7 @@ pub fn import_series(
         if k == 0 {
             first = c.len();
         }
-        crate::with_cloud!(&c, p => for x in &p.pos {
-            for a in 0..dim {
-                lo[a] = lo[a].min(x[a] as f64);
-                hi[a] = hi[a].max(x[a] as f64);
-            }
-        });
+        super::sequence::extend_bounds(&mut lo, &mut hi, &c);
     }
     let pad = 2.0 * spacing;
     let domain_min: Vec<f64> = lo.iter().map(|x| x - pad).collect();

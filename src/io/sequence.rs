@@ -126,6 +126,16 @@ impl Meta {
     }
 }
 
+/// Grows the box `lo`..`hi` (one entry per axis of the cloud) to hold the cloud's particles.
+pub(crate) fn extend_bounds(lo: &mut [f64], hi: &mut [f64], c: &Cloud) {
+    crate::with_cloud!(c, p => for x in &p.pos {
+        for (a, &v) in x.iter().enumerate() {
+            lo[a] = lo[a].min(v as f64);
+            hi[a] = hi[a].max(v as f64);
+        }
+    });
+}
+
 /// File name of frame `i`.
 pub fn frame_name(i: usize) -> String {
     format!("frame_{i:05}.npz")
@@ -252,15 +262,7 @@ impl Sequence {
         let d = self.meta.dim;
         let (mut lo, mut hi) = (vec![f64::INFINITY; d], vec![f64::NEG_INFINITY; d]);
         for i in 0..self.len() {
-            let c = self.read(i)?;
-            crate::with_cloud!(&c, p => {
-                for x in &p.pos {
-                    for a in 0..d {
-                        lo[a] = lo[a].min(x[a] as f64);
-                        hi[a] = hi[a].max(x[a] as f64);
-                    }
-                }
-            });
+            extend_bounds(&mut lo, &mut hi, &self.read(i)?);
         }
         Ok((lo, hi))
     }

@@ -182,37 +182,24 @@ pub fn surfaces(grid: &crate::grid::AnyGrid, time_axis: bool) -> Result<Surfaces
             meshes: vec![zero_level_set(g)],
             times: None,
         },
-        AnyGrid::D3(g) if time_axis => {
-            let n = g.dims()[2];
-            Surfaces {
-                meshes: (0..n)
-                    .map(|k| zero_level_set(&g.time_slice(k).remove(0)))
-                    .collect(),
-                times: Some(
-                    (0..n)
-                        .map(|k| g.origin()[2] + k as f64 * g.spacing()[2])
-                        .collect(),
-                ),
-            }
-        }
+        AnyGrid::D3(g) if time_axis => surface_series::<3, 2>(g),
         AnyGrid::D3(g) => Surfaces {
             meshes: vec![zero_level_set(g)],
             times: None,
         },
-        AnyGrid::D4(g) => {
-            let n = g.dims()[3];
-            Surfaces {
-                meshes: (0..n)
-                    .map(|k| zero_level_set(&g.time_slice(k).remove(0)))
-                    .collect(),
-                times: Some(
-                    (0..n)
-                        .map(|k| g.origin()[3] + k as f64 * g.spacing()[3])
-                        .collect(),
-                ),
-            }
-        }
+        AnyGrid::D4(g) => surface_series::<4, 3>(g),
     })
+}
+
+/// One zero level set per time node of a space-time grid.
+fn surface_series<const D: usize, const E: usize>(g: &Grid<D>) -> Surfaces {
+    let n = g.dims()[D - 1];
+    Surfaces {
+        meshes: (0..n)
+            .map(|k| zero_level_set(&g.time_slice::<E>(k).remove(0)))
+            .collect(),
+        times: Some((0..n).map(|k| g.time_of(k)).collect()),
+    }
 }
 
 #[cfg(test)]

@@ -34,21 +34,13 @@ fn write_sweep(dir: &Path) {
     }
 }
 
-fn ok(out: &std::process::Output) -> serde_json::Value {
-    super::ok_json(out)
-}
-
-fn fails(out: &std::process::Output, code: i32, what: &str) {
-    super::fails_with("defo-train", out, code, what)
-}
-
-#[test]
-fn synthetic_sweep_fit_generate_eval() {
-    let d = workdir("dt-chain");
+/// The synthetic sweep in `d/sdfs`, its end-point deformations in `d/defos` and their aligned
+/// form in `d/aligned`.
+fn write_aligned_sweep(d: &Path) {
     write_sweep(&d.join("sdfs"));
     ok(&run_tool(
         "optical-flow-defo",
-        &d,
+        d,
         &[
             "endpoints",
             "--corners-from",
@@ -62,9 +54,23 @@ fn synthetic_sweep_fit_generate_eval() {
     ));
     ok(&run_tool(
         "optical-flow-defo",
-        &d,
+        d,
         &["align", "defos", "-o", "aligned", "-q"],
     ));
+}
+
+fn ok(out: &std::process::Output) -> serde_json::Value {
+    super::ok_json(out)
+}
+
+fn fails(out: &std::process::Output, code: i32, what: &str) {
+    super::fails_with("defo-train", out, code, what)
+}
+
+#[test]
+fn synthetic_sweep_fit_generate_eval() {
+    let d = workdir("dt-chain");
+    write_aligned_sweep(&d);
     let fit = [
         "fit",
         "sdfs",
@@ -258,26 +264,7 @@ fn synthetic_sweep_fit_generate_eval() {
 #[test]
 fn a_diverging_training_stops_with_an_error() {
     let d = workdir("dt-diverge");
-    write_sweep(&d.join("sdfs"));
-    ok(&run_tool(
-        "optical-flow-defo",
-        &d,
-        &[
-            "endpoints",
-            "--corners-from",
-            "sdfs",
-            "-o",
-            "defos",
-            "--res",
-            "24",
-            "-q",
-        ],
-    ));
-    ok(&run_tool(
-        "optical-flow-defo",
-        &d,
-        &["align", "defos", "-o", "aligned", "-q"],
-    ));
+    write_aligned_sweep(&d);
     let fit = |extra: &[&str]| {
         let mut a = vec![
             "fit",

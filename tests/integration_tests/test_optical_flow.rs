@@ -320,7 +320,7 @@ fn endpoints_needs_every_corner_and_says_when_psi0_lacks_liquid() {
             "params": [{{"name": "drop_x", "steps": 2}}, {{"name": "drop_size", "steps": 2, "range": {range}}}]}}"#)).unwrap();
         for i in 0..4 {
             let idx = i.to_string();
-            ok_quiet(&run_tool(
+            ok(&run_tool(
                 "sph-sim",
                 &d,
                 &[
@@ -334,7 +334,7 @@ fn endpoints_needs_every_corner_and_says_when_psi0_lacks_liquid() {
                 ],
             ));
         }
-        ok_quiet(&run_tool(
+        ok(&run_tool(
             "sdf-from-particles",
             &d,
             &[
@@ -360,7 +360,7 @@ fn endpoints_needs_every_corner_and_says_when_psi0_lacks_liquid() {
                 "41",
             ],
         );
-        ok_quiet(&out);
+        ok(&out);
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(
             err.contains("u_1: tanh loss against") && err.contains("% removed)"),
@@ -371,14 +371,6 @@ fn endpoints_needs_every_corner_and_says_when_psi0_lacks_liquid() {
         assert_eq!(warned, name == "small", "{name}: {err}");
         assert!(!err.contains("warning: u_1"), "{err}");
     }
-}
-
-fn ok_quiet(out: &std::process::Output) {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
 }
 
 /// A 2D+t SDF (a stacked 2D sequence) is marked as space-time in its NPZ and written for
