@@ -39,6 +39,8 @@ const EXAMPLES: &str = "Examples:
   defo-train generate --model model/ --alpha 0.3,0.7 -o new.npz --vtk --mesh
   defo-train generate --model model/ --alphas alphas.txt -o generated/     # one α per line
   defo-train eval --model model/ test-sdfs/ --json
+  # the interactive page: open the printed URL in a browser
+  defo-train serve --model model/ --port 8470
   # also β fitted per grid: the parameter network's ceiling
   defo-train eval --model model/ sdfs/ --fit-beta 40";
 
@@ -143,6 +145,22 @@ enum Cmd {
         /// OUT_surface.pvd.
         #[arg(long)]
         mesh: bool,
+    },
+    /// The interactive page: sliders for α and time, the generated surface drawn in the
+    /// browser (WebGL2), the training samples and ψ0 as overlays. Prints the page's URL on
+    /// stdout, then one line per report the page posts (its benchmark, screenshots); runs
+    /// until interrupted.
+    Serve {
+        /// The model directory.
+        #[arg(long, value_name = "DIR")]
+        model: PathBuf,
+        /// Port (0: any free one; the URL printed says which).
+        #[arg(long, value_name = "P", default_value_t = 8470)]
+        port: u16,
+        /// Address to listen on; the default serves this machine only (0.0.0.0: every
+        /// interface, anyone who can reach it can use the model).
+        #[arg(long, value_name = "ADDR", default_value = "127.0.0.1")]
+        bind: String,
     },
     /// The ablation of paper A, fig. 4, on the grids of TEST_DIR the model was not trained on.
     Eval {
@@ -288,6 +306,18 @@ fn run(args: Args) -> anyhow::Result<()> {
                 1e3 * secs,
                 output.display()
             );
+        }
+        Cmd::Serve { model, port, bind } => {
+            let o = liquid::defo::serve::ServeOptions {
+                bind,
+                port,
+                handlers: 4,
+            };
+            liquid::defo::serve::serve(&model, &o, |url| {
+                println!("{url}");
+                log::info!("serving {} at {url} (Ctrl-C ends it)", model.display());
+            })
+            .map_err(usage)?;
         }
         Cmd::Eval {
             model,

@@ -21,6 +21,7 @@ pub mod flow;
 pub mod learn;
 pub mod nets;
 pub mod run;
+pub mod serve;
 pub mod train;
 
 mod align;

@@ -14,6 +14,7 @@ use crate::io::grid::{read_grid, write_grid, write_grid_st, write_grid_vtk_st};
 use crate::io::outputs::StagedDir;
 use crate::io::{self, IoError};
 use crate::spatial::{shuffled, SplitMix64};
+use crate::sph::sweep::SweepInfo;
 use candle_core::{Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
 use std::path::{Path, PathBuf};
@@ -61,6 +62,10 @@ pub struct ModelJson {
     pub validation: Vec<String>,
     pub seed: u64,
     pub history: Vec<HistoryEntry>,
+    /// The sweep's parameter names, physical ranges and tank (the data directory's
+    /// `parameters.json`, when it has one with one entry per parameter).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub parameters: Option<SweepInfo>,
 }
 
 /// Settings of `fit`.
@@ -147,6 +152,30 @@ fn read_samples<const D: usize>(
         );
     }
     Ok(s)
+}
+
+/// The data directory's sweep description, if it has one that fits `n` parameters (a
+/// description that does not is reported and left out).
+fn sweep_info(data: &Path, n: usize) -> Option<SweepInfo> {
+    let path = data.join(SweepInfo::FILE);
+    if !path.is_file() {
+        return None;
+    }
+    match io::read_json::<SweepInfo>(&path) {
+        Ok(info) if info.params.len() == n => Some(info),
+        Ok(info) => {
+            log::warn!(
+                "{}: describes {} parameters, the deformations have {n}; the model keeps no names",
+                path.display(),
+                info.params.len()
+            );
+            None
+        }
+        Err(e) => {
+            log::warn!("{e}; the model keeps no parameter names");
+            None
+        }
+    }
 }
 
 /// α must have N entries in [0, 1].
@@ -247,6 +276,11 @@ impl<const D: usize> Model<D> {
         let dims: [usize; D] = std::array::from_fn(|a| self.json.net.defo_dims()[a]);
         let spacing: [f64; D] = std::array::from_fn(|a| self.json.net.cell[a] as f64);
         Grid::from_vec(dims, psi0.origin(), spacing, D, data).expect("refinement grid")
+    }
+
+    /// The undeformed surface ψ0 (the shape of every grid the model generates).
+    pub fn psi0(&self) -> &Grid<D> {
+        self.deformer.psi0()
     }
 
     /// β = f_p(α) for each α.
@@ -441,6 +475,7 @@ fn fit_dim<const D: usize>(
             validation,
             seed: o.seed,
             history: Vec::new(),
+            parameters: sweep_info(data, n),
         };
         Model::build(json, deformer)?
     };

@@ -8,6 +8,7 @@ use crate::io::outputs::StagedDir;
 use crate::io::sequence::Sequence;
 use crate::io::{self, IoError};
 use crate::particles::Cloud;
+use crate::sph::sweep::SweepInfo;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -201,7 +202,7 @@ pub fn run(input: &Path, out: &Path, opts: &SdfOptions) -> Result<Summary, RunEr
     s.outputs = s.outputs.iter().map(|p| staged.rebase(p)).collect();
     staged.commit(|name| {
         if sweep {
-            name.starts_with("run_")
+            name.starts_with("run_") || name == SweepInfo::FILE
         } else {
             name.starts_with("sdf_") || name == "sdf.pvd"
         }
@@ -234,6 +235,16 @@ fn run_sweep(input: &Path, out: &Path, opts: &SdfOptions) -> Result<Summary, Run
         total.grids += s.grids;
         total.dims = s.dims;
         total.outputs.extend(s.outputs);
+    }
+    // the sweep's parameter names, physical ranges and tank, for the models trained on it
+    let metas = runs
+        .iter()
+        .map(|r| Ok(Sequence::open(r)?.meta().clone()))
+        .collect::<Result<Vec<_>, RunError>>()?;
+    if let Some(info) = SweepInfo::from_runs(&metas) {
+        let p = out.join(SweepInfo::FILE);
+        io::write_json(&p, &info)?;
+        total.outputs.push(p);
     }
     Ok(total)
 }

@@ -11,6 +11,7 @@
 //! 4D ψ0 at α = 0 is the largest drop), `[0.2, 0.6]` samples part of its physical range.
 
 use super::scene::{preset, Scene, SceneError};
+use crate::io::sequence::Meta;
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -138,6 +139,110 @@ impl Sweep {
     }
 }
 
+/// One parameter of a sweep as a learned model sees it: its name and the physical values at
+/// α = 0 and α = 1 (linear in between, as a sweep's `range` and a preset's `lo`/`hi` make them).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ParamAxis {
+    pub name: String,
+    pub at_0: f64,
+    pub at_1: f64,
+}
+
+/// An axis-aligned box of the scene (world units).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SolidBox {
+    pub min: Vec<f64>,
+    pub max: Vec<f64>,
+}
+
+/// What a directory of grids made from a sweep's runs knows about the sweep
+/// (`parameters.json`, docs/FORMATS.md): the parameters' names and physical ranges, the tank,
+/// and the obstacles when every run has the same ones. `sdf-from-particles` writes it beside
+/// the grids of a sweep, `defo-train fit` copies it into model.json, `defo-train serve` names
+/// its sliders and draws the tank from it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SweepInfo {
+    pub params: Vec<ParamAxis>,
+    pub domain_min: Vec<f64>,
+    pub domain_max: Vec<f64>,
+    #[serde(default)]
+    pub obstacles: Vec<SolidBox>,
+}
+
+impl SweepInfo {
+    /// Its file name inside a grid directory.
+    pub const FILE: &'static str = "parameters.json";
+
+    /// Recovered from the runs' metadata: α and the physical values (`scene.scene.params`,
+    /// name → value) of each run, each parameter's line v = v0 + α·(v1 − v0) fitted by least
+    /// squares (exact for sph-sim's sweeps). None when a run lacks α or the values, or the runs
+    /// disagree on the parameters.
+    pub fn from_runs(metas: &[Meta]) -> Option<SweepInfo> {
+        let first = metas.first()?;
+        let n = first.alpha.as_ref()?.len();
+        let values = |m: &Meta| -> Option<Vec<(String, f64)>> {
+            let list = m.scene.get("scene")?.get("params")?.as_array()?;
+            list.iter()
+                .map(|pair| {
+                    let pair = pair.as_array()?;
+                    Some((pair.first()?.as_str()?.to_string(), pair.get(1)?.as_f64()?))
+                })
+                .collect()
+        };
+        let names: Vec<String> = values(first)?.into_iter().map(|(k, _)| k).collect();
+        if names.len() != n || n == 0 {
+            return None;
+        }
+        let mut rows = Vec::with_capacity(metas.len());
+        for m in metas {
+            let a = m.alpha.as_ref().filter(|a| a.len() == n)?;
+            let v = values(m)?;
+            if v.iter().map(|(k, _)| k).ne(names.iter()) {
+                return None;
+            }
+            rows.push((a.clone(), v.into_iter().map(|(_, x)| x).collect::<Vec<_>>()));
+        }
+        let params = names
+            .into_iter()
+            .enumerate()
+            .map(|(k, name)| {
+                let pts: Vec<(f64, f64)> = rows.iter().map(|(a, v)| (a[k], v[k])).collect();
+                let (v0, slope) = line_fit(&pts);
+                ParamAxis {
+                    name,
+                    at_0: v0,
+                    at_1: v0 + slope,
+                }
+            })
+            .collect();
+        let boxes = |m: &Meta| -> Vec<SolidBox> {
+            m.obstacles()
+                .into_iter()
+                .map(|(min, max)| SolidBox { min, max })
+                .collect()
+        };
+        let obstacles = boxes(first);
+        let same = metas.iter().all(|m| boxes(m) == obstacles);
+        Some(SweepInfo {
+            params,
+            domain_min: first.domain_min.clone(),
+            domain_max: first.domain_max.clone(),
+            obstacles: if same { obstacles } else { vec![] },
+        })
+    }
+}
+
+/// Least-squares line v = c0 + c1·a through the points (c1 = 0 when every a is equal).
+fn line_fit(pts: &[(f64, f64)]) -> (f64, f64) {
+    let n = pts.len() as f64;
+    let ma = pts.iter().map(|p| p.0).sum::<f64>() / n;
+    let mv = pts.iter().map(|p| p.1).sum::<f64>() / n;
+    let saa: f64 = pts.iter().map(|p| (p.0 - ma).powi(2)).sum();
+    let sav: f64 = pts.iter().map(|p| (p.0 - ma) * (p.1 - mv)).sum();
+    let slope = if saa > 1e-12 { sav / saa } else { 0.0 };
+    (mv - slope * ma, slope)
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -201,5 +306,40 @@ mod tests {
         )
         .unwrap();
         assert!(bad.scene(0).unwrap_err().to_string().contains("'range'"));
+    }
+
+    #[test]
+    fn sweep_info_recovers_the_physical_ranges_from_the_runs() {
+        // drop_size reversed and narrowed by the sweep's range: α = 0 is the preset's α 0.8
+        let s: Sweep = serde_json::from_str(
+            r#"{"scene": "drop-2d", "params": [{"name": "drop_x", "steps": 3}, {"name": "drop_size", "steps": 2, "range": [0.8, 0.2]}]}"#,
+        )
+        .unwrap();
+        let metas: Vec<Meta> = (0..s.count().unwrap())
+            .map(|i| {
+                let sc = s.scene(i).unwrap();
+                let mut m = Meta::new("sph-sim", 2, 0.05, 0.02, vec![0.0; 2], vec![1.0; 2]);
+                m.alpha = sc.alpha.clone();
+                m.scene
+                    .insert("scene".into(), serde_json::to_value(&sc).unwrap());
+                m
+            })
+            .collect();
+        let info = SweepInfo::from_runs(&metas).unwrap();
+        let (x, r) = (&info.params[0], &info.params[1]);
+        assert_eq!((x.name.as_str(), r.name.as_str()), ("drop_x", "drop_size"));
+        // the preset maps drop_x to 0.3..0.7 and drop_size to 0.05..0.12 (m)
+        assert!(
+            (x.at_0 - 0.3).abs() < 1e-12 && (x.at_1 - 0.7).abs() < 1e-12,
+            "{x:?}"
+        );
+        let size = |a: f64| 0.05 + a * (0.12 - 0.05);
+        assert!((r.at_0 - size(0.8)).abs() < 1e-12, "{r:?}");
+        assert!((r.at_1 - size(0.2)).abs() < 1e-12, "{r:?}");
+        assert_eq!(info.domain_max, vec![1.0, 1.0]);
+        // a run without α: no description
+        let mut broken = metas.clone();
+        broken[3].alpha = None;
+        assert!(SweepInfo::from_runs(&broken).is_none());
     }
 }

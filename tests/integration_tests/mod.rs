@@ -15,6 +15,7 @@ mod test_pc_patch;
 mod test_pc_upsample;
 mod test_pipeline;
 mod test_sdf;
+mod test_serve;
 mod test_sph_sim;
 
 /// A fresh, empty directory for one test.

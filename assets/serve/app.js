@@ -1,0 +1,596 @@
+// defo-train serve: the page. Plain JavaScript and WebGL2; the SDFs come from /sdf in the wire
+// format of docs/FORMATS.md (64-byte header, one byte per node, x fastest, time slowest).
+'use strict';
+
+const Q = new URLSearchParams(location.search);
+const CLIENT = Math.random().toString(36).slice(2, 10);
+const SHOT = Q.has('shot');
+const $ = (id) => document.getElementById(id);
+
+// ---------------------------------------------------------------- reports to the server
+function report(obj) {
+  const body = JSON.stringify(obj);
+  return fetch('/report', { method: 'POST', body }).catch(() => {});
+}
+window.addEventListener('error', (e) => report({ kind: 'error', message: String(e.message) }));
+window.addEventListener('unhandledrejection', (e) => report({ kind: 'error', message: String(e.reason) }));
+const consoleError = console.error.bind(console);
+console.error = (...a) => { report({ kind: 'error', message: a.map(String).join(' ') }); consoleError(...a); };
+
+// ---------------------------------------------------------------- wire format
+function decodeSdf(buf) {
+  const v = new DataView(buf);
+  const magic = String.fromCharCode(v.getUint8(0), v.getUint8(1), v.getUint8(2), v.getUint8(3));
+  if (magic !== 'LQSD') throw new Error('not an SDF message');
+  const u = (o) => v.getUint32(o, true);
+  const f = (o) => v.getFloat32(o, true);
+  const h = {
+    version: u(4), space: u(8),
+    dims: [u(12), u(16), u(20), u(24)],
+    origin: [f(28), f(32), f(36), f(40)],
+    spacing: [f(44), f(48), f(52), f(56)],
+    band: f(60),
+  };
+  const slice = h.dims[0] * h.dims[1] * h.dims[2];
+  const bytes = new Uint8Array(buf, 64);
+  if (bytes.length !== slice * h.dims[3]) throw new Error('truncated SDF message');
+  return { h, bytes, slice, serial: ++decodeSdf.serial };
+}
+decodeSdf.serial = 0;
+
+async function fetchField(url) {
+  const r = await fetch(url);
+  if (r.status === 409) return null; // superseded: a newer request of ours is queued
+  if (!r.ok) throw new Error(url + ': ' + r.status + ' ' + (await r.text()).trim());
+  const ms = parseFloat(r.headers.get('X-Generate-Ms') || 'NaN');
+  const field = decodeSdf(await r.arrayBuffer());
+  field.generateMs = ms;
+  return field;
+}
+
+// ---------------------------------------------------------------- state
+const S = {
+  info: null, alpha: [], t: 0, playing: !SHOT, speed: 1, overlay: 'none',
+  yaw: 0.6, pitch: 0.45, dist: 2.2, target: [0, 0, 0], extent: 1,
+  gen: null, ref: null, refKey: null, dirty: true,
+};
+
+function phys(i, a) {
+  const p = S.info.parameters && S.info.parameters.params[i];
+  return p ? p.at_0 + a * (p.at_1 - p.at_0) : null;
+}
+function paramName(i) {
+  const p = S.info.parameters && S.info.parameters.params[i];
+  return p ? p.name : 'α' + (i + 1);
+}
+function matchingSample() {
+  return S.info.samples.find((s) => s.alpha.every((a, i) => Math.abs(a - S.alpha[i]) < 1e-6));
+}
+
+// ---------------------------------------------------------------- UI
+function buildUI() {
+  const info = S.info;
+  $('modelname').textContent = info.model + ' · ' + info.space + 'D' +
+    (info.dims[3] > 1 ? ' + time (' + info.dims[3] + ' nodes)' : '') + ' · ' +
+    info.dims.slice(0, info.space).join('×');
+  const box = $('params');
+  for (let i = 0; i < info.n_params; i++) {
+    const a0 = Q.has('alpha') ? parseFloat(Q.get('alpha').split(',')[i]) : 0.5;
+    S.alpha.push(Number.isFinite(a0) ? a0 : 0.5);
+    const div = document.createElement('div');
+    div.className = 'ctl';
+    div.innerHTML = '<label><span>' + paramName(i) + '</span><span class="val" id="pv' + i + '"></span></label>' +
+      '<input type="range" min="0" max="1" step="any" id="p' + i + '">';
+    box.appendChild(div);
+    const el = div.querySelector('input');
+    el.value = S.alpha[i];
+    el.addEventListener('input', () => { S.alpha[i] = parseFloat(el.value); paramsChanged(); });
+  }
+  const T = info.dims[3];
+  if (T <= 1) $('timectl').style.display = 'none';
+  const tEl = $('time');
+  tEl.max = T - 1;
+  if (Q.has('t')) S.t = Math.min(T - 1, Math.max(0, parseFloat(Q.get('t')) || 0));
+  tEl.addEventListener('input', () => { S.t = parseFloat(tEl.value); S.dirty = true; });
+  $('play').addEventListener('click', () => { S.playing = !S.playing; $('play').textContent = S.playing ? 'pause' : 'play'; });
+  $('play').textContent = S.playing ? 'pause' : 'play';
+  $('speed').addEventListener('change', () => { S.speed = parseFloat($('speed').value); });
+  const ov = $('overlay');
+  if (Q.has('overlay')) { S.overlay = Q.get('overlay'); ov.value = S.overlay; }
+  ov.addEventListener('change', () => { S.overlay = ov.value; overlayChanged(); });
+  const sel = $('samples');
+  for (const s of info.samples) {
+    const o = document.createElement('option');
+    o.value = s.index;
+    o.textContent = s.set + ' ' + s.name + ' (' + s.alpha.map((a) => a.toFixed(3)).join(', ') + ')';
+    sel.appendChild(o);
+  }
+  sel.addEventListener('change', () => {
+    if (sel.value === '') return;
+    const s = info.samples[+sel.value];
+    s.alpha.forEach((a, i) => { S.alpha[i] = a; $('p' + i).value = a; });
+    paramsChanged();
+  });
+  showParams();
+}
+
+function showParams() {
+  for (let i = 0; i < S.alpha.length; i++) {
+    const p = phys(i, S.alpha[i]);
+    $('pv' + i).textContent = 'α ' + S.alpha[i].toFixed(3) + (p === null ? '' : ' · ' + p.toPrecision(4));
+  }
+}
+
+function paramsChanged() {
+  showParams();
+  requestGenerate();
+  overlayChanged();
+}
+
+async function overlayChanged() {
+  let key = null;
+  const note = $('overlaynote');
+  note.textContent = '';
+  if (S.overlay === 'psi0') key = '/psi0';
+  if (S.overlay === 'reference') {
+    const s = matchingSample();
+    if (s) key = '/sample?index=' + s.index;
+    else note.textContent = 'no training or held-out sample at this α (pick one below)';
+  }
+  if (key === S.refKey) { S.dirty = true; return; }
+  S.refKey = key;
+  S.ref = null;
+  S.dirty = true;
+  if (key) {
+    const f = await fetchField(key);
+    if (S.refKey === key) { S.ref = f; S.dirty = true; }
+  }
+}
+
+// one request in flight; the newest α wins (the server drops our stale queued ones too)
+let inFlight = false, wanted = false;
+async function requestGenerate() {
+  wanted = true;
+  if (inFlight) return;
+  inFlight = true;
+  while (wanted) {
+    wanted = false;
+    const t0 = performance.now();
+    const f = await fetchField('/sdf?alpha=' + S.alpha.map((a) => a.toFixed(6)).join(',') + '&client=' + CLIENT);
+    if (f) {
+      f.fetchMs = performance.now() - t0;
+      S.gen = f;
+      S.dirty = true;
+    }
+  }
+  inFlight = false;
+}
+
+// ---------------------------------------------------------------- WebGL2
+let gl, progRay, progFlat, progLine, quad, lineBuf, lineCount = 0;
+const texUnits = {};
+
+const VS_QUAD = `#version 300 es
+in vec2 pos; out vec2 ndc;
+void main() { ndc = pos; gl_Position = vec4(pos, 0.0, 1.0); }`;
+
+const FIELD = `
+uniform highp sampler3D g0, g1, r0, r1;
+uniform float tf;
+uniform vec3 boxMin, boxMax, texel;
+vec3 tc(vec3 p) { return (p - boxMin) / (boxMax - boxMin) * (1.0 - texel) + 0.5 * texel; }
+float gen(vec3 u) { return mix(texture(g0, u).r, texture(g1, u).r, tf) - 0.5; }
+float ref(vec3 u) { return mix(texture(r0, u).r, texture(r1, u).r, tf) - 0.5; }
+`;
+
+// 3D: rays through the grid's box, first sign change of the generated (and overlay) field,
+// bisection, normal from the field's gradient, simple shading; depth written for the lines.
+const FS_RAY = `#version 300 es
+precision highp float;
+in vec2 ndc; out vec4 color;
+uniform mat4 invVP, VP;
+uniform int overlay;
+uniform float stepLen;
+` + FIELD + `
+vec2 hitBox(vec3 o, vec3 d) {
+  vec3 inv = 1.0 / d;
+  vec3 a = (boxMin - o) * inv, b = (boxMax - o) * inv;
+  vec3 lo = min(a, b), hi = max(a, b);
+  return vec2(max(max(lo.x, lo.y), max(lo.z, 0.0)), min(min(hi.x, hi.y), hi.z));
+}
+float march(vec3 o, vec3 d, vec2 span, bool isRef) {
+  float prev = span.x;
+  for (int i = 0; i < 1024; i++) {
+    float t = span.x + float(i) * stepLen;
+    if (t > span.y) break;
+    vec3 u = tc(o + t * d);
+    float v = isRef ? ref(u) : gen(u);
+    if (v < 0.0) {
+      float a = prev, b = t;
+      for (int k = 0; k < 6; k++) {
+        float m = 0.5 * (a + b);
+        vec3 um = tc(o + m * d);
+        float vm = isRef ? ref(um) : gen(um);
+        if (vm < 0.0) b = m; else a = m;
+      }
+      return b;
+    }
+    prev = t;
+  }
+  return -1.0;
+}
+vec3 normalAt(vec3 u, bool isRef) {
+  vec3 e = texel;
+  vec3 g;
+  if (isRef) g = vec3(ref(u + vec3(e.x, 0, 0)) - ref(u - vec3(e.x, 0, 0)),
+                      ref(u + vec3(0, e.y, 0)) - ref(u - vec3(0, e.y, 0)),
+                      ref(u + vec3(0, 0, e.z)) - ref(u - vec3(0, 0, e.z)));
+  else g = vec3(gen(u + vec3(e.x, 0, 0)) - gen(u - vec3(e.x, 0, 0)),
+                gen(u + vec3(0, e.y, 0)) - gen(u - vec3(0, e.y, 0)),
+                gen(u + vec3(0, 0, e.z)) - gen(u - vec3(0, 0, e.z)));
+  g /= (boxMax - boxMin) * e;
+  return length(g) > 0.0 ? normalize(g) : vec3(0, 1, 0);
+}
+vec3 shade(vec3 n, vec3 d, vec3 base) {
+  vec3 l = normalize(vec3(0.4, 1.0, 0.6));
+  float diff = max(dot(n, l), 0.0);
+  float spec = pow(max(dot(n, normalize(l - d)), 0.0), 48.0);
+  float sky = 0.5 + 0.5 * n.y;
+  return base * (0.25 + 0.2 * sky + 0.65 * diff) + vec3(0.35) * spec;
+}
+void main() {
+  vec4 a = invVP * vec4(ndc, -1.0, 1.0), b = invVP * vec4(ndc, 1.0, 1.0);
+  vec3 o = a.xyz / a.w, d = normalize(b.xyz / b.w - o);
+  vec2 span = hitBox(o, d);
+  if (span.x >= span.y) discard;
+  float tg = march(o, d, span, false);
+  float tr = overlay > 0 ? march(o, d, span, true) : -1.0;
+  if (tg < 0.0 && tr < 0.0) discard;
+  vec3 c = vec3(0.0);
+  float alpha = 1.0, tHit = tg;
+  if (tg >= 0.0) c = shade(normalAt(tc(o + tg * d), false), d, vec3(0.30, 0.58, 0.92));
+  if (tr >= 0.0 && (tg < 0.0 || tr < tg - 0.5 * stepLen)) {
+    vec3 cr = shade(normalAt(tc(o + tr * d), true), d, overlay == 1 ? vec3(0.95, 0.55, 0.2) : vec3(0.75));
+    if (tg < 0.0) { c = cr; alpha = 0.55; } else c = mix(c, cr, 0.55);
+    tHit = tr;
+  }
+  vec4 clip = VP * vec4(o + tHit * d, 1.0);
+  gl_FragDepth = clamp(0.5 + 0.5 * clip.z / clip.w, 0.0, 1.0);
+  color = vec4(c, alpha);
+}`;
+
+// 2D: the zero contour (and the inside) of the generated field, the overlay's contour.
+const FS_FLAT = `#version 300 es
+precision highp float;
+in vec2 ndc; out vec4 color;
+uniform mat4 invVP;
+uniform int overlay;
+` + FIELD + `
+void main() {
+  vec4 w = invVP * vec4(ndc, 0.0, 1.0);
+  vec3 p = vec3(w.xy / w.w, 0.5 * (boxMin.z + boxMax.z));
+  if (any(lessThan(p.xy, boxMin.xy)) || any(greaterThan(p.xy, boxMax.xy))) discard;
+  vec3 u = tc(p);
+  float v = gen(u);
+  float fw = max(fwidth(v), 1e-4);
+  vec3 c = v < 0.0 ? vec3(0.30, 0.58, 0.92) : vec3(0.16, 0.18, 0.21);
+  c = mix(c, vec3(0.9, 0.95, 1.0), 1.0 - smoothstep(0.5, 1.5, abs(v) / fw));
+  if (overlay > 0) {
+    float r = ref(u);
+    float fr = max(fwidth(r), 1e-4);
+    vec3 oc = overlay == 1 ? vec3(0.95, 0.55, 0.2) : vec3(0.75);
+    c = mix(c, oc, 1.0 - smoothstep(0.5, 1.5, abs(r) / fr));
+  }
+  color = vec4(c, 1.0);
+}`;
+
+const VS_LINE = `#version 300 es
+in vec3 pos; uniform mat4 VP;
+void main() { gl_Position = VP * vec4(pos, 1.0); }`;
+const FS_LINE = `#version 300 es
+precision highp float; out vec4 color; uniform vec4 tint;
+void main() { color = tint; }`;
+
+function compile(vs, fs) {
+  const mk = (type, src) => {
+    const s = gl.createShader(type);
+    gl.shaderSource(s, src);
+    gl.compileShader(s);
+    if (!gl.getShaderParameter(s, gl.COMPILE_STATUS)) throw new Error('shader: ' + gl.getShaderInfoLog(s));
+    return s;
+  };
+  const p = gl.createProgram();
+  gl.attachShader(p, mk(gl.VERTEX_SHADER, vs));
+  gl.attachShader(p, mk(gl.FRAGMENT_SHADER, fs));
+  gl.linkProgram(p);
+  if (!gl.getProgramParameter(p, gl.LINK_STATUS)) throw new Error('link: ' + gl.getProgramInfoLog(p));
+  p.u = (name) => gl.getUniformLocation(p, name);
+  return p;
+}
+
+function initGL() {
+  const canvas = $('gl');
+  if (SHOT) {
+    // a picture of the canvas alone, of ?size=WxH pixels
+    const [w, h] = (Q.get('size') || '512x512').split('x').map((x) => parseInt(x, 10));
+    $('side').style.display = 'none';
+    $('stats').style.display = 'none';
+    canvas.style.width = w + 'px';
+    canvas.style.height = h + 'px';
+  }
+  gl = canvas.getContext('webgl2', { antialias: true, preserveDrawingBuffer: SHOT });
+  if (!gl) throw new Error('this browser has no WebGL2');
+  progRay = compile(VS_QUAD, FS_RAY);
+  progFlat = compile(VS_QUAD, FS_FLAT);
+  progLine = compile(VS_LINE, FS_LINE);
+  quad = gl.createBuffer();
+  gl.bindBuffer(gl.ARRAY_BUFFER, quad);
+  gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 3, -1, -1, 3]), gl.STATIC_DRAW);
+  for (const name of ['g0', 'g1', 'r0', 'r1']) {
+    const t = gl.createTexture();
+    gl.bindTexture(gl.TEXTURE_3D, t);
+    for (const [k, v] of [[gl.TEXTURE_MIN_FILTER, gl.LINEAR], [gl.TEXTURE_MAG_FILTER, gl.LINEAR],
+      [gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE], [gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE], [gl.TEXTURE_WRAP_R, gl.CLAMP_TO_EDGE]]) {
+      gl.texParameteri(gl.TEXTURE_3D, k, v);
+    }
+    gl.texImage3D(gl.TEXTURE_3D, 0, gl.R8, 1, 1, 1, 0, gl.RED, gl.UNSIGNED_BYTE, new Uint8Array([255]));
+    texUnits[name] = { tex: t, key: null };
+  }
+  gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+  buildLines();
+  const box = gridBox();
+  S.target = box.min.map((m, a) => 0.5 * (m + box.max[a]));
+  S.extent = Math.max(...box.max.map((m, a) => m - box.min[a]));
+  resetView();
+  attachOrbit(canvas);
+}
+
+function gridBox() {
+  const i = S.info;
+  const min = [0, 1, 2].map((a) => i.origin[a]);
+  const max = [0, 1, 2].map((a) => i.origin[a] + (i.dims[a] - 1) * i.spacing[a]);
+  if (i.space === 2) { min[2] = 0; max[2] = 1; }
+  return { min, max };
+}
+
+// the tank and the obstacles (from the sweep's parameters.json), else the grid's box
+function buildLines() {
+  const segs = [];
+  const addBox = (lo, hi) => {
+    const c = (m) => [m & 1 ? hi[0] : lo[0], m & 2 ? hi[1] : lo[1], m & 4 ? hi[2] : lo[2]];
+    for (let m = 0; m < 8; m++) for (const bit of [1, 2, 4]) if (!(m & bit)) segs.push(...c(m), ...c(m | bit));
+  };
+  const p = S.info.parameters;
+  const z = (v, d) => (v.length > 2 ? v : [v[0], v[1], d]);
+  if (S.info.space === 3) {
+    if (p) {
+      addBox(z(p.domain_min, 0), z(p.domain_max, 0));
+      for (const o of p.obstacles) addBox(o.min, o.max);
+    } else {
+      const b = gridBox();
+      addBox(b.min, b.max);
+    }
+  }
+  lineCount = segs.length / 3;
+  lineBuf = gl.createBuffer();
+  gl.bindBuffer(gl.ARRAY_BUFFER, lineBuf);
+  gl.bufferData(gl.ARRAY_BUFFER, new Float32Array(segs), gl.STATIC_DRAW);
+}
+
+// ---------------------------------------------------------------- camera
+function resetView() { S.yaw = 0.6; S.pitch = 0.45; S.dist = 2.2 * S.extent; S.dirty = true; }
+function attachOrbit(canvas) {
+  let drag = null;
+  canvas.addEventListener('pointerdown', (e) => { drag = [e.clientX, e.clientY]; canvas.setPointerCapture(e.pointerId); });
+  canvas.addEventListener('pointerup', () => { drag = null; });
+  canvas.addEventListener('pointermove', (e) => {
+    if (!drag || S.info.space === 2) return;
+    S.yaw -= (e.clientX - drag[0]) * 0.008;
+    S.pitch = Math.max(-1.5, Math.min(1.5, S.pitch + (e.clientY - drag[1]) * 0.008));
+    drag = [e.clientX, e.clientY];
+    S.dirty = true;
+  });
+  canvas.addEventListener('wheel', (e) => { e.preventDefault(); S.dist *= Math.exp(e.deltaY * 0.001); S.dirty = true; }, { passive: false });
+  canvas.addEventListener('dblclick', resetView);
+}
+
+const M = {
+  mul(a, b) { const r = new Float32Array(16); for (let i = 0; i < 4; i++) for (let j = 0; j < 4; j++) { let s = 0; for (let k = 0; k < 4; k++) s += a[k * 4 + j] * b[i * 4 + k]; r[i * 4 + j] = s; } return r; },
+  persp(fovy, aspect, n, f) { const t = 1 / Math.tan(fovy / 2); return new Float32Array([t / aspect, 0, 0, 0, 0, t, 0, 0, 0, 0, (f + n) / (n - f), -1, 0, 0, 2 * f * n / (n - f), 0]); },
+  ortho(l, r, b, t, n, f) { return new Float32Array([2 / (r - l), 0, 0, 0, 0, 2 / (t - b), 0, 0, 0, 0, -2 / (f - n), 0, -(r + l) / (r - l), -(t + b) / (t - b), -(f + n) / (f - n), 1]); },
+  lookAt(e, c, up) {
+    const sub = (a, b) => a.map((x, i) => x - b[i]);
+    const norm = (a) => { const l = Math.hypot(...a); return a.map((x) => x / l); };
+    const cross = (a, b) => [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    const dot = (a, b) => a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    const zf = norm(sub(e, c)), xs = norm(cross(up, zf)), ys = cross(zf, xs);
+    return new Float32Array([xs[0], ys[0], zf[0], 0, xs[1], ys[1], zf[1], 0, xs[2], ys[2], zf[2], 0, -dot(xs, e), -dot(ys, e), -dot(zf, e), 1]);
+  },
+  invert(m) {
+    const a = Array.from(m), inv = new Float32Array(16);
+    const r = [0, 1, 2, 3].map((i) => [0, 1, 2, 3].map((j) => a[j * 4 + i]).concat([0, 1, 2, 3].map((j) => (i === j ? 1 : 0))));
+    for (let c = 0; c < 4; c++) {
+      let p = c;
+      for (let i = c + 1; i < 4; i++) if (Math.abs(r[i][c]) > Math.abs(r[p][c])) p = i;
+      [r[c], r[p]] = [r[p], r[c]];
+      const d = r[c][c];
+      for (let j = 0; j < 8; j++) r[c][j] /= d;
+      for (let i = 0; i < 4; i++) if (i !== c) { const f = r[i][c]; for (let j = 0; j < 8; j++) r[i][j] -= f * r[c][j]; }
+    }
+    for (let i = 0; i < 4; i++) for (let j = 0; j < 4; j++) inv[j * 4 + i] = r[i][4 + j];
+    return inv;
+  },
+};
+
+// view-projection: the orbit camera, or for ?view=front (and 2D) an orthographic view along −z
+// that maps the grid's x/y box onto the canvas exactly
+function viewProj(w, h) {
+  const b = gridBox();
+  if (S.info.space === 2 || Q.get('view') === 'front') {
+    let [l, r, bo, t] = [b.min[0], b.max[0], b.min[1], b.max[1]];
+    if (Q.get('view') !== 'front') {
+      const cx = 0.5 * (l + r), cy = 0.5 * (bo + t);
+      let hw = 0.5 * (r - l) * 1.04, hh = 0.5 * (t - bo) * 1.04;
+      if (hw / hh < w / h) hw = hh * w / h; else hh = hw * h / w;
+      [l, r, bo, t] = [cx - hw, cx + hw, cy - hh, cy + hh];
+    }
+    const zc = 0.5 * (b.min[2] + b.max[2]), depth = b.max[2] - b.min[2] + 1;
+    const view = M.lookAt([0, 0, zc + depth], [0, 0, zc], [0, 1, 0]);
+    return M.mul(M.ortho(l, r, bo, t, 0.01, 3 * depth), view);
+  }
+  const c = S.target;
+  const e = [c[0] + S.dist * Math.cos(S.pitch) * Math.sin(S.yaw), c[1] + S.dist * Math.sin(S.pitch), c[2] + S.dist * Math.cos(S.pitch) * Math.cos(S.yaw)];
+  const view = M.lookAt(e, c, [0, 1, 0]);
+  return M.mul(M.persp(0.7, w / h, 0.01 * S.extent, 20 * S.extent), view);
+}
+
+// ---------------------------------------------------------------- drawing
+function upload(unit, field, k) {
+  const u = texUnits[unit];
+  const key = field.serial + ':' + k;
+  if (u.key === key) return;
+  const [nx, ny, nz] = field.h.dims;
+  gl.bindTexture(gl.TEXTURE_3D, u.tex);
+  gl.texImage3D(gl.TEXTURE_3D, 0, gl.R8, nx, ny, nz, 0, gl.RED, gl.UNSIGNED_BYTE,
+    field.bytes.subarray(k * field.slice, (k + 1) * field.slice));
+  u.key = key;
+}
+
+function draw() {
+  const canvas = gl.canvas;
+  const dpr = SHOT ? 1 : (window.devicePixelRatio || 1);
+  const w = Math.max(1, Math.round(canvas.clientWidth * dpr)), h = Math.max(1, Math.round(canvas.clientHeight * dpr));
+  if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
+  gl.viewport(0, 0, w, h);
+  gl.clearColor(0.114, 0.129, 0.149, 1);
+  gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
+  if (!S.gen) return;
+  const T = S.gen.h.dims[3];
+  const k0 = Math.min(T - 1, Math.floor(S.t)), k1 = Math.min(T - 1, k0 + 1), tf = S.t - k0;
+  upload('g0', S.gen, k0);
+  upload('g1', S.gen, k1);
+  const ov = S.ref ? (S.overlay === 'reference' ? 1 : 2) : 0;
+  if (S.ref) { upload('r0', S.ref, k0); upload('r1', S.ref, k1); }
+  const VP = viewProj(w, h);
+  const b = gridBox();
+  const prog = S.info.space === 2 ? progFlat : progRay;
+  gl.useProgram(prog);
+  ['g0', 'g1', 'r0', 'r1'].forEach((name, i) => {
+    gl.activeTexture(gl.TEXTURE0 + i);
+    gl.bindTexture(gl.TEXTURE_3D, texUnits[name].tex);
+    gl.uniform1i(prog.u(name), i);
+  });
+  gl.uniform1f(prog.u('tf'), tf);
+  gl.uniform3fv(prog.u('boxMin'), b.min);
+  gl.uniform3fv(prog.u('boxMax'), b.max);
+  gl.uniform3fv(prog.u('texel'), S.gen.h.dims.slice(0, 3).map((n) => 1 / n));
+  gl.uniformMatrix4fv(prog.u('invVP'), false, M.invert(VP));
+  gl.uniform1i(prog.u('overlay'), ov);
+  if (prog === progRay) {
+    gl.uniformMatrix4fv(prog.u('VP'), false, VP);
+    gl.uniform1f(prog.u('stepLen'), 0.5 * Math.min(...S.gen.h.spacing.slice(0, 3)));
+  }
+  gl.enable(gl.DEPTH_TEST);
+  gl.enable(gl.BLEND);
+  gl.blendFunc(gl.SRC_ALPHA, gl.ONE_MINUS_SRC_ALPHA);
+  gl.bindBuffer(gl.ARRAY_BUFFER, quad);
+  const loc = gl.getAttribLocation(prog, 'pos');
+  gl.enableVertexAttribArray(loc);
+  gl.vertexAttribPointer(loc, 2, gl.FLOAT, false, 0, 0);
+  gl.drawArrays(gl.TRIANGLES, 0, 3);
+  if (lineCount > 0 && Q.get('lines') !== '0') {
+    gl.useProgram(progLine);
+    gl.uniformMatrix4fv(progLine.u('VP'), false, VP);
+    gl.uniform4fv(progLine.u('tint'), [0.75, 0.8, 0.85, 0.8]);
+    gl.bindBuffer(gl.ARRAY_BUFFER, lineBuf);
+    const l = gl.getAttribLocation(progLine, 'pos');
+    gl.enableVertexAttribArray(l);
+    gl.vertexAttribPointer(l, 3, gl.FLOAT, false, 0, 0);
+    gl.drawArrays(gl.LINES, 0, lineCount);
+  }
+  const dt = S.info.spacing[3];
+  $('timeval').textContent = 't ' + (S.info.origin[3] + S.t * dt).toFixed(3) + ' s (node ' + S.t.toFixed(1) + ')';
+  $('time').value = S.t;
+  $('stats').textContent = (S.gen.fetchMs ? 'request ' + S.gen.fetchMs.toFixed(1) + ' ms · generate ' + S.gen.generateMs.toFixed(1) + ' ms' : '');
+}
+
+let lastFrame = null;
+function frame(now) {
+  const T = S.gen ? S.gen.h.dims[3] : 1;
+  if (S.playing && T > 1 && lastFrame !== null && !benchRunning) {
+    S.t = (S.t + (now - lastFrame) / 1000 * S.speed * 10) % (T - 1);
+    S.dirty = true;
+  }
+  lastFrame = now;
+  if (S.dirty && !benchRunning) { draw(); S.dirty = false; }
+  requestAnimationFrame(frame);
+}
+
+// ---------------------------------------------------------------- benchmark and shots
+let benchRunning = false;
+const stats = (xs) => { const s = [...xs].sort((a, b) => a - b); return { min: s[0], median: s[Math.floor(s.length / 2)], max: s[s.length - 1] }; };
+const sync = () => gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(4));
+const nextFrame = () => new Promise((r) => requestAnimationFrame(r));
+
+// ?bench=N: N α changes along a closed path, each timed from the request to the drawn picture
+// (generate + transfer + upload + draw); then playback over time.
+async function runBench(n) {
+  benchRunning = true;
+  const drag = [], gen = [], fetchT = [], drawT = [];
+  for (let i = 0; i < n; i++) {
+    const alpha = S.alpha.map((_, j) => 0.5 + 0.45 * Math.sin(2 * Math.PI * (j + 1) * i / n + j));
+    const t0 = performance.now();
+    const f = await fetchField('/sdf?alpha=' + alpha.map((a) => a.toFixed(6)).join(',') + '&client=bench' + CLIENT);
+    const t1 = performance.now();
+    S.gen = f; S.alpha = alpha;
+    draw(); sync();
+    const t2 = performance.now();
+    drag.push(t2 - t0); fetchT.push(t1 - t0); drawT.push(t2 - t1); gen.push(f.generateMs);
+  }
+  const T = S.gen.h.dims[3];
+  const play = [];
+  let start = null, frames = 0;
+  for (let i = 0; i < 120; i++) {
+    const now = await nextFrame();
+    if (start === null) start = now;
+    const t0 = performance.now();
+    S.t = (i * 0.37) % Math.max(1, T - 1);
+    draw(); sync();
+    play.push(performance.now() - t0);
+    frames++;
+  }
+  const rafFps = (frames - 1) / ((performance.now() - start) / 1000);
+  const res = {
+    kind: 'bench', n, dims: S.gen.h.dims, bytes: S.gen.bytes.length,
+    canvas: [gl.canvas.width, gl.canvas.height],
+    drag_ms: stats(drag), request_ms: stats(fetchT), upload_draw_ms: stats(drawT), generate_ms: stats(gen),
+    playback_frame_ms: stats(play), playback_fps_bound: 1000 / stats(play).median, raf_fps: rafFps,
+    renderer: gl.getParameter(gl.RENDERER),
+  };
+  $('report').textContent = JSON.stringify(res, null, 1);
+  benchRunning = false;
+  await report(res);
+}
+
+// ?shot=1: draw α (and ?t, ?view=front) once and send the picture
+async function runShot() {
+  while (!S.gen || inFlight) await nextFrame();
+  if (S.overlay !== 'none') while (!S.ref) await nextFrame();
+  draw();
+  const png = gl.canvas.toDataURL('image/png');
+  await report({ kind: 'shot', alpha: S.alpha, t: S.t, width: gl.canvas.width, height: gl.canvas.height, png });
+}
+
+async function main() {
+  S.info = await (await fetch('/model')).json();
+  buildUI();
+  initGL();
+  await requestGenerate();
+  overlayChanged();
+  draw();
+  requestAnimationFrame(frame);
+  await report({ kind: 'loaded', renderer: gl.getParameter(gl.RENDERER) });
+  if (Q.has('bench')) await runBench(Math.max(1, parseInt(Q.get('bench'), 10) || 100));
+  if (SHOT) await runShot();
+}
+main().catch((e) => { $('report').textContent = String(e); console.error(e); });

@@ -1,0 +1,442 @@
+//! `defo-train serve`: the HTTP contract (page, model info, SDFs equal to `generate`'s, 400s,
+//! concurrency, a client that goes away, loopback) and, with Chromium, the page itself: it
+//! loads without errors, and its front-view pictures of two α show the silhouettes of the SDFs
+//! `generate` writes (scripts/serve_page.py). Chromium is optional unless
+//! LIQUID_REQUIRE_CHROMIUM=1 (as .ci/run sets).
+use super::{bin, have, ok_json, required, run_tool, workdir};
+use liquid::defo::serve::{decode, WIRE_HEADER};
+use liquid::io::grid::{read_grid, write_grid};
+use liquid::{Grid, Grid4};
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+
+/// A drop of radius 0.12 + 0.08·α2 at x = 0.3 + 0.4·α1 falling over a basin, as 24³ × 6
+/// space-time SDFs on a 3 × 3 sweep.
+fn sample(a: [f64; 2]) -> Grid4 {
+    let n = 24;
+    let h = 1.0 / (n - 1) as f64;
+    Grid::from_fn([n, n, n, 6], [0.0; 4], [h, h, h, 0.1], |p| {
+        let (cx, cy, r) = (0.3 + 0.4 * a[0], 0.7 - 0.6 * p[3], 0.12 + 0.08 * a[1]);
+        let drop = ((p[0] - cx).powi(2) + (p[1] - cy).powi(2) + (p[2] - 0.5).powi(2)).sqrt() - r;
+        drop.min(p[1] - 0.15) as f32
+    })
+    .unwrap()
+}
+
+/// The synthetic 4D model, built once for every test of this file.
+fn model() -> &'static Path {
+    static MODEL: OnceLock<PathBuf> = OnceLock::new();
+    MODEL.get_or_init(|| {
+        let d = workdir("serve-model");
+        let sdfs = d.join("sdfs");
+        std::fs::create_dir_all(&sdfs).unwrap();
+        for i in 0..3 {
+            for j in 0..3 {
+                let a = [i as f64 / 2.0, j as f64 / 2.0];
+                let f = sdfs.join(format!("run_{:05}.npz", 3 * i + j));
+                write_grid(&f, &sample(a), Some(&a)).unwrap();
+            }
+        }
+        std::fs::write(
+            sdfs.join("parameters.json"),
+            r#"{"params": [{"name": "drop_x", "at_0": 0.3, "at_1": 0.7},
+                           {"name": "drop_size", "at_0": 0.12, "at_1": 0.2}],
+                "domain_min": [0, 0, 0], "domain_max": [1, 1, 1], "obstacles": []}"#,
+        )
+        .unwrap();
+        for step in [
+            &[
+                "endpoints",
+                "--corners-from",
+                "sdfs",
+                "--res",
+                "12",
+                "-o",
+                "defos",
+                "-q",
+            ][..],
+            &["align", "defos", "-o", "aligned", "-q"],
+        ] {
+            ok_json(&run_tool("optical-flow-defo", &d, step));
+        }
+        ok_json(&run_tool(
+            "defo-train",
+            &d,
+            &[
+                "fit",
+                "sdfs",
+                "--psi0",
+                "sdfs/run_00000.npz",
+                "--aligned",
+                "aligned",
+                "-o",
+                "model",
+                "--steps-param",
+                "30",
+                "--steps-defo",
+                "10",
+                "--batch",
+                "2",
+                "--val-fraction",
+                "0.2",
+                "-q",
+            ],
+        ));
+        d.join("model")
+    })
+}
+
+/// A running server; killed when dropped.
+struct Server {
+    child: Child,
+    addr: String,
+}
+
+impl Server {
+    fn start(extra: &[&str]) -> Server {
+        let mut child = Command::new(bin("defo-train"))
+            .args(["serve", "--model"])
+            .arg(model())
+            .args(["--port", "0", "-q"])
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.as_mut().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let addr = line
+            .trim()
+            .strip_prefix("http://")
+            .and_then(|a| a.strip_suffix('/'))
+            .unwrap_or_else(|| panic!("the first line is the URL: {line:?}"))
+            .to_string();
+        Server { child, addr }
+    }
+
+    /// One HTTP/1.0 request: (status, body).
+    fn request(&self, method: &str, path: &str) -> (u16, Vec<u8>) {
+        let mut s = TcpStream::connect(&self.addr).unwrap();
+        write!(
+            s,
+            "{method} {path} HTTP/1.0\r\nHost: x\r\nContent-Length: 0\r\n\r\n"
+        )
+        .unwrap();
+        let mut all = Vec::new();
+        s.read_to_end(&mut all).unwrap();
+        let split = all
+            .windows(4)
+            .position(|w| w == b"\r\n\r\n")
+            .expect("a response");
+        let head = String::from_utf8_lossy(&all[..split]).to_string();
+        let status = head.split(' ').nth(1).unwrap().parse().unwrap();
+        (status, all[split + 4..].to_vec())
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).to_string()
+}
+
+#[test]
+fn the_server_answers_the_page_the_model_and_sdfs_equal_to_generate() {
+    let srv = Server::start(&[]);
+    assert!(
+        srv.addr.starts_with("127.0.0.1:"),
+        "loopback by default: {}",
+        srv.addr
+    );
+    let (st, page) = srv.request("GET", "/");
+    assert_eq!(st, 200);
+    assert!(text(&page).contains("<script src=\"/app.js\">"));
+    let (st, js) = srv.request("GET", "/app.js");
+    assert!(st == 200 && text(&js).contains("webgl2"));
+    let (st, info) = srv.request("GET", "/model");
+    assert_eq!(st, 200);
+    let info: serde_json::Value = serde_json::from_slice(&info).unwrap();
+    assert_eq!(info["n_params"], 2);
+    assert_eq!(info["space"], 3);
+    assert_eq!(info["dims"], serde_json::json!([24, 24, 24, 6]));
+    assert_eq!(info["parameters"]["params"][1]["name"], "drop_size");
+    assert_eq!(info["samples"].as_array().unwrap().len(), 9);
+
+    // the SDF of α as generate writes it, one byte per node within half a quantisation step
+    let d = workdir("serve-generate");
+    ok_json(&run_tool(
+        "defo-train",
+        &d,
+        &[
+            "generate",
+            "--model",
+            model().to_str().unwrap(),
+            "--alpha",
+            "0.25,0.75",
+            "-o",
+            "g.npz",
+            "-q",
+        ],
+    ));
+    let g = read_grid(&d.join("g.npz")).unwrap().grid;
+    let g = g.as_dim::<4>().unwrap();
+    let (st, body) = srv.request("GET", "/sdf?alpha=0.25%2C0.75&client=t");
+    assert_eq!(st, 200, "{}", text(&body));
+    assert_eq!(body.len(), WIRE_HEADER + g.num_nodes());
+    let band = f32::from_le_bytes(body[60..64].try_into().unwrap()) as f64;
+    for (k, &v) in g.data().iter().enumerate() {
+        let back = decode(body[WIRE_HEADER + k], band);
+        let want = (v as f64).clamp(-band, band);
+        assert!(
+            (back - want).abs() <= 0.5 * band / 127.5 + 1e-6,
+            "node {k}: {v} vs {back}"
+        );
+    }
+    // the reference of a sample and ψ0 in the same format
+    let (st, r) = srv.request("GET", "/sample?index=0");
+    assert!(st == 200 && r.len() == body.len());
+    let (st, p) = srv.request("GET", "/psi0");
+    assert!(st == 200 && p.len() == body.len());
+}
+
+#[test]
+fn bad_requests_get_4xx_with_a_message_and_the_server_survives_them() {
+    let srv = Server::start(&[]);
+    for (path, status, what) in [
+        ("/sdf", 400, "missing alpha"),
+        ("/sdf?alpha=0.5", 400, "1 entries, the model has 2"),
+        ("/sdf?alpha=0.5,abc", 400, "'abc' is not a number"),
+        ("/sdf?alpha=0.5,1.5", 400, "outside [0, 1]"),
+        ("/sdf?alpha=nan,0.5", 400, "outside [0, 1]"),
+        ("/sample?index=99", 404, "no sample 99"),
+        ("/sample?index=-1", 400, "index=K"),
+        ("/nothing", 404, "no such page"),
+    ] {
+        let (st, body) = srv.request("GET", path);
+        assert_eq!(st, status, "{path}: {}", text(&body));
+        assert!(text(&body).contains(what), "{path}: {}", text(&body));
+    }
+    assert_eq!(srv.request("POST", "/sdf?alpha=0.5,0.5").0, 405);
+
+    // concurrent clients all get their SDF
+    let n = WIRE_HEADER + 24 * 24 * 24 * 6;
+    std::thread::scope(|s| {
+        let hs: Vec<_> = (0..8)
+            .map(|i| {
+                let srv = &srv;
+                s.spawn(move || {
+                    for k in 0..3 {
+                        let a = format!(
+                            "/sdf?alpha={},{}&client=c{i}x{k}",
+                            i as f64 / 8.0,
+                            k as f64 / 3.0
+                        );
+                        let (st, b) = srv.request("GET", &a);
+                        assert_eq!((st, b.len()), (200, n), "{a}");
+                    }
+                })
+            })
+            .collect();
+        for h in hs {
+            h.join().unwrap();
+        }
+    });
+    // clients that go away mid-request and mid-response
+    for _ in 0..4 {
+        let mut s = TcpStream::connect(&srv.addr).unwrap();
+        write!(s, "GET /sdf?alpha=0.1,0.9 HTTP/1.0\r\n\r\n").unwrap();
+        let mut some = [0u8; 100];
+        let _ = s.read(&mut some);
+        drop(s);
+        let mut s = TcpStream::connect(&srv.addr).unwrap();
+        write!(s, "GET /sdf?alp").unwrap();
+        drop(s);
+    }
+    let (st, b) = srv.request("GET", "/sdf?alpha=0.5,0.5");
+    assert_eq!((st, b.len()), (200, n));
+}
+
+#[test]
+fn serve_refuses_a_bad_model_and_a_busy_port_with_one_line() {
+    let d = workdir("serve-bad");
+    let out = run_tool("defo-train", &d, &["serve", "--model", "nowhere"]);
+    super::fails_with("defo-train", &out, 1, "nowhere/model.json");
+    let srv = Server::start(&[]);
+    let port = srv.addr.rsplit(':').next().unwrap();
+    let out = run_tool(
+        "defo-train",
+        &d,
+        &[
+            "serve",
+            "--model",
+            model().to_str().unwrap(),
+            "--port",
+            port,
+        ],
+    );
+    super::fails_with("defo-train", &out, 2, "cannot listen on 127.0.0.1");
+}
+
+/// Whether headless Chromium can run the page checks (required under LIQUID_REQUIRE_CHROMIUM=1).
+fn chromium() -> bool {
+    if have("chromium", &["--version"]) && have("python3", &["--version"]) {
+        return true;
+    }
+    assert!(
+        !required("LIQUID_REQUIRE_CHROMIUM"),
+        "chromium is required (LIQUID_REQUIRE_CHROMIUM=1)"
+    );
+    eprintln!("skipping the page check: chromium not found");
+    false
+}
+
+fn page(args: &[&str]) -> serde_json::Value {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/serve_page.py");
+    let out = Command::new("python3")
+        .arg(script)
+        .arg(bin("defo-train"))
+        .arg(model())
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "serve_page.py {args:?}: {}{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    serde_json::from_str(text(&out.stdout).lines().next().unwrap()).unwrap()
+}
+
+/// The projection along z of {φ < 0} at time node `t`, one flag per pixel of a `w` × `h`
+/// front view that maps the grid's x/y box onto the picture (y up).
+fn silhouette(g: &Grid4, t: usize, w: usize, h: usize) -> Vec<bool> {
+    let (o, s, n) = (g.origin(), g.spacing(), g.dims());
+    let ext = |a: usize| (n[a] - 1) as f64 * s[a];
+    let steps = 8 * n[2];
+    let mut out = vec![false; w * h];
+    for py in 0..h {
+        for px in 0..w {
+            let x = o[0] + (px as f64 + 0.5) / w as f64 * ext(0);
+            let y = o[1] + (1.0 - (py as f64 + 0.5) / h as f64) * ext(1);
+            out[py * w + px] = (0..=steps).any(|k| {
+                let z = o[2] + k as f64 / steps as f64 * ext(2);
+                g.sample([x, y, z, o[3] + t as f64 * s[3]]) < 0.0
+            });
+        }
+    }
+    out
+}
+
+/// Pixels drawn (anything but the page's background colour).
+fn drawn(png_path: &Path) -> (Vec<bool>, usize, usize) {
+    let dec = png::Decoder::new(std::io::BufReader::new(
+        std::fs::File::open(png_path).unwrap(),
+    ));
+    let mut r = dec.read_info().unwrap();
+    let mut buf = vec![0; r.output_buffer_size()];
+    let info = r.next_frame(&mut buf).unwrap();
+    let ch = info.line_size / info.width as usize;
+    let bg = [29i32, 33, 38];
+    let mask = buf[..info.buffer_size()]
+        .chunks(ch)
+        .map(|p| (0..3).map(|c| (p[c] as i32 - bg[c]).abs()).sum::<i32>() > 24)
+        .collect();
+    (mask, info.width as usize, info.height as usize)
+}
+
+/// Pixels where `a` and `b` differ that are more than `r` pixels from any pixel where `b`
+/// changes (its silhouette's edge).
+fn far_mismatches(a: &[bool], b: &[bool], w: usize, h: usize, r: usize) -> usize {
+    let edge = |x: usize, y: usize| {
+        let v = b[y * w + x];
+        (x > 0 && b[y * w + x - 1] != v) || (y > 0 && b[(y - 1) * w + x] != v)
+    };
+    let mut near = vec![false; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            if edge(x, y) {
+                for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+                    for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
+                        near[yy * w + xx] = true;
+                    }
+                }
+            }
+        }
+    }
+    (0..w * h).filter(|&i| a[i] != b[i] && !near[i]).count()
+}
+
+#[test]
+fn the_page_loads_without_errors_and_draws_the_zero_sets_of_two_alpha() {
+    if !chromium() {
+        return;
+    }
+    let r = page(&["load"]);
+    assert_eq!(r["kind"], "loaded");
+    let d = workdir("serve-shots");
+    let (w, h, t) = (160usize, 160usize, 2usize);
+    let mut masks = Vec::new();
+    for (k, alpha) in ["0.1,0.9", "0.9,0.1"].iter().enumerate() {
+        let png = d.join(format!("shot{k}.png"));
+        page(&[
+            "shot",
+            png.to_str().unwrap(),
+            alpha,
+            &t.to_string(),
+            &format!("{w}x{h}"),
+        ]);
+        ok_json(&run_tool(
+            "defo-train",
+            &d,
+            &[
+                "generate",
+                "--model",
+                model().to_str().unwrap(),
+                "--alpha",
+                alpha,
+                "-o",
+                "g.npz",
+                "-q",
+            ],
+        ));
+        let g = read_grid(&d.join("g.npz")).unwrap().grid;
+        let want = silhouette(g.as_dim::<4>().unwrap(), t, w, h);
+        let (got, gw, gh) = drawn(&png);
+        assert_eq!((gw, gh), (w, h));
+        let inside = want.iter().filter(|&&b| b).count();
+        assert!(
+            inside > w * h / 10,
+            "a drop and a basin show: {inside} pixels"
+        );
+        // the drawn silhouette is the SDF's within 2 pixels
+        let far = far_mismatches(&got, &want, w, h, 2);
+        assert!(
+            far <= w * h / 500,
+            "α {alpha}: {far} pixels differ farther than 2 px from the edge"
+        );
+        masks.push((got, want));
+    }
+    // the two α differ visibly, and the pictures differ where their zero sets do
+    let diff_want = (0..w * h)
+        .filter(|&i| masks[0].1[i] != masks[1].1[i])
+        .count();
+    let diff_got = (0..w * h)
+        .filter(|&i| masks[0].1[i] != masks[1].1[i] && masks[0].0[i] != masks[1].0[i])
+        .count();
+    assert!(diff_want > w * h / 50, "the zero sets differ: {diff_want}");
+    assert!(
+        diff_got as f64 > 0.9 * diff_want as f64,
+        "{diff_got} of {diff_want}"
+    );
+}
