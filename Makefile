@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build install lint check-pysph previews test demo demo-data bench bench-io bench-sph bench-million clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d fig7
+.PHONY: all build install lint check-pysph previews test demo demo-data bench bench-io bench-sph bench-million bench-serve explore clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d fig7
 
 all: build
 
@@ -24,6 +24,8 @@ help:
 	@echo "make paper-a-4d the same on a 3 x 3 x 3 drop-3d sweep as 40^4 space-time SDFs (about 10 minutes)"
 	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break at 200 fps, r = 9, both variants (about 25 minutes)"
 	@echo "make paper-b-3d paper B's Table 1 in 3D: a dam break, r = 8, both variants (about 35 minutes)"
+	@echo "make explore    paper A's interactive page on paper-a-4d's 4D drop model (builds it when missing), at http://127.0.0.1:8470/"
+	@echo "make bench-serve the page's benchmark in headless Chromium (slider drag to picture, playback)"
 	@echo "make fig7       paper B's fig. 7: latent-space temporal frequency with and without temporal loss (15 s after make demo)"
 	@echo "make bench-io   I/O throughput against numpy"
 	@echo "make bench-sph  sph-sim on SPlisHSPlasH's dam-break scene (two sizes, about 5 minutes)"
@@ -296,6 +298,15 @@ paper-a-4d: $(PA4)/eval.txt
 	@cat $(PA4)/eval.txt
 	@echo "paper A (Drop 4D, 1764 SDFs of 40^4): parameter network 55.6%, full 22.2% of the undeformed loss"
 paper-a: paper-a-2d paper-a-4d
+
+# paper A's interactive app: the 4D drop model of paper-a-4d (built when missing) in the browser
+EXPLORE_PORT ?= 8470
+explore: $(PA4)/model/model.json | $(BIN)/defo-train
+	@echo "make explore: open the URL below in a browser; Ctrl-C stops the server"
+	$(BIN)/defo-train serve --model $(PA4)/model --port $(EXPLORE_PORT)
+# the page's own benchmark in headless Chromium: 100 alpha changes, then playback
+bench-serve: $(PA4)/model/model.json | $(BIN)/defo-train
+	python3 scripts/serve_page.py $(BIN)/defo-train $(PA4)/model bench 100
 bench: bench-io bench-sph
 
 bench-sph: | $(BIN)/sph-sim

@@ -167,7 +167,10 @@ async function requestGenerate() {
 }
 
 // ---------------------------------------------------------------- WebGL2
-let gl, progRay, progFlat, progLine, quad, lineBuf, lineCount = 0;
+let gl, progRay, progFlat, progLine, progMesh, quad, lineBuf, lineCount = 0;
+const RENDER = Q.get('render') === 'ray' ? 'ray' : 'mesh';
+const meshes = { gen: null, ref: null };
+const netTimes = []; // surface-nets extraction times (ms), for the benchmark
 const texUnits = {};
 
 const VS_QUAD = `#version 300 es
@@ -190,7 +193,7 @@ precision highp float;
 in vec2 ndc; out vec4 color;
 uniform mat4 invVP, VP;
 uniform int overlay;
-uniform float stepLen;
+uniform float stepLen, band;
 ` + FIELD + `
 vec2 hitBox(vec3 o, vec3 d) {
   vec3 inv = 1.0 / d;
@@ -198,14 +201,16 @@ vec2 hitBox(vec3 o, vec3 d) {
   vec3 lo = min(a, b), hi = max(a, b);
   return vec2(max(max(lo.x, lo.y), max(lo.z, 0.0)), min(min(hi.x, hi.y), hi.z));
 }
+// sphere tracing on the truncated SDF: a step of 0.8 φ (at most 0.8 of the band), at least
+// half a cell, so empty space costs a few steps and no surface thinner than a cell is crossed
 float march(vec3 o, vec3 d, vec2 span, bool isRef) {
-  float prev = span.x;
+  float prev = span.x, t = span.x;
   for (int i = 0; i < 1024; i++) {
-    float t = span.x + float(i) * stepLen;
     if (t > span.y) break;
     vec3 u = tc(o + t * d);
     float v = isRef ? ref(u) : gen(u);
-    if (v < 0.0) {
+    if (v >= 0.0) { prev = t; t += max(stepLen, 1.6 * band * v); continue; }
+    {
       float a = prev, b = t;
       for (int k = 0; k < 6; k++) {
         float m = 0.5 * (a + b);
@@ -215,7 +220,6 @@ float march(vec3 o, vec3 d, vec2 span, bool isRef) {
       }
       return b;
     }
-    prev = t;
   }
   return -1.0;
 }
@@ -291,6 +295,100 @@ const FS_LINE = `#version 300 es
 precision highp float; out vec4 color; uniform vec4 tint;
 void main() { color = tint; }`;
 
+// 3D, the default: the zero set as a surface-nets mesh made here from the (time-blended) slice,
+// normals from the field's gradient, the same shading as the ray marcher
+const VS_MESH = `#version 300 es
+in vec3 pos; in vec3 nrm; uniform mat4 VP; out vec3 n; out vec3 w;
+void main() { n = nrm; w = pos; gl_Position = VP * vec4(pos, 1.0); }`;
+const FS_MESH = `#version 300 es
+precision highp float;
+in vec3 n; in vec3 w; out vec4 color;
+uniform vec3 eye, base; uniform float alpha; uniform int ortho; uniform vec3 viewDir;
+void main() {
+  vec3 d = ortho == 1 ? viewDir : normalize(w - eye);
+  vec3 nn = normalize(n);
+  if (dot(nn, d) > 0.0) nn = -nn;
+  vec3 l = normalize(vec3(0.4, 1.0, 0.6));
+  float diff = max(dot(nn, l), 0.0);
+  float spec = pow(max(dot(nn, normalize(l - d)), 0.0), 48.0);
+  float sky = 0.5 + 0.5 * nn.y;
+  color = vec4(base * (0.25 + 0.2 * sky + 0.65 * diff) + vec3(0.35) * spec, alpha);
+}`;
+
+// Surface nets (one vertex per cell the zero set crosses, at the mean of its edge crossings;
+// one quad per crossed grid edge) of slice k0 blended with k1 by tf. Positions in world units.
+// The field is padded by one node of "outside", so liquid cut by the grid's box is closed there
+// (as the ray marcher sees it).
+const netScratch = {};
+function surfaceNets(field, k0, k1, tf) {
+  const [mx, my, mz] = field.h.dims, h = field.h.spacing;
+  const o = field.h.origin.map((x, a) => x - h[a]);
+  const [nx, ny, nz] = [mx + 2, my + 2, mz + 2];
+  const n = nx * ny * nz, m = mx * my * mz;
+  if (!netScratch.f || netScratch.f.length < n) {
+    netScratch.f = new Float32Array(n);
+    netScratch.vid = new Int32Array(n);
+    netScratch.pos = new Float32Array(3 * n);
+    netScratch.nrm = new Float32Array(3 * n);
+    netScratch.idx = new Uint32Array(18 * n);
+  }
+  const { f, vid, pos, nrm, idx } = netScratch;
+  const a = field.bytes.subarray(k0 * m, (k0 + 1) * m), b = field.bytes.subarray(k1 * m, (k1 + 1) * m);
+  const sx = 1, sy = nx, sz = nx * ny;
+  f.fill(127.5);
+  for (let k = 0; k < mz; k++) {
+    for (let j = 0; j < my; j++) {
+      const src = mx * (j + my * k), dst = 1 + sy * (j + 1) + sz * (k + 1);
+      if (tf === 0) for (let i = 0; i < mx; i++) f[dst + i] = a[src + i] - 127.5;
+      else for (let i = 0; i < mx; i++) f[dst + i] = a[src + i] + tf * (b[src + i] - a[src + i]) - 127.5;
+    }
+  }
+  const off = [0, sx, sy, sx + sy, sz, sx + sz, sy + sz, sx + sy + sz];
+  const EDGES = [0, 1, 2, 3, 4, 5, 6, 7, 0, 2, 1, 3, 4, 6, 5, 7, 0, 4, 1, 5, 2, 6, 3, 7];
+  const c = new Float32Array(8);
+  let nv = 0, ni = 0;
+  vid.fill(-1);
+  for (let k = 0; k < nz - 1; k++) {
+    for (let j = 0; j < ny - 1; j++) {
+      for (let i = 0; i < nx - 1; i++) {
+        const base = i + sy * j + sz * k;
+        let mask = 0;
+        for (let m = 0; m < 8; m++) { c[m] = f[base + off[m]]; if (c[m] < 0) mask |= 1 << m; }
+        if (mask === 0 || mask === 255) continue;
+        let px = 0, py = 0, pz = 0, cnt = 0;
+        for (let e = 0; e < 24; e += 2) {
+          const p = EDGES[e], q = EDGES[e + 1];
+          if ((c[p] < 0) === (c[q] < 0)) continue;
+          const t = c[p] / (c[p] - c[q]);
+          px += (p & 1) + t * ((q & 1) - (p & 1));
+          py += ((p >> 1) & 1) + t * (((q >> 1) & 1) - ((p >> 1) & 1));
+          pz += ((p >> 2) & 1) + t * (((q >> 2) & 1) - ((p >> 2) & 1));
+          cnt++;
+        }
+        const v3 = 3 * nv;
+        pos[v3] = o[0] + (i + px / cnt) * h[0];
+        pos[v3 + 1] = o[1] + (j + py / cnt) * h[1];
+        pos[v3 + 2] = o[2] + (k + pz / cnt) * h[2];
+        nrm[v3] = (c[1] + c[3] + c[5] + c[7] - c[0] - c[2] - c[4] - c[6]) / h[0];
+        nrm[v3 + 1] = (c[2] + c[3] + c[6] + c[7] - c[0] - c[1] - c[4] - c[5]) / h[1];
+        nrm[v3 + 2] = (c[4] + c[5] + c[6] + c[7] - c[0] - c[1] - c[2] - c[3]) / h[2];
+        vid[base] = nv++;
+        // the quads of the three edges leaving this cell's first corner
+        const inside0 = c[0] < 0;
+        const quad = (q0, q1, q2, q3) => {
+          if (q0 < 0 || q1 < 0 || q2 < 0 || q3 < 0) return;
+          idx[ni++] = q0; idx[ni++] = q1; idx[ni++] = q2;
+          idx[ni++] = q0; idx[ni++] = q2; idx[ni++] = q3;
+        };
+        if (inside0 !== (c[1] < 0) && j > 0 && k > 0) quad(vid[base], vid[base - sy], vid[base - sy - sz], vid[base - sz]);
+        if (inside0 !== (c[2] < 0) && i > 0 && k > 0) quad(vid[base], vid[base - sx], vid[base - sx - sz], vid[base - sz]);
+        if (inside0 !== (c[4] < 0) && i > 0 && j > 0) quad(vid[base], vid[base - sx], vid[base - sx - sy], vid[base - sy]);
+      }
+    }
+  }
+  return { pos: pos.subarray(0, 3 * nv), nrm: nrm.subarray(0, 3 * nv), idx: idx.subarray(0, ni) };
+}
+
 function compile(vs, fs) {
   const mk = (type, src) => {
     const s = gl.createShader(type);
@@ -310,6 +408,7 @@ function compile(vs, fs) {
 
 function initGL() {
   const canvas = $('gl');
+  if (Q.get('stats') === '0') $('stats').style.display = 'none';
   if (SHOT) {
     // a picture of the canvas alone, of ?size=WxH pixels
     const [w, h] = (Q.get('size') || '512x512').split('x').map((x) => parseInt(x, 10));
@@ -318,11 +417,12 @@ function initGL() {
     canvas.style.width = w + 'px';
     canvas.style.height = h + 'px';
   }
-  gl = canvas.getContext('webgl2', { antialias: true, preserveDrawingBuffer: SHOT });
+  gl = canvas.getContext('webgl2', { antialias: Q.get('aa') !== '0', preserveDrawingBuffer: SHOT });
   if (!gl) throw new Error('this browser has no WebGL2');
   progRay = compile(VS_QUAD, FS_RAY);
   progFlat = compile(VS_QUAD, FS_FLAT);
   progLine = compile(VS_LINE, FS_LINE);
+  progMesh = compile(VS_MESH, FS_MESH);
   quad = gl.createBuffer();
   gl.bindBuffer(gl.ARRAY_BUFFER, quad);
   gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 3, -1, -1, 3]), gl.STATIC_DRAW);
@@ -467,6 +567,7 @@ function draw() {
   if (!S.gen) return;
   const T = S.gen.h.dims[3];
   const k0 = Math.min(T - 1, Math.floor(S.t)), k1 = Math.min(T - 1, k0 + 1), tf = S.t - k0;
+  if (S.info.space === 3 && RENDER === 'mesh') { drawMeshes(w, h, k0, k1, tf); drawLines(viewProj(w, h)); showTime(); return; }
   upload('g0', S.gen, k0);
   upload('g1', S.gen, k1);
   const ov = S.ref ? (S.overlay === 'reference' ? 1 : 2) : 0;
@@ -489,6 +590,7 @@ function draw() {
   if (prog === progRay) {
     gl.uniformMatrix4fv(prog.u('VP'), false, VP);
     gl.uniform1f(prog.u('stepLen'), 0.5 * Math.min(...S.gen.h.spacing.slice(0, 3)));
+    gl.uniform1f(prog.u('band'), S.gen.h.band);
   }
   gl.enable(gl.DEPTH_TEST);
   gl.enable(gl.BLEND);
@@ -498,6 +600,11 @@ function draw() {
   gl.enableVertexAttribArray(loc);
   gl.vertexAttribPointer(loc, 2, gl.FLOAT, false, 0, 0);
   gl.drawArrays(gl.TRIANGLES, 0, 3);
+  drawLines(VP);
+  showTime();
+}
+
+function drawLines(VP) {
   if (lineCount > 0 && Q.get('lines') !== '0') {
     gl.useProgram(progLine);
     gl.uniformMatrix4fv(progLine.u('VP'), false, VP);
@@ -508,10 +615,75 @@ function draw() {
     gl.vertexAttribPointer(l, 3, gl.FLOAT, false, 0, 0);
     gl.drawArrays(gl.LINES, 0, lineCount);
   }
+}
+
+function showTime() {
   const dt = S.info.spacing[3];
   $('timeval').textContent = 't ' + (S.info.origin[3] + S.t * dt).toFixed(3) + ' s (node ' + S.t.toFixed(1) + ')';
   $('time').value = S.t;
   $('stats').textContent = (S.gen.fetchMs ? 'request ' + S.gen.fetchMs.toFixed(1) + ' ms · generate ' + S.gen.generateMs.toFixed(1) + ' ms' : '');
+}
+
+// the mesh of a field at (k0, k1, tf), made once per field and time and kept in GPU buffers
+function meshOf(slot, field, k0, k1, tf) {
+  const key = field.serial + ':' + k0 + ':' + k1 + ':' + tf.toFixed(4);
+  let m = meshes[slot];
+  if (m && m.key === key) return m;
+  if (!m) {
+    m = meshes[slot] = { pos: gl.createBuffer(), nrm: gl.createBuffer(), idx: gl.createBuffer(), vao: gl.createVertexArray() };
+    gl.bindVertexArray(m.vao);
+    for (const [buf, name] of [[m.pos, 'pos'], [m.nrm, 'nrm']]) {
+      const loc = gl.getAttribLocation(progMesh, name);
+      gl.bindBuffer(gl.ARRAY_BUFFER, buf);
+      gl.enableVertexAttribArray(loc);
+      gl.vertexAttribPointer(loc, 3, gl.FLOAT, false, 0, 0);
+    }
+    gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, m.idx);
+    gl.bindVertexArray(null);
+  }
+  const t0 = performance.now();
+  const net = surfaceNets(field, k0, k1, tf);
+  netTimes.push(performance.now() - t0);
+  gl.bindBuffer(gl.ARRAY_BUFFER, m.pos);
+  gl.bufferData(gl.ARRAY_BUFFER, net.pos, gl.DYNAMIC_DRAW);
+  gl.bindBuffer(gl.ARRAY_BUFFER, m.nrm);
+  gl.bufferData(gl.ARRAY_BUFFER, net.nrm, gl.DYNAMIC_DRAW);
+  gl.bindVertexArray(m.vao);
+  gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, net.idx, gl.DYNAMIC_DRAW);
+  gl.bindVertexArray(null);
+  m.count = net.idx.length;
+  m.key = key;
+  return m;
+}
+
+function drawMeshes(w, h, k0, k1, tf) {
+  const VP = viewProj(w, h);
+  const inv = M.invert(VP);
+  const un = (x, y, z) => { const v = [0, 1, 2, 3].map((r) => inv[r] * x + inv[4 + r] * y + inv[8 + r] * z + inv[12 + r]); return v.slice(0, 3).map((c) => c / v[3]); };
+  const near = un(0, 0, -1), far = un(0, 0, 1);
+  const dir = far.map((c, a) => c - near[a]), len = Math.hypot(...dir);
+  const ortho = S.info.space === 2 || Q.get('view') === 'front';
+  const c = S.target;
+  const eye = [c[0] + S.dist * Math.cos(S.pitch) * Math.sin(S.yaw), c[1] + S.dist * Math.sin(S.pitch), c[2] + S.dist * Math.cos(S.pitch) * Math.cos(S.yaw)];
+  gl.useProgram(progMesh);
+  gl.uniformMatrix4fv(progMesh.u('VP'), false, VP);
+  gl.uniform3fv(progMesh.u('eye'), eye);
+  gl.uniform1i(progMesh.u('ortho'), ortho ? 1 : 0);
+  gl.uniform3fv(progMesh.u('viewDir'), dir.map((x) => x / len));
+  gl.enable(gl.DEPTH_TEST);
+  gl.disable(gl.CULL_FACE);
+  const draws = [['gen', S.gen, [0.30, 0.58, 0.92], 1.0]];
+  if (S.ref) draws.push(['ref', S.ref, S.overlay === 'reference' ? [0.95, 0.55, 0.2] : [0.75, 0.75, 0.75], 0.55]);
+  for (const [slot, field, base, alpha] of draws) {
+    const m = meshOf(slot, field, k0, k1, tf);
+    if (alpha < 1) { gl.enable(gl.BLEND); gl.blendFunc(gl.SRC_ALPHA, gl.ONE_MINUS_SRC_ALPHA); gl.depthMask(false); } else { gl.disable(gl.BLEND); gl.depthMask(true); }
+    gl.uniform3fv(progMesh.u('base'), base);
+    gl.uniform1f(progMesh.u('alpha'), alpha);
+    gl.bindVertexArray(m.vao);
+    gl.drawElements(gl.TRIANGLES, m.count, gl.UNSIGNED_INT, 0);
+    gl.bindVertexArray(null);
+  }
+  gl.depthMask(true);
 }
 
 let lastFrame = null;
@@ -547,6 +719,7 @@ async function runBench(n) {
     const t2 = performance.now();
     drag.push(t2 - t0); fetchT.push(t1 - t0); drawT.push(t2 - t1); gen.push(f.generateMs);
   }
+  const dragNets = netTimes.splice(0);
   const T = S.gen.h.dims[3];
   const play = [];
   let start = null, frames = 0;
@@ -564,7 +737,8 @@ async function runBench(n) {
     kind: 'bench', n, dims: S.gen.h.dims, bytes: S.gen.bytes.length,
     canvas: [gl.canvas.width, gl.canvas.height],
     drag_ms: stats(drag), request_ms: stats(fetchT), upload_draw_ms: stats(drawT), generate_ms: stats(gen),
-    playback_frame_ms: stats(play), playback_fps_bound: 1000 / stats(play).median, raf_fps: rafFps,
+    playback_frame_ms: stats(play), render: S.info.space === 3 ? RENDER : 'contour',
+    mesh_ms: dragNets.length ? stats(dragNets) : null, playback_mesh_ms: netTimes.length ? stats(netTimes.splice(0)) : null, playback_fps_bound: 1000 / stats(play).median, raf_fps: rafFps,
     renderer: gl.getParameter(gl.RENDERER),
   };
   $('report').textContent = JSON.stringify(res, null, 1);

@@ -210,8 +210,8 @@ impl SweepInfo {
                 let (v0, slope) = line_fit(&pts);
                 ParamAxis {
                     name,
-                    at_0: v0,
-                    at_1: v0 + slope,
+                    at_0: round12(v0),
+                    at_1: round12(v0 + slope),
                 }
             })
             .collect();
@@ -230,6 +230,11 @@ impl SweepInfo {
             obstacles: if same { obstacles } else { vec![] },
         })
     }
+}
+
+/// `x` to 12 significant digits (the fit's rounding noise, 0.2999999999999998, is not data).
+fn round12(x: f64) -> f64 {
+    format!("{x:.11e}").parse().unwrap_or(x)
 }
 
 /// Least-squares line v = c0 + c1·a through the points (c1 = 0 when every a is equal).

@@ -86,6 +86,26 @@ fn paper_a_chain_ends_in_the_ablation_table() {
             "--quiet",
         ],
     );
+    // the sweep's parameters travel with the grids into the model: names and physical ranges
+    // of the drop-2d preset (drop_x 0.3..0.7 m, drop_size 0.05..0.12 m)
+    let model: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("model/model.json")).unwrap())
+            .unwrap();
+    let p = &model["parameters"]["params"];
+    assert_eq!(
+        (p[0]["name"].as_str(), p[1]["name"].as_str()),
+        (Some("drop_x"), Some("drop_size"))
+    );
+    let near = |v: &serde_json::Value, x: f64| (v.as_f64().unwrap() - x).abs() < 1e-9;
+    assert!(near(&p[0]["at_0"], 0.3) && near(&p[0]["at_1"], 0.7), "{p}");
+    assert!(
+        near(&p[1]["at_0"], 0.05) && near(&p[1]["at_1"], 0.12),
+        "{p}"
+    );
+    assert_eq!(
+        model["parameters"]["domain_max"],
+        serde_json::json!([1.0, 1.0])
+    );
     let table = ok(&d, "defo-train", &["eval", "--model", "model", "sdfs"]);
     assert!(
         table.contains("parameter network") && table.contains("PCA"),

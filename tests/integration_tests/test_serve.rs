@@ -387,14 +387,21 @@ fn the_page_loads_without_errors_and_draws_the_zero_sets_of_two_alpha() {
     let d = workdir("serve-shots");
     let (w, h, t) = (160usize, 160usize, 2usize);
     let mut masks = Vec::new();
-    for (k, alpha) in ["0.1,0.9", "0.9,0.1"].iter().enumerate() {
+    // the page's mesh (default) for both α, its ray marcher for the first again
+    for (k, (alpha, render)) in [("0.1,0.9", "mesh"), ("0.9,0.1", "mesh"), ("0.1,0.9", "ray")]
+        .into_iter()
+        .enumerate()
+    {
         let png = d.join(format!("shot{k}.png"));
+        let size = format!("{w}x{h}");
+        let q = format!("render={render}");
         page(&[
             "shot",
             png.to_str().unwrap(),
             alpha,
             &t.to_string(),
-            &format!("{w}x{h}"),
+            &size,
+            &q,
         ]);
         ok_json(&run_tool(
             "defo-train",
@@ -423,7 +430,7 @@ fn the_page_loads_without_errors_and_draws_the_zero_sets_of_two_alpha() {
         let far = far_mismatches(&got, &want, w, h, 2);
         assert!(
             far <= w * h / 500,
-            "α {alpha}: {far} pixels differ farther than 2 px from the edge"
+            "α {alpha}, {render}: {far} pixels differ farther than 2 px from the edge"
         );
         masks.push((got, want));
     }
