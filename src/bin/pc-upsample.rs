@@ -88,9 +88,10 @@ enum Cmd {
         /// approx (the original's soft approxmatch, O(ñ·n)).
         #[arg(long, value_enum, default_value_t = Matching::Bisect)]
         matching: Matching,
-        /// Multiply every layer width (1: appendix B's network).
-        #[arg(long, value_name = "S", default_value_t = 1.0)]
-        width_scale: f32,
+        /// Multiply every layer width (default 1: appendix B's network; with --resume, the
+        /// model's, and another value is an error).
+        #[arg(long, value_name = "S")]
+        width_scale: Option<f32>,
         /// Stop after this many steps.
         #[arg(long, value_name = "N")]
         max_steps: Option<usize>,

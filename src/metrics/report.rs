@@ -380,6 +380,25 @@ fn read_patches(path: &Path) -> Result<Patches, ReportError> {
             y.shape()[2]
         )));
     }
+    // a real row's source is an input point of its patch: 0 ≤ source < n_max (padded rows
+    // are free)
+    if let Some(s) = &source {
+        let n_max = y.shape()[2];
+        for ((b, t), &count) in (0..y.shape()[0])
+            .flat_map(|b| (0..y.shape()[1]).map(move |t| (b, t)))
+            .zip(n.iter())
+        {
+            if let Some(&bad) = (0..count as usize)
+                .map(|i| &s[[b, t, i]])
+                .find(|&&v| v < 0 || v as usize >= n_max)
+            {
+                return Err(ReportError::Mismatch(format!(
+                    "{}: 'source' {bad} of patch {b}, frame {t} is outside 0..{n_max}",
+                    path.display()
+                )));
+            }
+        }
+    }
     Ok(Patches { y, n, source })
 }
 

@@ -177,6 +177,25 @@ fn table1_on_patch_batches_and_latent_frequency() {
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("patches, frames and dimension must agree")
     );
+    // a real row's source outside 0..n_max (negative, or 1e9) is refused, naming the file
+    // (it was clamped to 0, or sized the mingling's groups: issue 21.4, 21.8)
+    for (v, what) in [
+        (-3i64, "'source' -3 of patch 1, frame 2"),
+        (1_000_000_000, "'source' 1000000000"),
+    ] {
+        let mut src = ndarray::Array3::from_shape_fn((2, 3, 8), |(_, _, i)| (i / 2) as i64);
+        src[[1, 2, 5]] = v;
+        let y = ndarray::Array4::<f32>::zeros((2, 3, 8, 3));
+        let mut z = liquid::io::npy::NpzOut::create(&d.join("badsrc.npz"), false).unwrap();
+        z.add_f32("y", &y).unwrap();
+        z.add_i32("n", &ndarray::Array2::from_elem((2, 3), 8))
+            .unwrap();
+        z.add_i64("source", &src).unwrap();
+        z.finish().unwrap();
+        let out = run_tool("eval-metrics", &d, &["temporal", "badsrc.npz", "gt.npz"]);
+        super::fails_with("eval-metrics", &out, 1, what);
+        assert!(String::from_utf8_lossy(&out.stderr).contains("badsrc.npz"));
+    }
 }
 
 #[test]

@@ -191,7 +191,8 @@ pub struct FitOptions {
     pub nu: f32,
     pub matching: Matching,
     /// Multiplies every layer width (1: appendix B).
-    pub width_scale: f32,
+    /// Layer widths × this (None: 1, appendix B's; on --resume, the model's).
+    pub width_scale: Option<f32>,
     pub max_steps: Option<usize>,
     pub seed: u64,
     pub resume: bool,
@@ -486,7 +487,7 @@ pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunEr
     let settings_ok = positive(o.lr)
         && o.decay >= 0.0
         && o.decay.is_finite()
-        && positive(o.width_scale as f64)
+        && o.width_scale.is_none_or(|w| positive(w as f64))
         && o.factor != Some(0);
     if !settings_ok {
         return Err(RunError::Usage(
@@ -506,13 +507,32 @@ pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunEr
     let mut model = if resume {
         let m = Model::load(out)?;
         check_batch(pairs, &pb, Some(&m.json.net))?;
+        // the architecture is the model's: a flag that asks for another one is an error
+        let n = &m.json.net;
+        if let Some(s) = o.width_scale {
+            let asked = NetConfig::paper(n.dim, n.features, n.k_max, n.r, n.variant).scaled(s);
+            if asked != *n {
+                return Err(RunError::Usage(format!(
+                    "{}: the model to resume was not made with --width-scale {s}; leave the \
+                     flag out to continue it, or start a new model",
+                    out.display()
+                )));
+            }
+        }
+        if o.factor.is_some_and(|r| r != n.r) {
+            return Err(RunError::Usage(format!(
+                "{}: the model to resume has r = {}; --factor cannot change it",
+                out.display(),
+                n.r
+            )));
+        }
         m
     } else {
         let r = o
             .factor
             .unwrap_or(((pb.n_max as f64 / pb.k_max as f64).round() as usize).max(1));
-        let net =
-            NetConfig::paper(pb.dim, pb.features, pb.k_max, r, o.variant).scaled(o.width_scale);
+        let net = NetConfig::paper(pb.dim, pb.features, pb.k_max, r, o.variant)
+            .scaled(o.width_scale.unwrap_or(1.0));
         net.validate().map_err(RunError::Usage)?;
         Model::new(ModelJson {
             format: "pc-upsample".into(),
