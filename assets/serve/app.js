@@ -45,6 +45,7 @@ async function fetchField(url) {
   const ms = parseFloat(r.headers.get('X-Generate-Ms') || 'NaN');
   const field = decodeSdf(await r.arrayBuffer());
   field.generateMs = ms;
+  field.key = (url.match(/alpha=([^&]*)/) || [])[1];
   return field;
 }
 
@@ -147,23 +148,48 @@ async function overlayChanged() {
   }
 }
 
-// one request in flight; the newest α wins (the server drops our stale queued ones too)
+// A new α: first the time node on screen (/slice: v_fin, the networks and that node only),
+// drawn at once; then the whole space-time SDF, which the server finishes right after the node
+// (or gives up when we ask for another α first). One node request in flight; the newest α wins
+// (the server answers our stale queued requests 409).
 let inFlight = false, wanted = false;
+const alphaKey = (a) => a.map((x) => x.toFixed(6)).join(',');
 async function requestGenerate() {
   wanted = true;
   if (inFlight) return;
   inFlight = true;
   while (wanted) {
     wanted = false;
-    const t0 = performance.now();
-    const f = await fetchField('/sdf?alpha=' + S.alpha.map((a) => a.toFixed(6)).join(',') + '&client=' + CLIENT);
-    if (f) {
-      f.fetchMs = performance.now() - t0;
-      S.gen = f;
-      S.dirty = true;
-    }
+    await generateOnce(S.alpha.slice());
   }
   inFlight = false;
+}
+
+// the node first (space-time models), then the whole grid; resolves when the node is drawn,
+// `full` when the whole grid has arrived (null when α changed first)
+function generateOnce(alpha) {
+  const key = alphaKey(alpha), t0 = performance.now();
+  const T = S.info.dims[3];
+  const url = (what) => what + '?alpha=' + key + '&client=' + CLIENT;
+  const whole = () => fetchField(url('/sdf')).then((f) => {
+    if (!f || alphaKey(S.alpha) !== key) return null;
+    f.fetchMs = performance.now() - t0;
+    S.gen = f;
+    S.dirty = true;
+    return f;
+  });
+  if (T <= 1) return whole().then((f) => ({ first: f, full: Promise.resolve(f) }));
+  const k = Math.min(T - 1, Math.round(S.t));
+  return fetchField(url('/slice') + '&t=' + k).then((sl) => {
+    if (!sl || alphaKey(S.alpha) !== key) return { first: null, full: Promise.resolve(null) };
+    sl.fetchMs = performance.now() - t0;
+    S.gen = sl;
+    // drawn now, before the server makes the rest (on the same cores, it would slow the draw)
+    draw();
+    sync();
+    S.dirty = false;
+    return { first: sl, full: whole() };
+  });
 }
 
 // ---------------------------------------------------------------- WebGL2
@@ -565,11 +591,13 @@ function draw() {
   gl.clearColor(0.114, 0.129, 0.149, 1);
   gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
   if (!S.gen) return;
-  const T = S.gen.h.dims[3];
+  const T = S.info.dims[3];
   const k0 = Math.min(T - 1, Math.floor(S.t)), k1 = Math.min(T - 1, k0 + 1), tf = S.t - k0;
   if (S.info.space === 3 && RENDER === 'mesh') { drawMeshes(w, h, k0, k1, tf); drawLines(viewProj(w, h)); showTime(); return; }
-  upload('g0', S.gen, k0);
-  upload('g1', S.gen, k1);
+  // a single time node (the first answer for a new α) stands for every time
+  const single = S.gen.h.dims[3] === 1;
+  upload('g0', S.gen, single ? 0 : k0);
+  upload('g1', S.gen, single ? 0 : k1);
   const ov = S.ref ? (S.overlay === 'reference' ? 1 : 2) : 0;
   if (S.ref) { upload('r0', S.ref, k0); upload('r1', S.ref, k1); }
   const VP = viewProj(w, h);
@@ -675,7 +703,8 @@ function drawMeshes(w, h, k0, k1, tf) {
   const draws = [['gen', S.gen, [0.30, 0.58, 0.92], 1.0]];
   if (S.ref) draws.push(['ref', S.ref, S.overlay === 'reference' ? [0.95, 0.55, 0.2] : [0.75, 0.75, 0.75], 0.55]);
   for (const [slot, field, base, alpha] of draws) {
-    const m = meshOf(slot, field, k0, k1, tf);
+    const single = field.h.dims[3] === 1;
+    const m = single ? meshOf(slot, field, 0, 0, 0) : meshOf(slot, field, k0, k1, tf);
     if (alpha < 1) { gl.enable(gl.BLEND); gl.blendFunc(gl.SRC_ALPHA, gl.ONE_MINUS_SRC_ALPHA); gl.depthMask(false); } else { gl.disable(gl.BLEND); gl.depthMask(true); }
     gl.uniform3fv(progMesh.u('base'), base);
     gl.uniform1f(progMesh.u('alpha'), alpha);
@@ -708,16 +737,17 @@ const nextFrame = () => new Promise((r) => requestAnimationFrame(r));
 // (generate + transfer + upload + draw); then playback over time.
 async function runBench(n) {
   benchRunning = true;
-  const drag = [], gen = [], fetchT = [], drawT = [];
+  const drag = [], gen = [], fetchT = [], drawT = [], fullT = [];
+  S.t = Math.floor(S.info.dims[3] / 2);
   for (let i = 0; i < n; i++) {
     const alpha = S.alpha.map((_, j) => 0.5 + 0.45 * Math.sin(2 * Math.PI * (j + 1) * i / n + j));
+    S.alpha = alpha;
     const t0 = performance.now();
-    const f = await fetchField('/sdf?alpha=' + alpha.map((a) => a.toFixed(6)).join(',') + '&client=bench' + CLIENT);
-    const t1 = performance.now();
-    S.gen = f; S.alpha = alpha;
-    draw(); sync();
+    const r = await generateOnce(alpha);
     const t2 = performance.now();
-    drag.push(t2 - t0); fetchT.push(t1 - t0); drawT.push(t2 - t1); gen.push(f.generateMs);
+    drag.push(t2 - t0); fetchT.push(r.first.fetchMs); drawT.push(t2 - t0 - r.first.fetchMs); gen.push(r.first.generateMs);
+    await r.full;
+    fullT.push(performance.now() - t0);
   }
   const dragNets = netTimes.splice(0);
   const T = S.gen.h.dims[3];
@@ -736,7 +766,7 @@ async function runBench(n) {
   const res = {
     kind: 'bench', n, dims: S.gen.h.dims, bytes: S.gen.bytes.length,
     canvas: [gl.canvas.width, gl.canvas.height],
-    drag_ms: stats(drag), request_ms: stats(fetchT), upload_draw_ms: stats(drawT), generate_ms: stats(gen),
+    drag_ms: stats(drag), request_ms: stats(fetchT), whole_sdf_ms: stats(fullT), upload_draw_ms: stats(drawT), generate_ms: stats(gen),
     playback_frame_ms: stats(play), render: S.info.space === 3 ? RENDER : 'contour',
     mesh_ms: dragNets.length ? stats(dragNets) : null, playback_mesh_ms: netTimes.length ? stats(netTimes.splice(0)) : null, playback_fps_bound: 1000 / stats(play).median, raf_fps: rafFps,
     renderer: gl.getParameter(gl.RENDERER),

@@ -15,6 +15,25 @@ pub fn advect_sdf_into<const D: usize>(
     scale: f32,
     out: &mut [f32],
 ) {
+    let planes = if D < 3 {
+        1
+    } else {
+        psi0.num_nodes() / (psi0.dims()[0] * psi0.dims()[1])
+    };
+    advect_sdf_planes_into(psi0, u, up, scale, out, 0..planes);
+}
+
+/// [`advect_sdf_into`] for the (x, y)-planes `planes` only (plane p: the nodes p·nx·ny ..
+/// (p + 1)·nx·ny of `out`, the whole grid's buffer; the other nodes are left as they are): the
+/// same values those planes get from the whole grid's call. 2D grids have one plane.
+pub fn advect_sdf_planes_into<const D: usize>(
+    psi0: &Grid<D>,
+    u: &[f32],
+    up: &mut Resampler<D>,
+    scale: f32,
+    out: &mut [f32],
+    planes: std::ops::Range<usize>,
+) {
     let st = Stencil::of(psi0);
     let inv_h: [f32; D] = std::array::from_fn(|a| scale / psi0.spacing()[a] as f32);
     let data = psi0.data();
@@ -60,26 +79,29 @@ pub fn advect_sdf_into<const D: usize>(
     up.x_rows(u, &inv_h, &mut rows);
     let upr = &*up;
     let lx = D * nx;
-    out.par_chunks_mut(nx * ny).enumerate().for_each_init(
-        || (vec![0f32; upr.from[1] * lx], vec![0f32; lx]),
-        |(plane, disp), (p, o)| {
-            let mut idx = st.unlinear(p * nx * ny);
-            kernels::maybe_avx2(
-                fast,
-                #[inline(always)]
-                || upr.plane_of_rows(&rows, &idx, plane),
-            );
-            for (iy, o) in o.chunks_exact_mut(nx).enumerate() {
-                idx[1] = iy;
+    out[planes.start * nx * ny..planes.end * nx * ny]
+        .par_chunks_mut(nx * ny)
+        .enumerate()
+        .for_each_init(
+            || (vec![0f32; upr.from[1] * lx], vec![0f32; lx]),
+            |(plane, disp), (p, o)| {
+                let mut idx = st.unlinear((planes.start + p) * nx * ny);
                 kernels::maybe_avx2(
                     fast,
                     #[inline(always)]
-                    || upr.row_of_plane(plane, iy, disp),
+                    || upr.plane_of_rows(&rows, &idx, plane),
                 );
-                kernels::sample_sdf_row(&st, data, &idx, disp, o);
-            }
-        },
-    );
+                for (iy, o) in o.chunks_exact_mut(nx).enumerate() {
+                    idx[1] = iy;
+                    kernels::maybe_avx2(
+                        fast,
+                        #[inline(always)]
+                        || upr.row_of_plane(plane, iy, disp),
+                    );
+                    kernels::sample_sdf_row(&st, data, &idx, disp, o);
+                }
+            },
+        );
     up.scratch[0] = rows;
 }
 

@@ -155,6 +155,11 @@ impl<const D: usize> Deformer<D> {
         advect_sdf_into(&self.psi0, &self.vfin, &mut self.up, 1.0, out);
     }
 
+    /// [`Self::advect`] for ψ0's (x, y)-planes `planes` only ([`advect_sdf_planes_into`]).
+    pub fn advect_planes(&mut self, out: &mut [f32], planes: std::ops::Range<usize>) {
+        advect_sdf_planes_into(&self.psi0, &self.vfin, &mut self.up, 1.0, out, planes);
+    }
+
     /// ∂v_fin/∂β_i by the same forward advection as v_fin (Eq. 18), into `out`.
     pub fn dvfin_dbeta(&mut self, i: usize, out: &mut [f32]) {
         self.fa.push(self.ustar[i].data(), out);

@@ -33,6 +33,19 @@ pub fn refine_into<const D: usize>(
     w: &Grid<D>,
     out: &mut Grid<D>,
 ) -> Result<(), DefoError> {
+    let ny = if D > 1 { psi.dims()[1] } else { 1 };
+    let planes = psi.num_nodes() / (psi.dims()[0] * ny);
+    refine_planes_into(psi, w, out, 0..planes)
+}
+
+/// [`refine_into`] for the (x, y)-planes `planes` of `out` only (the other nodes are left as
+/// they are); `psi` needs to be current only where those planes sample it.
+pub fn refine_planes_into<const D: usize>(
+    psi: &Grid<D>,
+    w: &Grid<D>,
+    out: &mut Grid<D>,
+    planes: std::ops::Range<usize>,
+) -> Result<(), DefoError> {
     check_scalar(psi, "surface")?;
     check_deformation(w, "refinement field")?;
     check_same_box(psi, w, "surface and refinement field")?;
@@ -61,11 +74,11 @@ pub fn refine_into<const D: usize>(
     let fast = kernels::avx2_fma();
     // (x, y)-planes in parallel, their rows in order
     let ny = if D > 1 { st.dims()[1] } else { 1 };
-    out.data_mut()
+    out.data_mut()[planes.start * nx * ny..planes.end * nx * ny]
         .par_chunks_mut(nx * ny)
         .enumerate()
         .for_each(|(plane, o)| {
-            let mut idx = st.unlinear(plane * nx * ny);
+            let mut idx = st.unlinear((planes.start + plane) * nx * ny);
             // the plane's region χ_j over axes 2..D
             let j_plane: usize = (2..D).map(|a| nearest[a][idx[a]] * ws.strides[a]).sum();
             kernels::maybe_avx2(

@@ -80,6 +80,14 @@ impl Layout {
     pub fn nodes(&self) -> usize {
         self.dims.iter().product()
     }
+
+    /// The layout of time node `k` alone.
+    pub fn time_node(&self, k: usize) -> Layout {
+        let mut l = *self;
+        l.dims[3] = 1;
+        l.origin[3] = self.origin[3] + k as f64 * self.spacing[3];
+        l
+    }
 }
 
 /// One SDF as the page receives it: the 64-byte header, then one byte per node, x fastest and
@@ -152,9 +160,19 @@ enum JobError {
 
 type Reply = Result<(Arc<Vec<u8>>, f64), JobError>;
 
+/// What a request asks the generation thread for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Kind {
+    /// The whole grid.
+    Full,
+    /// One time node, first: the picture the page shows while the rest follows.
+    Slice(usize),
+}
+
 struct Job {
     alpha: Vec<f32>,
     client: Option<String>,
+    kind: Kind,
     reply: mpsc::Sender<Reply>,
 }
 
@@ -305,15 +323,51 @@ fn serve_dim<const D: usize>(
         .collect();
     ready(&format!("http://{addr}/"));
     // the generation thread: this one, owning the model
+    let layout = state.layout;
+    let timed = layout.dims[3] > 1;
+    let per_node = layout.nodes() / layout.dims[3];
+    // the last whole grid sent, and the α whose first time node `prepare` began
+    let mut finished: Option<(Vec<f32>, Arc<Vec<u8>>)> = None;
+    let mut begun: Option<Vec<f32>> = None;
     loop {
         let job = state.queue.next();
         let clock = std::time::Instant::now();
-        let reply = match model.generate(&job.alpha) {
-            Ok(g) => Ok((
-                Arc::new(encode(g.data(), &state.layout)),
-                clock.elapsed().as_secs_f64() * 1e3,
-            )),
-            Err(e) => Err(JobError::Failed(e.to_string())),
+        let ms = |c: std::time::Instant| c.elapsed().as_secs_f64() * 1e3;
+        let failed = |e: RunError| JobError::Failed(e.to_string());
+        let reply = match job.kind {
+            Kind::Full => match &finished {
+                Some((a, bytes)) if *a == job.alpha => Ok((bytes.clone(), 0.0)),
+                _ => {
+                    // the rest of an α begun by its first node, else the whole method
+                    let g = if begun.as_ref() == Some(&job.alpha) {
+                        model.fill_time(0..layout.dims[3])
+                    } else {
+                        model.generate(&job.alpha)
+                    };
+                    begun = None;
+                    g.map(|g| Arc::new(encode(g.data(), &layout)))
+                        .map(|b| {
+                            finished = Some((job.alpha.clone(), b.clone()));
+                            (b, ms(clock))
+                        })
+                        .map_err(failed)
+                }
+            },
+            Kind::Slice(k) => {
+                begun = None;
+                let r = model
+                    .prepare(&job.alpha, timed)
+                    .and_then(|_| model.fill_time(k..k + 1))
+                    .map(|g| {
+                        let values = &g.data()[k * per_node..(k + 1) * per_node];
+                        (Arc::new(encode(values, &layout.time_node(k))), ms(clock))
+                    })
+                    .map_err(failed);
+                if r.is_ok() {
+                    begun = Some(job.alpha.clone());
+                }
+                r
+            }
         };
         let _ = job.reply.send(reply);
         if handlers.iter().all(|h| h.is_finished()) {
@@ -400,7 +454,17 @@ fn handle(mut rq: tiny_http::Request, st: &State) {
         ("/" | "/index.html", true) => bytes(PAGE.into(), "text/html; charset=utf-8"),
         ("/app.js", true) => bytes(SCRIPT.into(), "text/javascript; charset=utf-8"),
         ("/model", true) => bytes(st.info_json.clone().into_bytes(), "application/json"),
-        ("/sdf", true) => sdf(st, q),
+        ("/sdf", true) => sdf(st, q, Kind::Full),
+        ("/slice", true) => match query(q, "t").map(|t| t.parse::<usize>()) {
+            Some(Ok(k)) if k < st.layout.dims[3] => sdf(st, q, Kind::Slice(k)),
+            _ => text(
+                400,
+                &format!(
+                    "slice needs t=K, a time node 0..{} (and alpha)",
+                    st.layout.dims[3] - 1
+                ),
+            ),
+        },
         ("/sample", true) => match query(q, "index").map(|i| i.parse::<usize>()) {
             Some(Ok(i)) if i < st.info.samples.len() => reference(st, Some(i)),
             Some(Ok(i)) => text(
@@ -427,7 +491,7 @@ fn handle(mut rq: tiny_http::Request, st: &State) {
     let _ = rq.respond(resp);
 }
 
-fn sdf(st: &State, q: &str) -> Resp {
+fn sdf(st: &State, q: &str, kind: Kind) -> Resp {
     let alpha = match parse_alpha(query(q, "alpha").as_deref(), st.info.n_params) {
         Ok(a) => a,
         Err(m) => return text(400, &m),
@@ -436,6 +500,7 @@ fn sdf(st: &State, q: &str) -> Resp {
     st.queue.submit(Job {
         alpha,
         client: query(q, "client").filter(|c| !c.is_empty()),
+        kind,
         reply: tx,
     });
     match rx.recv() {
@@ -567,6 +632,7 @@ mod tests {
             let j = Job {
                 alpha: vec![],
                 client: client.map(str::to_string),
+                kind: Kind::Full,
                 reply: tx,
             };
             (j, rx)

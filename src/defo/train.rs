@@ -208,6 +208,8 @@ pub struct Model<const D: usize> {
     psi_t: Option<Grid<D>>,
     /// the last generated SDF's buffer
     out: Option<Grid<D>>,
+    /// What [`Self::prepare`] made for the time-node-wise generation of [`Self::fill_time`].
+    staged: Option<Staged<D>>,
     /// The deformation network for inference, made from the weights when the model is loaded
     /// (or by the next `generate`); dropped whenever they change (`fit`'s optimiser steps).
     defo_inf: Option<DefoInference>,
@@ -228,6 +230,7 @@ impl<const D: usize> Model<D> {
             deformer,
             psi_t: None,
             out: None,
+            staged: None,
             defo_inf: None,
         })
     }
@@ -312,6 +315,8 @@ impl<const D: usize> Model<D> {
     /// deformation network runs alongside the assembly of ψ̃ (they are independent), in plain
     /// Rust ([`DefoInference`]).
     pub fn generate(&mut self, alpha: &[f32]) -> Result<&Grid<D>, RunError> {
+        // the buffers are rewritten whole: a time-node-wise generation in progress ends
+        self.staged = None;
         let beta = self.betas(&[alpha.to_vec()])?.remove(0);
         let deformation = |e| RunError::Defo("deformation".into(), e);
         let mut out = match self.out.take() {
@@ -345,6 +350,158 @@ impl<const D: usize> Model<D> {
                 .map_err(|e| RunError::Defo("refinement".into(), e))?;
             self.psi_t = Some(psi_t);
         }
+        Ok(self.out.insert(out))
+    }
+}
+
+/// The state between [`Model::prepare`] and [`Model::fill_time`]: the refinement field, its
+/// reach along the time axis, and which time nodes of ψ̃ and of the output are done.
+struct Staged<const D: usize> {
+    w: Option<Grid<D>>,
+    psi_done: Vec<bool>,
+    out_done: Vec<bool>,
+    timed: bool,
+}
+
+/// How many time nodes beyond `slices` their refinement samples ψ̃ at: a node samples it at
+/// t − w_t, w_t of the refinement node nearest in time (Eq. 21), so ⌈max |w_t|⌉ + 1 over the
+/// refinement nodes of those time regions (all nodes when w is not finite).
+fn time_reach<const D: usize>(psi: &Grid<D>, w: &Grid<D>, slices: std::ops::Range<usize>) -> usize {
+    let t = psi.dims()[D - 1];
+    let nearest = super::refine::regions(psi.dims(), w.dims());
+    let layer = w.num_nodes() / w.dims()[D - 1] * D;
+    let inv = 1.0 / psi.spacing()[D - 1] as f32;
+    let mut m = 0.0f32;
+    let (mut first, mut last) = (usize::MAX, 0);
+    for k in slices {
+        first = first.min(nearest[D - 1][k]);
+        last = last.max(nearest[D - 1][k]);
+    }
+    if first > last {
+        return 0;
+    }
+    for v in w.data()[first * layer..(last + 1) * layer].chunks_exact(D) {
+        m = m.max((v[D - 1] * inv).abs());
+    }
+    if m.is_finite() {
+        (m.ceil() as usize + 1).min(t)
+    } else {
+        t
+    }
+}
+
+/// The runs of consecutive `true` in `want` (start, end).
+fn runs_of(want: impl Iterator<Item = bool>) -> Vec<std::ops::Range<usize>> {
+    let mut out: Vec<std::ops::Range<usize>> = Vec::new();
+    for (i, w) in want.enumerate() {
+        match out.last_mut() {
+            Some(r) if w && r.end == i => r.end = i + 1,
+            _ if w => out.push(i..i + 1),
+            _ => {}
+        }
+    }
+    out
+}
+
+impl<const D: usize> Model<D> {
+    /// Time nodes of the model's grids (1 unless `timed`: the last axis is time).
+    fn time_nodes(&self, timed: bool) -> usize {
+        if timed {
+            self.psi0().dims()[D - 1]
+        } else {
+            1
+        }
+    }
+
+    /// (x, y)-planes per time node.
+    fn planes_per_time_node(&self, timed: bool) -> usize {
+        let d = self.psi0().dims();
+        let planes = if D < 3 {
+            1
+        } else {
+            self.psi0().num_nodes() / (d[0] * d[1])
+        };
+        planes / self.time_nodes(timed)
+    }
+
+    /// The first step of generating α time node by time node (the interactive page's): β,
+    /// v_fin and the refinement field; `timed`: the grids' last axis is time. Then
+    /// [`Self::fill_time`] makes the time nodes asked for; together they give what
+    /// [`Self::generate`] gives, value for value.
+    pub fn prepare(&mut self, alpha: &[f32], timed: bool) -> Result<(), RunError> {
+        let beta = self.betas(&[alpha.to_vec()])?.remove(0);
+        if self.json.steps_defo > 0 && self.defo_inf.is_none() {
+            self.prepare_inference()?;
+        }
+        let deformer = &mut self.deformer;
+        let inf = self.defo_inf.as_ref().filter(|_| self.json.steps_defo > 0);
+        let (done, w) = rayon::join(
+            || deformer.set_vfin(&beta),
+            || inf.map(|n| n.forward(alpha)),
+        );
+        done.map_err(|e| RunError::Defo("deformation".into(), e))?;
+        let w = w.map(|w| self.w_grid_like(w));
+        let t = self.time_nodes(timed);
+        for buf in [&mut self.psi_t, &mut self.out] {
+            if buf.is_none() {
+                *buf = Some(self.deformer.psi0().zeros_like(1));
+            }
+        }
+        self.staged = Some(Staged {
+            w,
+            psi_done: vec![false; t],
+            out_done: vec![false; t],
+            timed,
+        });
+        Ok(())
+    }
+
+    /// The time nodes `slices` of the SDF [`Self::prepare`] began (and the nodes of ψ̃ they
+    /// sample); nodes already made are not made again. The whole grid is returned; only the
+    /// time nodes filled so far are current.
+    pub fn fill_time(&mut self, slices: std::ops::Range<usize>) -> Result<&Grid<D>, RunError> {
+        let mut st = self
+            .staged
+            .take()
+            .ok_or_else(|| RunError::Usage("fill_time needs prepare first".into()))?;
+        let t = st.out_done.len();
+        let (a, b) = (slices.start.min(t), slices.end.min(t));
+        let per = self.planes_per_time_node(st.timed);
+        let planes = |r: std::ops::Range<usize>| r.start * per..r.end * per;
+        let mut out = self.out.take().expect("made by prepare");
+        let result = match &st.w {
+            None => {
+                for r in runs_of((0..t).map(|k| (a..b).contains(&k) && !st.out_done[k])) {
+                    self.deformer.advect_planes(out.data_mut(), planes(r));
+                }
+                Ok(())
+            }
+            Some(w) => {
+                let mut psi_t = self.psi_t.take().expect("made by prepare");
+                let reach = if st.timed {
+                    time_reach(&psi_t, w, a..b)
+                } else {
+                    0
+                };
+                let (lo, hi) = (a.saturating_sub(reach), (b + reach).min(t));
+                for r in runs_of((0..t).map(|k| (lo..hi).contains(&k) && !st.psi_done[k])) {
+                    self.deformer.advect_planes(psi_t.data_mut(), planes(r));
+                }
+                st.psi_done[lo..hi].iter_mut().for_each(|d| *d = true);
+                let mut res = Ok(());
+                for r in runs_of((0..t).map(|k| (a..b).contains(&k) && !st.out_done[k])) {
+                    res = res.and(
+                        super::refine_planes_into(&psi_t, w, &mut out, planes(r))
+                            .map_err(|e| RunError::Defo("refinement".into(), e)),
+                    );
+                }
+                self.psi_t = Some(psi_t);
+                res
+            }
+        };
+        st.out_done[a..b].iter_mut().for_each(|d| *d = true);
+        self.staged = Some(st);
+        result?;
         Ok(self.out.insert(out))
     }
 }

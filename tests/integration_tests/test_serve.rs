@@ -202,6 +202,43 @@ fn the_server_answers_the_page_the_model_and_sdfs_equal_to_generate() {
             "node {k}: {v} vs {back}"
         );
     }
+    // one time node first (the page's answer to a drag), then the rest: the node's bytes are
+    // the whole grid's, and the whole grid after a node is the one made at once
+    let per = 24 * 24 * 24;
+    for (k, then_whole) in [(3usize, true), (0, false), (5, true)] {
+        let (st, sl) = srv.request("GET", &format!("/slice?alpha=0.25,0.75&t={k}&client=t"));
+        assert_eq!((st, sl.len()), (200, WIRE_HEADER + per), "{}", text(&sl));
+        assert_eq!(&sl[24..28], &1u32.to_le_bytes(), "one time node");
+        let t0 = f32::from_le_bytes(sl[40..44].try_into().unwrap());
+        assert!((t0 - (k as f32) * 0.1).abs() < 1e-6, "its time: {t0}");
+        assert!(
+            sl[WIRE_HEADER..] == body[WIRE_HEADER + k * per..WIRE_HEADER + (k + 1) * per],
+            "time node {k} differs from the whole grid's"
+        );
+        if then_whole {
+            let (st, whole) = srv.request("GET", "/sdf?alpha=0.25,0.75&client=t");
+            assert!(st == 200 && whole == body, "the whole grid after node {k}");
+        }
+    }
+    // the rest made after a first node (fill_time) equals the whole method at once (generate):
+    // α2's node, then α2 whole; then another α whole, and α2 whole again (no cache, no begun α)
+    let (_, n2) = srv.request("GET", "/slice?alpha=0.6,0.3&t=4&client=t");
+    let (_, rest) = srv.request("GET", "/sdf?alpha=0.6,0.3&client=t");
+    let (_, other) = srv.request("GET", "/sdf?alpha=0.5,0.5&client=t");
+    let (_, at_once) = srv.request("GET", "/sdf?alpha=0.6,0.3&client=t");
+    assert_eq!(rest.len(), body.len());
+    assert!(
+        rest == at_once,
+        "the rest after a node differs from the whole method"
+    );
+    assert!(rest != other && rest != body);
+    assert!(n2[WIRE_HEADER..] == rest[WIRE_HEADER + 4 * per..WIRE_HEADER + 5 * per]);
+    let (st, m) = srv.request("GET", "/slice?alpha=0.5,0.5&t=6");
+    assert!(
+        st == 400 && text(&m).contains("time node 0..5"),
+        "{}",
+        text(&m)
+    );
     // the reference of a sample and ψ0 in the same format
     let (st, r) = srv.request("GET", "/sample?index=0");
     assert!(st == 200 && r.len() == body.len());
