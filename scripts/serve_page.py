@@ -108,7 +108,7 @@ def main():
             if not s:
                 continue
             print(f"{k:<22} {s['min']:9.1f} {s['median']:9.1f} {s['max']:9.1f}")
-        print(f"playback bound {r['playback_fps_bound']:.0f} fps (frame work), requestAnimationFrame {r['raf_fps']:.0f} fps; {r['render']} on {r['renderer']}, canvas {r['canvas']}")
+        print(f"playback bound {r['playback_fps_bound']:.0f} fps (frame work), requestAnimationFrame {r['raf_fps']:.0f} fps; {r['render']} on {r['renderer']}, antialias {r.get('antialias')}, canvas {r['canvas']}")
     elif mode == "shot":
         out, alpha = sys.argv[4], sys.argv[5]
         t = sys.argv[6] if len(sys.argv) > 6 else "0"

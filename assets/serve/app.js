@@ -443,7 +443,7 @@ function initGL() {
     canvas.style.width = w + 'px';
     canvas.style.height = h + 'px';
   }
-  gl = canvas.getContext('webgl2', { antialias: Q.get('aa') !== '0', preserveDrawingBuffer: SHOT });
+  gl = canvas.getContext('webgl2', { antialias: antialias(), preserveDrawingBuffer: SHOT });
   if (!gl) throw new Error('this browser has no WebGL2');
   progRay = compile(VS_QUAD, FS_RAY);
   progFlat = compile(VS_QUAD, FS_FLAT);
@@ -469,6 +469,19 @@ function initGL() {
   S.extent = Math.max(...box.max.map((m, a) => m - box.min[a]));
   resetView();
   attachOrbit(canvas);
+}
+
+// multisampling where the GPU does it for free; off for software renderers (SwiftShader,
+// llvmpipe), where it costs more than the rest of a frame (BENCHMARKS.md); ?aa=0/1 decides
+function antialias() {
+  if (Q.has('aa')) return Q.get('aa') !== '0';
+  const probe = document.createElement('canvas').getContext('webgl2');
+  const ext = probe && probe.getExtension('WEBGL_debug_renderer_info');
+  const name = ext ? String(probe.getParameter(ext.UNMASKED_RENDERER_WEBGL)) : '';
+  S.rendererName = name;
+  const lose = probe && probe.getExtension('WEBGL_lose_context');
+  if (lose) lose.loseContext();
+  return !/swiftshader|llvmpipe|software/i.test(name);
 }
 
 function gridBox() {
@@ -769,7 +782,7 @@ async function runBench(n) {
     drag_ms: stats(drag), request_ms: stats(fetchT), whole_sdf_ms: stats(fullT), upload_draw_ms: stats(drawT), generate_ms: stats(gen),
     playback_frame_ms: stats(play), render: S.info.space === 3 ? RENDER : 'contour',
     mesh_ms: dragNets.length ? stats(dragNets) : null, playback_mesh_ms: netTimes.length ? stats(netTimes.splice(0)) : null, playback_fps_bound: 1000 / stats(play).median, raf_fps: rafFps,
-    renderer: gl.getParameter(gl.RENDERER),
+    renderer: S.rendererName || gl.getParameter(gl.RENDERER), antialias: gl.getContextAttributes().antialias,
   };
   $('report').textContent = JSON.stringify(res, null, 1);
   benchRunning = false;
