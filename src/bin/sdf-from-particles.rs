@@ -55,8 +55,8 @@ struct Args {
         help_heading = "Surface"
     )]
     radius_scale: f64,
-    /// Kernel radius of the weighted averages, in particle spacings (Zhu & Bridson use 2;
-    /// 3 gives a smoother surface whose distance field has |∇φ| within 5% of 1).
+    /// Kernel radius of the weighted averages, in particle spacings, 1 to 16 (Zhu & Bridson
+    /// use 2; 3 gives a smoother surface whose distance field has |∇φ| within 5% of 1).
     #[arg(
         long,
         value_name = "R",
@@ -105,9 +105,14 @@ fn run(args: Args) -> anyhow::Result<()> {
     {
         return Err(cli::usage("--spacing and --dx must be positive numbers"));
     }
-    if args.supersample == 0 || !(args.radius_scale > 0.0) || !(args.kernel_radius >= 1.0) {
+    // the work per particle grows with the kernel radius cubed: 16 spacings is 150× the default
+    if args.supersample == 0
+        || !(args.radius_scale > 0.0 && args.radius_scale.is_finite())
+        || !(1.0..=16.0).contains(&args.kernel_radius)
+    {
         return Err(cli::usage(
-            "--supersample must be ≥ 1, --radius-scale > 0 and --kernel-radius ≥ 1",
+            "--supersample must be ≥ 1, --radius-scale a positive number and --kernel-radius \
+             in [1, 16] particle spacings",
         ));
     }
     let opts = SdfOptions {

@@ -313,6 +313,10 @@ fn run(args: Args) -> anyhow::Result<()> {
             };
             for i in indices {
                 let scene = sw.scene(i).with_context(|| sweep.display().to_string())?;
+                // a scene the sweep makes wrong is the sweep file's error
+                scene
+                    .validate()
+                    .with_context(|| format!("{} (entry {i})", sweep.display()))?;
                 liquid::io::create_dir_all(&base)?;
                 let o = OutArgs {
                     output: Some(base.join(Sweep::run_name(i))),
@@ -351,6 +355,9 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
             if let Some(f) = r.fps {
                 scene.fps = f;
+            }
+            if let Some(f) = &r.scene_file {
+                scene.validate().with_context(|| f.display().to_string())?;
             }
             run_one(&scene, &args.solver.options()?, &r.out)
         }

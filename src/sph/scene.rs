@@ -128,6 +128,9 @@ pub struct Preset {
     build: fn(&[f64], f64) -> Scene,
 }
 
+/// Most frames one run writes (duration × fps).
+pub const MAX_FRAMES: usize = 100_000;
+
 /// Spacing of the boundary samples in units of the particle radius r.
 pub const BOUNDARY_SPACING: f64 = 2.0;
 
@@ -585,6 +588,15 @@ impl Scene {
             if !(v.is_finite() && v > 0.0) {
                 return bad(format!("{name} = {v} must be positive"));
             }
+        }
+        // frames are written at k/fps, named frame_%05d: a bound that also keeps a typo
+        // (--fps 1e9) from running for days
+        let frames = self.duration * self.fps;
+        if frames > MAX_FRAMES as f64 {
+            return bad(format!(
+                "duration {} s at fps {} makes {frames:.0} frames; at most {MAX_FRAMES}",
+                self.duration, self.fps
+            ));
         }
         if !(self.viscosity.is_finite()
             && self.viscosity >= 0.0

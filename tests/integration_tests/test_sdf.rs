@@ -256,6 +256,12 @@ fn bad_input_gives_clear_errors() {
             2,
             "unknown mesh type '.obj'",
         ),
+        // a kernel as wide as the world took hours (issue 21.6)
+        (
+            &["b.npz", "-o", "x.npz", "--kernel-radius", "1e6"],
+            2,
+            "--kernel-radius in [1, 16]",
+        ),
     ];
     for (args, code, msg) in cases {
         let out = run_tool("sdf-from-particles", &d, args);

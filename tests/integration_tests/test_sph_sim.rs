@@ -494,6 +494,12 @@ fn bad_scenes_and_blow_ups_are_clear_errors() {
             1,
             "missing.json: no such file or directory",
         ),
+        // a typo that would write a billion frames (issue 21.6)
+        (
+            &["--scene", "drop-2d", "--fps", "1e9", "-o", "x"],
+            1,
+            "makes 1000000000 frames; at most 100000",
+        ),
     ];
     for (args, code, msg) in cases {
         let out = run_tool("sph-sim", &d, args);
@@ -513,9 +519,31 @@ fn bad_scenes_and_blow_ups_are_clear_errors() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("fluid_boxes[0] overlaps obstacles[0]"));
     std::fs::write(d.join("r0.json"), r#"{"dim": 2, "domain": {"min": [0, 0], "max": [1, 1]}, "particle_radius": -1, "fluid_boxes": []}"#).unwrap();
     let out = run_tool("sph-sim", &d, &["--scene-file", "r0.json", "-o", "x"]);
+    // the scene file is named (issue 21.9)
     assert!(
-        String::from_utf8_lossy(&out.stderr).contains("particle radius r = -1 must be positive")
+        String::from_utf8_lossy(&out.stderr)
+            .contains("r0.json: invalid scene: particle radius r = -1 must be positive"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
     );
+    // a sweep that makes a wrong scene names the sweep file and the entry
+    std::fs::write(
+        d.join("sweep.json"),
+        r#"{"scene": "drop-2d", "duration": -1, "params": [{"name": "drop_x", "steps": 2}]}"#,
+    )
+    .unwrap();
+    let out = run_tool(
+        "sph-sim",
+        &d,
+        &["sweep", "sweep.json", "--index", "1", "-o", "sw"],
+    );
+    super::fails_with(
+        "sph-sim",
+        &out,
+        1,
+        "sweep.json (entry 1): invalid scene: duration = -1",
+    );
+    assert!(!d.join("sw").exists(), "an invalid sweep created output");
     std::fs::write(d.join("typo.json"), r#"{"dim": 2, "domian": {}}"#).unwrap();
     let out = run_tool("sph-sim", &d, &["--scene-file", "typo.json", "-o", "x"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown field `domian`"));
