@@ -56,8 +56,8 @@ fn main() {
     std::hint::black_box(m);
     let ab = liquid::metrics::nearest_sq(&a, &b);
     let ba = liquid::metrics::nearest_sq(&b, &a);
-    let chamfer = ab.iter().map(|x| (*x as f64).sqrt()).sum::<f64>() / 1e6
-        + ba.iter().map(|x| (*x as f64).sqrt()).sum::<f64>() / 1e6;
+    let chamfer = ab.iter().map(|x| x.sqrt()).sum::<f64>() / 1e6
+        + ba.iter().map(|x| x.sqrt()).sum::<f64>() / 1e6;
     println!();
     println!(
         "Chamfer, 1M vs 1M points: {:.3} s (value {chamfer:.6})",

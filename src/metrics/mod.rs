@@ -32,16 +32,20 @@ pub struct PointMetrics {
     pub l_n: f64,
 }
 
-/// Nearest distances (squared) from every point of `from` to the set `to`.
-pub fn nearest_sq<const D: usize>(from: &[[f32; D]], to: &[[f32; D]]) -> Vec<f32> {
+/// Nearest distances (squared) from every point of `from` to the set `to`. The tree finds the
+/// neighbour in f32; its distance is recomputed in f64, so that coordinates whose squares
+/// overflow f32 (an outlier at 1e30) still give finite metrics.
+pub fn nearest_sq<const D: usize>(from: &[[f32; D]], to: &[[f32; D]]) -> Vec<f64> {
     let tree: ImmutableKdTree<f32, D> =
         ImmutableKdTree::new_from_slice(to).expect("non-empty point set");
     from.par_iter()
         .map(|q| {
-            tree.query(q)
+            let nn = tree
+                .query(q)
                 .nearest_one::<SquaredEuclidean<f32>>()
-                .execute()
-                .distance
+                .execute();
+            let p = &to[nn.item as usize];
+            (0..D).map(|a| (q[a] as f64 - p[a] as f64).powi(2)).sum()
         })
         .collect()
 }
@@ -54,10 +58,10 @@ pub fn point_metrics<const D: usize>(a: &[[f32; D]], b: &[[f32; D]], eps_rel: f6
     );
     let (ab, ba) = (nearest_sq(a, b), nearest_sq(b, a));
     let mean =
-        |v: &[f32], f: &dyn Fn(f32) -> f64| v.iter().map(|&x| f(x)).sum::<f64>() / v.len() as f64;
-    let chamfer = mean(&ab, &|x| (x as f64).sqrt()) + mean(&ba, &|x| (x as f64).sqrt());
-    let chamfer_sq = mean(&ab, &|x| x as f64) + mean(&ba, &|x| x as f64);
-    let hausdorff = ab.iter().chain(&ba).cloned().fold(0.0f32, f32::max).sqrt() as f64;
+        |v: &[f64], f: &dyn Fn(f64) -> f64| v.iter().map(|&x| f(x)).sum::<f64>() / v.len() as f64;
+    let chamfer = mean(&ab, &f64::sqrt) + mean(&ba, &f64::sqrt);
+    let chamfer_sq = mean(&ab, &|x| x) + mean(&ba, &|x| x);
+    let hausdorff = ab.iter().chain(&ba).cloned().fold(0.0f64, f64::max).sqrt();
     let (small, large) = if a.len() <= b.len() { (a, b) } else { (b, a) };
     let (phi, method) = if large.len() <= EXACT_EMD_MAX {
         (emd_assignment_exact(small, large), "exact".to_string())
@@ -364,6 +368,23 @@ mod tests {
         let m = point_metrics(&a[..1], &b, 1e-3);
         assert_eq!((m.emd_matched, m.l_n), (1, 1.0));
         assert!((m.emd - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn an_outlier_whose_square_overflows_f32_gives_finite_metrics() {
+        // one point at 1e30 among unit points: d² ≈ 3e60 overflows f32, not f64
+        let a: Vec<[f32; 3]> = vec![[0.0; 3], [1.0, 0.0, 0.0], [1e30; 3]];
+        let b: Vec<[f32; 3]> = vec![[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        let m = point_metrics(&a, &b, 1e-3);
+        let far = (3.0f64).sqrt() * 1e30;
+        assert!((m.hausdorff / far - 1.0).abs() < 1e-6, "{}", m.hausdorff);
+        // A→B: 0, 0, ≈ far; B→A: 0, 0, 1 (to the origin)
+        assert!(
+            (m.chamfer / (far / 3.0 + 1.0 / 3.0) - 1.0).abs() < 1e-6,
+            "{}",
+            m.chamfer
+        );
+        assert!(m.chamfer_sq.is_finite() && m.emd.is_finite());
     }
 
     #[test]
