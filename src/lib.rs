@@ -15,6 +15,7 @@
 //!   multilinear sampling and central-difference gradients.
 //! - [`cli`]: what the binaries share: common flags, thread pool, progress, exit codes.
 
+pub mod budget;
 pub mod cli;
 pub mod defo;
 pub mod grid;

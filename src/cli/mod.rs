@@ -26,6 +26,10 @@ pub struct CommonArgs {
     /// No progress bars and no summary on stderr (errors are still printed).
     #[arg(long, short = 'q', global = true, help_heading = "Common")]
     pub quiet: bool,
+    /// Memory budget (e.g. 8G, 512M): sizes taken from input or flags that would need more
+    /// are refused before allocating (default: the available memory).
+    #[arg(long, value_name = "SIZE", global = true, help_heading = "Common")]
+    pub max_memory: Option<String>,
 }
 
 /// The `--vtk` flag of tools that write data.
@@ -156,6 +160,13 @@ pub fn setup(tool: &'static str, common: &CommonArgs) -> anyhow::Result<()> {
     let logger = Box::leak(Box::new(StderrLogger { tool }));
     if log::set_logger(logger).is_ok() {
         log::set_max_level(log::LevelFilter::Info);
+    }
+    match &common.max_memory {
+        Some(m) => crate::budget::set(
+            crate::budget::parse_size(m).map_err(|e| usage(format!("--max-memory: {e}")))?,
+            true,
+        ),
+        None => crate::budget::set(crate::io::available_memory().unwrap_or(u64::MAX), false),
     }
     if let Some(n) = common.threads {
         if n == 0 {

@@ -386,6 +386,15 @@ pub fn load_weights(vm: &mut candle_nn::VarMap, path: &Path) -> Result<()> {
 }
 
 /// Reads a whole text file (JSON side files, sweep files).
+/// The memory the kernel says is available to a new allocation (MemAvailable of
+/// /proc/meminfo), None where it cannot tell.
+pub fn available_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    kib.checked_mul(1024)
+}
+
 pub fn read_to_string(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))
 }

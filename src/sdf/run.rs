@@ -100,8 +100,29 @@ fn placement<const D: usize>(
     } else {
         opts.res
     };
-    Placement::new(lo, hi, res, opts.dx).map_err(|e| RunError::Usage(e.to_string()))
+    let pl = Placement::new(lo, hi, res, opts.dx).map_err(|e| RunError::Usage(e.to_string()))?;
+    // the grid, supersampled, with the level set's working arrays
+    let k = opts.supersample.max(1) as f64;
+    let nodes: f64 = pl.dims.iter().map(|&n| (n - 1) as f64 * k + 1.0).product();
+    crate::budget::check(nodes * BYTES_PER_NODE, || {
+        let dims: Vec<String> = pl.dims.iter().map(|n| n.to_string()).collect();
+        format!(
+            "the SDF grid of {} nodes{} (from --res/--dx/--bounds or the particles' extent)",
+            dims.join(" × "),
+            if k > 1.0 {
+                format!(", supersampled {k}×")
+            } else {
+                String::new()
+            }
+        )
+    })
+    .map_err(RunError::Usage)?;
+    Ok(pl)
 }
+
+/// Memory per grid node of one frame's SDF: the values, the redistancing's nearest interface
+/// sample and the level set's weights (an estimate for the memory budget).
+const BYTES_PER_NODE: f64 = 16.0;
 
 /// One frame's SDF with optional supersampling.
 fn frame_grid<const D: usize>(

@@ -256,6 +256,27 @@ fn bad_input_gives_clear_errors() {
             2,
             "unknown mesh type '.obj'",
         ),
+        // sizes from flags are checked against the memory budget before allocating (21.4)
+        (
+            &["b.npz", "-o", "x.npz", "--res", "100000"],
+            2,
+            "PiB; the memory budget is",
+        ),
+        (
+            &["b.npz", "-o", "x.npz", "--res", "64", "--max-memory", "1M"],
+            2,
+            "needs about 4.190 MiB; the memory budget is 1 MiB (--max-memory)",
+        ),
+        (
+            &["b.npz", "-o", "x.npz", "--supersample", "100000"],
+            2,
+            "supersampled 100000×",
+        ),
+        (
+            &["b.npz", "-o", "x.npz", "--max-memory", "lots"],
+            2,
+            "--max-memory: 'lots' is not a size",
+        ),
         // a kernel as wide as the world took hours (issue 21.6)
         (
             &["b.npz", "-o", "x.npz", "--kernel-radius", "1e6"],
