@@ -175,6 +175,17 @@ fn bad_input_is_refused() {
         "at least 3 frames",
     );
     fails(&o(&["pairs", "nope", "-o", "p.npz"]), 1, "nope");
+    // padded sizes beyond the memory budget are refused before allocating (issue 21.4)
+    fails(
+        &o(&["pairs", "hi", "-o", "p.npz", "--n-max", "100000000"]),
+        2,
+        "--n-max 100000000 targets needs about",
+    );
+    fails(
+        &o(&["pairs", "hi", "-o", "p.npz", "--max-memory", "1M"]),
+        2,
+        "the memory budget is 1 MiB (--max-memory)",
+    );
     // a low-res run with other frames
     write_moving_ball(&d.join("lo"), 3, 0.04, 0.02);
     fails(

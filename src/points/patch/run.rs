@@ -134,6 +134,17 @@ fn pairs_dim<const D: usize>(
                 .into(),
         ));
     }
+    // every pair holds three frames of k_max inputs (2D features) and n_max targets, padded,
+    // and the batch a second copy
+    let per_pair = 3.0 * (k_max as f64 * 2.0 * D as f64 + n_max as f64 * D as f64) * 4.0;
+    let pairs_at_most = o.per_frame as f64 * shi.len().max(1) as f64;
+    crate::budget::check(2.0 * per_pair * pairs_at_most, || {
+        format!(
+            "{} pairs of at most --k-max {k_max} inputs and --n-max {n_max} targets",
+            pairs_at_most
+        )
+    })
+    .map_err(RunError::Usage)?;
     let m = shi.meta();
     if let Some(l) = slo {
         let lm = l.meta();
