@@ -163,6 +163,20 @@ where
     })
 }
 
+/// Reads until `buf` is full or the stream ends; the bytes read.
+fn read_up_to(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut n = 0;
+    while n < buf.len() {
+        match r.read(&mut buf[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(n)
+}
+
 #[derive(Clone, Copy)]
 enum Attempt {
     F32,
@@ -208,10 +222,62 @@ fn npy_error(path: &Path, name: &str, e: ReadNpyError) -> IoError {
     IoError::format(path, msg)
 }
 
+/// The data bytes an NPY header announces and the header's length, from the first bytes of
+/// the array (None when this simple reading fails: the full reader then reports the problem).
+fn declared_bytes(prefix: &[u8]) -> Option<(u128, usize)> {
+    if prefix.len() < 10 || &prefix[..6] != b"\x93NUMPY" {
+        return None;
+    }
+    let (hlen, start) = match prefix[6] {
+        1 => (u16::from_le_bytes([prefix[8], prefix[9]]) as usize, 10),
+        _ => (
+            u32::from_le_bytes(prefix.get(8..12)?.try_into().ok()?) as usize,
+            12,
+        ),
+    };
+    let header = std::str::from_utf8(prefix.get(start..start + hlen)?).ok()?;
+    let descr = header.split("'descr':").nth(1)?.split('\'').nth(1)?;
+    let item: u128 = descr
+        .trim_start_matches(['<', '>', '|', '='])
+        .get(1..)?
+        .parse()
+        .ok()?;
+    let shape = header.split("'shape':").nth(1)?;
+    let shape = &shape[shape.find('(')? + 1..shape.find(')')?];
+    let mut n: u128 = 1;
+    for d in shape.split(',').map(str::trim).filter(|d| !d.is_empty()) {
+        n = n.checked_mul(d.parse::<u128>().ok()?)?;
+    }
+    Some((n.checked_mul(item)?, start + hlen))
+}
+
+/// An array whose header announces more data than `available` bytes can hold is an error
+/// before any of it is allocated (a 192-byte file claiming 10^12 rows).
+fn check_declared(path: &Path, name: &str, prefix: &[u8], available: u128) -> Result<()> {
+    if let Some((bytes, _)) = declared_bytes(prefix) {
+        if bytes > available {
+            let what = if name.is_empty() {
+                String::new()
+            } else {
+                format!("array '{name}': ")
+            };
+            return Err(IoError::format(
+                path,
+                format!(
+                    "{what}the header's shape needs {bytes} bytes of data, the file holds at most {available}"
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Reads a single-array `.npy` file.
 pub fn read_npy(path: &Path) -> Result<AnyArray> {
     if super::is_stdio(path) {
-        let mut r = std::io::Cursor::new(super::stdin_bytes()?);
+        let bytes = super::stdin_bytes()?;
+        check_declared(path, "", bytes, bytes.len() as u128)?;
+        let mut r = std::io::Cursor::new(bytes);
         return read_any(path, "", |attempt| {
             r.seek(SeekFrom::Start(0)).map_err(ReadNpyError::Io)?;
             read_attempt(&mut r, attempt)
@@ -221,7 +287,11 @@ pub fn read_npy(path: &Path) -> Result<AnyArray> {
     if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
         return Err(IoError::format(path, "file is empty"));
     }
+    let len = file.metadata().map(|m| m.len()).unwrap_or(0) as u128;
     let mut r = BufReader::new(file);
+    let mut prefix = vec![0u8; 4096];
+    let got = read_up_to(&mut r, &mut prefix).map_err(|e| IoError::os(path, e))?;
+    check_declared(path, "", &prefix[..got], len)?;
     read_any(path, "", |attempt| {
         r.seek(SeekFrom::Start(0)).map_err(ReadNpyError::Io)?;
         read_attempt(&mut r, attempt)
@@ -315,6 +385,18 @@ impl NpzIn {
                 name: name.to_string(),
                 found: self.names.clone(),
             });
+        }
+        // the header's shape against what the entry can hold: its stated size, and at most
+        // deflate's largest ratio (1032:1) times its compressed bytes
+        if let Ok(mut zip) = zip::ZipArchive::new(std::io::Cursor::new(&self.map[..])) {
+            if let Ok(mut entry) = zip.by_name(&format!("{name}.npy")) {
+                let stated = entry.size() as u128;
+                let bound = stated.min(1032 * entry.compressed_size() as u128 + 1024);
+                let mut prefix = vec![0u8; 4096];
+                if let Ok(got) = read_up_to(&mut entry, &mut prefix) {
+                    check_declared(&self.path, name, &prefix[..got], bound)?;
+                }
+            }
         }
         let mut zip = NpzReader::new(std::io::Cursor::new(&self.map[..])).map_err(|e| {
             IoError::format(

@@ -364,6 +364,39 @@ fn bad_frames_give_one_line_errors() {
     assert!(
         err_of(read_frame(&q)).ends_with("array 'pos' has shape [50], expected [N, 2] or [N, 3]")
     );
+    // a header that claims 10^12 rows in a small file is an error before anything is
+    // allocated (it was an allocation abort: issue 21.4), as .npy and inside an NPZ
+    liquid::io::npy::write_npy(&q, &f32a(&[4, 2])).unwrap();
+    let small = std::fs::read(&q).unwrap();
+    // the header (bytes 10..10 + len) with the shape grown and as many padding spaces dropped
+    let hlen = u16::from_le_bytes([small[8], small[9]]) as usize;
+    let header = std::str::from_utf8(&small[10..10 + hlen]).unwrap();
+    let grown = header.replacen("(4, 2)", "(1000000000000, 2)", 1);
+    let extra = grown.len() - header.len();
+    let grown = grown.replacen(&" ".repeat(extra + 1), " ", 1);
+    assert_eq!(grown.len(), header.len());
+    let lie = [&small[..10], grown.as_bytes(), &small[10 + hlen..]].concat();
+    std::fs::write(&q, &lie).unwrap();
+    let e = err_of(read_frame(&q));
+    assert!(
+        e.contains("pos.npy: the header's shape needs 8000000000000 bytes of data"),
+        "{e}"
+    );
+    let z = d.join("lie.npz");
+    {
+        use std::io::Write;
+        let mut w = zip::ZipWriter::new(std::fs::File::create(&z).unwrap());
+        let o = zip::write::SimpleFileOptions::default()
+            .compression_method(zip::CompressionMethod::Stored);
+        w.start_file("pos.npy", o).unwrap();
+        w.write_all(&lie).unwrap();
+        w.finish().unwrap();
+    }
+    let e = err_of(read_frame(&z));
+    assert!(
+        e.contains("lie.npz: array 'pos': the header's shape needs"),
+        "{e}"
+    );
 
     // PLY: truncated binary body, missing file, unknown extension
     let r = d.join("a.ply");
