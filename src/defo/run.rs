@@ -436,7 +436,7 @@ pub fn read_aligned<const D: usize>(dir: &Path) -> Result<Vec<Grid<D>>, RunError
 }
 
 /// The dimension of the first grid of a set.
-fn set_dim(dir: &Path) -> Result<usize, RunError> {
+pub(crate) fn set_dim(dir: &Path) -> Result<usize, RunError> {
     let mpath = dir.join(MANIFEST);
     let set: DefoSet = io::read_json(&mpath)?;
     let first = set

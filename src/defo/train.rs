@@ -527,6 +527,16 @@ pub fn fit(
     o: &FitOptions,
 ) -> Result<FitSummary, RunError> {
     let f = read_grid(psi0)?;
+    // a set of another dimension than ψ0 is a mismatch of the two inputs, not a bad file
+    let set = super::run::set_dim(aligned)?;
+    if set != f.grid.dim() {
+        return Err(RunError::Usage(format!(
+            "{}: the aligned deformations are {set}D, but --psi0 {} is {}D",
+            aligned.display(),
+            psi0.display(),
+            f.grid.dim()
+        )));
+    }
     crate::with_grid!(&f.grid, g => fit_dim(g.clone(), data, psi0, aligned, out, o))
 }
 

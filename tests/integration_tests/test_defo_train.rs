@@ -294,4 +294,27 @@ fn a_diverging_training_stops_with_an_error() {
         2,
         "--defo-res must be at least 4",
     );
+    // a 3D ψ0 with this 2D aligned set: the mismatch, not ustar_1.npz, is named (issue 21.9)
+    let g = Grid::from_fn([6, 6, 6], [0.0; 3], [0.2; 3], |p| p[0] as f32).unwrap();
+    write_grid(&d.join("psi3.npz"), &g, None).unwrap();
+    let out = run_tool(
+        "defo-train",
+        &d,
+        &[
+            "fit",
+            "sdfs",
+            "--psi0",
+            "psi3.npz",
+            "--aligned",
+            "aligned",
+            "-o",
+            "m3",
+            "-q",
+        ],
+    );
+    fails(
+        &out,
+        2,
+        "aligned: the aligned deformations are 2D, but --psi0 psi3.npz is 3D",
+    );
 }
