@@ -72,12 +72,8 @@ fn fit_eval_and_run_on_a_moving_ball() {
         "--quiet",
     ]));
     assert_eq!(s2["epochs"], 3);
-    // resuming with another architecture is an error, not silently the stored one (issue 21.8)
-    for (flag, value, what) in [
-        ("--width-scale", "0.25", "not made with --width-scale 0.25"),
-        ("--factor", "4", "has r = 8; --factor cannot change it"),
-    ] {
-        let e = u(&[
+    let resume = |flag: &str, value: &str| {
+        u(&[
             "fit",
             "pairs.npz",
             "-o",
@@ -88,22 +84,18 @@ fn fit_eval_and_run_on_a_moving_ball() {
             flag,
             value,
             "-q",
-        ]);
+        ])
+    };
+    // resuming with another architecture is an error, not silently the stored one (issue 21.8)
+    for (flag, value, what) in [
+        ("--width-scale", "0.25", "not made with --width-scale 0.25"),
+        ("--factor", "4", "has r = 8; --factor cannot change it"),
+    ] {
+        let e = resume(flag, value);
         super::fails_with("pc-upsample", &e, 2, what);
     }
     // the same width as stored continues
-    ok_json(&u(&[
-        "fit",
-        "pairs.npz",
-        "-o",
-        "model",
-        "--epochs",
-        "4",
-        "--resume",
-        "--width-scale",
-        "0.125",
-        "-q",
-    ]));
+    ok_json(&resume("--width-scale", "0.125"));
     // Table 1 row with numbers
     let e = u(&["eval", "--model", "model", "pairs.npz"]);
     let text = String::from_utf8_lossy(&ok_json_text(&e)).to_string();

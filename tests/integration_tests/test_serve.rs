@@ -89,6 +89,17 @@ fn model() -> &'static Path {
     })
 }
 
+/// The SDF `defo-train generate` writes for `alpha` (in `d`).
+fn generated(d: &Path, alpha: &str) -> Grid4 {
+    let m = model().to_str().unwrap();
+    let args = [
+        "generate", "--model", m, "--alpha", alpha, "-o", "g.npz", "-q",
+    ];
+    ok_json(&run_tool("defo-train", d, &args));
+    let g = read_grid(&d.join("g.npz")).unwrap().grid;
+    g.as_dim::<4>().unwrap().clone()
+}
+
 /// A running server; killed when dropped.
 struct Server {
     child: Child,
@@ -174,22 +185,8 @@ fn the_server_answers_the_page_the_model_and_sdfs_equal_to_generate() {
 
     // the SDF of α as generate writes it, one byte per node within half a quantisation step
     let d = workdir("serve-generate");
-    ok_json(&run_tool(
-        "defo-train",
-        &d,
-        &[
-            "generate",
-            "--model",
-            model().to_str().unwrap(),
-            "--alpha",
-            "0.25,0.75",
-            "-o",
-            "g.npz",
-            "-q",
-        ],
-    ));
-    let g = read_grid(&d.join("g.npz")).unwrap().grid;
-    let g = g.as_dim::<4>().unwrap();
+    let g = generated(&d, "0.25,0.75");
+    let g = &g;
     let (st, body) = srv.request("GET", "/sdf?alpha=0.25%2C0.75&client=t");
     assert_eq!(st, 200, "{}", text(&body));
     assert_eq!(body.len(), WIRE_HEADER + g.num_nodes());
@@ -440,22 +437,7 @@ fn the_page_loads_without_errors_and_draws_the_zero_sets_of_two_alpha() {
             &size,
             &q,
         ]);
-        ok_json(&run_tool(
-            "defo-train",
-            &d,
-            &[
-                "generate",
-                "--model",
-                model().to_str().unwrap(),
-                "--alpha",
-                alpha,
-                "-o",
-                "g.npz",
-                "-q",
-            ],
-        ));
-        let g = read_grid(&d.join("g.npz")).unwrap().grid;
-        let want = silhouette(g.as_dim::<4>().unwrap(), t, w, h);
+        let want = silhouette(&generated(&d, alpha), t, w, h);
         let (got, gw, gh) = drawn(&png);
         assert_eq!((gw, gh), (w, h));
         let inside = want.iter().filter(|&&b| b).count();
