@@ -14,6 +14,7 @@
 //! - [`grid`]: regular grids in 2, 3 and 4 dimensions ([`Grid<D>`], [`AnyGrid`]) with
 //!   multilinear sampling and central-difference gradients.
 //! - [`cli`]: what the binaries share: common flags, thread pool, progress, exit codes.
+//! - [`par`]: parallel reductions in a fixed order (the same bits for every thread count).
 
 pub mod budget;
 pub mod cli;
@@ -27,6 +28,7 @@ pub use particles::{Cloud, Particles};
 pub mod mesh;
 pub mod metrics;
 pub mod nn;
+pub mod par;
 pub mod points;
 pub mod sdf;
 pub(crate) mod simd;

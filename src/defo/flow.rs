@@ -188,11 +188,9 @@ impl<const D: usize> Level<D> {
             let q: [f32; D] = std::array::from_fn(|k| idx[k] as f32 - u[lin * D + k] * inv_h[k]);
             o[0] = (st.sample_sdf(&self.a, &q) / self.width).tanh();
         });
-        0.5 * iw
-            .par_iter()
-            .zip(self.ib.par_iter())
-            .map(|(&x, &y)| ((x - y) as f64).powi(2))
-            .sum::<f64>()
+        0.5 * crate::par::sum_f64(iw.par_iter().zip(self.ib.par_iter()), |(&x, &y)| {
+            ((x - y) as f64).powi(2)
+        })
     }
 }
 
@@ -219,15 +217,9 @@ fn gradient_index<const D: usize>(st: &Stencil<D>, f: &[f32], out: &mut [f32]) {
 }
 
 fn dot(a: &[f32], b: &[f32]) -> f64 {
-    a.par_chunks(8192)
-        .zip(b.par_chunks(8192))
-        .map(|(x, y)| {
-            x.iter()
-                .zip(y)
-                .map(|(&p, &q)| p as f64 * q as f64)
-                .sum::<f64>()
-        })
-        .sum()
+    crate::par::sum_f64(a.par_iter().zip(b.par_iter()), |(&p, &q)| {
+        p as f64 * q as f64
+    })
 }
 
 /// The normal-equation operator of one level: y = (g gᵀ + λ_e + λ_s L) x.

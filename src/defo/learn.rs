@@ -42,10 +42,9 @@ pub fn tanh_loss(psi: f32, phi: f32, width: f32) -> (f64, f32) {
 
 /// The tanh loss of two grids of identical layout.
 pub fn grid_loss(psi: &[f32], phi: &[f32], width: f32) -> f64 {
-    psi.par_iter()
-        .zip(phi.par_iter())
-        .map(|(&a, &b)| tanh_loss(a, b, width).0)
-        .sum()
+    crate::par::sum_f64(psi.par_iter().zip(phi.par_iter()), |(&a, &b)| {
+        tanh_loss(a, b, width).0
+    })
 }
 
 impl<const D: usize> Deformer<D> {
@@ -88,55 +87,51 @@ impl<const D: usize> Deformer<D> {
         let nx = st.dims()[0];
         let (up, vfin, dvs) = (&self.up, &self.vfin, &self.dv);
         let nxc = up.from[0];
-        let (loss, grad) = psi_out
-            .par_chunks_mut(nx)
-            .zip(target.par_chunks(nx))
-            .enumerate()
-            .fold(
-                || {
-                    (
-                        0.0f64,
-                        vec![0.0f64; n],
-                        vec![0f32; nxc * D],
-                        vec![0f32; nx * D],
-                        vec![vec![0f32; nx * D]; n],
-                    )
-                },
-                |(mut l, mut g, mut line, mut row_v, mut row_dv), (row, (out, phi))| {
-                    let mut idx = st.unlinear(row * nx);
-                    up.row(vfin, &idx, &mut line, &mut row_v);
-                    for (i, r) in row_dv.iter_mut().enumerate() {
-                        up.row(&dvs[i], &idx, &mut line, r);
-                    }
-                    for (k, (o, &ph)) in out.iter_mut().zip(phi).enumerate() {
-                        idx[0] = k;
-                        let v = &row_v[k * D..k * D + D];
-                        let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - v[a] * inv_h[a]);
-                        let (psi, grad_psi) = st.sample_sdf_grad(psi0.data(), &q);
-                        *o = psi;
-                        let (lk, r) = tanh_loss(psi, ph, width);
-                        l += lk;
-                        if r != 0.0 {
-                            for (i, rd) in row_dv.iter().enumerate() {
-                                let d = &rd[k * D..k * D + D];
-                                let dot: f32 = (0..D).map(|a| grad_psi[a] * d[a]).sum();
-                                g[i] -= (r * dot) as f64;
-                            }
+        let (loss, grad, ..) = crate::par::fold_ordered(
+            psi_out
+                .par_chunks_mut(nx)
+                .zip(target.par_chunks(nx))
+                .enumerate(),
+            || {
+                (
+                    0.0f64,
+                    vec![0.0f64; n],
+                    vec![0f32; nxc * D],
+                    vec![0f32; nx * D],
+                    vec![vec![0f32; nx * D]; n],
+                )
+            },
+            |(mut l, mut g, mut line, mut row_v, mut row_dv), (row, (out, phi))| {
+                let mut idx = st.unlinear(row * nx);
+                up.row(vfin, &idx, &mut line, &mut row_v);
+                for (i, r) in row_dv.iter_mut().enumerate() {
+                    up.row(&dvs[i], &idx, &mut line, r);
+                }
+                for (k, (o, &ph)) in out.iter_mut().zip(phi).enumerate() {
+                    idx[0] = k;
+                    let v = &row_v[k * D..k * D + D];
+                    let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - v[a] * inv_h[a]);
+                    let (psi, grad_psi) = st.sample_sdf_grad(psi0.data(), &q);
+                    *o = psi;
+                    let (lk, r) = tanh_loss(psi, ph, width);
+                    l += lk;
+                    if r != 0.0 {
+                        for (i, rd) in row_dv.iter().enumerate() {
+                            let d = &rd[k * D..k * D + D];
+                            let dot: f32 = (0..D).map(|a| grad_psi[a] * d[a]).sum();
+                            g[i] -= (r * dot) as f64;
                         }
                     }
-                    (l, g, line, row_v, row_dv)
-                },
-            )
-            .map(|(l, g, ..)| (l, g))
-            .reduce(
-                || (0.0, vec![0.0; n]),
-                |(la, mut ga), (lb, gb)| {
-                    for (a, b) in ga.iter_mut().zip(gb) {
-                        *a += b;
-                    }
-                    (la + lb, ga)
-                },
-            );
+                }
+                (l, g, line, row_v, row_dv)
+            },
+            |(la, mut ga, line, row_v, row_dv), (lb, gb, ..)| {
+                for (a, b) in ga.iter_mut().zip(gb) {
+                    *a += b;
+                }
+                (la + lb, ga, line, row_v, row_dv)
+            },
+        );
         Ok((loss, grad))
     }
 }
@@ -161,11 +156,12 @@ pub fn refine_loss_and_grad<const D: usize>(
     let nx = dims[0];
     let nw = wst.num_nodes();
     let data = psi_t.data();
-    let (loss, g) = psi_out
+    let parts: Vec<(f64, Vec<f32>)> = psi_out
         .par_chunks_mut(nx)
         .zip(target.par_chunks(nx))
         .enumerate()
-        .fold(
+        .fold_chunks(
+            crate::par::part_len(target.len().div_ceil(nx.max(1))),
             || (0.0f64, vec![0f32; nw * D]),
             |(mut l, mut g), (row, (out, phi))| {
                 let mut idx = st.unlinear(row * nx);
@@ -187,16 +183,15 @@ pub fn refine_loss_and_grad<const D: usize>(
                 (l, g)
             },
         )
-        .reduce(
-            || (0.0, vec![0f32; nw * D]),
-            |(la, mut ga), (lb, gb)| {
-                for (a, b) in ga.iter_mut().zip(gb) {
-                    *a += b;
-                }
-                (la + lb, ga)
-            },
-        );
-    grad_w.copy_from_slice(&g);
+        .collect();
+    // the parts' losses and gradients added in their order (the same bits for any thread count)
+    let loss = parts.iter().map(|p| p.0).sum();
+    let grads: Vec<Vec<f32>> = parts.into_iter().map(|p| p.1).collect();
+    if grads.is_empty() {
+        grad_w.fill(0.0);
+    } else {
+        grad_w.copy_from_slice(&crate::par::add_vectors(&grads));
+    }
     loss
 }
 

@@ -113,12 +113,9 @@ pub fn sdf_l2<const D: usize>(a: &Grid<D>, b: &Grid<D>, tanh_width: Option<f64>)
         Some(w) => (x as f64 / w).tanh(),
         None => x as f64,
     };
-    0.5 * a
-        .data()
-        .par_iter()
-        .zip(b.data().par_iter())
-        .map(|(&x, &y)| (f(x) - f(y)).powi(2))
-        .sum::<f64>()
+    0.5 * crate::par::sum_f64(a.data().par_iter().zip(b.data().par_iter()), |(&x, &y)| {
+        (f(x) - f(y)).powi(2)
+    })
 }
 
 /// Compares two SDFs of identical placement.

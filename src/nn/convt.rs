@@ -267,44 +267,29 @@ impl ConvTranspose {
         let out_strides = Self::strides(&out_dims);
         // Σ_b Σ_x x[b, x, :] ⊗ g[b, y(x, k), :] per tap k, accumulated per worker over input
         // voxels (their (output, tap) combinations come from the scatter tables)
-        let acc = (0..batch * nin)
-            .into_par_iter()
-            .fold(
-                || vec![0f32; kk * ci * co],
-                |mut acc, j| {
-                    let (b, xi) = (j / nin, j % nin);
-                    let idx = Self::unlinear(xi, &self.input);
-                    let lists = Self::lists(&table, &idx, self.dim());
-                    let xs = &x[(b * nin + xi) * ci..(b * nin + xi + 1) * ci];
-                    Self::for_each_combo(
-                        &lists[..self.dim()],
-                        &out_strides,
-                        self.kernel,
-                        |y, k| {
-                            let gs = &g[(b * nout + y) * co..(b * nout + y + 1) * co];
-                            let dst = &mut acc[k * ci * co..(k + 1) * ci * co];
-                            for (i, &xv) in xs.iter().enumerate() {
-                                if xv == 0.0 {
-                                    continue;
-                                }
-                                for (a, &gv) in dst[i * co..(i + 1) * co].iter_mut().zip(gs) {
-                                    *a += xv * gv;
-                                }
-                            }
-                        },
-                    );
-                    acc
-                },
-            )
-            .reduce(
-                || vec![0f32; kk * ci * co],
-                |mut a, b| {
-                    for (x, y) in a.iter_mut().zip(b) {
-                        *x += y;
+        let acc = crate::par::fold_vectors(
+            (0..batch * nin).into_par_iter(),
+            || vec![0f32; kk * ci * co],
+            |mut acc, j| {
+                let (b, xi) = (j / nin, j % nin);
+                let idx = Self::unlinear(xi, &self.input);
+                let lists = Self::lists(&table, &idx, self.dim());
+                let xs = &x[(b * nin + xi) * ci..(b * nin + xi + 1) * ci];
+                Self::for_each_combo(&lists[..self.dim()], &out_strides, self.kernel, |y, k| {
+                    let gs = &g[(b * nout + y) * co..(b * nout + y + 1) * co];
+                    let dst = &mut acc[k * ci * co..(k + 1) * ci * co];
+                    for (i, &xv) in xs.iter().enumerate() {
+                        if xv == 0.0 {
+                            continue;
+                        }
+                        for (a, &gv) in dst[i * co..(i + 1) * co].iter_mut().zip(gs) {
+                            *a += xv * gv;
+                        }
                     }
-                    a
-                },
-            );
+                });
+                acc
+            },
+        );
         let per_tap: Vec<&[f32]> = acc.chunks(ci * co).collect();
         let mut gw = vec![0f32; ci * co * kk];
         for (k, acc) in per_tap.iter().enumerate() {

@@ -109,7 +109,8 @@ fn dtanh(g: &[f32], y: &[f32]) -> Vec<f32> {
 /// Column sums of a row-major [rows, c] matrix (scaled by `sign`).
 fn column_sums(x: &[f32], c: usize, sign: f32) -> Vec<f32> {
     let rows_per = (65536 / c.max(1)).max(1);
-    x.par_chunks(rows_per * c)
+    let parts: Vec<Vec<f32>> = x
+        .par_chunks(rows_per * c)
         .map(|chunk| {
             let mut s = vec![0f32; c];
             for row in chunk.chunks_exact(c) {
@@ -119,18 +120,14 @@ fn column_sums(x: &[f32], c: usize, sign: f32) -> Vec<f32> {
             }
             s
         })
-        .reduce(
-            || vec![0f32; c],
-            |mut a, b| {
-                for (a, b) in a.iter_mut().zip(b) {
-                    *a += b;
-                }
-                a
-            },
-        )
-        .into_iter()
-        .map(|v| sign * v)
-        .collect()
+        .collect();
+    // added in their order: the same bits for every thread count
+    let sums = if parts.is_empty() {
+        vec![0f32; c]
+    } else {
+        crate::par::add_vectors(&parts)
+    };
+    sums.into_iter().map(|v| sign * v).collect()
 }
 
 /// The backward pass of a gather: an [n, c] matrix with, for every entry e of the output rows

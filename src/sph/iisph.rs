@@ -186,13 +186,9 @@ pub struct Iisph<const D: usize> {
     steps: u64,
 }
 
-/// Deterministic sum (fixed chunking, independent of the thread count).
+/// Deterministic sum (fixed parts, independent of the thread count).
 fn det_sum(v: &[f64]) -> f64 {
-    v.par_chunks(4096)
-        .map(|c| c.iter().sum::<f64>())
-        .collect::<Vec<f64>>()
-        .iter()
-        .sum()
+    crate::par::sum_f64(v.par_iter(), |&x| x)
 }
 
 impl<const D: usize> Iisph<D> {

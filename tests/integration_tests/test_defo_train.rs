@@ -36,7 +36,7 @@ fn write_sweep(dir: &Path) {
 
 /// The synthetic sweep in `d/sdfs`, its end-point deformations in `d/defos` and their aligned
 /// form in `d/aligned`.
-fn write_aligned_sweep(d: &Path) {
+pub(super) fn write_aligned_sweep(d: &Path) {
     write_sweep(&d.join("sdfs"));
     ok(&run_tool(
         "optical-flow-defo",

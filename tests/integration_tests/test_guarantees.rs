@@ -195,3 +195,102 @@ fn a_directory_in_the_way_of_a_file_output_leaves_no_temporary_file() {
     assert!(names.iter().all(|n| !n.starts_with('.')), "{names:?}");
     assert_eq!(std::fs::read_dir(d.join("out.npz")).unwrap().count(), 0);
 }
+
+/// Both trainings give the same weights, byte for byte, on every run with the same inputs,
+/// seed and `--threads` (issue 21.10: `defo-train fit --threads 2` differed on every run —
+/// rayon's fold/reduce trees change with work stealing; every reduction is now over fixed
+/// parts in a fixed order, `liquid::par`).
+#[test]
+fn trainings_are_byte_identical_for_equal_inputs_seed_and_threads() {
+    let d = workdir("guard-determinism");
+    super::test_defo_train::write_aligned_sweep(&d);
+    let weights = |tool: &str, args: &[&str], model: &str| {
+        let out = run_tool(tool, &d, args);
+        assert!(
+            out.status.success(),
+            "{tool}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        std::fs::read(d.join(model).join("model.safetensors")).unwrap()
+    };
+    for threads in ["1", "2", "3"] {
+        let fit = |model: &str| {
+            weights(
+                "defo-train",
+                &[
+                    "fit",
+                    "sdfs",
+                    "--psi0",
+                    "sdfs/sdf_000.npz",
+                    "--aligned",
+                    "aligned",
+                    "-o",
+                    model,
+                    "--steps-param",
+                    "30",
+                    "--steps-defo",
+                    "30",
+                    "--threads",
+                    threads,
+                    "-q",
+                ],
+                model,
+            )
+        };
+        let a = fit("m_a");
+        for run in 0..2 {
+            assert!(
+                a == fit("m_b"),
+                "defo-train fit --threads {threads}, run {run}"
+            );
+        }
+    }
+    super::test_pc_patch::write_moving_ball(&d.join("hi"), 4, 0.02, 0.02);
+    let pairs = run_tool(
+        "pc-patch",
+        &d,
+        &[
+            "pairs",
+            "hi",
+            "--factor",
+            "8",
+            "--k-max",
+            "96",
+            "--n-max",
+            "768",
+            "-o",
+            "pairs.npz",
+            "-q",
+        ],
+    );
+    assert!(
+        pairs.status.success(),
+        "{}",
+        String::from_utf8_lossy(&pairs.stderr)
+    );
+    for threads in ["1", "2", "3"] {
+        let fit = |model: &str| {
+            weights(
+                "pc-upsample",
+                &[
+                    "fit",
+                    "pairs.npz",
+                    "-o",
+                    model,
+                    "--epochs",
+                    "1",
+                    "--batch",
+                    "4",
+                    "--width-scale",
+                    "0.125",
+                    "--threads",
+                    threads,
+                    "-q",
+                ],
+                model,
+            )
+        };
+        let a = fit("p_a");
+        assert!(a == fit("p_b"), "pc-upsample fit --threads {threads}");
+    }
+}
