@@ -89,7 +89,8 @@ struct OutArgs {
     /// Also write each frame as .ply: --ply (binary little-endian) or --ply=ascii.
     #[arg(long, value_name = "ENCODING", num_args = 0..=1, require_equals = true, default_missing_value = "binary")]
     ply: Option<liquid::io::ply::PlyEncoding>,
-    /// Continue the run in OUT from its last complete frame.
+    /// Continue the run in OUT from its last complete frame, giving the bytes of an
+    /// uninterrupted run (a longer --duration extends it; nothing in OUT: a fresh run).
     #[arg(long)]
     resume: bool,
 }

@@ -316,7 +316,75 @@ pub struct SequenceWriter {
 
 /// Whether a file name is one of a sequence's own files (frames of every kind, `frames.pvd`).
 pub fn is_sequence_file(name: &str) -> bool {
-    super::outputs::is_series_file(name, "frame_", &[".npz", ".vtp", ".ply"], &["frames.pvd"])
+    super::outputs::is_series_file(
+        name,
+        "frame_",
+        &[".npz", ".vtp", ".ply"],
+        &["frames.pvd", SOLVER_STATE],
+    )
+}
+
+/// The file beside sph-sim's frames that holds what a frame does not (see [`SolverState`]).
+pub const SOLVER_STATE: &str = "solver_state.npz";
+
+/// What sph-sim needs beyond frame `frame` to continue a run so that it gives the bytes of an
+/// uninterrupted one: the simulated time (the sum of the steps, not `frame / fps`), the step
+/// count (it schedules the z-order sorts) and the particles' ids in the solver's internal
+/// order (it fixes every neighbour sum's order). Written after every frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolverState {
+    pub frame: usize,
+    pub time: f64,
+    pub steps: u64,
+    pub order: Vec<i64>,
+}
+
+/// Writes `dir/solver_state.npz` (atomically).
+pub fn write_solver_state(dir: &Path, s: &SolverState) -> Result<()> {
+    use ndarray::Array1;
+    let mut z = super::npy::NpzOut::create(&dir.join(SOLVER_STATE), false)?;
+    z.add_i64("frame", &Array1::from(vec![s.frame as i64]))?;
+    z.add_f64("time", &Array1::from(vec![s.time]))?;
+    z.add_i64("steps", &Array1::from(vec![s.steps as i64]))?;
+    z.add_i64("order", &Array1::from(s.order.clone()))?;
+    z.finish()
+}
+
+/// Reads `dir/solver_state.npz`; `None` when there is none.
+pub fn read_solver_state(dir: &Path) -> Result<Option<SolverState>> {
+    let path = dir.join(SOLVER_STATE);
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let z = super::npy::NpzIn::open(&path)?;
+    let scalar = |name: &str| -> Result<i64> {
+        let a = z.read_i64(name)?;
+        match a.as_slice() {
+            Some([v]) if *v >= 0 => Ok(*v),
+            _ => Err(IoError::format(
+                &path,
+                format!("'{name}' must be one non-negative integer"),
+            )),
+        }
+    };
+    let (frame, steps) = (scalar("frame")?, scalar("steps")?);
+    let time = z.read_f64_finite("time")?;
+    let time = match time.as_slice() {
+        Some([t]) if *t >= 0.0 => *t,
+        _ => {
+            return Err(IoError::format(
+                &path,
+                "'time' must be one non-negative number",
+            ))
+        }
+    };
+    let order = super::npy::into_flat(z.read_i64("order")?);
+    Ok(Some(SolverState {
+        frame: frame as usize,
+        time,
+        steps: steps as u64,
+        order,
+    }))
 }
 
 /// Removes what a previous run left in `dir` (frame files of every kind, `frames.pvd`), so a

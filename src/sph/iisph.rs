@@ -247,6 +247,23 @@ impl<const D: usize> Iisph<D> {
         self.time
     }
 
+    /// Steps taken (with the start's count; they schedule the z-order sorts).
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// The ids in the solver's internal order.
+    pub fn ids(&self) -> &[i64] {
+        &self.id
+    }
+
+    /// Continues a run that had taken `steps` steps (resume: the next z-order sort comes when
+    /// it would have come in the uninterrupted run).
+    pub fn with_steps(mut self, steps: u64) -> Self {
+        self.steps = steps;
+        self
+    }
+
     pub fn len(&self) -> usize {
         self.pos.len()
     }

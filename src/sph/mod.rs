@@ -9,7 +9,7 @@ pub mod sweep;
 pub use iisph::{Iisph, SolverError, SolverParams, StepStats};
 pub use scene::{preset, Scene, SceneError, PRESETS};
 
-use crate::io::sequence::{list_frames, Meta, Sequence, SequenceWriter};
+use crate::io::sequence::{list_frames, Meta, Sequence, SequenceWriter, SolverState};
 use crate::io::IoError;
 use crate::particles::Particles;
 use std::path::Path;
@@ -116,25 +116,66 @@ pub trait Observer {
 
 impl Observer for () {}
 
-/// Simulates `scene`, calling `out(k, frame)` for every output frame from `first` on.
+/// Where a resumed run continues: frame `k` as written, and the solver state saved with it
+/// (without one the continuation is close to, not the bytes of, an uninterrupted run).
+pub struct Start<const D: usize> {
+    pub k: usize,
+    pub frame: Particles<D>,
+    pub state: Option<SolverState>,
+}
+
+/// Simulates `scene`, calling `out(k, frame, state)` for every output frame from `first` on.
 /// `start` is the state to continue from (resume) or `None` to sample the scene.
 pub fn simulate<const D: usize>(
     scene: &Scene,
     opts: &SimOptions,
-    start: Option<(usize, Particles<D>)>,
+    start: Option<Start<D>>,
     obs: &mut dyn Observer,
-    out: &mut dyn FnMut(usize, &Particles<D>) -> Result<(), IoError>,
+    out: &mut FrameOut<'_, D>,
 ) -> Result<RunSummary, SimError> {
     simulate_sampled(scene, scene.sample::<D>()?, opts, start, obs, out)
+}
+
+/// What receives each frame and the solver state after it.
+pub type FrameOut<'a, const D: usize> =
+    dyn FnMut(usize, &Particles<D>, &SolverState) -> Result<(), IoError> + 'a;
+
+/// The frame's particles in the order of `order` (the solver's internal order when it was
+/// saved); `None` unless `order` is a permutation of the frame's ids.
+fn in_saved_order<const D: usize>(p: Particles<D>, order: &[i64]) -> Option<Particles<D>> {
+    let id = p.id.as_ref()?;
+    if order.len() != id.len() {
+        return None;
+    }
+    let at: std::collections::HashMap<i64, usize> =
+        id.iter().enumerate().map(|(i, &v)| (v, i)).collect();
+    let mut seen = vec![false; id.len()];
+    let mut idx = Vec::with_capacity(order.len());
+    for v in order {
+        let i = *at.get(v)?;
+        if std::mem::replace(&mut seen[i], true) {
+            return None;
+        }
+        idx.push(i);
+    }
+    let pick = |v: &Option<Vec<f32>>| v.as_ref().map(|v| idx.iter().map(|&i| v[i]).collect());
+    Some(Particles {
+        pos: idx.iter().map(|&i| p.pos[i]).collect(),
+        vel: idx.iter().map(|&i| p.vel[i]).collect(),
+        rho: pick(&p.rho),
+        p: pick(&p.p),
+        id: Some(order.to_vec()),
+        source: None,
+    })
 }
 
 fn simulate_sampled<const D: usize>(
     scene: &Scene,
     sampled: scene::Sampled<D>,
     opts: &SimOptions,
-    start: Option<(usize, Particles<D>)>,
+    start: Option<Start<D>>,
     obs: &mut dyn Observer,
-    out: &mut dyn FnMut(usize, &Particles<D>) -> Result<(), IoError>,
+    out: &mut FrameOut<'_, D>,
 ) -> Result<RunSummary, SimError> {
     let prm = solver_params::<D>(scene, opts);
     let (first, mut solver) = match start {
@@ -151,19 +192,16 @@ fn simulate_sampled<const D: usize>(
             );
             (0, s)
         }
-        Some((k, p)) => {
+        Some(Start { k, frame, state }) => {
+            let (p, time, steps) = match state {
+                Some(st) => (frame, st.time, st.steps),
+                None => (frame, k as f64 / scene.fps, 0),
+            };
             let n = p.len();
             let id = p.id.clone().unwrap_or_else(|| (0..n as i64).collect());
             let press = p.p.clone().unwrap_or_else(|| vec![0.0; n]);
-            let s = Iisph::new(
-                prm,
-                p.pos,
-                p.vel,
-                id,
-                press,
-                sampled.boundary,
-                k as f64 / scene.fps,
-            );
+            let s =
+                Iisph::new(prm, p.pos, p.vel, id, press, sampled.boundary, time).with_steps(steps);
             (k + 1, s)
         }
     };
@@ -173,8 +211,15 @@ fn simulate_sampled<const D: usize>(
         ..Default::default()
     };
     let clock = std::time::Instant::now();
+    let state = |s: &Iisph<D>, k: usize| SolverState {
+        frame: k,
+        time: s.time(),
+        steps: s.steps(),
+        order: s.ids().to_vec(),
+    };
     if first == 0 {
-        out(0, &solver.frame())?;
+        let f = solver.frame();
+        out(0, &f, &state(&solver, 0))?;
         obs.frame(0);
         sum.frames_written += 1;
     }
@@ -192,7 +237,8 @@ fn simulate_sampled<const D: usize>(
             sum.max_density_error = sum.max_density_error.max(st.density_error as f64);
             obs.step(solver.time(), &st);
         }
-        out(k, &solver.frame())?;
+        let f = solver.frame();
+        out(k, &f, &state(&solver, k))?;
         obs.frame(k);
         sum.frames_written += 1;
     }
@@ -241,42 +287,14 @@ fn run_dim<const D: usize>(
 ) -> Result<RunSummary, SimError> {
     // sample first: an invalid scene fails before anything is written
     let sampled = scene.sample::<D>()?;
-    let start = if output.resume && dir.join("meta.json").is_file() && list_frames(dir).is_ok() {
-        let seq = Sequence::open(dir)?;
-        // the same scene, except that a resumed run may be longer
-        let stored = seq
-            .meta()
-            .scene
-            .get("scene")
-            .cloned()
-            .and_then(|v| serde_json::from_value::<Scene>(v).ok());
-        if stored
-            .map(|s| Scene {
-                duration: scene.duration,
-                ..s
-            })
-            .as_ref()
-            != Some(scene)
-        {
-            return Err(SimError::Resume(format!(
-                "{}: the run there was made with a different scene or spacing; remove it or drop --resume",
-                dir.display()
-            )));
-        }
-        let k = seq.len() - 1;
-        match seq.read(k)?.into_dim::<D>() {
-            Some(p) => Some((k, p)),
-            None => {
-                return Err(SimError::Resume(format!(
-                    "{}: frame dimension differs from the scene",
-                    dir.display()
-                )))
-            }
-        }
+    let start = if output.resume {
+        resume_point::<D>(scene, dir)?
     } else {
-        crate::io::sequence::remove_sequence_files(dir)?;
         None
     };
+    if start.is_none() {
+        crate::io::sequence::remove_sequence_files(dir)?;
+    }
     let r = scene.particle_radius;
     let mut meta = Meta::new(
         "sph-sim",
@@ -289,9 +307,122 @@ fn run_dim<const D: usize>(
     meta.alpha = scene.alpha.clone();
     meta.scene.insert("scene".into(), scene_json(scene));
     let mut w = SequenceWriter::create(dir, meta, output.vtk)?.with_ply(output.ply);
-    if let Some((k, _)) = &start {
-        w.resume_from(*k)?;
+    if let Some(s) = &start {
+        w.resume_from(s.k)?;
     }
-    let mut out = |k: usize, p: &Particles<D>| w.write(k, p).map(|_| ());
+    // the state after the frame: a kill between the two leaves the state of the frame before,
+    // from which the rerun rewrites the same frame
+    let mut out = |k: usize, p: &Particles<D>, st: &SolverState| {
+        w.write(k, p)?;
+        crate::io::sequence::write_solver_state(dir, st)
+    };
     simulate_sampled::<D>(scene, sampled, opts, start, obs, &mut out)
+}
+
+/// Where `--resume` continues the run in `dir`: `None` (start afresh) when there is nothing to
+/// continue (no directory, or no meta.json and no frames); an error when what is there cannot
+/// be continued (frames without meta.json, a gap, another scene, a longer stored run).
+fn resume_point<const D: usize>(scene: &Scene, dir: &Path) -> Result<Option<Start<D>>, SimError> {
+    let refuse = |why: String| {
+        Err(SimError::Resume(format!(
+            "{}: {why}; remove it or drop --resume",
+            dir.display()
+        )))
+    };
+    let has_meta = dir.join("meta.json").is_file();
+    let frames = match list_frames(dir) {
+        Ok(f) => f,
+        Err(IoError::Format { ref msg, .. })
+            if msg.starts_with("no frame_") || msg == "no such directory" =>
+        {
+            Vec::new()
+        }
+        Err(e) => return refuse(format!("cannot resume: {}", error_text(&e))),
+    };
+    if !has_meta {
+        if frames.is_empty() {
+            return Ok(None);
+        }
+        let n = frames.len();
+        return refuse(format!(
+            "has {n} frame file{} but no meta.json, so no run of this scene to continue",
+            if n == 1 { "" } else { "s" }
+        ));
+    }
+    let seq = Sequence::open(dir)?;
+    // the same scene, except that a resumed run may be longer
+    let stored = seq
+        .meta()
+        .scene
+        .get("scene")
+        .cloned()
+        .and_then(|v| serde_json::from_value::<Scene>(v).ok());
+    let Some(stored) = stored else {
+        return refuse("the run there was not made by sph-sim".into());
+    };
+    if (Scene {
+        duration: scene.duration,
+        ..stored.clone()
+    }) != *scene
+    {
+        return refuse("the run there was made with a different scene or spacing".into());
+    }
+    if stored.duration > scene.duration {
+        return refuse(format!(
+            "the run there is longer ({} s, {} frames) than --duration {} s ({} frames)",
+            stored.duration,
+            frame_count(&stored),
+            scene.duration,
+            frame_count(scene)
+        ));
+    }
+    if frames.is_empty() {
+        return Ok(None);
+    }
+    let last = frames.len() - 1;
+    let state = crate::io::sequence::read_solver_state(dir)?;
+    let state_path = dir.join(crate::io::sequence::SOLVER_STATE);
+    let (k, state) = match state {
+        Some(st) if st.frame <= last => (st.frame, Some(st)),
+        Some(st) => {
+            return refuse(format!(
+                "{} is of frame {}, but the last frame is {last}",
+                state_path.display(),
+                st.frame
+            ))
+        }
+        None => {
+            log::warn!(
+                "{}: no {}: continuing from frame {last} close to, not exactly as, an uninterrupted run",
+                dir.display(),
+                crate::io::sequence::SOLVER_STATE
+            );
+            (last, None)
+        }
+    };
+    let Some(frame) = seq.read(k)?.into_dim::<D>() else {
+        return refuse("the frame dimension differs from the scene's".into());
+    };
+    let frame = match &state {
+        Some(st) => match in_saved_order(frame, &st.order) {
+            Some(f) => f,
+            None => {
+                return refuse(format!(
+                    "{} does not hold the ids of {}",
+                    state_path.display(),
+                    crate::io::sequence::frame_name(k)
+                ))
+            }
+        },
+        None => frame,
+    };
+    Ok(Some(Start { k, frame, state }))
+}
+
+/// An I/O error's message without its path (the caller names the directory).
+fn error_text(e: &IoError) -> String {
+    match e {
+        IoError::Format { msg, .. } => msg.clone(),
+        other => other.to_string(),
+    }
 }

@@ -405,17 +405,63 @@ fn resume_continues_from_the_last_frame() {
         before,
         "resume rewrote an old frame"
     );
-    let (full, part) = (frames2(&d.join("full")), frames2(&d.join("part")));
-    assert_eq!(part.len(), 6);
-    // the continued run follows the uninterrupted one closely (not bit-exact: particle order
-    // and so summation order restart)
+    // the continued run is the uninterrupted one, byte for byte (solver_state.npz keeps the
+    // time, the step count and the internal particle order; issue 21.11)
+    for k in 0..6 {
+        let f = format!("frame_{k:05}.npz");
+        assert!(
+            std::fs::read(d.join("full").join(&f)).unwrap()
+                == std::fs::read(d.join("part").join(&f)).unwrap(),
+            "{f} of the resumed run differs from the uninterrupted run's"
+        );
+    }
+    // without the solver state (a run of an older version): a warning, and a continuation close
+    // to the uninterrupted run
+    sim(&d, &with(&["--duration", "0.2", "-o", "old"]));
+    std::fs::remove_file(d.join("old/solver_state.npz")).unwrap();
+    let out = run_tool(
+        "sph-sim",
+        &d,
+        &with(&["--duration", "0.5", "-o", "old", "--resume"]),
+    );
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no solver_state.npz"));
+    let (full, old) = (frames2(&d.join("full")), frames2(&d.join("old")));
+    assert_eq!(old.len(), 6);
     let dev = full[5]
         .pos
         .iter()
-        .zip(&part[5].pos)
+        .zip(&old[5].pos)
         .map(|(a, b)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt())
         .fold(0.0f32, f32::max);
-    assert!(dev < 0.02, "resumed run deviates by {dev} m");
+    assert!(dev > 0.0 && dev < 0.02, "resumed run deviates by {dev} m");
+    // what cannot be continued is an error that leaves the directory as it was, never a
+    // silent fresh start or a shorter meta.json over longer frames
+    let refused = |dir: &'static str, duration: &'static str, what: &str| {
+        let before = super::snapshot(&d.join(dir));
+        let out = run_tool(
+            "sph-sim",
+            &d,
+            &with(&["--duration", duration, "-o", dir, "--resume"]),
+        );
+        super::fails_with("sph-sim", &out, 1, what);
+        assert!(super::snapshot(&d.join(dir)) == before, "{dir} changed");
+    };
+    refused(
+        "part",
+        "0.3",
+        "the run there is longer (0.5 s, 6 frames) than --duration 0.3 s (4 frames)",
+    );
+    std::fs::remove_file(d.join("old/frame_00002.npz")).unwrap();
+    refused("old", "0.5", "frame_00002.npz is missing");
+    std::fs::remove_file(d.join("old/meta.json")).unwrap();
+    std::fs::rename(d.join("old/frame_00005.npz"), d.join("old/frame_00002.npz")).unwrap();
+    std::fs::remove_file(d.join("old/frame_00003.npz")).unwrap();
+    std::fs::remove_file(d.join("old/frame_00004.npz")).unwrap();
+    refused("old", "0.5", "has 3 frame files but no meta.json");
+    // nothing to continue: a fresh run
+    sim(&d, &with(&["--duration", "0.2", "-o", "new", "--resume"]));
+    assert_eq!(frames2(&d.join("new")).len(), 3);
     // a different scene cannot be resumed
     let out = run_tool(
         "sph-sim",
