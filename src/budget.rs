@@ -25,6 +25,13 @@ pub fn check(bytes: f64, what: impl FnOnce() -> String) -> Result<(), String> {
     check_against(bytes, get(), FROM_FLAG.load(Ordering::Relaxed) == 1, what)
 }
 
+/// [`check`] for a lower bound on the memory (the largest buffers only): "WHAT needs at least
+/// N; …".
+pub fn check_at_least(bytes: f64, what: impl FnOnce() -> String) -> Result<(), String> {
+    check_against(bytes, get(), FROM_FLAG.load(Ordering::Relaxed) == 1, what)
+        .map_err(|e| e.replacen(" needs about ", " needs at least ", 1))
+}
+
 fn check_against(
     bytes: f64,
     b: u64,

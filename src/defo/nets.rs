@@ -36,6 +36,70 @@ pub struct NetConfig {
 }
 
 impl NetConfig {
+    /// Checks the description against the model's dimension `d` and `aligned` deformations
+    /// before anything is built from it (a model.json edited by hand or damaged).
+    pub fn check(&self, d: usize, aligned: usize) -> std::result::Result<(), String> {
+        if self.dim != d || self.base.len() != d || self.cell.len() != d {
+            return Err(format!(
+                "net: dim, base and cell must all be {d}-dimensional (dim {}, base {:?}, cell {:?})",
+                self.dim, self.base, self.cell
+            ));
+        }
+        if self.n != aligned {
+            return Err(format!(
+                "net.n is {}, but the model lists {aligned} aligned deformations",
+                self.n
+            ));
+        }
+        if self.channels.len() < 2 || self.channels.last() != Some(&d) {
+            return Err(format!(
+                "net.channels {:?}: at least two, the last the dimension {d}",
+                self.channels
+            ));
+        }
+        let layers = self.channels.len() - 1;
+        let sizes = [self.hidden_param, self.hidden_defo]
+            .into_iter()
+            .chain(self.base.iter().copied())
+            .chain(self.channels.iter().copied());
+        if sizes.into_iter().any(|x| x == 0) || layers > 16 {
+            return Err("net: every size must be positive, at most 16 up-sampling layers".into());
+        }
+        if !self.cell.iter().all(|c| c.is_finite() && *c > 0.0) {
+            return Err(format!("net.cell {:?} must be positive", self.cell));
+        }
+        let nodes: f64 = self
+            .base
+            .iter()
+            .map(|&b| b as f64 * 2f64.powi(layers as i32))
+            .product();
+        if nodes > 1e9 {
+            return Err(format!(
+                "net: the refinement field would have {nodes:.3e} nodes (base {:?}, {layers} layers)",
+                self.base
+            ));
+        }
+        Ok(())
+    }
+
+    /// The number of weights of both networks (what model.safetensors holds).
+    pub fn weights(&self) -> f64 {
+        let (n, hp, hd) = (
+            self.n as f64,
+            self.hidden_param as f64,
+            self.hidden_defo as f64,
+        );
+        let cells0: f64 = self.base.iter().map(|&b| b as f64).product();
+        let c0 = self.channels[0] as f64;
+        let taps = 4f64.powi(self.dim as i32);
+        let convs: f64 = self
+            .channels
+            .windows(2)
+            .map(|p| p[0] as f64 * p[1] as f64 * taps + p[1] as f64)
+            .sum();
+        (n * hp + hp + hp * n + n) + (n * hd + hd + hd * c0 * cells0 + c0 * cells0) + convs
+    }
+
     /// Nodes of the refinement field per axis.
     pub fn defo_dims(&self) -> Vec<usize> {
         let layers = self.channels.len() - 1;
@@ -286,6 +350,40 @@ mod tests {
             channels,
             cell,
         }
+    }
+
+    /// `weights()` counts exactly what the two networks register (the check of model.json
+    /// against model.safetensors relies on it), and `check` refuses inconsistent descriptions.
+    #[test]
+    fn the_weight_count_is_what_the_networks_hold() {
+        let c = small_4d(vec![2, 3, 2, 2], vec![5, 3, 4], vec![0.1; 4]);
+        let vm = VarMap::new();
+        let mut rng = SplitMix64(7);
+        ParamNet::new(&vm, &c, &mut rng).unwrap();
+        DefoNet::new(&vm, &c, &mut rng).unwrap();
+        let held: usize = vm
+            .all_vars()
+            .iter()
+            .map(|v| v.as_tensor().elem_count())
+            .sum();
+        assert_eq!(c.weights(), held as f64);
+        assert!(c.check(4, 3).is_ok());
+        assert!(c
+            .check(3, 3)
+            .unwrap_err()
+            .contains("must all be 3-dimensional"));
+        assert!(c.check(4, 2).unwrap_err().contains("2 aligned"));
+        let bad = small_4d(vec![2, 3, 2, 2], vec![5, 3, 3], vec![0.1; 4]);
+        assert!(bad
+            .check(4, 3)
+            .unwrap_err()
+            .contains("the last the dimension 4"));
+        let huge = small_4d(
+            vec![2, 3, 2, 2],
+            vec![5; 18].into_iter().chain([4]).collect(),
+            vec![0.1; 4],
+        );
+        assert!(huge.check(4, 3).is_err());
     }
 
     /// The plain-Rust inference against the candle graph, with nonzero biases everywhere (the

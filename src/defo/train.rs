@@ -246,6 +246,10 @@ impl<const D: usize> Model<D> {
             .into());
         }
         let mj = dir.join(MODEL_JSON);
+        json.net
+            .check(D, json.aligned.len())
+            .map_err(|e| IoError::format(&mj, e))?;
+        io::check_weights_size(&dir.join(MODEL_WEIGHTS), json.net.weights(), &mj)?;
         let psi0 = read_dim::<D>(&dir.join(&json.psi0), &mj)?.0;
         let us = json
             .aligned

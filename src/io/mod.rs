@@ -385,7 +385,26 @@ pub fn load_weights(vm: &mut candle_nn::VarMap, path: &Path) -> Result<()> {
         .map_err(|e| IoError::format(path, format!("cannot load the weights: {e}")))
 }
 
-/// Reads a whole text file (JSON side files, sweep files).
+/// Checks that a weights file can hold `at_least` f32 weights (4 bytes each) before a network
+/// of that size is built from `json`'s description: a width typo (10^13) is an error naming
+/// both files, not an allocation abort.
+pub fn check_weights_size(weights: &Path, at_least: f64, json: &Path) -> Result<()> {
+    let len = std::fs::metadata(weights)
+        .map_err(|e| IoError::os(weights, e))?
+        .len();
+    if at_least.is_finite() && at_least * 4.0 <= len as f64 {
+        return Ok(());
+    }
+    Err(IoError::format(
+        json,
+        format!(
+            "its network has at least {at_least:.3e} weights, but {} holds at most {} ({len} bytes): a layer size in it is wrong",
+            weights.display(),
+            len / 4
+        ),
+    ))
+}
+
 /// The memory the kernel says is available to a new allocation (MemAvailable of
 /// /proc/meminfo), None where it cannot tell.
 pub fn available_memory() -> Option<u64> {
@@ -395,6 +414,7 @@ pub fn available_memory() -> Option<u64> {
     kib.checked_mul(1024)
 }
 
+/// Reads a whole text file (JSON side files, sweep files).
 pub fn read_to_string(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))
 }

@@ -140,6 +140,64 @@ impl NetConfig {
         Ok(())
     }
 
+    /// The number of weights of [`UpsampleNet`] (what model.safetensors holds), in f64 so that
+    /// a damaged model.json (a width of 10^13) is counted, not overflowed: it is compared with
+    /// the weights file before anything is allocated from it.
+    pub fn weights(&self) -> f64 {
+        let dense = |i: f64, o: f64| i * o + o;
+        let mut total = 0.0;
+        let mut c_in = self.features as f64;
+        for l in &self.levels {
+            let mut n_in = self.dim as f64 + c_in;
+            for &w in &l.widths {
+                total += dense(n_in, w as f64);
+                n_in = w as f64;
+            }
+            total += dense(n_in, self.reduce as f64);
+            c_in = n_in;
+        }
+        let latent = (self.reduce * self.levels.len()) as f64;
+        let (r, b0, b1) = (self.r as f64, self.branch[0] as f64, self.branch[1] as f64);
+        total += dense(latent, r * b0) + r * b0 * b1 + r * b1;
+        total + dense(b1, self.head as f64) + dense(self.head as f64, self.dim as f64)
+    }
+
+    /// A lower bound on the memory one patch needs in a pass: the largest activation that
+    /// must exist at once (a level's grouped members through its widest layer, or the r
+    /// branches' first outputs), 4 bytes each, twice in training (the activation and its
+    /// gradient). Used to refuse absurd sizes (`--factor 1000000`, a damaged nsample), never
+    /// a run that could fit.
+    pub fn bytes_per_patch(&self, training: bool) -> f64 {
+        let k = self.k_max as f64;
+        let grouped = self
+            .levels
+            .iter()
+            .map(|l| {
+                let widest = l.widths.iter().copied().max().unwrap_or(0) as f64;
+                (l.groups as f64 * k).ceil() * self.nsample as f64 * widest
+            })
+            .fold(0.0, f64::max);
+        let branches = self.r as f64 * k * self.branch[0].max(self.branch[1]) as f64;
+        4.0 * grouped.max(branches) * if training { 2.0 } else { 1.0 }
+    }
+
+    /// `patches` patches in one pass against the memory budget.
+    pub fn check_memory(&self, patches: usize, training: bool) -> std::result::Result<(), String> {
+        crate::budget::check_at_least(patches as f64 * self.bytes_per_patch(training), || {
+            format!(
+                "{} {patches} patches of k_max = {} at r = {} (--batch{})",
+                if training {
+                    "training on"
+                } else {
+                    "upsampling"
+                },
+                self.k_max,
+                self.r,
+                if training { ", --factor" } else { "" }
+            )
+        })
+    }
+
     /// Whether padding rows are masked (full) or treated as points at the origin.
     pub fn masked(&self) -> bool {
         self.variant == Variant::Full

@@ -18,6 +18,9 @@ pub enum SceneError {
     ParamRange { name: String, value: f64 },
     #[error("invalid scene: {0}")]
     Invalid(String),
+    /// The particles the scene makes do not fit the memory budget.
+    #[error("{0}")]
+    TooLarge(String),
 }
 
 /// An axis-aligned box, `dim` coordinates each.
@@ -644,6 +647,68 @@ impl Scene {
         Ok(())
     }
 
+    /// Fluid lattice sites and boundary samples the scene makes at its spacing, estimated from
+    /// the regions' boxes and the walls' areas (before anything is allocated).
+    pub fn particle_estimate(&self) -> (f64, f64) {
+        let s = 2.0 * self.particle_radius;
+        let cells = |lo: &[f64], hi: &[f64]| -> f64 {
+            lo.iter()
+                .zip(hi)
+                .map(|(a, b)| ((b - a) / s).floor().max(0.0))
+                .product()
+        };
+        let fluid: f64 = self
+            .fluid_boxes
+            .iter()
+            .map(|f| cells(&f.min, &f.max))
+            .chain(self.fluid_spheres.iter().map(|f| {
+                let lo: Vec<f64> = f.center.iter().map(|c| c - f.radius).collect();
+                let hi: Vec<f64> = f.center.iter().map(|c| c + f.radius).collect();
+                cells(&lo, &hi)
+            }))
+            .sum();
+        // one layer of samples at the spacing over every face of the tank and the obstacles
+        let faces = |lo: &[f64], hi: &[f64]| -> f64 {
+            let ext: Vec<f64> = lo.iter().zip(hi).map(|(a, b)| (b - a) / s + 3.0).collect();
+            (0..ext.len())
+                .map(|a| {
+                    2.0 * ext
+                        .iter()
+                        .enumerate()
+                        .filter(|&(b, _)| b != a)
+                        .map(|(_, e)| e)
+                        .product::<f64>()
+                })
+                .sum()
+        };
+        let boundary = faces(&self.domain.min, &self.domain.max)
+            + self
+                .obstacles
+                .iter()
+                .map(|o| faces(&o.min, &o.max))
+                .sum::<f64>();
+        (fluid, boundary)
+    }
+
+    /// The solver's memory for [`Scene::particle_estimate`] against the memory budget: per
+    /// fluid particle its state and neighbour pairs (about 13 in 2D, 34 in 3D, each an index, W
+    /// and ∇W), per boundary sample its position, volume and cell entry.
+    fn check_size(&self) -> Result<(), SceneError> {
+        let (fluid, boundary) = self.particle_estimate();
+        let d = self.dim as f64;
+        let neighbours = if self.dim == 2 { 13.0 } else { 34.0 };
+        let per_fluid = 64.0 + 24.0 * d + neighbours * (8.0 + 4.0 * d) * 2.0;
+        let per_boundary = 16.0 + 8.0 * d;
+        let bytes = fluid * per_fluid + boundary * per_boundary;
+        crate::budget::check(bytes, || {
+            format!(
+                "at spacing {} m the scene makes about {fluid:.3e} fluid and {boundary:.3e} boundary particles, which",
+                2.0 * self.particle_radius
+            )
+        })
+        .map_err(SceneError::TooLarge)
+    }
+
     /// Samples fluid and boundary particles; rejects fluid outside the domain, inside an
     /// obstacle or overlapping other fluid.
     pub fn sample<const D: usize>(&self) -> Result<Sampled<D>, SceneError> {
@@ -654,6 +719,7 @@ impl Scene {
                 self.dim
             )));
         }
+        self.check_size()?;
         let r = self.particle_radius;
         let s = 2.0 * r;
         let dlo = arr::<D>(&self.domain.min);

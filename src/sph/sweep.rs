@@ -41,8 +41,13 @@ pub struct Sweep {
     pub params: Vec<SweepParam>,
 }
 
+/// Entries a sweep may have (a bound that turns a typo such as `"steps": 1e12` into an error
+/// instead of a run that never ends; paper A's largest sweep has 1331).
+pub const MAX_ENTRIES: usize = 1_000_000;
+
 impl SweepParam {
-    fn grid(&self) -> Result<Vec<f64>, SceneError> {
+    /// The number of α values (without materialising them: `steps` may be huge).
+    fn len(&self) -> Result<usize, SceneError> {
         let bad = |m: String| {
             Err(SceneError::Invalid(format!(
                 "sweep parameter '{}': {m}",
@@ -50,14 +55,19 @@ impl SweepParam {
             )))
         };
         match (&self.values, self.steps) {
-            (Some(v), None) if !v.is_empty() => Ok(v.clone()),
-            (None, Some(n)) if n >= 1 => Ok(if n == 1 {
-                vec![0.5]
-            } else {
-                (0..n).map(|i| i as f64 / (n - 1) as f64).collect()
-            }),
+            (Some(v), None) if !v.is_empty() => Ok(v.len()),
+            (None, Some(n)) if n >= 1 => Ok(n),
             (Some(_), Some(_)) => bad("give either 'values' or 'steps', not both".into()),
             _ => bad("needs a non-empty 'values' list or 'steps' ≥ 1".into()),
+        }
+    }
+
+    /// The `i`-th α value (`i` below [`SweepParam::len`]).
+    fn at(&self, i: usize) -> f64 {
+        match (&self.values, self.steps) {
+            (Some(v), _) => v[i],
+            (None, Some(n)) if n > 1 => i as f64 / (n - 1) as f64,
+            _ => 0.5,
         }
     }
 }
@@ -75,9 +85,23 @@ impl Sweep {
         }
         let mut n = 1usize;
         for p in &self.params {
-            n = n.checked_mul(p.grid()?.len()).ok_or_else(|| {
-                SceneError::Invalid("the sweep has more entries than can be counted".into())
-            })?;
+            n = n.saturating_mul(p.len()?);
+        }
+        if n > MAX_ENTRIES {
+            let sizes: Vec<String> = self
+                .params
+                .iter()
+                .map(|p| p.len().map_or(String::new(), |l| l.to_string()))
+                .collect();
+            let count = if n == usize::MAX {
+                "more entries than can be counted".to_string()
+            } else {
+                format!("{n} entries")
+            };
+            return Err(SceneError::Invalid(format!(
+                "the sweep has {count} ({}); at most {MAX_ENTRIES}",
+                sizes.join(" × ")
+            )));
         }
         Ok(n)
     }
@@ -94,9 +118,9 @@ impl Sweep {
         let mut rest = index;
         let mut out = vec![(String::new(), 0.0); self.params.len()];
         for (k, p) in self.params.iter().enumerate().rev() {
-            let g = p.grid()?;
-            out[k] = (p.name.clone(), g[rest % g.len()]);
-            rest /= g.len();
+            let len = p.len()?;
+            out[k] = (p.name.clone(), p.at(rest % len));
+            rest /= len;
         }
         Ok(out)
     }

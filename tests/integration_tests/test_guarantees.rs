@@ -294,3 +294,139 @@ fn trainings_are_byte_identical_for_equal_inputs_seed_and_threads() {
         assert!(a == fit("p_b"), "pc-upsample fit --threads {threads}");
     }
 }
+
+/// Sizes taken from a model.json or a flag are checked before anything is allocated from them
+/// (issue 21.4): a width of 10^13 in a model was an allocation abort, `--factor 1000000` a
+/// training that never started.
+#[test]
+fn sizes_from_models_and_flags_are_checked_before_allocating() {
+    let d = workdir("guard-sizes");
+    super::test_defo_train::write_aligned_sweep(&d);
+    let ok = |tool: &str, args: &[&str]| {
+        let out = run_tool(tool, &d, args);
+        assert!(
+            out.status.success(),
+            "{tool}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    ok(
+        "defo-train",
+        &[
+            "fit",
+            "sdfs",
+            "--psi0",
+            "sdfs/sdf_000.npz",
+            "--aligned",
+            "aligned",
+            "-o",
+            "dm",
+            "--steps-param",
+            "5",
+            "--steps-defo",
+            "5",
+            "-q",
+        ],
+    );
+    super::test_pc_patch::write_moving_ball(&d.join("hi"), 4, 0.02, 0.02);
+    ok(
+        "pc-patch",
+        &[
+            "pairs",
+            "hi",
+            "--factor",
+            "8",
+            "--k-max",
+            "96",
+            "--n-max",
+            "768",
+            "-o",
+            "pairs.npz",
+            "-q",
+        ],
+    );
+    ok(
+        "pc-upsample",
+        &[
+            "fit",
+            "pairs.npz",
+            "-o",
+            "pm",
+            "--epochs",
+            "1",
+            "--width-scale",
+            "0.125",
+            "-q",
+        ],
+    );
+    let edit = |model: &str, f: &dyn Fn(&mut serde_json::Value)| {
+        let p = d.join(model).join("model.json");
+        let mut j: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+        f(&mut j);
+        std::fs::write(&p, serde_json::to_string(&j).unwrap()).unwrap();
+    };
+    let huge = serde_json::json!(10_000_000_000_000u64);
+    edit("pm", &|j| j["net"]["levels"][0]["widths"][1] = huge.clone());
+    let out = run_tool("pc-upsample", &d, &["eval", "--model", "pm", "pairs.npz"]);
+    fails_with(
+        "pc-upsample",
+        &out,
+        1,
+        "pm/model.json: its network has at least 1.300e14 weights, but pm/model.safetensors holds at most 20447",
+    );
+    edit("dm", &|j| j["net"]["hidden_param"] = huge.clone());
+    let out = run_tool(
+        "defo-train",
+        &d,
+        &[
+            "generate", "--model", "dm", "--alpha", "0.5,0.5", "-o", "g.npz",
+        ],
+    );
+    fails_with(
+        "defo-train",
+        &out,
+        1,
+        "dm/model.json: its network has at least",
+    );
+    edit("dm", &|j| {
+        j["net"]["hidden_param"] = serde_json::json!(8);
+        j["net"]["base"] = serde_json::json!([u64::MAX, 3]);
+    });
+    let out = run_tool(
+        "defo-train",
+        &d,
+        &[
+            "generate", "--model", "dm", "--alpha", "0.5,0.5", "-o", "g.npz",
+        ],
+    );
+    fails_with(
+        "defo-train",
+        &out,
+        1,
+        "dm/model.json: net: the refinement field would have",
+    );
+    assert!(!d.join("g.npz").exists());
+    let out = run_tool(
+        "pc-upsample",
+        &d,
+        &[
+            "fit",
+            "pairs.npz",
+            "-o",
+            "pf",
+            "--factor",
+            "1000000",
+            "--epochs",
+            "1",
+            "-q",
+        ],
+    );
+    fails_with(
+        "pc-upsample",
+        &out,
+        2,
+        "at r = 1000000 (--batch, --factor) needs at least",
+    );
+    assert!(!d.join("pf").exists());
+}

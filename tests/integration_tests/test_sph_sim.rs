@@ -546,7 +546,30 @@ fn bad_scenes_and_blow_ups_are_clear_errors() {
             1,
             "makes 1000000000 frames; at most 100000",
         ),
+        // a spacing typo: the particles' memory is estimated before sampling (issue 21.4)
+        (
+            &["--scene", "drop-2d", "--spacing", "1e-6", "-o", "x"],
+            1,
+            "at spacing 0.000001 m the scene makes about 2.289e11 fluid and",
+        ),
+        (
+            &["--scene", "drop-2d", "--spacing", "0.01", "--max-memory", "1k", "-o", "x"],
+            1,
+            "which needs about 1.149 MiB; the memory budget is 1 KiB (--max-memory)",
+        ),
+        (&["sweep", "huge.json", "-o", "x"], 1, "huge.json: invalid scene: the sweep has 3000000000000 entries (1000000000000 × 3); at most 1000000"),
+        (&["sweep", "huger.json", "-o", "x"], 1, "the sweep has more entries than can be counted (18446744073709551615 × 3)"),
     ];
+    std::fs::write(
+        d.join("huge.json"),
+        r#"{"scene": "drop-2d", "params": [{"name": "drop_x", "steps": 1000000000000}, {"name": "drop_size", "steps": 3}]}"#,
+    )
+    .unwrap();
+    std::fs::write(
+        d.join("huger.json"),
+        r#"{"scene": "drop-2d", "params": [{"name": "drop_x", "steps": 18446744073709551615}, {"name": "drop_size", "steps": 3}]}"#,
+    )
+    .unwrap();
     for (args, code, msg) in cases {
         let out = run_tool("sph-sim", &d, args);
         let err = String::from_utf8_lossy(&out.stderr);

@@ -135,8 +135,9 @@ impl Model {
         }
         json.net.validate().map_err(|e| IoError::format(&mj, e))?;
         json.check().map_err(|e| IoError::format(&mj, e))?;
-        let mut m = Model::new(json)?;
         let wpath = dir.join(MODEL_WEIGHTS);
+        io::check_weights_size(&wpath, json.net.weights(), &mj)?;
+        let mut m = Model::new(json)?;
         io::load_weights(&mut m.varmap, &wpath)?;
         // a non-finite weight would make every later number NaN (and the EMD loop on NaN points)
         let vars = m.varmap.data().lock().expect("varmap lock").clone();
@@ -169,7 +170,10 @@ impl Model {
     /// The network on P patches `x` [P, k_max, F]: the batch (with its grouping) and the
     /// generated points [Σ r·k_p, D].
     pub fn forward(&self, x: Vec<f32>) -> Result<(Batch, Tensor), RunError> {
-        let b = Batch::new(&self.json.net, x);
+        let n = &self.json.net;
+        n.check_memory(x.len() / (n.k_max * n.features).max(1), false)
+            .map_err(RunError::Usage)?;
+        let b = Batch::new(n, x);
         let y = self.net.forward(&b).map_err(nn_err("forward pass"))?;
         Ok((b, y))
     }
@@ -534,6 +538,9 @@ pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunEr
         let net = NetConfig::paper(pb.dim, pb.features, pb.k_max, r, o.variant)
             .scaled(o.width_scale.unwrap_or(1.0));
         net.validate().map_err(RunError::Usage)?;
+        // a step runs frames t − 1, t, t + 1 of every patch of the batch through the network
+        net.check_memory(3 * o.batch, true)
+            .map_err(RunError::Usage)?;
         Model::new(ModelJson {
             format: "pc-upsample".into(),
             version: env!("CARGO_PKG_VERSION").into(),

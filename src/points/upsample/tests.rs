@@ -357,3 +357,22 @@ fn short_training_lowers_the_losses_and_the_temporal_terms_beat_previous_work() 
     );
     assert!(tf.l_n < tp.l_n, "variable output size");
 }
+
+/// `NetConfig::weights` counts exactly what the network registers (model.json is checked
+/// against model.safetensors with it), for the paper's network and a scaled one.
+#[test]
+fn the_weight_count_is_what_the_network_holds() {
+    for cfg in [
+        NetConfig::paper(3, 6, 64, 8, Variant::Full),
+        small(32, Variant::PreviousWork),
+    ] {
+        let vm = VarMap::new();
+        UpsampleNet::new(&vm, &cfg, 1).unwrap();
+        let held: usize = vm
+            .all_vars()
+            .iter()
+            .map(|v| v.as_tensor().elem_count())
+            .sum();
+        assert_eq!(cfg.weights(), held as f64);
+    }
+}
