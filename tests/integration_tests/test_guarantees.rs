@@ -245,29 +245,7 @@ fn trainings_are_byte_identical_for_equal_inputs_seed_and_threads() {
             );
         }
     }
-    super::test_pc_patch::write_moving_ball(&d.join("hi"), 4, 0.02, 0.02);
-    let pairs = run_tool(
-        "pc-patch",
-        &d,
-        &[
-            "pairs",
-            "hi",
-            "--factor",
-            "8",
-            "--k-max",
-            "96",
-            "--n-max",
-            "768",
-            "-o",
-            "pairs.npz",
-            "-q",
-        ],
-    );
-    assert!(
-        pairs.status.success(),
-        "{}",
-        String::from_utf8_lossy(&pairs.stderr)
-    );
+    write_ball_pairs(&d);
     for threads in ["1", "2", "3"] {
         let fit = |model: &str| {
             weights(
@@ -328,23 +306,7 @@ fn sizes_from_models_and_flags_are_checked_before_allocating() {
             "-q",
         ],
     );
-    super::test_pc_patch::write_moving_ball(&d.join("hi"), 4, 0.02, 0.02);
-    ok(
-        "pc-patch",
-        &[
-            "pairs",
-            "hi",
-            "--factor",
-            "8",
-            "--k-max",
-            "96",
-            "--n-max",
-            "768",
-            "-o",
-            "pairs.npz",
-            "-q",
-        ],
-    );
+    write_ball_pairs(&d);
     ok(
         "pc-upsample",
         &[
@@ -429,4 +391,17 @@ fn sizes_from_models_and_flags_are_checked_before_allocating() {
         "at r = 1000000 (--batch, --factor) needs at least",
     );
     assert!(!d.join("pf").exists());
+}
+
+/// pc-patch pairs of a moving ball (4 frames, spacing 0.02) in
+/// `d/pairs.npz` (r = 8), for pc-upsample trainings.
+fn write_ball_pairs(d: &std::path::Path) {
+    super::test_pc_patch::write_moving_ball(&d.join("hi"), 4, 0.02, 0.02);
+    let args = "pairs hi --factor 8 --k-max 96 --n-max 768 -o pairs.npz -q";
+    let out = run_tool("pc-patch", d, &args.split(' ').collect::<Vec<_>>());
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
