@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build install lint check-pysph previews test demo demo-data bench bench-io bench-sph bench-million bench-serve explore clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d fig7
+.PHONY: all build install lint check-pysph previews test fuzz demo demo-data bench bench-io bench-sph bench-million bench-serve explore clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d fig7
 
 all: build
 
@@ -18,6 +18,7 @@ help:
 	@echo "make lint       cargo fmt --check and cargo clippy -D warnings (CI runs it)"
 	@echo "make previews   PNGs of every demo stage rendered by ParaView, and a ParaView state file (after make demo: 15 s)"
 	@echo "make test       the test suite, one real make demo included (needs python3 + numpy; uses pvpython and xvfb-run if present)"
+	@echo "make fuzz       every reader on mutated inputs from testdata/fuzz/ (FUZZ_ITERATIONS=10000 per file, a fresh FUZZ_SEED; about 4 minutes)"
 	@echo "make demo       the main job on a small embedded default (outputs in $(OUT)/)"
 	@echo "make demo-data  the demo's files only (no tables printed; make -q demo-data: up to date?)"
 	@echo "make paper-a-2d paper A's fig. 4 ablation on a 20 x 20 drop-2d sweep (about 2 minutes alone, 3.5 beside a build)"
@@ -62,6 +63,14 @@ test:
 	LIQUID_REQUIRE_NUMPY=1 $(CARGO) test --release
 	@log=$$(mktemp); if scripts/readme_shell.sh $(BIN) > $$log 2>&1; then tail -n 1 $$log; rm -f $$log; \
 	  else tail -n 30 $$log; echo "make test: README.md's shell block failed (scripts/readme_shell.sh; log above)"; rm -f $$log; exit 1; fi
+
+# The long fuzz run: make test runs 40 mutations of each file of testdata/fuzz/ with seed 1; this
+# runs FUZZ_ITERATIONS with a new seed each time (a failure prints the seed and keeps the input).
+FUZZ_ITERATIONS ?= 10000
+FUZZ_SEED       ?= $(shell date +%s)
+fuzz:
+	LIQUID_FUZZ_ITERATIONS=$(FUZZ_ITERATIONS) LIQUID_FUZZ_SEED=$(FUZZ_SEED) \
+	  $(CARGO) test --release --test integration mutated_inputs_give_errors -- --nocapture
 
 # Data stages depend on their input files; the tools are order-only prerequisites (built when
 # missing, but a rebuilt tool does not redo the data: `make clean` or delete a stage to redo it).

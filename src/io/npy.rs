@@ -243,7 +243,8 @@ fn declared_bytes(prefix: &[u8]) -> Option<(u128, usize)> {
         .parse()
         .ok()?;
     let shape = header.split("'shape':").nth(1)?;
-    let shape = &shape[shape.find('(')? + 1..shape.find(')')?];
+    let shape = &shape[shape.find('(')? + 1..];
+    let shape = &shape[..shape.find(')')?];
     let mut n: u128 = 1;
     for d in shape.split(',').map(str::trim).filter(|d| !d.is_empty()) {
         n = n.checked_mul(d.parse::<u128>().ok()?)?;

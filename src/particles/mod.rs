@@ -82,6 +82,13 @@ impl<const D: usize> Particles<D> {
                     v[i]
                 ));
             }
+            if let Some(i) = v.iter().position(|x| x.iter().any(|c| c.abs() > MAX_COORD)) {
+                return Err(format!(
+                    "'{name}' of particle {i} is {:?}, beyond ±{MAX_COORD:e} (squared distances \
+                     would overflow single precision: damaged or not in metres?)",
+                    v[i]
+                ));
+            }
         }
         Ok(())
     }
@@ -98,6 +105,10 @@ impl<const D: usize> Particles<D> {
         }))
     }
 }
+
+/// The largest coordinate (and velocity component) a frame may hold: the squared distance of
+/// two such points in 3D, 1.2e31, stays far inside single precision (3.4e38).
+pub const MAX_COORD: f32 = 1e15;
 
 impl Cloud {
     /// Wraps particles of a dimension known only as a const parameter (2 or 3).

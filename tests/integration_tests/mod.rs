@@ -7,6 +7,7 @@ mod test_defo_train;
 mod test_demo;
 mod test_eval_metrics;
 mod test_formats;
+mod test_fuzz;
 mod test_guarantees;
 mod test_numpy_interop;
 mod test_optical_flow;
