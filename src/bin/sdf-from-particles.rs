@@ -105,6 +105,11 @@ fn run(args: Args) -> anyhow::Result<()> {
     {
         return Err(cli::usage("--spacing and --dx must be positive numbers"));
     }
+    if args.band.is_some_and(|w| !(w > 0.0 && w.is_finite())) {
+        return Err(cli::usage(
+            "--band must be a positive width (distances are clamped to ±W)",
+        ));
+    }
     // the work per particle grows with the kernel radius cubed: 16 spacings is 150× the default
     if args.supersample == 0
         || !(args.radius_scale > 0.0 && args.radius_scale.is_finite())

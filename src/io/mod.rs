@@ -414,9 +414,22 @@ pub fn available_memory() -> Option<u64> {
     kib.checked_mul(1024)
 }
 
+/// Opens an input file for reading; a directory where a file is expected is an error saying
+/// so (reading one gave "No such device" from the memory map, or "Is a directory").
+pub fn open_file(path: &Path) -> Result<std::fs::File> {
+    let file = std::fs::File::open(path).map_err(|e| IoError::os(path, e))?;
+    if file.metadata().is_ok_and(|m| m.is_dir()) {
+        return Err(IoError::format(path, "is a directory, not a file"));
+    }
+    Ok(file)
+}
+
 /// Reads a whole text file (JSON side files, sweep files).
 pub fn read_to_string(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))
+    let mut text = String::new();
+    std::io::Read::read_to_string(&mut open_file(path)?, &mut text)
+        .map_err(|e| IoError::os(path, e))?;
+    Ok(text)
 }
 
 /// Writes a value as pretty JSON, atomically.

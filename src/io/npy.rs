@@ -9,7 +9,6 @@
 use super::{AtomicFile, IoError, Result};
 use ndarray::{ArrayD, IxDyn};
 use ndarray_npy::{NpzReader, NpzWriter, ReadNpyError, ReadNpyExt, ReadNpzError, WriteNpyExt};
-use std::fs::File;
 use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
@@ -284,7 +283,7 @@ pub fn read_npy(path: &Path) -> Result<AnyArray> {
             read_attempt(&mut r, attempt)
         });
     }
-    let file = File::open(path).map_err(|e| IoError::os(path, e))?;
+    let file = super::open_file(path)?;
     if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
         return Err(IoError::format(path, "file is empty"));
     }
@@ -341,7 +340,7 @@ impl NpzIn {
         let map = if super::is_stdio(path) {
             Bytes::Stdin(super::stdin_bytes()?)
         } else {
-            let file = File::open(path).map_err(|e| IoError::os(path, e))?;
+            let file = super::open_file(path)?;
             if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
                 return Err(IoError::format(path, "file is empty"));
             }

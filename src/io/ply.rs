@@ -109,7 +109,7 @@ pub fn read_ply(path: &Path) -> Result<Cloud> {
     let source: Box<dyn std::io::Read> = if super::is_stdio(path) {
         Box::new(super::stdin_bytes()?)
     } else {
-        Box::new(std::fs::File::open(path).map_err(|e| IoError::os(path, e))?)
+        Box::new(super::open_file(path)?)
     };
     let mut reader = ply_rs_bw::parser::Reader::new(BufReader::new(source));
     let parser = Parser::<Vertex>::new();

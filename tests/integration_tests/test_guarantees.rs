@@ -393,6 +393,29 @@ fn sizes_from_models_and_flags_are_checked_before_allocating() {
     assert!(!d.join("pf").exists());
 }
 
+/// A directory given where a file is expected is an error saying so (reading it gave "No such
+/// device", the memory map's error).
+#[test]
+fn a_directory_where_a_file_is_expected_is_named_as_such() {
+    let d = workdir("guard-dir");
+    std::fs::create_dir_all(d.join("runs")).unwrap();
+    for (tool, args) in [
+        ("eval-metrics", &["temporal", "runs", "runs"][..]),
+        ("sph-sim", &["--scene-file", "runs", "-o", "out"][..]),
+        (
+            "defo-train",
+            &["generate", "--model", "m", "--alphas", "runs", "-o", "g"][..],
+        ),
+    ] {
+        let out = run_tool(tool, &d, args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("runs: is a directory, not a file"),
+            "{tool}: {err}"
+        );
+    }
+}
+
 /// pc-patch pairs of a moving ball (4 frames, spacing 0.02) in
 /// `d/pairs.npz` (r = 8), for pc-upsample trainings.
 fn write_ball_pairs(d: &std::path::Path) {

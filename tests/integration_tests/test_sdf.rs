@@ -283,6 +283,12 @@ fn bad_input_gives_clear_errors() {
             2,
             "--kernel-radius in [1, 16]",
         ),
+        // accepted though meaningless (issue 21.8)
+        (
+            &["b.npz", "-o", "x.npz", "--band=-1"],
+            2,
+            "--band must be a positive width",
+        ),
     ];
     for (args, code, msg) in cases {
         let out = run_tool("sdf-from-particles", &d, args);
