@@ -246,16 +246,17 @@ impl<const D: usize> Model<D> {
             .into());
         }
         let mj = dir.join(MODEL_JSON);
-        json.net
-            .check(D, json.aligned.len())
-            .map_err(|e| IoError::format(&mj, e))?;
-        io::check_weights_size(&dir.join(MODEL_WEIGHTS), json.net.weights(), &mj)?;
         let psi0 = read_dim::<D>(&dir.join(&json.psi0), &mj)?.0;
         let us = json
             .aligned
             .iter()
             .map(|f| read_dim::<D>(&dir.join(f), &mj).map(|g| g.0))
             .collect::<Result<Vec<_>, _>>()?;
+        // the grids are bounded by their files; the networks are checked before they are built
+        json.net
+            .check(D, json.aligned.len())
+            .map_err(|e| IoError::format(&mj, e))?;
+        io::check_weights_size(&dir.join(MODEL_WEIGHTS), json.net.weights(), &mj)?;
         let deformer =
             Deformer::new(psi0, us).map_err(|e| RunError::Defo(dir.display().to_string(), e))?;
         let mut m = Self::build(json, deformer)?;
