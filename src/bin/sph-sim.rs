@@ -233,6 +233,12 @@ fn run_one(scene: &Scene, opts: &SimOptions, out: &OutArgs) -> anyhow::Result<()
         "{}: {} fluid + {} boundary particles, {} frames, {} steps ({:.1} ms/step), {:.2} iterations/step, mean density error {:.4}%",
         dir.display(), s.fluid, s.boundary, s.frames_written, s.steps, s.ms_per_step(), s.mean_iterations, 100.0 * s.mean_density_error
     );
+    if s.flow != Default::default() {
+        log::info!(
+            "{}: emitters added {} particles ({} sites blocked), sinks removed {}; {} fluid particles at the end",
+            dir.display(), s.flow.emitted, s.flow.blocked, s.flow.removed, s.final_fluid
+        );
+    }
     Ok(())
 }
 

@@ -337,6 +337,12 @@ pub struct SolverState {
     pub time: f64,
     pub steps: u64,
     pub order: Vec<i64>,
+    /// The next id an emitter gives (None in states written before emitters existed).
+    pub next_id: Option<i64>,
+    /// Layers emitted per emitter.
+    pub layers: Vec<i64>,
+    /// The particles still kinematic at an inlet: (id, emitter, layer, site).
+    pub kinematic: Vec<[i64; 4]>,
 }
 
 /// Writes `dir/solver_state.npz` (atomically).
@@ -347,6 +353,13 @@ pub fn write_solver_state(dir: &Path, s: &SolverState) -> Result<()> {
     z.add_f64("time", &Array1::from(vec![s.time]))?;
     z.add_i64("steps", &Array1::from(vec![s.steps as i64]))?;
     z.add_i64("order", &Array1::from(s.order.clone()))?;
+    if let Some(id) = s.next_id {
+        z.add_i64("next_id", &Array1::from(vec![id]))?;
+    }
+    z.add_i64("layers", &Array1::from(s.layers.clone()))?;
+    let kin: Vec<i64> = s.kinematic.iter().flatten().copied().collect();
+    let kin = ndarray::Array2::from_shape_vec((s.kinematic.len(), 4), kin).expect("four columns");
+    z.add_i64("kinematic", &kin)?;
     z.finish()
 }
 
@@ -379,11 +392,38 @@ pub fn read_solver_state(dir: &Path) -> Result<Option<SolverState>> {
         }
     };
     let order = super::npy::into_flat(z.read_i64("order")?);
+    let next_id = match z.has("next_id") {
+        true => Some(scalar("next_id")?),
+        false => None,
+    };
+    let layers = match z.has("layers") {
+        true => super::npy::into_flat(z.read_i64("layers")?),
+        false => Vec::new(),
+    };
+    let kinematic = match z.has("kinematic") {
+        true => {
+            let a = z.read_i64("kinematic")?;
+            if a.ndim() != 2 || a.shape()[1] != 4 {
+                return Err(IoError::format(
+                    &path,
+                    format!("'kinematic' has shape {:?}, expected [m, 4]", a.shape()),
+                ));
+            }
+            super::npy::into_flat(a)
+                .chunks_exact(4)
+                .map(|c| [c[0], c[1], c[2], c[3]])
+                .collect()
+        }
+        false => Vec::new(),
+    };
     Ok(Some(SolverState {
         frame: frame as usize,
         time,
         steps: steps as u64,
         order,
+        next_id,
+        layers,
+        kinematic,
     }))
 }
 

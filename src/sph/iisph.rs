@@ -257,6 +257,66 @@ impl<const D: usize> Iisph<D> {
         &self.id
     }
 
+    /// Fluid positions in the internal order.
+    pub fn positions(&self) -> &[[f32; D]] {
+        &self.pos
+    }
+
+    /// Adds fluid particles (emitters) with zero pressure.
+    pub fn push_particles(&mut self, pos: &[[f32; D]], vel: &[[f32; D]], id: &[i64]) {
+        self.pos.extend_from_slice(pos);
+        self.vel.extend_from_slice(vel);
+        self.id.extend_from_slice(id);
+        self.press.resize(self.pos.len(), 0.0);
+        self.fit_scratch();
+    }
+
+    /// Keeps the particles for which `keep(position, id)` holds (sinks); returns how many
+    /// were removed.
+    pub fn retain(&mut self, keep: impl Fn(&[f32; D], i64) -> bool) -> usize {
+        let n = self.pos.len();
+        let mut w = 0;
+        for i in 0..n {
+            if keep(&self.pos[i], self.id[i]) {
+                self.pos[w] = self.pos[i];
+                self.vel[w] = self.vel[i];
+                self.id[w] = self.id[i];
+                self.press[w] = self.press[i];
+                w += 1;
+            }
+        }
+        for v in [&mut self.pos, &mut self.vel] {
+            v.truncate(w);
+        }
+        self.id.truncate(w);
+        self.press.truncate(w);
+        self.fit_scratch();
+        n - w
+    }
+
+    /// Sets position and velocity of every particle for which `f(id)` gives them (the
+    /// kinematic particles of an inlet).
+    pub fn prescribe(&mut self, f: impl Fn(i64) -> Option<([f32; D], [f32; D])>) {
+        for i in 0..self.pos.len() {
+            if let Some((x, v)) = f(self.id[i]) {
+                self.pos[i] = x;
+                self.vel[i] = v;
+            }
+        }
+    }
+
+    /// Per-particle work arrays sized to the particle count (it changes with emitters and
+    /// sinks).
+    fn fit_scratch(&mut self) {
+        let n = self.pos.len();
+        self.rho.resize(n, self.prm.rho0);
+        self.vadv.resize(n, [0.0; D]);
+        self.dii.resize(n, [0.0; D]);
+        self.aii.resize(n, 0.0);
+        self.rho_adv.resize(n, 0.0);
+        self.disp.resize(n, [0.0; D]);
+    }
+
     /// Continues a run that had taken `steps` steps (resume: the next z-order sort comes when
     /// it would have come in the uninterrupted run).
     pub fn with_steps(mut self, steps: u64) -> Self {

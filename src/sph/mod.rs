@@ -1,6 +1,7 @@
 //! SPH liquid simulation: kernels, scenes, the IISPH solver, and the driver that turns a scene
 //! into a sequence of frames at exact output times.
 
+pub mod emit;
 pub mod iisph;
 pub mod kernel;
 pub mod scene;
@@ -70,6 +71,10 @@ pub struct RunSummary {
     pub mean_density_error: f64,
     pub max_density_error: f64,
     pub seconds: f64,
+    /// What emitters and sinks did in this run (since the resume point when resumed).
+    pub flow: emit::FlowCounts,
+    /// Fluid particles at the end.
+    pub final_fluid: usize,
 }
 
 impl RunSummary {
@@ -178,7 +183,7 @@ fn simulate_sampled<const D: usize>(
     out: &mut FrameOut<'_, D>,
 ) -> Result<RunSummary, SimError> {
     let prm = solver_params::<D>(scene, opts);
-    let (first, mut solver) = match start {
+    let (first, mut solver, mut flow) = match start {
         None => {
             let n = sampled.pos.len();
             let s = Iisph::new(
@@ -190,19 +195,43 @@ fn simulate_sampled<const D: usize>(
                 sampled.boundary,
                 0.0,
             );
-            (0, s)
+            (0, s, emit::Flow::new(scene, n as i64))
         }
         Some(Start { k, frame, state }) => {
-            let (p, time, steps) = match state {
-                Some(st) => (frame, st.time, st.steps),
-                None => (frame, k as f64 / scene.fps, 0),
+            let n = frame.len();
+            let id = frame.id.clone().unwrap_or_else(|| (0..n as i64).collect());
+            let press = frame.p.clone().unwrap_or_else(|| vec![0.0; n]);
+            let next_free = id.iter().max().map_or(0, |m| m + 1);
+            let mut flow = emit::Flow::new(scene, next_free);
+            let (time, steps) = match &state {
+                Some(st) => {
+                    flow.next_id = st.next_id.unwrap_or(next_free);
+                    for (l, &v) in flow.layers.iter_mut().zip(&st.layers) {
+                        *l = v as u64;
+                    }
+                    for &[id, e, layer, site] in &st.kinematic {
+                        flow.kinematic
+                            .insert(id, (e as usize, layer as u64, site as usize));
+                    }
+                    (st.time, st.steps)
+                }
+                None => (k as f64 / scene.fps, 0),
             };
-            let n = p.len();
-            let id = p.id.clone().unwrap_or_else(|| (0..n as i64).collect());
-            let press = p.p.clone().unwrap_or_else(|| vec![0.0; n]);
-            let s =
-                Iisph::new(prm, p.pos, p.vel, id, press, sampled.boundary, time).with_steps(steps);
-            (k + 1, s)
+            if state.is_none() {
+                // an older state-less run: the layers due by now count as emitted
+                let t = time;
+                for (l, e) in flow.layers.iter_mut().zip(&scene.emitters) {
+                    let tau = 2.0 * scene.particle_radius / e.speed;
+                    *l = if t >= e.start {
+                        ((t - e.start) / tau).floor() as u64 + 1
+                    } else {
+                        0
+                    };
+                }
+            }
+            let s = Iisph::new(prm, frame.pos, frame.vel, id, press, sampled.boundary, time)
+                .with_steps(steps);
+            (k + 1, s, flow)
         }
     };
     let mut sum = RunSummary {
@@ -211,15 +240,27 @@ fn simulate_sampled<const D: usize>(
         ..Default::default()
     };
     let clock = std::time::Instant::now();
-    let state = |s: &Iisph<D>, k: usize| SolverState {
-        frame: k,
-        time: s.time(),
-        steps: s.steps(),
-        order: s.ids().to_vec(),
+    let state = |s: &Iisph<D>, f: &emit::Flow<D>, k: usize| {
+        let mut kinematic: Vec<[i64; 4]> = f
+            .kinematic
+            .iter()
+            .map(|(&id, &(e, l, j))| [id, e as i64, l as i64, j as i64])
+            .collect();
+        kinematic.sort_unstable();
+        SolverState {
+            frame: k,
+            time: s.time(),
+            steps: s.steps(),
+            order: s.ids().to_vec(),
+            next_id: Some(f.next_id),
+            layers: f.layers.iter().map(|&l| l as i64).collect(),
+            kinematic,
+        }
     };
     if first == 0 {
+        flow.apply(&mut solver);
         let f = solver.frame();
-        out(0, &f, &state(&solver, 0))?;
+        out(0, &f, &state(&solver, &flow, 0))?;
         obs.frame(0);
         sum.frames_written += 1;
     }
@@ -235,13 +276,16 @@ fn simulate_sampled<const D: usize>(
             it_sum += st.iterations;
             err_sum += st.density_error as f64;
             sum.max_density_error = sum.max_density_error.max(st.density_error as f64);
+            flow.apply(&mut solver);
             obs.step(solver.time(), &st);
         }
         let f = solver.frame();
-        out(k, &f, &state(&solver, k))?;
+        out(k, &f, &state(&solver, &flow, k))?;
         obs.frame(k);
         sum.frames_written += 1;
     }
+    sum.flow = flow.counts;
+    sum.final_fluid = solver.len();
     sum.seconds = clock.elapsed().as_secs_f64();
     sum.mean_iterations = it_sum as f64 / sum.steps.max(1) as f64;
     sum.mean_density_error = err_sum / sum.steps.max(1) as f64;

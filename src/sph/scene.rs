@@ -52,6 +52,29 @@ pub struct FluidSphere {
     pub velocity: Option<Vec<f64>>,
 }
 
+/// An inlet: layers of particles at the spacing appear in the plane through `center` across
+/// `size` and move along `normal` at `speed`, one layer every spacing/speed seconds, so the
+/// inflow is exactly ρ0 · A · speed with A the inlet's area in whole spacings (each `size` is
+/// rounded down to whole spacings). Emitted particles move kinematically for three layers'
+/// travel (they cannot be pushed back through the inlet), then join the flow.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Emitter {
+    pub center: Vec<f64>,
+    /// The inflow direction: a unit axis vector, e.g. [1, 0, 0] or [0, -1].
+    pub normal: Vec<f64>,
+    /// The inlet's extent across the flow: D − 1 values, along the other axes in order.
+    pub size: Vec<f64>,
+    /// Inflow speed (m/s).
+    pub speed: f64,
+    /// When emission begins (s; default 0).
+    #[serde(default)]
+    pub start: f64,
+    /// When it ends (s; default: never).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub end: Option<f64>,
+}
+
 fn default_rho0() -> f64 {
     1000.0
 }
@@ -97,6 +120,12 @@ pub struct Scene {
     /// Solid boxes inside the tank.
     #[serde(default)]
     pub obstacles: Vec<BoxSpec>,
+    /// Inlets (see [`Emitter`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub emitters: Vec<Emitter>,
+    /// Outflow regions: particles inside these boxes are removed after every step.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sinks: Vec<BoxSpec>,
     /// Simulated time (s).
     #[serde(default = "default_duration")]
     pub duration: f64,
@@ -165,6 +194,8 @@ fn base(name: &str, dim: usize, domain: BoxSpec, r: f64) -> Scene {
         fluid_boxes: vec![],
         fluid_spheres: vec![],
         obstacles: vec![],
+        emitters: vec![],
+        sinks: vec![],
         duration: default_duration(),
         fps: default_fps(),
         alpha: None,
@@ -641,8 +672,50 @@ impl Scene {
             check_vec(&format!("obstacles[{i}].min"), &o.min)?;
             check_vec(&format!("obstacles[{i}].max"), &o.max)?;
         }
-        if self.fluid_boxes.is_empty() && self.fluid_spheres.is_empty() {
-            return bad("no fluid: give at least one fluid box or sphere".into());
+        for (i, e) in self.emitters.iter().enumerate() {
+            check_vec(&format!("emitters[{i}].center"), &e.center)?;
+            let axis = e.normal.iter().position(|&c| c != 0.0);
+            let unit = e.normal.len() == d
+                && axis.is_some_and(|a| e.normal[a].abs() == 1.0)
+                && e.normal.iter().filter(|&&c| c != 0.0).count() == 1;
+            if !unit {
+                return bad(format!(
+                    "emitters[{i}].normal is {:?}: expected a unit axis vector such as [1, 0{}]",
+                    e.normal,
+                    if d == 3 { ", 0" } else { "" }
+                ));
+            }
+            let s = 2.0 * self.particle_radius;
+            if e.size.len() != d - 1 || !e.size.iter().all(|&w| w.is_finite() && w >= s) {
+                return bad(format!(
+                    "emitters[{i}].size is {:?}: expected {} widths of at least the spacing {s}",
+                    e.size,
+                    d - 1
+                ));
+            }
+            if !(e.speed.is_finite() && e.speed > 0.0 && e.start.is_finite() && e.start >= 0.0)
+                || e.end.is_some_and(|t| !(t.is_finite() && t > e.start))
+            {
+                return bad(format!(
+                    "emitters[{i}]: speed must be positive, start ≥ 0 and end after start"
+                ));
+            }
+            let inside = (0..d)
+                .all(|a| e.center[a] > self.domain.min[a] && e.center[a] < self.domain.max[a]);
+            if !inside {
+                return bad(format!(
+                    "emitters[{i}].center {:?} is outside the domain",
+                    e.center
+                ));
+            }
+        }
+        for (i, o) in self.sinks.iter().enumerate() {
+            check_vec(&format!("sinks[{i}].min"), &o.min)?;
+            check_vec(&format!("sinks[{i}].max"), &o.max)?;
+        }
+        if self.fluid_boxes.is_empty() && self.fluid_spheres.is_empty() && self.emitters.is_empty()
+        {
+            return bad("no fluid: give at least one fluid box, sphere or emitter".into());
         }
         Ok(())
     }
@@ -667,6 +740,17 @@ impl Scene {
                 cells(&lo, &hi)
             }))
             .sum();
+        // what the emitters add over the run (sinks may remove some of it again)
+        let emitted: f64 = self
+            .emitters
+            .iter()
+            .map(|e| {
+                let sites: f64 = e.size.iter().map(|w| (w / s).floor().max(1.0)).product();
+                let until = e.end.unwrap_or(self.duration).min(self.duration);
+                sites * ((until - e.start).max(0.0) * e.speed / s + 1.0)
+            })
+            .sum();
+        let fluid = fluid + emitted;
         // one layer of samples at the spacing over every face of the tank and the obstacles
         let faces = |lo: &[f64], hi: &[f64]| -> f64 {
             let ext: Vec<f64> = lo.iter().zip(hi).map(|(a, b)| (b - a) / s + 3.0).collect();

@@ -831,3 +831,113 @@ DamBreak2D().run(["--tf", "0.05", "--pfreq", "40", "--dx", "0.04", "-d", sys.arg
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// An inlet feeding a channel that drains into a sink (issue 23.1): the inflow is the analytic
+/// ρ0·A·v layer for layer, emission never places a particle within half a spacing of another,
+/// ids are never reused, the count settles where inflow equals outflow, and a resumed run with
+/// emitters and sinks is the uninterrupted run byte for byte.
+#[test]
+fn emitters_and_sinks_make_an_exact_inflow_and_a_steady_state() {
+    let d = workdir("sph-flow");
+    // tank 1.2 × 0.5 m, spacing 0.02 m; inlet 0.1 m high on the floor at x = 0.05 blowing along +x at
+    // 1 m/s (5 sites, one layer every 0.02 s); the floor's right end is a sink
+    std::fs::write(
+        d.join("flow.json"),
+        r#"{"dim": 2, "domain": {"min": [0, 0], "max": [1.2, 0.5]}, "particle_radius": 0.01,
+            "emitters": [{"center": [0.05, 0.06], "normal": [1, 0], "size": [0.1], "speed": 1.0}],
+            "sinks": [{"min": [0.9, 0], "max": [1.2, 0.5]}],
+            "duration": 2.4, "fps": 25}"#,
+    )
+    .unwrap();
+    sim(&d, &["--scene-file", "flow.json", "-o", "run", "-q"]);
+    let frames = frames2(&d.join("run"));
+    let (rho0, s, sites, tau) = (1000.0, 0.02f64, 5usize, 0.02f64);
+    let mut seen_max = -1i64;
+    let mut removed_ids = std::collections::BTreeSet::new();
+    let mut prev: Option<std::collections::BTreeSet<i64>> = None;
+    let mut counts = Vec::new();
+    for (k, f) in frames.iter().enumerate() {
+        let t = k as f64 / 25.0;
+        let ids: std::collections::BTreeSet<i64> = f.id.clone().unwrap().into_iter().collect();
+        assert_eq!(ids.len(), f.len(), "frame {k}: an id appears twice");
+        // every id ever given: layers due by t (layer 0 at t = 0) × sites, none blocked here
+        let layers = (t / tau + 1e-6).floor() as i64 + 1;
+        let max = *ids.iter().max().unwrap();
+        if k < 10 {
+            // before anything reaches the sink (its front arrives near 0.45 s): all emitted particles are present
+            assert_eq!(
+                f.len() as i64,
+                layers * sites as i64,
+                "frame {k} at t = {t}"
+            );
+            // the emitted mass per second is ρ0·A·v (A = 5 spacings, v = 1 m/s) to one layer
+            let rate = rho0 * s * s * f.len() as f64 / (t + tau);
+            assert!(
+                (rate - rho0 * 0.1 * 1.0).abs() < 1e-9,
+                "rate {rate} at t = {t}"
+            );
+        }
+        assert!(max >= seen_max, "ids go backwards");
+        seen_max = max;
+        assert_eq!(
+            max + 1,
+            layers * sites as i64,
+            "frame {k}: the last id given"
+        );
+        if let Some(p) = &prev {
+            removed_ids.extend(p.difference(&ids).copied());
+        }
+        assert!(
+            ids.is_disjoint(&removed_ids),
+            "frame {k}: a removed id came back"
+        );
+        prev = Some(ids);
+        // no two particles closer than half a spacing near the inlet (emission)
+        for (i, a) in f.pos.iter().enumerate() {
+            if a[0] > 0.15 {
+                continue;
+            }
+            for b in &f.pos[i + 1..] {
+                let dist = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+                assert!(
+                    dist >= 0.5 * 0.02,
+                    "frame {k}: particles {dist} m apart at {a:?}"
+                );
+            }
+        }
+        counts.push(f.len());
+    }
+    // liquid reached the sink, and after the transient the count stays in a band
+    assert!(!removed_ids.is_empty(), "nothing reached the sink");
+    let late = &counts[40..];
+    let (lo, hi) = (late.iter().min().unwrap(), late.iter().max().unwrap());
+    assert!(
+        (*hi as f64) < 1.25 * *lo as f64,
+        "the count keeps changing after 1.6 s: {counts:?}"
+    );
+    // resumed from 1.0 s: the same bytes
+    sim(
+        &d,
+        &[
+            "--scene-file",
+            "flow.json",
+            "--duration",
+            "1.0",
+            "-o",
+            "part",
+            "-q",
+        ],
+    );
+    sim(
+        &d,
+        &["--scene-file", "flow.json", "-o", "part", "--resume", "-q"],
+    );
+    for k in 0..frames.len() {
+        let f = format!("frame_{k:05}.npz");
+        assert!(
+            std::fs::read(d.join("run").join(&f)).unwrap()
+                == std::fs::read(d.join("part").join(&f)).unwrap(),
+            "{f} of the resumed run differs"
+        );
+    }
+}
