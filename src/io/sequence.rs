@@ -320,7 +320,7 @@ pub fn is_sequence_file(name: &str) -> bool {
         name,
         "frame_",
         &[".npz", ".vtp", ".ply"],
-        &["frames.pvd", SOLVER_STATE],
+        &["frames.pvd", SOLVER_STATE, "geometry.vtp"],
     )
 }
 

@@ -543,6 +543,34 @@ pub fn read_vti(path: &Path) -> Result<VtiContent> {
 
 /// Writes a mesh as `.vtp`: triangles as `polys` (cell size 3) or segments as `lines` (2).
 pub fn write_mesh_vtp(path: &Path, m: &crate::mesh::Mesh) -> Result<()> {
+    write_mesh_vtp_with(path, m, Vec::new())
+}
+
+/// [`write_mesh_vtp`] with integer cell arrays (name, one value per cell), e.g. sph-sim's
+/// `geometry.vtp` with its `kind` per cell.
+pub fn write_labelled_mesh_vtp(
+    path: &Path,
+    m: &crate::mesh::Mesh,
+    labels: &[(&str, Vec<i64>)],
+) -> Result<()> {
+    let mut cell = Vec::new();
+    for (name, v) in labels {
+        if v.len() != m.cells.len() {
+            return Err(IoError::format(
+                path,
+                format!(
+                    "cell array '{name}' has {} values for {} cells",
+                    v.len(),
+                    m.cells.len()
+                ),
+            ));
+        }
+        cell.push(PointArray::i64(name, v.clone()).into_attribute());
+    }
+    write_mesh_vtp_with(path, m, cell)
+}
+
+fn write_mesh_vtp_with(path: &Path, m: &crate::mesh::Mesh, cell: Vec<Attribute>) -> Result<()> {
     let n = m.cells.len() as u64;
     let k = m.cell_size as u64;
     let connectivity: Vec<u64> = m
@@ -565,7 +593,10 @@ pub fn write_mesh_vtp(path: &Path, m: &crate::mesh::Mesh) -> Result<()> {
         lines,
         polys,
         strips: None,
-        data: Attributes::new(),
+        data: Attributes {
+            point: vec![],
+            cell,
+        },
     };
     serialise(path, vtk_file(DataSet::inline(piece)))
 }

@@ -292,6 +292,9 @@ fn simulate_sampled<const D: usize>(
     Ok(sum)
 }
 
+/// The scene's geometry beside the frames (with `--vtk`).
+pub const GEOMETRY_FILE: &str = "geometry.vtp";
+
 /// Output choices for [`run_to_dir`].
 #[derive(Debug, Clone, Copy, Default)]
 pub struct OutputOptions {
@@ -350,6 +353,20 @@ fn run_dim<const D: usize>(
     );
     meta.alpha = scene.alpha.clone();
     meta.scene.insert("scene".into(), scene_json(scene));
+    if output.vtk {
+        // the tank, obstacles, emitters and sinks beside the liquid in ParaView
+        crate::io::create_dir_all(dir)?;
+        let (mesh, kind) = scene.geometry();
+        crate::io::vtk::write_labelled_mesh_vtp(
+            &dir.join(GEOMETRY_FILE),
+            &mesh,
+            &[("kind", kind)],
+        )?;
+        meta.scene.insert(
+            "geometry".into(),
+            serde_json::json!({"file": GEOMETRY_FILE, "kind": scene::GEOMETRY_KINDS}),
+        );
+    }
     let mut w = SequenceWriter::create(dir, meta, output.vtk)?.with_ply(output.ply);
     if let Some(s) = &start {
         w.resume_from(s.k)?;

@@ -52,6 +52,9 @@ pub struct FluidSphere {
     pub velocity: Option<Vec<f64>>,
 }
 
+/// What the `kind` cell array of `geometry.vtp` means, by value.
+pub const GEOMETRY_KINDS: [&str; 4] = ["tank", "obstacle", "emitter", "sink"];
+
 /// An inlet: layers of particles at the spacing appear in the plane through `center` across
 /// `size` and move along `normal` at `speed`, one layer every spacing/speed seconds, so the
 /// inflow is exactly ρ0 · A · speed with A the inlet's area in whole spacings (each `size` is
@@ -720,6 +723,105 @@ impl Scene {
         Ok(())
     }
 
+    /// The scene's solid and flow geometry for ParaView (`geometry.vtp`): the tank, the
+    /// obstacles and the sinks as box surfaces (triangles in 3D, edge segments in 2D) and each
+    /// emitter's inlet (a rectangle or a segment), with a `kind` per cell:
+    /// [`GEOMETRY_KINDS`] (0 tank, 1 obstacle, 2 emitter, 3 sink).
+    pub fn geometry(&self) -> (crate::mesh::Mesh, Vec<i64>) {
+        let d = self.dim;
+        let mut m = crate::mesh::Mesh {
+            cell_size: if d == 2 { 2 } else { 3 },
+            ..Default::default()
+        };
+        let mut kind = Vec::new();
+        let p3 = |x: &[f64]| {
+            [
+                x[0] as f32,
+                x[1] as f32,
+                if d == 3 { x[2] as f32 } else { 0.0 },
+            ]
+        };
+        // a quad (3D) or a segment (2D) from its corners
+        let mut push = |m: &mut crate::mesh::Mesh, corners: &[Vec<f64>], k: i64| {
+            let base = m.vertices.len() as u32;
+            m.vertices.extend(corners.iter().map(|c| p3(c)));
+            if d == 2 {
+                m.cells.push([base, base + 1, base + 1]);
+                kind.push(k);
+            } else {
+                m.cells.push([base, base + 1, base + 2]);
+                m.cells.push([base, base + 2, base + 3]);
+                kind.extend([k, k]);
+            }
+        };
+        let boxes = std::iter::once((&self.domain, 0))
+            .chain(self.obstacles.iter().map(|o| (o, 1)))
+            .chain(self.sinks.iter().map(|o| (o, 3)));
+        for (b, k) in boxes {
+            let corner = |bits: &[(usize, bool)]| -> Vec<f64> {
+                let mut c = b.min.clone();
+                for &(a, hi) in bits {
+                    if hi {
+                        c[a] = b.max[a];
+                    }
+                }
+                c
+            };
+            if d == 2 {
+                // the four edges
+                for (a, o) in [(0, 1), (1, 0)] {
+                    for side in [false, true] {
+                        push(
+                            &mut m,
+                            &[corner(&[(a, side)]), corner(&[(a, side), (o, true)])],
+                            k,
+                        );
+                    }
+                }
+            } else {
+                for a in 0..3 {
+                    let (u, v) = ((a + 1) % 3, (a + 2) % 3);
+                    for side in [false, true] {
+                        let q: Vec<Vec<f64>> =
+                            [(false, false), (true, false), (true, true), (false, true)]
+                                .iter()
+                                .map(|&(su, sv)| corner(&[(a, side), (u, su), (v, sv)]))
+                                .collect();
+                        push(&mut m, &q, k);
+                    }
+                }
+            }
+        }
+        let s = 2.0 * self.particle_radius;
+        for e in &self.emitters {
+            let axis = e.normal.iter().position(|&c| c != 0.0).unwrap_or(0);
+            let cross: Vec<usize> = (0..d).filter(|&a| a != axis).collect();
+            // the inlet's lattice extent: whole spacings
+            let half: Vec<f64> = e
+                .size
+                .iter()
+                .map(|w| 0.5 * ((w / s) + 1e-9).floor().max(1.0) * s)
+                .collect();
+            let at = |signs: &[f64]| -> Vec<f64> {
+                let mut c = e.center.clone();
+                for (j, &a) in cross.iter().enumerate() {
+                    c[a] += signs[j] * half[j];
+                }
+                c
+            };
+            if d == 2 {
+                push(&mut m, &[at(&[-1.0]), at(&[1.0])], 2);
+            } else {
+                let q: Vec<Vec<f64>> = [[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]
+                    .iter()
+                    .map(|sg| at(sg))
+                    .collect();
+                push(&mut m, &q, 2);
+            }
+        }
+        (m, kind)
+    }
+
     /// Fluid lattice sites and boundary samples the scene makes at its spacing, estimated from
     /// the regions' boxes and the walls' areas (before anything is allocated).
     pub fn particle_estimate(&self) -> (f64, f64) {
@@ -948,6 +1050,46 @@ mod tests {
         assert!(smp.boundary.len() > 2 * (80 + 40));
     }
 
+    /// geometry.vtp's cells: 4 edges per box in 2D (12 triangles per box in 3D), one segment
+    /// (two triangles) per inlet, with its kind; the inlet spans whole spacings.
+    #[test]
+    fn geometry_has_every_solid_and_inlet_with_its_kind() {
+        let mut s = preset("hydrostatic-2d")
+            .unwrap()
+            .scene(&[], Some(0.02))
+            .unwrap();
+        s.obstacles.push(BoxSpec {
+            min: vec![0.0, 0.0],
+            max: vec![0.05, 0.05],
+        });
+        s.sinks.push(BoxSpec {
+            min: vec![0.1, 0.0],
+            max: vec![0.2, 0.1],
+        });
+        s.emitters.push(Emitter {
+            center: vec![0.1, 0.3],
+            normal: vec![0.0, -1.0],
+            size: vec![0.055],
+            speed: 1.0,
+            start: 0.0,
+            end: None,
+        });
+        let (m, kind) = s.geometry();
+        assert_eq!(m.cell_size, 2);
+        assert_eq!(kind, [vec![0; 4], vec![1; 4], vec![3; 4], vec![2]].concat());
+        // the inlet: 0.055 m at spacing 0.02 is 2 sites, 0.04 m, centred on x = 0.1
+        let c = m.cells[12];
+        let (a, b) = (m.vertices[c[0] as usize], m.vertices[c[1] as usize]);
+        assert!((a[0] - 0.08).abs() < 1e-6 && (b[0] - 0.12).abs() < 1e-6 && a[1] == 0.3);
+        let s3 = preset("stairs-3d").unwrap().scene(&[], None).unwrap();
+        let (m3, k3) = s3.geometry();
+        assert_eq!(
+            m3.cells.len(),
+            12 * (1 + s3.obstacles.len()) + 2 * s3.emitters.len() + 12 * s3.sinks.len()
+        );
+        assert_eq!(k3.len(), m3.cells.len());
+    }
+
     #[test]
     fn wall_offset_is_calibrated() {
         // independent numbers from a numpy evaluation of the same lattice sums
@@ -979,12 +1121,18 @@ mod tests {
 
     #[test]
     fn invalid_scenes_are_rejected() {
-        let mut s = preset("hydrostatic-2d").unwrap().scene(&[], None).unwrap();
+        let mut s = preset("hydrostatic-2d")
+            .unwrap()
+            .scene(&[], Some(0.02))
+            .unwrap();
         s.fluid_boxes[0].max[1] = 0.7; // above the tank
         assert!(
             matches!(s.sample::<2>(), Err(SceneError::Invalid(m)) if m.contains("outside the domain"))
         );
-        let mut s = preset("hydrostatic-2d").unwrap().scene(&[], None).unwrap();
+        let mut s = preset("hydrostatic-2d")
+            .unwrap()
+            .scene(&[], Some(0.02))
+            .unwrap();
         s.obstacles.push(BoxSpec {
             min: vec![0.05, 0.1],
             max: vec![0.1, 0.2],
@@ -992,7 +1140,10 @@ mod tests {
         assert!(
             matches!(s.sample::<2>(), Err(SceneError::Invalid(m)) if m.contains("overlaps obstacles[0]"))
         );
-        let mut s = preset("hydrostatic-2d").unwrap().scene(&[], None).unwrap();
+        let mut s = preset("hydrostatic-2d")
+            .unwrap()
+            .scene(&[], Some(0.02))
+            .unwrap();
         s.particle_radius = 0.0;
         assert!(s.sample::<2>().is_err());
         let mut s = preset("drop-2d").unwrap().scene(&[], None).unwrap();

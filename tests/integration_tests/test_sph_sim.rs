@@ -364,11 +364,20 @@ fn outputs_vtk_ply_and_meta() {
         "frame_00002.ply",
         "frames.pvd",
         "meta.json",
+        "geometry.vtp",
     ] {
         assert!(run.join(name).is_file(), "{name} missing");
     }
     let s = Sequence::open(&run).unwrap();
     assert_eq!(s.meta().alpha, Some(vec![0.25, 0.5]));
+    // the tank for ParaView: 4 edges of kind 0, listed in meta.json
+    let geo: vtkio::Vtk = vtkio::Vtk::import(run.join("geometry.vtp")).unwrap();
+    let text = format!("{:?}", geo.data);
+    assert!(text.contains("\"kind\""), "{text}");
+    assert_eq!(
+        s.meta().scene["geometry"]["kind"],
+        serde_json::json!(["tank", "obstacle", "emitter", "sink"])
+    );
     assert_eq!(s.meta().dt_frame, 0.05);
     assert_eq!(
         liquid::io::vtk::read_pvd(&run.join("frames.pvd"))
