@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build install lint check-pysph previews test fuzz demo demo-data bench bench-io bench-sph bench-million bench-serve explore clean help paper-a paper-a-2d paper-a-4d paper-b paper-b-2d paper-b-3d fig7
+.PHONY: all build install lint check-pysph previews test fuzz demo demo-data bench bench-io bench-sph bench-million bench-serve explore clean help paper-a paper-a-2d paper-a-4d paper-a-stairs paper-b paper-b-2d paper-b-3d fig7
 
 all: build
 
@@ -23,6 +23,7 @@ help:
 	@echo "make demo-data  the demo's files only (no tables printed; make -q demo-data: up to date?)"
 	@echo "make paper-a-2d paper A's fig. 4 ablation on a 20 x 20 drop-2d sweep (about 2 minutes alone, 3.5 beside a build)"
 	@echo "make paper-a-4d the same on a 3 x 3 x 3 drop-3d sweep as 40^4 space-time SDFs (about 10 minutes)"
+	@echo "make paper-a-stairs the same on a 5 x 5 x 5 stairs-3d sweep (wall, two steps) as 50^4-node space-time SDFs (about 90 minutes)"
 	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break at 200 fps, r = 9, both variants (about 25 minutes)"
 	@echo "make paper-b-3d paper B's Table 1 in 3D: a dam break, r = 8, both variants (about 35 minutes)"
 	@echo "make explore    paper A's interactive page on paper-a-4d's 4D drop model (builds it when missing), at http://127.0.0.1:8470/"
@@ -306,7 +307,37 @@ $(PA4)/eval.txt: $(PA4)/model/model.json
 paper-a-4d: $(PA4)/eval.txt
 	@cat $(PA4)/eval.txt
 	@echo "paper A (Drop 4D, 1764 SDFs of 40^4): parameter network 55.6%, full 22.2% of the undeformed loss"
-paper-a: paper-a-2d paper-a-4d
+# paper A, stairs (section 5, figs. 4 and 9): a 5 x 5 x 5 stairs-3d sweep (divider wall, upper
+# step, lower step), inflow in a corner and a sink, 2.5 s at 20 fps; each run a 67 x 43 x 43 x 50
+# space-time SDF (6.2M nodes, the paper's 50^4 = 6.25M on this 1.0 x 0.6 x 0.6 m tank), end-point
+# deformations on 25^4 and a 15^4 refinement field as in the paper; the fig. 4 ablation on the
+# held-out fifth of the sweep and a held-out figure. PAS_SWEEP, PAS_STEPS_PARAM/DEFO change it.
+PAS       := $(OUT)/paper-a-stairs
+PAS_SWEEP := testdata/paper_a_stairs_sweep.json
+PAS_STEPS_PARAM ?= 400
+PAS_STEPS_DEFO  ?= 400
+$(PAS)/runs.stamp: $(PAS_SWEEP) | $(BIN)/sph-sim
+	seq 0 $$(( $$(python3 -c "import json,math; print(math.prod(p['steps'] for p in json.load(open('$(PAS_SWEEP)'))['params']))") - 1 )) | xargs -P 2 -I{} $(BIN)/sph-sim sweep $(PAS_SWEEP) --index {} -o $(PAS)/runs --threads 1 --quiet
+	touch $@
+$(PAS)/sdfs.stamp: $(PAS)/runs.stamp | $(BIN)/sdf-from-particles
+	$(BIN)/sdf-from-particles $(PAS)/runs --stack --res 66 --res-t 50 -o $(PAS)/sdfs --quiet
+	touch $@
+$(PAS)/aligned/deformations.json: $(PAS)/sdfs.stamp | $(BIN)/optical-flow-defo
+	$(BIN)/optical-flow-defo endpoints --corners-from $(PAS)/sdfs --res 25 -o $(PAS)/defos
+	$(BIN)/optical-flow-defo align $(PAS)/defos -o $(PAS)/aligned --quiet
+$(PAS)/model/model.json: $(PAS)/aligned/deformations.json | $(BIN)/defo-train
+	$(BIN)/defo-train fit $(PAS)/sdfs --psi0 $(PAS)/sdfs/run_00000.npz --aligned $(PAS)/aligned \
+	  -o $(PAS)/model --steps-param $(PAS_STEPS_PARAM) --steps-defo $(PAS_STEPS_DEFO) --batch 2 --defo-res 15 --val-fraction 0.2 --quiet
+$(PAS)/eval.txt: $(PAS)/model/model.json
+	$(BIN)/defo-train eval --model $(PAS)/model $(PAS)/sdfs > $@
+# generated against simulated zero contours of the first held-out run, on a slice through the back lane
+$(PAS)/heldout.png: $(PAS)/model/model.json
+	scripts/heldout_figure.sh $(BIN) $(PAS)/model $(PAS)/sdfs $@
+paper-a-stairs: $(PAS)/eval.txt $(PAS)/heldout.png
+	@cat $(PAS)/eval.txt
+	@echo "paper A (Stairs 4D, 1331 SDFs of 50^4): full 31.3% of the undeformed loss"
+	@echo "make paper-a-stairs: held-out figure $(PAS)/heldout.png"
+paper-a: paper-a-2d paper-a-4d paper-a-stairs
 
 # paper A's interactive app: the 4D drop model of paper-a-4d (built when missing) in the browser
 EXPLORE_PORT ?= 8470

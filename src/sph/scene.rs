@@ -296,18 +296,39 @@ fn hydrostatic(dim: usize, r: f64) -> Scene {
     s
 }
 
+/// Paper A's stairs (section 5, figs. 9 and 19): a tank 1.0 × 0.6 × 0.6 m (y up) split along x
+/// into a front lane (z < 0.28) and a back lane (z > 0.32) by a full-height divider wall from the
+/// x = 0 side to x = `wall`. Liquid enters the front lane in its x = 0 corner (an inlet 0.2 m
+/// wide and 0.1 m high above the upper step, 1.2 m/s along +x), runs along the upper step (the
+/// front lane's floor at height `step1`), around the divider's end and over the step's back
+/// edge into the back lane, onto the lower step (the back lane's floor at height `step2` from
+/// x = 0.3 on), down its edge and out through a sink on the floor of the back lane's x = 0
+/// corner: a U-shaped path down two steps. A shorter divider widens the fall over the upper
+/// step into a broad front; a longer one narrows it into a fast stream.
 fn stairs(p: &[f64], r: f64) -> Scene {
-    let (h1, h2, dz) = (p[0], p[1], p[2]);
-    let mut s = base("stairs-3d", 3, bx(&[0.0, 0.0, 0.0], &[1.2, 0.8, 0.4]), r);
-    s.obstacles.push(bx(&[0.0, 0.0, 0.0], &[0.4, h1, 0.4]));
-    s.obstacles.push(bx(&[0.4, 0.0, 0.0], &[0.8, h2, 0.4]));
-    s.obstacles
-        .push(bx(&[0.45, h2, dz - 0.02], &[0.75, h2 + 0.15, dz + 0.02]));
-    s.fluid_boxes
-        .push(fluid(&[0.0, h1, 0.0], &[0.2, (h1 + 0.3).min(0.78), 0.4]));
-    s.duration = 1.5;
+    let (wall, h1, h2) = (p[0], p[1], p[2]);
+    let (zf, zb) = (STAIRS_LANE - 0.02, STAIRS_LANE + 0.02);
+    let mut s = base("stairs-3d", 3, bx(&[0.0, 0.0, 0.0], &[1.0, 0.6, 0.6]), r);
+    s.obstacles.push(bx(&[0.0, 0.0, 0.0], &[1.0, h1, zf]));
+    s.obstacles.push(bx(&[0.0, 0.0, zf], &[wall, 0.6, zb]));
+    s.obstacles.push(bx(&[0.3, 0.0, zb], &[1.0, h2, 0.6]));
+    s.emitters.push(Emitter {
+        center: vec![0.02, h1 + 0.1, 0.14],
+        normal: vec![1.0, 0.0, 0.0],
+        size: vec![0.15, 0.24],
+        speed: 1.5,
+        start: 0.0,
+        end: None,
+    });
+    s.sinks.push(bx(&[0.0, 0.0, zb], &[0.25, 0.12, 0.6]));
+    s.viscosity = 1e-4;
+    s.duration = 2.5;
+    s.fps = 20.0;
     s
 }
+
+/// Where the stairs' divider separates the two lanes (z, m).
+const STAIRS_LANE: f64 = 0.3;
 
 const DROP_X: ParamSpec = ParamSpec {
     name: "drop_x",
@@ -337,25 +358,25 @@ const DROP_3D: &[ParamSpec] = &[
 ];
 const STAIRS: &[ParamSpec] = &[
     ParamSpec {
+        name: "wall",
+        lo: 0.45,
+        hi: 0.8,
+        default_alpha: 0.5,
+        doc: "x where the divider wall ends (m): the gap the flow turns through is 1 − wall",
+    },
+    ParamSpec {
         name: "step1",
         lo: 0.2,
         hi: 0.35,
         default_alpha: 0.5,
-        doc: "height of the upper step (m)",
+        doc: "height of the upper step, the front lane's floor (m)",
     },
     ParamSpec {
         name: "step2",
-        lo: 0.05,
-        hi: 0.15,
+        lo: 0.04,
+        hi: 0.14,
         default_alpha: 0.5,
-        doc: "height of the lower step (m)",
-    },
-    ParamSpec {
-        name: "divider",
-        lo: 0.1,
-        hi: 0.3,
-        default_alpha: 0.5,
-        doc: "z position of the divider on the lower step (m)",
+        doc: "height of the lower step, the back lane's floor from x = 0.3 (m)",
     },
 ];
 
@@ -399,7 +420,7 @@ pub const PRESETS: &[Preset] = &[
     },
     Preset {
         name: "stairs-3d",
-        doc: "liquid flowing down two steps and around a divider (paper A's second data set)",
+        doc: "inflow in a corner, a U-shaped path around a divider wall, down two steps to a sink (paper A: wall, step 1, step 2)",
         params: STAIRS,
         spacing: 0.02,
         build: stairs,
