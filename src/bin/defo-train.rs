@@ -5,6 +5,7 @@ use liquid::cli::{self, CommonArgs, VtkArgs};
 use liquid::defo::learn::BetaGradient;
 use liquid::defo::run::RunError;
 use liquid::defo::train::{self, FitOptions};
+use liquid::defo::Refinement;
 use std::path::PathBuf;
 
 const TOOL: &str = "defo-train";
@@ -102,6 +103,11 @@ enum Cmd {
         /// How ∂v_fin/∂β is computed.
         #[arg(long, value_enum, default_value = "forward")]
         gradient: BetaGradient,
+        /// How the refinement field w is read between its nodes: constant over each node's
+        /// region (Eq. 21, the paper's) or smooth (multilinear; no steps in the surface).
+        /// Generation uses the model's. Default: constant, or the resumed model's
+        #[arg(long, value_enum, value_name = "MODE")]
+        refinement: Option<Refinement>,
         /// Fraction of DATA_DIR held out for validation (by α, seeded).
         #[arg(long, value_name = "F", default_value_t = 0.1)]
         val_fraction: f64,
@@ -223,6 +229,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             defo_res,
             channels,
             gradient,
+            refinement,
             val_fraction,
             val_every,
             checkpoint_every,
@@ -252,6 +259,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 defo_res,
                 channels,
                 gradient,
+                refinement,
                 val_fraction,
                 val_every,
                 checkpoint_every,

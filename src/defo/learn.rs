@@ -136,9 +136,14 @@ impl<const D: usize> Deformer<D> {
     }
 }
 
+/// Corners of a multilinear blend in up to 4 dimensions.
+const MAX_BLEND: usize = 16;
+
 /// For a refinement field `w` (D components per node of a grid with `w_dims` nodes over ψ̃'s
-/// box): ψ = ψ̃(x − w_j) into `psi_out`, the tanh loss against `target`, and dL/dw into
-/// `grad_w` (w's layout).
+/// box): ψ = ψ̃(x − w(x)) into `psi_out` (w(x) = w_j of x's region, or w blended multilinearly
+/// from its 2^D nodes around x: `mode`), the tanh loss against `target`, and dL/dw into
+/// `grad_w` (w's layout; with `Smooth` each node's share is its blending weight).
+#[allow(clippy::too_many_arguments)]
 pub fn refine_loss_and_grad<const D: usize>(
     psi_t: &Grid<D>,
     w: &[f32],
@@ -147,11 +152,15 @@ pub fn refine_loss_and_grad<const D: usize>(
     width: f32,
     psi_out: &mut [f32],
     grad_w: &mut [f32],
+    mode: super::Refinement,
 ) -> f64 {
     let st = Stencil::of(psi_t);
     let wst = Stencil::new(w_dims, [1.0; D]);
     let dims = st.dims();
     let nearest = super::regions(dims, w_dims);
+    let blend = super::blend_tables(dims, w_dims);
+    let smooth = mode == super::Refinement::Smooth;
+    let corners = 1usize << D;
     let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / psi_t.spacing()[a] as f32);
     let nx = dims[0];
     let nw = wst.num_nodes();
@@ -167,6 +176,40 @@ pub fn refine_loss_and_grad<const D: usize>(
                 let mut idx = st.unlinear(row * nx);
                 for (k, (o, &ph)) in out.iter_mut().zip(phi).enumerate() {
                     idx[0] = k;
+                    if smooth {
+                        // the 2^D refinement nodes around x and their weights
+                        let mut js = [0usize; MAX_BLEND];
+                        let mut lam = [0f32; MAX_BLEND];
+                        let mut wx = [0f32; D];
+                        for c in 0..corners {
+                            let (mut j, mut lw) = (0, 1.0f32);
+                            for a in 0..D {
+                                let (n, f) = blend[a][idx[a]][(c >> a) & 1];
+                                j += n * wst.strides()[a];
+                                lw *= f;
+                            }
+                            js[c] = j;
+                            lam[c] = lw;
+                            for a in 0..D {
+                                wx[a] += lw * w[j * D + a];
+                            }
+                        }
+                        let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - wx[a] * inv_h[a]);
+                        let (psi, gp) = st.sample_sdf_grad(data, &q);
+                        *o = psi;
+                        let (lk, r) = tanh_loss(psi, ph, width);
+                        l += lk;
+                        if r != 0.0 {
+                            for c in 0..corners {
+                                if lam[c] != 0.0 {
+                                    for a in 0..D {
+                                        g[js[c] * D + a] -= r * lam[c] * gp[a];
+                                    }
+                                }
+                            }
+                        }
+                        continue;
+                    }
                     let j: usize = (0..D).map(|a| nearest[a][idx[a]] * wst.strides()[a]).sum();
                     let wj = &w[j * D..j * D + D];
                     let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - wj[a] * inv_h[a]);
@@ -198,7 +241,7 @@ pub fn refine_loss_and_grad<const D: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::defo::{align, Deformer};
+    use crate::defo::{align, Deformer, Refinement};
 
     fn disc(n: usize, c: [f64; 2], r: f64) -> Grid<2> {
         Grid::from_fn([n, n], [0.0; 2], [1.0 / (n - 1) as f64; 2], |p| {
@@ -275,24 +318,27 @@ mod tests {
         for (k, v) in w.iter_mut().enumerate() {
             *v = 0.01 * ((k % 7) as f32 - 3.0);
         }
-        let mut out = vec![0.0; psi.num_nodes()];
-        let mut g = vec![0.0; nw * 4];
-        let l0 = refine_loss_and_grad(&psi, &w, wd, target.data(), 0.1, &mut out, &mut g);
-        assert!(l0 > 0.0);
-        let mut scratch = vec![0.0; nw * 4];
-        for &k in &[40 * 4, 40 * 4 + 3, 13 * 4 + 1, 67 * 4 + 2] {
-            let eps = 2e-3;
-            let mut at = |v: f32| {
-                let mut ww = w.clone();
-                ww[k] = v;
-                refine_loss_and_grad(&psi, &ww, wd, target.data(), 0.1, &mut out, &mut scratch)
-            };
-            let fd = (at(w[k] + eps) - at(w[k] - eps)) / (2.0 * eps as f64);
-            assert!(
-                (g[k] as f64 - fd).abs() <= 0.2 * fd.abs().max(1e-2),
-                "w[{k}]: analytic {} vs finite differences {fd}",
-                g[k]
-            );
+        for mode in [Refinement::Constant, Refinement::Smooth] {
+            let mut out = vec![0.0; psi.num_nodes()];
+            let mut g = vec![0.0; nw * 4];
+            let l0 = refine_loss_and_grad(&psi, &w, wd, target.data(), 0.1, &mut out, &mut g, mode);
+            assert!(l0 > 0.0);
+            let mut scratch = vec![0.0; nw * 4];
+            for &k in &[40 * 4, 40 * 4 + 3, 13 * 4 + 1, 67 * 4 + 2] {
+                let eps = 2e-3;
+                let mut at = |v: f32| {
+                    let mut ww = w.clone();
+                    ww[k] = v;
+                    let (t, o, s) = (target.data(), &mut out, &mut scratch);
+                    refine_loss_and_grad(&psi, &ww, wd, t, 0.1, o, s, mode)
+                };
+                let fd = (at(w[k] + eps) - at(w[k] - eps)) / (2.0 * eps as f64);
+                assert!(
+                    (g[k] as f64 - fd).abs() <= 0.2 * fd.abs().max(1e-2),
+                    "{mode:?} w[{k}]: analytic {} vs finite differences {fd}",
+                    g[k]
+                );
+            }
         }
     }
 
@@ -303,24 +349,38 @@ mod tests {
         let wd = [5, 5];
         let mut w = vec![0.01f32; 25 * 2];
         w[12 * 2] = 0.03;
-        let mut out = vec![0.0; 33 * 33];
-        let mut g = vec![0.0; 50];
-        let l0 = refine_loss_and_grad(&psi, &w, wd, target.data(), 0.05, &mut out, &mut g);
-        assert!(l0 > 0.0);
-        let mut scratch = vec![0.0; 50];
-        for &k in &[12 * 2, 12 * 2 + 1, 7 * 2, 13 * 2 + 1] {
-            let eps = 2e-3;
-            let mut at = |v: f32| {
-                let mut ww = w.clone();
-                ww[k] = v;
-                refine_loss_and_grad(&psi, &ww, wd, target.data(), 0.05, &mut out, &mut scratch)
-            };
-            let fd = (at(w[k] + eps) - at(w[k] - eps)) / (2.0 * eps as f64);
-            assert!(
-                (g[k] as f64 - fd).abs() <= 0.2 * fd.abs().max(1e-2),
-                "w[{k}]: analytic {} vs finite differences {fd}",
-                g[k]
-            );
+        for mode in [Refinement::Constant, Refinement::Smooth] {
+            let mut out = vec![0.0; 33 * 33];
+            let mut g = vec![0.0; 50];
+            let l0 =
+                refine_loss_and_grad(&psi, &w, wd, target.data(), 0.05, &mut out, &mut g, mode);
+            assert!(l0 > 0.0);
+            // the loss is what generation gives: ψ = refine_with(ψ̃, w, mode)
+            let wg = Grid::from_vec(wd, [0.0; 2], [0.25; 2], 2, w.clone()).unwrap();
+            let gen = crate::defo::refine_with(&psi, &wg, mode).unwrap();
+            let lg: f64 = gen
+                .data()
+                .iter()
+                .zip(target.data())
+                .map(|(&a, &b)| tanh_loss(a, b, 0.05).0)
+                .sum();
+            assert!((lg - l0).abs() <= 1e-4 * l0, "{mode:?}: {lg} vs {l0}");
+            let mut scratch = vec![0.0; 50];
+            for &k in &[12 * 2, 12 * 2 + 1, 7 * 2, 13 * 2 + 1] {
+                let eps = 2e-3;
+                let mut at = |v: f32| {
+                    let mut ww = w.clone();
+                    ww[k] = v;
+                    let (t, o, s) = (target.data(), &mut out, &mut scratch);
+                    refine_loss_and_grad(&psi, &ww, wd, t, 0.05, o, s, mode)
+                };
+                let fd = (at(w[k] + eps) - at(w[k] - eps)) / (2.0 * eps as f64);
+                assert!(
+                    (g[k] as f64 - fd).abs() <= 0.2 * fd.abs().max(1e-2),
+                    "{mode:?} w[{k}]: analytic {} vs finite differences {fd}",
+                    g[k]
+                );
+            }
         }
     }
 }

@@ -307,6 +307,34 @@ fn refinement_is_piecewise_constant() {
     }
 }
 
+/// A linear refinement field on a plane: the smooth refinement gives the exactly shifted plane
+/// (multilinear interpolation reproduces a linear w, and sampling a plane is exact), the
+/// constant one a staircase whose steps are w's change over half a region.
+#[test]
+fn smooth_refinement_has_no_steps() {
+    let n = 33;
+    let h = 1.0 / (n - 1) as f64;
+    let psi = Grid::<2>::from_fn([n, n], [0.0; 2], [h; 2], |p| (p[0] - 0.5) as f32).unwrap();
+    let w = Grid::<2>::from_fn_comps([5, 5], [0.0; 2], [0.25; 2], 2, |p, o| {
+        o[0] = (0.1 * p[1]) as f32;
+        o[1] = 0.0;
+    })
+    .unwrap();
+    let worst = |mode| {
+        let out = refine_with(&psi, &w, mode).unwrap();
+        let mut worst = 0f64;
+        for (lin, &v) in out.data().iter().enumerate() {
+            let (x, y) = ((lin % n) as f64 * h, (lin / n) as f64 * h);
+            worst = worst.max((v as f64 - (x - 0.1 * y - 0.5)).abs());
+        }
+        worst
+    };
+    let (smooth, constant) = (worst(Refinement::Smooth), worst(Refinement::Constant));
+    assert!(smooth < 1e-5, "smooth: {smooth}");
+    // regions are 0.25 wide: the held w is off by up to 0.1 × 0.125
+    assert!((constant - 0.0125).abs() < 2e-3, "constant: {constant}");
+}
+
 /// `refine` against a node-by-node brute force: the nearest node j of w's grid found by
 /// scanning all of them (world distance), then ψ̃ sampled at x − w_j. Grids of unequal sides
 /// whose boxes differ in spacing per axis; w of amplitude `amp` (world units, the box is the

@@ -8,7 +8,7 @@
 use super::learn::{grid_loss, refine_loss_and_grad, BetaGradient};
 use super::nets::{DefoInference, DefoNet, NetConfig, ParamNet};
 use super::run::{read_aligned, read_dim, RunError};
-use super::{refine_into, Deformer};
+use super::{refine_into, Deformer, Refinement};
 use crate::grid::{AnyGrid, Grid};
 use crate::io::grid::{read_grid, write_grid, write_grid_st, write_grid_vtk_st};
 use crate::io::outputs::StagedDir;
@@ -47,6 +47,9 @@ pub struct ModelJson {
     /// Width w of tanh(φ/w) in the loss (world units).
     pub tanh_width: f64,
     pub gradient: BetaGradient,
+    /// How the refinement field is read between its nodes (models before it: constant).
+    #[serde(default)]
+    pub refinement: Refinement,
     pub lr: f64,
     pub batch: usize,
     pub gamma1: f64,
@@ -84,6 +87,8 @@ pub struct FitOptions {
     pub defo_res: Option<usize>,
     pub channels: Vec<usize>,
     pub gradient: BetaGradient,
+    /// The refinement's interpolation (None: a resumed model's, else constant).
+    pub refinement: Option<Refinement>,
     pub val_fraction: f64,
     pub val_every: usize,
     pub checkpoint_every: usize,
@@ -351,7 +356,7 @@ impl<const D: usize> Model<D> {
             );
             done.map_err(deformation)?;
             let w = self.w_grid_like(w);
-            refine_into(&psi_t, &w, &mut out)
+            refine_into(&psi_t, &w, &mut out, self.json.refinement)
                 .map_err(|e| RunError::Defo("refinement".into(), e))?;
             self.psi_t = Some(psi_t);
         }
@@ -369,18 +374,29 @@ struct Staged<const D: usize> {
 }
 
 /// How many time nodes beyond `slices` their refinement samples ψ̃ at: a node samples it at
-/// t − w_t, w_t of the refinement node nearest in time (Eq. 21), so ⌈max |w_t|⌉ + 1 over the
-/// refinement nodes of those time regions (all nodes when w is not finite).
-fn time_reach<const D: usize>(psi: &Grid<D>, w: &Grid<D>, slices: std::ops::Range<usize>) -> usize {
+/// t − w_t, w_t of the refinement node nearest in time (Eq. 21) or blended from the two around
+/// it (smooth), so ⌈max |w_t|⌉ + 1 over the refinement nodes of those time layers (all nodes
+/// when w is not finite).
+fn time_reach<const D: usize>(
+    psi: &Grid<D>,
+    w: &Grid<D>,
+    slices: std::ops::Range<usize>,
+    mode: Refinement,
+) -> usize {
     let t = psi.dims()[D - 1];
     let nearest = super::refine::regions(psi.dims(), w.dims());
+    let blend = super::refine::blend_tables(psi.dims(), w.dims());
     let layer = w.num_nodes() / w.dims()[D - 1] * D;
     let inv = 1.0 / psi.spacing()[D - 1] as f32;
     let mut m = 0.0f32;
     let (mut first, mut last) = (usize::MAX, 0);
     for k in slices {
-        first = first.min(nearest[D - 1][k]);
-        last = last.max(nearest[D - 1][k]);
+        let (lo, hi) = match mode {
+            Refinement::Constant => (nearest[D - 1][k], nearest[D - 1][k]),
+            Refinement::Smooth => (blend[D - 1][k][0].0, blend[D - 1][k][1].0),
+        };
+        first = first.min(lo);
+        last = last.max(hi);
     }
     if first > last {
         return 0;
@@ -483,8 +499,9 @@ impl<const D: usize> Model<D> {
             }
             Some(w) => {
                 let mut psi_t = self.psi_t.take().expect("made by prepare");
+                let mode = self.json.refinement;
                 let reach = if st.timed {
-                    time_reach(&psi_t, w, a..b)
+                    time_reach(&psi_t, w, a..b, mode)
                 } else {
                     0
                 };
@@ -496,7 +513,7 @@ impl<const D: usize> Model<D> {
                 let mut res = Ok(());
                 for r in runs_of((0..t).map(|k| (a..b).contains(&k) && !st.out_done[k])) {
                     res = res.and(
-                        super::refine_planes_into(&psi_t, w, &mut out, planes(r))
+                        super::refine_planes_into(&psi_t, w, &mut out, planes(r), mode)
                             .map_err(|e| RunError::Defo("refinement".into(), e)),
                     );
                 }
@@ -590,6 +607,14 @@ fn fit_dim<const D: usize>(
                 aligned.display()
             )));
         }
+        if let Some(r) = o.refinement.filter(|&r| r != m.json.refinement) {
+            return Err(RunError::Usage(format!(
+                "{}: the model to resume was trained with --refinement {}, not {}",
+                out.display(),
+                m.json.refinement.name(),
+                r.name()
+            )));
+        }
         m
     } else {
         let width = o.tanh_width.unwrap_or(3.0 * psi0.spacing()[0]);
@@ -631,6 +656,7 @@ fn fit_dim<const D: usize>(
             },
             tanh_width: width,
             gradient: o.gradient,
+            refinement: o.refinement.unwrap_or_default(),
             lr: o.lr,
             batch: o.batch,
             gamma1: o.gamma1,
@@ -763,6 +789,7 @@ fn fit_dim<const D: usize>(
                     width,
                     &mut scratch,
                     &mut gw,
+                    model.json.refinement,
                 ) / batch as f64;
                 // nodes × D → D × nodes, the network's layout
                 for a in 0..D {

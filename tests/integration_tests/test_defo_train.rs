@@ -59,6 +59,28 @@ pub(super) fn write_aligned_sweep(d: &Path) {
     ));
 }
 
+/// `defo-train fit` on [`write_aligned_sweep`]'s sweep into `model` with the given steps.
+pub(super) fn fit_args<'a>(
+    model: &'a str,
+    steps_param: &'a str,
+    steps_defo: &'a str,
+) -> Vec<&'a str> {
+    vec![
+        "fit",
+        "sdfs",
+        "--psi0",
+        "sdfs/sdf_000.npz",
+        "--aligned",
+        "aligned",
+        "-o",
+        model,
+        "--steps-param",
+        steps_param,
+        "--steps-defo",
+        steps_defo,
+    ]
+}
+
 fn ok(out: &std::process::Output) -> serde_json::Value {
     super::ok_json(out)
 }
@@ -71,22 +93,8 @@ fn fails(out: &std::process::Output, code: i32, what: &str) {
 fn synthetic_sweep_fit_generate_eval() {
     let d = workdir("dt-chain");
     write_aligned_sweep(&d);
-    let fit = [
-        "fit",
-        "sdfs",
-        "--psi0",
-        "sdfs/sdf_000.npz",
-        "--aligned",
-        "aligned",
-        "-o",
-        "model",
-        "--steps-param",
-        "400",
-        "--steps-defo",
-        "300",
-        "--json",
-        "-q",
-    ];
+    let mut fit = fit_args("model", "400", "300");
+    fit.extend(["--json", "-q"]);
     let s = ok(&run_tool("defo-train", &d, &fit));
     assert_eq!(
         (s["train"].as_u64(), s["validation"].as_u64()),
@@ -258,6 +266,74 @@ fn synthetic_sweep_fit_generate_eval() {
     assert!(!d.join("x.npz").exists());
 }
 
+/// `--refinement smooth` end to end: model.json keeps the mode, the full method beats the
+/// parameter network, generation reads w as the model says (the same weights read as constant
+/// give another surface), and resuming with the other mode is an error.
+#[test]
+fn smooth_refinement_trains_generates_and_is_kept_by_the_model() {
+    let d = workdir("dt-smooth");
+    write_aligned_sweep(&d);
+    let fit = |extra: &[&str]| {
+        let mut a = fit_args("model", "300", "200");
+        a.extend(["--json", "-q"]);
+        a.extend_from_slice(extra);
+        run_tool("defo-train", &d, &a)
+    };
+    ok(&fit(&["--refinement", "smooth"]));
+    let path = d.join("model/model.json");
+    let json = std::fs::read_to_string(&path).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["refinement"], "smooth");
+    let r = ok(&run_tool(
+        "defo-train",
+        &d,
+        &["eval", "--model", "model", "sdfs", "--json"],
+    ));
+    let (p, full) = (
+        r["parameter_network_fraction"].as_f64().unwrap(),
+        r["full_fraction"].as_f64().unwrap(),
+    );
+    assert!(full < p, "full {full} vs parameter network {p}");
+    let gen = |o: &str| {
+        ok(&run_tool(
+            "defo-train",
+            &d,
+            &[
+                "generate", "--model", "model", "--alpha", "0.6,0.4", "-o", o,
+            ],
+        ));
+        read_grid(&d.join(o))
+            .unwrap()
+            .grid
+            .as_dim::<2>()
+            .unwrap()
+            .clone()
+    };
+    let smooth = gen("smooth.npz");
+    std::fs::write(
+        &path,
+        json.replacen(
+            "\"refinement\": \"smooth\"",
+            "\"refinement\": \"constant\"",
+            1,
+        ),
+    )
+    .unwrap();
+    let constant = gen("constant.npz");
+    let differ = smooth
+        .data()
+        .iter()
+        .zip(constant.data())
+        .filter(|(a, b)| (*a - *b).abs() > 1e-4)
+        .count();
+    assert!(differ > 10, "{differ} nodes differ");
+    std::fs::write(&path, &json).unwrap();
+    let mut more = vec!["--resume", "--refinement", "constant"];
+    fails(&fit(&more), 2, "trained with --refinement smooth");
+    more.truncate(1);
+    ok(&fit(&more));
+}
+
 /// A training whose loss turns non-finite stops with an error and writes no model with nulls
 /// (it used to exit 0 with a model.json that could not be loaded); non-finite settings are
 /// usage errors.
@@ -266,21 +342,8 @@ fn a_diverging_training_stops_with_an_error() {
     let d = workdir("dt-diverge");
     write_aligned_sweep(&d);
     let fit = |extra: &[&str]| {
-        let mut a = vec![
-            "fit",
-            "sdfs",
-            "--psi0",
-            "sdfs/sdf_000.npz",
-            "--aligned",
-            "aligned",
-            "-o",
-            "model",
-            "--steps-param",
-            "40",
-            "--steps-defo",
-            "20",
-            "-q",
-        ];
+        let mut a = fit_args("model", "40", "20");
+        a.push("-q");
         a.extend_from_slice(extra);
         run_tool("defo-train", &d, &a)
     };

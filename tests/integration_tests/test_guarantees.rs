@@ -215,27 +215,9 @@ fn trainings_are_byte_identical_for_equal_inputs_seed_and_threads() {
     };
     for threads in ["1", "2", "3"] {
         let fit = |model: &str| {
-            weights(
-                "defo-train",
-                &[
-                    "fit",
-                    "sdfs",
-                    "--psi0",
-                    "sdfs/sdf_000.npz",
-                    "--aligned",
-                    "aligned",
-                    "-o",
-                    model,
-                    "--steps-param",
-                    "30",
-                    "--steps-defo",
-                    "30",
-                    "--threads",
-                    threads,
-                    "-q",
-                ],
-                model,
-            )
+            let mut a = super::test_defo_train::fit_args(model, "30", "30");
+            a.extend(["--threads", threads, "-q"]);
+            weights("defo-train", &a, model)
         };
         let a = fit("m_a");
         for run in 0..2 {
@@ -288,24 +270,9 @@ fn sizes_from_models_and_flags_are_checked_before_allocating() {
             String::from_utf8_lossy(&out.stderr)
         );
     };
-    ok(
-        "defo-train",
-        &[
-            "fit",
-            "sdfs",
-            "--psi0",
-            "sdfs/sdf_000.npz",
-            "--aligned",
-            "aligned",
-            "-o",
-            "dm",
-            "--steps-param",
-            "5",
-            "--steps-defo",
-            "5",
-            "-q",
-        ],
-    );
+    let mut a = super::test_defo_train::fit_args("dm", "5", "5");
+    a.push("-q");
+    ok("defo-train", &a);
     write_ball_pairs(&d);
     ok(
         "pc-upsample",
