@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build install lint check-pysph previews test fuzz demo demo-data bench bench-io bench-sph bench-million bench-serve explore clean help paper-a paper-a-2d paper-a-4d paper-a-stairs paper-b paper-b-2d paper-b-3d fig7
+.PHONY: all build install lint check-pysph previews test fuzz demo demo-data bench bench-io bench-sph bench-million bench-serve explore clean help paper-a paper-a-2d paper-a-4d paper-a-stairs paper-b paper-b-2d paper-b-3d fig7 table2
 
 all: build
 
@@ -29,6 +29,7 @@ help:
 	@echo "make explore    paper A's interactive page on paper-a-4d's 4D drop model (builds it when missing), at http://127.0.0.1:8470/"
 	@echo "make bench-serve the page's benchmark in headless Chromium (slider drag to picture, playback)"
 	@echo "make fig7       paper B's fig. 7: latent-space temporal frequency with and without temporal loss (15 s after make demo)"
+	@echo "make table2     paper B's Table 2: the demo's 3D models with and without temporal loss on a procedural moving surface (about 2 minutes, the demo's models included)"
 	@echo "make bench-io   I/O throughput against numpy"
 	@echo "make bench-sph  sph-sim on SPlisHSPlasH's dam-break scene (two sizes, about 5 minutes)"
 	@echo "make bench-million pc-upsample run on 512,000 particles per frame, Table 3's scale (about 6 minutes)"
@@ -258,6 +259,25 @@ $(FIG7)/table.txt: $(OUT)/up3d-model/model.json $(FIG7)/no-temporal/model.json $
 	  echo "| paper, without temporal loss | 36.56 | 35.24 |"; } > $@
 fig7: $(FIG7)/table.txt
 	@cat $<
+# paper B, Table 2: the demo's 3D model (temporal losses, γ = μ = 5) and fig. 7's model without
+# them (γ = μ = 0), both trained on the dam break's liquid only, applied to a procedural moving
+# surface (pc-patch surface: three deforming, spinning blobs, 100 frames at 50 fps), against its
+# dense ground truth (docs/pc-patch.md "surface")
+T2 := $(OUT)/table2
+$(T2)/surface/lo/meta.json: | $(BIN)/pc-patch
+	$(BIN)/pc-patch surface -o $(T2)/surface --frames 100 --vtk --quiet
+$(T2)/with/frames.pvd: $(OUT)/up3d-model/model.json $(T2)/surface/lo/meta.json | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample run --model $(OUT)/up3d-model $(T2)/surface/lo -o $(@D) --vtk --quiet
+$(T2)/without/frames.pvd: $(FIG7)/no-temporal/model.json $(T2)/surface/lo/meta.json | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample run --model $(FIG7)/no-temporal $(T2)/surface/lo -o $(@D) --vtk --quiet
+$(T2)/table.txt: $(T2)/with/frames.pvd $(T2)/without/frames.pvd | $(BIN)/eval-metrics
+	python3 scripts/table2.py $(BIN)/eval-metrics $(T2)/surface/truth low-res=$(T2)/surface/lo \
+	  without=$(T2)/without with=$(T2)/with --ratio without,with > $@
+table2: $(T2)/table.txt
+	@cat $<
+	@echo "paper B, Table 2 (w/o -> with): velocity error 0.043 -> 0.024 (1.8x), acceleration 0.078 -> 0.043 (1.8x),"
+	@echo "  density d1 variance 0.016 -> 0.00013 (120x), d2 variance 0.038 -> 0.00017 (220x)"
+
 .PRECIOUS: $(PB2)/%/model.json $(PB3)/%/model.json
 
 # paper A, 2D: a 20 x 20 sweep of drop-2d (drop x and size), the SDF of frame 10 of every run

@@ -2,7 +2,9 @@
 
 use clap::{Parser, Subcommand};
 use liquid::cli::{self, CommonArgs, VtkArgs};
-use liquid::points::patch::run::{self as patch, DecomposeOptions, PairOptions, RunError};
+use liquid::points::patch::run::{
+    self as patch, DecomposeOptions, PairOptions, RunError, SurfaceOptions,
+};
 use std::path::PathBuf;
 
 const TOOL: &str = "pc-patch";
@@ -28,7 +30,8 @@ struct Args {
 const EXAMPLES: &str = "Examples:
   pc-patch pairs runs/hi --factor 8 --k-max 1280 --n-max 10240 -o pairs.npz    # synthetic low-res
   pc-patch pairs runs/hi --lowres runs/lo -o pairs.npz --vtk                  # a real low-res run
-  pc-patch decompose runs/lo -o patches/ --vtk         # then open patches/points.pvd";
+  pc-patch decompose runs/lo -o patches/ --vtk         # then open patches/points.pvd
+  pc-patch surface -o blobs/ --vtk                     # Table 2: blobs/lo, blobs/truth";
 
 #[derive(Debug, Subcommand)]
 enum Cmd {
@@ -81,6 +84,30 @@ enum Cmd {
         /// and are passed through by pc-upsample.
         #[arg(long)]
         surface_only: bool,
+    },
+    /// Paper B's Table 2 data: a procedural animated closed surface (three star-shaped blobs
+    /// that move, spin and deform; docs/pc-patch.md), sampled once at t = 0 and carried along
+    /// with the animation: OUT/lo (the sparse input, --spacing apart) and OUT/truth (the dense
+    /// ground truth, --spacing / --truth-factor apart), ids aligned over time, exact velocities.
+    Surface {
+        /// Output directory (gets lo/ and truth/).
+        #[arg(short, long, value_name = "DIR")]
+        output: PathBuf,
+        /// Frames (paper: 100).
+        #[arg(long, value_name = "N", default_value_t = 100)]
+        frames: usize,
+        /// Frames per second.
+        #[arg(long, value_name = "F", default_value_t = 50.0)]
+        fps: f64,
+        /// Spacing of the input samples (world units; the blobs' radius is 0.14).
+        #[arg(long, value_name = "H", default_value_t = 0.015)]
+        spacing: f64,
+        /// The ground truth is this many times denser in spacing.
+        #[arg(long, value_name = "K", default_value_t = 2.0)]
+        truth_factor: f64,
+        /// Print the summary as JSON on stdout.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -226,6 +253,52 @@ fn run(args: Args) -> anyhow::Result<()> {
                 output.display()
             );
             emit(pa.json, &s)?;
+        }
+        Cmd::Surface {
+            output,
+            frames,
+            fps,
+            spacing,
+            truth_factor,
+            json,
+        } => {
+            if frames == 0 || frames > 100_000 {
+                return Err(cli::usage("--frames must be 1 to 100000"));
+            }
+            for (flag, v) in [
+                ("--fps", fps),
+                ("--spacing", spacing),
+                ("--truth-factor", truth_factor),
+            ] {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(cli::usage(format!("{flag} must be a positive number")));
+                }
+            }
+            if truth_factor < 1.0 {
+                return Err(cli::usage(
+                    "--truth-factor below 1 makes the truth sparser than the input",
+                ));
+            }
+            let o = SurfaceOptions {
+                frames,
+                fps,
+                spacing,
+                truth_factor,
+                seed,
+                vtk,
+            };
+            let s = patch::surface(&output, &o).map_err(usage)?;
+            log::info!(
+                "{} frames of {} input and {} ground-truth samples (spacing {} and {}) in {:.2} s -> {}",
+                s.frames,
+                s.input_points,
+                s.truth_points,
+                s.spacing,
+                s.truth_spacing,
+                s.seconds,
+                output.display()
+            );
+            emit(json, &s)?;
         }
     }
     Ok(())

@@ -2,6 +2,7 @@
 //! network's losses), surface detection, training pairs and the temporally coherent patch
 //! decomposition.
 
+pub mod blobs;
 pub mod confine;
 pub mod emd;
 pub mod patch;

@@ -199,3 +199,97 @@ fn bad_input_is_refused() {
     fails(&o(&["decompose", "hi", "-o", "x"]), 1, "frame_00002");
     assert!(!d.join("p.npz").exists());
 }
+
+#[test]
+fn surface_writes_an_aligned_moving_pattern_and_its_truth() {
+    use liquid::io::sequence::Sequence;
+    let d = workdir("pcp-surface");
+    let o = |args: &[&str]| run_tool("pc-patch", &d, args);
+    let s = ok(&o(&[
+        "surface",
+        "-o",
+        "blobs",
+        "--frames",
+        "6",
+        "--spacing",
+        "0.05",
+        "--json",
+    ]));
+    let (n_lo, n_truth) = (
+        s["input_points"].as_u64().unwrap() as usize,
+        s["truth_points"].as_u64().unwrap() as usize,
+    );
+    // half the spacing on the same surfaces: about four times the samples
+    let ratio = n_truth as f64 / n_lo as f64;
+    assert!(
+        (3.0..5.0).contains(&ratio),
+        "{n_lo} input, {n_truth} truth samples"
+    );
+    for (name, n, h) in [("lo", n_lo, 0.05), ("truth", n_truth, 0.025)] {
+        let seq = Sequence::open(&d.join("blobs").join(name)).unwrap();
+        assert_eq!(seq.len(), 6);
+        assert_eq!(seq.meta().spacing, h);
+        assert!((seq.meta().dt_frame - 0.02).abs() < 1e-12);
+        let frames: Vec<Particles<3>> = (0..6)
+            .map(|i| match seq.read(i).unwrap() {
+                liquid::Cloud::D3(p) => p,
+                _ => panic!("3D"),
+            })
+            .collect();
+        for (f, p) in frames.iter().enumerate() {
+            assert_eq!(p.len(), n);
+            assert_eq!(
+                p.id.as_deref(),
+                Some(&(0..n as i64).collect::<Vec<_>>()[..])
+            );
+            if f == 0 {
+                continue;
+            }
+            // the velocity written is the motion's derivative: the frame difference matches
+            // the mean of the two frames' velocities to second order in dt
+            let q = &frames[f - 1];
+            let mut worst = 0f32;
+            for i in 0..n {
+                for k in 0..3 {
+                    let fd = (p.pos[i][k] - q.pos[i][k]) / 0.02;
+                    worst = worst.max((fd - 0.5 * (p.vel[i][k] + q.vel[i][k])).abs());
+                }
+            }
+            assert!(worst < 0.02, "frame {f} of {name}: {worst} m/s");
+        }
+    }
+    // the truth against itself: no error; the sparse input against the truth: some
+    let e = |seq: &str| {
+        super::ok_json(&run_tool(
+            "eval-metrics",
+            &d,
+            &["surface", seq, "blobs/truth", "--json"],
+        ))
+    };
+    let same = e("blobs/truth");
+    assert!(same["velocity_error"].as_f64().unwrap() < 1e-6, "{same}");
+    assert!(
+        same["density_d1_variance"].as_f64().unwrap() < 1e-12,
+        "{same}"
+    );
+    let lo = e("blobs/lo");
+    assert!(lo["velocity_error"].as_f64().unwrap() > 1e-4, "{lo}");
+    // bad settings
+    fails(
+        &o(&["surface", "-o", "x", "--spacing", "0"]),
+        2,
+        "--spacing",
+    );
+    fails(
+        &o(&["surface", "-o", "x", "--truth-factor", "0.5"]),
+        2,
+        "sparser",
+    );
+    fails(&o(&["surface", "-o", "x", "--frames", "0"]), 2, "--frames");
+    fails(
+        &o(&["surface", "-o", "x", "--spacing", "1e-7"]),
+        2,
+        "the ground-truth pattern at spacing",
+    );
+    assert!(!d.join("x").exists());
+}

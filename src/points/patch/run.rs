@@ -557,3 +557,88 @@ fn decompose_dim<const D: usize>(
         files,
     })
 }
+
+/// Settings of `surface`.
+#[derive(Debug, Clone)]
+pub struct SurfaceOptions {
+    pub frames: usize,
+    pub fps: f64,
+    /// Sample spacing of the low-resolution input pattern (world units).
+    pub spacing: f64,
+    /// The ground truth's spacing is `spacing / truth_factor`.
+    pub truth_factor: f64,
+    pub seed: u64,
+    pub vtk: bool,
+}
+
+/// What `surface` wrote.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SurfaceSummary {
+    pub frames: usize,
+    pub input_points: usize,
+    pub truth_points: usize,
+    pub spacing: f64,
+    pub truth_spacing: f64,
+    pub seconds: f64,
+}
+
+/// `surface -o DIR`: paper B's Table 2 data on [`crate::points::blobs::Blobs::table2`]: the
+/// low-resolution input `DIR/lo` and the dense ground truth `DIR/truth`, two sequences whose
+/// samples are carried along with the animation (ids 0…n−1 in every frame, velocities exact).
+pub fn surface(out: &Path, o: &SurfaceOptions) -> Result<SurfaceSummary, RunError> {
+    use crate::io::sequence::{Meta, SequenceWriter};
+    use crate::points::blobs::Blobs;
+    let clock = std::time::Instant::now();
+    let scene = Blobs::table2();
+    scene.validate().map_err(RunError::Usage)?;
+    let truth_spacing = o.spacing / o.truth_factor;
+    // candidates: direction, position, order and the disk grid's entry (~64 B each)
+    crate::budget::check(scene.candidates(truth_spacing) * 64.0, || {
+        format!("the ground-truth pattern at spacing {truth_spacing} (--spacing / --truth-factor)")
+    })
+    .map_err(RunError::Usage)?;
+    let staged = StagedDir::create(out)?;
+    let mut counts = [0usize; 2];
+    let bar = crate::cli::progress(2 * o.frames as u64, "frames");
+    for (k, (name, h)) in [("lo", o.spacing), ("truth", truth_spacing)]
+        .into_iter()
+        .enumerate()
+    {
+        let pat = scene.pattern(h, o.seed.wrapping_add(k as u64 * 1000));
+        counts[k] = pat.dir.len();
+        let mut meta = Meta::new(
+            "pc-patch",
+            3,
+            1.0 / o.fps,
+            h,
+            scene.domain_min.to_vec(),
+            scene.domain_max.to_vec(),
+        );
+        meta.scene.insert(
+            "surface".into(),
+            serde_json::to_value(&scene).expect("the scene serialises"),
+        );
+        let mut w = SequenceWriter::create(&staged.path().join(name), meta, o.vtk)?;
+        for f in 0..o.frames {
+            let (pos, vel) = scene.frame(&pat, f as f64 / o.fps);
+            let p = Particles {
+                pos,
+                vel,
+                id: Some((0..counts[k] as i64).collect()),
+                ..Default::default()
+            };
+            w.write(f, &p)?;
+            bar.inc(1);
+        }
+    }
+    bar.finish_and_clear();
+    staged.commit(|name| name == "lo" || name == "truth")?;
+    Ok(SurfaceSummary {
+        frames: o.frames,
+        input_points: counts[0],
+        truth_points: counts[1],
+        spacing: o.spacing,
+        truth_spacing,
+        seconds: clock.elapsed().as_secs_f64(),
+    })
+}
