@@ -257,8 +257,11 @@ $(FIG7)/table.txt: $(OUT)/up3d-model/model.json $(FIG7)/no-temporal/model.json $
 	  done; \
 	  echo "| paper, with temporal loss | 16.98 | 28.44 |"; \
 	  echo "| paper, without temporal loss | 36.56 | 35.24 |"; } > $@
+	$(BIN)/eval-metrics latent $(FIG7)/latent-with-ordered.npy $(FIG7)/latent-without-ordered.npy \
+	  $(FIG7)/latent-with-shuffled.npy $(FIG7)/latent-without-shuffled.npy --plot $(FIG7)/fig7.png > /dev/null
 fig7: $(FIG7)/table.txt
 	@cat $<
+	@echo "make fig7: the four spectra f(x) (paper B, fig. 7b) in $(FIG7)/fig7.png"
 # paper B, Table 2: the demo's 3D model (temporal losses, γ = μ = 5) and fig. 7's model without
 # them (γ = μ = 0), both trained on the dam break's liquid only, applied to a procedural moving
 # surface (pc-patch surface: three deforming, spinning blobs, 100 frames at 50 fps), against its

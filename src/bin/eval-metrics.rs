@@ -21,7 +21,8 @@ const TOOL: &str = "eval-metrics";
 ///
 /// `temporal GEN GT`: paper B's Table 1 on patch batches; `surface GEN GT`: its Table 2 on whole
 /// sequences; `latent DUMP`: the latent-space temporal frequency (a dump from `pc-upsample
-/// latent`). --plot draws the per-frame values of a sequence comparison into a PNG.
+/// latent`). --plot draws the per-frame values of a sequence comparison into a PNG (latent: the
+/// spectra).
 #[derive(Debug, Parser)]
 #[command(name = "eval-metrics", version, after_help = EXAMPLES)]
 struct Args {
@@ -33,7 +34,7 @@ struct Args {
     /// Also write the rows as CSV to this file.
     #[arg(long, global = true, value_name = "FILE")]
     csv: Option<PathBuf>,
-    /// Also draw the per-frame curves of a sequence into this PNG.
+    /// Also draw the per-frame curves of a sequence into this PNG (latent: the spectra f(x)).
     #[arg(long, global = true, value_name = "FILE.png")]
     plot: Option<PathBuf>,
     #[command(flatten)]
@@ -100,10 +101,12 @@ enum Cmd {
         /// A sequence directory.
         seq: PathBuf,
     },
-    /// Latent-space temporal frequency ∫ x·f(x) dx of a latent dump [S, T, D] (.npy).
+    /// Latent-space temporal frequency ∫ x·f(x) dx of latent dumps [S, T, D] (.npy), one row
+    /// each; --plot draws their spectra f(x) on one pair of axes (paper B, fig. 7b).
     Latent {
-        /// A latent dump [S, T, D] (.npy), e.g. `pc-upsample latent` output.
-        dump: PathBuf,
+        /// Latent dumps [S, T, D] (.npy), e.g. `pc-upsample latent` output.
+        #[arg(required = true)]
+        dumps: Vec<PathBuf>,
     },
 }
 
@@ -186,7 +189,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         Cmd::Temporal { generated, truth } | Cmd::Surface { generated, truth } => {
             vec![generated, truth]
         }
-        Cmd::Latent { dump } => vec![dump],
+        Cmd::Latent { dumps } => dumps.iter().map(|p| p.as_path()).collect(),
     };
     let outs: Vec<(&str, &std::path::Path)> = [("--csv", &args.csv), ("--plot", &args.plot)]
         .into_iter()
@@ -230,17 +233,35 @@ fn run(args: Args) -> anyhow::Result<()> {
         Cmd::Clean { seq } => emit(&report::clean(seq)?, &o),
         Cmd::Temporal { generated, truth } => emit(&[report::table1(generated, truth)?], &o),
         Cmd::Surface { generated, truth } => emit(&[report::surface(generated, truth)?], &o),
-        Cmd::Latent { dump } => {
-            #[derive(serde::Serialize)]
-            struct Latent {
-                latent_frequency: f64,
+        Cmd::Latent { dumps } => {
+            let rows = dumps
+                .iter()
+                .map(|d| report::latent(d))
+                .collect::<Result<Vec<_>, _>>()?;
+            if let Some(path) = &args.plot {
+                let img = liquid::metrics::plot::overlay(
+                    "latent-space temporal frequency (paper B, fig. 7b)",
+                    "frequency (cycles per sequence)",
+                    "f(x)",
+                    &report::latent_curves(&rows),
+                )
+                .map_err(|e| anyhow::anyhow!("{}: cannot draw the plot: {e}", path.display()))?;
+                liquid::io::write_png(path, img.width, img.height, &img.rgb)?;
             }
-            emit(
-                &[Latent {
-                    latent_frequency: report::latent(dump)?,
-                }],
-                &o,
-            )
+            if let Some(path) = &args.csv {
+                liquid::io::write_atomic(path, |w| w.write_all(report::csv(&rows).as_bytes()))?;
+                if liquid::io::is_stdio(path) {
+                    return Ok(());
+                }
+            }
+            // JSON: one dump an object (as before), several an array; no mean over dumps
+            let text = match (args.json, rows.len()) {
+                (true, 1) => serde_json::to_string_pretty(&rows[0])? + "\n",
+                (true, _) => serde_json::to_string_pretty(&rows)? + "\n",
+                _ => report::table(&rows),
+            };
+            write!(std::io::stdout().lock(), "{text}")?;
+            Ok(())
         }
     }
 }

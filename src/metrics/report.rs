@@ -492,8 +492,17 @@ fn table1_dim<const D: usize>(g: &Patches, t: &Patches) -> Table1 {
     out
 }
 
+/// One latent dump's measure: ∫ x·f(x) dx and f itself (x = 0 … T/2 cycles per sequence).
+#[derive(Debug, Clone, Serialize)]
+pub struct LatentRow {
+    pub dump: String,
+    pub latent_frequency: f64,
+    #[serde(skip)]
+    pub spectrum: Vec<f64>,
+}
+
 /// Latent temporal frequency of a dump `[S, T, D]` (float NPY).
-pub fn latent(path: &Path) -> Result<f64, ReportError> {
+pub fn latent(path: &Path) -> Result<LatentRow, ReportError> {
     let a = io::npy::read_npy(path)?;
     io::npy::check_finite(path, "", &a)?;
     let shape = a.shape().to_vec();
@@ -511,8 +520,35 @@ pub fn latent(path: &Path) -> Result<f64, ReportError> {
                 .collect()
         })
         .collect();
-    super::temporal::latent_frequency(&seqs)
-        .ok_or_else(|| ReportError::Mismatch(format!("{}: empty latent dump", path.display())))
+    let spectrum = super::temporal::latent_spectrum(&seqs)
+        .ok_or_else(|| ReportError::Mismatch(format!("{}: empty latent dump", path.display())))?;
+    Ok(LatentRow {
+        dump: path.display().to_string(),
+        latent_frequency: spectrum.iter().enumerate().map(|(x, f)| x as f64 * f).sum(),
+        spectrum,
+    })
+}
+
+/// The spectra f(x) of latent dumps as curves for [`super::plot::overlay`], named by file stem.
+pub fn latent_curves(rows: &[LatentRow]) -> Vec<super::plot::Curve> {
+    rows.iter()
+        .map(|r| super::plot::Curve {
+            name: format!(
+                "{} (∫x·f = {:.2})",
+                Path::new(&r.dump)
+                    .file_stem()
+                    .map_or(r.dump.clone(), |s| s.to_string_lossy().into_owned()),
+                r.latent_frequency
+            ),
+            points: r
+                .spectrum
+                .iter()
+                .enumerate()
+                .map(|(x, &f)| (x as f64, f))
+                .collect(),
+            markers: false,
+        })
+        .collect()
 }
 
 /// One frame of `clean`: how much of a sequence lies where liquid cannot be, and how clumped it is.

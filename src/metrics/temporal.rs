@@ -40,6 +40,14 @@ pub fn mingling<const D: usize>(points: &[[f32; D]], group: &[usize]) -> f64 {
 /// the result is the weighted integral ∫ x·f(x) dx with x the frequency index (cycles per
 /// sequence). Higher values mean more high-frequency (flickering) latent content.
 pub fn latent_frequency(latent: &[Vec<Vec<f32>>]) -> Option<f64> {
+    let f = latent_spectrum(latent)?;
+    Some(f.iter().enumerate().map(|(x, f)| x as f64 * f).sum())
+}
+
+/// The distribution f(x) behind [`latent_frequency`]: the Fourier magnitudes of the
+/// normalised mean latent curves at the T/2 + 1 non-negative frequencies x (cycles per
+/// sequence), summed over dimensions and normalised to sum 1 (all zero for a constant code).
+pub fn latent_spectrum(latent: &[Vec<Vec<f32>>]) -> Option<Vec<f64>> {
     let s = latent.len();
     let t = latent.first()?.len();
     let d = latent.first()?.first()?.len();
@@ -68,16 +76,10 @@ pub fn latent_frequency(latent: &[Vec<Vec<f32>>]) -> Option<f64> {
         }
     }
     let total: f64 = spectrum.iter().sum();
-    if total == 0.0 {
-        return Some(0.0);
+    if total > 0.0 {
+        spectrum.iter_mut().for_each(|f| *f /= total);
     }
-    Some(
-        spectrum
-            .iter()
-            .enumerate()
-            .map(|(x, f)| x as f64 * f / total)
-            .sum(),
-    )
+    Some(spectrum)
 }
 
 #[cfg(test)]
@@ -154,6 +156,11 @@ mod tests {
             "{lo} {hi}"
         );
         assert!(hi > lo);
+        // the spectrum is a distribution with all its mass at the sinusoid's frequency
+        let f = latent_spectrum(&seq(3.0)).unwrap();
+        assert_eq!(f.len(), 33);
+        assert!((f.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        assert!(f[3] > 0.9999, "{f:?}");
     }
 }
 

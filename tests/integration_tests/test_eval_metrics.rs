@@ -166,6 +166,33 @@ fn table1_on_patch_batches_and_latent_frequency() {
         (v["latent_frequency"].as_f64().unwrap() - 5.0).abs() < 1e-3,
         "{v}"
     );
+    // two dumps: one row each, and fig. 7b's spectra drawn into one plot
+    let slow = ndarray::Array3::from_shape_fn((4, 32, 2), |(_, t, _)| {
+        (2.0 * std::f32::consts::PI * 2.0 * t as f32 / 32.0).sin()
+    });
+    liquid::io::npy::write_npy(
+        &d.join("slow.npy"),
+        &liquid::io::npy::AnyArray::F32(slow.into_dyn()),
+    )
+    .unwrap();
+    let out = run_tool(
+        "eval-metrics",
+        &d,
+        &[
+            "latent", "lat.npy", "slow.npy", "--plot", "fig7.png", "--json",
+        ],
+    );
+    let v = super::ok_json(&out);
+    let f: Vec<f64> = (0..2)
+        .map(|k| v[k]["latent_frequency"].as_f64().unwrap())
+        .collect();
+    assert!(
+        (f[0] - 5.0).abs() < 1e-3 && (f[1] - 2.0).abs() < 1e-3,
+        "{v}"
+    );
+    assert!(v[1]["dump"].as_str().unwrap().ends_with("slow.npy"));
+    let png = std::fs::read(d.join("fig7.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
     // mismatched batches
     let mut z = liquid::io::npy::NpzOut::create(&d.join("bad.npz"), false).unwrap();
     z.add_f32("y", &ndarray::Array4::<f32>::zeros((1, 3, 8, 3)))
