@@ -338,7 +338,7 @@ paper-a-4d: $(PA4)/eval.txt
 PAS       := $(OUT)/paper-a-stairs
 PAS_SWEEP := testdata/paper_a_stairs_sweep.json
 PAS_STEPS_PARAM ?= 400
-PAS_STEPS_DEFO  ?= 400
+PAS_STEPS_DEFO  ?= 1000
 $(PAS)/runs.stamp: $(PAS_SWEEP) | $(BIN)/sph-sim
 	seq 0 $$(( $$(python3 -c "import json,math; print(math.prod(p['steps'] for p in json.load(open('$(PAS_SWEEP)'))['params']))") - 1 )) | xargs -P 2 -I{} $(BIN)/sph-sim sweep $(PAS_SWEEP) --index {} -o $(PAS)/runs --threads 1 --quiet
 	touch $@
@@ -353,9 +353,10 @@ $(PAS)/model/model.json: $(PAS)/aligned/deformations.json | $(BIN)/defo-train
 	  -o $(PAS)/model --steps-param $(PAS_STEPS_PARAM) --steps-defo $(PAS_STEPS_DEFO) --batch 2 --defo-res 15 --val-fraction 0.2 --quiet
 $(PAS)/eval.txt: $(PAS)/model/model.json
 	$(BIN)/defo-train eval --model $(PAS)/model $(PAS)/sdfs > $@
-# generated against simulated zero contours of the first held-out run, on a slice through the back lane
+# generated against simulated zero contours of the held-out run farthest from psi0 (largest α sum),
+# on a slice through the back lane
 $(PAS)/heldout.png: $(PAS)/model/model.json
-	scripts/heldout_figure.sh $(BIN) $(PAS)/model $(PAS)/sdfs $@
+	scripts/heldout_figure.sh $(BIN) $(PAS)/model $(PAS)/sdfs $@ 0.75 14,21,28,35,42,49
 paper-a-stairs: $(PAS)/eval.txt $(PAS)/heldout.png
 	@cat $(PAS)/eval.txt
 	@echo "paper A (Stairs 4D, 1331 SDFs of 50^4): full 31.3% of the undeformed loss"

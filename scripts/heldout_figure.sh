@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# A held-out figure for a paper-A model: the model generates the first held-out (validation)
-# sample's α, and scripts/plot_sdf4d_slices.py draws its zero contours against the simulated
-# reference and ψ0 on a vertical slice at a few time nodes.
+# A held-out figure for a paper-A model: the model generates the α of the held-out (validation)
+# sample farthest from ψ0's α = 0 (largest sum of α: the hardest to reach from ψ0), and
+# scripts/plot_sdf4d_slices.py draws its zero contours against the simulated reference and ψ0
+# on a vertical slice at a few time nodes.
 #
 #   scripts/heldout_figure.sh BIN MODEL_DIR SDF_DIR OUT.png [KZ_FRACTION] [TIMES]
 #
@@ -9,7 +10,14 @@
 # time nodes (default: six spread over the grid's time axis). Needs python3 with numpy and matplotlib.
 set -euo pipefail
 bin=$1 model=$2 sdfs=$3 out=$4 frac=${5:-0.75} times=${6:-}
-name=$(python3 -c "import json,sys; v=json.load(open(sys.argv[1]))['validation']; print(v[0] if v else '')" "$model/model.json")
+name=$(python3 - "$model/model.json" "$sdfs" <<'PY'
+import json, os, sys
+import numpy as np
+v = json.load(open(sys.argv[1]))["validation"]
+far = lambda n: float(np.load(os.path.join(sys.argv[2], n))["alpha"].sum())
+print(max(v, key=far) if v else "")
+PY
+)
 [ -n "$name" ] || { echo "heldout_figure: $model/model.json lists no held-out samples (train with --val-fraction)"; exit 1; }
 ref=$sdfs/$name
 read -r alpha kz t <<<"$(python3 - "$ref" "$frac" <<'PY'

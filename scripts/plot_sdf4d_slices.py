@@ -53,6 +53,9 @@ def main():
             if g[t, a.kz].min() < 0 < g[t, a.kz].max():
                 p.contour(g[t, a.kz], levels=[0], colors=c)
         p.set_title(f"time node {t}")
+        # the whole slice, so that panels without liquid keep the others' frame
+        p.set_xlim(0, shape[3] - 1)
+        p.set_ylim(0, shape[2] - 1)
         p.set_aspect("equal")
         p.set_xticks([])
         p.set_yticks([])
