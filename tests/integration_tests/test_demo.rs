@@ -204,18 +204,29 @@ fn paraview_opens(out: &Path, png: &Path) {
     std::fs::write(&m, serde_json::to_string_pretty(&manifest).unwrap()).unwrap();
     let script = repo().join("scripts/pv_verify.py");
     let render = have("xvfb-run", &["--help"]);
-    let mut cmd = if render {
-        let mut c = Command::new("xvfb-run");
-        c.args(["-a", "pvpython"]);
-        c
-    } else {
-        Command::new("pvpython")
+    let run = || {
+        let mut cmd = if render {
+            let mut c = Command::new("xvfb-run");
+            c.args(["-a", "pvpython"]);
+            c
+        } else {
+            Command::new("pvpython")
+        };
+        cmd.arg(&script).arg(&m);
+        if render {
+            cmd.arg("--png").arg(png);
+        }
+        cmd.output().unwrap()
     };
-    cmd.arg(&script).arg(&m);
-    if render {
-        cmd.arg("--png").arg(png);
+    // Xvfb sometimes fails to come up ("bad X server connection", pvpython aborts): that is the
+    // virtual display, not our files; try it up to three times
+    let mut r = run();
+    for _ in 0..2 {
+        if r.status.success() || !text(&r).contains("bad X server connection") {
+            break;
+        }
+        r = run();
     }
-    let r = cmd.output().unwrap();
     let t = text(&r);
     assert!(r.status.success(), "ParaView check failed:\n{t}");
     assert_eq!(t.matches("FILE ").count(), entries, "{t}");
