@@ -120,15 +120,7 @@ fn synthetic_sweep_fit_generate_eval() {
     ] {
         assert!(d.join("model").join(f).is_file(), "{f}");
     }
-    let r = ok(&run_tool(
-        "defo-train",
-        &d,
-        &["eval", "--model", "model", "sdfs", "--json"],
-    ));
-    let (p, full) = (
-        r["parameter_network_fraction"].as_f64().unwrap(),
-        r["full_fraction"].as_f64().unwrap(),
-    );
+    let (r, p, full) = eval_fractions(&d);
     assert_eq!(r["samples"], 4, "the 4 held-out samples");
     assert!(p < 0.5, "parameter network at {p} of the undeformed loss");
     assert!(full < p, "full {full} vs parameter network {p}");
@@ -284,15 +276,7 @@ fn smooth_refinement_trains_generates_and_is_kept_by_the_model() {
     let json = std::fs::read_to_string(&path).unwrap();
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(v["refinement"], "smooth");
-    let r = ok(&run_tool(
-        "defo-train",
-        &d,
-        &["eval", "--model", "model", "sdfs", "--json"],
-    ));
-    let (p, full) = (
-        r["parameter_network_fraction"].as_f64().unwrap(),
-        r["full_fraction"].as_f64().unwrap(),
-    );
+    let (_, p, full) = eval_fractions(&d);
     assert!(full < p, "full {full} vs parameter network {p}");
     let gen = |o: &str| {
         ok(&run_tool(
@@ -380,4 +364,19 @@ fn a_diverging_training_stops_with_an_error() {
         2,
         "aligned: the aligned deformations are 2D, but --psi0 psi3.npz is 3D",
     );
+}
+
+/// `defo-train eval --model model sdfs --json` in `d`: the report and its parameter-network and
+/// full-method fractions of the undeformed loss.
+fn eval_fractions(d: &std::path::Path) -> (serde_json::Value, f64, f64) {
+    let r = ok(&run_tool(
+        "defo-train",
+        d,
+        &["eval", "--model", "model", "sdfs", "--json"],
+    ));
+    let (p, full) = (
+        r["parameter_network_fraction"].as_f64().unwrap(),
+        r["full_fraction"].as_f64().unwrap(),
+    );
+    (r, p, full)
 }
