@@ -11,7 +11,7 @@
 //! (real flows, e.g. `demo-out/paper-a-4d/model` from `make paper-a-4d`).
 
 use liquid::defo::flow::{optical_flow, scaled_dims, FlowParams};
-use liquid::defo::{advect_sdf, align, align_into, refine, Deformer};
+use liquid::defo::{advect_sdf, align, align_into, refine, refine_into, Deformer, Refinement};
 use liquid::io::grid::read_grid;
 use liquid::metrics::sdf_l2;
 use liquid::Grid;
@@ -162,7 +162,28 @@ fn main() {
         let (mut al, mut scratch) = (Vec::new(), Vec::new());
         let mut out = psi0.zeros_like(1);
         d.set_beta(beta).unwrap();
-        let w = smooth_field(10, 4.0, 0.03);
+        // the refinement field: 10^4 over [0, 1]^4, or the model's grid over its ψ0 (model.json's
+        // cell sizes) with displacements up to one ψ0 cell
+        let w = match std::env::var_os("DEFO_BENCH_MODEL") {
+            None => smooth_field(10, 4.0, 0.03),
+            Some(dir) => {
+                let json = std::fs::read_to_string(std::path::Path::new(&dir).join("model.json"))
+                    .expect("model.json");
+                let json: serde_json::Value = serde_json::from_str(&json).expect("model.json");
+                let cell: Vec<f64> = serde_json::from_value(json["net"]["cell"].clone()).unwrap();
+                let (lo, hi) = (psi0.origin(), psi0.max_corner());
+                let dims: [usize; 4] =
+                    std::array::from_fn(|a| ((hi[a] - lo[a]) / cell[a]).round() as usize + 1);
+                let amp = psi0.spacing()[0];
+                let h: [f64; 4] = std::array::from_fn(|a| (hi[a] - lo[a]) / (dims[a] - 1) as f64);
+                Grid::from_fn_comps(dims, lo, h, 4, |p, o| {
+                    for a in 0..4 {
+                        o[a] = (amp * (5.0 * p[(a + 1) % 4] + a as f64).sin()) as f32;
+                    }
+                })
+                .unwrap()
+            }
+        };
         let t = Instant::now();
         for _ in 0..300 {
             match phase.as_str() {
@@ -170,7 +191,7 @@ fn main() {
                 "set" => d.set_beta(beta).unwrap(),
                 "vfin" => d.set_vfin(beta).unwrap(),
                 "advect" => d.advect(out.data_mut()),
-                "refine" => out = refine(&psi0, &w).unwrap(),
+                "refine" => refine_into(&psi0, &w, &mut out, Refinement::Constant).unwrap(),
                 other => {
                     panic!(
                         "DEFO_BENCH_PROFILE is align, set, vfin, advect or refine, not {other:?}"

@@ -1,7 +1,8 @@
 //! The inner loops of the advections and the alignment, eight nodes at a time with AVX2 and FMA
 //! (checked at run time; the build itself targets baseline x86-64):
 //! - [`sample_sdf_row`]: a signed distance field sampled multilinearly along one x-row of its
-//!   own grid, at positions displaced from the row's nodes (gathers);
+//!   own grid, at positions displaced from the row's nodes (gathers, or permutations of
+//!   plain loads where eight positions share their rows);
 //! - [`sample_vec_at`]: a 4-component deformation sampled at arbitrary positions (each x-pair
 //!   of corners is one 8-float load);
 //! - [`sample_sdf_shifted`]: a run of consecutive nodes of an x-row all displaced by one vector
@@ -119,7 +120,7 @@ unsafe fn pair_weights<const D: usize>(
     w
 }
 
-/// [`row_body`] with gathers only.
+/// [`row_body`] on AVX2: windows picked by two 8-float permutations and a blend.
 ///
 /// # Safety
 /// As [`row_body`]; the CPU must have AVX2 and FMA.
@@ -132,7 +133,35 @@ unsafe fn row_avx2<const D: usize>(
     disp: &[f32],
     out: &mut [f32],
 ) -> RowDone {
-    row_body::<D, false>(st, data, idx, disp, out)
+    row_body::<D, { Window::Avx2 as u8 }>(st, data, idx, disp, out)
+}
+
+/// [`row_body`] with gathers only (the tests' reference for the window paths).
+///
+/// # Safety
+/// As [`row_avx2`].
+#[cfg(all(target_arch = "x86_64", test))]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn row_gathers<const D: usize>(
+    st: &Stencil<D>,
+    data: &[f32],
+    idx: &[usize; D],
+    disp: &[f32],
+    out: &mut [f32],
+) -> RowDone {
+    row_body::<D, { Window::Off as u8 }>(st, data, idx, disp, out)
+}
+
+/// How [`blend8`] reads a chunk whose positions share their rows: not at all (gathers), by
+/// AVX2 permutations, or by AVX-512VL two-register permutations (a const parameter, as `u8`).
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+enum Window {
+    #[cfg_attr(not(test), allow(dead_code))]
+    Off,
+    Avx2,
+    Avx512,
 }
 
 /// What a row kernel did: the nodes (from the row's start), and of its chunks counted in
@@ -147,21 +176,23 @@ struct RowDone {
 
 /// Eight nodes at a time; does all the nodes, or a multiple of 8 in rows shorter than 8.
 ///
-/// The corners are gathered, each x-pair as one 64-bit element — except, with `WINDOW`, in
-/// chunks whose eight positions share their cells on axes 1..D (the same 2^(D−1) rows of the
-/// grid, common where the displacement is smooth: 63% of the chunks of a trained 4D drop
-/// model) and whose x-cells lie within 15 of the first lane's: then each row's 16 floats from
-/// that cell on are two plain loads, and both corners of every lane are picked from them by
-/// one two-register permutation each (AVX-512VL `vpermt2ps`). Same arithmetic, same values.
+/// The corners are gathered, each x-pair as one 64-bit element — except, unless `WINDOW` is
+/// [`Window::Off`], in chunks whose eight positions share their cells on axes 1..D (the same
+/// 2^(D−1) rows of the grid, common where the displacement is smooth: 63% of the chunks of a
+/// trained 4D drop model) and whose x-cells lie within 15 of the first lane's: then each row's
+/// 16 floats from that cell on are two plain loads, and both corners of every lane are picked
+/// from them by one two-register permutation each (AVX-512VL `vpermt2ps`), or on AVX2 by two
+/// `vpermps` and a blend ([`pick16`]; a third less time for the advection of a 40^4 SDF than
+/// the gathers on an AVX2-only Zen 3). Same arithmetic, same values.
 ///
 /// # Safety
-/// Needs AVX2 and FMA (with `WINDOW`, AVX-512F and VL), `data.len() == st.num_nodes() <
+/// Needs AVX2 and FMA (with [`Window::Avx512`], AVX-512F and VL), `data.len() == st.num_nodes() <
 /// i32::MAX` and `disp.len() == D·out.len()`. Every cell index is clamped to 0..=n−2 on axes
 /// with n ≥ 2 (0 otherwise), as in [`Stencil::sample_sdf`], so base + corner offset + x step is
 /// a node of the grid; a window is read only where all its 16 floats are inside `data`.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-unsafe fn row_body<const D: usize, const WINDOW: bool>(
+unsafe fn row_body<const D: usize, const WINDOW: u8>(
     st: &Stencil<D>,
     data: &[f32],
     idx: &[usize; D],
@@ -205,7 +236,7 @@ unsafe fn row16_avx512<const D: usize>(
     use std::arch::x86_64::*;
     let nx = out.len();
     if nx < 16 || st.dims[0] < 2 {
-        return row_body::<D, true>(st, data, idx, disp, out);
+        return row_body::<D, { Window::Avx512 as u8 }>(st, data, idx, disp, out);
     }
     let half = 1usize << (D - 1);
     let iota = _mm512_setr_ps(
@@ -281,7 +312,8 @@ unsafe fn row16_avx512<const D: usize>(
                         d2: hi256(d2),
                     }
                 };
-                done.windows += blend8::<D, true>(st, data, cells, out, i) as usize;
+                done.windows +=
+                    blend8::<D, { Window::Avx512 as u8 }>(st, data, cells, out, i) as usize;
             }
             continue;
         }
@@ -322,7 +354,7 @@ unsafe fn row16_avx512<const D: usize>(
 /// As [`row_body`], and `i0 + 8 ≤ out.len()`.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-unsafe fn chunk8<const D: usize, const WINDOW: bool>(
+unsafe fn chunk8<const D: usize, const WINDOW: u8>(
     st: &Stencil<D>,
     data: &[f32],
     idx: &[usize; D],
@@ -373,7 +405,7 @@ struct Cells8<const D: usize> {
 /// As [`chunk8`].
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-unsafe fn blend8<const D: usize, const WINDOW: bool>(
+unsafe fn blend8<const D: usize, const WINDOW: u8>(
     st: &Stencil<D>,
     data: &[f32],
     cells: Cells8<D>,
@@ -396,7 +428,7 @@ unsafe fn blend8<const D: usize, const WINDOW: bool>(
     let mut acc = zero;
     // the window path: every lane's cells on axes 1..D those of lane 0, its x-cell 0..=14
     // cells after lane 0's, and the 16 floats of each row inside the grid
-    let window = if WINDOW && paired {
+    let window = if WINDOW != Window::Off as u8 && paired {
         let first = _mm256_cvtsi256_si32(base) as usize;
         let dx = _mm256_sub_epi32(ix, _mm256_broadcastd_epi32(_mm256_castsi256_si128(ix)));
         let rows = _mm256_sub_epi32(base, ix);
@@ -413,11 +445,21 @@ unsafe fn blend8<const D: usize, const WINDOW: bool>(
     };
     if let Some((first, dx)) = window {
         let dx1 = _mm256_add_epi32(dx, _mm256_set1_epi32(1));
+        // lanes whose corner lies in the window's upper eight floats (the AVX2 form)
+        let seven = _mm256_set1_epi32(7);
+        let upper = _mm256_castsi256_ps(_mm256_cmpgt_epi32(dx, seven));
+        let upper1 = _mm256_castsi256_ps(_mm256_cmpgt_epi32(dx1, seven));
         for (c, wc) in w.iter().enumerate().take(half) {
             let row = ptr.add(first + st.offsets[c << 1]);
             let (lo, hi) = (_mm256_loadu_ps(row), _mm256_loadu_ps(row.add(8)));
-            let p0 = _mm256_permutex2var_ps(lo, dx, hi);
-            let p1 = _mm256_permutex2var_ps(lo, dx1, hi);
+            let (p0, p1) = if WINDOW == Window::Avx512 as u8 {
+                (
+                    _mm256_permutex2var_ps(lo, dx, hi),
+                    _mm256_permutex2var_ps(lo, dx1, hi),
+                )
+            } else {
+                (pick16(lo, hi, dx, upper), pick16(lo, hi, dx1, upper1))
+            };
             let v = _mm256_fmadd_ps(frac[0], _mm256_sub_ps(p1, p0), p0);
             acc = _mm256_fmadd_ps(*wc, v, acc);
         }
@@ -452,6 +494,25 @@ unsafe fn blend8<const D: usize, const WINDOW: bool>(
     let signed = _mm256_or_ps(dist, _mm256_and_ps(acc, sign));
     _mm256_storeu_ps(out.as_mut_ptr().add(i0), _mm256_add_ps(acc, signed));
     window.is_some()
+}
+
+/// The floats `idx` (0..=15, per lane) of the sixteen in `lo` then `hi`, on AVX2: each
+/// register permuted by the index's low three bits, and the lanes with `upper` (index > 7) taken
+/// from `hi` — what AVX-512VL's `vpermt2ps` does in one instruction, and the same values.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn pick16(
+    lo: std::arch::x86_64::__m256,
+    hi: std::arch::x86_64::__m256,
+    idx: std::arch::x86_64::__m256i,
+    upper: std::arch::x86_64::__m256,
+) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    _mm256_blendv_ps(
+        _mm256_permutevar8x32_ps(lo, idx),
+        _mm256_permutevar8x32_ps(hi, idx),
+        upper,
+    )
 }
 
 /// `out[j·D..(j+1)·D] = u(q_j)` for the `n = out.len() / D` positions `q_j` (index units,
@@ -1106,8 +1167,8 @@ mod tests {
         vec_agrees([9, 5]);
     }
 
-    /// The window paths (AVX-512: sixteen lanes, eight in rows shorter than 16 and where a
-    /// sixteen fails) against the gathers (AVX2) and the scalar sampler on smooth
+    /// The window paths (AVX2: eight lanes; AVX-512: sixteen, eight in rows shorter than 16
+    /// and where a sixteen fails) against the gathers and the scalar sampler on smooth
     /// displacements, where most chunks share their rows, and on rough ones near the grid's
     /// end, where some cannot: the same values bit for bit, and both kinds of chunk seen.
     fn windows_agree<const D: usize>(dims: [usize; D]) -> (usize, usize) {
@@ -1128,30 +1189,38 @@ mod tests {
                     }
                 })
                 .collect();
-            let (mut a, mut b, mut slow) = (vec![0f32; nx], vec![0f32; nx], vec![0f32; nx]);
-            // SAFETY: checked by the callers (AVX-512F/VL); lengths as `sample_sdf_row` asserts
-            let da = unsafe { row16_avx512(&st, g.data(), &idx, &disp, &mut a) };
+            let (mut a, mut b, mut c) = (vec![0f32; nx], vec![0f32; nx], vec![0f32; nx]);
+            let mut slow = vec![0f32; nx];
+            // SAFETY: AVX2 and FMA checked by the caller; lengths as `sample_sdf_row` asserts
             let db = unsafe { row_avx2(&st, g.data(), &idx, &disp, &mut b) };
-            assert_eq!(da.nodes, db.nodes);
+            // the same chunks with gathers only
+            let dc = unsafe { row_gathers(&st, g.data(), &idx, &disp, &mut c) };
+            assert_eq!((dc.nodes, dc.windows), (db.nodes, 0));
             scalar(&st, g.data(), &idx, &disp, &mut slow, 0);
-            for i in 0..da.nodes {
-                assert_eq!(
-                    a[i].to_bits(),
-                    b[i].to_bits(),
-                    "{dims:?} row {row} node {i}"
-                );
-                assert!((a[i] - slow[i]).abs() < 2e-6, "{dims:?} row {row} node {i}");
+            let da = if avx512() {
+                // SAFETY: AVX-512F/VL checked
+                Some(unsafe { row16_avx512(&st, g.data(), &idx, &disp, &mut a) })
+            } else {
+                None
+            };
+            for i in 0..db.nodes {
+                let at = format!("{dims:?} row {row} node {i}");
+                assert_eq!(b[i].to_bits(), c[i].to_bits(), "{at}");
+                if da.is_some() {
+                    assert_eq!(a[i].to_bits(), b[i].to_bits(), "{at}");
+                }
+                assert!((b[i] - slow[i]).abs() < 2e-6, "{at}");
             }
-            windows += da.windows;
-            chunks += da.eights;
+            windows += db.windows + da.map_or(0, |d| d.windows);
+            chunks += db.eights + da.map_or(0, |d| d.eights);
         }
         (windows, chunks)
     }
 
     #[test]
     fn window_path_matches_the_gathers() {
-        if !avx512() {
-            eprintln!("no AVX-512F/VL on this CPU: the window path is not compiled in here");
+        if !avx2_fma() {
+            eprintln!("no AVX2/FMA on this CPU: the vector paths do not run here");
             return;
         }
         for (w, c) in [
