@@ -11,7 +11,7 @@
 //! (real flows, e.g. `demo-out/paper-a-4d/model` from `make paper-a-4d`).
 
 use liquid::defo::flow::{optical_flow, scaled_dims, FlowParams};
-use liquid::defo::{advect_sdf, align, align_into, refine, refine_into, Deformer, Refinement};
+use liquid::defo::{advect_sdf, align, align_into, refine_into, Deformer, Refinement};
 use liquid::io::grid::read_grid;
 use liquid::metrics::sdf_l2;
 use liquid::Grid;

@@ -125,7 +125,6 @@ unsafe fn pair_weights<const D: usize>(
 /// # Safety
 /// As [`row_body`]; the CPU must have AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
 unsafe fn row_avx2<const D: usize>(
     st: &Stencil<D>,
     data: &[f32],
@@ -133,23 +132,24 @@ unsafe fn row_avx2<const D: usize>(
     disp: &[f32],
     out: &mut [f32],
 ) -> RowDone {
-    row_body::<D, { Window::Avx2 as u8 }>(st, data, idx, disp, out)
+    row_avx2_as::<D, { Window::Avx2 as u8 }>(st, data, idx, disp, out)
 }
 
-/// [`row_body`] with gathers only (the tests' reference for the window paths).
+/// [`row_body`] with AVX2 and FMA enabled and the window path `WINDOW` (the tests compare
+/// [`Window::Off`], gathers only, with the windows).
 ///
 /// # Safety
 /// As [`row_avx2`].
-#[cfg(all(target_arch = "x86_64", test))]
+#[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn row_gathers<const D: usize>(
+unsafe fn row_avx2_as<const D: usize, const WINDOW: u8>(
     st: &Stencil<D>,
     data: &[f32],
     idx: &[usize; D],
     disp: &[f32],
     out: &mut [f32],
 ) -> RowDone {
-    row_body::<D, { Window::Off as u8 }>(st, data, idx, disp, out)
+    row_body::<D, WINDOW>(st, data, idx, disp, out)
 }
 
 /// How [`blend8`] reads a chunk whose positions share their rows: not at all (gathers), by
@@ -1194,7 +1194,9 @@ mod tests {
             // SAFETY: AVX2 and FMA checked by the caller; lengths as `sample_sdf_row` asserts
             let db = unsafe { row_avx2(&st, g.data(), &idx, &disp, &mut b) };
             // the same chunks with gathers only
-            let dc = unsafe { row_gathers(&st, g.data(), &idx, &disp, &mut c) };
+            let dc = unsafe {
+                row_avx2_as::<D, { Window::Off as u8 }>(&st, g.data(), &idx, &disp, &mut c)
+            };
             assert_eq!((dc.nodes, dc.windows), (db.nodes, 0));
             scalar(&st, g.data(), &idx, &disp, &mut slow, 0);
             let da = if avx512() {
