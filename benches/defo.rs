@@ -8,7 +8,9 @@
 //! `DEFO_BENCH_APPLY_ONLY=1` skips the flow; `DEFO_BENCH_PROFILE=align|set|vfin|advect|refine` only loops
 //! that phase 300 times and prints its time (for `perf record` and A/B runs of two builds);
 //! with `DEFO_BENCH_MODEL=DIR` on a `defo-train fit` model's ψ0 and aligned deformations
-//! (real flows, e.g. `demo-out/paper-a-4d/model` from `make paper-a-4d`).
+//! (real flows, e.g. `demo-out/paper-a-4d/model` from `make paper-a-4d`), whose `refine` phase
+//! then uses a refinement field on the model's grid with displacements up to
+//! `DEFO_BENCH_W_AMP` ψ0 cells (default 1).
 
 use liquid::defo::flow::{optical_flow, scaled_dims, FlowParams};
 use liquid::defo::{advect_sdf, align, align_into, refine_into, Deformer, Refinement};
@@ -174,7 +176,8 @@ fn main() {
                 let (lo, hi) = (psi0.origin(), psi0.max_corner());
                 let dims: [usize; 4] =
                     std::array::from_fn(|a| ((hi[a] - lo[a]) / cell[a]).round() as usize + 1);
-                let amp = psi0.spacing()[0];
+                let amp = psi0.spacing()[0]
+                    * std::env::var("DEFO_BENCH_W_AMP").map_or(1.0, |v| v.parse::<f64>().unwrap());
                 let h: [f64; 4] = std::array::from_fn(|a| (hi[a] - lo[a]) / (dims[a] - 1) as f64);
                 Grid::from_fn_comps(dims, lo, h, 4, |p, o| {
                     for a in 0..4 {

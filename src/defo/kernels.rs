@@ -893,46 +893,9 @@ unsafe fn run_avx2<const D: usize, const PAIR: bool>(
     let w: [__m256; 8] = std::array::from_fn(|c| _mm256_set1_ps(cell.w[c]));
     let mut i = i0;
     while i < i1 {
-        let q = p + (i - i0);
-        // four chains of sums (even and odd corner rows, lower and upper x-node), so that
-        // the run's few chunks do not wait on one long chain of dependent multiply-adds
-        let mut acc = [_mm256_setzero_ps(); 4];
-        for c in 0..half {
-            let r = src.add(q + offs[c]);
-            let (v0, v1) = if PAIR {
-                (
-                    _mm256_loadu2_m128(r.add(dy), r),
-                    _mm256_loadu2_m128(r.add(dy + 1), r.add(1)),
-                )
-            } else {
-                (_mm256_loadu_ps(r), _mm256_loadu_ps(r.add(1)))
-            };
-            let k = 2 * (c & 1);
-            acc[k] = _mm256_fmadd_ps(w[c], v0, acc[k]);
-            acc[k + 1] = _mm256_fmadd_ps(w[c], v1, acc[k + 1]);
-        }
-        let a0 = _mm256_add_ps(acc[0], acc[2]);
-        let a1 = _mm256_add_ps(acc[1], acc[3]);
-        let v = if edge {
-            // lane cells j: j < 0 takes node 0 (the upper corner), j > n − 2 node n − 1 (the
-            // lower one), each with its distance along x; then the distance outside, if any
-            let j = _mm256_add_ps(_mm256_set1_ps((j0 + (i - i0) as i64) as f32), iota);
-            let left = _mm256_cmp_ps::<_CMP_LT_OQ>(j, _mm256_setzero_ps());
-            let right = _mm256_cmp_ps::<_CMP_GT_OQ>(j, _mm256_set1_ps(nx as f32 - 2.0));
-            let one = _mm256_set1_ps(1.0);
-            let zero = _mm256_setzero_ps();
-            let lo = _mm256_blendv_ps(_mm256_blendv_ps(lo_in, zero, left), one, right);
-            let hi = _mm256_blendv_ps(_mm256_blendv_ps(hi_in, one, left), zero, right);
-            let v = _mm256_fmadd_ps(hi, a1, _mm256_mul_ps(lo, a0));
-            let x = _mm256_add_ps(j, hi_in);
-            let xc = _mm256_min_ps(_mm256_max_ps(x, zero), _mm256_set1_ps(st.hi[0]));
-            let e = _mm256_mul_ps(_mm256_sub_ps(x, xc), _mm256_set1_ps(st.spacing[0]));
-            let dist = _mm256_sqrt_ps(_mm256_fmadd_ps(e, e, _mm256_set1_ps(cell.d2)));
-            let sign = _mm256_and_ps(v, _mm256_set1_ps(-0.0));
-            _mm256_add_ps(v, _mm256_or_ps(dist, sign))
-        } else {
-            _mm256_fmadd_ps(hi_in, a1, _mm256_mul_ps(lo_in, a0))
-        };
+        let (a0, a1) = corner_sums::<D, PAIR>(src.add(p + (i - i0)), &offs, dy, &w);
+        let jf = (j0 + (i - i0) as i64) as f32;
+        let v = blend_lanes(st, edge, jf, iota, (a0, a1), (lo_in, hi_in), cell.d2);
         let mut t = [0f32; 8];
         if PAIR {
             // SAFETY: PAIR runs return above without a second row
@@ -954,6 +917,217 @@ unsafe fn run_avx2<const D: usize, const PAIR: bool>(
         i += step;
     }
     true
+}
+
+/// The x-blend of [`corner_sums`]' lower and upper sums `a`, `(1 − f_x, f_x)` in `lx`; with
+/// `edge`, per lane: lane cells j = `jf` + `iota` below 0 take node 0 (the upper corner), above
+/// n − 2 node n − 1 (the lower one), each with its distance along x, and then `d2` (the
+/// squared distance outside along axes 1..D) is added as in [`Stencil::sample_sdf`].
+///
+/// # Safety
+/// AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn blend_lanes<const D: usize>(
+    st: &Stencil<D>,
+    edge: bool,
+    jf: f32,
+    iota: std::arch::x86_64::__m256,
+    a: (std::arch::x86_64::__m256, std::arch::x86_64::__m256),
+    lx: (std::arch::x86_64::__m256, std::arch::x86_64::__m256),
+    d2: f32,
+) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let ((a0, a1), (lo_in, hi_in)) = (a, lx);
+    if !edge {
+        return _mm256_fmadd_ps(hi_in, a1, _mm256_mul_ps(lo_in, a0));
+    }
+    let j = _mm256_add_ps(_mm256_set1_ps(jf), iota);
+    let left = _mm256_cmp_ps::<_CMP_LT_OQ>(j, _mm256_setzero_ps());
+    let right = _mm256_cmp_ps::<_CMP_GT_OQ>(j, _mm256_set1_ps(st.dims[0] as f32 - 2.0));
+    let one = _mm256_set1_ps(1.0);
+    let zero = _mm256_setzero_ps();
+    let lo = _mm256_blendv_ps(_mm256_blendv_ps(lo_in, zero, left), one, right);
+    let hi = _mm256_blendv_ps(_mm256_blendv_ps(hi_in, one, left), zero, right);
+    let v = _mm256_fmadd_ps(hi, a1, _mm256_mul_ps(lo, a0));
+    let x = _mm256_add_ps(j, hi_in);
+    let xc = _mm256_min_ps(_mm256_max_ps(x, zero), _mm256_set1_ps(st.hi[0]));
+    let e = _mm256_mul_ps(_mm256_sub_ps(x, xc), _mm256_set1_ps(st.spacing[0]));
+    let dist = _mm256_sqrt_ps(_mm256_fmadd_ps(e, e, _mm256_set1_ps(d2)));
+    let sign = _mm256_and_ps(v, _mm256_set1_ps(-0.0));
+    _mm256_add_ps(v, _mm256_or_ps(dist, sign))
+}
+
+/// The blend over axes 1..D of the corner rows from `r` on (`offs`: the 2^(D−1) rows' offsets,
+/// `w` their weights): eight consecutive floats of each row and the eight after them (the
+/// lower and upper x-corners), or (`PAIR`) four of each row and the four `dy` further. Four
+/// chains of sums (even and odd corner rows, lower and upper x-node), so that a run's few
+/// chunks do not wait on one long chain of dependent multiply-adds.
+///
+/// # Safety
+/// AVX2 and FMA; every row's 9 floats (`PAIR`: 5 floats at 0 and at `dy`) from `r` readable.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn corner_sums<const D: usize, const PAIR: bool>(
+    r0: *const f32,
+    offs: &[usize; 8],
+    dy: usize,
+    w: &[std::arch::x86_64::__m256; 8],
+) -> (std::arch::x86_64::__m256, std::arch::x86_64::__m256) {
+    use std::arch::x86_64::*;
+    let mut acc = [_mm256_setzero_ps(); 4];
+    for c in 0..1usize << (D - 1) {
+        let r = r0.add(offs[c]);
+        let (v0, v1) = if PAIR {
+            (
+                _mm256_loadu2_m128(r.add(dy), r),
+                _mm256_loadu2_m128(r.add(dy + 1), r.add(1)),
+            )
+        } else {
+            (_mm256_loadu_ps(r), _mm256_loadu_ps(r.add(1)))
+        };
+        let k = 2 * (c & 1);
+        acc[k] = _mm256_fmadd_ps(w[c], v0, acc[k]);
+        acc[k + 1] = _mm256_fmadd_ps(w[c], v1, acc[k + 1]);
+    }
+    (_mm256_add_ps(acc[0], acc[2]), _mm256_add_ps(acc[1], acc[3]))
+}
+
+/// The nodes `run` of the rows `rows` of the (x, y)-plane at `idx` (idx[0] and idx[1]
+/// ignored; `plane` its nx·ny values), every node displaced by the same vector `sh` (index
+/// units), as [`sample_rows`] gives them, for the rows whose cells on axes 1..D are inner ones
+/// (no clamping there): returns those rows (a sub-range, perhaps empty, in which case nothing
+/// is stored; always empty without AVX2 and FMA, or where x-cells reach beyond one node
+/// outside the grid). One block of a refinement region in a plane: its weights are set up once
+/// for all its rows (runs are 4–5 nodes long at the paper's refinement size, so a per-row
+/// set-up costs as much as the blend), four nodes of two rows per vector in runs up to four
+/// long, eight of one row otherwise. Up to seven values of a row after the run may be
+/// overwritten: call it for the runs of a row in increasing order.
+#[inline(always)]
+pub(crate) fn sample_block<const D: usize>(
+    st: &Stencil<D>,
+    data: &[f32],
+    idx: &[usize; D],
+    rows: std::ops::Range<usize>,
+    run: std::ops::Range<usize>,
+    sh: &Shift<D>,
+    plane: &mut [f32],
+) -> std::ops::Range<usize> {
+    let none = rows.start..rows.start;
+    #[cfg(target_arch = "x86_64")]
+    {
+        if D < 2 || rows.is_empty() || run.is_empty() || !avx2_fma() {
+            return none;
+        }
+        let (nx, ny) = (st.dims[0], st.dims[1]);
+        let fits = data.len() == st.num_nodes() && plane.len() == nx * ny;
+        if !fits || rows.end > ny || run.end > nx || nx < 2 || ny < 2 {
+            return none;
+        }
+        let cell = |a: usize, i: usize| i as i64 + sh.s[a];
+        // axes 2..D: the plane's cell inner; y: the rows whose cells are; x: within −1..=n−1
+        let inner =
+            |a: usize| st.dims[a] >= 2 && (0..=st.imax[a] as i64).contains(&cell(a, idx[a]));
+        let ys = rows.start.max((-sh.s[1]).max(0) as usize)
+            ..rows
+                .end
+                .min((st.imax[1] as i64 - sh.s[1] + 1).max(0) as usize);
+        let (j0, j1) = (cell(0, run.start), cell(0, run.end - 1));
+        if ys.is_empty() || !(2..D).all(inner) || j0 < -1 || j1 > nx as i64 - 1 {
+            return none;
+        }
+        let mut lin = j0 + cell(1, ys.start) * st.strides[1] as i64;
+        for a in 2..D {
+            lin += cell(a, idx[a]) * st.strides[a] as i64;
+        }
+        // the last row's loads reach its eight-lane chunks' end, one node and the far corner on
+        let span = run.len().div_ceil(8) * 8;
+        let far = st.offsets[((1usize << (D - 1)) - 1) << 1];
+        let last = lin + ((ys.len() - 1) * st.strides[1]) as i64;
+        if lin < 0 || last as usize + span + far + 1 > data.len() {
+            return none;
+        }
+        let edge = j0 < 0 || j1 > nx as i64 - 2;
+        // SAFETY: AVX2 and FMA are there, every load is inside `data` (checked above: the
+        // loads grow with the row and the lane) and the stores stay in the plane's rows.
+        unsafe { block_avx2(st, data, lin as usize, ys.clone(), run, j0, edge, sh, plane) };
+        return ys;
+    }
+    #[allow(unreachable_code)]
+    none
+}
+
+/// [`sample_block`] once checked: `base` the linear index of the first row's first cell, `j0`
+/// the run's first x-cell, `edge` whether some x-cells are outside 0..=n−2.
+///
+/// # Safety
+/// As [`sample_block`] checks.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn block_avx2<const D: usize>(
+    st: &Stencil<D>,
+    data: &[f32],
+    base: usize,
+    rows: std::ops::Range<usize>,
+    run: std::ops::Range<usize>,
+    j0: i64,
+    edge: bool,
+    sh: &Shift<D>,
+    plane: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let half = 1usize << (D - 1);
+    let nx = st.dims[0];
+    let sy = st.strides[1];
+    let offs: [usize; 8] = std::array::from_fn(|c| if c < half { st.offsets[c << 1] } else { 0 });
+    let w: [__m256; 8] = std::array::from_fn(|c| _mm256_set1_ps(sh.w[c]));
+    let fx = sh.f[0];
+    let lx = (_mm256_set1_ps(1.0 - fx), _mm256_set1_ps(fx));
+    let iota8 = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+    let iota4 = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 0.0, 1.0, 2.0, 3.0);
+    let src = data.as_ptr();
+    let (i0, len) = (run.start, run.len());
+    let out = plane.as_mut_ptr();
+    let mut y = rows.start;
+    let mut row_base = base;
+    while y < rows.end {
+        if len <= 4 && y + 1 < rows.end {
+            // four nodes of rows y and y + 1
+            let a = corner_sums::<D, true>(src.add(row_base), &offs, sy, &w);
+            let v = blend_lanes(st, edge, j0 as f32, iota4, a, lx, 0.0);
+            let at = y * nx + i0;
+            if i0 + 4 <= nx {
+                _mm_storeu_ps(out.add(at), _mm256_castps256_ps128(v));
+                _mm_storeu_ps(out.add(at + nx), _mm256_extractf128_ps::<1>(v));
+            } else {
+                let mut t = [0f32; 8];
+                _mm256_storeu_ps(t.as_mut_ptr(), v);
+                plane[at..at + len].copy_from_slice(&t[..len]);
+                plane[at + nx..at + nx + len].copy_from_slice(&t[4..4 + len]);
+            }
+            y += 2;
+            row_base += 2 * sy;
+            continue;
+        }
+        let mut i = 0;
+        while i < len {
+            let a = corner_sums::<D, false>(src.add(row_base + i), &offs, 0, &w);
+            let v = blend_lanes(st, edge, (j0 + i as i64) as f32, iota8, a, lx, 0.0);
+            let at = y * nx + i0 + i;
+            if i0 + i + 8 <= nx {
+                _mm256_storeu_ps(out.add(at), v);
+            } else {
+                let mut t = [0f32; 8];
+                _mm256_storeu_ps(t.as_mut_ptr(), v);
+                let m = nx - (i0 + i);
+                plane[at..at + m].copy_from_slice(&t[..m]);
+            }
+            i += 8;
+        }
+        y += 1;
+        row_base += sy;
+    }
 }
 
 /// The x-part of [`sample_sdf_shifted`]: node i blends the corner rows at `base` from cell

@@ -159,21 +159,34 @@ pub fn refine_planes_into<const D: usize>(
                 fast,
                 #[inline(always)]
                 || {
+                    if D < 2 {
+                        let j_row = 0;
+                        kernels::sample_rows(&st, data, &idx, &runs, &shifts, j_row, o, None);
+                        return;
+                    }
                     let mut y = 0;
                     while y < ny {
-                        let j_row = if D > 1 {
-                            idx[1] = y;
-                            j_plane + nearest[1][y] * ws.strides[1]
-                        } else {
-                            0
-                        };
-                        // two rows of one region row at a time where they are
-                        let pair = D > 1 && y + 1 < ny && nearest[1][y + 1] == nearest[1][y];
-                        let rows = if pair { 2 } else { 1 };
-                        let (a, b) = o[y * nx..(y + rows) * nx].split_at_mut(nx);
-                        let b = if pair { Some(b) } else { None };
-                        kernels::sample_rows(&st, data, &idx, &runs, &shifts, j_row, a, b);
-                        y += rows;
+                        // the rows of one region row: each run of them one block of a region
+                        // (its weights set up once); the rows whose cells the block does not
+                        // take (clamped to the grid) one by one
+                        let j_row = j_plane + nearest[1][y] * ws.strides[1];
+                        let y_end = (y..ny)
+                            .find(|&k| nearest[1][k] != nearest[1][y])
+                            .unwrap_or(ny);
+                        for run in &runs {
+                            let sh = &shifts[j_row + run.2];
+                            let (rows, xs) = (y..y_end, run.0..run.1);
+                            let done = kernels::sample_block(&st, data, &idx, rows, xs, sh, o);
+                            for k in (y..done.start).chain(done.end..y_end) {
+                                idx[1] = k;
+                                let row = &mut o[k * nx..(k + 1) * nx];
+                                let one = std::slice::from_ref(run);
+                                kernels::sample_rows(
+                                    &st, data, &idx, one, &shifts, j_row, row, None,
+                                );
+                            }
+                        }
+                        y = y_end;
                     }
                 },
             );
