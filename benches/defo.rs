@@ -5,9 +5,9 @@
 //!
 //!     cargo bench --bench defo
 //!
-//! `DEFO_BENCH_APPLY_ONLY=1` skips the flow; `DEFO_BENCH_PROFILE=align|set|vfin|advect|refine` only loops
-//! that phase 300 times and prints its time (for `perf record` and A/B runs of two builds);
-//! with `DEFO_BENCH_MODEL=DIR` on a `defo-train fit` model's ψ0 and aligned deformations
+//! `DEFO_BENCH_APPLY_ONLY=1` skips the flow;
+//! `DEFO_BENCH_PROFILE=align|set|vfin|advect|refine|refine-smooth` only loops that phase 300
+//! times and prints its time (for `perf record` and A/B runs of two builds); with `DEFO_BENCH_MODEL=DIR` on a `defo-train fit` model's ψ0 and aligned deformations
 //! (real flows, e.g. `demo-out/paper-a-4d/model` from `make paper-a-4d`), whose `refine` phase
 //! then uses a refinement field on the model's grid with displacements up to
 //! `DEFO_BENCH_W_AMP` ψ0 cells (default 1).
@@ -140,7 +140,7 @@ fn main() {
         .collect();
     let beta = [0.5f32, 0.8, 0.3];
 
-    // DEFO_BENCH_PROFILE=align|set|vfin|advect|refine: only that phase, 300 times (for `perf record`)
+    // DEFO_BENCH_PROFILE=align|set|vfin|advect|refine|refine-smooth: only that phase, 300 times (for `perf record`)
     if let Ok(phase) = std::env::var("DEFO_BENCH_PROFILE") {
         // DEFO_BENCH_MODEL=DIR: a defo-train model's ψ0 and aligned deformations instead
         let (psi0, us, ustar) = match std::env::var_os("DEFO_BENCH_MODEL") {
@@ -195,9 +195,10 @@ fn main() {
                 "vfin" => d.set_vfin(beta).unwrap(),
                 "advect" => d.advect(out.data_mut()),
                 "refine" => refine_into(&psi0, &w, &mut out, Refinement::Constant).unwrap(),
+                "refine-smooth" => refine_into(&psi0, &w, &mut out, Refinement::Smooth).unwrap(),
                 other => {
                     panic!(
-                        "DEFO_BENCH_PROFILE is align, set, vfin, advect or refine, not {other:?}"
+                        "DEFO_BENCH_PROFILE is align, set, vfin, advect, refine or refine-smooth, not {other:?}"
                     )
                 }
             }

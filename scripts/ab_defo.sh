@@ -4,7 +4,7 @@
 # drifts by a third within an hour).
 #
 #   scripts/ab_defo.sh phase N PHASE A_BENCH B_BENCH
-#       PHASE of benches/defo.rs (align|set|vfin|advect|refine, DEFO_BENCH_PROFILE), N rounds;
+#       PHASE of benches/defo.rs (align|set|vfin|advect|refine|refine-smooth, DEFO_BENCH_PROFILE), N rounds;
 #       A_BENCH / B_BENCH: copies of target/release/deps/defo-<hash> from the two builds
 #   scripts/ab_defo.sh generate N MODEL_DIR ALPHAS A_BIN B_BIN
 #       `defo-train generate --alphas` per-SDF time, N rounds; A_BIN / B_BIN: defo-train builds
