@@ -7,9 +7,10 @@
 //!
 //! `DEFO_BENCH_APPLY_ONLY=1` skips the flow;
 //! `DEFO_BENCH_PROFILE=align|set|vfin|advect|refine|refine-smooth` only loops that phase 300
-//! times and prints its time (for `perf record` and A/B runs of two builds); with `DEFO_BENCH_MODEL=DIR` on a `defo-train fit` model's ψ0 and aligned deformations
-//! (real flows, e.g. `demo-out/paper-a-4d/model` from `make paper-a-4d`), whose `refine` phase
-//! then uses a refinement field on the model's grid with displacements up to
+//! times and prints its time (for `perf record` and A/B runs of two builds); with
+//! `DEFO_BENCH_MODEL=DIR` on a `defo-train fit` model's ψ0 and aligned deformations (real
+//! flows, e.g. `demo-out/paper-a-4d/model` from `make paper-a-4d`), whose `refine` phases then
+//! use a refinement field on the model's grid with displacements up to
 //! `DEFO_BENCH_W_AMP` ψ0 cells (default 1).
 
 use liquid::defo::flow::{optical_flow, scaled_dims, FlowParams};
