@@ -7,9 +7,10 @@
 //!   of corners is one 8-float load);
 //! - [`sample_sdf_shifted`]: a run of consecutive nodes of an x-row all displaced by one vector
 //!   (the refinement's regions): shared weights and plain loads, no gathers;
-//! - [`sample_rows`]: the same for the runs of one x-row, or of two x-rows of one region row
-//!   (four nodes of each per vector, so a run's weights serve eight nodes), with nodes just
-//!   outside the grid in the vector path too.
+//! - [`sample_rows`]: the same for the runs of one x-row, with nodes just outside the grid in
+//!   the vector path too;
+//! - [`sample_block`]: one run over the rows of a region in an (x, y)-plane, its weights set up
+//!   once (four nodes of two rows per vector in short runs).
 //!
 //! Elsewhere, and for grids too large for 32-bit indices, the scalar [`Stencil`] samplers run.
 //! Both give the same values up to the rounding of fused multiply-adds.
@@ -45,7 +46,7 @@ pub(crate) fn sample_sdf_row<const D: usize>(
                 if avx512() {
                     row16_avx512(st, data, idx, disp, out)
                 } else {
-                    row_avx2(st, data, idx, disp, out)
+                    row_avx2::<D, { Window::Avx2 as u8 }>(st, data, idx, disp, out)
                 }
             };
             scalar(st, data, idx, disp, out, done.nodes);
@@ -120,29 +121,15 @@ unsafe fn pair_weights<const D: usize>(
     w
 }
 
-/// [`row_body`] on AVX2: windows picked by two 8-float permutations and a blend.
+/// [`row_body`] with AVX2 and FMA enabled and the window path `WINDOW`: [`Window::Avx2`] (two
+/// 8-float permutations and a blend) for generation, [`Window::Off`] (gathers only) as the
+/// tests' reference for the windows.
 ///
 /// # Safety
 /// As [`row_body`]; the CPU must have AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
-unsafe fn row_avx2<const D: usize>(
-    st: &Stencil<D>,
-    data: &[f32],
-    idx: &[usize; D],
-    disp: &[f32],
-    out: &mut [f32],
-) -> RowDone {
-    row_avx2_as::<D, { Window::Avx2 as u8 }>(st, data, idx, disp, out)
-}
-
-/// [`row_body`] with AVX2 and FMA enabled and the window path `WINDOW` (the tests compare
-/// [`Window::Off`], gathers only, with the windows).
-///
-/// # Safety
-/// As [`row_avx2`].
-#[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn row_avx2_as<const D: usize, const WINDOW: u8>(
+unsafe fn row_avx2<const D: usize, const WINDOW: u8>(
     st: &Stencil<D>,
     data: &[f32],
     idx: &[usize; D],
@@ -739,17 +726,15 @@ fn locate_row<const D: usize>(st: &Stencil<D>, idx: &[usize; D], sh: &Shift<D>) 
     RowCell { base, w, d2 }
 }
 
-/// The regions' runs along one x-row (at `idx`), or along two consecutive x-rows (`row1`: the
-/// row one node up along y, in the same regions): `runs` (first node, end, region k along x),
+/// The regions' runs along one x-row (at `idx`): `runs` (first node, end, region k along x),
 /// `shifts[j_row + k]` the displacement of region k (index units), ψ extrapolated outside the
 /// grid as in [`Stencil::sample_sdf`]. Where the CPU has AVX2 and FMA, one vector holds eight
-/// nodes of a row, or four nodes of each of the two rows when both rows' cells along y are
-/// inner ones (so they share the run's weights); either way the run's 2^D weights serve the
-/// whole vector, on plain loads. Nodes whose x-position lies up to one cell outside the grid's
-/// cells, and rows clamped to the grid on axes 1..D, stay in the vector path (per-lane x
-/// weights, the distance outside added); only runs reaching further out, and grids one node
-/// wide along x, take [`sample_sdf_shifted`]. Call it for whole rows.
-#[allow(clippy::too_many_arguments)]
+/// nodes of the row and the run's 2^D weights serve the whole vector, on plain loads. Nodes
+/// whose x-position lies up to one cell outside the grid's cells, and rows clamped to the grid
+/// on axes 1..D, stay in the vector path (per-lane x weights, the distance outside added); only
+/// runs reaching further out, and grids one node wide along x, take [`sample_sdf_shifted`].
+/// Up to seven values after a run may be overwritten: call it for the runs of a row in
+/// increasing order ([`sample_block`] does the rows of a region at once where they are inner).
 pub(crate) fn sample_rows<const D: usize>(
     st: &Stencil<D>,
     data: &[f32],
@@ -757,56 +742,35 @@ pub(crate) fn sample_rows<const D: usize>(
     runs: &[(usize, usize, usize)],
     shifts: &[Shift<D>],
     j_row: usize,
-    row0: &mut [f32],
-    mut row1: Option<&mut [f32]>,
+    row: &mut [f32],
 ) {
-    let mut up = *idx;
-    if D > 1 {
-        up[1] += 1;
-    }
     let nx = st.dims[0];
-    assert!(
-        row1.is_none() || (D >= 2 && up[1] < st.dims[1]),
-        "a second row past the grid"
-    );
     #[cfg(target_arch = "x86_64")]
-    if avx2_fma()
-        && nx >= 2
-        && data.len() == st.num_nodes()
-        && row0.len() == nx
-        && row1.as_ref().is_none_or(|r| r.len() == nx)
-    {
+    if avx2_fma() && nx >= 2 && data.len() == st.num_nodes() && row.len() == nx {
         // SAFETY: AVX2 and FMA are there (checked); `rows_avx2` checks every run's loads
-        // against the grid and stores only into the rows, whose lengths are checked above.
-        unsafe { rows_avx2(st, data, idx, &up, runs, shifts, j_row, row0, row1) };
+        // against the grid and stores only into the row, whose length is checked above.
+        unsafe { rows_avx2(st, data, idx, runs, shifts, j_row, row) };
         return;
     }
     for &(i0, i1, k) in runs {
-        sample_sdf_shifted(st, data, idx, &shifts[j_row + k], row0, i0..i1);
-        if let Some(r) = row1.as_deref_mut() {
-            sample_sdf_shifted(st, data, &up, &shifts[j_row + k], r, i0..i1);
-        }
+        sample_sdf_shifted(st, data, idx, &shifts[j_row + k], row, i0..i1);
     }
 }
 
 /// [`sample_rows`] with AVX2 and FMA.
 ///
 /// # Safety
-/// Needs AVX2 and FMA, `data.len() == st.num_nodes()`, rows of the grid's x-length (≥ 2), and
-/// `row1` only with D ≥ 2 and `up` inside the grid.
+/// Needs AVX2 and FMA, `data.len() == st.num_nodes()` and a row of the grid's x-length (≥ 2).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
 unsafe fn rows_avx2<const D: usize>(
     st: &Stencil<D>,
     data: &[f32],
     idx: &[usize; D],
-    up: &[usize; D],
     runs: &[(usize, usize, usize)],
     shifts: &[Shift<D>],
     j_row: usize,
-    row0: &mut [f32],
-    mut row1: Option<&mut [f32]>,
+    row: &mut [f32],
 ) {
     let nx = st.dims[0] as i64;
     for &(i0, i1, k) in runs {
@@ -814,69 +778,39 @@ unsafe fn rows_avx2<const D: usize>(
         let (j0, j1) = (i0 as i64 + sh.s[0], i1 as i64 - 1 + sh.s[0]);
         // cells up to one node outside along x stay in the vector path
         let x_ok = j0 >= -1 && j1 < nx;
-        let c0 = locate_row(st, idx, sh);
-        let done = match row1.as_deref_mut() {
-            Some(r1) => {
-                // both rows' cells along y inner: the same weights and distance, one row apart
-                let cy = idx[1] as i64 + sh.s[1];
-                let paired = st.dims[1] >= 2 && cy >= 0 && cy < st.imax[1] as i64;
-                if x_ok && paired {
-                    debug_assert_eq!(c0.base + st.strides[1], locate_row(st, up, sh).base);
-                    run_avx2::<D, true>(st, data, &c0, sh, i0, i1, row0, Some(r1))
-                } else {
-                    x_ok && run_avx2::<D, false>(st, data, &c0, sh, i0, i1, row0, None) && {
-                        let c1 = locate_row(st, up, sh);
-                        run_avx2::<D, false>(st, data, &c1, sh, i0, i1, r1, None)
-                    }
-                }
-            }
-            None => x_ok && run_avx2::<D, false>(st, data, &c0, sh, i0, i1, row0, None),
-        };
-        if !done {
-            sample_sdf_shifted(st, data, idx, sh, row0, i0..i1);
-            if let Some(r) = row1.as_deref_mut() {
-                sample_sdf_shifted(st, data, up, sh, r, i0..i1);
-            }
+        if !(x_ok && run_avx2(st, data, &locate_row(st, idx, sh), sh, i0, i1, row)) {
+            sample_sdf_shifted(st, data, idx, sh, row, i0..i1);
         }
     }
 }
 
-/// One run of [`rows_avx2`]: eight nodes of `row0` per vector, or (`PAIR`) four of `row0` and
-/// the same four of `row1`, whose cell is one node further along y with the same weights.
-/// Returns false, having stored nothing, where the run's loads would leave the grid's data.
+/// One run of [`rows_avx2`], eight nodes per vector. Returns false, having stored nothing,
+/// where the run's loads would leave the grid's data.
 ///
 /// # Safety
 /// As [`rows_avx2`]; the run's x-cells within −1..=n−1.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline]
-#[allow(clippy::too_many_arguments)]
-unsafe fn run_avx2<const D: usize, const PAIR: bool>(
+unsafe fn run_avx2<const D: usize>(
     st: &Stencil<D>,
     data: &[f32],
     cell: &RowCell,
     sh: &Shift<D>,
     i0: usize,
     i1: usize,
-    row0: &mut [f32],
-    mut row1: Option<&mut [f32]>,
+    row: &mut [f32],
 ) -> bool {
     use std::arch::x86_64::*;
-    if PAIR && row1.is_none() {
-        return false;
-    }
     let half = 1usize << (D - 1);
     let nx = st.dims[0];
-    let n = data.len();
-    let step = if PAIR { 4 } else { 8 };
-    let dy = if PAIR { st.strides[1] } else { 0 };
     let far = st.offsets[(half - 1) << 1];
     let offs: [usize; 8] = std::array::from_fn(|c| if c < half { st.offsets[c << 1] } else { 0 });
     let j0 = i0 as i64 + sh.s[0];
     let p = cell.base as i64 + j0;
-    // the last chunk's loads reach p + span + far + dy
-    let span = (i1 - i0).div_ceil(step) * step;
-    if p < 0 || p as usize + dy + far + span + 1 > n {
+    // the last chunk's loads reach p + span + far
+    let span = (i1 - i0).div_ceil(8) * 8;
+    if p < 0 || p as usize + far + span + 1 > data.len() {
         return false;
     }
     let p = p as usize;
@@ -884,37 +818,22 @@ unsafe fn run_avx2<const D: usize, const PAIR: bool>(
     let fx = sh.f[0];
     // nodes outside the cells along x, or a row outside along axes 1..D: per-lane terms
     let edge = j0 < 0 || i1 as i64 - 1 + sh.s[0] > nx as i64 - 2 || cell.d2 > 0.0;
-    let iota = if PAIR {
-        _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 0.0, 1.0, 2.0, 3.0)
-    } else {
-        _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0)
-    };
-    let (lo_in, hi_in) = (_mm256_set1_ps(1.0 - fx), _mm256_set1_ps(fx));
+    let iota = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+    let lx = (_mm256_set1_ps(1.0 - fx), _mm256_set1_ps(fx));
     let w: [__m256; 8] = std::array::from_fn(|c| _mm256_set1_ps(cell.w[c]));
     let mut i = i0;
     while i < i1 {
-        let (a0, a1) = corner_sums::<D, PAIR>(src.add(p + (i - i0)), &offs, dy, &w);
+        let a = corner_sums::<D, false>(src.add(p + (i - i0)), &offs, 0, &w);
         let jf = (j0 + (i - i0) as i64) as f32;
-        let v = blend_lanes(st, edge, jf, iota, (a0, a1), (lo_in, hi_in), cell.d2);
-        let mut t = [0f32; 8];
-        if PAIR {
-            // SAFETY: PAIR runs return above without a second row
-            let r1 = row1.as_deref_mut().unwrap_unchecked();
-            if i + 4 <= nx {
-                _mm_storeu_ps(row0[i..i + 4].as_mut_ptr(), _mm256_castps256_ps128(v));
-                _mm_storeu_ps(r1[i..i + 4].as_mut_ptr(), _mm256_extractf128_ps::<1>(v));
-            } else {
-                _mm256_storeu_ps(t.as_mut_ptr(), v);
-                row0[i..].copy_from_slice(&t[..nx - i]);
-                r1[i..].copy_from_slice(&t[4..4 + nx - i]);
-            }
-        } else if i + 8 <= nx {
-            _mm256_storeu_ps(row0[i..i + 8].as_mut_ptr(), v);
+        let v = blend_lanes(st, edge, jf, iota, a, lx, cell.d2);
+        if i + 8 <= nx {
+            _mm256_storeu_ps(row[i..i + 8].as_mut_ptr(), v);
         } else {
+            let mut t = [0f32; 8];
             _mm256_storeu_ps(t.as_mut_ptr(), v);
-            row0[i..].copy_from_slice(&t[..nx - i]);
+            row[i..].copy_from_slice(&t[..nx - i]);
         }
-        i += step;
+        i += 8;
     }
     true
 }
@@ -1366,11 +1285,12 @@ mod tests {
             let (mut a, mut b, mut c) = (vec![0f32; nx], vec![0f32; nx], vec![0f32; nx]);
             let mut slow = vec![0f32; nx];
             // SAFETY: AVX2 and FMA checked by the caller; lengths as `sample_sdf_row` asserts
-            let db = unsafe { row_avx2(&st, g.data(), &idx, &disp, &mut b) };
-            // the same chunks with gathers only
-            let dc = unsafe {
-                row_avx2_as::<D, { Window::Off as u8 }>(&st, g.data(), &idx, &disp, &mut c)
+            let db = unsafe {
+                row_avx2::<D, { Window::Avx2 as u8 }>(&st, g.data(), &idx, &disp, &mut b)
             };
+            // the same chunks with gathers only
+            let dc =
+                unsafe { row_avx2::<D, { Window::Off as u8 }>(&st, g.data(), &idx, &disp, &mut c) };
             assert_eq!((dc.nodes, dc.windows), (db.nodes, 0));
             scalar(&st, g.data(), &idx, &disp, &mut slow, 0);
             let da = if avx512() {

@@ -160,8 +160,7 @@ pub fn refine_planes_into<const D: usize>(
                 #[inline(always)]
                 || {
                     if D < 2 {
-                        let j_row = 0;
-                        kernels::sample_rows(&st, data, &idx, &runs, &shifts, j_row, o, None);
+                        kernels::sample_rows(&st, data, &idx, &runs, &shifts, 0, o);
                         return;
                     }
                     let mut y = 0;
@@ -181,9 +180,7 @@ pub fn refine_planes_into<const D: usize>(
                                 idx[1] = k;
                                 let row = &mut o[k * nx..(k + 1) * nx];
                                 let one = std::slice::from_ref(run);
-                                kernels::sample_rows(
-                                    &st, data, &idx, one, &shifts, j_row, row, None,
-                                );
+                                kernels::sample_rows(&st, data, &idx, one, &shifts, j_row, row);
                             }
                         }
                         y = y_end;
