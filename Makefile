@@ -25,7 +25,7 @@ help:
 	@echo "make paper-a-4d the same on a 3 x 3 x 3 drop-3d sweep as 40^4 space-time SDFs (about 10 minutes)"
 	@echo "make paper-a-stairs the same on a 5 x 5 x 5 stairs-3d sweep (wall, two steps) as 50^4-node space-time SDFs (about 90 minutes)"
 	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break at 200 fps, r = 9, both variants (about 25 minutes)"
-	@echo "make paper-b-3d paper B's Table 1 in 3D: a dam break, r = 8, both variants (about 35 minutes)"
+	@echo "make paper-b-3d paper B's Table 1 in 3D at the paper's settings: three training runs and a held-out one at 200 fps, 5,400 pairs, r = 8, k_max 1280 (about 90 minutes)"
 	@echo "make explore    paper A's interactive page on paper-a-4d's 4D drop model (builds it when missing), at http://127.0.0.1:8470/"
 	@echo "make bench-serve the page's benchmark in headless Chromium (slider drag to picture, playback)"
 	@echo "make fig7       paper B's fig. 7: latent-space temporal frequency with and without temporal loss (15 s after make demo)"
@@ -193,38 +193,66 @@ demo: demo-data
 	@python3 -c "import json; m = json.load(open('$(OUT)/up3d/meta.json')); print('  upsampled run: $(OUT)/up3d (%s, spacing %.4f)' % (m['tool'], m['spacing']))"
 	@echo "make demo: paper B's Table 2 terms against the high-res run (eval-metrics surface; relative density) and clean outputs (eval-metrics clean):"
 	@python3 scripts/table2.py $(BIN)/eval-metrics $(OUT)/dam3d-high low-res=$(OUT)/dam3d-low upsampled=$(OUT)/up3d | sed 's/^/  /'
-	@echo "  (at the demo's scale, 8 epochs of a half-width network on 68 pairs written at 50 fps, the upsampled run"
-	@echo "   has a 10x steadier density than its input but larger velocity and acceleration errors and more clumping"
-	@echo "   than the high-res run; no point is left outside the tank: pc-upsample projects them back)"
+	@echo "  (the upsampled run has a 10x steadier density than its input, no point outside the tank and none clumped"
+	@echo "   (pc-upsample projects points back and relaxes them apart), but larger velocity and acceleration errors:"
+	@echo "   even points moving rigidly with their input point, spread over the output spacing, have 1.5x the input's"
+	@echo "   acceleration error on this nearest-sample measure; BENCHMARKS.md, 'Clean outputs')"
 
-# paper B, Table 1: training pairs from a high-res dam break (low-res input by Poisson-disk
-# down-sampling after smoothing, as the paper does), held out: the pairs of the last fifth of
-# the frames (2D written at 200 fps: at 50 fps the liquid moves up to 0.9 patch radii per frame
-# and the temporal terms stay 10x above the paper's) (patch radius 5 low-res spacings in 2D, so that k_max = 100 fits a full patch as in
-# the paper; 4 in 3D, where the paper's 6 would mean ~900 points per patch, too much to train on 2
-# cores); both variants trained with the paper's settings (2D: r = 9, γ = μ = 10, batch 16,
-# 5 epochs; 3D: r = 8, γ = μ = 5, batch 4, 10 epochs), then Table 1 on the held-out pairs
+# paper B, Table 1: training pairs from high-res runs (low-res input by Poisson-disk
+# down-sampling after smoothing, as the paper does), both variants trained with the paper's
+# settings, then Table 1 on held-out pairs. 2D: one dam break written at 200 fps (at 50 fps the
+# liquid moves up to 0.9 patch radii per frame and the temporal terms stay 10x above the
+# paper's), patch radius 5 low-res spacings so that k_max = 100 fits a full patch, r = 9,
+# γ = μ = 10, batch 16, 5 epochs, held out: the last fifth of the frames. 3D: below.
 PB2 := $(OUT)/paper-b-2d
 PB3 := $(OUT)/paper-b-3d
-$(PB2)/hi/frames.pvd: | $(BIN)/sph-sim
-	$(BIN)/sph-sim --scene dam-break-2d --spacing 0.00142875 --duration 1.5 --fps 200 -o $(@D) --quiet
-$(PB3)/hi/frames.pvd: | $(BIN)/sph-sim
-	$(BIN)/sph-sim --scene dam-break-3d --duration 1.0 --fps 50 -o $(@D) --quiet
-$(PB2)/pairs.npz: $(PB2)/hi/frames.pvd | $(BIN)/pc-patch
+# (sph-sim writes frames.pvd only with --vtk: a stamp marks a finished run)
+$(PB2)/hi.stamp: | $(BIN)/sph-sim
+	$(BIN)/sph-sim --scene dam-break-2d --spacing 0.00142875 --duration 1.5 --fps 200 -o $(PB2)/hi --quiet
+	touch $@
+# 3D: four high-res runs (spacing 0.0028575, 1 s at 200 fps, where the targets move 0.03 patch
+# radii per frame, median): three train (dam breaks of two aspects, a drop into a pool), a third
+# aspect of dam break is held out (pairs from a simulation not trained on)
+$(PB3)/dam.stamp: | $(BIN)/sph-sim
+	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.0028575 --duration 1.0 --fps 200 -o $(PB3)/dam --quiet
+	touch $@
+$(PB3)/%.stamp: testdata/paper_b_3d_%.json | $(BIN)/sph-sim
+	$(BIN)/sph-sim --scene-file $< -o $(PB3)/$* --quiet
+	touch $@
+$(PB2)/pairs.npz: $(PB2)/hi.stamp | $(BIN)/pc-patch
 	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --radius-cells 5 --k-max 100 --n-max 900 --patches-per-frame 6 --frames 0:240:1 -o $@ --quiet
-$(PB2)/test.npz: $(PB2)/hi/frames.pvd | $(BIN)/pc-patch
+$(PB2)/test.npz: $(PB2)/hi.stamp | $(BIN)/pc-patch
 	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --radius-cells 5 --k-max 100 --n-max 900 --patches-per-frame 6 --frames 240:301:1 --seed 1 -o $@ --quiet
-$(PB3)/pairs.npz: $(PB3)/hi/frames.pvd | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(PB3)/hi --factor 8 --radius-cells 4 --k-max 320 --n-max 2560 --patches-per-frame 16 --frames 0:40:1 -o $@ --quiet
-$(PB3)/test.npz: $(PB3)/hi/frames.pvd | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(PB3)/hi --factor 8 --radius-cells 4 --k-max 320 --n-max 2560 --patches-per-frame 16 --frames 40:51:1 --seed 1 -o $@ --quiet
+# the paper's 3D patches: diameter 6 low-res spacings, k_max 1280, n_max 10240 (r = 8); 9 per
+# frame of the 200 frames of each training run (5,400 pairs), 2 per frame of the held-out run
+# (every frame: the triplets t − S, t, t + S of --frames A:B:S would span S frames).
+# Previous work has no masking and pays for k_max padded points (4.3 s a step at 1280): it gets
+# the same patches padded to 128 points, which no patch exceeds (pc-patch warns if one would)
+PB3_PAIRS = --factor 8 --radius-cells 3 --quiet
+$(PB3)/%-pairs.npz: $(PB3)/%.stamp | $(BIN)/pc-patch
+	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 1280 --n-max 10240 --patches-per-frame 9 --frames 0:201:1 -o $@
+$(PB3)/%-pairs128.npz: $(PB3)/%.stamp | $(BIN)/pc-patch
+	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 128 --n-max 1024 --patches-per-frame 9 --frames 0:201:1 -o $@
+$(PB3)/%-test.npz: $(PB3)/%.stamp | $(BIN)/pc-patch
+	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 1280 --n-max 10240 --patches-per-frame 2 --frames 0:201:1 --seed 1 -o $@
+$(PB3)/%-test128.npz: $(PB3)/%.stamp | $(BIN)/pc-patch
+	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 128 --n-max 1024 --patches-per-frame 2 --frames 0:201:1 --seed 1 -o $@
+PB3_TRAIN := $(PB3)/dam-pairs.npz $(PB3)/dam_wide-pairs.npz $(PB3)/drop-pairs.npz
+PB3_TRAIN128 := $(PB3_TRAIN:-pairs.npz=-pairs128.npz)
 $(PB2)/%/model.json: $(PB2)/pairs.npz $(PB2)/test.npz | $(BIN)/pc-upsample
 	$(BIN)/pc-upsample fit $(PB2)/pairs.npz --val $(PB2)/test.npz -o $(@D) --variant $* --epochs 5 --batch 16 --quiet
-$(PB3)/%/model.json: $(PB3)/pairs.npz $(PB3)/test.npz | $(BIN)/pc-upsample
-	$(BIN)/pc-upsample fit $(PB3)/pairs.npz --val $(PB3)/test.npz -o $(@D) --variant $* --epochs 10 --batch 4 --quiet
-$(OUT)/paper-b-%/table1.txt: $(OUT)/paper-b-%/previous-work/model.json $(OUT)/paper-b-%/full/model.json
-	$(BIN)/pc-upsample eval --model $(OUT)/paper-b-$*/previous-work $(OUT)/paper-b-$*/test.npz > $@
-	$(BIN)/pc-upsample eval --model $(OUT)/paper-b-$*/full $(OUT)/paper-b-$*/test.npz --plot $(OUT)/paper-b-$*/curves.png | tail -n 1 >> $@
+# both with the paper's 3D settings (r = 8, γ = μ = 5, ν = 0.001, batch 4, appendix-B widths);
+# previous work (0.53 s a step against 0.13) for fewer epochs, to stay within 2 hours
+$(PB3)/full/model.json: $(PB3_TRAIN) $(PB3)/tall-test.npz | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample fit $(PB3_TRAIN) --val $(PB3)/tall-test.npz -o $(@D) --variant full --epochs 8 --batch 4 --quiet
+$(PB3)/previous-work/model.json: $(PB3_TRAIN128) $(PB3)/tall-test128.npz | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample fit $(PB3_TRAIN128) --val $(PB3)/tall-test128.npz -o $(@D) --variant previous-work --epochs 4 --batch 4 --quiet
+$(PB3)/table1.txt: $(PB3)/previous-work/model.json $(PB3)/full/model.json
+	$(BIN)/pc-upsample eval --model $(PB3)/previous-work $(PB3)/tall-test128.npz > $@
+	$(BIN)/pc-upsample eval --model $(PB3)/full $(PB3)/tall-test.npz --plot $(PB3)/curves.png | tail -n 1 >> $@
+$(PB2)/table1.txt: $(PB2)/previous-work/model.json $(PB2)/full/model.json
+	$(BIN)/pc-upsample eval --model $(PB2)/previous-work $(PB2)/test.npz > $@
+	$(BIN)/pc-upsample eval --model $(PB2)/full $(PB2)/test.npz --plot $(PB2)/curves.png | tail -n 1 >> $@
 paper-b-2d: $(PB2)/table1.txt
 	@cat $<
 	@echo "paper B, 2D: previous work 0.0784 0.329 5.499 0.1 0.402 0.107 0.214; full 0.0487 0.00116 3.0307 2.1e-05 1.0e-06 6.52e-04 1.46e-04"
@@ -281,7 +309,7 @@ table2: $(T2)/table.txt
 	@echo "paper B, Table 2 (w/o -> with): velocity error 0.043 -> 0.024 (1.8x), acceleration 0.078 -> 0.043 (1.8x),"
 	@echo "  density d1 variance 0.016 -> 0.00013 (120x), d2 variance 0.038 -> 0.00017 (220x)"
 
-.PRECIOUS: $(PB2)/%/model.json $(PB3)/%/model.json
+.PRECIOUS: $(PB2)/hi.stamp $(PB2)/%/model.json $(PB3)/%.stamp $(PB3)/%-pairs.npz $(PB3)/%-pairs128.npz $(PB3)/%-test.npz $(PB3)/%-test128.npz
 
 # paper A, 2D: a 20 x 20 sweep of drop-2d (drop x and size), the SDF of frame 10 of every run
 # (64^2), end-point deformations on 33^2, both networks, and fig. 4's ablation on the held-out

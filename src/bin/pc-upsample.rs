@@ -49,8 +49,10 @@ enum Cmd {
     /// Train on patch pairs (docs/FORMATS.md "Patch batches", 3 frames per patch); writes
     /// model.safetensors and model.json after every epoch.
     Fit {
-        /// Training pairs (pc-patch pairs).
-        pairs: PathBuf,
+        /// Training pairs (pc-patch pairs); several files are concatenated in order (same
+        /// k_max, n_max and frame interval).
+        #[arg(required = true)]
+        pairs: Vec<PathBuf>,
         /// Validation pairs, evaluated after every epoch.
         #[arg(long, value_name = "NPZ")]
         val: Option<PathBuf>,
@@ -196,6 +198,13 @@ enum Cmd {
         /// Patches per network call.
         #[arg(long, value_name = "B", default_value_t = 8)]
         batch: usize,
+        /// Sweeps of the relaxation that separates generated points closer than --relax-dist
+        /// output spacings (0: none; see docs/pc-upsample.md).
+        #[arg(long, value_name = "N", default_value_t = 10)]
+        relax_iters: usize,
+        /// The distance, in output spacings, below which the relaxation moves two points apart.
+        #[arg(long, value_name = "F", default_value_t = 0.5)]
+        relax_dist: f32,
         /// Also write .vtp frames and frames.pvd.
         #[arg(long)]
         vtk: bool,
@@ -250,7 +259,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             resume,
             json,
         } => {
-            let mut inputs = vec![pairs.as_path()];
+            let mut inputs: Vec<&std::path::Path> = pairs.iter().map(|p| p.as_path()).collect();
             inputs.extend(val.as_deref());
             cli::check_outputs(&inputs, &[("-o", &output)])?;
             let o = FitOptions {
@@ -357,6 +366,8 @@ fn run(args: Args) -> anyhow::Result<()> {
             part,
             frames,
             batch,
+            relax_iters,
+            relax_dist,
             vtk,
             ply,
             json,
@@ -369,6 +380,9 @@ fn run(args: Args) -> anyhow::Result<()> {
                 || !(band > 0.0)
             {
                 return Err(cli::usage("--radius, --stride and --band must be positive"));
+            }
+            if !(relax_dist.is_finite() && relax_dist >= 0.0) {
+                return Err(cli::usage("--relax-dist must be a number ≥ 0"));
             }
             let o = RunOptions {
                 decompose: DecomposeOptions {
@@ -384,18 +398,21 @@ fn run(args: Args) -> anyhow::Result<()> {
                 patches,
                 part,
                 batch,
+                relax_iters,
+                relax_dist,
                 vtk,
                 ply,
             };
             let s = up::run(&model, &seq, &output, &o).map_err(usage)?;
             log::info!(
-                "{} frames: {} → {} points ({:.1} patches per frame, {} passed through, {} projected back into the tank), {:.2} s ({:.2} s network, {:.0} points/s) -> {}",
+                "{} frames: {} → {} points ({:.1} patches per frame, {} passed through, {} projected back into the tank, {} moved apart), {:.2} s ({:.2} s network, {:.0} points/s) -> {}",
                 s.frames,
                 s.input_points,
                 s.output_points,
                 s.mean_patches,
                 s.passed_through,
                 s.projected,
+                s.relaxed,
                 s.seconds,
                 s.network_seconds,
                 s.points_per_second,

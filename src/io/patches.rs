@@ -47,6 +47,41 @@ impl PatchBatch {
     pub fn is_empty(&self) -> bool {
         self.radius.is_empty()
     }
+
+    /// Appends the patches of `o`, which must have the same layout (dimension, frames, k_max,
+    /// n_max, features), frame interval and `source` presence; otherwise says what differs.
+    pub fn append(&mut self, o: PatchBatch) -> std::result::Result<(), String> {
+        let layout = |b: &PatchBatch| (b.dim, b.frames, b.k_max, b.n_max, b.features);
+        if layout(self) != layout(&o) {
+            let (d, t, k, n, f) = layout(&o);
+            let (d0, t0, k0, n0, f0) = layout(self);
+            return Err(format!(
+                "{d}D patches of {t} frames, k_max {k}, n_max {n}, {f} features; \
+                 the first file's are {d0}D, {t0} frames, k_max {k0}, n_max {n0}, {f0} features"
+            ));
+        }
+        if o.dt != self.dt {
+            return Err(format!(
+                "frame interval dt {} (the first file's is {}): the velocity features would \
+                 mean different things",
+                o.dt, self.dt
+            ));
+        }
+        match (&mut self.source, o.source) {
+            (Some(a), Some(b)) => a.extend(b),
+            (None, None) => {}
+            _ => return Err("'source' in one file and not in the other".into()),
+        }
+        self.x.extend(o.x);
+        self.k.extend(o.k);
+        self.y.extend(o.y);
+        self.n.extend(o.n);
+        self.center.extend(o.center);
+        self.center_vel.extend(o.center_vel);
+        self.radius.extend(o.radius);
+        self.frame.extend(o.frame);
+        Ok(())
+    }
 }
 
 fn arr<T: Clone>(shape: &[usize], data: &[T]) -> ArrayD<T> {
@@ -70,6 +105,20 @@ pub fn write_patch_batch(path: &Path, b: &PatchBatch) -> Result<()> {
         z.add_i64("source", &arr(&[nb, t, b.n_max], s))?;
     }
     z.finish()
+}
+
+/// Reads several patch batches as one, in order ([`PatchBatch::append`]; a file whose layout
+/// differs from the first's is an error naming it).
+pub fn read_patch_batches(paths: &[std::path::PathBuf]) -> Result<PatchBatch> {
+    let Some((first, rest)) = paths.split_first() else {
+        return Err(IoError::format(Path::new("-"), "no patch batch given"));
+    };
+    let mut all = read_patch_batch(first)?;
+    for p in rest {
+        all.append(read_patch_batch(p)?)
+            .map_err(|e| IoError::format(p, e))?;
+    }
+    Ok(all)
 }
 
 /// Reads a patch batch, checking shapes, counts and that padding rows hold −2.

@@ -150,6 +150,88 @@ pub fn clumped_fraction<const D: usize>(pos: &[[f32; D]], dist: f32) -> f64 {
     n as f64 / pos.len() as f64
 }
 
+/// What [`relax`] did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Relaxed {
+    /// Points that had a neighbour closer than the distance in some sweep (and so moved).
+    pub moved: usize,
+}
+
+/// Separates points closer than `dist` to each other: `iters` Jacobi sweeps in which every point
+/// of a pair at distance d < dist moves (dist − d)/4 away from the other (half the deficit shared
+/// by the two, halved again so that a point with several close neighbours does not overshoot),
+/// the moves of all pairs summed per point from the positions before the sweep, then the point
+/// projected into `confine` ([`Confinement::project`]). The moves vanish as d reaches dist, so
+/// the result is a continuous function of the input: points that move smoothly over frames keep
+/// moving smoothly (no point jumps), unlike a rejection or a re-sampling would make them. Pairs
+/// at one position separate along an axis picked from their indices. Deterministic for any
+/// thread count (each point sums its neighbours in the cell grid's fixed order). Returns how
+/// many points moved.
+pub fn relax<const D: usize>(
+    pos: &mut [[f32; D]],
+    dist: f32,
+    iters: usize,
+    confine: &Confinement<D>,
+) -> Relaxed {
+    use rayon::prelude::*;
+    if pos.len() < 2 || !(dist > 0.0) || iters == 0 {
+        return Relaxed::default();
+    }
+    let mut moved = vec![false; pos.len()];
+    let mut grid = crate::spatial::CellGrid::<D>::new(dist);
+    let mut next = pos.to_vec();
+    for _ in 0..iters {
+        grid.rebuild(pos);
+        let cur: &[[f32; D]] = pos;
+        let any = next
+            .par_iter_mut()
+            .zip(moved.par_iter_mut())
+            .enumerate()
+            .map(|(i, (q, m))| {
+                let p = cur[i];
+                let mut push = [0f32; D];
+                let mut near = false;
+                grid.for_each_neighbor(cur, p, dist, |j, d, r2| {
+                    let j = j as usize;
+                    if j == i {
+                        return;
+                    }
+                    near = true;
+                    let r = r2.sqrt();
+                    let dir: [f32; D] = if r > 1e-7 * dist {
+                        std::array::from_fn(|a| d[a] / r)
+                    } else {
+                        // coincident: opposite directions for the two, along an axis of the pair
+                        let axis = (i.min(j) ^ i.max(j)) % D;
+                        let s = if i < j { 1.0 } else { -1.0 };
+                        std::array::from_fn(|a| if a == axis { s } else { 0.0 })
+                    };
+                    let k = 0.25 * (dist - r);
+                    for a in 0..D {
+                        push[a] += k * dir[a];
+                    }
+                });
+                *q = p;
+                if near {
+                    for a in 0..D {
+                        q[a] += push[a];
+                    }
+                    confine.project(q);
+                    *m = true;
+                }
+                near
+            })
+            .reduce(|| false, |a, b| a || b);
+        pos.copy_from_slice(&next);
+        if !any {
+            break;
+        }
+    }
+    Relaxed {
+        moved: moved.iter().filter(|&&m| m).count(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -235,6 +317,86 @@ mod tests {
             .unwrap_err();
         assert!(e.contains("obstacles[0].min"), "{e}");
         assert!(Confinement::<2>::new(&[0.0; 2], &[0.0, 1.0], &[], 0.0).is_err());
+    }
+
+    fn open_box() -> Confinement<3> {
+        Confinement::new(&[-10.0; 3], &[10.0; 3], &[], 0.0).unwrap()
+    }
+
+    #[test]
+    fn relaxation_halves_a_pairs_deficit_per_sweep_about_its_midpoint() {
+        // two points 0.1 apart, dist 1: each sweep moves both a quarter of the deficit apart,
+        // so the deficit after n sweeps is 0.9 / 2^n, the midpoint fixed
+        for n in [1usize, 3, 6] {
+            let mut pos = vec![[0.3f32, 0.2, 0.1], [0.4, 0.2, 0.1]];
+            let r = relax(&mut pos, 1.0, n, &open_box());
+            assert_eq!(r.moved, 2);
+            let d = pos[1][0] - pos[0][0];
+            let want = 1.0 - 0.9 / (1u32 << n) as f32;
+            assert!((d - want).abs() < 1e-5, "{n} sweeps: {d} vs {want}");
+            assert!((pos[0][0] + pos[1][0] - 0.7).abs() < 1e-5);
+            assert_eq!((pos[0][1], pos[1][2]), (0.2, 0.1));
+        }
+        // coincident points separate along one axis, in opposite directions
+        let mut pos = vec![[1.0f32, 1.0, 1.0]; 2];
+        relax(&mut pos, 0.5, 1, &open_box());
+        let d: Vec<f32> = (0..3).map(|a| pos[1][a] - pos[0][a]).collect();
+        assert!(
+            (d.iter().map(|x| x.abs()).sum::<f32>() - 0.25).abs() < 1e-6,
+            "{d:?}"
+        );
+    }
+
+    #[test]
+    fn relaxation_leaves_separated_points_and_keeps_all_inside() {
+        // a lattice a little wider than dist: nothing moves
+        let lattice: Vec<[f32; 3]> = (0..125)
+            .map(|i| [(i % 5) as f32, (i / 5 % 5) as f32, (i / 25) as f32])
+            .collect();
+        let mut pos = lattice.clone();
+        assert_eq!(relax(&mut pos, 0.99, 10, &open_box()).moved, 0);
+        assert_eq!(pos, lattice);
+        // a random cloud, clumped, in a tank with a step: after relaxing none is closer than a
+        // quarter of dist to another and every point is inside
+        let c = Confinement::<3>::new(
+            &[0.0; 3],
+            &[1.0, 0.6, 0.3],
+            &[(vec![0.5, 0.0, 0.0], vec![1.0, 0.2, 0.3])],
+            0.01,
+        )
+        .unwrap();
+        let mut rng = crate::spatial::SplitMix64(3);
+        let mut pos: Vec<[f32; 3]> = (0..3000)
+            .map(|_| {
+                let mut p: [f32; 3] = std::array::from_fn(|a| {
+                    (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32 * [1.0, 0.6, 0.3][a]
+                });
+                c.project(&mut p);
+                p
+            })
+            .collect();
+        // dist half the mean spacing (0.037), as pc-upsample uses it
+        let dist = 0.018;
+        let before = clumped_fraction(&pos, 0.25 * dist);
+        assert!(before > 0.01, "{before}");
+        let r = relax(&mut pos, dist, 10, &c);
+        assert!(r.moved > 100, "{r:?}");
+        assert!(pos.iter().all(|p| c.contains(p)));
+        assert_eq!(clumped_fraction(&pos, 0.25 * dist), 0.0);
+        // the same for any thread count
+        let again = |threads| {
+            let mut q: Vec<[f32; 3]> = lattice
+                .iter()
+                .map(|p| [p[0] * 0.02, p[1] * 0.015, p[2] * 0.01])
+                .collect();
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| relax(&mut q, dist, 10, &c));
+            q
+        };
+        assert_eq!(again(1), again(3));
     }
 
     #[test]

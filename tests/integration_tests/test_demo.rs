@@ -122,6 +122,19 @@ fn make_demo_prints_tables_is_incremental_and_paraview_opens_every_output() {
         assert!(n.iter().all(|v| v.is_finite() && *v >= 0.0), "{row}");
         if label.contains("upsampled") {
             assert_eq!(n[4], 0.0, "points outside the tank: {row}");
+            // no more clumped than the high-res simulation itself (issue 22.7)
+            let truth = t
+                .lines()
+                .find(|l| l.trim_start().starts_with("| truth (itself) |"))
+                .unwrap_or_else(|| panic!("no truth row:\n{t}"));
+            let tn = numbers(truth);
+            assert_eq!(tn.len(), 2, "{truth}");
+            assert!(
+                n[5] <= tn[1],
+                "clumped {} vs the truth's {}: {row}",
+                n[5],
+                tn[1]
+            );
         }
     }
 

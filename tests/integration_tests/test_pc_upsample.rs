@@ -72,6 +72,35 @@ fn fit_eval_and_run_on_a_moving_ball() {
         "--quiet",
     ]));
     assert_eq!(s2["epochs"], 3);
+    // several pair files are one training set, in order; a file of another layout is named
+    let one = |files: &[&str]| {
+        let mut a = vec!["fit"];
+        a.extend(files);
+        a.extend([
+            "-o",
+            "model-two",
+            "--max-steps",
+            "1",
+            "--width-scale",
+            "0.125",
+        ]);
+        a.extend(["--json", "--quiet"]);
+        u(&a)
+    };
+    let n1 = ok_json(&one(&["pairs.npz"]))["patches"].as_u64().unwrap();
+    let n2 = ok_json(&one(&["pairs.npz", "pairs.npz"]))["patches"]
+        .as_u64()
+        .unwrap();
+    assert_eq!(n2, 2 * n1);
+    ok_json(&run_tool(
+        "pc-patch",
+        &d,
+        &[
+            "pairs", "hi", "--factor", "8", "--k-max", "64", "--n-max", "512", "-o", "p64.npz",
+            "--quiet",
+        ],
+    ));
+    fails(&one(&["pairs.npz", "p64.npz"]), 1, "p64.npz");
     let resume = |flag: &str, value: &str| {
         u(&[
             "fit",
@@ -153,6 +182,33 @@ fn fit_eval_and_run_on_a_moving_ball() {
     );
     assert_eq!(n_out, 8 * n_in, "{r}");
     assert!(r["passed_through"].as_u64().unwrap() < n_in / 10, "{r}");
+    // the relaxation separates the clumps the network and the projection leave
+    let r0 = ok_json(&u(&[
+        "run",
+        "--model",
+        "model",
+        "lo",
+        "-o",
+        "up-raw",
+        "--relax-iters",
+        "0",
+        "--json",
+        "--quiet",
+    ]));
+    assert_eq!(r0["relaxed"], 0, "{r0}");
+    assert!(r["relaxed"].as_u64().unwrap() > 0, "{r}");
+    let clumped = |dir: &str| {
+        let q = Sequence::open(&d.join(dir)).unwrap();
+        let s = q.meta().spacing as f32;
+        (0..4)
+            .map(|f| {
+                let b = q.read(f).unwrap().into_dim::<3>().unwrap();
+                liquid::points::confine::clumped_fraction(&b.pos, 0.25 * s)
+            })
+            .sum::<f64>()
+    };
+    let (raw, relaxed) = (clumped("up-raw"), clumped("up"));
+    assert!(raw > 0.0 && relaxed < 0.25 * raw, "{raw} -> {relaxed}");
     let radius = m["radius"].as_f64().unwrap() as f32;
     let lo = Sequence::open(&d.join("lo")).unwrap();
     let up = Sequence::open(&d.join("up")).unwrap();

@@ -9,7 +9,7 @@ use crate::io::patches::{read_patch_batch, write_patch_batch, PatchBatch};
 use crate::io::sequence::{is_sequence_file, Meta, Sequence, SequenceWriter};
 use crate::io::{self, IoError};
 use crate::particles::Particles;
-use crate::points::confine::Confinement;
+use crate::points::confine::{relax, Confinement};
 use crate::points::patch::run::{
     frame_range, read_tracked, DecomposeOptions, PatchesMeta, RunError as PatchRunError,
     PATCHES_META,
@@ -479,7 +479,8 @@ pub fn train_steps(
 }
 
 /// `fit PAIRS [--val VAL] -o MODEL`.
-pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunError> {
+/// Trains on the patches of `pairs` (one or more batches, concatenated in order).
+pub fn fit(pairs: &[PathBuf], out: &Path, o: &FitOptions) -> Result<FitSummary, RunError> {
     let clock = Instant::now();
     if o.epochs == 0 || o.batch == 0 {
         return Err(RunError::Usage(
@@ -505,7 +506,8 @@ pub fn fit(pairs: &Path, out: &Path, o: &FitOptions) -> Result<FitSummary, RunEr
             "--gamma, --mu and --nu must be finite numbers >= 0".into(),
         ));
     }
-    let pb = read_patch_batch(pairs)?;
+    let pb = crate::io::patches::read_patch_batches(pairs)?;
+    let pairs = pairs.first().expect("a batch was read").as_path();
     check_batch(pairs, &pb, None)?;
     let resume = o.resume && out.join(MODEL_JSON).is_file();
     let mut model = if resume {
@@ -730,6 +732,10 @@ pub struct RunOptions {
     pub part: bool,
     /// Patches per network call.
     pub batch: usize,
+    /// Sweeps of [`crate::points::confine::relax`] per output frame (0: none).
+    pub relax_iters: usize,
+    /// Its distance in output spacings.
+    pub relax_dist: f32,
     pub vtk: bool,
     pub ply: Option<crate::io::ply::PlyEncoding>,
 }
@@ -747,6 +753,9 @@ pub struct RunSummary {
     /// Output points that left the tank or entered an obstacle (meta.json's domain and
     /// `scene.obstacles`) and were projected back, half an output spacing inside.
     pub projected: usize,
+    /// Output points the relaxation moved apart from a neighbour closer than `relax_dist`
+    /// output spacings (summed over frames).
+    pub relaxed: usize,
     pub truncated_patches: usize,
     pub seconds: f64,
     /// Of which: the network.
@@ -990,6 +999,7 @@ fn run_dim<const D: usize>(
         0.5 * up.spacing as f32,
     )
     .map_err(|e| IoError::format(&seq.dir().join("meta.json"), e))?;
+    let relax_dist = o.relax_dist * up.spacing as f32;
     let mut writer = if o.part {
         let total = read
             .as_ref()
@@ -1005,6 +1015,7 @@ fn run_dim<const D: usize>(
     let (mut n_in, mut n_out, mut patches, mut passed, mut truncated) = (0, 0, 0usize, 0, 0);
     let mut generated = 0usize;
     let mut projected = 0usize;
+    let mut relaxed = 0usize;
     let mut net_time = 0.0;
     for (k, &fi) in frames.iter().enumerate() {
         let fr = read_tracked::<D>(seq, fi)?;
@@ -1099,6 +1110,7 @@ fn run_dim<const D: usize>(
             .par_iter_mut()
             .map(|p| confine.project(p) as usize)
             .sum::<usize>();
+        relaxed += relax(&mut pos, relax_dist, o.relax_iters, &confine).moved;
         n_in += fr.pos.len();
         n_out += pos.len();
         let parts = Particles {
@@ -1120,6 +1132,7 @@ fn run_dim<const D: usize>(
         mean_patches: patches as f64 / frames.len().max(1) as f64,
         passed_through: passed,
         projected,
+        relaxed,
         truncated_patches: truncated,
         seconds: clock.elapsed().as_secs_f64(),
         network_seconds: net_time,
