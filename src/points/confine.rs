@@ -150,13 +150,6 @@ pub fn clumped_fraction<const D: usize>(pos: &[[f32; D]], dist: f32) -> f64 {
     n as f64 / pos.len() as f64
 }
 
-/// What [`relax`] did.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Relaxed {
-    /// Points that had a neighbour closer than the distance in some sweep (and so moved).
-    pub moved: usize,
-}
-
 /// Separates points closer than `dist` to each other: `iters` Jacobi sweeps in which every point
 /// of a pair at distance d < dist moves (dist − d)/4 away from the other (half the deficit shared
 /// by the two, halved again so that a point with several close neighbours does not overshoot),
@@ -166,16 +159,16 @@ pub struct Relaxed {
 /// moving smoothly (no point jumps), unlike a rejection or a re-sampling would make them. Pairs
 /// at one position separate along an axis picked from their indices. Deterministic for any
 /// thread count (each point sums its neighbours in the cell grid's fixed order). Returns how
-/// many points moved.
+/// many points moved (had a neighbour closer than `dist` in some sweep).
 pub fn relax<const D: usize>(
     pos: &mut [[f32; D]],
     dist: f32,
     iters: usize,
     confine: &Confinement<D>,
-) -> Relaxed {
+) -> usize {
     use rayon::prelude::*;
     if pos.len() < 2 || !(dist > 0.0) || iters == 0 {
-        return Relaxed::default();
+        return 0;
     }
     let mut moved = vec![false; pos.len()];
     let mut grid = crate::spatial::CellGrid::<D>::new(dist);
@@ -227,9 +220,7 @@ pub fn relax<const D: usize>(
             break;
         }
     }
-    Relaxed {
-        moved: moved.iter().filter(|&&m| m).count(),
-    }
+    moved.iter().filter(|&&m| m).count()
 }
 
 #[cfg(test)]
@@ -329,8 +320,7 @@ mod tests {
         // so the deficit after n sweeps is 0.9 / 2^n, the midpoint fixed
         for n in [1usize, 3, 6] {
             let mut pos = vec![[0.3f32, 0.2, 0.1], [0.4, 0.2, 0.1]];
-            let r = relax(&mut pos, 1.0, n, &open_box());
-            assert_eq!(r.moved, 2);
+            assert_eq!(relax(&mut pos, 1.0, n, &open_box()), 2);
             let d = pos[1][0] - pos[0][0];
             let want = 1.0 - 0.9 / (1u32 << n) as f32;
             assert!((d - want).abs() < 1e-5, "{n} sweeps: {d} vs {want}");
@@ -354,7 +344,7 @@ mod tests {
             .map(|i| [(i % 5) as f32, (i / 5 % 5) as f32, (i / 25) as f32])
             .collect();
         let mut pos = lattice.clone();
-        assert_eq!(relax(&mut pos, 0.99, 10, &open_box()).moved, 0);
+        assert_eq!(relax(&mut pos, 0.99, 10, &open_box()), 0);
         assert_eq!(pos, lattice);
         // a random cloud, clumped, in a tank with a step: after relaxing none is closer than a
         // quarter of dist to another and every point is inside
@@ -379,8 +369,8 @@ mod tests {
         let dist = 0.018;
         let before = clumped_fraction(&pos, 0.25 * dist);
         assert!(before > 0.01, "{before}");
-        let r = relax(&mut pos, dist, 10, &c);
-        assert!(r.moved > 100, "{r:?}");
+        let moved = relax(&mut pos, dist, 10, &c);
+        assert!(moved > 100, "{moved}");
         assert!(pos.iter().all(|p| c.contains(p)));
         assert_eq!(clumped_fraction(&pos, 0.25 * dist), 0.0);
         // the same for any thread count

@@ -1110,7 +1110,7 @@ fn run_dim<const D: usize>(
             .par_iter_mut()
             .map(|p| confine.project(p) as usize)
             .sum::<usize>();
-        relaxed += relax(&mut pos, relax_dist, o.relax_iters, &confine).moved;
+        relaxed += relax(&mut pos, relax_dist, o.relax_iters, &confine);
         n_in += fr.pos.len();
         n_out += pos.len();
         let parts = Particles {
