@@ -1,20 +1,119 @@
 #!/usr/bin/env python3
-"""sdf-from-particles at the issue's size: a 3D frame of ~270k particles to a 256^3 SDF.
+"""sdf-from-particles against splashsurf, side by side, on particle sets with a known surface.
 
-  python3 scripts/bench_sdf.py FRAME.npz [SDF_BINARY] [SPLASHSURF_BINARY]
+  python3 scripts/bench_sdf.py [--tool BIN] [--splashsurf BIN] [--rounds N] [--frame FRAME.npz]
+                               [--sets sphere,box,frame] [--extra "ARGS"]
 
-Times (wall, peak RSS via /usr/bin/time) our SDF alone and with --mesh on top, the same frame
-through splashsurf's reconstruction when its binary is given (the reference a user would pick
-instead), and measures accuracy on a jittered-lattice sphere of about the same particle count:
-mean and max |phi| at points on the true sphere, in grid cells. Prints Markdown for BENCHMARKS.md.
+Sets (written here, spacing h = 0.025 on a cubic lattice, particles at cell centres):
+  sphere  the lattice points with |x| < 1: 268,083 particles; the true surface is the sphere
+          of the set's volume, R = (3 N h^3 / 4 pi)^(1/3)
+  box     40 x 28 x 28 lattice points (31,360): the true surface is the lattice's cells' box,
+          half a spacing beyond the outer centres (sharp edges and corners)
+  frame   a liquid frame given with --frame (timing only: no analytic surface)
+
+Both tools mesh at a cell of h/4: ours `--dx h/4 --spacing h --mesh out.ply`, splashsurf
+`reconstruct -r=h/2 -l=2.0 -c=0.5 -t=0.6` (its documented defaults for a particle radius of h/2).
+The runs alternate (ours, splashsurf, ours, ...) for --rounds rounds; the table gives medians of
+wall time and peak RSS (/usr/bin/time) and the ratio ours / splashsurf. Accuracy: each mesh's
+vertices' distance to the true surface (rms, max, in h) and the enclosed volume's error.
+Prints Markdown for BENCHMARKS.md.
 """
-import os, subprocess, sys, tempfile, time
+import argparse, os, shlex, statistics, struct, subprocess, sys, tempfile, time
 import numpy as np
 
-frame = sys.argv[1]
-tool = sys.argv[2] if len(sys.argv) > 2 else "target/release/sdf-from-particles"
-splash = sys.argv[3] if len(sys.argv) > 3 else None
+ap = argparse.ArgumentParser()
+ap.add_argument("--tool", default=os.path.join(os.environ.get("CARGO_TARGET_DIR", "target"), "release", "sdf-from-particles"))
+ap.add_argument("--splashsurf", default=None)
+ap.add_argument("--rounds", type=int, default=3)
+ap.add_argument("--frame", default=None)
+ap.add_argument("--sets", default="sphere,box")
+ap.add_argument("--extra", default="", help="more arguments for sdf-from-particles")
+args = ap.parse_args()
 tmp = tempfile.mkdtemp()
+H = 0.025
+
+
+def lattice(n):
+    g = [(np.arange(k) + 0.5) * H for k in n]
+    X = np.meshgrid(*g, indexing="ij")
+    return np.stack([x.ravel() for x in X], 1)
+
+
+def make_sets():
+    sets = {}
+    if "sphere" in args.sets:
+        k = int(np.ceil(1.0 / H)) + 1
+        P = lattice([2 * k] * 3) - k * H
+        P = P[np.linalg.norm(P, axis=1) < 1.0]
+        R = (3 * len(P) * H ** 3 / (4 * np.pi)) ** (1 / 3)
+        sets["sphere"] = (P, lambda v: np.abs(np.linalg.norm(v, axis=1) - R), 4 / 3 * np.pi * R ** 3)
+    if "box" in args.sets:
+        n = (40, 28, 28)
+        P = lattice(n)
+        hi = np.array(n) * H
+
+        def box_dist(v):
+            # unsigned distance to the surface of the box [0, hi]
+            q = np.abs(v - hi / 2) - hi / 2
+            out = np.linalg.norm(np.maximum(q, 0), axis=1)
+            inside = np.minimum(q.max(1), 0)
+            return np.abs(out + inside)
+
+        sets["box"] = (P, box_dist, float(np.prod(hi)))
+    if "frame" in args.sets and args.frame:
+        sets["frame"] = (np.load(args.frame)["pos"].astype(np.float64), None, None)
+    return sets
+
+
+def write_npz(path, P):
+    np.savez(path, pos=P.astype(np.float32))
+
+
+def write_ply_points(path, P):
+    with open(path, "wb") as f:
+        f.write(f"ply\nformat binary_little_endian 1.0\nelement vertex {len(P)}\nproperty float x\nproperty float y\nproperty float z\nend_header\n".encode())
+        f.write(P.astype("<f4").tobytes())
+
+
+def read_mesh_ply(path):
+    """Vertices and triangles of a binary little-endian PLY (float xyz, uchar/int face lists)."""
+    data = open(path, "rb").read()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    header = data[:end].decode().splitlines()
+    nv = nf = 0
+    vprops, fmt_list = [], None
+    cur = None
+    for line in header:
+        w = line.split()
+        if w[:1] == ["element"]:
+            cur = w[1]
+            if cur == "vertex":
+                nv = int(w[2])
+            elif cur == "face":
+                nf = int(w[2])
+        elif w[:1] == ["property"] and cur == "vertex":
+            vprops.append(w[1])
+        elif w[:2] == ["property", "list"] and cur == "face":
+            fmt_list = (w[2], w[3])
+    sizes = {"float": 4, "float32": 4, "double": 8, "float64": 8, "uchar": 1, "uint8": 1, "int": 4, "int32": 4, "uint": 4, "uint32": 4}
+    vstride = sum(sizes[p] for p in vprops)
+    assert all(p in ("float", "float32") for p in vprops[:3])
+    V = np.frombuffer(data, dtype=np.uint8, count=nv * vstride, offset=end).reshape(nv, vstride)
+    V = V[:, :12].copy().view("<f4").reshape(nv, 3).astype(np.float64)
+    off = end + nv * vstride
+    cs, isz = sizes[fmt_list[0]], sizes[fmt_list[1]]
+    it = {1: "<u1", 4: "<i4"}[isz]
+    F = []
+    rec = cs + 3 * isz
+    raw = np.frombuffer(data, dtype=np.uint8, count=nf * rec, offset=off).reshape(nf, rec)
+    assert (raw[:, 0] == 3).all(), "triangles only"
+    F = raw[:, cs:].copy().view(it).reshape(nf, 3).astype(np.int64)
+    return V, F
+
+
+def volume(V, F):
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
 def timed(cmd):
@@ -22,68 +121,54 @@ def timed(cmd):
     r = subprocess.run(["/usr/bin/time", "-f", "%M"] + cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t
     if r.returncode != 0:
-        sys.exit(f"failed: {' '.join(cmd)}\n{r.stderr}")
-    rss_mb = int(r.stderr.strip().splitlines()[-1]) / 1024
-    return wall, rss_mb
+        sys.exit(f"failed: {shlex.join(cmd)}\n{r.stderr}")
+    return wall, int(r.stderr.strip().splitlines()[-1]) / 1024
 
 
-n = len(np.load(frame)["pos"])
-rows = []
-w, m = timed([tool, frame, "-o", f"{tmp}/a.npz", "--res", "256", "-q"])
-rows.append(("sdf-from-particles (level set + redistancing)", w, m))
-w2, m2 = timed([tool, frame, "-o", f"{tmp}/b.npz", "--res", "256", "--mesh", f"{tmp}/b.ply", "-q"])
-rows.append(("sdf-from-particles + --mesh (surface nets)", w2, m2))
-dims = np.load(f"{tmp}/a.npz")["values"].shape
-# the same frame on a full 257^3 cube around it
-pos0 = np.load(frame)["pos"]
-c0, half = (pos0.min(0) + pos0.max(0)) / 2, (pos0.max(0) - pos0.min(0)).max() / 2 * 1.02
-cube_bounds = ",".join(str(v) for v in list(c0 - half) + list(c0 + half))
-w4, m4 = timed([tool, frame, "-o", f"{tmp}/c.npz", "--res", "256", "--bounds", cube_bounds, "-q"])
-rows.append(("sdf-from-particles on the full 257³ cube", w4, m4))
-w5, m5 = timed([tool, frame, "-o", f"{tmp}/c.npz", "--res", "256", "--bounds", cube_bounds, "--mesh", f"{tmp}/c.ply", "-q"])
-rows.append(("sdf-from-particles on the full 257³ cube + --mesh", w5, m5))
-if splash:
-    pos = np.load(frame)["pos"]
-    # particle radius from the frame's spacing (median nearest neighbour ~ 2r)
-    from scipy.spatial import cKDTree
-    d, _ = cKDTree(pos).query(pos[:: max(1, len(pos) // 2000)], k=2)
-    r = float(np.median(d[:, 1])) / 2
-    lo, hi = pos.min(0), pos.max(0)
-    cube = float((hi - lo).max()) / 256
-    with open(f"{tmp}/p.ply", "wb") as f:
-        f.write(f"ply\nformat binary_little_endian 1.0\nelement vertex {len(pos)}\nproperty float x\nproperty float y\nproperty float z\nend_header\n".encode())
-        f.write(pos.astype("<f4").tobytes())
-    w3, m3 = timed([splash, "reconstruct", f"{tmp}/p.ply", "-o", f"{tmp}/s.vtk", "-r", str(r), "-l", "2.0", "-c", str(cube / r), "-t", "0.6"])
-    rows.append((f"splashsurf reconstruct (reference; r = {r:.4f}, cube = {cube:.4f})", w3, m3))
+def accuracy(mesh, dist, vol):
+    V, F = mesh
+    if dist is None:
+        return len(V), len(F), None, None, None
+    d = dist(V) / H
+    return len(V), len(F), float(np.sqrt((d ** 2).mean())), float(d.max()), abs(volume(V, F)) / vol - 1.0
 
-# sphere accuracy at the same grid resolution
-s = 0.0155
-R = (3 * n * s ** 3 / (4 * np.pi)) ** (1 / 3)
-k = int(np.ceil(R / s)) + 1
-g = (np.arange(-k, k + 1) + 0.5) * s
-X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
-P = np.stack([X.ravel(), Y.ravel(), Z.ravel()], 1)
-P = P[np.linalg.norm(P, axis=1) < R]
-P = P + 0.1 * s * (np.random.default_rng(0).random(P.shape) - 0.5)
-np.savez(f"{tmp}/sphere.npz", pos=P.astype(np.float32))
-box = 1.15 * R
-subprocess.run([tool, f"{tmp}/sphere.npz", "-o", f"{tmp}/sph.npz", "--res", "256", "--bounds",
-                ",".join(str(v) for v in [-box] * 3 + [box] * 3), "-q"], check=True)
-z = np.load(f"{tmp}/sph.npz")
-v, o, h = z["values"], z["origin"], z["spacing"]
-from scipy.interpolate import RegularGridInterpolator
-ax = [o[a] + h[a] * np.arange(v.shape[2 - a]) for a in range(3)]
-f = RegularGridInterpolator((ax[2], ax[1], ax[0]), v)
-u = np.random.default_rng(1).normal(size=(20000, 3))
-u = R * u / np.linalg.norm(u, axis=1, keepdims=True)
-phi = np.abs(f(u[:, ::-1])) / h[0]
 
-print(f"{n} particles, grid {dims[::-1]} nodes, {os.cpu_count()} cores")
+sets = make_sets()
+cell = H / 4
+print(f"{os.cpu_count()} cores; cell {cell} (h/4), {args.rounds} alternated rounds; medians")
 print()
-print("| run | wall s | peak RSS MB |")
-print("|---|---|---|")
-for name, w, m in rows:
-    print(f"| {name} | {w:.2f} | {m:.0f} |")
-print()
-print(f"Sphere test ({len(P)} particles, R = {R:.3f}, grid 256 cells across 2.3 R): "
-      f"|phi| on the true sphere mean {phi.mean():.3f} cells, max {phi.max():.3f} cells")
+print("| set | particles | tool | wall s | peak RSS MiB | vertices | triangles | rms dist (h) | max dist (h) | volume error |")
+print("|---|---|---|---|---|---|---|---|---|---|")
+ratios = []
+for name, (P, dist, vol) in sets.items():
+    npz, ply = f"{tmp}/{name}.npz", f"{tmp}/{name}.ply"
+    write_npz(npz, P)
+    write_ply_points(ply, P)
+    ours_cmd = [args.tool, npz, "-o", f"{tmp}/{name}-sdf.npz", "--dx", str(cell), "--spacing", str(H),
+                "--mesh", f"{tmp}/{name}-ours.ply", "-q"] + shlex.split(args.extra)
+    theirs_cmd = None
+    if args.splashsurf:
+        theirs_cmd = [args.splashsurf, "reconstruct", ply, "-o", f"{tmp}/{name}-splash.ply",
+                      f"-r={H / 2}", "-l=2.0", "-c=0.5", "-t=0.6", "-q"]
+    ours, theirs = [], []
+    for _ in range(args.rounds):
+        ours.append(timed(ours_cmd))
+        if theirs_cmd:
+            theirs.append(timed(theirs_cmd))
+    rows = [("sdf-from-particles", ours, accuracy(read_mesh_ply(f"{tmp}/{name}-ours.ply"), dist, vol))]
+    if theirs:
+        rows.append(("splashsurf 0.14.1", theirs, accuracy(read_mesh_ply(f"{tmp}/{name}-splash.ply"), dist, vol)))
+    for tool, runs, (nv, nf, rms, mx, verr) in rows:
+        w = statistics.median(r[0] for r in runs)
+        m = statistics.median(r[1] for r in runs)
+        acc = "| – | – | –" if rms is None else f"| {rms:.3f} | {mx:.3f} | {100 * verr:+.2f}%"
+        print(f"| {name} | {len(P)} | {tool} | {w:.2f} | {m:.0f} | {nv} | {nf} {acc} |")
+    if theirs:
+        ratios.append((name, statistics.median(r[0] for r in ours) / statistics.median(r[0] for r in theirs),
+                       statistics.median(r[1] for r in ours) / statistics.median(r[1] for r in theirs)))
+if ratios:
+    print()
+    print("| set | wall ours / splashsurf | memory ours / splashsurf |")
+    print("|---|---|---|")
+    for name, rw, rm in ratios:
+        print(f"| {name} | {rw:.2f} | {rm:.2f} |")

@@ -41,6 +41,12 @@ struct Args {
     /// Clamp distances to ±W (world units).
     #[arg(long, value_name = "W", help_heading = "Grid")]
     band: Option<f64>,
+    /// Store only a narrow band of 4 cells around the surface, in blocks of 4^D nodes (single
+    /// frames; docs/FORMATS.md "Sparse grid"): the level set is evaluated only where the
+    /// surface can be, so time and memory follow the surface's area, not the grid's volume.
+    /// Nodes beyond the band hold ±4 cells (or ±W with a smaller --band).
+    #[arg(long, help_heading = "Grid", conflicts_with_all = ["stack", "supersample"])]
+    sparse: bool,
     /// Compute at K times the resolution and down-sample with a tent filter.
     #[arg(long, value_name = "K", default_value_t = 1, help_heading = "Grid")]
     supersample: usize,
@@ -92,7 +98,8 @@ const EXAMPLES: &str = "Examples:
   sdf-from-particles runs/drop -o sdfs/drop              # a sequence: one grid per frame
   sdf-from-particles runs/drop --stack -o drop4d.npz     # one space-time grid
   sdf-from-particles runs/sweep --stack --res 40 --res-t 40 -o sdfs   # every run of a sweep
-  sdf-from-particles frame.npz -o sdf.npz --mesh surface.ply";
+  sdf-from-particles frame.npz -o sdf.npz --mesh surface.ply
+  sdf-from-particles frame.npz -o band.npz --sparse --dx 0.005 --mesh surface.ply   # narrow band";
 
 fn run(args: Args) -> anyhow::Result<()> {
     cli::setup(TOOL, &args.common)?;
@@ -129,6 +136,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         kernel_radius: args.kernel_radius,
         band: args.band,
         supersample: args.supersample,
+        sparse: args.sparse,
         stack: args.stack,
         frames: args.frames.unwrap_or((0, None, 1)),
         res_t: args.res_t,

@@ -6,6 +6,8 @@
 //! NPZ contract's C-order `values` array of shape `[n_{D-1}, …, n_0]` (or `[…, n_0, C]`) and
 //! VTK ImageData's point order. Node `(i_0, …)` sits at `origin + i·spacing` (world units).
 
+pub mod sparse;
+
 use rayon::prelude::*;
 
 /// Why a grid could not be built.

@@ -5,6 +5,7 @@
 
 use super::npy::{check_shape, NpzIn, NpzOut};
 use super::{IoError, Result};
+use crate::grid::sparse::{SparseGrid, BLOCK};
 use crate::grid::{AnyGrid, Grid};
 use ndarray::{Array1, ArrayD, IxDyn};
 use std::path::{Path, PathBuf};
@@ -23,6 +24,25 @@ pub struct GridFile {
 /// Reads a grid NPZ, checking that `values`, `origin` and `spacing` agree.
 pub fn read_grid(path: &Path) -> Result<GridFile> {
     let z = NpzIn::open(path)?;
+    if z.has("block_values") {
+        // a narrow-band file: densified, ±background beyond the band
+        let alpha = read_alpha(path)?;
+        let grid = match read_sparse(&z)? {
+            AnySparse::D2(g) => AnyGrid::D2(
+                g.to_dense()
+                    .map_err(|e| IoError::format(path, e.to_string()))?,
+            ),
+            AnySparse::D3(g) => AnyGrid::D3(
+                g.to_dense()
+                    .map_err(|e| IoError::format(path, e.to_string()))?,
+            ),
+        };
+        return Ok(GridFile {
+            grid,
+            alpha,
+            time_axis: false,
+        });
+    }
     let origin = z.read_f64_finite("origin")?;
     check_shape(
         path,
@@ -116,6 +136,179 @@ pub fn read_alpha(path: &Path) -> Result<Option<Vec<f64>>> {
     let a = z.read_f64_finite("alpha")?;
     check_shape(path, "alpha", a.shape(), &[None], "[N_alpha]")?;
     Ok(Some(super::npy::into_flat(a)))
+}
+
+/// A block-sparse grid of either dimension.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AnySparse {
+    D2(SparseGrid<2>),
+    D3(SparseGrid<3>),
+}
+
+/// Reads a block-sparse grid NPZ (docs/FORMATS.md, "Sparse grid").
+pub fn read_sparse_grid(path: &Path) -> Result<AnySparse> {
+    read_sparse(&NpzIn::open(path)?)
+}
+
+fn read_sparse(z: &NpzIn) -> Result<AnySparse> {
+    let path = z.path().to_path_buf();
+    let origin = super::npy::into_flat(z.read_f64_finite("origin")?);
+    let d = origin.len();
+    if !(2..=3).contains(&d) {
+        return Err(IoError::format(
+            &path,
+            format!("a sparse grid is 2D or 3D, 'origin' has {d} entries"),
+        ));
+    }
+    let spacing = super::npy::into_flat(z.read_f64_finite("spacing")?);
+    let dims = super::npy::into_flat(z.read_i64("dims")?);
+    let block = super::npy::into_flat(z.read_i64("block_size")?);
+    if block != [BLOCK as i64] {
+        return Err(IoError::format(
+            &path,
+            format!("block_size {block:?}: this build reads blocks of {BLOCK}"),
+        ));
+    }
+    if spacing.len() != d || dims.len() != d || spacing.iter().any(|&s| s != spacing[0]) {
+        return Err(IoError::format(
+            &path,
+            format!("'spacing' and 'dims' need {d} entries, the spacings equal"),
+        ));
+    }
+    if dims.iter().any(|&n| n < 1 || n > 1 << 24) {
+        return Err(IoError::format(
+            &path,
+            format!("'dims' {dims:?} out of range"),
+        ));
+    }
+    let background = super::npy::into_flat(z.read_f32_finite("background")?);
+    let [background] = background[..] else {
+        return Err(IoError::format(&path, "'background' needs one entry"));
+    };
+    let coords = z.read_i64("block_coords")?;
+    let values = z.read_f32_finite("block_values")?;
+    let sign = z.read_i32("block_sign")?;
+    let m = coords.shape().first().copied().unwrap_or(0);
+    check_shape(
+        &path,
+        "block_coords",
+        coords.shape(),
+        &[Some(m), Some(d)],
+        &format!("[M, {d}]"),
+    )?;
+    let bshape: Vec<Option<usize>> = std::iter::once(Some(m))
+        .chain((0..d).map(|_| Some(BLOCK)))
+        .collect();
+    check_shape(
+        &path,
+        "block_values",
+        values.shape(),
+        &bshape,
+        &format!("[M{}]", ", 4".repeat(d)),
+    )?;
+    let bdims: Vec<usize> = dims.iter().map(|&n| (n as usize).div_ceil(BLOCK)).collect();
+    let sshape: Vec<Option<usize>> = bdims.iter().rev().map(|&n| Some(n)).collect();
+    check_shape(
+        &path,
+        "block_sign",
+        sign.shape(),
+        &sshape,
+        "[blocks along z?, y, x]",
+    )?;
+    let coords = super::npy::into_flat(coords);
+    if coords.iter().any(|&c| c < 0) {
+        return Err(IoError::format(&path, "negative block coordinate"));
+    }
+    let inside: Vec<bool> = sign.iter().map(|&s| s < 0).collect();
+    let values = super::npy::into_flat(values);
+    fn build<const D: usize>(
+        path: &Path,
+        origin: &[f64],
+        h: f64,
+        dims: &[i64],
+        coords: &[i64],
+        values: Vec<f32>,
+        inside: Vec<bool>,
+        background: f32,
+    ) -> Result<SparseGrid<D>> {
+        let c = coords
+            .chunks(D)
+            .map(|c| std::array::from_fn(|a| c[a] as usize))
+            .collect();
+        SparseGrid::from_parts(
+            origin.try_into().unwrap(),
+            h,
+            std::array::from_fn(|a| dims[a] as usize),
+            c,
+            values,
+            inside,
+            background,
+        )
+        .map_err(|e| IoError::format(path, e))
+    }
+    Ok(if d == 2 {
+        AnySparse::D2(build::<2>(
+            &path, &origin, spacing[0], &dims, &coords, values, inside, background,
+        )?)
+    } else {
+        AnySparse::D3(build::<3>(
+            &path, &origin, spacing[0], &dims, &coords, values, inside, background,
+        )?)
+    })
+}
+
+/// Writes a block-sparse grid NPZ atomically (docs/FORMATS.md, "Sparse grid").
+pub fn write_sparse_grid<const D: usize>(
+    path: &Path,
+    g: &SparseGrid<D>,
+    alpha: Option<&[f64]>,
+) -> Result<()> {
+    let m = g.num_blocks();
+    let mut shape = vec![m];
+    shape.extend([BLOCK; D]);
+    let values = ArrayD::from_shape_vec(IxDyn(&shape), g.values().to_vec()).expect("block layout");
+    let coords = ndarray::Array2::from_shape_vec(
+        (m, D),
+        g.coords()
+            .iter()
+            .flat_map(|c| c.map(|x| x as i64))
+            .collect(),
+    )
+    .expect("coordinate layout");
+    let bshape: Vec<usize> = g.block_dims().iter().rev().copied().collect();
+    let stored: std::collections::HashSet<&[usize; D]> = g.coords().iter().collect();
+    let bd = g.block_dims();
+    let sign: Vec<i32> = g
+        .block_inside()
+        .iter()
+        .enumerate()
+        .map(|(b, &inside)| {
+            if stored.contains(&crate::grid::sparse::unlinear(b, bd)) {
+                0
+            } else if inside {
+                -1
+            } else {
+                1
+            }
+        })
+        .collect();
+    let sign = ArrayD::from_shape_vec(IxDyn(&bshape), sign).expect("block grid layout");
+    let mut z = NpzOut::create(path, false)?;
+    z.add_f32("block_values", &values)?;
+    z.add_i64("block_coords", &coords)?;
+    z.add_i32("block_sign", &sign)?;
+    z.add_f64("origin", &Array1::from(g.origin().to_vec()))?;
+    z.add_f64("spacing", &Array1::from(vec![g.cell(); D]))?;
+    z.add_i64(
+        "dims",
+        &Array1::from(g.dims().iter().map(|&n| n as i64).collect::<Vec<_>>()),
+    )?;
+    z.add_i64("block_size", &Array1::from(vec![BLOCK as i64]))?;
+    z.add_f32("background", &Array1::from(vec![g.background()]))?;
+    if let Some(a) = alpha {
+        z.add_f64("alpha", &Array1::from(a.to_vec()))?;
+    }
+    z.finish()
 }
 
 /// Writes a grid NPZ atomically.

@@ -3,6 +3,7 @@
 //! edge crossings; one quad (3D, as two triangles) or one segment (2D) per grid edge with a sign
 //! change, joining the cells around it. The result is watertight and needs no case tables.
 
+use super::NodeField;
 use crate::grid::Grid;
 use rayon::prelude::*;
 
@@ -10,25 +11,27 @@ pub use crate::mesh::{Mesh, Surfaces};
 
 /// Extracts the zero level set of a 2D or 3D scalar grid.
 pub fn zero_level_set<const D: usize>(phi: &Grid<D>) -> Mesh {
+    surface_nets(phi)
+}
+
+/// Surface nets over any node field, dense or block-sparse: cells are visited through the slot
+/// of their lowest corner, so a sparse field only visits its stored blocks.
+pub fn surface_nets<const D: usize, F: NodeField<D>>(phi: &F) -> Mesh {
     assert!(D == 2 || D == 3, "surface nets for 2D and 3D grids");
     let dims = phi.dims();
     let h = phi.spacing();
     let o = phi.origin();
-    let inside = |idx: [usize; D]| phi.get(idx, 0) < 0.0;
-    // cells are indexed by their lowest corner
-    let ncell: [usize; D] = std::array::from_fn(|a| dims[a].saturating_sub(1));
-    let total: usize = ncell.iter().product();
-    // one vertex per crossed cell, in parallel (cells whose corners agree in sign are skipped
-    // after the sign test); rayon's collect keeps the cell order, so the output is deterministic
-    let found: Vec<(usize, [f32; 3])> = (0..total)
+    let inside = |idx: [usize; D]| phi.value(idx) < 0.0;
+    // one vertex per crossed cell (indexed by its lowest corner's slot), in parallel (cells whose
+    // corners agree in sign are skipped after the sign test); rayon's collect keeps the slot
+    // order, so the output is deterministic
+    let found: Vec<(usize, [f32; 3])> = (0..phi.num_slots())
         .into_par_iter()
-        .filter_map(|lin| {
-            let mut l = lin;
-            let c: [usize; D] = std::array::from_fn(|a| {
-                let v = l % ncell[a];
-                l /= ncell[a];
-                v
-            });
+        .filter_map(|slot| {
+            let c = phi.node_of_slot(slot)?;
+            if (0..D).any(|a| c[a] + 1 >= dims[a]) {
+                return None;
+            }
             let corner_idx = |corner: usize| -> [usize; D] {
                 std::array::from_fn(|b| c[b] + ((corner >> b) & 1))
             };
@@ -47,7 +50,7 @@ pub fn zero_level_set<const D: usize>(phi: &Grid<D>) -> Mesh {
                     }
                     let mut p1 = p0;
                     p1[a] += 1;
-                    let (f0, f1) = (phi.get(p0, 0), phi.get(p1, 0));
+                    let (f0, f1) = (phi.value(p0), phi.value(p1));
                     if (f0 < 0.0) != (f1 < 0.0) {
                         let t = (f0 / (f0 - f1)) as f64;
                         for b in 0..D {
@@ -64,22 +67,22 @@ pub fn zero_level_set<const D: usize>(phi: &Grid<D>) -> Mesh {
                     0.0
                 }
             });
-            Some((phi.linear(c), v))
+            Some((slot, v))
         })
         .collect();
-    // vertex id per cell (u32::MAX: none), indexed like the grid's nodes by the lowest corner
-    let mut vertex_of: Vec<u32> = vec![u32::MAX; phi.num_nodes()];
+    // vertex id per cell (u32::MAX: none), indexed by the slot of the lowest corner
+    let mut vertex_of: Vec<u32> = vec![u32::MAX; phi.num_slots()];
     let mut vertices = Vec::with_capacity(found.len());
     for (k, (cell, v)) in found.into_iter().enumerate() {
         vertex_of[cell] = k as u32;
         vertices.push(v);
     }
     // every grid edge with a sign change whose surrounding cells all exist, in parallel
-    let quads: Vec<[[u32; 3]; 2]> = (0..phi.num_nodes() * D)
+    let quads: Vec<[[u32; 3]; 2]> = (0..phi.num_slots() * D)
         .into_par_iter()
         .filter_map(|e| {
-            let (lin, a) = (e / D, e % D);
-            let p0 = phi.unlinear(lin);
+            let (slot, a) = (e / D, e % D);
+            let p0 = phi.node_of_slot(slot)?;
             if p0[a] + 1 >= dims[a] {
                 return None;
             }
@@ -107,7 +110,7 @@ pub fn zero_level_set<const D: usize>(phi: &Grid<D>) -> Mesh {
                 if D == 3 {
                     c[others[1]] = p0[others[1]] - 1 + d2;
                 }
-                vertex_of[phi.linear(c)]
+                phi.slot_of(c).map_or(u32::MAX, |s| vertex_of[s])
             };
             let mut ids = if D == 2 {
                 [cell(0, 0), cell(1, 0), 0, 0]

@@ -6,6 +6,7 @@
 
 pub mod mesh;
 pub mod run;
+pub mod sparse;
 
 use crate::grid::{Grid, GridError};
 use crate::spatial::CellGrid;
@@ -111,6 +112,13 @@ fn zb_kernel(d2_over_r2: f32) -> f32 {
     }
 }
 
+/// Whether a coarse cell of diagonal `diag` may be settled as outside when no particle is within
+/// R of any of its corners: every point of it is then at least R − diag from the particles,
+/// which keeps the level set positive when that is at least 1.5 r̄.
+fn zb_kernel_radius_ok(diag: f64, rk: f32, rbar: f32) -> bool {
+    diag <= rk as f64 - 1.5 * rbar as f64
+}
+
 /// The particle radius r̄ that puts the zero level set of a flat, lattice-sampled liquid at its
 /// volume boundary (half a spacing beyond the outermost particle centres): the weighted mean x̄
 /// lies inside the last layer, so r̄ = |x − x̄| for nodes on that boundary, averaged over lateral
@@ -154,6 +162,55 @@ pub fn calibrated_radius<const D: usize>(s: f64, kernel_radius: f64) -> f64 {
     total / offsets.len() as f64
 }
 
+/// Evaluates the Zhu & Bridson particle level set at single points: φ(x) = |x − x̄(x)| − r̄, where
+/// x̄ is the k-weighted mean of the particles within R; +R where no particle is within R.
+pub struct LevelSet<'a, const D: usize> {
+    pos: &'a [[f32; D]],
+    cells: CellGrid<D>,
+    /// Kernel radius R (world units).
+    pub rk: f32,
+    /// Particle radius r̄ (world units).
+    pub rbar: f32,
+    inv_r2: f32,
+}
+
+impl<'a, const D: usize> LevelSet<'a, D> {
+    pub fn new(pos: &'a [[f32; D]], prm: &LevelSetParams) -> Self {
+        let s = prm.spacing;
+        let rk = (prm.kernel_radius * s) as f32;
+        let rbar = (calibrated_radius::<D>(s, prm.kernel_radius) * prm.radius_scale) as f32;
+        // cells of half the kernel radius: 5^D cells around a node instead of 3^D of the radius
+        LevelSet {
+            pos,
+            cells: CellGrid::build(0.5 * rk, pos),
+            rk,
+            rbar,
+            inv_r2: 1.0 / (rk * rk),
+        }
+    }
+
+    #[inline]
+    pub fn eval(&self, x: [f32; D]) -> f32 {
+        let mut sw = 0.0f32;
+        let mut sx = [0.0f32; D];
+        let pos = self.pos;
+        self.cells.for_each_neighbor(pos, x, self.rk, |j, _, d2| {
+            let w = zb_kernel(d2 * self.inv_r2);
+            sw += w;
+            let pj = pos[j as usize];
+            for a in 0..D {
+                sx[a] += w * pj[a];
+            }
+        });
+        if sw > 0.0 {
+            let d2: f32 = (0..D).map(|a| (x[a] - sx[a] / sw).powi(2)).sum();
+            d2.sqrt() - self.rbar
+        } else {
+            self.rk
+        }
+    }
+}
+
 /// The Zhu & Bridson particle level set φ(x) = |x − x̄(x)| − r̄ on the grid, where x̄ is the
 /// k-weighted mean of the particles within R; nodes with no particle within R get +R.
 pub fn particle_level_set<const D: usize>(
@@ -164,30 +221,9 @@ pub fn particle_level_set<const D: usize>(
     if pos.is_empty() {
         return Err(SdfError::Empty);
     }
-    let s = prm.spacing;
-    let rk = (prm.kernel_radius * s) as f32;
-    let rbar = (calibrated_radius::<D>(s, prm.kernel_radius) * prm.radius_scale) as f32;
-    // cells of half the kernel radius: 5^D cells around a node instead of 3^D of the radius
-    let cells = CellGrid::build(0.5 * rk, pos);
-    let inv_r2 = 1.0 / (rk * rk);
-    let eval = |x: [f32; D]| -> f32 {
-        let mut sw = 0.0f32;
-        let mut sx = [0.0f32; D];
-        cells.for_each_neighbor(pos, x, rk, |j, _, d2| {
-            let w = zb_kernel(d2 * inv_r2);
-            sw += w;
-            let pj = pos[j as usize];
-            for a in 0..D {
-                sx[a] += w * pj[a];
-            }
-        });
-        if sw > 0.0 {
-            let d2: f32 = (0..D).map(|a| (x[a] - sx[a] / sw).powi(2)).sum();
-            d2.sqrt() - rbar
-        } else {
-            rk
-        }
-    };
+    let ls = LevelSet::new(pos, prm);
+    let (rk, rbar) = (ls.rk, ls.rbar);
+    let eval = |x: [f32; D]| ls.eval(x);
     let to32 = |p: [f64; D]| -> [f32; D] { std::array::from_fn(|a| p[a] as f32) };
     // a grid twice as coarse first: fine nodes whose coarse cell corners are all well inside
     // (φ < −0.9 r̄: the averaged position is nearly the node itself) only need the sign,
@@ -234,23 +270,93 @@ pub fn particle_level_set<const D: usize>(
     Ok(g)
 }
 
-/// Points where the linear interpolant of φ crosses zero along grid edges.
-pub fn interface_points<const D: usize>(phi: &Grid<D>) -> Vec<[f32; D]> {
+/// A scalar field on the nodes of a uniform grid, stored densely ([`Grid`]) or in blocks
+/// ([`sparse::SparseGrid`]): what interface sampling, redistancing and surface nets read.
+/// Nodes are addressed by index; the stored ones also by a slot (dense: the linear index), so
+/// that per-node work can run over the slots in parallel and in a fixed order.
+pub trait NodeField<const D: usize>: Sync {
+    fn dims(&self) -> [usize; D];
+    fn origin(&self) -> [f64; D];
+    fn spacing(&self) -> [f64; D];
+    /// The value at a node inside `dims` (a background value where nothing is stored).
+    fn value(&self, idx: [usize; D]) -> f32;
+    /// Slots are 0..num_slots().
+    fn num_slots(&self) -> usize;
+    /// The node a slot holds (None: a slot beyond the grid's last node).
+    fn node_of_slot(&self, slot: usize) -> Option<[usize; D]>;
+    /// The slot holding a node (None: not stored).
+    fn slot_of(&self, idx: [usize; D]) -> Option<usize>;
+
+    fn position(&self, idx: [usize; D]) -> [f64; D] {
+        let (o, h) = (self.origin(), self.spacing());
+        std::array::from_fn(|a| o[a] + idx[a] as f64 * h[a])
+    }
+
+    /// Central-difference gradient at a node (one-sided at the grid's border), world units.
+    fn gradient_at(&self, idx: [usize; D]) -> [f32; D] {
+        let (dims, h) = (self.dims(), self.spacing());
+        std::array::from_fn(|a| {
+            let n = dims[a];
+            if n == 1 {
+                return 0.0;
+            }
+            let (lo, hi) = (idx[a].saturating_sub(1), (idx[a] + 1).min(n - 1));
+            let mut il = idx;
+            let mut ih = idx;
+            il[a] = lo;
+            ih[a] = hi;
+            let d = self.value(ih) as f64 - self.value(il) as f64;
+            (d / ((hi - lo) as f64 * h[a])) as f32
+        })
+    }
+}
+
+impl<const D: usize> NodeField<D> for Grid<D> {
+    fn dims(&self) -> [usize; D] {
+        Grid::dims(self)
+    }
+    fn origin(&self) -> [f64; D] {
+        Grid::origin(self)
+    }
+    fn spacing(&self) -> [f64; D] {
+        Grid::spacing(self)
+    }
+    #[inline]
+    fn value(&self, idx: [usize; D]) -> f32 {
+        self.get(idx, 0)
+    }
+    fn num_slots(&self) -> usize {
+        self.num_nodes()
+    }
+    fn node_of_slot(&self, slot: usize) -> Option<[usize; D]> {
+        Some(self.unlinear(slot))
+    }
+    fn slot_of(&self, idx: [usize; D]) -> Option<usize> {
+        Some(self.linear(idx))
+    }
+    fn gradient_at(&self, idx: [usize; D]) -> [f32; D] {
+        Grid::gradient_at(self, idx, 0)
+    }
+}
+
+/// Points where the linear interpolant of φ crosses zero along grid edges, in slot order.
+pub fn interface_points<const D: usize, F: NodeField<D>>(phi: &F) -> Vec<[f32; D]> {
     let dims = phi.dims();
     let h = phi.spacing();
-    (0..phi.num_nodes())
+    (0..phi.num_slots())
         .into_par_iter()
-        .flat_map_iter(|lin| {
-            let idx = phi.unlinear(lin);
-            let a0 = phi.get(idx, 0);
-            let x = phi.position(idx);
+        .flat_map_iter(|slot| {
+            let idx = phi.node_of_slot(slot);
+            let a0 = idx.map_or(0.0, |i| phi.value(i));
+            let x = idx.map_or([0.0; D], |i| phi.position(i));
             (0..D).filter_map(move |a| {
+                let idx = idx?;
                 if idx[a] + 1 >= dims[a] {
                     return None;
                 }
                 let mut j = idx;
                 j[a] += 1;
-                let b = phi.get(j, 0);
+                let b = phi.value(j);
                 if (a0 < 0.0) == (b < 0.0) {
                     return None;
                 }
@@ -261,6 +367,134 @@ pub fn interface_points<const D: usize>(phi: &Grid<D>) -> Vec<[f32; D]> {
             })
         })
         .collect()
+}
+
+/// Unit normals ∇φ/|∇φ| at interface samples, interpolated multilinearly from the central
+/// differences at the corners of each sample's cell (no gradient grid: it would triple the
+/// memory of a 257³ run).
+pub fn interface_normals<const D: usize, F: NodeField<D>>(
+    phi: &F,
+    pts: &[[f32; D]],
+) -> Vec<[f32; D]> {
+    let (dims, o, h) = (phi.dims(), phi.origin(), phi.spacing());
+    pts.par_iter()
+        .map(|p| {
+            let u: [f64; D] = std::array::from_fn(|a| (p[a] as f64 - o[a]) / h[a]);
+            let base: [usize; D] = std::array::from_fn(|a| {
+                (u[a].floor().max(0.0) as usize).min(dims[a].saturating_sub(2))
+            });
+            let mut n = [0f32; D];
+            for corner in 0..(1usize << D) {
+                let mut w = 1.0f64;
+                let idx: [usize; D] = std::array::from_fn(|a| {
+                    let t = (u[a] - base[a] as f64).clamp(0.0, 1.0);
+                    let bit = (corner >> a) & 1;
+                    w *= if bit == 1 { t } else { 1.0 - t };
+                    (base[a] + bit).min(dims[a] - 1)
+                });
+                if w > 0.0 {
+                    let g = phi.gradient_at(idx);
+                    for a in 0..D {
+                        n[a] += (w as f32) * g[a];
+                    }
+                }
+            }
+            let len = n.iter().map(|x| x * x).sum::<f32>().sqrt();
+            if len > 0.0 {
+                n.map(|x| x / len)
+            } else {
+                [0.0; D]
+            }
+        })
+        .collect()
+}
+
+/// Interface samples with their normals, binned for the near band's blend.
+pub(crate) struct Interface<const D: usize> {
+    pub pts: Vec<[f32; D]>,
+    pub normals: Vec<[f32; D]>,
+    bins: CellGrid<D>,
+    cell: f32,
+}
+
+impl<const D: usize> Interface<D> {
+    pub fn new<F: NodeField<D>>(phi: &F, pts: Vec<[f32; D]>) -> Self {
+        let normals = interface_normals(phi, &pts);
+        let cell = phi.spacing().iter().cloned().fold(0.0, f64::max) as f32;
+        let bins = CellGrid::build(1.5 * cell, &pts);
+        Interface {
+            pts,
+            normals,
+            bins,
+            cell,
+        }
+    }
+
+    /// The near band's distance at `q` whose nearest sample is `nearest` at squared distance
+    /// `d2`: the distance to the tangent planes of the samples around the nearest one whose foot
+    /// points lie within one cell, blended by 1/(lateral² + cell²/4).
+    pub fn blend(&self, q: [f32; D], nearest: usize, d2: f32) -> f32 {
+        let cell = self.cell;
+        let c0 = self.pts[nearest];
+        let (mut sw, mut sd) = (0.0f32, 0.0f32);
+        self.bins
+            .for_each_neighbor(&self.pts, c0, 1.5 * cell, |j, _, _| {
+                let (c, n) = (self.pts[j as usize], self.normals[j as usize]);
+                let r2: f32 = (0..D).map(|a| (q[a] - c[a]).powi(2)).sum();
+                let along: f32 = (0..D).map(|a| (q[a] - c[a]) * n[a]).sum();
+                let lateral2 = (r2 - along * along).max(0.0);
+                if lateral2 <= cell * cell {
+                    let w = 1.0 / (lateral2 + 0.25 * cell * cell);
+                    sw += w;
+                    sd += w * along.abs();
+                }
+            });
+        if sw > 0.0 {
+            sd / sw
+        } else {
+            d2.sqrt()
+        }
+    }
+}
+
+/// The splat of the near band: for every node within `near` of a sample, the key
+/// (d² bits << 32) | sample index of its nearest sample, as an atomic minimum per slot.
+pub(crate) fn splat_nearest<const D: usize, F: NodeField<D>>(
+    phi: &F,
+    pts: &[[f32; D]],
+    near: f32,
+) -> Vec<std::sync::atomic::AtomicU64> {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    let (dims, o, h) = (phi.dims(), phi.origin(), phi.spacing());
+    let best: Vec<AtomicU64> = (0..phi.num_slots())
+        .map(|_| AtomicU64::new(u64::MAX))
+        .collect();
+    pts.par_iter().enumerate().for_each(|(k, p)| {
+        let lo: [usize; D] = std::array::from_fn(|a| {
+            (((p[a] - near) as f64 - o[a]) / h[a]).ceil().max(0.0) as usize
+        });
+        let hi: [usize; D] = std::array::from_fn(|a| {
+            ((((p[a] + near) as f64 - o[a]) / h[a]).floor() as usize).min(dims[a] - 1)
+        });
+        if (0..D).any(|a| lo[a] > hi[a]) {
+            return;
+        }
+        let mut idx = lo;
+        loop {
+            let x = phi.position(idx);
+            let d2: f32 = (0..D).map(|a| (x[a] as f32 - p[a]).powi(2)).sum();
+            if d2 <= near * near {
+                if let Some(slot) = phi.slot_of(idx) {
+                    let key = ((d2.to_bits() as u64) << 32) | k as u64;
+                    best[slot].fetch_min(key, Ordering::Relaxed);
+                }
+            }
+            if !crate::grid::next_index(&mut idx, &lo, &hi, 0) {
+                return;
+            }
+        }
+    });
+    best
 }
 
 /// Replaces φ by the signed distance to its zero level set, clamped to ±`band` if given.
@@ -277,10 +511,10 @@ pub fn interface_points<const D: usize>(phi: &Grid<D>) -> Vec<[f32; D]> {
 ///
 /// The sign of φ is kept. Errors if φ has no zero crossing.
 pub fn redistance<const D: usize>(phi: &mut Grid<D>, band: Option<f64>) -> Result<(), SdfError> {
-    use std::sync::atomic::{AtomicU64, Ordering};
+    use std::sync::atomic::Ordering;
     const NEAR: f64 = 4.0;
     const FAR_COARSENING: usize = 4;
-    let pts = interface_points(phi);
+    let pts = interface_points(&*phi);
     if pts.is_empty() {
         let all_in = phi.data().iter().all(|&v| v < 0.0);
         return Err(SdfError::NoSurface(if all_in {
@@ -289,72 +523,13 @@ pub fn redistance<const D: usize>(phi: &mut Grid<D>, band: Option<f64>) -> Resul
             "outside"
         }));
     }
-    // normals: ∇φ at each sample, interpolated from the central differences at the corners of
-    // its cell (no full gradient grid: it would triple the memory of a 257³ run)
-    let normals: Vec<[f32; D]> = pts
-        .par_iter()
-        .map(|p| {
-            let u = phi.continuous_index(std::array::from_fn(|a| p[a] as f64));
-            let base: [usize; D] = std::array::from_fn(|a| {
-                (u[a].floor().max(0.0) as usize).min(phi.dims()[a].saturating_sub(2))
-            });
-            let mut n = [0f32; D];
-            for corner in 0..(1usize << D) {
-                let mut w = 1.0f64;
-                let idx: [usize; D] = std::array::from_fn(|a| {
-                    let t = (u[a] - base[a] as f64).clamp(0.0, 1.0);
-                    let bit = (corner >> a) & 1;
-                    w *= if bit == 1 { t } else { 1.0 - t };
-                    (base[a] + bit).min(phi.dims()[a] - 1)
-                });
-                if w > 0.0 {
-                    let g = phi.gradient_at(idx, 0);
-                    for a in 0..D {
-                        n[a] += (w as f32) * g[a];
-                    }
-                }
-            }
-            let len = n.iter().map(|x| x * x).sum::<f32>().sqrt();
-            if len > 0.0 {
-                n.map(|x| x / len)
-            } else {
-                [0.0; D]
-            }
-        })
-        .collect();
     let h = phi.spacing();
     let cell = h.iter().cloned().fold(0.0, f64::max) as f32;
     let dims = phi.dims();
     let o = phi.origin();
     let near = (NEAR as f32) * cell;
-    // near band: nearest sample per node by splatting; key = (d² bits << 32) | sample index
-    let best: Vec<AtomicU64> = (0..phi.num_nodes())
-        .map(|_| AtomicU64::new(u64::MAX))
-        .collect();
+    let best = splat_nearest(&*phi, &pts, near);
     let meta = phi.zeros_like(1);
-    pts.par_iter().enumerate().for_each(|(k, p)| {
-        let lo: [usize; D] = std::array::from_fn(|a| {
-            (((p[a] - near) as f64 - o[a]) / h[a]).ceil().max(0.0) as usize
-        });
-        let hi: [usize; D] = std::array::from_fn(|a| {
-            ((((p[a] + near) as f64 - o[a]) / h[a]).floor() as usize).min(dims[a] - 1)
-        });
-        if (0..D).any(|a| lo[a] > hi[a]) {
-            return;
-        }
-        let mut idx = lo;
-        loop {
-            let x = meta.position(idx);
-            let d2: f32 = (0..D).map(|a| (x[a] as f32 - p[a]).powi(2)).sum();
-            if d2 <= near * near {
-                let key = ((d2.to_bits() as u64) << 32) | k as u64;
-                best[meta.linear(idx)].fetch_min(key, Ordering::Relaxed);
-            }
-            if !crate::grid::next_index(&mut idx, &lo, &hi, 0) {
-                return;
-            }
-        }
-    });
     // far field on a coarser grid: the nearest sample per coarse node, seeded from the near
     // band and propagated by closest-point sweeps in all 2^D orders (each node adopts a
     // neighbour's sample when it is closer), then the distance to it
@@ -473,8 +648,7 @@ pub fn redistance<const D: usize>(phi: &mut Grid<D>, band: Option<f64>) -> Resul
         .par_iter_mut()
         .enumerate()
         .for_each(|(lin, v)| *v = dist2(cpos(lin), nearest[lin]).sqrt());
-    // interface samples binned for the blend around each node's nearest sample
-    let bins = CellGrid::build(1.5 * cell, &pts);
+    let iface = Interface::new(&*phi, pts);
     let band = band.map(|b| b as f32);
     phi.data_mut()
         .par_iter_mut()
@@ -486,24 +660,11 @@ pub fn redistance<const D: usize>(phi: &mut Grid<D>, band: Option<f64>) -> Resul
             let d = if key == u64::MAX {
                 far.sample(q0).max(near)
             } else {
-                let c0 = pts[(key & 0xffff_ffff) as usize];
-                let (mut sw, mut sd) = (0.0f32, 0.0f32);
-                bins.for_each_neighbor(&pts, c0, 1.5 * cell, |j, _, _| {
-                    let (c, n) = (pts[j as usize], normals[j as usize]);
-                    let r2: f32 = (0..D).map(|a| (q[a] - c[a]).powi(2)).sum();
-                    let along: f32 = (0..D).map(|a| (q[a] - c[a]) * n[a]).sum();
-                    let lateral2 = (r2 - along * along).max(0.0);
-                    if lateral2 <= cell * cell {
-                        let w = 1.0 / (lateral2 + 0.25 * cell * cell);
-                        sw += w;
-                        sd += w * along.abs();
-                    }
-                });
-                if sw > 0.0 {
-                    sd / sw
-                } else {
-                    f32::from_bits((key >> 32) as u32).sqrt()
-                }
+                iface.blend(
+                    q,
+                    (key & 0xffff_ffff) as usize,
+                    f32::from_bits((key >> 32) as u32),
+                )
             };
             let d = band.map_or(d, |b| d.min(b));
             *v = if *v < 0.0 { -d } else { d };
@@ -521,6 +682,20 @@ pub fn sdf_from_particles<const D: usize>(
     if pos.is_empty() {
         return Err(SdfError::Empty);
     }
+    check_in_bounds(pos, at)?;
+    let mut g = particle_level_set(pos, prm, at)?;
+    redistance(&mut g, band)?;
+    Ok(g)
+}
+
+/// Errors unless some particle lies inside the grid's box.
+pub fn check_in_bounds<const D: usize>(
+    pos: &[[f32; D]],
+    at: &Placement<D>,
+) -> Result<(), SdfError> {
+    if pos.is_empty() {
+        return Err(SdfError::Empty);
+    }
     let hi: [f64; D] = std::array::from_fn(|a| at.origin[a] + (at.dims[a] - 1) as f64 * at.spacing);
     let inside = pos
         .iter()
@@ -534,9 +709,7 @@ pub fn sdf_from_particles<const D: usize>(
             phi: phi.to_vec(),
         });
     }
-    let mut g = particle_level_set(pos, prm, at)?;
-    redistance(&mut g, band)?;
-    Ok(g)
+    Ok(())
 }
 
 /// Bounds of a point set.

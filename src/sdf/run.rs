@@ -40,6 +40,8 @@ pub struct SdfOptions {
     pub band: Option<f64>,
     /// Compute at this many times the resolution, then down-sample with a tent filter.
     pub supersample: usize,
+    /// A block-sparse narrow band instead of the dense grid (single frames).
+    pub sparse: bool,
     pub stack: bool,
     /// Frame selection start:end:step (end exclusive).
     pub frames: (usize, Option<usize>, usize),
@@ -104,7 +106,12 @@ fn placement<const D: usize>(
     // the grid, supersampled, with the level set's working arrays
     let k = opts.supersample.max(1) as f64;
     let nodes: f64 = pl.dims.iter().map(|&n| (n - 1) as f64 * k + 1.0).product();
-    crate::budget::check(nodes * BYTES_PER_NODE, || {
+    let per_node = if opts.sparse {
+        BYTES_PER_NODE_SPARSE
+    } else {
+        BYTES_PER_NODE
+    };
+    crate::budget::check(nodes * per_node, || {
         let dims: Vec<String> = pl.dims.iter().map(|n| n.to_string()).collect();
         format!(
             "the SDF grid of {} nodes{} (from --res/--dx/--bounds or the particles' extent)",
@@ -123,6 +130,9 @@ fn placement<const D: usize>(
 /// Memory per grid node of one frame's SDF: the values, the redistancing's nearest interface
 /// sample and the level set's weights (an estimate for the memory budget).
 const BYTES_PER_NODE: f64 = 16.0;
+/// The same for a narrow band, whose dense parts are the hierarchy's coarse levels and the
+/// per-block tables (the band itself grows with the surface's area).
+const BYTES_PER_NODE_SPARSE: f64 = 1.0;
 
 /// One frame's SDF with optional supersampling.
 fn frame_grid<const D: usize>(
@@ -207,6 +217,9 @@ pub fn run(input: &Path, out: &Path, opts: &SdfOptions) -> Result<Summary, RunEr
     }
     if opts.mesh.is_some() {
         return Err(RunError::Usage("--mesh applies to a single frame".into()));
+    }
+    if opts.sparse {
+        return Err(RunError::Usage("--sparse applies to a single frame".into()));
     }
     let sweep = input.is_dir() && !input.join("meta.json").exists();
     if !input.is_dir() || (!sweep && opts.stack) {
@@ -301,32 +314,57 @@ fn frame_to_file<const D: usize>(
             s,
         )?,
     };
+    let alpha = meta.and_then(|m| m.alpha.as_deref());
+    if opts.sparse {
+        let prm = LevelSetParams {
+            spacing: s,
+            kernel_radius: opts.kernel_radius,
+            radius_scale: opts.radius_scale,
+        };
+        super::check_in_bounds(pos, &pl).map_err(at(input))?;
+        let g = super::sparse::narrow_band(pos, &prm, &pl, opts.band).map_err(at(input))?;
+        let mut files = Vec::new();
+        if let Some(mesh_path) = &opts.mesh {
+            write_mesh(mesh_path, &super::mesh::surface_nets(&g))?;
+            files.push(mesh_path.clone());
+        }
+        io::grid::write_sparse_grid(out, &g, alpha)?;
+        files.push(out.to_path_buf());
+        if opts.vtk {
+            let dense = g.to_dense().map_err(|e| at(input)(e.into()))?;
+            files.push(io::grid::write_grid_vtk_st(
+                &vtk_stem(out),
+                &AnyGrid::from_dim(dense),
+                "phi",
+                false,
+            )?);
+        }
+        return Ok((g.dims().to_vec(), files));
+    }
     let g = frame_grid(pos, s, opts, &pl).map_err(at(input))?;
     let dims = g.dims().to_vec();
     let mut files = Vec::new();
     if let Some(mesh_path) = &opts.mesh {
-        let m = super::mesh::zero_level_set(&g);
-        match io::extension(mesh_path).as_str() {
-            "ply" => io::ply::write_mesh_ply(mesh_path, &m)?,
-            "vtp" => io::vtk::write_mesh_vtp(mesh_path, &m)?,
-            other => {
-                return Err(RunError::Usage(format!(
-                    "--mesh {}: unknown mesh type '.{other}' (expected .ply or .vtp)",
-                    mesh_path.display()
-                )))
-            }
-        }
+        write_mesh(mesh_path, &super::mesh::zero_level_set(&g))?;
         files.push(mesh_path.clone());
     }
     let any = AnyGrid::from_dim(g);
-    files.extend(write_any(
-        out,
-        any,
-        meta.and_then(|m| m.alpha.as_deref()),
-        opts.vtk,
-        false,
-    )?);
+    files.extend(write_any(out, any, alpha, opts.vtk, false)?);
     Ok((dims, files))
+}
+
+fn write_mesh(mesh_path: &Path, m: &crate::mesh::Mesh) -> Result<(), RunError> {
+    match io::extension(mesh_path).as_str() {
+        "ply" => io::ply::write_mesh_ply(mesh_path, m)?,
+        "vtp" => io::vtk::write_mesh_vtp(mesh_path, m)?,
+        other => {
+            return Err(RunError::Usage(format!(
+                "--mesh {}: unknown mesh type '.{other}' (expected .ply or .vtp)",
+                mesh_path.display()
+            )))
+        }
+    }
+    Ok(())
 }
 
 fn run_sequence(dir: &Path, out: &Path, opts: &SdfOptions) -> Result<Summary, RunError> {
