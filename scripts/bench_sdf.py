@@ -11,7 +11,8 @@ Sets (written here, spacing h = 0.025 on a cubic lattice, particles at cell cent
           half a spacing beyond the outer centres (sharp edges and corners)
   frame   a liquid frame given with --frame (timing only: no analytic surface)
 
-Both tools mesh at a cell of h/4: ours `--dx h/4 --spacing h --mesh out.ply`, splashsurf
+Both tools mesh at a cell of h/4: ours `--dx h/4 --spacing h --mesh out.ply`, as a narrow band
+(`--sparse`, the row compared) and with --dense-too also as the dense grid; splashsurf
 `reconstruct -r=h/2 -l=2.0 -c=0.5 -t=0.6` (its documented defaults for a particle radius of h/2).
 The runs alternate (ours, splashsurf, ours, ...) for --rounds rounds; the table gives medians of
 wall time and peak RSS (/usr/bin/time) and the ratio ours / splashsurf. Accuracy: each mesh's
@@ -28,6 +29,7 @@ ap.add_argument("--rounds", type=int, default=3)
 ap.add_argument("--frame", default=None)
 ap.add_argument("--sets", default="sphere,box")
 ap.add_argument("--extra", default="", help="more arguments for sdf-from-particles")
+ap.add_argument("--dense-too", action="store_true", help="also time the dense grid (no --sparse)")
 args = ap.parse_args()
 tmp = tempfile.mkdtemp()
 H = 0.025
@@ -144,18 +146,23 @@ for name, (P, dist, vol) in sets.items():
     npz, ply = f"{tmp}/{name}.npz", f"{tmp}/{name}.ply"
     write_npz(npz, P)
     write_ply_points(ply, P)
-    ours_cmd = [args.tool, npz, "-o", f"{tmp}/{name}-sdf.npz", "--dx", str(cell), "--spacing", str(H),
-                "--mesh", f"{tmp}/{name}-ours.ply", "-q"] + shlex.split(args.extra)
+    base = [args.tool, npz, "--dx", str(cell), "--spacing", str(H), "-q"] + shlex.split(args.extra)
+    ours_cmd = base + ["--sparse", "-o", f"{tmp}/{name}-band.npz", "--mesh", f"{tmp}/{name}-ours.ply"]
+    dense_cmd = base + ["-o", f"{tmp}/{name}-sdf.npz", "--mesh", f"{tmp}/{name}-dense.ply"]
     theirs_cmd = None
     if args.splashsurf:
         theirs_cmd = [args.splashsurf, "reconstruct", ply, "-o", f"{tmp}/{name}-splash.ply",
                       f"-r={H / 2}", "-l=2.0", "-c=0.5", "-t=0.6", "-q"]
-    ours, theirs = [], []
+    ours, dense, theirs = [], [], []
     for _ in range(args.rounds):
         ours.append(timed(ours_cmd))
         if theirs_cmd:
             theirs.append(timed(theirs_cmd))
-    rows = [("sdf-from-particles", ours, accuracy(read_mesh_ply(f"{tmp}/{name}-ours.ply"), dist, vol))]
+        if args.dense_too:
+            dense.append(timed(dense_cmd))
+    rows = [("sdf-from-particles --sparse", ours, accuracy(read_mesh_ply(f"{tmp}/{name}-ours.ply"), dist, vol))]
+    if dense:
+        rows.append(("sdf-from-particles (dense)", dense, accuracy(read_mesh_ply(f"{tmp}/{name}-dense.ply"), dist, vol)))
     if theirs:
         rows.append(("splashsurf 0.14.1", theirs, accuracy(read_mesh_ply(f"{tmp}/{name}-splash.ply"), dist, vol)))
     for tool, runs, (nv, nf, rms, mx, verr) in rows:
@@ -168,7 +175,7 @@ for name, (P, dist, vol) in sets.items():
                        statistics.median(r[1] for r in ours) / statistics.median(r[1] for r in theirs)))
 if ratios:
     print()
-    print("| set | wall ours / splashsurf | memory ours / splashsurf |")
+    print("| set | wall ours (--sparse) / splashsurf | memory ours / splashsurf |")
     print("|---|---|---|")
     for name, rw, rm in ratios:
         print(f"| {name} | {rw:.2f} | {rm:.2f} |")

@@ -162,6 +162,42 @@ pub fn calibrated_radius<const D: usize>(s: f64, kernel_radius: f64) -> f64 {
     total / offsets.len() as f64
 }
 
+/// Σw and Σw·p over candidate particles (coordinates in `cand`, padded to a multiple of LANES
+/// with far points), in LANES independent partial sums added at the end.
+#[inline(always)]
+fn lane_sums<const D: usize, const LANES: usize>(
+    x: &[f32; D],
+    cand: &[Vec<f32>; D],
+    padded: usize,
+    inv_r2: f32,
+) -> (f32, [f32; D]) {
+    let mut sw = [0f32; LANES];
+    let mut sx = [[0f32; LANES]; D];
+    for k in (0..padded).step_by(LANES) {
+        let mut d2 = [0f32; LANES];
+        for a in 0..D {
+            let ca = &cand[a][k..k + LANES];
+            for l in 0..LANES {
+                let d = x[a] - ca[l];
+                d2[l] += d * d;
+            }
+        }
+        let mut w = [0f32; LANES];
+        for l in 0..LANES {
+            let t = (1.0 - d2[l] * inv_r2).max(0.0);
+            w[l] = t * t * t;
+            sw[l] += w[l];
+        }
+        for a in 0..D {
+            let ca = &cand[a][k..k + LANES];
+            for l in 0..LANES {
+                sx[a][l] += w[l] * ca[l];
+            }
+        }
+    }
+    (sw.iter().sum(), std::array::from_fn(|a| sx[a].iter().sum()))
+}
+
 /// Evaluates the Zhu & Bridson particle level set at single points: φ(x) = |x − x̄(x)| − r̄, where
 /// x̄ is the k-weighted mean of the particles within R; +R where no particle is within R.
 pub struct LevelSet<'a, const D: usize> {
@@ -202,11 +238,113 @@ impl<'a, const D: usize> LevelSet<'a, D> {
                 sx[a] += w * pj[a];
             }
         });
+        self.finish(x, sw, sx)
+    }
+
+    #[inline]
+    fn finish(&self, x: [f32; D], sw: f32, sx: [f32; D]) -> f32 {
         if sw > 0.0 {
             let d2: f32 = (0..D).map(|a| (x[a] - sx[a] / sw).powi(2)).sum();
             d2.sqrt() - self.rbar
         } else {
             self.rk
+        }
+    }
+
+    /// [`LevelSet::eval`] at several nearby points (a block's nodes): the particles within
+    /// R + the points' radius of their centre are gathered once, coordinate by coordinate, and
+    /// every point sums over that list in `LANES` independent lanes (vectorised; a fixed order).
+    pub fn eval_many(&self, xs: &[[f32; D]], out: &mut [f32]) {
+        const LANES: usize = 8;
+        if xs.is_empty() {
+            return;
+        }
+        let (lo, hi) = bounds(xs);
+        let c: [f32; D] = std::array::from_fn(|a| 0.5 * (lo[a] + hi[a]));
+        let half = (0..D)
+            .map(|a| (0.5 * (hi[a] - lo[a])).powi(2))
+            .sum::<f32>()
+            .sqrt();
+        let mut cand: [Vec<f32>; D] = std::array::from_fn(|_| Vec::new());
+        self.cells
+            .for_each_neighbor(self.pos, c, self.rk + half, |j, _, _| {
+                let p = self.pos[j as usize];
+                for a in 0..D {
+                    cand[a].push(p[a]);
+                }
+            });
+        let n = cand[0].len();
+        // padding far away: zero weight
+        let padded = n.div_ceil(LANES) * LANES;
+        for a in 0..D {
+            cand[a].resize(padded, 1e18);
+        }
+        #[cfg(target_arch = "x86_64")]
+        if crate::simd::avx2_fma() {
+            // SAFETY: the CPU has AVX2 (checked just above)
+            unsafe { self.sums_avx2::<LANES>(xs, out, &cand, padded) };
+            return;
+        }
+        self.sums::<LANES>(xs, out, &cand, padded);
+    }
+
+    #[inline(always)]
+    fn sums<const LANES: usize>(
+        &self,
+        xs: &[[f32; D]],
+        out: &mut [f32],
+        cand: &[Vec<f32>; D],
+        padded: usize,
+    ) {
+        for (x, o) in xs.iter().zip(out.iter_mut()) {
+            let (total, sxa) = lane_sums::<D, LANES>(x, cand, padded, self.inv_r2);
+            *o = self.finish(*x, total, sxa);
+        }
+    }
+
+    /// [`Self::sums`] with 256-bit registers: the same operations lane for lane (no FMA), so the
+    /// same values.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn sums_avx2<const LANES: usize>(
+        &self,
+        xs: &[[f32; D]],
+        out: &mut [f32],
+        cand: &[Vec<f32>; D],
+        padded: usize,
+    ) {
+        use std::arch::x86_64::*;
+        debug_assert_eq!(LANES, 8);
+        let (zero, one) = (_mm256_setzero_ps(), _mm256_set1_ps(1.0));
+        let ir = _mm256_set1_ps(self.inv_r2);
+        for (x, o) in xs.iter().zip(out.iter_mut()) {
+            let xv: [__m256; D] = std::array::from_fn(|a| _mm256_set1_ps(x[a]));
+            let mut sw = zero;
+            let mut sx = [zero; D];
+            let mut k = 0;
+            while k < padded {
+                let mut d2 = zero;
+                let mut c = [zero; D];
+                for a in 0..D {
+                    // SAFETY: k + 8 ≤ padded = every cand[a]'s length
+                    c[a] = _mm256_loadu_ps(cand[a].as_ptr().add(k));
+                    let d = _mm256_sub_ps(xv[a], c[a]);
+                    d2 = _mm256_add_ps(d2, _mm256_mul_ps(d, d));
+                }
+                let t = _mm256_max_ps(_mm256_sub_ps(one, _mm256_mul_ps(d2, ir)), zero);
+                let w = _mm256_mul_ps(_mm256_mul_ps(t, t), t);
+                sw = _mm256_add_ps(sw, w);
+                for a in 0..D {
+                    sx[a] = _mm256_add_ps(sx[a], _mm256_mul_ps(w, c[a]));
+                }
+                k += 8;
+            }
+            let hsum = |v: __m256| -> f32 {
+                let mut l = [0f32; 8];
+                _mm256_storeu_ps(l.as_mut_ptr(), v);
+                l.iter().sum()
+            };
+            *o = self.finish(*x, hsum(sw), std::array::from_fn(|a| hsum(sx[a])));
         }
     }
 }
@@ -409,11 +547,14 @@ pub fn interface_normals<const D: usize, F: NodeField<D>>(
         .collect()
 }
 
-/// Interface samples with their normals, binned for the near band's blend.
+/// Interface samples with their normals, and for each sample the samples within 1.5 cells of it
+/// (the near band's blend reads the list of a node's nearest sample).
 pub(crate) struct Interface<const D: usize> {
     pub pts: Vec<[f32; D]>,
     pub normals: Vec<[f32; D]>,
-    bins: CellGrid<D>,
+    /// CSR: the neighbours of sample k are `nb[start[k]..start[k + 1]]`, in the cell grid's order.
+    start: Vec<u32>,
+    nb: Vec<u32>,
     cell: f32,
 }
 
@@ -422,10 +563,25 @@ impl<const D: usize> Interface<D> {
         let normals = interface_normals(phi, &pts);
         let cell = phi.spacing().iter().cloned().fold(0.0, f64::max) as f32;
         let bins = CellGrid::build(1.5 * cell, &pts);
+        let lists: Vec<Vec<u32>> = pts
+            .par_iter()
+            .map(|c0| {
+                let mut l = Vec::new();
+                bins.for_each_neighbor(&pts, *c0, 1.5 * cell, |j, _, _| l.push(j));
+                l
+            })
+            .collect();
+        let mut start = Vec::with_capacity(pts.len() + 1);
+        start.push(0u32);
+        for l in &lists {
+            start.push(start.last().unwrap() + l.len() as u32);
+        }
+        let nb = lists.concat();
         Interface {
             pts,
             normals,
-            bins,
+            start,
+            nb,
             cell,
         }
     }
@@ -435,20 +591,22 @@ impl<const D: usize> Interface<D> {
     /// points lie within one cell, blended by 1/(lateral² + cell²/4).
     pub fn blend(&self, q: [f32; D], nearest: usize, d2: f32) -> f32 {
         let cell = self.cell;
-        let c0 = self.pts[nearest];
         let (mut sw, mut sd) = (0.0f32, 0.0f32);
-        self.bins
-            .for_each_neighbor(&self.pts, c0, 1.5 * cell, |j, _, _| {
-                let (c, n) = (self.pts[j as usize], self.normals[j as usize]);
-                let r2: f32 = (0..D).map(|a| (q[a] - c[a]).powi(2)).sum();
-                let along: f32 = (0..D).map(|a| (q[a] - c[a]) * n[a]).sum();
-                let lateral2 = (r2 - along * along).max(0.0);
-                if lateral2 <= cell * cell {
-                    let w = 1.0 / (lateral2 + 0.25 * cell * cell);
-                    sw += w;
-                    sd += w * along.abs();
-                }
-            });
+        let (s, e) = (
+            self.start[nearest] as usize,
+            self.start[nearest + 1] as usize,
+        );
+        for &j in &self.nb[s..e] {
+            let (c, n) = (self.pts[j as usize], self.normals[j as usize]);
+            let r2: f32 = (0..D).map(|a| (q[a] - c[a]).powi(2)).sum();
+            let along: f32 = (0..D).map(|a| (q[a] - c[a]) * n[a]).sum();
+            let lateral2 = (r2 - along * along).max(0.0);
+            if lateral2 <= cell * cell {
+                let w = 1.0 / (lateral2 + 0.25 * cell * cell);
+                sw += w;
+                sd += w * along.abs();
+            }
+        }
         if sw > 0.0 {
             sd / sw
         } else {
@@ -469,27 +627,54 @@ pub(crate) fn splat_nearest<const D: usize, F: NodeField<D>>(
     let best: Vec<AtomicU64> = (0..phi.num_slots())
         .map(|_| AtomicU64::new(u64::MAX))
         .collect();
+    let inv_h: [f64; D] = h.map(|x| 1.0 / x);
     pts.par_iter().enumerate().for_each(|(k, p)| {
         let lo: [usize; D] = std::array::from_fn(|a| {
-            (((p[a] - near) as f64 - o[a]) / h[a]).ceil().max(0.0) as usize
+            (((p[a] - near) as f64 - o[a]) * inv_h[a]).ceil().max(0.0) as usize
         });
         let hi: [usize; D] = std::array::from_fn(|a| {
-            ((((p[a] + near) as f64 - o[a]) / h[a]).floor() as usize).min(dims[a] - 1)
+            ((((p[a] + near) as f64 - o[a]) * inv_h[a]).floor() as usize).min(dims[a] - 1)
         });
         if (0..D).any(|a| lo[a] > hi[a]) {
             return;
         }
+        // rows along x, each cut to the ball's chord
         let mut idx = lo;
+        let near2 = near * near;
         loop {
-            let x = phi.position(idx);
-            let d2: f32 = (0..D).map(|a| (x[a] as f32 - p[a]).powi(2)).sum();
-            if d2 <= near * near {
-                if let Some(slot) = phi.slot_of(idx) {
-                    let key = ((d2.to_bits() as u64) << 32) | k as u64;
-                    best[slot].fetch_min(key, Ordering::Relaxed);
+            // the other axes' squared offsets, summed after x's as the per-node form did
+            let t: [f32; D] = std::array::from_fn(|a| {
+                if a == 0 {
+                    0.0
+                } else {
+                    ((o[a] + idx[a] as f64 * h[a]) as f32 - p[a]).powi(2)
                 }
+            });
+            let r2: f32 = t[1..].iter().sum();
+            if r2 <= near2 {
+                let half = (near2 - r2).sqrt();
+                let x0 = (((p[0] - half) as f64 - o[0]) * inv_h[0])
+                    .ceil()
+                    .max(lo[0] as f64) as usize;
+                let x1 = ((((p[0] + half) as f64 - o[0]) * inv_h[0]).floor().max(0.0) as usize)
+                    .min(hi[0]);
+                for i in x0..=x1 {
+                    let dx = (o[0] + i as f64 * h[0]) as f32 - p[0];
+                    let d2 = t[1..].iter().fold(dx * dx, |s, v| s + v);
+                    if d2 <= near2 {
+                        idx[0] = i;
+                        if let Some(slot) = phi.slot_of(idx) {
+                            let key = ((d2.to_bits() as u64) << 32) | k as u64;
+                            // most candidates lose: a plain load first spares their CAS loop
+                            if key < best[slot].load(Ordering::Relaxed) {
+                                best[slot].fetch_min(key, Ordering::Relaxed);
+                            }
+                        }
+                    }
+                }
+                idx[0] = lo[0];
             }
-            if !crate::grid::next_index(&mut idx, &lo, &hi, 0) {
+            if !crate::grid::next_index(&mut idx, &lo, &hi, 1) {
                 return;
             }
         }

@@ -15,13 +15,12 @@
 //! neighbours, are stored and redistanced as in the dense path's near band.
 
 use super::{
-    interface_points, splat_nearest, zb_kernel_radius_ok, Interface, LevelSet, LevelSetParams,
-    NodeField, Placement, SdfError,
+    interface_points, zb_kernel_radius_ok, Interface, LevelSet, LevelSetParams, NodeField,
+    Placement, SdfError,
 };
 pub use crate::grid::sparse::{block_len, SparseGrid, BLOCK};
 use crate::grid::sparse::{linear, unlinear};
 use rayon::prelude::*;
-use std::sync::atomic::Ordering;
 
 /// Width of the stored band, in cells (the dense path's near band).
 pub const NEAR: usize = 4;
@@ -102,6 +101,24 @@ impl<const D: usize> Level<D> {
         }
     }
 
+    /// Whether an open cell of this (the finest) level touches a node of grid block `c`.
+    fn block_touches_open(&self, c: [usize; D]) -> bool {
+        let cd = self.cdims();
+        let lo: [usize; D] =
+            std::array::from_fn(|a| ((c[a] * BLOCK).saturating_sub(1) / self.step).min(cd[a] - 1));
+        let hi: [usize; D] =
+            std::array::from_fn(|a| ((c[a] * BLOCK + BLOCK - 1) / self.step).min(cd[a] - 1));
+        let mut q = lo;
+        loop {
+            if self.cell(q) == Cell::Open {
+                return true;
+            }
+            if !crate::grid::next_index(&mut q, &lo, &hi, 0) {
+                return false;
+            }
+        }
+    }
+
     /// The settled state of the cell holding `idx` (a finer-lattice index), if settled.
     fn settled(&self, idx: [usize; D], sub: usize) -> Cell {
         let cd = self.cdims();
@@ -146,7 +163,8 @@ pub fn narrow_band<const D: usize>(
     let in_thr = -0.9 * rbar;
     let classify = |corners: &mut dyn Iterator<Item = f32>, diag: f32| -> Cell {
         let (mut all_in, mut all_out) = (true, true);
-        let out_thr = (LIPSCHITZ * diag).min(rk);
+        // any point of a cell is within half its diagonal of a corner
+        let out_thr = (LIPSCHITZ * 0.5 * diag).min(rk);
         for v in corners {
             all_in &= v < in_thr;
             all_out &= v >= out_thr;
@@ -167,18 +185,54 @@ pub fn narrow_band<const D: usize>(
         let n: usize = dims.iter().product();
         let parent = levels.last();
         // NaN: not evaluated (next to no open cell of the level above)
-        let values: Vec<f32> = (0..n)
-            .into_par_iter()
-            .map(|lin| {
-                let j = unlinear(lin, dims);
-                if parent.is_none_or(|p| p.touches_open(j, 2)) {
-                    ls.eval(to32(j.map(|i| i * step)))
-                } else {
-                    f32::NAN
-                }
-            })
-            .collect();
-        log::info!(
+        let tile = (BLOCK / step).max(1);
+        let values = if tile == 1 {
+            // lattice nodes a block apart: one at a time
+            (0..n)
+                .into_par_iter()
+                .map(|lin| {
+                    let j = unlinear(lin, dims);
+                    if parent.is_none_or(|p| p.touches_open(j, 2)) {
+                        ls.eval(to32(j.map(|i| i * step)))
+                    } else {
+                        f32::NAN
+                    }
+                })
+                .collect()
+        } else {
+            // in tiles about a block wide, each tile's nodes evaluated together
+            let tdims: [usize; D] = dims.map(|m| m.div_ceil(tile));
+            let tiles: Vec<Vec<(usize, f32)>> = (0..tdims.iter().product::<usize>())
+                .into_par_iter()
+                .map(|t| {
+                    let tc = unlinear(t, tdims);
+                    let lo: [usize; D] = tc.map(|c| c * tile);
+                    let hi: [usize; D] =
+                        std::array::from_fn(|a| (lo[a] + tile - 1).min(dims[a] - 1));
+                    let mut at: Vec<usize> = Vec::new();
+                    let mut xs: Vec<[f32; D]> = Vec::new();
+                    let mut j = lo;
+                    loop {
+                        if parent.is_none_or(|p| p.touches_open(j, 2)) {
+                            at.push(linear(j, dims));
+                            xs.push(to32(j.map(|i| i * step)));
+                        }
+                        if !crate::grid::next_index(&mut j, &lo, &hi, 0) {
+                            break;
+                        }
+                    }
+                    let mut phi = vec![0f32; xs.len()];
+                    ls.eval_many(&xs, &mut phi);
+                    at.into_iter().zip(phi).collect()
+                })
+                .collect();
+            let mut values = vec![f32::NAN; n];
+            for (lin, v) in tiles.into_iter().flatten() {
+                values[lin] = v;
+            }
+            values
+        };
+        log::debug!(
             "narrow band: level {k} (every {step}th node): {} of {n} nodes evaluated",
             values.iter().filter(|v| !v.is_nan()).count()
         );
@@ -237,10 +291,32 @@ pub fn narrow_band<const D: usize>(
         .map(|b| {
             let needs = match finest {
                 None => true,
-                Some(l) => block_nodes(b).any(|idx| l.touches_open(idx, l.step)),
+                Some(l) => l.block_touches_open(unlinear(b, bdims)),
             };
             if needs {
-                let v: Vec<f32> = block_nodes(b).map(node_value).collect();
+                // the nodes next to an open cell, evaluated together; the others settled
+                let mut v: Vec<f32> = Vec::with_capacity(bl);
+                let mut at_open: Vec<(usize, [f32; D])> = Vec::new();
+                for (l, idx) in block_nodes(b).enumerate() {
+                    match finest {
+                        Some(f) if !f.touches_open(idx, f.step) => {
+                            v.push(match f.settled(idx, f.step) {
+                                Cell::In => -rbar,
+                                _ => rk,
+                            })
+                        }
+                        _ => {
+                            v.push(0.0);
+                            at_open.push((l, to32(idx)));
+                        }
+                    }
+                }
+                let xs: Vec<[f32; D]> = at_open.iter().map(|e| e.1).collect();
+                let mut phi = vec![0f32; xs.len()];
+                ls.eval_many(&xs, &mut phi);
+                for ((l, _), p) in at_open.iter().zip(phi) {
+                    v[*l] = p;
+                }
                 let neg = v.iter().filter(|x| **x < 0.0).count();
                 let s = if neg == 0 {
                     Sign::Out
@@ -304,7 +380,7 @@ pub fn narrow_band<const D: usize>(
             }
         })
         .collect();
-    log::info!(
+    log::debug!(
         "narrow band: {} of {nblocks} blocks evaluated, {} on the interface, {} stored",
         evaluated.iter().filter(|e| e.0.is_some()).count(),
         interface.iter().filter(|&&i| i).count(),
@@ -357,7 +433,7 @@ fn redistance_band<const D: usize>(g: &mut SparseGrid<D>) -> Result<(), SdfError
         return Err(SdfError::NoSurface("outside"));
     }
     let near = NEAR as f32 * g.cell() as f32;
-    let best = splat_nearest(&*g, &pts, near);
+    let best = nearest_by_blocks(&*g, &pts, near);
     let iface = Interface::new(&*g, pts);
     let width = g.background();
     let new: Vec<f32> = (0..g.num_slots())
@@ -367,7 +443,7 @@ fn redistance_band<const D: usize>(g: &mut SparseGrid<D>) -> Result<(), SdfError
             let Some(idx) = g.node_of_slot(slot) else {
                 return if old < 0.0 { -width } else { width };
             };
-            let key = best[slot].load(Ordering::Relaxed);
+            let key = best[slot];
             let d = if key == u64::MAX {
                 width
             } else {
@@ -389,4 +465,361 @@ fn redistance_band<const D: usize>(g: &mut SparseGrid<D>) -> Result<(), SdfError
         .collect();
     g.values_mut().copy_from_slice(&new);
     Ok(())
+}
+
+/// For every stored node, the key (d² bits << 32) | k of its nearest interface sample k within
+/// `near` (u64::MAX: none), as the dense path's splat computes it, but gathered block by block:
+/// with `near` ≤ BLOCK cells, a node's samples lie in its block's 3^D neighbourhood. No atomics,
+/// and 8 candidates at a time.
+fn nearest_by_blocks<const D: usize>(g: &SparseGrid<D>, pts: &[[f32; D]], near: f32) -> Vec<u64> {
+    let (o, h, bdims) = (g.origin(), g.cell(), g.block_dims());
+    assert!(near as f64 <= BLOCK as f64 * h * (1.0 + 1e-6));
+    let block_of = |p: &[f32; D]| -> u32 {
+        let c: [usize; D] = std::array::from_fn(|a| {
+            ((((p[a] as f64 - o[a]) / h).floor().max(0.0) as usize) / BLOCK).min(bdims[a] - 1)
+        });
+        linear(c, bdims) as u32
+    };
+    let mut sorted: Vec<(u32, u32)> = pts
+        .par_iter()
+        .enumerate()
+        .map(|(k, p)| (block_of(p), k as u32))
+        .collect();
+    sorted.par_sort_unstable();
+    let bl = block_len(D);
+    let near2 = near * near;
+    let mut best = vec![u64::MAX; g.num_slots()];
+    best.par_chunks_mut(bl)
+        .zip(g.coords().par_iter())
+        .for_each(|(out, &c)| {
+            // candidates from the 3^D neighbour blocks, in increasing sample index
+            let lo: [usize; D] = c.map(|x| x.saturating_sub(1));
+            let hi: [usize; D] = std::array::from_fn(|a| (c[a] + 1).min(bdims[a] - 1));
+            let mut ks: Vec<u32> = Vec::new();
+            let mut n = lo;
+            loop {
+                let b = linear(n, bdims) as u32;
+                let s = sorted.partition_point(|e| e.0 < b);
+                let e = sorted.partition_point(|e| e.0 <= b);
+                ks.extend(sorted[s..e].iter().map(|e| e.1));
+                if !crate::grid::next_index(&mut n, &lo, &hi, 0) {
+                    break;
+                }
+            }
+            if ks.is_empty() {
+                return;
+            }
+            ks.sort_unstable();
+            let padded = ks.len().div_ceil(8) * 8;
+            let cand: [Vec<f32>; D] = std::array::from_fn(|a| {
+                let mut v: Vec<f32> = ks.iter().map(|&k| pts[k as usize][a]).collect();
+                v.resize(padded, 1e18);
+                v
+            });
+            for (l, o_key) in out.iter_mut().enumerate() {
+                let local = unlinear(l, [BLOCK; D]);
+                let x: [f32; D] =
+                    std::array::from_fn(|a| (o[a] + (c[a] * BLOCK + local[a]) as f64 * h) as f32);
+                if let Some((d2, pos)) = nearest_candidate(&x, &cand, padded, near2) {
+                    *o_key = ((d2.to_bits() as u64) << 32) | ks[pos] as u64;
+                }
+            }
+        });
+    best
+}
+
+/// The candidate nearest `x` within √near2 (ties: the earliest), with its squared distance
+/// summed x first as the splat does; 8 lanes, each keeping its earliest minimum.
+fn nearest_candidate<const D: usize>(
+    x: &[f32; D],
+    cand: &[Vec<f32>; D],
+    padded: usize,
+    near2: f32,
+) -> Option<(f32, usize)> {
+    #[cfg(target_arch = "x86_64")]
+    if crate::simd::avx2_fma() {
+        // SAFETY: the CPU has AVX2 (checked just above)
+        return unsafe { nearest_candidate_avx2(x, cand, padded, near2) };
+    }
+    let mut best: Option<(f32, usize)> = None;
+    for k in 0..padded {
+        let d2 = (1..D).fold((x[0] - cand[0][k]).powi(2), |s, a| {
+            s + (x[a] - cand[a][k]).powi(2)
+        });
+        if d2 <= near2 && best.is_none_or(|b| d2 < b.0) {
+            best = Some((d2, k));
+        }
+    }
+    best
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn nearest_candidate_avx2<const D: usize>(
+    x: &[f32; D],
+    cand: &[Vec<f32>; D],
+    padded: usize,
+    near2: f32,
+) -> Option<(f32, usize)> {
+    use std::arch::x86_64::*;
+    let xv: [__m256; D] = std::array::from_fn(|a| _mm256_set1_ps(x[a]));
+    let limit = _mm256_set1_ps(near2);
+    let mut best = _mm256_set1_ps(f32::INFINITY);
+    let mut best_at = _mm256_set1_epi32(-1);
+    let mut at = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let eight = _mm256_set1_epi32(8);
+    let mut k = 0;
+    while k < padded {
+        // SAFETY: k + 8 ≤ padded = every cand[a]'s length
+        let d = _mm256_sub_ps(xv[0], _mm256_loadu_ps(cand[0].as_ptr().add(k)));
+        let mut d2 = _mm256_mul_ps(d, d);
+        for a in 1..D {
+            let d = _mm256_sub_ps(xv[a], _mm256_loadu_ps(cand[a].as_ptr().add(k)));
+            d2 = _mm256_add_ps(d2, _mm256_mul_ps(d, d));
+        }
+        let take = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_LT_OQ>(d2, best),
+            _mm256_cmp_ps::<_CMP_LE_OQ>(d2, limit),
+        );
+        best = _mm256_blendv_ps(best, d2, take);
+        best_at = _mm256_castps_si256(_mm256_blendv_ps(
+            _mm256_castsi256_ps(best_at),
+            _mm256_castsi256_ps(at),
+            take,
+        ));
+        at = _mm256_add_epi32(at, eight);
+        k += 8;
+    }
+    let mut d = [0f32; 8];
+    let mut p = [0i32; 8];
+    _mm256_storeu_ps(d.as_mut_ptr(), best);
+    _mm256_storeu_si256(p.as_mut_ptr() as *mut __m256i, best_at);
+    let mut out: Option<(f32, usize)> = None;
+    for l in 0..8 {
+        if p[l] >= 0 {
+            let cand = (d[l], p[l] as usize);
+            if out.is_none_or(|b| cand.0 < b.0 || (cand.0 == b.0 && cand.1 < b.1)) {
+                out = Some(cand);
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::Grid;
+    use crate::sdf::mesh::{surface_nets, zero_level_set};
+    use crate::sdf::sdf_from_particles;
+    use crate::testutil::{lattice_ball, Lcg};
+
+    /// Separate pieces of liquid: a lattice ball, and at the corners of a cube beside it alternately
+    /// single particles and small lattice clusters, all more than 2R apart (so no node's kernel
+    /// sees two pieces).
+    fn pieces<const D: usize>(s: f32) -> Vec<[f32; D]> {
+        let mut pos = lattice_ball([0.3f32; D], 0.18, s, 0.5, 1);
+        for corner in 0..(1usize << D) {
+            let c: [f32; D] = std::array::from_fn(
+                |a| if (corner >> a) & 1 == 1 { 0.8 } else { 0.6 } + 0.003 * a as f32,
+            );
+            if corner % 2 == 0 {
+                pos.push(c);
+            } else {
+                pos.extend(lattice_ball(c, 1.6 * s, s, 0.5, corner as u64));
+            }
+        }
+        pos
+    }
+
+    /// Spray: the ball and 40 random particles or clusters anywhere.
+    fn spray<const D: usize>(s: f32) -> Vec<[f32; D]> {
+        let mut pos = lattice_ball([0.45f32; D], 0.22, s, 0.5, 1);
+        let mut r = Lcg(11);
+        for k in 0..40 {
+            let p: [f32; D] = std::array::from_fn(|_| 0.1 + 0.8 * r.next_f32());
+            if k % 4 == 0 {
+                pos.extend(lattice_ball(p, 1.6 * s, s, 0.5, k));
+            } else {
+                pos.push(p);
+            }
+        }
+        pos
+    }
+
+    fn both<const D: usize>(
+        pos: &[[f32; D]],
+        s: f64,
+        cells_per_spacing: f64,
+    ) -> (Grid<D>, SparseGrid<D>) {
+        let prm = LevelSetParams::new(s);
+        let at =
+            Placement::<D>::new([0.0; D], [1.0; D], None, Some(s / cells_per_spacing)).unwrap();
+        let dense = sdf_from_particles(pos, &prm, &at, None).unwrap();
+        (dense, narrow_band(pos, &prm, &at, None).unwrap())
+    }
+
+    /// On separate pieces, the narrow band equals the dense SDF within the band (up to summation
+    /// order), has its sign everywhere, and ±band beyond; the meshes match.
+    fn matches_dense<const D: usize>(cells_per_spacing: f64) {
+        let s = 0.02;
+        let (dense, band) = both(&pieces::<D>(s as f32), s, cells_per_spacing);
+        let h = (s / cells_per_spacing) as f32;
+        let (mut worst, mut inside_band) = (0f32, 0usize);
+        for lin in 0..dense.num_nodes() {
+            let idx = dense.unlinear(lin);
+            let (d, b) = (dense.get(idx, 0), NodeField::value(&band, idx));
+            assert_eq!(
+                d < 0.0,
+                b < 0.0,
+                "{D}D h = s/{cells_per_spacing}: sign at {idx:?}: dense {d}, band {b}"
+            );
+            if d.abs() < 3.5 * h {
+                worst = worst.max((d - b).abs() / h);
+                inside_band += 1;
+            } else if d.abs() > (NEAR as f32 + 0.5) * h {
+                assert_eq!(b.abs(), band.background(), "beyond the band at {idx:?}");
+            }
+        }
+        assert!(inside_band > 100);
+        assert!(
+            worst < 1e-2,
+            "{D}D: band differs from dense by {worst} cells"
+        );
+        let (md, mb) = (zero_level_set(&dense), surface_nets(&band));
+        assert_eq!(md.vertices.len(), mb.vertices.len(), "{D}D vertices");
+        assert_eq!(md.cells.len(), mb.cells.len(), "{D}D cells");
+        // vertices keyed by the cell they lie in (the two visit cells in different orders)
+        let key = |v: &[f32; 3]| -> [i64; 3] {
+            std::array::from_fn(|k| {
+                if k < D {
+                    ((v[k] as f64) / h as f64).floor() as i64
+                } else {
+                    0
+                }
+            })
+        };
+        let by_cell: std::collections::HashMap<[i64; 3], [f32; 3]> =
+            md.vertices.iter().map(|v| (key(v), *v)).collect();
+        let dv = mb
+            .vertices
+            .iter()
+            .map(|b| {
+                let a = by_cell
+                    .get(&key(b))
+                    .expect("a vertex in a cell the dense mesh lacks");
+                (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0, f32::max)
+            })
+            .fold(0.0, f32::max);
+        assert!(dv < 1e-2 * h, "{D}D: mesh vertices differ by {dv}");
+    }
+
+    #[test]
+    fn narrow_band_matches_the_dense_sdf_3d() {
+        // four cells per spacing: the full hierarchy (levels 2 and 1); one: none
+        matches_dense::<3>(4.0);
+        matches_dense::<3>(1.0);
+    }
+
+    #[test]
+    fn narrow_band_matches_the_dense_sdf_2d() {
+        matches_dense::<2>(4.0);
+        matches_dense::<2>(2.0);
+    }
+
+    /// Between lone particles closer than 2R the level set has ghost slivers (nodes where the
+    /// two particles' weighted mean happens to lie near the node) thinner than a cell, where it
+    /// changes faster than the hierarchy assumes: the narrow band may drop those, and nothing else.
+    fn spray_differs_only_in_slivers<const D: usize>() {
+        let s = 0.02;
+        let (dense, band) = both(&spray::<D>(s as f32), s, 4.0);
+        let h = (s / 4.0) as f32;
+        let (mut misses, mut deepest, mut inside) = (0usize, 0f32, 0usize);
+        for lin in 0..dense.num_nodes() {
+            let idx = dense.unlinear(lin);
+            let (d, b) = (dense.get(idx, 0), NodeField::value(&band, idx));
+            inside += (d < 0.0) as usize;
+            if (d < 0.0) != (b < 0.0) {
+                misses += 1;
+                deepest = deepest.max(d.abs() / h);
+            }
+        }
+        assert!(
+            deepest < 1.0,
+            "{D}D: a sign differs {deepest} cells from the surface"
+        );
+        assert!(
+            misses * 100 < inside,
+            "{D}D: {misses} sign misses of {inside} inside nodes"
+        );
+    }
+
+    #[test]
+    fn spray_differs_only_in_ghost_slivers() {
+        spray_differs_only_in_slivers::<2>();
+        spray_differs_only_in_slivers::<3>();
+    }
+
+    #[test]
+    fn a_lone_particle_keeps_its_droplet() {
+        // the zero set of one particle is the sphere of radius r̄ around it, smaller than a
+        // coarse level's cells: it must still be found
+        let s = 0.02;
+        let prm = LevelSetParams::new(s);
+        let at = Placement::<3>::new([0.0; 3], [0.3; 3], None, Some(s / 4.0)).unwrap();
+        let p = [0.1503f32, 0.1777, 0.1391];
+        let g = narrow_band(&[p], &prm, &at, None).unwrap();
+        let m = surface_nets(&g);
+        let rbar = crate::sdf::calibrated_radius::<3>(s, prm.kernel_radius) as f32;
+        assert!(m.vertices.len() > 50);
+        for v in &m.vertices {
+            let r = (0..3).map(|a| (v[a] - p[a]).powi(2)).sum::<f32>().sqrt();
+            assert!(
+                (r - rbar).abs() < 0.1 * s as f32,
+                "vertex at {r} from the particle, r̄ = {rbar}"
+            );
+        }
+    }
+
+    #[test]
+    fn parts_are_checked_and_round_trip() {
+        let s = 0.02;
+        let pos = lattice_ball([0.5f32; 3], 0.2, s as f32, 0.5, 3);
+        let at = Placement::<3>::new([0.0; 3], [1.0; 3], None, Some(s / 2.0)).unwrap();
+        let g = narrow_band(&pos, &LevelSetParams::new(s), &at, Some(0.5 * s)).unwrap();
+        assert_eq!(g.background(), 0.5 * s as f32);
+        assert!(g.values().iter().all(|v| v.abs() <= g.background()));
+        let again = SparseGrid::from_parts(
+            g.origin(),
+            g.cell(),
+            g.dims(),
+            g.coords().to_vec(),
+            g.values().to_vec(),
+            g.block_inside().to_vec(),
+            g.background(),
+        )
+        .unwrap();
+        assert_eq!(again, g);
+        let dense = g.to_dense().unwrap();
+        assert_eq!(dense.get([50, 50, 50], 0), -g.background());
+        assert_eq!(dense.get([0, 0, 0], 0), g.background());
+        let bad = |coords: Vec<[usize; 3]>, n: usize| {
+            SparseGrid::from_parts(
+                g.origin(),
+                g.cell(),
+                g.dims(),
+                coords,
+                vec![0.0; n],
+                g.block_inside().to_vec(),
+                1.0,
+            )
+        };
+        assert!(bad(vec![[0, 0, 0]], 10)
+            .unwrap_err()
+            .contains("values for 1 blocks"));
+        assert!(bad(vec![[99, 0, 0]], 64).unwrap_err().contains("outside"));
+        assert!(bad(vec![[1, 0, 0], [0, 0, 0]], 128)
+            .unwrap_err()
+            .contains("increasing order"));
+    }
 }
