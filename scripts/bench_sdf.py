@@ -48,7 +48,7 @@ def make_sets():
         P = lattice([2 * k] * 3) - k * H
         P = P[np.linalg.norm(P, axis=1) < 1.0]
         R = (3 * len(P) * H ** 3 / (4 * np.pi)) ** (1 / 3)
-        sets["sphere"] = (P, lambda v: np.abs(np.linalg.norm(v, axis=1) - R), 4 / 3 * np.pi * R ** 3)
+        sets["sphere"] = (P, lambda v: np.abs(np.linalg.norm(v, axis=1) - R), 4 / 3 * np.pi * R ** 3, H)
     if "box" in args.sets:
         n = (40, 28, 28)
         P = lattice(n)
@@ -61,9 +61,18 @@ def make_sets():
             inside = np.minimum(q.max(1), 0)
             return np.abs(out + inside)
 
-        sets["box"] = (P, box_dist, float(np.prod(hi)))
+        sets["box"] = (P, box_dist, float(np.prod(hi)), H)
     if "frame" in args.sets and args.frame:
-        sets["frame"] = (np.load(args.frame)["pos"].astype(np.float64), None, None)
+        # the frame's own spacing: its meta.json's, else the median nearest-neighbour distance
+        meta = os.path.join(os.path.dirname(os.path.abspath(args.frame)), "meta.json")
+        if os.path.exists(meta):
+            import json
+            h = float(json.load(open(meta))["spacing"])
+        else:
+            from scipy.spatial import cKDTree
+            P = np.load(args.frame)["pos"]
+            h = float(np.median(cKDTree(P).query(P[:: max(1, len(P) // 2000)], k=2)[0][:, 1]))
+        sets["frame"] = (np.load(args.frame)["pos"].astype(np.float64), None, None, h)
     return sets
 
 
@@ -127,32 +136,32 @@ def timed(cmd):
     return wall, int(r.stderr.strip().splitlines()[-1]) / 1024
 
 
-def accuracy(mesh, dist, vol):
+def accuracy(mesh, dist, vol, h):
     V, F = mesh
     if dist is None:
         return len(V), len(F), None, None, None
-    d = dist(V) / H
+    d = dist(V) / h
     return len(V), len(F), float(np.sqrt((d ** 2).mean())), float(d.max()), abs(volume(V, F)) / vol - 1.0
 
 
 sets = make_sets()
-cell = H / 4
-print(f"{os.cpu_count()} cores; cell {cell} (h/4), {args.rounds} alternated rounds; medians")
+print(f"{os.cpu_count()} cores; cells of h/4, {args.rounds} alternated rounds; medians")
 print()
 print("| set | particles | tool | wall s | peak RSS MiB | vertices | triangles | rms dist (h) | max dist (h) | volume error |")
 print("|---|---|---|---|---|---|---|---|---|---|")
 ratios = []
-for name, (P, dist, vol) in sets.items():
+for name, (P, dist, vol, h) in sets.items():
+    cell = h / 4
     npz, ply = f"{tmp}/{name}.npz", f"{tmp}/{name}.ply"
     write_npz(npz, P)
     write_ply_points(ply, P)
-    base = [args.tool, npz, "--dx", str(cell), "--spacing", str(H), "-q"] + shlex.split(args.extra)
+    base = [args.tool, npz, "--dx", str(cell), "--spacing", str(h), "-q"] + shlex.split(args.extra)
     ours_cmd = base + ["--sparse", "-o", f"{tmp}/{name}-band.npz", "--mesh", f"{tmp}/{name}-ours.ply"]
     dense_cmd = base + ["-o", f"{tmp}/{name}-sdf.npz", "--mesh", f"{tmp}/{name}-dense.ply"]
     theirs_cmd = None
     if args.splashsurf:
         theirs_cmd = [args.splashsurf, "reconstruct", ply, "-o", f"{tmp}/{name}-splash.ply",
-                      f"-r={H / 2}", "-l=2.0", "-c=0.5", "-t=0.6", "-q"]
+                      f"-r={h / 2}", "-l=2.0", "-c=0.5", "-t=0.6", "-q"]
     ours, dense, theirs = [], [], []
     for _ in range(args.rounds):
         ours.append(timed(ours_cmd))
@@ -160,11 +169,11 @@ for name, (P, dist, vol) in sets.items():
             theirs.append(timed(theirs_cmd))
         if args.dense_too:
             dense.append(timed(dense_cmd))
-    rows = [("sdf-from-particles --sparse", ours, accuracy(read_mesh_ply(f"{tmp}/{name}-ours.ply"), dist, vol))]
+    rows = [("sdf-from-particles --sparse", ours, accuracy(read_mesh_ply(f"{tmp}/{name}-ours.ply"), dist, vol, h))]
     if dense:
-        rows.append(("sdf-from-particles (dense)", dense, accuracy(read_mesh_ply(f"{tmp}/{name}-dense.ply"), dist, vol)))
+        rows.append(("sdf-from-particles (dense)", dense, accuracy(read_mesh_ply(f"{tmp}/{name}-dense.ply"), dist, vol, h)))
     if theirs:
-        rows.append(("splashsurf 0.14.1", theirs, accuracy(read_mesh_ply(f"{tmp}/{name}-splash.ply"), dist, vol)))
+        rows.append(("splashsurf 0.14.1", theirs, accuracy(read_mesh_ply(f"{tmp}/{name}-splash.ply"), dist, vol, h)))
     for tool, runs, (nv, nf, rms, mx, verr) in rows:
         w = statistics.median(r[0] for r in runs)
         m = statistics.median(r[1] for r in runs)

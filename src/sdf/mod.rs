@@ -211,14 +211,21 @@ pub struct LevelSet<'a, const D: usize> {
 }
 
 impl<'a, const D: usize> LevelSet<'a, D> {
+    /// Binned in cells of half the kernel radius: 5^D cells around a point instead of 3^D of
+    /// the radius.
     pub fn new(pos: &'a [[f32; D]], prm: &LevelSetParams) -> Self {
+        Self::with_cells(pos, prm, 0.5)
+    }
+
+    /// Binned in cells of `frac` kernel radii (finer cells visit fewer particles beyond the
+    /// radius, at more cells per query).
+    pub fn with_cells(pos: &'a [[f32; D]], prm: &LevelSetParams, frac: f32) -> Self {
         let s = prm.spacing;
         let rk = (prm.kernel_radius * s) as f32;
         let rbar = (calibrated_radius::<D>(s, prm.kernel_radius) * prm.radius_scale) as f32;
-        // cells of half the kernel radius: 5^D cells around a node instead of 3^D of the radius
         LevelSet {
             pos,
-            cells: CellGrid::build(0.5 * rk, pos),
+            cells: CellGrid::build(frac * rk, pos),
             rk,
             rbar,
             inv_r2: 1.0 / (rk * rk),

@@ -140,7 +140,8 @@ pub fn narrow_band<const D: usize>(
     // particles in z-order: neighbours of a node sit together in memory
     let order = crate::spatial::z_order(pos, (prm.kernel_radius * prm.spacing * 0.5) as f32);
     let sorted: Vec<[f32; D]> = order.iter().map(|&i| pos[i as usize]).collect();
-    let ls = LevelSet::new(&sorted, prm);
+    // quarter-radius cells: a block's gather reaches R + its half-diagonal
+    let ls = LevelSet::with_cells(&sorted, prm, 0.25);
     let (rk, rbar) = (ls.rk, ls.rbar);
     let h = at.spacing;
     let to32 = |idx: [usize; D]| -> [f32; D] {

@@ -333,3 +333,72 @@ fn bad_input_gives_clear_errors() {
     assert!(!d.join("x.npz").exists(), "a failed run left an output");
     let _ = Grid::<2>::zeros([2, 2], [0.0; 2], [1.0; 2], 1);
 }
+
+/// `--sparse` writes a narrow band whose values are the dense run's within the band, readable by
+/// every grid reader (densified), and the same mesh.
+#[test]
+fn sparse_narrow_band_matches_the_dense_run() {
+    let d = workdir("sdf-sparse");
+    ball_frame(&d, "b.npz", [0.0, 0.0, 0.0], 0.5);
+    let common = ["b.npz", "--res", "48", "-q"];
+    for (out, mesh, extra) in [
+        ("dense.npz", "dense.ply", None),
+        ("band.npz", "band.ply", Some("--sparse")),
+    ] {
+        let mut args: Vec<&str> = common.to_vec();
+        args.extend(["-o", out, "--mesh", mesh]);
+        args.extend(extra);
+        let o = run_tool("sdf-from-particles", &d, &args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let z = liquid::io::npy::NpzIn::open(&d.join("band.npz")).unwrap();
+    assert!(z.has("block_values") && !z.has("values"));
+    let sparse = match liquid::io::grid::read_sparse_grid(&d.join("band.npz")).unwrap() {
+        liquid::io::grid::AnySparse::D3(g) => g,
+        _ => panic!("a 3D frame gives a 3D band"),
+    };
+    let dense = read_grid(&d.join("dense.npz")).unwrap().grid;
+    let banded = read_grid(&d.join("band.npz")).unwrap().grid;
+    let (AnyGrid::D3(dense), AnyGrid::D3(banded)) = (dense, banded) else {
+        panic!("3D grids")
+    };
+    assert_eq!(dense.dims(), banded.dims());
+    let h = dense.spacing()[0] as f32;
+    let bg = sparse.background();
+    assert!((bg - 4.0 * h).abs() < 1e-6 * h);
+    let mut in_band = 0;
+    for (a, b) in dense.data().iter().zip(banded.data()) {
+        assert_eq!(*a < 0.0, *b < 0.0);
+        if a.abs() < 3.5 * h {
+            in_band += 1;
+            assert!((a - b).abs() < 1e-2 * h, "dense {a}, band {b}");
+        } else if a.abs() > 4.5 * h {
+            assert_eq!(b.abs(), bg);
+        }
+    }
+    assert!(in_band > 1000);
+    // the same mesh, byte for byte apart from the vertex order
+    let size = |p: &str| std::fs::metadata(d.join(p)).unwrap().len();
+    assert_eq!(size("dense.ply"), size("band.ply"));
+    // single frames only, and not with --stack or --supersample
+    for (args, msg) in [
+        (
+            &["b.npz", "-o", "x.npz", "--sparse", "--supersample", "2"][..],
+            "cannot be used with",
+        ),
+        (
+            &["b.npz", "-o", "x.npz", "--sparse", "--stack"][..],
+            "cannot be used with",
+        ),
+    ] {
+        let o = run_tool("sdf-from-particles", &d, args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains(msg), "{err}");
+    }
+    // a truncated narrow band names the file
+    let bytes = std::fs::read(d.join("band.npz")).unwrap();
+    std::fs::write(d.join("cut.npz"), &bytes[..bytes.len() / 2]).unwrap();
+    let e = read_grid(&d.join("cut.npz")).unwrap_err().to_string();
+    assert!(e.contains("cut.npz"), "{e}");
+}
