@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build install lint check-pysph previews test fuzz demo demo-data bench bench-io bench-sph bench-million bench-serve explore clean help paper-a paper-a-2d paper-a-4d paper-a-stairs paper-b paper-b-2d paper-b-3d fig7 table2
+.PHONY: all build install lint check-pysph previews test fuzz demo demo-data bench bench-io bench-sph bench-million bench-serve bench-sdf explore clean help paper-a paper-a-2d paper-a-4d paper-a-stairs paper-b paper-b-2d paper-b-3d fig7 table2
 
 all: build
 
@@ -31,6 +31,7 @@ help:
 	@echo "make fig7       paper B's fig. 7: latent-space temporal frequency with and without temporal loss (15 s after make demo)"
 	@echo "make table2     paper B's Table 2: the demo's 3D models with and without temporal loss on a procedural moving surface (about 2 minutes, the demo's models included)"
 	@echo "make bench-io   I/O throughput against numpy"
+	@echo "make bench-sdf  sdf-from-particles --sparse beside splashsurf (SPLASHSURF=path), about 8 minutes"
 	@echo "make bench-sph  sph-sim on SPlisHSPlasH's dam-break scene (two sizes, about 5 minutes)"
 	@echo "make bench-million pc-upsample run on 512,000 particles per frame, Table 3's scale (about 6 minutes)"
 
@@ -406,6 +407,15 @@ bench-sph: | $(BIN)/sph-sim
 
 bench-io:
 	$(CARGO) bench --bench io
+
+# sdf-from-particles --sparse beside splashsurf (cargo install splashsurf; SPLASHSURF=its path)
+# on a lattice sphere and box with known surfaces, and a 262k-particle dam-break frame
+SPLASHSURF ?= $(shell command -v splashsurf)
+$(OUT)/bench-sdf/dam/meta.json: | $(BIN)/sph-sim
+	$(BIN)/sph-sim --scene dam-break-3d-bench --spacing 0.0155 --duration 0.3 --fps 10 -o $(OUT)/bench-sdf/dam --quiet
+bench-sdf: $(OUT)/bench-sdf/dam/meta.json | $(BIN)/sdf-from-particles
+	python3 scripts/bench_sdf.py --tool $(BIN)/sdf-from-particles $(if $(SPLASHSURF),--splashsurf $(SPLASHSURF)) \
+	  --rounds 3 --dense-too --sets sphere,box,frame --frame $(OUT)/bench-sdf/dam/frame_00003.npz
 
 bench-million: | $(BIN)/sph-sim $(BIN)/pc-patch $(BIN)/pc-upsample
 	scripts/bench_million.sh $(BIN) $(OUT)/bench-million 3
