@@ -45,7 +45,7 @@ impl<const D: usize> SparseGrid<D> {
         inside: Vec<bool>,
         background: f32,
     ) -> Result<Self, String> {
-        if !(spacing > 0.0 && spacing.is_finite()) || dims.iter().any(|&n| n == 0) {
+        if !(spacing > 0.0 && spacing.is_finite()) || dims.contains(&0) {
             return Err(format!(
                 "invalid placement: spacing {spacing}, dims {dims:?}"
             ));

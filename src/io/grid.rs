@@ -175,7 +175,7 @@ fn read_sparse(z: &NpzIn) -> Result<AnySparse> {
             format!("'spacing' and 'dims' need {d} entries, the spacings equal"),
         ));
     }
-    if dims.iter().any(|&n| n < 1 || n > 1 << 24) {
+    if dims.iter().any(|n| !(1..=1 << 24).contains(n)) {
         return Err(IoError::format(
             &path,
             format!("'dims' {dims:?} out of range"),
@@ -221,15 +221,15 @@ fn read_sparse(z: &NpzIn) -> Result<AnySparse> {
     }
     let inside: Vec<bool> = sign.iter().map(|&s| s < 0).collect();
     let values = super::npy::into_flat(values);
+    /// values, block signs and background
+    type Parts = (Vec<f32>, Vec<bool>, f32);
     fn build<const D: usize>(
         path: &Path,
         origin: &[f64],
         h: f64,
         dims: &[i64],
         coords: &[i64],
-        values: Vec<f32>,
-        inside: Vec<bool>,
-        background: f32,
+        (values, inside, background): Parts,
     ) -> Result<SparseGrid<D>> {
         let c = coords
             .chunks(D)
@@ -248,11 +248,21 @@ fn read_sparse(z: &NpzIn) -> Result<AnySparse> {
     }
     Ok(if d == 2 {
         AnySparse::D2(build::<2>(
-            &path, &origin, spacing[0], &dims, &coords, values, inside, background,
+            &path,
+            &origin,
+            spacing[0],
+            &dims,
+            &coords,
+            (values, inside, background),
         )?)
     } else {
         AnySparse::D3(build::<3>(
-            &path, &origin, spacing[0], &dims, &coords, values, inside, background,
+            &path,
+            &origin,
+            spacing[0],
+            &dims,
+            &coords,
+            (values, inside, background),
         )?)
     })
 }

@@ -86,7 +86,7 @@ impl<const D: usize> Level<D> {
         let mut hi = [0usize; D];
         for a in 0..D {
             let q = idx[a] / sub;
-            let on_face = idx[a] % sub == 0;
+            let on_face = idx[a].is_multiple_of(sub);
             lo[a] = if on_face { q.saturating_sub(1) } else { q }.min(cd[a] - 1);
             hi[a] = q.min(cd[a] - 1);
         }
