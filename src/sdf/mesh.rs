@@ -22,12 +22,18 @@ pub fn surface_nets<const D: usize, F: NodeField<D>>(phi: &F) -> Mesh {
     let h = phi.spacing();
     let o = phi.origin();
     let inside = |idx: [usize; D]| phi.value(idx) < 0.0;
+    // slots whose cells all have one sign (a sparse field's uniform blocks) have nothing
+    let uniform = phi.uniform_cells();
+    let skip = |slot: usize| uniform.as_ref().is_some_and(|(n, f)| f[slot / n]);
     // one vertex per crossed cell (indexed by its lowest corner's slot), in parallel (cells whose
     // corners agree in sign are skipped after the sign test); rayon's collect keeps the slot
     // order, so the output is deterministic
     let found: Vec<(usize, [f32; 3])> = (0..phi.num_slots())
         .into_par_iter()
         .filter_map(|slot| {
+            if skip(slot) {
+                return None;
+            }
             let c = phi.node_of_slot(slot)?;
             if (0..D).any(|a| c[a] + 1 >= dims[a]) {
                 return None;
@@ -82,6 +88,9 @@ pub fn surface_nets<const D: usize, F: NodeField<D>>(phi: &F) -> Mesh {
         .into_par_iter()
         .filter_map(|e| {
             let (slot, a) = (e / D, e % D);
+            if skip(slot) {
+                return None;
+            }
             let p0 = phi.node_of_slot(slot)?;
             if p0[a] + 1 >= dims[a] {
                 return None;

@@ -432,6 +432,12 @@ pub trait NodeField<const D: usize>: Sync {
     /// The slot holding a node (None: not stored).
     fn slot_of(&self, idx: [usize; D]) -> Option<usize>;
 
+    /// Slots in units of `n` (blocks) whose cells (by lowest corner) are known to have one
+    /// sign at all corners, so that surface extraction can skip them: `(n, flag per unit)`.
+    fn uniform_cells(&self) -> Option<(usize, Vec<bool>)> {
+        None
+    }
+
     fn position(&self, idx: [usize; D]) -> [f64; D] {
         let (o, h) = (self.origin(), self.spacing());
         std::array::from_fn(|a| o[a] + idx[a] as f64 * h[a])

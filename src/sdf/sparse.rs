@@ -50,6 +50,40 @@ impl<const D: usize> NodeField<D> for SparseGrid<D> {
     fn slot_of(&self, idx: [usize; D]) -> Option<usize> {
         SparseGrid::slot_of(self, idx)
     }
+    /// A stored block whose values and whose +1 neighbours' (stored or not) share one sign.
+    fn uniform_cells(&self) -> Option<(usize, Vec<bool>)> {
+        let bl = block_len(D);
+        let bd = self.block_dims();
+        let sign_of = |s: usize| -> Option<bool> {
+            let v = &self.values()[s * bl..(s + 1) * bl];
+            let neg = v[0] < 0.0;
+            v.iter().all(|x| (*x < 0.0) == neg).then_some(neg)
+        };
+        let own: Vec<Option<bool>> = (0..self.num_blocks())
+            .into_par_iter()
+            .map(sign_of)
+            .collect();
+        let flags = self
+            .coords()
+            .par_iter()
+            .enumerate()
+            .map(|(s, c)| {
+                let Some(neg) = own[s] else { return false };
+                (1..(1usize << D)).all(|e| {
+                    let n: [usize; D] = std::array::from_fn(|a| c[a] + ((e >> a) & 1));
+                    if (0..D).any(|a| n[a] >= bd[a]) {
+                        return true;
+                    }
+                    let b = linear(n, bd);
+                    match self.slot_of(n.map(|x| x * BLOCK)) {
+                        Some(slot) => own[slot / bl] == Some(neg),
+                        None => self.block_inside()[b] == neg,
+                    }
+                })
+            })
+            .collect();
+        Some((bl, flags))
+    }
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
