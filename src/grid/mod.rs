@@ -85,6 +85,29 @@ pub fn next_index<const D: usize>(
     false
 }
 
+/// Central-difference gradient at node `idx` of values on a grid of `dims` nodes and `spacing`
+/// (one-sided at the border, zero along an axis with a single node), in world units.
+pub fn central_difference<const D: usize>(
+    dims: [usize; D],
+    spacing: [f64; D],
+    idx: [usize; D],
+    value: impl Fn([usize; D]) -> f32,
+) -> [f32; D] {
+    std::array::from_fn(|a| {
+        let n = dims[a];
+        if n == 1 {
+            return 0.0;
+        }
+        let (lo, hi) = (idx[a].saturating_sub(1), (idx[a] + 1).min(n - 1));
+        let mut il = idx;
+        let mut ih = idx;
+        il[a] = lo;
+        ih[a] = hi;
+        let d = value(ih) as f64 - value(il) as f64;
+        (d / ((hi - lo) as f64 * spacing[a])) as f32
+    })
+}
+
 impl AnyGrid {
     /// Wraps a grid of a dimension known only as a const parameter (2, 3 or 4).
     pub fn from_dim<const D: usize>(g: Grid<D>) -> AnyGrid {
@@ -384,19 +407,7 @@ impl<const D: usize> Grid<D> {
     /// Central-difference gradient of component `c` at a node (one-sided at the boundary, zero
     /// along an axis with a single node), in world units.
     pub fn gradient_at(&self, idx: [usize; D], c: usize) -> [f32; D] {
-        std::array::from_fn(|a| {
-            let n = self.dims[a];
-            if n == 1 {
-                return 0.0;
-            }
-            let (lo, hi) = (idx[a].saturating_sub(1), (idx[a] + 1).min(n - 1));
-            let mut il = idx;
-            let mut ih = idx;
-            il[a] = lo;
-            ih[a] = hi;
-            let d = self.get(ih, c) as f64 - self.get(il, c) as f64;
-            (d / ((hi - lo) as f64 * self.spacing[a])) as f32
-        })
+        central_difference(self.dims, self.spacing, idx, |i| self.get(i, c))
     }
 
     /// The gradient of component 0 as a `D`-component grid of the same placement.

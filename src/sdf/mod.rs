@@ -445,20 +445,7 @@ pub trait NodeField<const D: usize>: Sync {
 
     /// Central-difference gradient at a node (one-sided at the grid's border), world units.
     fn gradient_at(&self, idx: [usize; D]) -> [f32; D] {
-        let (dims, h) = (self.dims(), self.spacing());
-        std::array::from_fn(|a| {
-            let n = dims[a];
-            if n == 1 {
-                return 0.0;
-            }
-            let (lo, hi) = (idx[a].saturating_sub(1), (idx[a] + 1).min(n - 1));
-            let mut il = idx;
-            let mut ih = idx;
-            il[a] = lo;
-            ih[a] = hi;
-            let d = self.value(ih) as f64 - self.value(il) as f64;
-            (d / ((hi - lo) as f64 * h[a])) as f32
-        })
+        crate::grid::central_difference(self.dims(), self.spacing(), idx, |i| self.value(i))
     }
 }
 
@@ -484,9 +471,6 @@ impl<const D: usize> NodeField<D> for Grid<D> {
     }
     fn slot_of(&self, idx: [usize; D]) -> Option<usize> {
         Some(self.linear(idx))
-    }
-    fn gradient_at(&self, idx: [usize; D]) -> [f32; D] {
-        Grid::gradient_at(self, idx, 0)
     }
 }
 

@@ -321,7 +321,6 @@ fn frame_to_file<const D: usize>(
             kernel_radius: opts.kernel_radius,
             radius_scale: opts.radius_scale,
         };
-        super::check_in_bounds(pos, &pl).map_err(at(input))?;
         let g = super::sparse::narrow_band(pos, &prm, &pl, opts.band).map_err(at(input))?;
         let mut files = Vec::new();
         if let Some(mesh_path) = &opts.mesh {

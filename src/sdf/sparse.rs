@@ -168,9 +168,7 @@ pub fn narrow_band<const D: usize>(
     at: &Placement<D>,
     band: Option<f64>,
 ) -> Result<SparseGrid<D>, SdfError> {
-    if pos.is_empty() {
-        return Err(SdfError::Empty);
-    }
+    super::check_in_bounds(pos, at)?;
     // particles in z-order: neighbours of a node sit together in memory
     let order = crate::spatial::z_order(pos, (prm.kernel_radius * prm.spacing * 0.5) as f32);
     let sorted: Vec<[f32; D]> = order.iter().map(|&i| pos[i as usize]).collect();
@@ -267,10 +265,6 @@ pub fn narrow_band<const D: usize>(
             }
             values
         };
-        log::debug!(
-            "narrow band: level {k} (every {step}th node): {} of {n} nodes evaluated",
-            values.iter().filter(|v| !v.is_nan()).count()
-        );
         let cdims = dims.map(|n| n - 1);
         let diag = (step as f64 * h * (D as f64).sqrt()) as f32;
         let cells: Vec<Cell> = (0..cdims.iter().product::<usize>())
@@ -293,17 +287,19 @@ pub fn narrow_band<const D: usize>(
         levels.push(Level { step, dims, cells });
     }
     let finest = levels.last();
-    // a grid node's level-set value, or its settled stand-in
-    let node_value = |idx: [usize; D]| -> f32 {
-        match finest {
-            None => ls.eval(to32(idx)),
-            Some(l) if l.touches_open(idx, l.step) => ls.eval(to32(idx)),
-            Some(l) => match l.settled(idx, l.step) {
-                Cell::In => -rbar,
-                _ => rk,
-            },
+    // a grid node's settled stand-in (−r̄ inside, +R outside), None where it needs the level set
+    let settled = |idx: [usize; D]| -> Option<f32> {
+        let l = finest?;
+        if l.touches_open(idx, l.step) {
+            return None;
         }
+        Some(match l.settled(idx, l.step) {
+            Cell::In => -rbar,
+            _ => rk,
+        })
     };
+    // in a block that touches no open cell every node is settled
+    let settled_only = |idx: [usize; D]| settled(idx).expect("no open cell touches this block");
     // blocks that need the level set: those with a node next to an open finest cell (all of
     // them without a hierarchy), and the uniform sign of every other block
     let bl = block_len(D);
@@ -333,18 +329,10 @@ pub fn narrow_band<const D: usize>(
                 let mut v: Vec<f32> = Vec::with_capacity(bl);
                 let mut at_open: Vec<(usize, [f32; D])> = Vec::new();
                 for (l, idx) in block_nodes(b).enumerate() {
-                    match finest {
-                        Some(f) if !f.touches_open(idx, f.step) => {
-                            v.push(match f.settled(idx, f.step) {
-                                Cell::In => -rbar,
-                                _ => rk,
-                            })
-                        }
-                        _ => {
-                            v.push(0.0);
-                            at_open.push((l, to32(idx)));
-                        }
-                    }
+                    v.push(settled(idx).unwrap_or_else(|| {
+                        at_open.push((l, to32(idx)));
+                        0.0
+                    }));
                 }
                 let xs: Vec<[f32; D]> = at_open.iter().map(|e| e.1).collect();
                 let mut phi = vec![0f32; xs.len()];
@@ -363,7 +351,7 @@ pub fn narrow_band<const D: usize>(
                 (Some(v), s)
             } else {
                 let first = block_nodes(b).next().unwrap();
-                let s = if node_value(first) < 0.0 {
+                let s = if settled_only(first) < 0.0 {
                     Sign::In
                 } else {
                     Sign::Out
@@ -415,12 +403,6 @@ pub fn narrow_band<const D: usize>(
             }
         })
         .collect();
-    log::debug!(
-        "narrow band: {} of {nblocks} blocks evaluated, {} on the interface, {} stored",
-        evaluated.iter().filter(|e| e.0.is_some()).count(),
-        interface.iter().filter(|&&i| i).count(),
-        stored.len()
-    );
     if stored.is_empty() {
         let all_in = evaluated.iter().all(|e| e.1 == Sign::In);
         return Err(SdfError::NoSurface(if all_in {
@@ -437,7 +419,7 @@ pub fn narrow_band<const D: usize>(
             Some(v) => out.copy_from_slice(v),
             None => {
                 for (o, idx) in out.iter_mut().zip(block_nodes(b)) {
-                    *o = node_value(idx);
+                    *o = settled_only(idx);
                 }
             }
         });
