@@ -25,7 +25,7 @@ help:
 	@echo "make paper-a-4d the same on a 3 x 3 x 3 drop-3d sweep as 40^4 space-time SDFs (about 10 minutes)"
 	@echo "make paper-a-stairs the same on a 5 x 5 x 5 stairs-3d sweep (wall, two steps) as 50^4-node space-time SDFs (about 90 minutes)"
 	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break at 200 fps, r = 9, both variants (about 25 minutes)"
-	@echo "make paper-b-3d paper B's Table 1 in 3D at the paper's settings: three training runs and a held-out one at 200 fps, 5,400 pairs, r = 8, k_max 1280 (about 70 minutes)"
+	@echo "make paper-b-3d paper B's Table 1 in 3D at the paper's settings: five training runs (three dam-break aspects, a drop, a fall down two steps) and a held-out one at 200 fps, 6,000 pairs, r = 8, k_max 1280 (about 80 minutes)"
 	@echo "make explore    paper A's interactive page on paper-a-4d's 4D drop model (builds it when missing), at http://127.0.0.1:8470/"
 	@echo "make bench-serve the page's benchmark in headless Chromium (slider drag to picture, playback)"
 	@echo "make fig7       paper B's fig. 7: latent-space temporal frequency with and without temporal loss (15 s after make demo)"
@@ -212,9 +212,10 @@ PB3 := $(OUT)/paper-b-3d
 $(PB2)/hi.stamp: | $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene dam-break-2d --spacing 0.00142875 --duration 1.5 --fps 200 -o $(PB2)/hi --quiet
 	touch $@
-# 3D: four high-res runs (spacing 0.0028575, 1 s at 200 fps, where the targets move 0.03 patch
-# radii per frame, median): three train (dam breaks of two aspects, a drop into a pool), a third
-# aspect of dam break is held out (pairs from a simulation not trained on)
+# 3D: six high-res runs (spacing 0.0028575, 1 s at 200 fps, where the targets move 0.03 patch
+# radii per frame, median): five train (dam breaks of three aspects, a drop into a pool, a column
+# falling down two steps), a fourth aspect of dam break is held out (pairs from a simulation not
+# trained on)
 $(PB3)/dam.stamp: | $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.0028575 --duration 1.0 --fps 200 -o $(PB3)/dam --quiet
 	touch $@
@@ -225,21 +226,23 @@ $(PB2)/pairs.npz: $(PB2)/hi.stamp | $(BIN)/pc-patch
 	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --radius-cells 5 --k-max 100 --n-max 900 --patches-per-frame 6 --frames 0:240:1 -o $@ --quiet
 $(PB2)/test.npz: $(PB2)/hi.stamp | $(BIN)/pc-patch
 	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --radius-cells 5 --k-max 100 --n-max 900 --patches-per-frame 6 --frames 240:301:1 --seed 1 -o $@ --quiet
-# the paper's 3D patches: diameter 6 low-res spacings, k_max 1280, n_max 10240 (r = 8); 9 per
-# frame of the 200 frames of each training run (5,400 pairs), 2 per frame of the held-out run
+# the paper's 3D patches: diameter 6 low-res spacings, k_max 1280, n_max 10240 (r = 8); 6 per
+# frame of the 200 frames of each training run (6,000 pairs), 2 per frame of the held-out run
 # (every frame: the triplets t − S, t, t + S of --frames A:B:S would span S frames).
 # Previous work has no masking and pays for k_max padded points (4.3 s a step at 1280): it gets
 # the same patches padded to 128 points, which no patch exceeds (pc-patch warns if one would)
 PB3_PAIRS = --factor 8 --radius-cells 3 --quiet
 $(PB3)/%-pairs.npz: $(PB3)/%.stamp | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 1280 --n-max 10240 --patches-per-frame 9 --frames 0:201:1 -o $@
+	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 1280 --n-max 10240 --patches-per-frame $(PB3_PER_FRAME) --frames 0:201:1 -o $@
 $(PB3)/%-pairs128.npz: $(PB3)/%.stamp | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 128 --n-max 1024 --patches-per-frame 9 --frames 0:201:1 -o $@
+	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 128 --n-max 1024 --patches-per-frame $(PB3_PER_FRAME) --frames 0:201:1 -o $@
 $(PB3)/%-test.npz: $(PB3)/%.stamp | $(BIN)/pc-patch
 	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 1280 --n-max 10240 --patches-per-frame 2 --frames 0:201:1 --seed 1 -o $@
 $(PB3)/%-test128.npz: $(PB3)/%.stamp | $(BIN)/pc-patch
 	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 128 --n-max 1024 --patches-per-frame 2 --frames 0:201:1 --seed 1 -o $@
-PB3_TRAIN := $(PB3)/dam-pairs.npz $(PB3)/dam_wide-pairs.npz $(PB3)/drop-pairs.npz
+PB3_PER_FRAME = 6
+PB3_TRAIN := $(PB3)/dam-pairs.npz $(PB3)/dam_wide-pairs.npz $(PB3)/column-pairs.npz \
+  $(PB3)/drop-pairs.npz $(PB3)/stairs-pairs.npz
 PB3_TRAIN128 := $(PB3_TRAIN:-pairs.npz=-pairs128.npz)
 $(PB2)/%/model.json: $(PB2)/pairs.npz $(PB2)/test.npz | $(BIN)/pc-upsample
 	$(BIN)/pc-upsample fit $(PB2)/pairs.npz --val $(PB2)/test.npz -o $(@D) --variant $* --epochs 5 --batch 16 --quiet

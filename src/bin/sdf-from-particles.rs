@@ -2,6 +2,7 @@
 
 use clap::Parser;
 use liquid::cli::{self, CommonArgs, VtkArgs};
+use liquid::sdf::mesh::VertexPlacement;
 use liquid::sdf::run::{self as sdfrun, RunError, SdfOptions};
 use std::path::PathBuf;
 
@@ -87,6 +88,19 @@ struct Args {
     /// Also extract the zero level set of a single frame (surface nets) to .ply or .vtp.
     #[arg(long, value_name = "FILE", help_heading = "Output")]
     mesh: Option<PathBuf>,
+    /// Where --mesh puts each crossed cell's vertex: `sharp` at the least-squares meeting point
+    /// of the tangent planes at the cell's edge crossings (dual contouring's error function, kept
+    /// in the cell: the level set's edges and corners stay sharp), `mean` at the crossings' mean
+    /// (naive surface nets, which rounds edges by up to half a cell).
+    #[arg(
+        long,
+        value_name = "HOW",
+        value_enum,
+        default_value_t = VertexPlacement::Mean,
+        requires = "mesh",
+        help_heading = "Output"
+    )]
+    mesh_vertices: VertexPlacement,
     #[command(flatten)]
     vtk: VtkArgs,
     #[command(flatten)]
@@ -142,6 +156,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         res_t: args.res_t,
         vtk: args.vtk.vtk,
         mesh: args.mesh,
+        mesh_vertices: args.mesh_vertices,
     };
     let clock = std::time::Instant::now();
     let s = sdfrun::run(&args.input, &args.output, &opts).map_err(|e| match e {

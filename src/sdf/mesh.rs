@@ -9,14 +9,82 @@ use rayon::prelude::*;
 
 pub use crate::mesh::{Mesh, Surfaces};
 
+/// Where a crossed cell's vertex goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum VertexPlacement {
+    /// The mean of the cell's edge crossings (naive surface nets).
+    #[default]
+    Mean,
+    /// The point nearest, in the least-squares sense, to the tangent lines or planes at the
+    /// cell's edge crossings (the quadratic error function of dual contouring, Ju et al. 2002),
+    /// with normals from the field's gradient, regularised towards the mean and kept in the
+    /// cell: edges and corners of the level set stay sharp.
+    Sharp,
+}
+
+/// Weight of the pull towards the crossings' mean in the sharp placement, relative to one
+/// tangent plane: directions the planes leave open (along a flat face, along an edge) stay at
+/// the mean.
+const QEF_REG: f64 = 0.05;
+
 /// Extracts the zero level set of a 2D or 3D scalar grid.
 pub fn zero_level_set<const D: usize>(phi: &Grid<D>) -> Mesh {
     surface_nets(phi)
 }
 
+/// Surface nets over any node field with the default vertex placement.
+pub fn surface_nets<const D: usize, F: NodeField<D>>(phi: &F) -> Mesh {
+    surface_nets_with(phi, VertexPlacement::default())
+}
+
+/// The x minimising Σ_k (n_k·(x − p_k))² + λ|x − c|² over the crossings p_k with unit normals
+/// n_k, c their mean, in the box `lo ..= lo + h` (relative coordinates about c; Gaussian
+/// elimination of the small symmetric positive definite system).
+fn qef_point<const D: usize>(
+    pts: &[[f64; D]],
+    nrm: &[[f64; D]],
+    c: [f64; D],
+    lo: [f64; D],
+    h: [f64; D],
+) -> [f64; D] {
+    let mut a = [[0f64; D]; D];
+    let mut b = [0f64; D];
+    for (p, n) in pts.iter().zip(nrm) {
+        let d: f64 = (0..D).map(|k| n[k] * (p[k] - c[k])).sum();
+        for r in 0..D {
+            for k in 0..D {
+                a[r][k] += n[r] * n[k];
+            }
+            b[r] += n[r] * d;
+        }
+    }
+    for (r, row) in a.iter_mut().enumerate() {
+        row[r] += QEF_REG;
+    }
+    // forward elimination (no pivoting needed: A + λI is symmetric positive definite)
+    for col in 0..D {
+        for r in col + 1..D {
+            let f = a[r][col] / a[col][col];
+            for k in col..D {
+                a[r][k] -= f * a[col][k];
+            }
+            b[r] -= f * b[col];
+        }
+    }
+    let mut y = [0f64; D];
+    for r in (0..D).rev() {
+        let s: f64 = (r + 1..D).map(|k| a[r][k] * y[k]).sum();
+        y[r] = (b[r] - s) / a[r][r];
+    }
+    std::array::from_fn(|k| (c[k] + y[k]).clamp(lo[k], lo[k] + h[k]))
+}
+
 /// Surface nets over any node field, dense or block-sparse: cells are visited through the slot
 /// of their lowest corner, so a sparse field only visits its stored blocks.
-pub fn surface_nets<const D: usize, F: NodeField<D>>(phi: &F) -> Mesh {
+pub fn surface_nets_with<const D: usize, F: NodeField<D>>(
+    phi: &F,
+    placement: VertexPlacement,
+) -> Mesh {
     assert!(D == 2 || D == 3, "surface nets for 2D and 3D grids");
     let dims = phi.dims();
     let h = phi.spacing();
@@ -48,6 +116,9 @@ pub fn surface_nets<const D: usize, F: NodeField<D>>(phi: &F) -> Mesh {
             // edges of the cell: along axis a, from corners with bit a = 0
             let mut sum = [0f64; D];
             let mut count = 0;
+            // crossings and normals for the sharp placement (at most 12 edges in 3D)
+            let mut pts = [[0f64; D]; 12];
+            let mut nrm = [[0f64; D]; 12];
             for corner in 0..(1usize << D) {
                 let p0 = corner_idx(corner);
                 for a in 0..D {
@@ -59,20 +130,38 @@ pub fn surface_nets<const D: usize, F: NodeField<D>>(phi: &F) -> Mesh {
                     let (f0, f1) = (phi.value(p0), phi.value(p1));
                     if (f0 < 0.0) != (f1 < 0.0) {
                         let t = (f0 / (f0 - f1)) as f64;
+                        let x: [f64; D] = std::array::from_fn(|b| {
+                            o[b] + (p0[b] as f64 + if b == a { t } else { 0.0 }) * h[b]
+                        });
                         for b in 0..D {
-                            sum[b] += o[b] + (p0[b] as f64 + if b == a { t } else { 0.0 }) * h[b];
+                            sum[b] += x[b];
+                        }
+                        if placement == VertexPlacement::Sharp {
+                            let (g0, g1) = (phi.gradient_at(p0), phi.gradient_at(p1));
+                            let g: [f64; D] = std::array::from_fn(|b| {
+                                (1.0 - t) * g0[b] as f64 + t * g1[b] as f64
+                            });
+                            let len = g.iter().map(|v| v * v).sum::<f64>().sqrt();
+                            pts[count] = x;
+                            nrm[count] = if len > 0.0 {
+                                g.map(|v| v / len)
+                            } else {
+                                [0.0; D]
+                            };
                         }
                         count += 1;
                     }
                 }
             }
-            let v = std::array::from_fn(|b| {
-                if b < D {
-                    (sum[b] / count as f64) as f32
-                } else {
-                    0.0
+            let mean: [f64; D] = std::array::from_fn(|b| sum[b] / count as f64);
+            let at = match placement {
+                VertexPlacement::Mean => mean,
+                VertexPlacement::Sharp => {
+                    let lo: [f64; D] = std::array::from_fn(|b| o[b] + c[b] as f64 * h[b]);
+                    qef_point(&pts[..count], &nrm[..count], mean, lo, h)
                 }
-            });
+            };
+            let v = std::array::from_fn(|b| if b < D { at[b] as f32 } else { 0.0 });
             Some((slot, v))
         })
         .collect();
@@ -218,6 +307,86 @@ fn surface_series<const D: usize, const E: usize>(g: &Grid<D>) -> Surfaces {
 mod tests {
     use super::*;
     use std::collections::HashMap;
+
+    /// Exact signed distance to the box |x − c| ≤ e, and the unsigned distance of a point to
+    /// its surface.
+    fn box_sdf(p: [f64; 3], c: [f64; 3], e: [f64; 3]) -> f64 {
+        let q: [f64; 3] = std::array::from_fn(|a| (p[a] - c[a]).abs() - e[a]);
+        let out = q.iter().map(|v| v.max(0.0).powi(2)).sum::<f64>().sqrt();
+        out + q[0].max(q[1]).max(q[2]).min(0.0)
+    }
+
+    #[test]
+    fn sharp_placement_keeps_a_box_edges_and_corners_and_the_same_topology() {
+        // a box whose faces, edges and corners fall between nodes
+        let (c, e) = ([0.013, -0.021, 0.007], [0.53, 0.41, 0.37]);
+        let h = 0.05;
+        let g = Grid::<3>::from_fn([31, 31, 31], [-0.75; 3], [h; 3], |p| {
+            box_sdf(p, c, e) as f32
+        })
+        .unwrap();
+        let worst = |m: &Mesh| {
+            m.vertices
+                .iter()
+                .map(|v| box_sdf(v.map(|x| x as f64), c, e).abs() / h)
+                .fold(0.0, f64::max)
+        };
+        let (mean, sharp) = (
+            surface_nets_with(&g, VertexPlacement::Mean),
+            surface_nets_with(&g, VertexPlacement::Sharp),
+        );
+        // the mean rounds edges and corners by up to half a cell; the tangent planes meet near
+        // them (central-difference normals are exact on faces but blurred within a cell of an
+        // edge, where the outside distance is rounded): measured 0.45 → 0.23 cells worst,
+        // 0.080 → 0.039 rms
+        let rms = |m: &Mesh| {
+            (m.vertices
+                .iter()
+                .map(|v| (box_sdf(v.map(|x| x as f64), c, e) / h).powi(2))
+                .sum::<f64>()
+                / m.vertices.len() as f64)
+                .sqrt()
+        };
+        let (wm, ws) = (worst(&mean), worst(&sharp));
+        let (rm, rs) = (rms(&mean), rms(&sharp));
+        assert!(
+            wm > 0.4 && rm > 0.07,
+            "mean placement: worst {wm}, rms {rm} cells"
+        );
+        assert!(
+            ws < 0.3 && rs < 0.5 * rm,
+            "sharp placement: worst {ws}, rms {rs} cells"
+        );
+        assert_eq!(mean.cells, sharp.cells);
+        // the area comes closer to the box's (the mean cuts edges and corners off)
+        let area = 8.0 * (e[0] * e[1] + e[1] * e[2] + e[0] * e[2]);
+        let (am, asharp) = (mean.measure() / area - 1.0, sharp.measure() / area - 1.0);
+        assert!(
+            asharp.abs() < am.abs() && asharp.abs() < 0.05,
+            "area {am} {asharp}"
+        );
+        // in 2D the same for a rectangle's corners
+        let g2 = Grid::<2>::from_fn([31, 31], [-0.75; 2], [h; 2], |p| {
+            box_sdf([p[0], p[1], 0.0], c, [e[0], e[1], 1.0]) as f32
+        })
+        .unwrap();
+        let worst2 = |m: &Mesh| {
+            m.vertices
+                .iter()
+                .map(|v| box_sdf([v[0] as f64, v[1] as f64, 0.0], c, [e[0], e[1], 1.0]).abs() / h)
+                .fold(0.0, f64::max)
+        };
+        let (m2, s2) = (
+            surface_nets_with(&g2, VertexPlacement::Mean),
+            surface_nets_with(&g2, VertexPlacement::Sharp),
+        );
+        // measured 0.39 → 0.12 cells worst
+        let (w2m, w2s) = (worst2(&m2), worst2(&s2));
+        assert!(
+            w2m > 0.3 && w2s < 0.5 * w2m,
+            "2D: worst {w2m} (mean), {w2s} (sharp)"
+        );
+    }
 
     #[test]
     fn circle_and_sphere_have_the_right_length_and_area() {

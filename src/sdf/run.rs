@@ -49,6 +49,8 @@ pub struct SdfOptions {
     pub res_t: Option<usize>,
     pub vtk: bool,
     pub mesh: Option<PathBuf>,
+    /// Where the mesh's vertices go in their cells.
+    pub mesh_vertices: super::mesh::VertexPlacement,
 }
 
 /// What was written.
@@ -324,7 +326,10 @@ fn frame_to_file<const D: usize>(
         let g = super::sparse::narrow_band(pos, &prm, &pl, opts.band).map_err(at(input))?;
         let mut files = Vec::new();
         if let Some(mesh_path) = &opts.mesh {
-            write_mesh(mesh_path, &super::mesh::surface_nets(&g))?;
+            write_mesh(
+                mesh_path,
+                &super::mesh::surface_nets_with(&g, opts.mesh_vertices),
+            )?;
             files.push(mesh_path.clone());
         }
         io::grid::write_sparse_grid(out, &g, alpha)?;
@@ -344,7 +349,10 @@ fn frame_to_file<const D: usize>(
     let dims = g.dims().to_vec();
     let mut files = Vec::new();
     if let Some(mesh_path) = &opts.mesh {
-        write_mesh(mesh_path, &super::mesh::zero_level_set(&g))?;
+        write_mesh(
+            mesh_path,
+            &super::mesh::surface_nets_with(&g, opts.mesh_vertices),
+        )?;
         files.push(mesh_path.clone());
     }
     let any = AnyGrid::from_dim(g);
