@@ -217,7 +217,7 @@ $(PB2)/hi.stamp: | $(BIN)/sph-sim
 # falling down two steps), a fourth aspect of dam break is held out (pairs from a simulation not
 # trained on)
 $(PB3)/dam.stamp: | $(BIN)/sph-sim
-	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.0028575 --duration 1.0 --fps 200 -o $(PB3)/dam --quiet
+	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.0028575 --duration 1.0 --fps 400 -o $(PB3)/dam --quiet
 	touch $@
 $(PB3)/%.stamp: testdata/paper_b_3d_%.json | $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene-file $< -o $(PB3)/$* --quiet
@@ -233,14 +233,14 @@ $(PB2)/test.npz: $(PB2)/hi.stamp | $(BIN)/pc-patch
 # the same patches padded to 128 points, which no patch exceeds (pc-patch warns if one would)
 PB3_PAIRS = --factor 8 --radius-cells 3 --quiet
 $(PB3)/%-pairs.npz: $(PB3)/%.stamp | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 1280 --n-max 10240 --patches-per-frame $(PB3_PER_FRAME) --frames 0:201:1 -o $@
+	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 1280 --n-max 10240 --patches-per-frame $(PB3_PER_FRAME) --frames 0:401:1 -o $@
 $(PB3)/%-pairs128.npz: $(PB3)/%.stamp | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 128 --n-max 1024 --patches-per-frame $(PB3_PER_FRAME) --frames 0:201:1 -o $@
+	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 128 --n-max 1024 --patches-per-frame $(PB3_PER_FRAME) --frames 0:401:1 -o $@
 $(PB3)/%-test.npz: $(PB3)/%.stamp | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 1280 --n-max 10240 --patches-per-frame 2 --frames 0:201:1 --seed 1 -o $@
+	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 1280 --n-max 10240 --patches-per-frame 1 --frames 0:401:1 --seed 1 -o $@
 $(PB3)/%-test128.npz: $(PB3)/%.stamp | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 128 --n-max 1024 --patches-per-frame 2 --frames 0:201:1 --seed 1 -o $@
-PB3_PER_FRAME = 6
+	$(BIN)/pc-patch pairs $(PB3)/$* $(PB3_PAIRS) --k-max 128 --n-max 1024 --patches-per-frame 1 --frames 0:401:1 --seed 1 -o $@
+PB3_PER_FRAME = 3
 PB3_TRAIN := $(PB3)/dam-pairs.npz $(PB3)/dam_wide-pairs.npz $(PB3)/column-pairs.npz \
   $(PB3)/drop-pairs.npz $(PB3)/stairs-pairs.npz
 PB3_TRAIN128 := $(PB3_TRAIN:-pairs.npz=-pairs128.npz)
@@ -249,9 +249,9 @@ $(PB2)/%/model.json: $(PB2)/pairs.npz $(PB2)/test.npz | $(BIN)/pc-upsample
 # both with the paper's 3D settings (r = 8, γ = μ = 5, ν = 0.001, batch 4, appendix-B widths);
 # previous work (0.53 s a step against 0.13) for fewer epochs, to stay within 2 hours
 $(PB3)/full/model.json: $(PB3_TRAIN) $(PB3)/tall-test.npz | $(BIN)/pc-upsample
-	$(BIN)/pc-upsample fit $(PB3_TRAIN) --val $(PB3)/tall-test.npz -o $(@D) --variant full --epochs 8 --batch 4 --quiet
+	$(BIN)/pc-upsample fit $(PB3_TRAIN) --val $(PB3)/tall-test.npz -o $(@D) --variant full --epochs 4 --batch 4 --quiet
 $(PB3)/previous-work/model.json: $(PB3_TRAIN128) $(PB3)/tall-test128.npz | $(BIN)/pc-upsample
-	$(BIN)/pc-upsample fit $(PB3_TRAIN128) --val $(PB3)/tall-test128.npz -o $(@D) --variant previous-work --epochs 4 --batch 4 --quiet
+	$(BIN)/pc-upsample fit $(PB3_TRAIN128) --val $(PB3)/tall-test128.npz -o $(@D) --variant previous-work --epochs 2 --batch 4 --quiet
 $(PB3)/table1.txt: $(PB3)/previous-work/model.json $(PB3)/full/model.json
 	$(BIN)/pc-upsample eval --model $(PB3)/previous-work $(PB3)/tall-test128.npz > $@
 	$(BIN)/pc-upsample eval --model $(PB3)/full $(PB3)/tall-test.npz --plot $(PB3)/curves.png | tail -n 1 >> $@

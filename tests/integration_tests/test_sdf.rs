@@ -231,6 +231,46 @@ fn single_frame_mesh_and_vtk() {
 }
 
 #[test]
+fn mesh_vertices_sharp_moves_the_vertices_and_keeps_the_triangles() {
+    let d = workdir("sdf-mesh-sharp");
+    ball_frame(&d, "b.npz", [0.0, 0.0, 0.0], 0.5);
+    let mesh = |name: &str, how: &str| {
+        let out = run_tool(
+            "sdf-from-particles",
+            &d,
+            &[
+                "b.npz",
+                "-o",
+                "s.npz",
+                "--res",
+                "32",
+                "--mesh",
+                name,
+                "--mesh-vertices",
+                how,
+                "-q",
+            ],
+        );
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        std::fs::read(d.join(name)).unwrap()
+    };
+    let (mean, sharp) = (mesh("mean.ply", "mean"), mesh("sharp.ply", "sharp"));
+    // the same header, vertex count and faces (binary: the same length), other vertex bytes
+    assert_eq!(mean.len(), sharp.len());
+    assert_ne!(mean, sharp);
+    let out = run_tool(
+        "sdf-from-particles",
+        &d,
+        &["b.npz", "-o", "t.npz", "--mesh-vertices", "sharp", "-q"],
+    );
+    assert!(!out.status.success() && !d.join("t.npz").exists());
+}
+
+#[test]
 fn bad_input_gives_clear_errors() {
     let d = workdir("sdf-bad");
     ball_frame(&d, "b.npz", [0.5, 0.5, 0.5], 0.2);
