@@ -212,10 +212,11 @@ PB3 := $(OUT)/paper-b-3d
 $(PB2)/hi.stamp: | $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene dam-break-2d --spacing 0.00142875 --duration 1.5 --fps 200 -o $(PB2)/hi --quiet
 	touch $@
-# 3D: six high-res runs (spacing 0.0028575, 1 s at 200 fps, where the targets move 0.03 patch
-# radii per frame, median): five train (dam breaks of three aspects, a drop into a pool, a column
-# falling down two steps), a fourth aspect of dam break is held out (pairs from a simulation not
-# trained on)
+# 3D: six high-res runs (spacing 0.0028575, 1 s written at 400 fps: at 200 fps their targets
+# moved 0.11-0.18 patch radii per frame at the 95th percentile, above pc-patch's 0.1 warning, and
+# the held-out temporal terms stayed 2x the paper's): five train (dam breaks of three aspects, a
+# drop into a pool, a column falling down two steps), a fourth aspect of dam break is held out
+# (pairs from a simulation not trained on)
 $(PB3)/dam.stamp: | $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.0028575 --duration 1.0 --fps 400 -o $(PB3)/dam --quiet
 	touch $@
@@ -226,8 +227,8 @@ $(PB2)/pairs.npz: $(PB2)/hi.stamp | $(BIN)/pc-patch
 	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --radius-cells 5 --k-max 100 --n-max 900 --patches-per-frame 6 --frames 0:240:1 -o $@ --quiet
 $(PB2)/test.npz: $(PB2)/hi.stamp | $(BIN)/pc-patch
 	$(BIN)/pc-patch pairs $(PB2)/hi --factor 9 --radius-cells 5 --k-max 100 --n-max 900 --patches-per-frame 6 --frames 240:301:1 --seed 1 -o $@ --quiet
-# the paper's 3D patches: diameter 6 low-res spacings, k_max 1280, n_max 10240 (r = 8); 6 per
-# frame of the 200 frames of each training run (6,000 pairs), 2 per frame of the held-out run
+# the paper's 3D patches: diameter 6 low-res spacings, k_max 1280, n_max 10240 (r = 8); 3 per
+# frame of the 400 frames of each training run (6,000 pairs), 1 per frame of the held-out run
 # (every frame: the triplets t − S, t, t + S of --frames A:B:S would span S frames).
 # Previous work has no masking and pays for k_max padded points (4.3 s a step at 1280): it gets
 # the same patches padded to 128 points, which no patch exceeds (pc-patch warns if one would)
