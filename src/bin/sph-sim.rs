@@ -125,6 +125,10 @@ struct RunArgs {
 
 #[derive(Debug, Clone, ClapArgs)]
 struct SolverArgs {
+    /// Pressure solver: `iisph` (implicit incompressible SPH) or `dfsph` (divergence-free SPH:
+    /// a divergence solve each step beside the density solve; docs/sph-sim.md).
+    #[arg(long, value_enum, default_value_t = sph::Method::Iisph, help_heading = "Solver")]
+    solver: sph::Method,
     /// Iterate the pressure solve until the mean density error is below this many percent.
     #[arg(
         long,
@@ -180,6 +184,7 @@ impl SolverArgs {
             ));
         }
         let mut o = SimOptions {
+            method: self.solver,
             max_density_error: self.max_density_error / 100.0,
             cfl: self.cfl,
             dt_max: self.dt_max,
@@ -237,6 +242,13 @@ fn run_one(scene: &Scene, opts: &SimOptions, out: &OutArgs) -> anyhow::Result<()
         "{}: {} fluid + {} boundary particles, {} frames, {} steps ({:.1} ms/step), {:.2} iterations/step, mean density error {:.4}%",
         dir.display(), s.fluid, s.boundary, s.frames_written, s.steps, s.ms_per_step(), s.mean_iterations, 100.0 * s.mean_density_error
     );
+    if opts.method == sph::Method::Dfsph {
+        log::info!(
+            "{}: {:.2} divergence-solve iterations/step",
+            dir.display(),
+            s.mean_divergence_iterations
+        );
+    }
     if s.flow != Default::default() {
         log::info!(
             "{}: emitters added {} particles ({} sites blocked), sinks removed {}; {} fluid particles at the end",

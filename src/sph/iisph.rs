@@ -8,6 +8,11 @@
 //! `Σ_j m_j (dt²a^p_i − dt²a^p_j)·∇W_ij + Σ_b Ψ_b dt²a^p_i·∇W_ib = ρ0 − ρ_adv_i` with ω = 0.5,
 //! pressures clamped at 0 and warm-started from half the previous step's, then symplectic
 //! Euler with the pressure accelerations.
+//!
+//! [`Method::Dfsph`] steps the same pairs with divergence-free SPH (Bender & Koschier): a
+//! divergence solve on the last step's velocities before the non-pressure forces, and a
+//! constant-density solve on v_adv, both updating per-particle stiffnesses k = p/ρ² with the
+//! factor 1/D_i (docs/sph-sim.md).
 
 #[cfg(target_arch = "x86_64")]
 use super::kernel::w_grad_m256;
@@ -16,9 +21,23 @@ use crate::spatial::CellGrid;
 use crate::vecn::{axpy, dot, norm, norm2, scale, sub};
 use rayon::prelude::*;
 
+/// The pressure solver.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Method {
+    /// Implicit incompressible SPH (Ihmsen et al. 2014): relaxed Jacobi on the pressure
+    /// Poisson equation.
+    #[default]
+    Iisph,
+    /// Divergence-free SPH (Bender & Koschier 2015/2017): a velocity-divergence solve at the
+    /// start of each step and a constant-density solve, both on per-particle stiffnesses.
+    Dfsph,
+}
+
 /// Solver settings (SI units).
 #[derive(Debug, Clone)]
 pub struct SolverParams<const D: usize> {
+    /// Which pressure solver steps the fluid.
+    pub method: Method,
     /// Particle radius r; spacing 2r, kernel support h = 4r.
     pub r: f32,
     pub rho0: f32,
@@ -215,7 +234,10 @@ unsafe fn pairs_avx2<const D: usize>(
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StepStats {
     pub dt: f64,
+    /// Iterations of the density (pressure) solve.
     pub iterations: usize,
+    /// Iterations of DFSPH's divergence solve (0 for IISPH).
+    pub divergence_iterations: usize,
     /// Mean compression of the last iteration, as a fraction of ρ0.
     pub density_error: f32,
 }
@@ -244,6 +266,12 @@ pub struct Iisph<const D: usize> {
     rho_adv: Vec<f32>,
     disp: Vec<[f32; D]>,
     err_buf: Vec<f64>,
+    /// DFSPH: 1 / (|Σ_j m∇W_ij + Σ_b Ψ_b∇W_ib|² + Σ_j |m∇W_ij|²) per particle, and the stiffness
+    /// increments of the current iteration (κ/ρ, i.e. p/ρ²).
+    dfac: Vec<f32>,
+    dk: Vec<f32>,
+    /// The last step's Δt (DFSPH's divergence solve runs before the new one is chosen).
+    dt_prev: f32,
     time: f64,
     steps: u64,
 }
@@ -299,6 +327,9 @@ impl<const D: usize> Iisph<D> {
             rho_adv: vec![0.0; n],
             disp: vec![[0.0; D]; n],
             err_buf: Vec::new(),
+            dfac: vec![0.0; n],
+            dk: vec![0.0; n],
+            dt_prev: 0.0,
             time,
             steps: 0,
             prm,
@@ -377,6 +408,8 @@ impl<const D: usize> Iisph<D> {
         self.aii.resize(n, 0.0);
         self.rho_adv.resize(n, 0.0);
         self.disp.resize(n, [0.0; D]);
+        self.dfac.resize(n, 0.0);
+        self.dk.resize(n, 0.0);
     }
 
     /// Continues a run that had taken `steps` steps (resume: the next z-order sort comes when
@@ -447,6 +480,13 @@ impl<const D: usize> Iisph<D> {
         let h = self.kernel.support();
         let m = self.mass;
         let prm = self.prm.clone();
+        let mut divergence_iterations = 0;
+        if prm.method == Method::Dfsph {
+            self.dfsph_factors();
+            if self.dt_prev > 0.0 {
+                divergence_iterations = self.divergence_solve(self.dt_prev);
+            }
+        }
 
         // non-pressure accelerations (gravity, viscosity)
         {
@@ -497,6 +537,53 @@ impl<const D: usize> Iisph<D> {
                 .enumerate()
                 .for_each(|(i, va)| *va = axpy(vel[i], dtf, *va));
         }
+        let (iterations, error) = match prm.method {
+            Method::Iisph => self.iisph_solve(dtf)?,
+            Method::Dfsph => self.density_solve(dtf)?,
+        };
+        {
+            let vadv = &self.vadv;
+            self.vel
+                .par_iter_mut()
+                .zip(self.pos.par_iter_mut())
+                .enumerate()
+                .for_each(|(i, (v, x))| {
+                    *v = vadv[i];
+                    *x = axpy(*x, dtf, *v);
+                });
+        }
+        if prm.xsph > 0.0 {
+            self.apply_xsph();
+        }
+        self.time += dt;
+        self.check()?;
+        self.dt_prev = dtf;
+        Ok(StepStats {
+            dt,
+            iterations,
+            divergence_iterations,
+            density_error: error,
+        })
+    }
+
+    /// A pressure solve that ended at the iteration limit far above the tolerance is an error.
+    fn converged(&self, iterations: usize, error: f32) -> Result<(), SolverError> {
+        let prm = &self.prm;
+        if iterations >= prm.max_iterations && error > 10.0 * prm.max_density_error {
+            return Err(SolverError::Diverged {
+                time: self.time,
+                error: 100.0 * error,
+                iterations,
+            });
+        }
+        Ok(())
+    }
+
+    /// IISPH's pressure solve for a step of `dtf`: relaxed Jacobi from half the last step's
+    /// pressures; leaves the end-of-step velocities in `vadv`. Returns (iterations, error).
+    fn iisph_solve(&mut self, dtf: f32) -> Result<(usize, f32), SolverError> {
+        let m = self.mass;
+        let prm = self.prm.clone();
         self.predict(dtf);
         // relaxed Jacobi, warm-started
         self.press.par_iter_mut().for_each(|p| *p *= WARM_START);
@@ -558,37 +645,223 @@ impl<const D: usize> Iisph<D> {
             }
         }
         self.err_buf = err_buf;
-        if iterations >= prm.max_iterations && error > 10.0 * prm.max_density_error {
-            return Err(SolverError::Diverged {
-                time: self.time,
-                error: 100.0 * error,
-                iterations,
-            });
-        }
-        // integrate with the final pressures (symplectic Euler)
+        self.converged(iterations, error)?;
+        // the end-of-step velocities with the final pressures (symplectic Euler)
         self.pressure_displacements(dtf);
         {
             let disp = &self.disp;
-            let vadv = &self.vadv;
-            self.vel
+            self.vadv
                 .par_iter_mut()
-                .zip(self.pos.par_iter_mut())
                 .enumerate()
-                .for_each(|(i, (v, x))| {
-                    *v = axpy(vadv[i], 1.0 / dtf, disp[i]);
-                    *x = axpy(*x, dtf, *v);
+                .for_each(|(i, va)| *va = axpy(*va, 1.0 / dtf, disp[i]));
+        }
+        Ok((iterations, error))
+    }
+
+    /// DFSPH's factors 1/D_i with D_i = (G_f + MIRROR·G_b)·(G_f + G_b) + Σ_j |m∇W_ij|², G_f =
+    /// Σ_j m∇W_ij, G_b = Σ_b Ψ_b∇W_ib: a stiffness k_i (= p_i/ρ_i²) alone changes Dρ_i/Dt by
+    /// −Δt·k_i·D_i (0 for a particle without neighbours).
+    fn dfsph_factors(&mut self) {
+        let (ff, fb, bpsi, m) = (&self.ff, &self.fb, &self.bpsi, self.mass);
+        self.dfac.par_iter_mut().enumerate().for_each(|(i, f)| {
+            let (mut gf, mut gb, mut sq) = ([0.0; D], [0.0; D], 0.0);
+            for k in ff.range(i) {
+                let g = scale(ff.grad[k], m);
+                gf = axpy(gf, 1.0, g);
+                sq += norm2(g);
+            }
+            for k in fb.range(i) {
+                gb = axpy(gb, bpsi[fb.j[k] as usize], fb.grad[k]);
+            }
+            let d = dot(axpy(gf, MIRROR, gb), axpy(gf, 1.0, gb)) + sq;
+            *f = if d > 1e-9 { 1.0 / d } else { 0.0 };
+        });
+    }
+
+    /// Dρ_i/Dt = Σ_j m (v_i − v_j)·∇W_ij + Σ_b Ψ_b v_i·∇W_ib of velocities `vel` into `out`.
+    fn density_rate(&self, vel: &[[f32; D]], out: &mut [f32]) {
+        let (ff, fb, bpsi, m) = (&self.ff, &self.fb, &self.bpsi, self.mass);
+        out.par_iter_mut().enumerate().for_each(|(i, o)| {
+            let mut s = 0.0;
+            for k in ff.range(i) {
+                s += m * dot(sub(vel[i], vel[ff.j[k] as usize]), ff.grad[k]);
+            }
+            for k in fb.range(i) {
+                s += bpsi[fb.j[k] as usize] * dot(vel[i], fb.grad[k]);
+            }
+            *o = s;
+        });
+    }
+
+    /// v_i −= Δt [Σ_j m (k_i + k_j) ∇W_ij + Σ_b MIRROR Ψ_b k_i ∇W_ib] for stiffnesses `k`
+    /// (p/ρ²): the pressure accelerations of pressures k ρ² for one step of `dt`.
+    fn apply_stiffness(
+        ff: &Pairs<D>,
+        fb: &Pairs<D>,
+        bpsi: &[f32],
+        m: f32,
+        k: &[f32],
+        dt: f32,
+        vel: &mut [[f32; D]],
+    ) {
+        vel.par_iter_mut().enumerate().for_each(|(i, v)| {
+            let mut a = [0.0; D];
+            for p in ff.range(i) {
+                a = axpy(a, m * (k[i] + k[ff.j[p] as usize]), ff.grad[p]);
+            }
+            for p in fb.range(i) {
+                a = axpy(a, MIRROR * bpsi[fb.j[p] as usize] * k[i], fb.grad[p]);
+            }
+            *v = axpy(*v, -dt, a);
+        });
+    }
+
+    /// DFSPH's divergence solve on the current velocities (before the step's non-pressure
+    /// forces): Jacobi-style stiffness updates k_i = max(Dρ_i/Dt, 0)/(Δt D_i) until the mean
+    /// predicted compression over a step, Δt·Dρ/Dt/ρ0, is below the density tolerance (none
+    /// when it already is; particles with fewer neighbours than about 60% of a full shell are
+    /// left alone, as at the free surface their velocities are not to be made divergence-free).
+    /// Returns the iterations.
+    fn divergence_solve(&mut self, dt: f32) -> usize {
+        let n = self.pos.len();
+        if n == 0 {
+            return 0;
+        }
+        let prm = &self.prm;
+        let few = if D == 3 { 20 } else { 7 };
+        let mut rate = std::mem::take(&mut self.rho_adv);
+        let mut dk = std::mem::take(&mut self.dk);
+        let mut err_buf = std::mem::take(&mut self.err_buf);
+        err_buf.resize(n, 0.0);
+        let mut iterations = 0;
+        loop {
+            self.density_rate(&self.vel, &mut rate);
+            {
+                let (ff, fb, dfac) = (&self.ff, &self.fb, &self.dfac);
+                dk.par_iter_mut()
+                    .zip(err_buf.par_iter_mut())
+                    .enumerate()
+                    .for_each(|(i, (k, e))| {
+                        let full = ff.range(i).len() + fb.range(i).len() >= few;
+                        let r = if full { rate[i].max(0.0) } else { 0.0 };
+                        *e = (dt * r / prm.rho0) as f64;
+                        *k = r / dt * dfac[i];
+                    });
+            }
+            let error = (det_sum(&err_buf) / n as f64) as f32;
+            if error <= prm.max_density_error || iterations >= prm.max_iterations {
+                break;
+            }
+            Self::apply_stiffness(
+                &self.ff,
+                &self.fb,
+                &self.bpsi,
+                self.mass,
+                &dk,
+                dt,
+                &mut self.vel,
+            );
+            iterations += 1;
+        }
+        self.rho_adv = rate;
+        self.dk = dk;
+        self.err_buf = err_buf;
+        iterations
+    }
+
+    /// DFSPH's constant-density solve on `vadv` for a step of `dtf`, warm-started with half
+    /// the last step's stiffnesses: k_i = max(ρ*_i − ρ0, 0)/(Δt² D_i) with the predicted density
+    /// ρ*_i = ρ_i + Δt Dρ_i/Dt(vadv), accumulated into `press` (as p = k ρ²), until the mean
+    /// compression is below the tolerance and no particle's exceeds MAX_ERROR_FACTOR times it
+    /// (the stopping rule of the IISPH solve), at least `min_iterations`. Returns (iterations,
+    /// error); `vadv` holds the end-of-step velocities.
+    fn density_solve(&mut self, dtf: f32) -> Result<(usize, f32), SolverError> {
+        let n = self.pos.len();
+        let prm = self.prm.clone();
+        let mut dk = std::mem::take(&mut self.dk);
+        let mut rate = std::mem::take(&mut self.rho_adv);
+        let mut err_buf = std::mem::take(&mut self.err_buf);
+        err_buf.resize(n, 0.0);
+        // warm start: half the last step's stiffnesses, applied before iterating
+        {
+            let (press, rho) = (&mut self.press, &self.rho);
+            dk.par_iter_mut()
+                .zip(press.par_iter_mut())
+                .enumerate()
+                .for_each(|(i, (k, p))| {
+                    *k = WARM_START * *p / (rho[i] * rho[i]);
+                    *p = *k;
                 });
         }
-        if prm.xsph > 0.0 {
-            self.apply_xsph();
+        Self::apply_stiffness(
+            &self.ff,
+            &self.fb,
+            &self.bpsi,
+            self.mass,
+            &dk,
+            dtf,
+            &mut self.vadv,
+        );
+        let mut iterations = 0;
+        let mut error;
+        loop {
+            self.density_rate(&self.vadv, &mut rate);
+            {
+                let (rho, dfac, press) = (&self.rho, &self.dfac, &mut self.press);
+                let rho0 = prm.rho0;
+                dk.par_iter_mut()
+                    .zip(err_buf.par_iter_mut())
+                    .zip(press.par_iter_mut())
+                    .enumerate()
+                    .for_each(|(i, ((k, e), p))| {
+                        let excess = (rho[i] + dtf * rate[i] - rho0).max(0.0);
+                        *e = (excess / rho0) as f64;
+                        *k = excess / (dtf * dtf) * dfac[i];
+                        *p += *k;
+                    });
+            }
+            error = if n > 0 {
+                (det_sum(&err_buf) / n as f64) as f32
+            } else {
+                0.0
+            };
+            let emax = err_buf.par_iter().cloned().reduce(|| 0.0, f64::max) as f32;
+            if (iterations >= prm.min_iterations
+                && error <= prm.max_density_error
+                && emax <= MAX_ERROR_FACTOR * prm.max_density_error)
+                || iterations >= prm.max_iterations
+            {
+                // this iteration's increments were not applied
+                self.press
+                    .par_iter_mut()
+                    .zip(dk.par_iter())
+                    .for_each(|(p, k)| *p -= *k);
+                break;
+            }
+            Self::apply_stiffness(
+                &self.ff,
+                &self.fb,
+                &self.bpsi,
+                self.mass,
+                &dk,
+                dtf,
+                &mut self.vadv,
+            );
+            iterations += 1;
         }
-        self.time += dt;
-        self.check()?;
-        Ok(StepStats {
-            dt,
-            iterations,
-            density_error: error,
-        })
+        // stiffness p/ρ² back to pressure
+        {
+            let rho = &self.rho;
+            self.press
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(i, p)| *p *= rho[i] * rho[i]);
+        }
+        self.dk = dk;
+        self.rho_adv = rate;
+        self.err_buf = err_buf;
+        self.converged(iterations, error)?;
+        Ok((iterations, error))
     }
 
     /// d_ii, ρ_adv and a_ii for a step of `dtf` (IISPH's predict-advection stage).
@@ -880,6 +1153,77 @@ mod tests {
                 "particle {i}: (Ap)_i = {} vs a_ii·p_i = {want}",
                 ap[i]
             );
+        }
+    }
+
+    /// DFSPH's factor: a stiffness k at one particle alone (velocities zero otherwise) changes
+    /// that particle's density rate by exactly −Δt·k·D_i, through the solver's own velocity
+    /// update and rate (the identity the factor is derived from).
+    #[test]
+    fn dfsph_factor_predicts_a_lone_stiffness() {
+        let mut s = solver();
+        s.neighbours();
+        s.density();
+        s.dfsph_factors();
+        let (n, dt) = (s.len(), 1e-3f32);
+        for i in [0usize, 5, 17, 30, 47] {
+            let mut k = vec![0.0; n];
+            k[i] = 2.0;
+            let mut vel = vec![[0.0; 2]; n];
+            Iisph::apply_stiffness(&s.ff, &s.fb, &s.bpsi, s.mass, &k, dt, &mut vel);
+            let mut rate = vec![0.0; n];
+            s.density_rate(&vel, &mut rate);
+            let want = -dt * 2.0 / s.dfac[i];
+            assert!(
+                (rate[i] - want).abs() <= 1e-4 * want.abs(),
+                "particle {i}: Dρ/Dt = {} vs −Δt k D_i = {want}",
+                rate[i]
+            );
+        }
+    }
+
+    /// The divergence solve takes a converging flow (every particle moving towards the block's
+    /// centre: compression everywhere inside) down to the density tolerance over a step, and
+    /// leaves an expanding one alone.
+    #[test]
+    fn divergence_solve_removes_compression() {
+        let dt = 1e-3f32;
+        let rate_error = |s: &Iisph<2>| {
+            let mut rate = vec![0.0; s.len()];
+            s.density_rate(&s.vel, &mut rate);
+            rate.iter()
+                .enumerate()
+                .filter(|&(i, _)| s.ff.range(i).len() + s.fb.range(i).len() >= 7)
+                .map(|(_, r)| (dt * r.max(0.0) / s.prm.rho0) as f64)
+                .sum::<f64>()
+                / s.len() as f64
+        };
+        for sign in [-1.0f32, 1.0] {
+            let mut s = solver();
+            s.neighbours();
+            s.density();
+            s.dfsph_factors();
+            let c = [0.08f32, -0.05]; // below the wall: an expanding flow leaves it
+            s.vel = s
+                .pos
+                .iter()
+                .map(|x| scale(sub(*x, c), sign * 20.0))
+                .collect();
+            let before = rate_error(&s);
+            let v0 = s.vel.clone();
+            let it = s.divergence_solve(dt);
+            let after = rate_error(&s);
+            if sign < 0.0 {
+                assert!(before > 10.0 * s.prm.max_density_error as f64, "{before}");
+                assert!(it >= 1 && it < s.prm.max_iterations, "{it} iterations");
+                assert!(
+                    after <= s.prm.max_density_error as f64,
+                    "{before} -> {after}"
+                );
+            } else {
+                assert_eq!(before, 0.0);
+                assert_eq!((it, &s.vel), (0, &v0));
+            }
         }
     }
 }

@@ -7,7 +7,7 @@ pub mod kernel;
 pub mod scene;
 pub mod sweep;
 
-pub use iisph::{Iisph, SolverError, SolverParams, StepStats};
+pub use iisph::{Iisph, Method, SolverError, SolverParams, StepStats};
 pub use scene::{preset, Scene, SceneError, PRESETS};
 
 use crate::io::sequence::{list_frames, Meta, Sequence, SequenceWriter, SolverState};
@@ -18,6 +18,8 @@ use std::path::Path;
 /// Solver options that are not part of the scene.
 #[derive(Debug, Clone)]
 pub struct SimOptions {
+    /// The pressure solver.
+    pub method: Method,
     /// Mean density error to iterate down to, as a fraction (0.001 = 0.1%).
     pub max_density_error: f64,
     pub min_iterations: usize,
@@ -34,6 +36,7 @@ pub struct SimOptions {
 impl Default for SimOptions {
     fn default() -> Self {
         SimOptions {
+            method: Method::Iisph,
             max_density_error: 0.001,
             min_iterations: 2,
             max_iterations: 100,
@@ -67,6 +70,8 @@ pub struct RunSummary {
     pub frames_written: usize,
     pub steps: u64,
     pub mean_iterations: f64,
+    /// Mean divergence-solve iterations per step (DFSPH; 0 for IISPH).
+    pub mean_divergence_iterations: f64,
     /// Mean over steps of the solver's final mean density error (fraction).
     pub mean_density_error: f64,
     pub max_density_error: f64,
@@ -91,6 +96,7 @@ pub fn frame_count(scene: &Scene) -> usize {
 pub(crate) fn solver_params<const D: usize>(scene: &Scene, o: &SimOptions) -> SolverParams<D> {
     let g = scene.gravity();
     SolverParams {
+        method: o.method,
         r: scene.particle_radius as f32,
         rho0: scene.rho0 as f32,
         nu: scene.viscosity as f32,
@@ -265,7 +271,7 @@ fn simulate_sampled<const D: usize>(
         sum.frames_written += 1;
     }
     let n_frames = frame_count(scene);
-    let (mut it_sum, mut err_sum) = (0usize, 0f64);
+    let (mut it_sum, mut div_sum, mut err_sum) = (0usize, 0usize, 0f64);
     for k in first.max(1)..n_frames {
         let t_frame = k as f64 / scene.fps;
         while solver.time() < t_frame - 1e-12 {
@@ -274,6 +280,7 @@ fn simulate_sampled<const D: usize>(
                 .map_err(|e| SimError::Solver(e, (k - 1) as f64 / scene.fps))?;
             sum.steps += 1;
             it_sum += st.iterations;
+            div_sum += st.divergence_iterations;
             err_sum += st.density_error as f64;
             sum.max_density_error = sum.max_density_error.max(st.density_error as f64);
             flow.apply(&mut solver);
@@ -288,6 +295,7 @@ fn simulate_sampled<const D: usize>(
     sum.final_fluid = solver.len();
     sum.seconds = clock.elapsed().as_secs_f64();
     sum.mean_iterations = it_sum as f64 / sum.steps.max(1) as f64;
+    sum.mean_divergence_iterations = div_sum as f64 / sum.steps.max(1) as f64;
     sum.mean_density_error = err_sum / sum.steps.max(1) as f64;
     Ok(sum)
 }

@@ -25,10 +25,21 @@ fn sim(dir: &Path, args: &[&str]) {
 
 #[test]
 fn hydrostatic_column_settles_to_the_hydrostatic_pressure() {
-    let d = workdir("sph-hydro");
+    hydrostatic_column("iisph");
+}
+
+#[test]
+fn hydrostatic_column_settles_with_dfsph() {
+    hydrostatic_column("dfsph");
+}
+
+fn hydrostatic_column(solver: &str) {
+    let d = workdir(&format!("sph-hydro-{solver}"));
     sim(
         &d,
         &[
+            "--solver",
+            solver,
             "--scene",
             "hydrostatic-2d",
             "--spacing",
@@ -54,13 +65,16 @@ fn hydrostatic_column_settles_to_the_hydrostatic_pressure() {
         .map(|r| (*r as f64 / 1000.0 - 1.0).max(0.0))
         .sum::<f64>()
         / n;
-    assert!(compression <= 0.001, "mean compression {compression}");
+    assert!(
+        compression <= 0.001,
+        "{solver}: mean compression {compression}"
+    );
     let vmax = last
         .vel
         .iter()
         .map(|v| (v[0] * v[0] + v[1] * v[1]).sqrt())
         .fold(0.0f32, f32::max);
-    assert!(vmax < 0.15, "column not at rest: v_max = {vmax}");
+    assert!(vmax < 0.15, "{solver}: column not at rest: v_max = {vmax}");
     // pressure per horizontal slab of height 2h against ρ0 g (H − y), with H the settled
     // column's free surface (top particle + r; the initial 0.4 m less the compression)
     let h = 0.04f64; // slabs of 2h (h = 4r = 0.02)
@@ -75,11 +89,17 @@ fn hydrostatic_column_settles_to_the_hydrostatic_pressure() {
         let pm = sel.iter().map(|&i| p[i] as f64).sum::<f64>() / sel.len() as f64;
         let ym = sel.iter().map(|&i| last.pos[i][1] as f64).sum::<f64>() / sel.len() as f64;
         let want = 1000.0 * g * (big_h - ym);
-        // the slab on the floor carries the wall's non-mirrored boundary pressure (see docs)
-        let tol = if y0 == 0.0 { 0.25 } else { 0.05 };
+        // the slab on the floor carries the wall's non-mirrored boundary pressure (see docs);
+        // DFSPH's column settles 5-8% high (its density solve corrects compression only, from
+        // half the last step's stiffness: docs/sph-sim.md)
+        let tol = match (y0 == 0.0, solver) {
+            (true, _) => 0.25,
+            (false, "dfsph") => 0.08,
+            _ => 0.05,
+        };
         assert!(
             (pm / want - 1.0).abs() <= tol,
-            "slab at y = {y0}: p = {pm:.0}, expected {want:.0}"
+            "{solver}: slab at y = {y0}: p = {pm:.0}, expected {want:.0}"
         );
         y0 += h;
     }
