@@ -25,7 +25,7 @@ help:
 	@echo "make paper-a-4d the same on a 3 x 3 x 3 drop-3d sweep as 40^4 space-time SDFs (about 10 minutes)"
 	@echo "make paper-a-stairs the same on a 5 x 5 x 5 stairs-3d sweep (wall, two steps) as 50^4-node space-time SDFs (about 90 minutes)"
 	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break at 200 fps, r = 9, both variants (about 25 minutes)"
-	@echo "make paper-b-3d paper B's Table 1 in 3D at the paper's settings: five training runs (three dam-break aspects, a drop, a fall down two steps) and a held-out one at 200 fps, 6,000 pairs, r = 8, k_max 1280 (about 80 minutes)"
+	@echo "make paper-b-3d paper B's Table 1 in 3D at the paper's settings: five training runs (three dam-break aspects, a drop, a fall down two steps) and a held-out one at 400 fps, 6,000 pairs, r = 8, k_max 1280 (about 55 minutes)"
 	@echo "make explore    paper A's interactive page on paper-a-4d's 4D drop model (builds it when missing), at http://127.0.0.1:8470/"
 	@echo "make bench-serve the page's benchmark in headless Chromium (slider drag to picture, playback)"
 	@echo "make fig7       paper B's fig. 7: latent-space temporal frequency with and without temporal loss (15 s after make demo)"
