@@ -54,9 +54,12 @@ pub fn curves(
                 .caption(name, ("sans-serif", 18))
                 .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
                 .map_err(|e| e.to_string())?;
+            let step = (y1 - y0 + 2.0 * pad) / 10.0;
+            let y_fmt = |v: &f64| tick_label(*v, step);
             chart
                 .configure_mesh()
                 .x_desc(x_label)
+                .y_label_formatter(&y_fmt)
                 .label_style(("sans-serif", 13))
                 .draw()
                 .map_err(|e| e.to_string())?;
@@ -77,6 +80,24 @@ pub fn curves(
         height: h,
         rgb,
     })
+}
+
+/// A y tick label with as many digits as ticks `step` apart need to differ: fixed-point for
+/// magnitudes from 0.01 to 10⁵, scientific otherwise (plotters' default rounds the ticks of a
+/// narrow range such as 0.00115–0.00118 to the same few labels).
+fn tick_label(v: f64, step: f64) -> String {
+    let step = step.abs().max(f64::MIN_POSITIVE);
+    let a = v.abs();
+    if a == 0.0 {
+        return "0".to_string();
+    }
+    if (1e-2..1e5).contains(&a) {
+        let decimals = (-step.log10()).ceil().max(0.0) as usize;
+        format!("{v:.decimals$}")
+    } else {
+        let digits = (a / step).log10().ceil().max(1.0) as usize;
+        format!("{v:.digits$e}")
+    }
 }
 
 /// One curve of an overlay plot: its name, points, and whether it is drawn as markers (measured
@@ -173,4 +194,36 @@ pub fn overlay(
         height: h,
         rgb,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tick_label;
+
+    /// Ticks of narrow and wide ranges get distinct labels that read back close to the values.
+    #[test]
+    fn tick_labels_differ_where_the_ticks_do() {
+        for (lo, hi) in [
+            (0.00115, 0.00118),
+            (0.017, 0.0186),
+            (2.7, 3.1),
+            (1e-6, 5e-6),
+            (0.0, 1e4),
+        ] {
+            let step = (hi - lo) / 10.0;
+            let labels: Vec<String> = (0..=10)
+                .map(|k| tick_label(lo + k as f64 * step, step))
+                .collect();
+            for (k, l) in labels.iter().enumerate() {
+                let v: f64 = l.parse().unwrap();
+                assert!(
+                    (v - (lo + k as f64 * step)).abs() <= 0.5 * step,
+                    "{l} for tick {k} of {lo}..{hi}"
+                );
+            }
+            let mut uniq = labels.clone();
+            uniq.dedup();
+            assert_eq!(uniq.len(), labels.len(), "{labels:?}");
+        }
+    }
 }
