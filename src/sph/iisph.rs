@@ -270,8 +270,6 @@ pub struct Iisph<const D: usize> {
     /// increments of the current iteration (κ/ρ, i.e. p/ρ²).
     dfac: Vec<f32>,
     dk: Vec<f32>,
-    /// The last step's Δt (DFSPH's divergence solve runs before the new one is chosen).
-    dt_prev: f32,
     time: f64,
     steps: u64,
 }
@@ -329,7 +327,6 @@ impl<const D: usize> Iisph<D> {
             err_buf: Vec::new(),
             dfac: vec![0.0; n],
             dk: vec![0.0; n],
-            dt_prev: 0.0,
             time,
             steps: 0,
             prm,
@@ -483,9 +480,10 @@ impl<const D: usize> Iisph<D> {
         let mut divergence_iterations = 0;
         if prm.method == Method::Dfsph {
             self.dfsph_factors();
-            if self.dt_prev > 0.0 {
-                divergence_iterations = self.divergence_solve(self.dt_prev);
-            }
+            // measured over the step the current velocities allow (the solve's velocity change
+            // does not depend on Δt, only its stopping rule; the state alone sets it, so a
+            // resumed run repeats it)
+            divergence_iterations = self.divergence_solve(self.cfl_dt());
         }
 
         // non-pressure accelerations (gravity, viscosity)
@@ -514,14 +512,7 @@ impl<const D: usize> Iisph<D> {
         // accelerations are not counted: they act on relative speeds, which the speed bound
         // holds, and counting them took 1.3× the steps of a dam break for no measured gain),
         // aligned with the output time
-        let vmax = self
-            .vel
-            .par_iter()
-            .map(|v| norm(*v))
-            .reduce(|| 0.0, f32::max);
-        let dt_v = prm.cfl * 2.0 * prm.r / vmax.max(1e-6);
-        let dt_a = ACCEL_CFL * (2.0 * prm.r / norm(prm.gravity).max(1e-6)).sqrt();
-        let dt_cfl = dt_v.min(dt_a).clamp(prm.dt_min, prm.dt_max) as f64;
+        let dt_cfl = self.cfl_dt() as f64;
         let dt = if dt_cfl >= dt_limit {
             dt_limit
         } else if 2.0 * dt_cfl > dt_limit {
@@ -557,13 +548,26 @@ impl<const D: usize> Iisph<D> {
         }
         self.time += dt;
         self.check()?;
-        self.dt_prev = dtf;
         Ok(StepStats {
             dt,
             iterations,
             divergence_iterations,
             density_error: error,
         })
+    }
+
+    /// The time-step bound of the current velocities: min(λ·2r/v_max, λ_a·sqrt(2r/|g|)) clamped
+    /// to [dt_min, dt_max] (before the split that aligns steps with output times).
+    fn cfl_dt(&self) -> f32 {
+        let prm = &self.prm;
+        let vmax = self
+            .vel
+            .par_iter()
+            .map(|v| norm(*v))
+            .reduce(|| 0.0, f32::max);
+        let dt_v = prm.cfl * 2.0 * prm.r / vmax.max(1e-6);
+        let dt_a = ACCEL_CFL * (2.0 * prm.r / norm(prm.gravity).max(1e-6)).sqrt();
+        dt_v.min(dt_a).clamp(prm.dt_min, prm.dt_max)
     }
 
     /// A pressure solve that ended at the iteration limit far above the tolerance is an error.

@@ -420,20 +420,56 @@ fn outputs_vtk_ply_and_meta() {
     );
 }
 
+/// The small run the resume tests interrupt and continue.
+const RESUME_SCENE: [&str; 7] = [
+    "--scene",
+    "drop-2d",
+    "--spacing",
+    "0.02",
+    "--fps",
+    "10",
+    "-q",
+];
+
+/// DFSPH's state is the frame's pressures and the solver state too: a resumed run is the
+/// uninterrupted one byte for byte.
+#[test]
+fn resume_with_dfsph_repeats_the_uninterrupted_run() {
+    let d = workdir("sph-resume-dfsph");
+    // a tight tolerance: the divergence solve iterates in most steps (4.8 on average)
+    let dfsph = ["--solver", "dfsph", "--max-density-error", "0.01"];
+    let run = |duration: &'static str, resume: bool| {
+        let out = if resume || duration != "0.5" {
+            "part"
+        } else {
+            "full"
+        };
+        let mut a: Vec<&str> = RESUME_SCENE.iter().chain(&dfsph).copied().collect();
+        a.extend(["--duration", duration, "-o", out]);
+        if resume {
+            a.push("--resume");
+        }
+        sim(&d, &a);
+    };
+    run("0.5", false);
+    run("0.2", false);
+    run("0.5", true);
+    for k in 0..6 {
+        let f = format!("frame_{k:05}.npz");
+        assert!(
+            std::fs::read(d.join("full").join(&f)).unwrap()
+                == std::fs::read(d.join("part").join(&f)).unwrap(),
+            "{f} of the resumed DFSPH run differs from the uninterrupted run's"
+        );
+    }
+}
+
 #[test]
 fn resume_continues_from_the_last_frame() {
     let d = workdir("sph-resume");
-    let base = [
-        "--scene",
-        "drop-2d",
-        "--spacing",
-        "0.02",
-        "--fps",
-        "10",
-        "-q",
-    ];
     let with = |extra: &[&'static str]| {
-        base.iter()
+        RESUME_SCENE
+            .iter()
             .copied()
             .chain(extra.iter().copied())
             .collect::<Vec<_>>()
