@@ -532,17 +532,12 @@ impl<const D: usize> Iisph<D> {
             Method::Iisph => self.iisph_solve(dtf)?,
             Method::Dfsph => self.density_solve(dtf)?,
         };
-        {
-            let vadv = &self.vadv;
-            self.vel
-                .par_iter_mut()
-                .zip(self.pos.par_iter_mut())
-                .enumerate()
-                .for_each(|(i, (v, x))| {
-                    *v = vadv[i];
-                    *x = axpy(*x, dtf, *v);
-                });
-        }
+        // the solve left the end-of-step velocities in vadv (rewritten whole next step)
+        std::mem::swap(&mut self.vel, &mut self.vadv);
+        self.pos
+            .par_iter_mut()
+            .zip(self.vel.par_iter())
+            .for_each(|(x, v)| *x = axpy(*x, dtf, *v));
         if prm.xsph > 0.0 {
             self.apply_xsph();
         }
@@ -568,6 +563,24 @@ impl<const D: usize> Iisph<D> {
         let dt_v = prm.cfl * 2.0 * prm.r / vmax.max(1e-6);
         let dt_a = ACCEL_CFL * (2.0 * prm.r / norm(prm.gravity).max(1e-6)).sqrt();
         dt_v.min(dt_a).clamp(prm.dt_min, prm.dt_max)
+    }
+
+    /// The mean of the per-particle compressions `err` and whether a density solve stops after
+    /// `iterations`: at least `min_iterations`, the mean within the tolerance and no particle
+    /// above MAX_ERROR_FACTOR times it, or the iteration limit.
+    fn density_converged(&self, err: &[f64], iterations: usize) -> (f32, bool) {
+        let prm = &self.prm;
+        let mean = if err.is_empty() {
+            0.0
+        } else {
+            (det_sum(err) / err.len() as f64) as f32
+        };
+        let emax = err.par_iter().cloned().reduce(|| 0.0, f64::max) as f32;
+        let done = (iterations >= prm.min_iterations
+            && mean <= prm.max_density_error
+            && emax <= MAX_ERROR_FACTOR * prm.max_density_error)
+            || iterations >= prm.max_iterations;
+        (mean, done)
     }
 
     /// A pressure solve that ended at the iteration limit far above the tolerance is an error.
@@ -634,17 +647,9 @@ impl<const D: usize> Iisph<D> {
                     });
             }
             iterations += 1;
-            error = if n > 0 {
-                (det_sum(&err_buf) / n as f64) as f32
-            } else {
-                0.0
-            };
-            let emax = err_buf.par_iter().cloned().reduce(|| 0.0, f64::max) as f32;
-            if (iterations >= prm.min_iterations
-                && error <= prm.max_density_error
-                && emax <= MAX_ERROR_FACTOR * prm.max_density_error)
-                || iterations >= prm.max_iterations
-            {
+            let done;
+            (error, done) = self.density_converged(&err_buf, iterations);
+            if done {
                 break;
             }
         }
@@ -824,17 +829,9 @@ impl<const D: usize> Iisph<D> {
                         *p += *k;
                     });
             }
-            error = if n > 0 {
-                (det_sum(&err_buf) / n as f64) as f32
-            } else {
-                0.0
-            };
-            let emax = err_buf.par_iter().cloned().reduce(|| 0.0, f64::max) as f32;
-            if (iterations >= prm.min_iterations
-                && error <= prm.max_density_error
-                && emax <= MAX_ERROR_FACTOR * prm.max_density_error)
-                || iterations >= prm.max_iterations
-            {
+            let done;
+            (error, done) = self.density_converged(&err_buf, iterations);
+            if done {
                 // this iteration's increments were not applied
                 self.press
                     .par_iter_mut()
