@@ -15,11 +15,13 @@
 //!   multilinear sampling and central-difference gradients.
 //! - [`cli`]: what the binaries share: common flags, thread pool, progress, exit codes.
 //! - [`par`]: parallel reductions in a fixed order (the same bits for every thread count).
+//! - [`http`]: the bounded HTTP/1.1 server behind `defo-train serve`.
 
 pub mod budget;
 pub mod cli;
 pub mod defo;
 pub mod grid;
+pub mod http;
 pub mod io;
 pub mod particles;
 

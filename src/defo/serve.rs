@@ -1,6 +1,6 @@
 //! `defo-train serve`: paper A's interactive exploration as a local page in the browser.
 //!
-//! One HTTP server (tiny_http, a few handler threads) and one generation thread that owns the
+//! One HTTP server ([`crate::http`]: bounded sizes, loopback hosts only) and one generation thread that owns the
 //! model. The page (`assets/serve/`, embedded in the binary) asks for `/sdf?alpha=…&client=C`;
 //! a request of client C that is still queued when C asks again is answered 409 (superseded),
 //! so a dragged slider never waits for the α it has already left. The SDF goes over the wire
@@ -9,17 +9,19 @@
 use super::run::RunError;
 use super::train::{Model, ModelJson, MODEL_JSON};
 use crate::grid::Grid;
+use crate::http;
 use crate::io::{self, grid::read_grid};
 use crate::sph::sweep::SweepInfo;
 use rayon::prelude::*;
 use std::collections::{HashMap, VecDeque};
-use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::sync::{mpsc, Arc, Condvar, Mutex};
 
 /// The page, its script and its style, embedded.
 const PAGE: &str = include_str!("../../assets/serve/index.html");
 const SCRIPT: &str = include_str!("../../assets/serve/app.js");
+/// The tab's icon: a drop.
+const FAVICON: &str = "<svg xmlns='http://www.w3.org/2000/svg' viewBox='0 0 16 16'><path d='M8 1C6 5 3 7.5 3 10.5a5 5 0 0 0 10 0C13 7.5 10 5 8 1z' fill='#3a8ee6'/></svg>";
 
 /// First bytes of every SDF message.
 pub const WIRE_MAGIC: &[u8; 4] = b"LQSD";
@@ -38,8 +40,8 @@ const MAX_REPORT: u64 = 16 << 20;
 pub struct ServeOptions {
     pub bind: String,
     pub port: u16,
-    /// HTTP handler threads (requests served at once; generation is one at a time).
-    pub handlers: usize,
+    /// Connections served at once (generation is one at a time).
+    pub connections: usize,
 }
 
 /// How a grid of the model is laid out for the page: spatial dimension (2 or 3) and the
@@ -233,6 +235,13 @@ pub fn serve(dir: &Path, o: &ServeOptions, ready: impl FnOnce(&str)) -> Result<(
     }
 }
 
+/// The model directory's name for the page (its last component; never an absolute path).
+fn model_name(dir: &Path) -> String {
+    let abs = std::path::absolute(dir).unwrap_or_else(|_| dir.to_path_buf());
+    abs.file_name()
+        .map_or_else(|| "model".to_string(), |n| n.to_string_lossy().into_owned())
+}
+
 /// The model's training and validation samples whose grids are still where model.json says.
 fn samples(json: &ModelJson) -> Vec<Sample> {
     let data = Path::new(&json.data_dir);
@@ -283,7 +292,9 @@ fn serve_dim<const D: usize>(
     let time_axis = read_grid(&psi0)?.time_axis;
     let layout = Layout::of(model.psi0(), time_axis);
     let info = Info {
-        model: dir.display().to_string(),
+        // the directory's own name: the page needs no more, and a page must not learn where
+        // on the disk the model lives
+        model: model_name(dir),
         n_params: json.net.n,
         space: layout.space,
         dims: layout.dims,
@@ -301,26 +312,24 @@ fn serve_dim<const D: usize>(
         queue: Queue::default(),
         cache: Mutex::new(HashMap::new()),
     });
-    let server = tiny_http::Server::http((o.bind.as_str(), o.port)).map_err(|e| {
+    let listener = std::net::TcpListener::bind((o.bind.as_str(), o.port)).map_err(|e| {
         let e = e.to_string();
         let why = e.split(" (os error").next().unwrap_or(&e);
         RunError::Usage(format!("cannot listen on {}:{}: {why}", o.bind, o.port))
     })?;
-    let addr = server
-        .server_addr()
-        .to_ip()
-        .map_or_else(|| format!("{}:{}", o.bind, o.port), |a| a.to_string());
-    let server = Arc::new(server);
-    let handlers: Vec<_> = (0..o.handlers.max(1))
-        .map(|_| {
-            let (server, state) = (server.clone(), state.clone());
-            std::thread::spawn(move || {
-                while let Ok(rq) = server.recv() {
-                    handle(rq, &state);
-                }
-            })
-        })
-        .collect();
+    let addr = listener
+        .local_addr()
+        .map_or_else(|_| format!("{}:{}", o.bind, o.port), |a| a.to_string());
+    let limits = http::Limits {
+        connections: o.connections.max(1),
+        ..http::Limits::default()
+    };
+    {
+        let state = state.clone();
+        std::thread::spawn(move || {
+            http::serve(listener, limits, max_body, move |rq| handle(rq, &state))
+        });
+    }
     ready(&format!("http://{addr}/"));
     // the generation thread: this one, owning the model
     let layout = state.layout;
@@ -370,9 +379,6 @@ fn serve_dim<const D: usize>(
             }
         };
         let _ = job.reply.send(reply);
-        if handlers.iter().all(|h| h.is_finished()) {
-            return Ok(());
-        }
     }
 }
 
@@ -427,32 +433,33 @@ pub fn parse_alpha(text: Option<&str>, n: usize) -> Result<Vec<f32>, String> {
     Ok(values.iter().map(|&a| a as f32).collect())
 }
 
-type Resp = tiny_http::Response<std::io::Cursor<Vec<u8>>>;
-
-fn header(k: &str, v: &str) -> tiny_http::Header {
-    tiny_http::Header::from_bytes(k.as_bytes(), v.as_bytes()).expect("ASCII header")
-}
+type Resp = http::Response;
 
 fn text(status: u16, body: &str) -> Resp {
-    tiny_http::Response::from_data(format!("{body}\n").into_bytes())
-        .with_status_code(status)
-        .with_header(header("Content-Type", "text/plain; charset=utf-8"))
+    Resp::text(status, body)
 }
 
 fn bytes(body: Vec<u8>, kind: &str) -> Resp {
-    tiny_http::Response::from_data(body)
-        .with_header(header("Content-Type", kind))
-        .with_header(header("Cache-Control", "no-store"))
+    Resp::new(200, kind, body).with_header("Cache-Control", "no-store")
 }
 
-/// Answers one request; a client that went away is not an error of the server.
-fn handle(mut rq: tiny_http::Request, st: &State) {
-    let url = rq.url().to_string();
-    let (path, q) = url.split_once('?').unwrap_or((&url, ""));
-    let get = *rq.method() == tiny_http::Method::Get;
-    let resp = match (path, get) {
+/// The largest body a request may carry: `/report` takes a screenshot, the rest none to speak
+/// of.
+fn max_body(method: &str, path: &str) -> usize {
+    match (method, path) {
+        ("POST", "/report") => MAX_REPORT as usize,
+        _ => 4 << 10,
+    }
+}
+
+/// Answers one request.
+fn handle(rq: &http::Request, st: &State) -> Resp {
+    let (path, q) = (rq.path.as_str(), rq.query.as_str());
+    let get = rq.method == "GET" || rq.method == "HEAD";
+    match (path, get) {
         ("/" | "/index.html", true) => bytes(PAGE.into(), "text/html; charset=utf-8"),
         ("/app.js", true) => bytes(SCRIPT.into(), "text/javascript; charset=utf-8"),
+        ("/favicon.ico", true) => bytes(FAVICON.into(), "image/svg+xml"),
         ("/model", true) => bytes(st.info_json.clone().into_bytes(), "application/json"),
         ("/sdf", true) => sdf(st, q, Kind::Full),
         ("/slice", true) => match query(q, "t").map(|t| t.parse::<usize>()) {
@@ -474,21 +481,25 @@ fn handle(mut rq: tiny_http::Request, st: &State) {
             _ => text(400, "sample needs index=K (a non-negative integer)"),
         },
         ("/psi0", true) => reference(st, None),
-        ("/report", false) if *rq.method() == tiny_http::Method::Post => {
-            let mut body = String::new();
-            match rq.as_reader().take(MAX_REPORT).read_to_string(&mut body) {
-                Ok(_) => {
-                    // for scripts: the page's benchmark and check results, one line each
-                    println!("{}", body.replace('\n', " "));
-                    text(204, "")
-                }
-                Err(e) => text(400, &format!("report: {e}")),
-            }
+        ("/report", false) if rq.method == "POST" => {
+            // for scripts: the page's benchmark and check results, one line each
+            let body = String::from_utf8_lossy(&rq.body);
+            println!("{}", crate::cli::escape_controls(&body));
+            text(204, "")
         }
-        (_, true) => text(404, &format!("{path}: no such page")),
-        _ => text(405, &format!("{} {path}: not allowed", rq.method())),
-    };
-    let _ = rq.respond(resp);
+        (_, true) => text(
+            404,
+            &format!("{}: no such page", crate::cli::escape_controls(path)),
+        ),
+        _ => text(
+            405,
+            &format!(
+                "{} {}: not allowed",
+                rq.method,
+                crate::cli::escape_controls(path)
+            ),
+        ),
+    }
 }
 
 fn sdf(st: &State, q: &str, kind: Kind) -> Resp {
@@ -505,7 +516,7 @@ fn sdf(st: &State, q: &str, kind: Kind) -> Resp {
     });
     match rx.recv() {
         Ok(Ok((body, ms))) => bytes(body.to_vec(), "application/octet-stream")
-            .with_header(header("X-Generate-Ms", &format!("{ms:.2}"))),
+            .with_header("X-Generate-Ms", &format!("{ms:.2}")),
         Ok(Err(JobError::Superseded)) => text(409, "superseded by a newer request of this client"),
         Ok(Err(JobError::Failed(m))) => text(500, &m),
         Err(_) => text(503, "the generation thread has stopped"),

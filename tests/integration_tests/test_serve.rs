@@ -135,7 +135,7 @@ impl Server {
         let mut s = TcpStream::connect(&self.addr).unwrap();
         write!(
             s,
-            "{method} {path} HTTP/1.0\r\nHost: x\r\nContent-Length: 0\r\n\r\n"
+            "{method} {path} HTTP/1.0\r\nHost: 127.0.0.1\r\nContent-Length: 0\r\n\r\n"
         )
         .unwrap();
         let mut all = Vec::new();
@@ -182,6 +182,14 @@ fn the_server_answers_the_page_the_model_and_sdfs_equal_to_generate() {
     assert_eq!(info["dims"], serde_json::json!([24, 24, 24, 6]));
     assert_eq!(info["parameters"]["params"][1]["name"], "drop_size");
     assert_eq!(info["samples"].as_array().unwrap().len(), 9);
+    // no absolute path of the machine reaches the page
+    let abs = std::fs::canonicalize(model()).unwrap();
+    let info_text = info.to_string();
+    assert!(
+        !info_text.contains(abs.to_str().unwrap()) && !info_text.contains("/tmp/"),
+        "{info_text}"
+    );
+    assert_eq!(srv.request("GET", "/favicon.ico").0, 200);
 
     // the SDF of α as generate writes it, one byte per node within half a quantisation step
     let d = workdir("serve-generate");
@@ -298,6 +306,107 @@ fn bad_requests_get_4xx_with_a_message_and_the_server_survives_them() {
     }
     let (st, b) = srv.request("GET", "/sdf?alpha=0.5,0.5");
     assert_eq!((st, b.len()), (200, n));
+}
+
+/// One raw request on a fresh connection: the status of the answer (0 when none came).
+fn raw_status(addr: &str, req: &[u8]) -> u16 {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(std::time::Duration::from_secs(20)))
+        .unwrap();
+    let _ = s.write_all(req);
+    let mut all = Vec::new();
+    let _ = s.read_to_end(&mut all);
+    let head = String::from_utf8_lossy(&all);
+    head.split(' ')
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0)
+}
+
+/// Issue 38.3: one request claiming a body of 10^18 bytes killed the server (exit 134, an
+/// allocation of that size); every size a request claims is bounded, foreign Host names are
+/// refused (DNS rebinding), and the server answers normally afterwards.
+#[test]
+fn the_server_bounds_every_size_a_request_claims_and_refuses_foreign_hosts() {
+    let srv = Server::start(&[]);
+    let a = srv.addr.as_str();
+    let huge = "Content-Length: 1000000000000000000\r\n";
+    for (req, want) in [
+        (
+            format!("GET /sdf?alpha=0.5,0.5 HTTP/1.1\r\nHost: localhost\r\n{huge}\r\n"),
+            413,
+        ),
+        (
+            format!("POST /report HTTP/1.1\r\nHost: localhost\r\n{huge}\r\n"),
+            413,
+        ),
+        (format!("PUT /nothing HTTP/1.0\r\n{huge}\r\n"), 413),
+        (
+            format!(
+                "POST /report HTTP/1.1\r\nHost: localhost\r\nContent-Length: {}\r\n\r\n",
+                17 << 20
+            ),
+            413,
+        ),
+        (
+            format!(
+                "GET /{} HTTP/1.1\r\nHost: localhost\r\n\r\n",
+                "a".repeat(20_000)
+            ),
+            414,
+        ),
+        (
+            format!(
+                "GET / HTTP/1.1\r\nHost: localhost\r\nX: {}\r\n\r\n",
+                "b".repeat(100_000)
+            ),
+            431,
+        ),
+        (
+            format!(
+                "GET / HTTP/1.1\r\nHost: localhost\r\n{}\r\n",
+                "X-A: 1\r\n".repeat(500)
+            ),
+            431,
+        ),
+        (
+            "GET / HTTP/1.1\r\nHost: localhost\r\nTransfer-Encoding: chunked\r\n\r\n".into(),
+            411,
+        ),
+        (
+            "GET /model HTTP/1.1\r\nHost: attacker.example\r\n\r\n".into(),
+            421,
+        ),
+        (
+            "GET /model HTTP/1.1\r\nHost: attacker.example:8470\r\n\r\n".into(),
+            421,
+        ),
+        ("GET /model HTTP/1.1\r\n\r\n".into(), 400),
+        (
+            "GET /model HTTP/1.1\r\nHost: localhost:8470\r\nConnection: close\r\n\r\n".into(),
+            200,
+        ),
+        (
+            format!("GET /model HTTP/1.1\r\nHost: {a}\r\nConnection: close\r\n\r\n"),
+            200,
+        ),
+    ] {
+        assert_eq!(
+            raw_status(a, req.as_bytes()),
+            want,
+            "{}",
+            &req[..req.len().min(60)]
+        );
+    }
+    // a body sent with a request is read and the answer comes; the report is printed as one line
+    let body = "line one\nline two";
+    let req = format!(
+        "POST /report HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    );
+    assert_eq!(raw_status(a, req.as_bytes()), 204);
+    let (st, b) = srv.request("GET", "/sdf?alpha=0.5,0.5");
+    assert_eq!((st, b.len()), (200, WIRE_HEADER + 24 * 24 * 24 * 6));
 }
 
 #[test]
