@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build install lint check-pysph previews test fuzz demo demo-data bench bench-io bench-sph bench-sph-vs-splishsplash bench-million bench-serve bench-sdf explore clean help paper-a paper-a-2d paper-a-4d paper-a-stairs paper-b paper-b-2d paper-b-3d fig7 table2
+.PHONY: all build install lint check-pysph previews test fuzz demo demo-data bench bench-io bench-emd bench-sph bench-sph-vs-splishsplash bench-million bench-serve bench-sdf explore clean help paper-a paper-a-2d paper-a-4d paper-a-stairs paper-b paper-b-2d paper-b-3d fig7 table2
 
 all: build
 
@@ -31,6 +31,7 @@ help:
 	@echo "make fig7       paper B's fig. 7: latent-space temporal frequency with and without temporal loss (15 s after make demo)"
 	@echo "make table2     paper B's Table 2: the demo's 3D models with and without temporal loss on a procedural moving surface (about 2 minutes, the demo's models included)"
 	@echo "make bench-io   I/O throughput against numpy"
+	@echo "make bench-emd  eval-metrics points on 10k clouds that differ a lot, beside POT's exact EMD (about 2 minutes)"
 	@echo "make bench-sdf  sdf-from-particles --sparse beside splashsurf (SPLASHSURF=path), about 8 minutes"
 	@echo "make bench-sph  sph-sim alone on SPlisHSPlasH's dam-break scene (two sizes, about 2 minutes)"
 	@echo "make bench-sph-vs-splishsplash  sph-sim beside SPlisHSPlasH IISPH/DFSPH, built from SPLISHSPLASH_SRC and SPLISHSPLASH_DEPS (builds once ~18 min, runs ~12 min)"
@@ -422,6 +423,11 @@ bench-sph-vs-splishsplash: | $(BIN)/sph-sim
 
 bench-io:
 	$(CARGO) bench --bench io
+
+# eval-metrics points on 10k-point clouds that differ a lot, beside POT's exact EMD at 4k
+# (pip install pot), about 2 minutes
+bench-emd: | $(BIN)/eval-metrics
+	python3 scripts/bench_emd.py --tool $(BIN)/eval-metrics
 
 # sdf-from-particles --sparse beside splashsurf (cargo install splashsurf; SPLASHSURF=its path)
 # on a lattice sphere and box with known surfaces, and a 262k-particle dam-break frame

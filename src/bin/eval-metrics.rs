@@ -11,8 +11,8 @@ const TOOL: &str = "eval-metrics";
 
 /// Metrics of the papers for frames, sequences, SDF grids and simulations.
 ///
-/// `points A B`: EMD (mean squared distance under the optimal bijection; exact up to 2,000
-/// points, auction above), Chamfer (plain and squared), Hausdorff, L_N = (n_b − n_a)². `sdf A B`:
+/// `points A B`: EMD (mean squared distance under the optimal bijection; exact up to 1,000
+/// points, auction above with a certified lower bound), Chamfer (plain and squared), Hausdorff, L_N = (n_b − n_a)². `sdf A B`:
 /// paper A's L2 loss (Eq. 2) with and without tanh compression, relative to a baseline, inside
 /// volumes, IoU and the distance between the zero level sets. `sim SEQ`: per-frame density
 /// error, energies, bounds, and for dam breaks the front and column height against Martin &
@@ -266,4 +266,5 @@ fn run(args: Args) -> anyhow::Result<()> {
     }
 }
 
-liquid::tool_main!(TOOL, Args, run);
+// a failed command leaves none of its new files (a grid written, its mesh failed: neither)
+liquid::tool_main!(TOOL, Args, run, all_or_nothing);

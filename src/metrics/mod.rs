@@ -2,13 +2,22 @@
 //! reports (table, JSON, CSV) the eval-metrics tool prints.
 
 use crate::grid::Grid;
-use crate::points::emd::{assignment_cost, emd_assignment_auction, emd_assignment_exact};
+use crate::points::emd::{assignment_cost, emd_assignment_auction_bounded, emd_assignment_exact};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 use serde::Serialize;
 
-/// Up to this many points the EMD is solved exactly (Hungarian); above, by auction.
-pub const EXACT_EMD_MAX: usize = 2000;
+/// Up to this many points the EMD is solved exactly (Hungarian, O(n³): 0.9 s for clouds that
+/// differ a lot at 1,000 points, 5 s at 2,000); above, by auction.
+pub const EXACT_EMD_MAX: usize = 1000;
+
+/// The auction's work budget in person–object evaluations per point (of the smaller cloud),
+/// after which [`point_metrics`] keeps the last finished ε-phase: similar clouds need a few
+/// hundred per point, clouds that differ a lot (a line against a drop) price wars of hundreds
+/// of thousands in the last phases. 12,000 per point bounds 10k points to under 2 s on two
+/// cores (scripts/bench_emd.py), where a line against a uniform cloud stops at a certified
+/// gap under 1%.
+pub const AUCTION_WORK_PER_POINT: u64 = 12_000;
 
 /// Point-cloud metrics of one pair (paper B, Eq. 1 and the usual Chamfer/Hausdorff).
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -18,7 +27,11 @@ pub struct PointMetrics {
     /// Mean squared distance under the optimal bijection (on the min(n_a, n_b) best-matched
     /// points when the sizes differ).
     pub emd: f64,
-    /// "exact" or "auction(eps_rel)".
+    /// A certified lower bound of the EMD: `emd` itself when exact; for the auction the dual
+    /// bound of its prices, so the optimum lies in [emd_lower_bound, emd].
+    pub emd_lower_bound: f64,
+    /// "exact" or "auction(eps_rel=…)" with the ε it reached: the requested one, or a coarser
+    /// one when clouds that differ a lot made its work budget run out first.
     pub emd_method: String,
     /// Points in the EMD matching.
     pub emd_matched: usize,
@@ -63,18 +76,21 @@ pub fn point_metrics<const D: usize>(a: &[[f32; D]], b: &[[f32; D]], eps_rel: f6
     let chamfer_sq = mean(&ab, &|x| x) + mean(&ba, &|x| x);
     let hausdorff = ab.iter().chain(&ba).cloned().fold(0.0f64, f64::max).sqrt();
     let (small, large) = if a.len() <= b.len() { (a, b) } else { (b, a) };
+    let budget = AUCTION_WORK_PER_POINT.saturating_mul(small.len() as u64);
+    let mut lower = f64::NAN;
     let (phi, method) = if large.len() <= EXACT_EMD_MAX {
         (emd_assignment_exact(small, large), "exact".to_string())
     } else {
-        (
-            emd_assignment_auction(small, large, eps_rel),
-            format!("auction(eps_rel={eps_rel})"),
-        )
+        let au = emd_assignment_auction_bounded(small, large, eps_rel, budget);
+        lower = au.lower_bound.max(0.0) / small.len() as f64;
+        (au.phi, format!("auction(eps_rel={:.1e})", au.eps_rel))
     };
+    let emd = assignment_cost(small, large, &phi);
     PointMetrics {
         n_a: a.len(),
         n_b: b.len(),
-        emd: assignment_cost(small, large, &phi),
+        emd,
+        emd_lower_bound: if lower.is_nan() { emd } else { lower.min(emd) },
         emd_method: method,
         emd_matched: small.len(),
         chamfer,

@@ -7,8 +7,6 @@ use rayon::prelude::*;
 
 /// Candidate objects per person in the sparse auction.
 const CANDIDATES: usize = 32;
-/// Bids per phase after which a person bids over all objects.
-const BID_LIMIT: u32 = 2000;
 
 fn d2<const D: usize>(a: &[f32; D], b: &[f32; D]) -> f64 {
     let mut s = 0.0;
@@ -117,12 +115,103 @@ pub fn emd_assignment_auction<const D: usize>(
     b: &[[f32; D]],
     eps_rel: f64,
 ) -> Vec<usize> {
+    emd_assignment_auction_bounded(a, b, eps_rel, u64::MAX).phi
+}
+
+/// Rounds with fewer bidders than this bid on one thread: the long tail of an auction is
+/// thousands of rounds of a few bidders, where waking the pool costs more than the bids.
+const PARALLEL_BIDDERS: usize = 256;
+
+/// Candidates per person around its partner in the bisection's matching.
+const PARTNER_CANDIDATES: usize = 16;
+
+/// Bids of one person in one phase after which its candidate list grows.
+const EXPAND_AFTER: u32 = 32;
+
+/// Objects added to a person's candidates per expansion.
+const EXPAND_BY: usize = 16;
+
+/// The `count` objects of highest value −|a − b_j|² − p_j for person `q`, not in `have`, by a
+/// scan over all objects; their values in f64.
+fn best_objects<const D: usize>(
+    q: &[f32; D],
+    b: &[[f32; D]],
+    price: &[f64],
+    have: &[u32],
+    count: usize,
+) -> Vec<(f64, u32)> {
+    let mut top: Vec<(f64, u32)> = Vec::with_capacity(count + 1);
+    let mut floor = f64::NEG_INFINITY;
+    for (j, bj) in b.iter().enumerate() {
+        let mut e = 0.0f32;
+        for k in 0..D {
+            let t = q[k] - bj[k];
+            e += t * t;
+        }
+        let val = -(e as f64) - price[j];
+        if val <= floor && top.len() == count {
+            continue;
+        }
+        if have.contains(&(j as u32)) {
+            continue;
+        }
+        let at = top.partition_point(|t| t.0 >= val);
+        top.insert(at, (val, j as u32));
+        if top.len() > count {
+            top.pop();
+        }
+        if top.len() == count {
+            floor = top[count - 1].0;
+        }
+    }
+    // the values in f64, as the bids compute them
+    for t in &mut top {
+        t.0 = -d2(q, &b[t.1 as usize]) - price[t.1 as usize];
+    }
+    top
+}
+
+/// What a budgeted auction found ([`emd_assignment_auction_bounded`]).
+#[derive(Debug, Clone)]
+pub struct Auction {
+    /// The assignment (distinct indices into `b`).
+    pub phi: Vec<usize>,
+    /// The ε of the last phase it finished: relative to (squared diameter)/n, the `eps_rel` it
+    /// reached (the requested one unless the budget ran out first).
+    pub eps_rel: f64,
+    /// A certified lower bound of the optimal total cost (the dual objective of the final
+    /// prices): the optimum lies in [lower_bound, cost of `phi`].
+    pub lower_bound: f64,
+}
+
+/// [`emd_assignment_auction`] within a budget of `budget` person–object value evaluations:
+/// ε-scaling phases run until the requested ε or until the next phase would exceed the budget;
+/// the result is the last finished phase's assignment with a certified lower bound of the
+/// optimum (one scan of all n × m values), so a caller knows how far from optimal it can be.
+/// Clouds that differ a lot (a line against a drop, uniform against Gaussian) make price wars
+/// in the late phases that cost hundreds of times the usual work; their early phases are cheap
+/// and already within a fraction of a percent.
+///
+/// Each person bids among a candidate list, first its 32 nearest objects; a person that bids
+/// more than [`EXPAND_AFTER`] times in a phase (a price war over a few objects) gets the
+/// [`EXPAND_BY`] objects of best value over all objects added to its list.
+pub fn emd_assignment_auction_bounded<const D: usize>(
+    a: &[[f32; D]],
+    b: &[[f32; D]],
+    eps_rel: f64,
+    budget: u64,
+) -> Auction {
     let n = a.len();
     let m = b.len();
     assert!(n <= m, "the first set must not be larger than the second");
     if n == 0 {
-        return vec![];
+        return Auction {
+            phi: vec![],
+            eps_rel,
+            lower_bound: 0.0,
+        };
     }
+    let mut work = 0u64;
     // cost scale: the squared diameter of the union's bounding box
     let mut lo = [f32::INFINITY; D];
     let mut hi = [f32::NEG_INFINITY; D];
@@ -138,30 +227,55 @@ pub fn emd_assignment_auction<const D: usize>(
     let mut owner: Vec<usize> = vec![usize::MAX; m]; // object -> person
     let mut assigned: Vec<usize> = vec![usize::MAX; n]; // person -> object
     let mut eps = scale / 4.0;
-    // sparse auction: each person first bids only among its K nearest objects; a person that
-    // has bid more than BID_LIMIT times in a phase bids over all objects from then on, so the
-    // auction always terminates (and is ε-optimal on the candidate graph)
     let k = m.min(CANDIDATES);
-    let cand: Vec<u32> = if k < m {
-        nearest_lists(b, a, k)
+    let all = k == m;
+    let mut cand: Vec<Vec<u32>> = if all {
+        vec![(0..m as u32).collect(); 1]
     } else {
-        Vec::new()
+        // a person's nearest objects, and the objects nearest to its partner in the
+        // bisection's matching: where the transport goes far (a cloud against a much denser
+        // one), its optimal partner is near the bisection's, not near itself
+        let near = nearest_lists(b, a, k);
+        let guide = emd_assignment_bisect(a, b);
+        let partners: Vec<[f32; D]> = guide.iter().map(|&j| b[j]).collect();
+        let kp = m.min(PARTNER_CANDIDATES);
+        let around = nearest_lists(b, &partners, kp);
+        work += (n * (k + kp)) as u64;
+        (0..n)
+            .map(|i| {
+                let mut c = near[i * k..(i + 1) * k].to_vec();
+                c.extend(&around[i * kp..(i + 1) * kp]);
+                c.sort_unstable();
+                c.dedup();
+                c
+            })
+            .collect()
     };
-    let mut dense = vec![k == m; n];
+    let list = |i: usize| if all { 0 } else { i };
+    work += (n * k) as u64;
     let mut nbids = vec![0u32; n];
-    loop {
+    // the last finished phase: its assignment, prices and ε
+    let mut done: Option<(Vec<usize>, Vec<f64>, f64)> = None;
+    'phases: loop {
         // each phase starts from the current prices with an empty assignment
         nbids.iter_mut().for_each(|c| *c = 0);
         owner.iter_mut().for_each(|o| *o = usize::MAX);
         assigned.iter_mut().for_each(|o| *o = usize::MAX);
         let mut unassigned: Vec<usize> = (0..n).collect();
-        while !unassigned.is_empty() {
-            // bids: (object, person, bid price)
-            let bids: Vec<(usize, usize, f64)> = unassigned
-                .par_iter()
-                .map(|&i| {
+        loop {
+            while !unassigned.is_empty() {
+                work += unassigned
+                    .iter()
+                    .map(|&i| cand[list(i)].len() as u64)
+                    .sum::<u64>();
+                if work > budget && done.is_some() {
+                    break 'phases;
+                }
+                // bids: (object, person, bid price)
+                let bid = |&i: &usize| {
                     let (mut best, mut second, mut bj) = (f64::NEG_INFINITY, f64::NEG_INFINITY, 0);
-                    let mut consider = |j: usize| {
+                    for &j in &cand[list(i)] {
+                        let j = j as usize;
                         let val = -d2(&a[i], &b[j]) - price[j];
                         if val > best {
                             second = best;
@@ -170,55 +284,120 @@ pub fn emd_assignment_auction<const D: usize>(
                         } else if val > second {
                             second = val;
                         }
-                    };
-                    if dense[i] {
-                        (0..m).for_each(&mut consider);
-                    } else {
-                        cand[i * k..(i + 1) * k]
-                            .iter()
-                            .for_each(|&j| consider(j as usize));
                     }
                     let second = if second.is_finite() { second } else { best };
                     (bj, i, price[bj] + (best - second) + eps)
+                };
+                let mut bids: Vec<(usize, usize, f64)> = if unassigned.len() < PARALLEL_BIDDERS {
+                    unassigned.iter().map(bid).collect()
+                } else {
+                    unassigned.par_iter().map(bid).collect()
+                };
+                // a person in a price war over its few candidates gets more
+                if !all {
+                    let grow: Vec<usize> = bids
+                        .iter()
+                        .map(|&(_, i, _)| i)
+                        .filter(|&i| {
+                            nbids[i] += 1;
+                            nbids[i] > EXPAND_AFTER
+                        })
+                        .collect();
+                    if !grow.is_empty() {
+                        work += (grow.len() * m) as u64;
+                        let more: Vec<Vec<(f64, u32)>> = grow
+                            .par_iter()
+                            .map(|&i| best_objects(&a[i], b, &price, &cand[i], EXPAND_BY))
+                            .collect();
+                        for (&i, add) in grow.iter().zip(more) {
+                            cand[i].extend(add.into_iter().map(|t| t.1));
+                            nbids[i] = 0;
+                        }
+                    }
+                }
+                // sorted by object, then highest bid, then lowest person: the first of each run
+                // wins (touches only the objects bid on, so the long tail of small rounds stays
+                // cheap)
+                bids.sort_unstable_by(|x, y| {
+                    x.0.cmp(&y.0).then(y.2.total_cmp(&x.2)).then(x.1.cmp(&y.1))
+                });
+                let mut next = Vec::new();
+                for (k, &(j, i, bid)) in bids.iter().enumerate() {
+                    if k > 0 && bids[k - 1].0 == j {
+                        next.push(i); // outbid in this round
+                        continue;
+                    }
+                    if owner[j] != usize::MAX {
+                        let prev = owner[j];
+                        assigned[prev] = usize::MAX;
+                        next.push(prev);
+                    }
+                    owner[j] = i;
+                    assigned[i] = j;
+                    price[j] = bid;
+                }
+                next.sort_unstable();
+                next.dedup();
+                unassigned = next;
+            }
+            if all || eps > eps_final {
+                break;
+            }
+            // ε-complementary slackness over all objects, not only the candidates: persons that
+            // would gain more than ε elsewhere get those objects and bid again
+            work += (n * m) as u64;
+            if work > budget && done.is_some() {
+                break 'phases;
+            }
+            let violations: Vec<(usize, Vec<(f64, u32)>)> = (0..n)
+                .into_par_iter()
+                .filter_map(|i| {
+                    let j = assigned[i];
+                    let mine = -d2(&a[i], &b[j]) - price[j];
+                    let top = best_objects(&a[i], b, &price, &cand[i], EXPAND_BY);
+                    (top.first().is_some_and(|t| t.0 > mine + eps)).then_some((i, top))
                 })
                 .collect();
-            for &(_, i, _) in &bids {
-                nbids[i] += 1;
-                if nbids[i] > BID_LIMIT {
-                    dense[i] = true;
-                }
+            if violations.is_empty() {
+                break;
             }
-            // sorted by object, then highest bid, then lowest person: the first of each run wins
-            // (touches only the objects bid on, so the long tail of small rounds stays cheap)
-            let mut bids = bids;
-            bids.sort_unstable_by(|x, y| {
-                x.0.cmp(&y.0).then(y.2.total_cmp(&x.2)).then(x.1.cmp(&y.1))
-            });
-            let mut next = Vec::new();
-            for (k, &(j, i, bid)) in bids.iter().enumerate() {
-                if k > 0 && bids[k - 1].0 == j {
-                    next.push(i); // outbid in this round
-                    continue;
-                }
-                if owner[j] != usize::MAX {
-                    let prev = owner[j];
-                    assigned[prev] = usize::MAX;
-                    next.push(prev);
-                }
-                owner[j] = i;
-                assigned[i] = j;
-                price[j] = bid;
+            for (i, top) in violations {
+                cand[i].extend(top.into_iter().map(|t| t.1));
+                owner[assigned[i]] = usize::MAX;
+                assigned[i] = usize::MAX;
+                unassigned.push(i);
             }
-            next.sort_unstable();
-            next.dedup();
-            unassigned = next;
         }
-        if eps <= eps_final {
+        let last = eps <= eps_final;
+        done = Some((std::mem::take(&mut assigned), price.clone(), eps));
+        if last {
             break;
         }
+        assigned = vec![usize::MAX; n];
         eps = (eps / 5.0).max(eps_final);
     }
-    assigned
+    let (phi, price, eps) = done.expect("the first phase always finishes");
+    Auction {
+        lower_bound: dual_bound(a, b, &price),
+        phi,
+        eps_rel: eps * n as f64 / scale,
+    }
+}
+
+/// The dual objective Σ_i min_j (|a_i − b_j|² + p_j) − Σ_j p_j of object prices p ≥ 0: a lower
+/// bound of the optimal assignment's total cost (weak duality of the assignment LP, also when
+/// |a| < |b|).
+fn dual_bound<const D: usize>(a: &[[f32; D]], b: &[[f32; D]], price: &[f64]) -> f64 {
+    let per: Vec<f64> = a
+        .par_iter()
+        .map(|q| {
+            b.iter()
+                .zip(price)
+                .map(|(bj, &p)| d2(q, bj) + p)
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect();
+    per.iter().sum::<f64>() - price.iter().sum::<f64>()
 }
 
 /// Leaf size of [`emd_assignment_bisect`].
@@ -418,6 +597,61 @@ mod tests {
         perm.swap(3, 500);
         let pc = assignment_cost(&a, &perm, &emd_assignment_exact(&a, &perm));
         assert!((pc - exact).abs() < 1e-9);
+    }
+
+    /// Clouds that differ a lot (issue 38.6: a line against a drop took 76 s): the bounded
+    /// auction brackets the exact optimum between its certified lower bound and its cost, within
+    /// 1%, and stays within its work budget.
+    #[test]
+    fn the_bounded_auction_brackets_the_optimum_on_clouds_that_differ_a_lot() {
+        let n = 900;
+        let uniform = cloud(n, 7);
+        let line: Vec<[f32; 3]> = (0..n).map(|i| [i as f32 / n as f32, 0.5, 0.5]).collect();
+        let mut s = 11u64;
+        let mut r = move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 40) as f32 + 0.5) / (1u64 << 24) as f32
+        };
+        let drop: Vec<[f32; 3]> = (0..n)
+            .map(|_| std::array::from_fn(|_| 0.5 + 0.05 * (r() + r() + r() - 1.5)))
+            .collect();
+        for (name, a, b) in [
+            ("line", &uniform, &line),
+            ("drop", &uniform, &drop),
+            ("same", &uniform, &cloud(n, 8)),
+        ] {
+            let exact = assignment_cost(a, b, &emd_assignment_exact(a, b)) * n as f64;
+            let au = emd_assignment_auction_bounded(a, b, 1e-3, 12_000 * n as u64);
+            let mut seen = au.phi.clone();
+            seen.sort();
+            seen.dedup();
+            assert_eq!(seen.len(), n, "{name}: a bijection");
+            let cost = assignment_cost(a, b, &au.phi) * n as f64;
+            assert!(
+                au.lower_bound <= exact * (1.0 + 1e-9) && exact <= cost * (1.0 + 1e-9),
+                "{name}: {} <= {exact} <= {cost}",
+                au.lower_bound
+            );
+            assert!(cost <= exact * 1.01, "{name}: {cost} vs exact {exact}");
+            assert!(
+                au.lower_bound >= exact * 0.99,
+                "{name}: bound {} vs {exact}",
+                au.lower_bound
+            );
+        }
+        // a budget too small for the late phases keeps an earlier phase, still bracketing
+        let tight = emd_assignment_auction_bounded(&uniform, &line, 1e-3, 200 * n as u64);
+        let exact =
+            assignment_cost(&uniform, &line, &emd_assignment_exact(&uniform, &line)) * n as f64;
+        let cost = assignment_cost(&uniform, &line, &tight.phi) * n as f64;
+        assert!(
+            tight.eps_rel > 1e-3,
+            "stopped early: eps_rel {}",
+            tight.eps_rel
+        );
+        assert!(tight.lower_bound <= exact && exact <= cost * (1.0 + 1e-9));
     }
 
     #[test]
