@@ -67,7 +67,7 @@ enum Cmd {
         #[arg(long, value_name = "N", default_value_t = 1000)]
         steps_defo: usize,
         /// Samples per step.
-        #[arg(long, value_name = "B", default_value_t = 4)]
+        #[arg(long, value_name = "B", default_value_t = 4, value_parser = cli::at_least_one)]
         batch: usize,
         /// Adam learning rate.
         #[arg(long, value_name = "LR", default_value_t = 1e-3)]
@@ -187,26 +187,33 @@ enum Cmd {
     },
 }
 
-fn read_alphas(path: &std::path::Path) -> anyhow::Result<Vec<Vec<f64>>> {
+/// The α of an `--alphas` file, one per line (comma- or space-separated; `#` comments), with
+/// their line numbers.
+fn read_alphas(path: &std::path::Path) -> anyhow::Result<Vec<(usize, Vec<f64>)>> {
     let text = liquid::io::read_to_string(path)?;
     text.lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'))
         .map(|(i, l)| {
-            l.split(|c: char| c == ',' || c.is_whitespace())
+            let a = l
+                .split(|c: char| c == ',' || c.is_whitespace())
                 .filter(|s| !s.is_empty())
                 .map(|s| {
                     s.parse::<f64>().map_err(|_| {
                         anyhow::anyhow!("{}: line {}: '{s}' is not a number", path.display(), i + 1)
                     })
                 })
-                .collect()
+                .collect::<anyhow::Result<_>>()?;
+            Ok((i + 1, a))
         })
         .collect()
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
     cli::setup(TOOL, &args.common)?;
+    // generate and eval write their files all or nothing; fit keeps its checkpoints
+    let whole = matches!(args.cmd, Cmd::Generate { .. } | Cmd::Eval { .. });
+    let outputs = whole.then(liquid::io::OutputGroup::begin);
     let usage = |e: RunError| match e {
         RunError::Usage(m) => cli::usage(m),
         other => other.into(),
@@ -295,7 +302,16 @@ fn run(args: Args) -> anyhow::Result<()> {
             cli::side_outputs_need_a_name(&output, &[("--vtk", args.vtk.vtk), ("--mesh", mesh)])?;
             let (list, outs, dir) = match alphas {
                 Some(f) => {
-                    let list = read_alphas(&f)?;
+                    let lines = read_alphas(&f)?;
+                    let mj: train::ModelJson =
+                        liquid::io::read_json(&model.join(train::MODEL_JSON))?;
+                    // each α against the model, naming the file and line
+                    for (line, a) in &lines {
+                        train::check_alpha(a, mj.net.n).map_err(|m| {
+                            cli::usage(format!("{}: line {line}: {m}", f.display()))
+                        })?;
+                    }
+                    let list: Vec<Vec<f64>> = lines.into_iter().map(|(_, a)| a).collect();
                     if list.is_empty() {
                         return Err(cli::usage(format!("{}: lists no alpha", f.display())));
                     }
@@ -319,7 +335,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             let o = liquid::defo::serve::ServeOptions {
                 bind,
                 port,
-                handlers: 4,
+                connections: 64,
             };
             liquid::defo::serve::serve(&model, &o, |url| {
                 println!("{url}");
@@ -387,6 +403,9 @@ fn run(args: Args) -> anyhow::Result<()> {
                 );
             }
         }
+    }
+    if let Some(g) = outputs {
+        g.commit()?;
     }
     Ok(())
 }

@@ -304,4 +304,5 @@ fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-liquid::tool_main!(TOOL, Args, run);
+// a failed command leaves none of its new files (a grid written, its mesh failed: neither)
+liquid::tool_main!(TOOL, Args, run, all_or_nothing);

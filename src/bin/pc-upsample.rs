@@ -62,7 +62,7 @@ enum Cmd {
         #[arg(long, value_name = "E", default_value_t = 5)]
         epochs: usize,
         /// Patches per step (each run on its three frames).
-        #[arg(long, value_name = "B", default_value_t = 4)]
+        #[arg(long, value_name = "B", default_value_t = 4, value_parser = cli::at_least_one)]
         batch: usize,
         #[arg(long, value_name = "LR", default_value_t = 1e-3)]
         lr: f64,
@@ -110,7 +110,7 @@ enum Cmd {
         model: PathBuf,
         /// Held-out pairs.
         pairs: PathBuf,
-        #[arg(long, value_name = "B", default_value_t = 8)]
+        #[arg(long, value_name = "B", default_value_t = 8, value_parser = cli::at_least_one)]
         batch: usize,
         /// Also write the generated patches (a patch batch with y = the outputs, n = ñ and
         /// `source`, for `eval-metrics temporal GEN PAIRS`).
@@ -147,7 +147,7 @@ enum Cmd {
         #[arg(long)]
         shuffle_frames: bool,
         /// Patches per network call.
-        #[arg(long, value_name = "B", default_value_t = 16)]
+        #[arg(long, value_name = "B", default_value_t = 16, value_parser = cli::at_least_one)]
         batch: usize,
         /// Print the summary as JSON on stdout.
         #[arg(long)]
@@ -190,13 +190,13 @@ enum Cmd {
         /// into OUT beside the other parts' under the decomposition's frame numbers, each
         /// written as it is done, and meta.json / frames.pvd describe the whole sequence; once
         /// every part has run, OUT is what one process without --frames would have written.
-        #[arg(long)]
+        #[arg(long, requires = "frames")]
         part: bool,
         /// Frames A:B:S (B exclusive; with --patches a range A:B of the decomposition's frames).
         #[arg(long, value_name = "A:B:S", value_parser = cli::parse_frames)]
         frames: Option<(usize, Option<usize>, usize)>,
         /// Patches per network call.
-        #[arg(long, value_name = "B", default_value_t = 8)]
+        #[arg(long, value_name = "B", default_value_t = 8, value_parser = cli::at_least_one)]
         batch: usize,
         /// Sweeps of the relaxation that separates generated points closer than --relax-dist
         /// output spacings (0: none; see docs/pc-upsample.md).
@@ -234,6 +234,10 @@ fn table(label: &str, patches: usize, t: &LossTerms) -> String {
 
 fn run(args: Args) -> anyhow::Result<()> {
     cli::setup(TOOL, &args.common)?;
+    // every command but those that keep their progress (fit's checkpoints, a part's finished
+    // frames) writes its files all or nothing
+    let whole = !matches!(args.cmd, Cmd::Fit { .. } | Cmd::Run { part: true, .. });
+    let outputs = whole.then(liquid::io::OutputGroup::begin);
     let usage = |e: RunError| match e {
         RunError::Usage(m) | RunError::Patch(PatchRunError::Usage(m)) => cli::usage(m),
         other => other.into(),
@@ -420,6 +424,9 @@ fn run(args: Args) -> anyhow::Result<()> {
             );
             emit(json, &s)?;
         }
+    }
+    if let Some(g) = outputs {
+        g.commit()?;
     }
     Ok(())
 }

@@ -221,7 +221,13 @@ impl sph::Observer for Progress {
     }
 }
 
-fn run_one(scene: &Scene, opts: &SimOptions, out: &OutArgs) -> anyhow::Result<()> {
+/// Runs one scene; `file` is the scene file it came from, named in the scene's errors.
+fn run_one(
+    scene: &Scene,
+    opts: &SimOptions,
+    out: &OutArgs,
+    file: Option<&std::path::Path>,
+) -> anyhow::Result<()> {
     let dir = out
         .output
         .as_ref()
@@ -236,7 +242,10 @@ fn run_one(scene: &Scene, opts: &SimOptions, out: &OutArgs) -> anyhow::Result<()
         ply: out.ply,
         resume: out.resume,
     };
-    let s = sph::run_to_dir(scene, opts, dir, output, &mut obs)?;
+    let s = sph::run_to_dir(scene, opts, dir, output, &mut obs).map_err(|e| match (e, file) {
+        (sph::SimError::Scene(e), Some(f)) => anyhow::anyhow!("{}: {e}", f.display()),
+        (e, _) => e.into(),
+    })?;
     obs.bar.finish_and_clear();
     log::info!(
         "{}: {} fluid + {} boundary particles, {} frames, {} steps ({:.1} ms/step), {:.2} iterations/step, mean density error {:.4}%",
@@ -290,15 +299,17 @@ fn run(args: Args) -> anyhow::Result<()> {
                 return Err(cli::usage("--dim must be 2 or 3"));
             }
             let bar = cli::progress(files.len() as u64, "frames");
-            let s = liquid::io::import::import_series(
-                &files,
-                &output,
-                dim,
-                1.0 / fps,
-                spacing,
-                vtk,
-                |k| bar.set_position(k as u64),
-            )?;
+            let s = cli::all_or_nothing(|| {
+                Ok(liquid::io::import::import_series(
+                    &files,
+                    &output,
+                    dim,
+                    1.0 / fps,
+                    spacing,
+                    vtk,
+                    |k| bar.set_position(k as u64),
+                )?)
+            })?;
             bar.finish_and_clear();
             log::info!(
                 "{} frames ({} particles in the first) -> {}",
@@ -347,7 +358,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                     ply: out.ply,
                     resume: out.resume,
                 };
-                run_one(&scene, &opts, &o)?;
+                let entry = std::path::PathBuf::from(format!("{} (entry {i})", sweep.display()));
+                run_one(&scene, &opts, &o, Some(&entry))?;
             }
             Ok(())
         }
@@ -385,7 +397,12 @@ fn run(args: Args) -> anyhow::Result<()> {
             if let Some(f) = &r.scene_file {
                 scene.validate().with_context(|| f.display().to_string())?;
             }
-            run_one(&scene, &args.solver.options()?, &r.out)
+            run_one(
+                &scene,
+                &args.solver.options()?,
+                &r.out,
+                r.scene_file.as_deref(),
+            )
         }
     }
 }

@@ -68,6 +68,16 @@ pub fn parse_frames(s: &str) -> Result<(usize, Option<usize>, usize), String> {
     Ok((a, b, step))
 }
 
+/// A count flag that must be at least 1 (`--batch`): 0 is refused when the arguments are
+/// parsed.
+pub fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(_) => Err(format!("'{s}' is not a whole number")),
+    }
+}
+
 /// An error in how the tool was called (exit code 2), found after argument parsing.
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
@@ -172,12 +182,30 @@ pub fn setup(tool: &'static str, common: &CommonArgs) -> anyhow::Result<()> {
         if n == 0 {
             return Err(usage("--threads must be at least 1"));
         }
+        let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+        let cap = max_threads(cores);
+        let n = if n > cap {
+            log::warn!(
+                "--threads {n}: this machine has {cores} core(s), and more than {cap} threads \
+                 only slow the work down (1000 threads made a 0.7 s job take 2 minutes); using \
+                 {cap} (the output is that of --threads {cap})"
+            );
+            cap
+        } else {
+            n
+        };
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build_global()
             .map_err(|e| anyhow::anyhow!("cannot set up {n} worker threads: {e}"))?;
     }
     Ok(())
+}
+
+/// The most worker threads `--threads` gets on a machine of `cores` cores: 4 per core, at least
+/// 16 (oversubscription beyond that only adds switching and splitting).
+pub fn max_threads(cores: usize) -> usize {
+    (4 * cores).max(16)
 }
 
 /// A progress bar on stderr for `len` steps of `what` ("frames", "epochs"); hidden with
@@ -236,10 +264,26 @@ fn parse_error(tool: &str, e: clap::Error) -> ExitCode {
     ExitCode::from(2)
 }
 
+/// Runs `f` with every file it writes all or nothing ([`crate::io::OutputGroup`]): on an error
+/// none of its new files appears, on success all do.
+pub fn all_or_nothing<T>(f: impl FnOnce() -> anyhow::Result<T>) -> anyhow::Result<T> {
+    let group = crate::io::OutputGroup::begin();
+    let t = f()?;
+    group.commit()?;
+    Ok(t)
+}
+
 /// The `main` of a tool binary: parses `Args`, runs `run` through [`main_with`], and adds the
-/// unit test that checks the argument definitions (`clap`'s `debug_assert`).
+/// unit test that checks the argument definitions (`clap`'s `debug_assert`). With
+/// `all_or_nothing`, every command of the tool writes its files through [`all_or_nothing`].
 #[macro_export]
 macro_rules! tool_main {
+    ($tool:expr, $args:ty, $run:path, all_or_nothing) => {
+        fn all_or_nothing_run(a: $args) -> anyhow::Result<()> {
+            $crate::cli::all_or_nothing(|| $run(a))
+        }
+        $crate::tool_main!($tool, $args, all_or_nothing_run);
+    };
     ($tool:expr, $args:ty, $run:path $(, before = $before:expr)?) => {
         fn main() -> std::process::ExitCode {
             $($before;)?
@@ -258,6 +302,20 @@ macro_rules! tool_main {
     };
 }
 
+/// `s` with control characters (from inputs: file names, text in files) written as escapes
+/// (`\u{1b}`), so that an error message is one line of plain text on any terminal.
+pub fn escape_controls(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    for c in s.chars() {
+        if c.is_control() {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
 /// Runs a tool's `run` and turns its result into the exit code: 0 on success or a broken pipe,
 /// 2 for a [`UsageError`], 1 for anything else, printed as `tool: error: …` on one line.
 pub fn main(tool: &str, run: impl FnOnce() -> anyhow::Result<()>) -> ExitCode {
@@ -271,7 +329,8 @@ pub fn main(tool: &str, run: impl FnOnce() -> anyhow::Result<()>) -> ExitCode {
             if broken_pipe {
                 return ExitCode::SUCCESS;
             }
-            multi().suspend(|| eprintln!("{tool}: error: {err:#}"));
+            let msg = crate::io::outputs::unstage(&escape_controls(&format!("{err:#}")));
+            multi().suspend(|| eprintln!("{tool}: error: {msg}"));
             if err.chain().any(|c| c.is::<UsageError>()) {
                 ExitCode::from(2)
             } else {

@@ -396,11 +396,13 @@ fn absolute(p: &Path) -> String {
         .to_string()
 }
 
-/// Reads a deformation set, checking its kind.
+/// Reads a deformation set, checking its kind; `like` is the file whose dimension D is (named
+/// when a grid of the set has another), `None`: the set's first grid.
 fn read_set<const D: usize>(
     dir: &Path,
     kind: &str,
     hint: &str,
+    like: Option<&Path>,
 ) -> Result<(DefoSet, Vec<Grid<D>>), RunError> {
     let mpath = dir.join(MANIFEST);
     let set: DefoSet = io::read_json(&mpath)?;
@@ -417,12 +419,14 @@ fn read_set<const D: usize>(
     if set.files.is_empty() {
         return Err(IoError::format(&mpath, "lists no deformation files").into());
     }
+    let first = dir.join(&set.files[0]);
+    let like = like.unwrap_or(&first);
     let grids = set
         .files
         .iter()
         .map(|f| {
             let p = dir.join(f);
-            let (g, _) = read_dim::<D>(&p, &mpath)?;
+            let (g, _) = read_dim::<D>(&p, like)?;
             super::check_deformation(&g, &p.display().to_string()).map_err(at(p.display()))?;
             Ok(g)
         })
@@ -430,9 +434,16 @@ fn read_set<const D: usize>(
     Ok((set, grids))
 }
 
-/// The aligned deformations u*_1 … u*_N of a set written by `align`.
-pub fn read_aligned<const D: usize>(dir: &Path) -> Result<Vec<Grid<D>>, RunError> {
-    Ok(read_set::<D>(dir, ALIGNED, "run 'optical-flow-defo align' first")?.1)
+/// The aligned deformations u*_1 … u*_N of a set written by `align`, of the dimension of
+/// `like` (named when they differ).
+pub fn read_aligned<const D: usize>(dir: &Path, like: &Path) -> Result<Vec<Grid<D>>, RunError> {
+    Ok(read_set::<D>(
+        dir,
+        ALIGNED,
+        "run 'optical-flow-defo align' first",
+        Some(like),
+    )?
+    .1)
 }
 
 /// The dimension of the first grid of a set.
@@ -460,7 +471,7 @@ fn align_dim<const D: usize>(
     out_dir: &Path,
     vtk: bool,
 ) -> Result<Vec<PathBuf>, RunError> {
-    let (set, us) = read_set::<D>(dir, END_POINT, "the output of 'endpoints'")?;
+    let (set, us) = read_set::<D>(dir, END_POINT, "the output of 'endpoints'", None)?;
     let st = read_grid(&dir.join(&set.files[0]))?.time_axis;
     let aligned = align(&us).map_err(at(dir.display()))?;
     let staged = StagedDir::create(out_dir)?;
@@ -539,7 +550,12 @@ fn apply_dim<const D: usize>(
     let what = psi0_path.display().to_string();
     let (n, result, vfin, seconds) = match o.method {
         Method::Aligned => {
-            let (_, us) = read_set::<D>(dir, ALIGNED, "run 'optical-flow-defo align' first")?;
+            let (_, us) = read_set::<D>(
+                dir,
+                ALIGNED,
+                "run 'optical-flow-defo align' first",
+                Some(psi0_path),
+            )?;
             let n = us.len();
             let mut d = Deformer::new(psi0.clone(), us).map_err(at(&what))?;
             let clock = std::time::Instant::now();
@@ -547,7 +563,8 @@ fn apply_dim<const D: usize>(
             (n, r, Some(d.vfin_grid()), clock.elapsed().as_secs_f64())
         }
         Method::Sequential => {
-            let (_, us) = read_set::<D>(dir, END_POINT, "the output of 'endpoints'")?;
+            let (_, us) =
+                read_set::<D>(dir, END_POINT, "the output of 'endpoints'", Some(psi0_path))?;
             let clock = std::time::Instant::now();
             let r = apply_sequential(psi0, &us, &o.beta).map_err(at(&what))?;
             (us.len(), r, None, clock.elapsed().as_secs_f64())

@@ -592,7 +592,7 @@ fn fit_dim<const D: usize>(
                 .into(),
         ));
     }
-    let us = read_aligned::<D>(aligned)?;
+    let us = read_aligned::<D>(aligned, psi0_path)?;
     let n = us.len();
     let deformer = Deformer::new(psi0.clone(), us)
         .map_err(|e| RunError::Defo(psi0_path.display().to_string(), e))?;

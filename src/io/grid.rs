@@ -219,6 +219,12 @@ fn read_sparse(z: &NpzIn) -> Result<AnySparse> {
     if coords.iter().any(|&c| c < 0) {
         return Err(IoError::format(&path, "negative block coordinate"));
     }
+    if let Some(bad) = sign.iter().find(|&&s| !(-1..=1).contains(&s)) {
+        return Err(IoError::format(
+            &path,
+            format!("'block_sign' holds {bad}: a block is -1 (inside), 1 (outside) or 0 (stored)"),
+        ));
+    }
     let inside: Vec<bool> = sign.iter().map(|&s| s < 0).collect();
     let values = super::npy::into_flat(values);
     /// values, block signs and background

@@ -17,6 +17,50 @@ pub struct ImportSummary {
     pub domain_max: Vec<f64>,
 }
 
+/// The files in frame order ([`frame_order`]), refusing what would make extra frames: one file
+/// given twice (also through another path to it), or two files of the same frame number
+/// (`Fluid_2.vtk` beside `Fluid_02.vtk`).
+pub fn frame_files(files: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let ordered = frame_order(files);
+    let mut seen = std::collections::HashMap::new();
+    for f in &ordered {
+        let key = std::fs::canonicalize(f).unwrap_or_else(|_| f.clone());
+        if let Some(prev) = seen.insert(key, f) {
+            return Err(IoError::format(
+                f,
+                format!(
+                    "is given twice (also as {}): each frame file once",
+                    prev.display()
+                ),
+            ));
+        }
+    }
+    for w in ordered.windows(2) {
+        if let (Some(a), Some(b)) = (frame_number(&w[0]), frame_number(&w[1])) {
+            if a == b {
+                return Err(IoError::format(
+                    &w[1],
+                    format!(
+                        "has the frame number {a} of {} too: which one is frame {a}? (give one \
+                         series)",
+                        w[0].display()
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(ordered)
+}
+
+/// The last run of digits in a file's name.
+fn frame_number(p: &Path) -> Option<u128> {
+    let name = p.file_name()?.to_string_lossy().into_owned();
+    name.rsplit(|c: char| !c.is_ascii_digit())
+        .find(|s| !s.is_empty())?
+        .parse()
+        .ok()
+}
+
 /// The files in frame order: by the last run of digits in their names (`Fluid_2.vtk` before
 /// `Fluid_10.vtk`), then by name.
 pub fn frame_order(files: &[PathBuf]) -> Vec<PathBuf> {
@@ -25,31 +69,40 @@ pub fn frame_order(files: &[PathBuf]) -> Vec<PathBuf> {
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        let digits: String = name
-            .rsplit(|c: char| !c.is_ascii_digit())
-            .find(|s| !s.is_empty())
-            .unwrap_or("")
-            .to_string();
-        (digits.parse::<u128>().ok(), name)
+        (frame_number(p), name)
     };
     let mut v = files.to_vec();
     v.sort_by_key(key);
     v
 }
 
-fn read_one(path: &Path, dim: usize) -> Result<Cloud> {
+/// One frame, and whether it had velocities (a VTK file without a velocity array has none).
+fn read_one(path: &Path, dim: usize) -> Result<(Cloud, bool)> {
     let kind = super::extension(path);
-    let cloud = match kind.as_str() {
+    let (cloud, has_vel) = match kind.as_str() {
         "vtk" | "vtp" | "vtu" => super::vtk::read_vtk_particles(path, dim)?,
-        _ => super::frame::read_frame(path)?,
+        _ => (super::frame::read_frame(path)?, true),
     };
+    let ids = crate::with_cloud!(&cloud, q => q.id.clone());
+    if let Some(mut ids) = ids {
+        ids.sort_unstable();
+        if let Some(w) = ids.windows(2).find(|w| w[0] == w[1]) {
+            return Err(IoError::format(
+                path,
+                format!(
+                    "particle id {} appears more than once: ids must name one particle each",
+                    w[0]
+                ),
+            ));
+        }
+    }
     if cloud.dim() != dim {
         return Err(IoError::format(
             path,
             format!("the frame is {}D, but --dim is {dim}", cloud.dim()),
         ));
     }
-    Ok(cloud)
+    Ok((cloud, has_vel))
 }
 
 /// Converts `files` (one frame each, put in [`frame_order`]) into the sequence `out`: frames
@@ -67,16 +120,26 @@ pub fn import_series(
     if files.is_empty() {
         return Err(IoError::format(out, "no input files to import"));
     }
-    let files = frame_order(files);
+    let files = frame_files(files)?;
     // first pass: bounds (frames are read twice rather than held in memory)
     let (mut lo, mut hi) = (vec![f64::INFINITY; dim], vec![f64::NEG_INFINITY; dim]);
     let mut first = 0;
+    let mut no_vel = 0;
     for (k, f) in files.iter().enumerate() {
-        let c = read_one(f, dim)?;
+        let (c, has_vel) = read_one(f, dim)?;
         if k == 0 {
             first = c.len();
         }
+        no_vel += usize::from(!has_vel);
         super::sequence::extend_bounds(&mut lo, &mut hi, &c);
+    }
+    if no_vel > 0 {
+        log::warn!(
+            "{} of {} frames have no velocity array (named vel, velocity, v or u): their \
+             particles get zero velocity",
+            no_vel,
+            files.len()
+        );
     }
     let pad = 2.0 * spacing;
     let domain_min: Vec<f64> = lo.iter().map(|x| x - pad).collect();
@@ -99,7 +162,7 @@ pub fn import_series(
     let staged = StagedDir::create(out)?;
     let mut w = SequenceWriter::create(staged.path(), meta, vtk)?;
     for (k, f) in files.iter().enumerate() {
-        match read_one(f, dim)? {
+        match read_one(f, dim)?.0 {
             Cloud::D2(p) => w.write(k, &p)?,
             Cloud::D3(p) => w.write(k, &p)?,
         };

@@ -98,6 +98,8 @@ fn describe_os_error(e: &std::io::Error) -> String {
         std::io::ErrorKind::NotFound => "no such file or directory".to_string(),
         std::io::ErrorKind::PermissionDenied => "permission denied".to_string(),
         std::io::ErrorKind::UnexpectedEof => "file is truncated (unexpected end of file)".into(),
+        std::io::ErrorKind::StorageFull => "no space left on device".to_string(),
+        std::io::ErrorKind::QuotaExceeded => "disk quota exceeded".to_string(),
         _ => {
             let s = e.to_string();
             match s.find(" (os error") {
@@ -212,6 +214,118 @@ pub struct AtomicFile {
     target: PathBuf,
     tmp: PathBuf,
     writer: Option<Sink>,
+    /// The first write error: later writes are discarded (so that a writer dropped after an
+    /// error, such as a zip archive finalising itself, neither fails again nor prints), and
+    /// commit returns it.
+    failed: Option<std::io::Error>,
+    /// The stream position and length as the writer sees them, kept also after a failure (a
+    /// zip archive finalising itself seeks back to patch its headers: it must see the
+    /// positions it expects, or it fails again and prints).
+    pos: u64,
+    len: u64,
+}
+
+/// A file written whole but not yet renamed onto its name, while an [`OutputGroup`] is open.
+enum Pending {
+    Rename { tmp: PathBuf, target: PathBuf },
+    Stdout { bytes: Vec<u8>, target: PathBuf },
+}
+
+/// The pending files of the open [`OutputGroup`] (`None`: no group, commits are immediate).
+static GROUP: std::sync::Mutex<Option<Vec<Pending>>> = std::sync::Mutex::new(None);
+
+fn group() -> std::sync::MutexGuard<'static, Option<Vec<Pending>>> {
+    GROUP.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// All or nothing for the files of one command: while a group is open, [`AtomicFile::commit`]
+/// completes each file under its temporary name and defers the rename; [`OutputGroup::commit`]
+/// renames them all, and dropping the group without commit (an error on the way) deletes them.
+/// So a command that writes a grid, its `.vti` and a mesh and fails on the mesh (a full disk)
+/// leaves none of the three, and an earlier run's files as they were. Commands that keep their
+/// progress by design (`sph-sim`'s frames, training checkpoints) do not open one. Groups do not
+/// nest: a group opened inside another is inert and the outer one decides.
+pub struct OutputGroup {
+    active: bool,
+}
+
+impl OutputGroup {
+    pub fn begin() -> OutputGroup {
+        let mut g = group();
+        if g.is_some() {
+            return OutputGroup { active: false };
+        }
+        *g = Some(Vec::new());
+        OutputGroup { active: true }
+    }
+
+    /// Publishes every file of the group, in the order they were completed.
+    pub fn commit(mut self) -> Result<()> {
+        if !self.active {
+            return Ok(());
+        }
+        self.active = false;
+        let pending = group().take().unwrap_or_default();
+        let mut it = pending.into_iter();
+        while let Some(p) = it.next() {
+            if let Err(e) = publish(p) {
+                it.for_each(discard);
+                return Err(e);
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for OutputGroup {
+    fn drop(&mut self) {
+        if self.active {
+            group()
+                .take()
+                .unwrap_or_default()
+                .into_iter()
+                .for_each(discard);
+        }
+    }
+}
+
+/// Publishes now the pending files of the open group that lie under `dir` (a staging directory
+/// about to be moved into place: its files must have their names first).
+pub(crate) fn publish_pending_under(dir: &Path) -> Result<()> {
+    let mine: Vec<Pending> = {
+        let mut g = group();
+        let Some(list) = g.as_mut() else {
+            return Ok(());
+        };
+        let (mine, rest) = std::mem::take(list).into_iter().partition(|p| match p {
+            Pending::Rename { target, .. } => target.starts_with(dir),
+            Pending::Stdout { .. } => false,
+        });
+        *list = rest;
+        mine
+    };
+    mine.into_iter().try_for_each(publish)
+}
+
+fn publish(p: Pending) -> Result<()> {
+    match p {
+        Pending::Rename { tmp, target } => std::fs::rename(&tmp, &target).map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            IoError::os(&target, e)
+        }),
+        Pending::Stdout { bytes, target } => {
+            let mut out = std::io::stdout().lock();
+            out.write_all(&bytes)
+                .and_then(|_| out.flush())
+                .map_err(|e| IoError::os(&target, e))
+        }
+    }
+}
+
+fn discard(p: Pending) {
+    if let Pending::Rename { tmp, .. } = p {
+        let _ = std::fs::remove_file(tmp);
+    }
 }
 
 impl AtomicFile {
@@ -222,6 +336,9 @@ impl AtomicFile {
                 target: target.to_path_buf(),
                 tmp: PathBuf::new(),
                 writer: Some(Sink::Stdout(std::io::Cursor::new(Vec::new()))),
+                failed: None,
+                pos: 0,
+                len: 0,
             });
         }
         // side outputs named after `-o -` (`-.vti`, `-_surface.vtp`) have no real name
@@ -255,7 +372,11 @@ impl AtomicFile {
             .ok_or_else(|| IoError::format(target, "not a file name"))?
             .to_string_lossy()
             .into_owned();
-        let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+        // unique per file written: a file rewritten while an OutputGroup defers its renames
+        // (frames.pvd after every frame) has one pending temporary per version
+        static SERIAL: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let k = SERIAL.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let tmp = dir.join(format!(".{name}.{}.{k}.tmp", std::process::id()));
         // errors name the output, not the hidden temporary file
         let file = File::create(&tmp).map_err(|e| {
             IoError::format(
@@ -271,6 +392,9 @@ impl AtomicFile {
             target: target.to_path_buf(),
             tmp,
             writer: Some(Sink::File(BufWriter::with_capacity(1 << 20, file))),
+            failed: None,
+            pos: 0,
+            len: 0,
         })
     }
 
@@ -279,18 +403,33 @@ impl AtomicFile {
         &self.target
     }
 
-    /// Flushes and renames the temporary file onto the target. Atomic against a failing or
-    /// killed process; not fsynced (durability across power loss is not a goal: it would cost
-    /// more than the write itself on long sequences).
+    /// Flushes and renames the temporary file onto the target (or, while an [`OutputGroup`] is
+    /// open, leaves the rename to the group). Atomic against a failing or killed process; not
+    /// fsynced (durability across power loss is not a goal: it would cost more than the write
+    /// itself on long sequences).
     pub fn commit(mut self) -> Result<()> {
-        let writer = match self.writer.take().expect("writer present until commit") {
+        let sink = self.writer.take().expect("writer present until commit");
+        if let Some(e) = self.failed.take() {
+            if matches!(sink, Sink::File(_)) {
+                drop(sink);
+                let _ = std::fs::remove_file(&self.tmp);
+            }
+            return Err(IoError::os(&self.target, e));
+        }
+        let writer = match sink {
             Sink::File(f) => f,
             Sink::Stdout(c) => {
-                let mut out = std::io::stdout().lock();
-                return out
-                    .write_all(c.get_ref())
-                    .and_then(|_| out.flush())
-                    .map_err(|e| IoError::os(&self.target, e));
+                let p = Pending::Stdout {
+                    bytes: c.into_inner(),
+                    target: self.target.clone(),
+                };
+                return match group().as_mut() {
+                    Some(list) => {
+                        list.push(p);
+                        Ok(())
+                    }
+                    None => publish(p),
+                };
             }
         };
         let file = writer.into_inner().map_err(|e| {
@@ -298,32 +437,78 @@ impl AtomicFile {
             IoError::os(&self.target, e.into_error())
         })?;
         drop(file);
-        std::fs::rename(&self.tmp, &self.target).map_err(|e| {
-            let _ = std::fs::remove_file(&self.tmp);
-            IoError::os(&self.target, e)
-        })
+        let p = Pending::Rename {
+            tmp: std::mem::take(&mut self.tmp),
+            target: self.target.clone(),
+        };
+        match group().as_mut() {
+            Some(list) => {
+                // a newer version of a pending file replaces the older one
+                if let Some(i) = list.iter().position(
+                    |q| matches!(q, Pending::Rename { target, .. } if *target == self.target),
+                ) {
+                    discard(list.remove(i));
+                }
+                list.push(p);
+                Ok(())
+            }
+            None => publish(p),
+        }
     }
 
     fn writer(&mut self) -> &mut Sink {
         self.writer.as_mut().expect("writer present until commit")
     }
+
+    /// Runs one operation on the sink unless an earlier one failed (then it is discarded and
+    /// `ok` returned); the first error is kept for commit.
+    fn guarded<T>(
+        &mut self,
+        ok: T,
+        op: impl FnOnce(&mut Sink) -> std::io::Result<T>,
+    ) -> std::io::Result<T> {
+        if self.failed.is_some() {
+            return Ok(ok);
+        }
+        op(self.writer()).inspect_err(|e| {
+            self.failed = Some(std::io::Error::new(e.kind(), e.to_string()));
+        })
+    }
+
+    fn advance(&mut self, k: usize) {
+        self.pos += k as u64;
+        self.len = self.len.max(self.pos);
+    }
 }
 
 impl Write for AtomicFile {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        self.writer().write(buf)
+        let k = self.guarded(buf.len(), |w| w.write(buf))?;
+        self.advance(k);
+        Ok(k)
     }
     fn write_all(&mut self, buf: &[u8]) -> std::io::Result<()> {
-        self.writer().write_all(buf)
+        self.guarded((), |w| w.write_all(buf))?;
+        self.advance(buf.len());
+        Ok(())
     }
     fn flush(&mut self) -> std::io::Result<()> {
-        self.writer().flush()
+        self.guarded((), |w| w.flush())
     }
 }
 
 impl Seek for AtomicFile {
-    fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
-        self.writer().seek(pos)
+    fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
+        // after a failure, where the writer would be (its writes are discarded)
+        let virtual_pos = match to {
+            SeekFrom::Start(p) => Some(p),
+            SeekFrom::Current(d) => self.pos.checked_add_signed(d),
+            SeekFrom::End(d) => self.len.checked_add_signed(d),
+        };
+        let p = self.guarded(virtual_pos.unwrap_or(0), |w| w.seek(to))?;
+        self.pos = p;
+        self.len = self.len.max(p);
+        Ok(p)
     }
 }
 
@@ -335,6 +520,30 @@ impl Drop for AtomicFile {
             }
         }
     }
+}
+
+thread_local! {
+    static QUIET_PANICS: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Runs a third-party reader that may panic on malformed input, turning a panic into `Err(())`
+/// without the panic's message on stderr (errors are one line, ours). The process's panic hook
+/// is wrapped once: it stays silent only on a thread inside this call, so a real bug elsewhere
+/// still prints.
+pub(crate) fn catch_quietly<T>(f: impl FnOnce() -> T) -> std::result::Result<T, ()> {
+    static HOOK: std::sync::Once = std::sync::Once::new();
+    HOOK.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !QUIET_PANICS.with(|q| q.get()) {
+                previous(info)
+            }
+        }));
+    });
+    let was = QUIET_PANICS.with(|q| q.replace(true));
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+    QUIET_PANICS.with(|q| q.set(was));
+    r.map_err(|_| ())
 }
 
 /// Writes a whole file atomically from a closure that fills the writer.

@@ -530,6 +530,26 @@ pub fn check_finite(path: &Path, name: &str, a: &AnyArray) -> Result<()> {
     }
 }
 
+/// Why array `name` could not be written into `path`: the operating system's words when an I/O
+/// error is at the bottom of the library's error (a full disk: "no space left on device"), else
+/// the library's message.
+fn write_error(path: &Path, name: &str, e: &(dyn std::error::Error + 'static)) -> IoError {
+    let mut cause: Option<&(dyn std::error::Error + 'static)> = Some(e);
+    while let Some(c) = cause {
+        if let Some(io) = c.downcast_ref::<std::io::Error>() {
+            return IoError::format(
+                path,
+                format!(
+                    "cannot write array '{name}': {}",
+                    super::describe_os_error(io)
+                ),
+            );
+        }
+        cause = c.source();
+    }
+    IoError::format(path, format!("cannot write array '{name}': {e}"))
+}
+
 /// An NPZ archive being written; [`NpzOut::finish`] makes it appear under its final name.
 pub struct NpzOut {
     path: PathBuf,
@@ -558,7 +578,7 @@ impl NpzOut {
             AnyArray::I32(a) => self.zip.add_array(name, a),
             AnyArray::I64(a) => self.zip.add_array(name, a),
         };
-        r.map_err(|e| IoError::format(&self.path, format!("cannot write array '{name}': {e}")))
+        r.map_err(|e| write_error(&self.path, name, &e))
     }
 
     pub fn add_f32<D: ndarray::Dimension>(
@@ -568,7 +588,7 @@ impl NpzOut {
     ) -> Result<()> {
         self.zip
             .add_array(name, a)
-            .map_err(|e| IoError::format(&self.path, format!("cannot write array '{name}': {e}")))
+            .map_err(|e| write_error(&self.path, name, &e))
     }
 
     pub fn add_f64<D: ndarray::Dimension>(
@@ -578,7 +598,7 @@ impl NpzOut {
     ) -> Result<()> {
         self.zip
             .add_array(name, a)
-            .map_err(|e| IoError::format(&self.path, format!("cannot write array '{name}': {e}")))
+            .map_err(|e| write_error(&self.path, name, &e))
     }
 
     pub fn add_i32<D: ndarray::Dimension>(
@@ -588,7 +608,7 @@ impl NpzOut {
     ) -> Result<()> {
         self.zip
             .add_array(name, a)
-            .map_err(|e| IoError::format(&self.path, format!("cannot write array '{name}': {e}")))
+            .map_err(|e| write_error(&self.path, name, &e))
     }
 
     pub fn add_i64<D: ndarray::Dimension>(
@@ -598,14 +618,14 @@ impl NpzOut {
     ) -> Result<()> {
         self.zip
             .add_array(name, a)
-            .map_err(|e| IoError::format(&self.path, format!("cannot write array '{name}': {e}")))
+            .map_err(|e| write_error(&self.path, name, &e))
     }
 
     pub fn finish(self) -> Result<()> {
         let f = self
             .zip
             .finish()
-            .map_err(|e| IoError::format(&self.path, format!("cannot finish NPZ archive: {e}")))?;
+            .map_err(|e| write_error(&self.path, "(the archive's index)", &e))?;
         f.commit()
     }
 }

@@ -176,6 +176,7 @@ impl StagedDir {
     /// entries for which `stale` says "an output of this kind" that the new output does not
     /// have (an earlier run's extra frames); other files in it are left alone.
     pub fn commit(mut self, stale: impl Fn(&str) -> bool) -> Result<()> {
+        super::publish_pending_under(&self.stage)?;
         if !self.target.exists() {
             std::fs::rename(&self.stage, &self.target).map_err(|e| IoError::os(&self.target, e))?;
             self.committed = true;
@@ -220,6 +221,31 @@ impl Drop for StagedDir {
     }
 }
 
+/// `msg` with every staging directory of this process (`.NAME.PID.partial`) written as the
+/// output it stands for (`NAME`): errors name the real output, never the hidden folder.
+pub fn unstage(msg: &str) -> String {
+    let tag = format!(".{}.partial", std::process::id());
+    let mut out = String::with_capacity(msg.len());
+    let mut rest = msg;
+    while let Some(i) = rest.find(&tag) {
+        // the component's start: the '.' after the last separator before the tag
+        let head = &rest[..i];
+        let start = head
+            .rfind(|c: char| c == '/' || c == '\\' || c.is_whitespace() || c == '\'' || c == '"')
+            .map_or(0, |k| k + 1);
+        if head[start..].starts_with('.') && head.len() > start + 1 {
+            out.push_str(&head[..start]);
+            out.push_str(&head[start + 1..]);
+        } else {
+            out.push_str(head);
+            out.push_str(&tag);
+        }
+        rest = &rest[i + tag.len()..];
+    }
+    out.push_str(rest);
+    out
+}
+
 /// Whether a file name is `PREFIX` + at least five digits + one of `exts`, or one of `names`:
 /// the files a numbered series of outputs consists of (for [`StagedDir::commit`]'s `stale`).
 pub fn is_series_file(name: &str, prefix: &str, exts: &[&str], names: &[&str]) -> bool {
@@ -235,6 +261,21 @@ pub fn is_series_file(name: &str, prefix: &str, exts: &[&str], names: &[&str]) -
 mod tests {
     use super::super::tests::tmpdir;
     use super::*;
+
+    #[test]
+    fn staging_folders_are_named_as_their_outputs_in_messages() {
+        let pid = std::process::id();
+        let msg = format!("./.up.{pid}.partial/frame_00003.npz: cannot write: no space left");
+        assert_eq!(
+            unstage(&msg),
+            "./up/frame_00003.npz: cannot write: no space left"
+        );
+        let two = format!("'.a.b.{pid}.partial/x' and /t/.c.{pid}.partial");
+        assert_eq!(unstage(&two), "'a.b/x' and /t/c");
+        // another process's staging folder, or a plain dotted name, is left as it is
+        let other = format!(".up.{}.partial/x and .hidden", pid + 1);
+        assert_eq!(unstage(&other), other);
+    }
 
     #[test]
     fn overlap_compares_resolved_paths() {

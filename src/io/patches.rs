@@ -146,12 +146,7 @@ pub fn read_patch_batch(path: &Path) -> Result<PatchBatch> {
         let c = z.read_i64(name)?;
         check_shape(path, name, c.shape(), &[Some(nb), Some(t)], "[B, T]")?;
         let c = into_flat(c);
-        if let Some(bad) = c.iter().find(|&&v| v < 0 || v as usize > max) {
-            return Err(IoError::format(
-                path,
-                format!("count {bad} in '{name}' is outside 0..={max}"),
-            ));
-        }
+        check_counts(path, name, &c, t, max)?;
         Ok(c.into_iter().map(|v| v as i32).collect())
     };
     let k = counts("k", k_max)?;
@@ -206,7 +201,10 @@ pub fn read_patch_batch(path: &Path) -> Result<PatchBatch> {
                 &[Some(nb), Some(t), Some(n_max)],
                 "[B, T, n_max]",
             )?;
-            Some(into_flat(s))
+            let s = into_flat(s);
+            let n64: Vec<i64> = n.iter().map(|&v| v as i64).collect();
+            check_sources(path, &s, &n64, t, n_max)?;
+            Some(s)
         }
         false => None,
     };
@@ -241,6 +239,52 @@ pub fn read_patch_batch(path: &Path) -> Result<PatchBatch> {
         dt,
         source,
     })
+}
+
+/// The invariants of a patch file's counts `c` ([B, T] flat, `name` 'k' or 'n'), checked by
+/// every reader of patch files: each in 0..=max, and equal over a patch's T frames (its rows
+/// are the same points in every frame; a count that differs made the losses index past a
+/// frame's points).
+pub fn check_counts(path: &Path, name: &str, c: &[i64], t: usize, max: usize) -> Result<()> {
+    if let Some(bad) = c.iter().find(|&&v| v < 0 || v as usize > max) {
+        return Err(IoError::format(
+            path,
+            format!("count {bad} in '{name}' is outside 0..={max}"),
+        ));
+    }
+    if let Some((b, row)) = c
+        .chunks(t.max(1))
+        .enumerate()
+        .find(|(_, r)| r.iter().any(|&v| v != r[0]))
+    {
+        return Err(IoError::format(
+            path,
+            format!(
+                "patch {b}: '{name}' differs between its frames ({row:?}); the rows of a patch \
+                 are the same points in every frame, so the counts must be equal"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// A generated batch's `source` ([B, T, n_max] flat) against its counts `n` ([B, T]): a real
+/// row's source is an input point of its patch, 0 ≤ source < n_max (padded rows are free).
+pub fn check_sources(path: &Path, source: &[i64], n: &[i64], t: usize, n_max: usize) -> Result<()> {
+    for (bt, &count) in n.iter().enumerate() {
+        let rows = &source[bt * n_max..bt * n_max + count as usize];
+        if let Some(&bad) = rows.iter().find(|&&v| v < 0 || v as usize >= n_max) {
+            return Err(IoError::format(
+                path,
+                format!(
+                    "'source' {bad} of patch {}, frame {} is outside 0..{n_max}",
+                    bt / t.max(1),
+                    bt % t.max(1)
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Writes one frame's patch decomposition atomically.

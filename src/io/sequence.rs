@@ -40,24 +40,55 @@ pub struct Meta {
     /// Scene description and physical parameters (free form).
     #[serde(default, skip_serializing_if = "Map::is_empty")]
     pub scene: Map<String, Value>,
+    /// The resolved settings of the run that wrote it (paths absolute), where a tool compares
+    /// runs by what they do rather than by their command lines (`pc-upsample run --part`).
+    #[serde(default, skip_serializing_if = "Map::is_empty")]
+    pub settings: Map<String, Value>,
 }
+
+/// A box's `(min, max)` corners.
+type Corners = (Vec<f64>, Vec<f64>);
 
 impl Meta {
     /// The solid boxes `(min, max)` inside the domain, as sph-sim records them
-    /// (`scene.scene.obstacles`); none for sequences written by other tools.
+    /// (`scene.scene.obstacles`); none for sequences written by other tools. Checked on reading
+    /// ([`Meta::checked_obstacles`]), so a malformed entry never reaches here.
     pub fn obstacles(&self) -> Vec<(Vec<f64>, Vec<f64>)> {
-        let corner =
-            |v: &Value| -> Option<Vec<f64>> { v.as_array()?.iter().map(|x| x.as_f64()).collect() };
-        self.scene
-            .get("scene")
-            .and_then(|s| s.get("obstacles"))
-            .and_then(|o| o.as_array())
-            .map(|list| {
-                list.iter()
-                    .filter_map(|b| Some((corner(b.get("min")?)?, corner(b.get("max")?)?)))
-                    .collect()
+        self.checked_obstacles().unwrap_or_default()
+    }
+
+    /// The obstacles, or what is wrong with an entry: each needs `min` and `max` of `dim` finite
+    /// numbers with min < max on every axis.
+    fn checked_obstacles(&self) -> std::result::Result<Vec<Corners>, String> {
+        let Some(list) = self.scene.get("scene").and_then(|s| s.get("obstacles")) else {
+            return Ok(vec![]);
+        };
+        let list = list
+            .as_array()
+            .ok_or("'scene.obstacles' is not a list of boxes")?;
+        let corner = |b: &Value, k: &str, i: usize| -> std::result::Result<Vec<f64>, String> {
+            let v: Option<Vec<f64>> = b
+                .get(k)
+                .and_then(|v| v.as_array())
+                .and_then(|a| a.iter().map(|x| x.as_f64()).collect());
+            match v {
+                Some(v) if v.len() == self.dim && v.iter().all(|x| x.is_finite()) => Ok(v),
+                _ => Err(format!(
+                    "obstacle {i}: '{k}' is not {} finite numbers",
+                    self.dim
+                )),
+            }
+        };
+        list.iter()
+            .enumerate()
+            .map(|(i, b)| {
+                let (lo, hi) = (corner(b, "min", i)?, corner(b, "max", i)?);
+                if lo.iter().zip(&hi).any(|(a, b)| a >= b) {
+                    return Err(format!("obstacle {i}: min {lo:?} is not below max {hi:?}"));
+                }
+                Ok((lo, hi))
             })
-            .unwrap_or_default()
+            .collect()
     }
 
     /// A meta record for `tool` with this crate's version and the process's arguments.
@@ -80,6 +111,7 @@ impl Meta {
             domain_max,
             alpha: None,
             scene: Map::new(),
+            settings: Map::new(),
         }
     }
 
@@ -122,6 +154,8 @@ impl Meta {
                 self.domain_min, self.domain_max
             ));
         }
+        self.checked_obstacles()
+            .map_err(|m| IoError::format(path, m))?;
         Ok(())
     }
 }
@@ -281,6 +315,17 @@ impl Sequence {
     }
     pub fn frame_path(&self, i: usize) -> &Path {
         &self.frames[i]
+    }
+
+    /// The frame indices a `--frames A:B:S` selection picks (B exclusive; `None` is the end; a B
+    /// past the end stops at the end, as a slice does). A selection that picks no frame (A at or
+    /// past the end) is an error message naming the directory: every tool refuses it as a usage
+    /// error before it writes anything.
+    pub fn select(
+        &self,
+        frames: (usize, Option<usize>, usize),
+    ) -> std::result::Result<Vec<usize>, String> {
+        select_frames(self.len(), frames).map_err(|e| format!("{}: {e}", self.dir.display()))
     }
 
     /// Reads frame `i`, checking its dimension against `meta.json`.
@@ -461,19 +506,39 @@ impl SequenceWriter {
     /// (a run split by frames): an existing meta.json must equal `meta` (the parts of one run
     /// write the same one); with `vtk`, frames.pvd lists all `total` frames now, so every part
     /// writes the same file and ParaView finds the whole series once every part is done.
-    pub fn join(dir: &Path, meta: Meta, vtk: bool, total: usize) -> Result<Self> {
+    pub fn join(dir: &Path, mut meta: Meta, vtk: bool, total: usize) -> Result<Self> {
         let path = dir.join("meta.json");
         meta.validate(&path)?;
         if path.is_file() {
-            let old: serde_json::Value = super::read_json(&path)?;
-            let new = serde_json::to_value(&meta)
-                .map_err(|e| IoError::format(&path, format!("cannot encode: {e}")))?;
+            // compared without the command lines: parts may spell the same run differently
+            // (`-o ./out` and `-o out`, flag order, --quiet, another working directory); what
+            // they do is in `settings`, resolved
+            let strip = |mut v: serde_json::Value| {
+                if let Some(m) = v.as_object_mut() {
+                    m.remove("args");
+                }
+                v
+            };
+            let old_meta: serde_json::Value = super::read_json(&path)?;
+            let old_args = old_meta.get("args").cloned();
+            let old = strip(old_meta);
+            let new = strip(
+                serde_json::to_value(&meta)
+                    .map_err(|e| IoError::format(&path, format!("cannot encode: {e}")))?,
+            );
             if old != new {
+                let what = differing_keys(&old, &new);
                 return Err(IoError::format(
                     &path,
-                    "written by another run (model, input, settings or command line differ): \
-                     the parts of a split run must share all but --frames",
+                    format!(
+                        "written by another run ({what} differ): the parts of a split run must \
+                         share all but --frames"
+                    ),
                 ));
+            }
+            // the first part's spelling of the command line stays
+            if let Some(args) = old_args.and_then(|a| serde_json::from_value(a).ok()) {
+                meta.args = args;
             }
         }
         let mut w = SequenceWriter::create(dir, meta, vtk)?;
@@ -542,6 +607,60 @@ impl SequenceWriter {
         }
         Ok(path)
     }
+}
+
+/// The top-level keys (and `settings` entries) in which two meta.json values differ.
+fn differing_keys(a: &Value, b: &Value) -> String {
+    let empty = Map::new();
+    let (ma, mb) = (
+        a.as_object().unwrap_or(&empty),
+        b.as_object().unwrap_or(&empty),
+    );
+    let mut keys: Vec<String> = Vec::new();
+    for k in ma.keys().chain(mb.keys()) {
+        if ma.get(k) == mb.get(k) || keys.iter().any(|x| x == k) {
+            continue;
+        }
+        if k == "settings" {
+            let e = Value::Object(Map::new());
+            let (sa, sb) = (ma.get(k).unwrap_or(&e), mb.get(k).unwrap_or(&e));
+            let inner = differing_keys(sa, sb);
+            keys.push(format!("settings: {inner}"));
+        } else {
+            keys.push(k.clone());
+        }
+    }
+    keys.dedup();
+    keys.join(", ")
+}
+
+/// The frames `A:B:S` selects of `len` frames ([`Sequence::select`]); an empty selection is an
+/// error message.
+pub fn select_frames(
+    len: usize,
+    (a, b, step): (usize, Option<usize>, usize),
+) -> std::result::Result<Vec<usize>, String> {
+    let end = b.unwrap_or(len).min(len);
+    let picked: Vec<usize> = (a..end).step_by(step.max(1)).collect();
+    if picked.is_empty() {
+        let sel = format!(
+            "{a}:{}{}",
+            b.map_or(String::new(), |b| b.to_string()),
+            if step > 1 {
+                format!(":{step}")
+            } else {
+                String::new()
+            }
+        );
+        return Err(match len {
+            0 => format!("--frames {sel}: the sequence has no frames"),
+            _ => format!(
+                "--frames {sel} selects no frame: the sequence has {len} frames (0..{})",
+                len - 1
+            ),
+        });
+    }
+    Ok(picked)
 }
 
 #[cfg(test)]

@@ -334,7 +334,7 @@ fn import(path: &Path) -> Result<Vtk> {
     } else {
         ""
     };
-    match std::panic::catch_unwind(move || Vtk::import(&owned)) {
+    match super::catch_quietly(move || Vtk::import(&owned)) {
         Ok(Ok(v)) => Ok(v),
         Ok(Err(e)) => Err(IoError::format(
             path,
@@ -432,32 +432,57 @@ const ID_NAMES: [&str; 4] = ["id", "ids", "idp", "particle_id"];
 
 /// A particle frame from a VTK particle file (`.vtp`, `.vtu` or legacy `.vtk`): positions,
 /// and velocity, density, pressure and id where an array of a known name holds them (others are
-/// ignored). `dim` 2 keeps x and y (z must then be one constant).
-pub fn read_vtk_particles(path: &Path, dim: usize) -> Result<crate::particles::Cloud> {
+/// ignored), and whether a velocity array was there (else the velocities are zero). `dim` 2
+/// keeps x and y (z must then be one constant).
+pub fn read_vtk_particles(path: &Path, dim: usize) -> Result<(crate::particles::Cloud, bool)> {
     use crate::particles::{Cloud, Particles};
     let c = read_vtp(path)?;
     let n = c.points.len();
-    let find = |names: &[&str], ncomp: usize| {
-        c.arrays.iter().find(|a| {
-            a.ncomp == ncomp
-                && a.data.len() == n * ncomp
-                && names.iter().any(|m| a.name.eq_ignore_ascii_case(m))
-        })
+    // an array of a known name must have the shape its quantity has: a velocity of the wrong
+    // length or component count is an error, not a silently zero velocity
+    let find = |names: &[&str], ncomps: &[usize], what: &str| -> Result<Option<&PointArray>> {
+        let Some(a) = c
+            .arrays
+            .iter()
+            .find(|a| names.iter().any(|m| a.name.eq_ignore_ascii_case(m)))
+        else {
+            return Ok(None);
+        };
+        if ncomps.contains(&a.ncomp) && a.data.len() == n * a.ncomp {
+            return Ok(Some(a));
+        }
+        let want = ncomps
+            .iter()
+            .map(|k| k.to_string())
+            .collect::<Vec<_>>()
+            .join(" or ");
+        Err(IoError::format(
+            path,
+            format!(
+                "array '{}' (the {what}) has {} values of {} component(s) for {n} points; \
+                 expected {want} per point",
+                a.name,
+                a.data.len(),
+                a.ncomp
+            ),
+        ))
     };
-    let vel = find(&VELOCITY_NAMES, 3).map(|a| a.data.to_f64());
-    let scalar = |names: &[&str]| {
-        find(names, 1).map(|a| {
+    let vel_comps: &[usize] = if dim == 2 { &[3, 2] } else { &[3] };
+    let vel = find(&VELOCITY_NAMES, vel_comps, "velocity")?.map(|a| (a.ncomp, a.data.to_f64()));
+    let scalar = |names: &[&str], what: &str| -> Result<Option<Vec<f32>>> {
+        Ok(find(names, &[1], what)?.map(|a| {
             a.data
                 .to_f64()
                 .iter()
                 .map(|&x| x as f32)
                 .collect::<Vec<f32>>()
-        })
+        }))
     };
-    let id = find(&ID_NAMES, 1).map(|a| a.data.to_f64().iter().map(|&x| x as i64).collect());
+    let id: Option<Vec<i64>> = find(&ID_NAMES, &[1], "particle ids")?
+        .map(|a| a.data.to_f64().iter().map(|&x| x as i64).collect());
     fn build<const D: usize>(
         c: &VtpContent,
-        vel: &Option<Vec<f64>>,
+        vel: &Option<(usize, Vec<f64>)>,
         rho: Option<Vec<f32>>,
         p: Option<Vec<f32>>,
         id: Option<Vec<i64>>,
@@ -469,8 +494,8 @@ pub fn read_vtk_particles(path: &Path, dim: usize) -> Result<crate::particles::C
                 .map(|x| std::array::from_fn(|a| x[a]))
                 .collect(),
             vel: match vel {
-                Some(v) => v
-                    .chunks_exact(3)
+                Some((k, v)) => v
+                    .chunks_exact(*k)
                     .map(|x| std::array::from_fn(|a| x[a] as f32))
                     .collect(),
                 None => vec![[0.0; D]; c.points.len()],
@@ -481,7 +506,10 @@ pub fn read_vtk_particles(path: &Path, dim: usize) -> Result<crate::particles::C
             source: None,
         }
     }
-    let (rho, p) = (scalar(&DENSITY_NAMES), scalar(&PRESSURE_NAMES));
+    let (rho, p) = (
+        scalar(&DENSITY_NAMES, "density")?,
+        scalar(&PRESSURE_NAMES, "pressure")?,
+    );
     let cloud = match dim {
         2 => {
             if let Some(z) = c.points.first().map(|x| x[2]) {
@@ -506,7 +534,7 @@ pub fn read_vtk_particles(path: &Path, dim: usize) -> Result<crate::particles::C
         return Err(IoError::format(path, "no particles"));
     }
     crate::with_cloud!(&cloud, q => q.check().map_err(|m| IoError::format(path, m)))?;
-    Ok(cloud)
+    Ok((cloud, vel.is_some()))
 }
 
 /// Node counts, origin, spacing and point-data arrays of a `.vti`.

@@ -320,8 +320,8 @@ pub fn mean_of<T: Serialize>(rows: &[T]) -> serde_json::Map<String, serde_json::
 
 /// Table 1 of paper B on patch batches (docs/FORMATS.md "Patch batches"): generated `y`
 /// [B, T, n, D] with counts `n` [B, T] (and optionally `source` [B, T, n], the input point each
-/// generated point came from, for L_M) against ground-truth `y`/`n` of the same B and T. Per patch
-/// the first min_t n points are used in every frame; terms are averaged over patches.
+/// generated point came from, for L_M) against ground-truth `y`/`n` of the same B and T. A patch's
+/// counts are equal over its frames (checked on reading); terms are averaged over patches.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct Table1 {
     pub patches: usize,
@@ -373,31 +373,13 @@ fn read_patches(path: &Path) -> Result<Patches, ReportError> {
         }
         false => None,
     };
-    if let Some(bad) = n.iter().find(|&&c| c < 0 || c as usize > y.shape()[2]) {
-        return Err(ReportError::Mismatch(format!(
-            "{}: count {bad} in 'n' is outside 0..={}",
-            path.display(),
-            y.shape()[2]
-        )));
-    }
-    // a real row's source is an input point of its patch: 0 ≤ source < n_max (padded rows
-    // are free)
+    // the invariants every reader of patch files checks (io::patches)
+    let (t, n_max) = (y.shape()[1], y.shape()[2]);
+    let counts: Vec<i64> = n.iter().copied().collect();
+    io::patches::check_counts(path, "n", &counts, t, n_max)?;
     if let Some(s) = &source {
-        let n_max = y.shape()[2];
-        for ((b, t), &count) in (0..y.shape()[0])
-            .flat_map(|b| (0..y.shape()[1]).map(move |t| (b, t)))
-            .zip(n.iter())
-        {
-            if let Some(&bad) = (0..count as usize)
-                .map(|i| &s[[b, t, i]])
-                .find(|&&v| v < 0 || v as usize >= n_max)
-            {
-                return Err(ReportError::Mismatch(format!(
-                    "{}: 'source' {bad} of patch {b}, frame {t} is outside 0..{n_max}",
-                    path.display()
-                )));
-            }
-        }
+        let flat: Vec<i64> = s.iter().copied().collect();
+        io::patches::check_sources(path, &flat, &counts, t, n_max)?;
     }
     Ok(Patches { y, n, source })
 }

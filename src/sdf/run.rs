@@ -376,17 +376,7 @@ fn write_mesh(mesh_path: &Path, m: &crate::mesh::Mesh) -> Result<(), RunError> {
 
 fn run_sequence(dir: &Path, out: &Path, opts: &SdfOptions) -> Result<Summary, RunError> {
     let seq = Sequence::open(dir)?;
-    let (a, b, step) = opts.frames;
-    let end = b.unwrap_or(seq.len()).min(seq.len());
-    if step == 0 || a >= end {
-        return Err(RunError::Usage(format!(
-            "--frames {a}:{}:{step} selects no frame of {} ({} frames)",
-            b.map_or(String::new(), |b| b.to_string()),
-            dir.display(),
-            seq.len()
-        )));
-    }
-    let picked: Vec<usize> = (a..end).step_by(step).collect();
+    let picked = seq.select(opts.frames).map_err(RunError::Usage)?;
     match seq.meta().dim {
         2 => sequence_dim::<2, 3>(&seq, &picked, out, opts),
         _ => sequence_dim::<3, 4>(&seq, &picked, out, opts),

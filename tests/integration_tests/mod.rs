@@ -15,6 +15,7 @@ mod test_paraview;
 mod test_pc_patch;
 mod test_pc_upsample;
 mod test_pipeline;
+mod test_reliability;
 mod test_sdf;
 mod test_serve;
 mod test_sph_sim;

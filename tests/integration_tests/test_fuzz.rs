@@ -1,7 +1,8 @@
 //! Deterministic mutation fuzzing of every reader (issue 21): valid inputs from
 //! `testdata/fuzz/` (frames in NPZ, NPY, binary and ASCII PLY; 2D, 3D and 4D grids; patch
 //! pairs; scene, sweep and parameter files; a sequence; both tools' model directories; an
-//! aligned deformation set) are mutated — bytes flipped or set to 0x00/0x7f/0x80/0xff, cut,
+//! aligned deformation set; other solvers' particle files, legacy .vtk and XML .vtp, as `sph-sim
+//! import` reads them; a raw HTTP request as `defo-train serve` parses it) are mutated — bytes flipped or set to 0x00/0x7f/0x80/0xff, cut,
 //! deleted, inserted or repeated, numbers in text replaced by 0, −1, 1e12, 2^64 − 1, NaN…; in
 //! NPZ archives mostly inside one member array, the archive rebuilt so that the mutation passes
 //! the zip checksums — and read through the library. Each input must give `Ok` or `Err`: a panic, or a read longer than
@@ -192,9 +193,24 @@ fn read_defo_model(p: &Path) -> Result<(), String> {
 }
 
 fn read_aligned(p: &Path) -> Result<(), String> {
-    liquid::defo::run::read_aligned::<2>(p.parent().unwrap())
+    liquid::defo::run::read_aligned::<2>(p.parent().unwrap(), p)
         .map(drop)
         .map_err(err)
+}
+
+fn read_foreign_particles(p: &Path) -> Result<(), String> {
+    io::vtk::read_vtk_particles(p, 3).map(drop).map_err(err)
+}
+
+/// The server's request parser (defo-train serve) on raw bytes: a request, or the refusal the
+/// server would answer (status and message); never a panic, never an allocation the request's
+/// numbers ask for.
+fn read_request(p: &Path) -> Result<(), String> {
+    let bytes = std::fs::read(p).map_err(err)?;
+    let lim = liquid::http::Limits::default();
+    liquid::http::parse_request(&bytes, &lim, &|_, _| 1 << 20)
+        .map(drop)
+        .map_err(|(status, m)| format!("{status}: {m}"))
 }
 
 /// (corpus file, reader); a file in a subdirectory is mutated in a copy of that directory.
@@ -220,6 +236,9 @@ const TARGETS: &[(&str, Reader)] = &[
     ("dmodel/ustar_2.npz", read_defo_model),
     ("aligned/deformations.json", read_aligned),
     ("aligned/ustar_1.npz", read_aligned),
+    ("Fluid_1.vtk", read_foreign_particles),
+    ("Fluid_2.vtp", read_foreign_particles),
+    ("request.http", read_request),
 ];
 
 fn env_u64(name: &str, default: u64) -> u64 {

@@ -450,7 +450,7 @@ fn bad_input_is_refused() {
 }
 
 /// [`setup`] and a tiny model (one epoch, widths × 0.125) in `d/model`.
-fn setup_model(d: &Path) {
+pub(crate) fn setup_model(d: &Path) {
     setup(d);
     ok_json(&run_tool(
         "pc-upsample",
@@ -557,8 +557,35 @@ fn a_run_split_by_frames_writes_what_one_process_writes() {
     let lo = Sequence::open(&d.join("lo")).unwrap();
     let up = Sequence::open(&d.join("split")).unwrap();
     assert_eq!(up.len(), lo.len());
-    // a part of another run (different flags) is refused, and the output is left as it was
+    // the same part spelled differently (another working directory, ./ paths, flag order, no
+    // --quiet) is the same run: accepted, the output byte for byte as it was
     let before = dir_files(&d.join("split"));
+    std::fs::create_dir_all(d.join("sub")).unwrap();
+    let again = run_tool(
+        "pc-upsample",
+        &d.join("sub"),
+        &[
+            "run",
+            "--json",
+            "--patches",
+            "../dec",
+            "--vtk",
+            "-o",
+            "./../split",
+            "--frames",
+            "0:2",
+            "--part",
+            "--model",
+            "../model/",
+            "../lo",
+        ],
+    );
+    ok_json(&again);
+    assert!(
+        dir_files(&d.join("split")) == before,
+        "a respelled part changed the output"
+    );
+    // a part of another run (different flags) is refused, and the output is left as it was
     fails(
         &dec(&["--part", "--frames", "0:1", "-o", "split", "--ply"]),
         1,

@@ -112,10 +112,13 @@ pub fn pairs(
     }
 }
 
-/// The frame indices A..B step S of a sequence of `len` frames.
-pub fn frame_range(len: usize, frames: (usize, Option<usize>, usize)) -> Vec<usize> {
-    let end = frames.1.unwrap_or(len).min(len);
-    (frames.0..end).step_by(frames.2.max(1)).collect()
+/// The frame indices A..B step S of a sequence ([`Sequence::select`]): an empty selection is a
+/// usage error.
+pub fn frame_range(
+    seq: &Sequence,
+    frames: (usize, Option<usize>, usize),
+) -> Result<Vec<usize>, RunError> {
+    seq.select(frames).map_err(RunError::Usage)
 }
 
 fn pairs_dim<const D: usize>(
@@ -133,6 +136,12 @@ fn pairs_dim<const D: usize>(
             "--factor must be > 1, --k-max, --n-max and --patches-per-frame ≥ 1, --smooth ≥ 0"
                 .into(),
         ));
+    }
+    if !(factor <= n_max as f32) {
+        return Err(RunError::Usage(format!(
+            "--factor {factor} is more targets per input point than a patch holds (--n-max \
+             {n_max}): the paper's factors are 8 (3D) and 9 (2D)"
+        )));
     }
     // every pair holds three frames of k_max inputs (2D features) and n_max targets, padded,
     // and the batch a second copy
@@ -179,7 +188,7 @@ fn pairs_dim<const D: usize>(
             "the patch radius ({radius}) and --band must be positive"
         )));
     }
-    let frames = frame_range(shi.len(), o.frames);
+    let frames = frame_range(shi, o.frames)?;
     if frames.len() < 3 {
         return Err(RunError::Usage(format!(
             "{}: pairs need at least 3 frames (t − 1, t, t + 1), the selection has {}",
@@ -440,7 +449,8 @@ pub fn decompose(
     o: &DecomposeOptions,
 ) -> Result<DecomposeSummary, RunError> {
     let s = Sequence::open(seq)?;
-    // built beside `out` and moved into it once complete
+    frame_range(&s, o.frames)?; // an empty selection is refused before anything is written
+                                // built beside `out` and moved into it once complete
     let staged = StagedDir::create(out)?;
     let mut sum = match s.meta().dim {
         2 => decompose_dim::<2>(&s, staged.path(), o),
@@ -465,7 +475,7 @@ fn decompose_dim<const D: usize>(
     let p = o.params(seq.meta().spacing as f32);
     let mut dec =
         Decomposer::<D>::new(p).map_err(|e| RunError::Patch(seq.dir().display().to_string(), e))?;
-    let frames = frame_range(seq.len(), o.frames);
+    let frames = frame_range(seq, o.frames)?;
     io::create_dir_all(out)?;
     let bar = crate::cli::progress(frames.len() as u64, "frames");
     let (mut files, mut pvd_c, mut pvd_p) = (Vec::new(), Vec::new(), Vec::new());

@@ -805,6 +805,11 @@ fn fill_patch_rows<const D: usize>(
 /// `run --model M LOWRES -o OUT`.
 pub fn run(model: &Path, lo: &Path, out: &Path, o: &RunOptions) -> Result<RunSummary, RunError> {
     let (m, seq) = open_model_and_sequence(model, lo)?;
+    // the frame selection is checked before anything is written: an empty one is a usage error
+    match o.patches.as_deref() {
+        Some(p) => ReadPatches::open(p, &seq, m.json.net.dim)?.select(o.decompose.frames)?,
+        None => frame_range(&seq, o.decompose.frames)?,
+    };
     if o.part {
         if o.patches.is_none() {
             return Err(RunError::Usage(
@@ -817,8 +822,8 @@ pub fn run(model: &Path, lo: &Path, out: &Path, o: &RunOptions) -> Result<RunSum
         // frames it finished, to be rerun
         io::create_dir_all(out)?;
         return match m.json.net.dim {
-            2 => run_dim::<2>(&m, &seq, out, o),
-            _ => run_dim::<3>(&m, &seq, out, o),
+            2 => run_dim::<2>(&m, model, &seq, out, o),
+            _ => run_dim::<3>(&m, model, &seq, out, o),
         };
     }
     // built beside `out` and moved into it once complete: a run that fails part-way leaves an
@@ -826,8 +831,8 @@ pub fn run(model: &Path, lo: &Path, out: &Path, o: &RunOptions) -> Result<RunSum
     // stage); on success the earlier run's extra frames go
     let staged = StagedDir::create(out)?;
     let s = match m.json.net.dim {
-        2 => run_dim::<2>(&m, &seq, staged.path(), o),
-        _ => run_dim::<3>(&m, &seq, staged.path(), o),
+        2 => run_dim::<2>(&m, model, &seq, staged.path(), o),
+        _ => run_dim::<3>(&m, model, &seq, staged.path(), o),
     }?;
     staged.commit(is_sequence_file)?;
     Ok(s)
@@ -888,6 +893,30 @@ impl ReadPatches {
         })
     }
 
+    /// The decomposition's files (0-based) whose frames lie in `--frames A:B` (with a
+    /// decomposition the step is its own); none is a usage error.
+    fn select(&self, (a, b, s): (usize, Option<usize>, usize)) -> Result<Vec<usize>, RunError> {
+        if s != 1 {
+            return Err(RunError::Usage(format!(
+                "--frames {a}:…:{s}: with --patches the frame step is the decomposition's \
+                 (pc-patch decompose --frames); choose a range A:B"
+            )));
+        }
+        let b = b.unwrap_or(usize::MAX);
+        let files: Vec<usize> = (0..self.meta.frames.len())
+            .filter(|&k| (a..b).contains(&self.meta.frames[k]))
+            .collect();
+        if files.is_empty() {
+            return Err(RunError::Usage(format!(
+                "--frames: no frame of the range is in the decomposition {} (frames {}..={})",
+                self.dir.display(),
+                self.meta.frames[0],
+                self.meta.frames[self.meta.frames.len() - 1]
+            )));
+        }
+        Ok(files)
+    }
+
     /// The frame step of the decomposition (1 when it has one frame).
     fn step(&self) -> usize {
         self.meta
@@ -900,6 +929,44 @@ impl ReadPatches {
         let path = self.dir.join(format!("patches_{k:05}.npz"));
         Ok(read_decomposition::<D>(&path, points)?.0)
     }
+}
+
+/// What a run does, resolved (paths absolute, through links), for meta.json's `settings`: the
+/// parts of a split run are compared by these, not by their command lines.
+fn run_settings(
+    model: &Path,
+    seq: &Sequence,
+    o: &RunOptions,
+) -> serde_json::Map<String, serde_json::Value> {
+    let abs = |p: &Path| {
+        std::fs::canonicalize(p)
+            .unwrap_or_else(|_| p.to_path_buf())
+            .display()
+            .to_string()
+    };
+    let d = &o.decompose;
+    let mut s = serde_json::Map::new();
+    let mut put = |k: &str, v: serde_json::Value| {
+        s.insert(k.to_string(), v);
+    };
+    put("model", abs(model).into());
+    put("input", abs(seq.dir()).into());
+    match &o.patches {
+        Some(p) => put("patches", abs(p).into()),
+        None => {
+            put("radius", serde_json::json!(d.radius));
+            put("stride", serde_json::json!(d.stride));
+            put("band", serde_json::json!(d.band_cells));
+            put("surface_only", d.surface_only.into());
+            put("seed", d.seed.into());
+        }
+    }
+    put("batch", o.batch.into());
+    put("relax_iters", o.relax_iters.into());
+    put("relax_dist", serde_json::json!(o.relax_dist));
+    put("vtk", o.vtk.into());
+    put("ply", serde_json::json!(o.ply.map(|p| format!("{p:?}"))));
+    s
 }
 
 /// The command line of the one-process run a part belongs to (`--part` and `--frames` dropped),
@@ -919,6 +986,7 @@ fn whole_run_args(args: &[String]) -> Vec<String> {
 
 fn run_dim<const D: usize>(
     m: &Model,
+    model: &Path,
     seq: &Sequence,
     out: &Path,
     o: &RunOptions,
@@ -942,31 +1010,13 @@ fn run_dim<const D: usize>(
             let params = dopt.params(meta.spacing as f32);
             let dec = Decomposer::<D>::new(params)
                 .map_err(|e| PatchRunError::Patch(seq.dir().display().to_string(), e))?;
-            let frames = frame_range(seq.len(), dopt.frames);
+            let frames = frame_range(seq, dopt.frames)?;
             let numbers: Vec<usize> = (0..frames.len()).collect();
             let step = dopt.frames.2.max(1);
             (frames, vec![], numbers, step, params.radius, Some(dec))
         }
         Some(rp) => {
-            let (a, b, s) = dopt.frames;
-            if s != 1 {
-                return Err(RunError::Usage(format!(
-                    "--frames {a}:…:{s}: with --patches the frame step is the decomposition's \
-                     (pc-patch decompose --frames); choose a range A:B"
-                )));
-            }
-            let b = b.unwrap_or(usize::MAX);
-            let files: Vec<usize> = (0..rp.meta.frames.len())
-                .filter(|&k| (a..b).contains(&rp.meta.frames[k]))
-                .collect();
-            if files.is_empty() {
-                return Err(RunError::Usage(format!(
-                    "--frames: no frame of the range is in the decomposition {} (frames {}..={})",
-                    rp.dir.display(),
-                    rp.meta.frames[0],
-                    rp.meta.frames[rp.meta.frames.len() - 1]
-                )));
-            }
+            let files = rp.select(dopt.frames)?;
             let frames = files.iter().map(|&k| rp.meta.frames[k]).collect();
             let numbers = if o.part {
                 files.clone()
@@ -987,6 +1037,7 @@ fn run_dim<const D: usize>(
     if o.part {
         up.args = whole_run_args(&up.args);
     }
+    up.settings = run_settings(model, seq, o);
     up.alpha = meta.alpha.clone();
     // the scene (tank, obstacles) carries over, so that the output can be checked against it
     up.scene = meta.scene.clone();
@@ -1188,7 +1239,7 @@ fn latent_dim<const D: usize>(
     o: &LatentOptions,
 ) -> Result<LatentSummary, RunError> {
     let clock = Instant::now();
-    let frames = frame_range(seq.len(), o.frames);
+    let frames = frame_range(seq, o.frames)?;
     if frames.len() < 2 || o.sequences == 0 {
         return Err(RunError::Usage(format!(
             "--frames selects {} frames of {} and --sequences is {}: need at least 2 frames and \
