@@ -49,6 +49,8 @@ fn frame() -> Particles<3> {
         p,
         id: None,
         source: None,
+        branch: None,
+        patch: None,
     }
 }
 

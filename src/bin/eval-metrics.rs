@@ -95,6 +95,16 @@ enum Cmd {
         /// The dense ground-truth sequence directory, index-aligned with GENERATED over time.
         truth: PathBuf,
     },
+    /// Jitter and patch hand-overs of an upsampled sequence: each output point's motion against
+    /// its source input point's, in output spacings (median, p95, p99), the fraction that jump
+    /// (> 0.5 spacings), whose owning patch changed, and the jumps split by owner kept /
+    /// changed; per frame and pooled (docs/eval-metrics.md).
+    Jitter {
+        /// The upsampled sequence (`pc-upsample run` output, with source, branch and patch).
+        upsampled: PathBuf,
+        /// The input sequence it was made from.
+        input: PathBuf,
+    },
     /// Points outside the tank or inside obstacles (meta.json's domain and scene.obstacles) and
     /// clumping (fraction of points within 0.25 spacings of another), per frame.
     Clean {
@@ -117,22 +127,27 @@ struct Out<'a> {
     title: String,
 }
 
+/// The --plot of per-frame rows.
+fn emit_plot<T: Serialize>(rows: &[T], o: &Out) -> anyhow::Result<()> {
+    let Some(path) = o.plot else { return Ok(()) };
+    let (x, series) = report::curves(rows);
+    if series.is_empty() {
+        return Err(cli::usage(
+            "--plot needs a sequence with per-frame values that change",
+        ));
+    }
+    let img = liquid::metrics::plot::curves(&o.title, "frame", &x, &series)
+        .map_err(|e| anyhow::anyhow!("{}: cannot draw the plot: {e}", path.display()))?;
+    liquid::io::write_png(path, img.width, img.height, &img.rgb)?;
+    Ok(())
+}
+
 fn emit<T: Serialize>(rows: &[T], o: &Out) -> anyhow::Result<()> {
     let (json, csv) = (o.json, o.csv);
     if let Some(path) = csv {
         liquid::io::write_atomic(path, |w| w.write_all(report::csv(rows).as_bytes()))?;
     }
-    if let Some(path) = o.plot {
-        let (x, series) = report::curves(rows);
-        if series.is_empty() {
-            return Err(cli::usage(
-                "--plot needs a sequence with per-frame values that change",
-            ));
-        }
-        let img = liquid::metrics::plot::curves(&o.title, "frame", &x, &series)
-            .map_err(|e| anyhow::anyhow!("{}: cannot draw the plot: {e}", path.display()))?;
-        liquid::io::write_png(path, img.width, img.height, &img.rgb)?;
-    }
+    emit_plot(rows, o)?;
     if csv.as_deref().is_some_and(liquid::io::is_stdio) {
         return Ok(()); // `--csv -`: the CSV is the output
     }
@@ -190,6 +205,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             vec![generated, truth]
         }
         Cmd::Latent { dumps } => dumps.iter().map(|p| p.as_path()).collect(),
+        Cmd::Jitter { upsampled, input } => vec![upsampled, input],
     };
     let outs: Vec<(&str, &std::path::Path)> = [("--csv", &args.csv), ("--plot", &args.plot)]
         .into_iter()
@@ -231,6 +247,40 @@ fn run(args: Args) -> anyhow::Result<()> {
             emit(&rows, &o)
         }
         Cmd::Clean { seq } => emit(&report::clean(seq)?, &o),
+        Cmd::Jitter { upsampled, input } => {
+            let (rows, all) = report::jitter(upsampled, input)?;
+            // the per-frame rows as the other sequences' (plot, CSV); the pooled row is what a
+            // reader wants first
+            let quiet = Out { json: false, ..o };
+            if args.json {
+                let v = serde_json::json!({ "frames": rows, "overall": all });
+                if let Some(path) = &args.csv {
+                    liquid::io::write_atomic(path, |w| w.write_all(report::csv(&rows).as_bytes()))?;
+                }
+                if args.plot.is_some() {
+                    emit_plot(&rows, &quiet)?;
+                }
+                println!("{}", serde_json::to_string_pretty(&v)?);
+                return Ok(());
+            }
+            if let Some(path) = &args.csv {
+                liquid::io::write_atomic(path, |w| w.write_all(report::csv(&rows).as_bytes()))?;
+                if liquid::io::is_stdio(path) {
+                    return Ok(());
+                }
+            }
+            if args.plot.is_some() {
+                emit_plot(&rows, &quiet)?;
+            }
+            println!(
+                "jitter of {} against its input, in output spacings per frame (jump: > 0.5):",
+                upsampled.display()
+            );
+            print!("{}", report::table(&rows));
+            println!("overall ({} frame pairs):", all.frame);
+            print!("{}", report::table(&[all]));
+            Ok(())
+        }
         Cmd::Temporal { generated, truth } => emit(&[report::table1(generated, truth)?], &o),
         Cmd::Surface { generated, truth } => emit(&[report::surface(generated, truth)?], &o),
         Cmd::Latent { dumps } => {

@@ -205,6 +205,15 @@ enum Cmd {
         /// The distance, in output spacings, below which the relaxation moves two points apart.
         #[arg(long, value_name = "F", default_value_t = 0.5)]
         relax_dist: f32,
+        /// How points are handed between patches: seamless (every patch containing a point
+        /// contributes, weighted by the point's place in it and the patch's age; the default)
+        /// or switch (the paper: the owning patch alone, outputs jump at hand-overs).
+        #[arg(long, value_enum, default_value = "seamless")]
+        transitions: liquid::points::upsample::blend::Transitions,
+        /// Frames over which a patch fades in after its birth and out before its death
+        /// (seamless transitions; 0: at once).
+        #[arg(long, value_name = "K", default_value_t = 6)]
+        fade: usize,
         /// Also write .vtp frames and frames.pvd.
         #[arg(long)]
         vtk: bool,
@@ -372,6 +381,8 @@ fn run(args: Args) -> anyhow::Result<()> {
             batch,
             relax_iters,
             relax_dist,
+            transitions,
+            fade,
             vtk,
             ply,
             json,
@@ -406,6 +417,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                 relax_dist,
                 vtk,
                 ply,
+                transitions,
+                fade,
             };
             let s = up::run(&model, &seq, &output, &o).map_err(usage)?;
             log::info!(

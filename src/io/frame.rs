@@ -106,19 +106,20 @@ fn read_npz_frame(path: &Path) -> Result<Cloud> {
     }
     // decode all per-particle arrays in parallel; finiteness is checked once on the result
     let mut arrays = z
-        .read_many(&["pos", "vel", "rho", "p", "id", "source"])?
+        .read_many(&["pos", "vel", "rho", "p", "id", "source", "branch", "patch"])?
         .into_iter();
     let mut next = || arrays.next().flatten();
     let pos = next().expect("pos present");
     check_shape(path, "pos", pos.shape(), &[None, None], POS_SHAPE)?;
     let (n, d) = (pos.shape()[0], pos.shape()[1]);
     let (vel, rho, p, id, source) = (next(), next(), next(), next(), next());
+    let (branch, patch) = (next(), next());
     fn build<const D: usize>(
         path: &Path,
         n: usize,
-        a: [Option<AnyArray>; 6],
+        a: [Option<AnyArray>; 8],
     ) -> Result<Particles<D>> {
-        let [pos, vel, rho, p, id, source] = a;
+        let [pos, vel, rho, p, id, source, branch, patch] = a;
         let pos = rows::<D>(pos.expect("pos present").into_f32());
         let vel = match vel {
             Some(v) => vectors_as::<D>(path, "vel", v.into_f32(), n)?,
@@ -142,9 +143,11 @@ fn read_npz_frame(path: &Path) -> Result<Cloud> {
             p: scalar("p", p)?,
             id: index("id", id)?,
             source: index("source", source)?,
+            branch: index("branch", branch)?,
+            patch: index("patch", patch)?,
         })
     }
-    let all = [Some(pos), vel, rho, p, id, source];
+    let all = [Some(pos), vel, rho, p, id, source, branch, patch];
     match d {
         2 => Ok(Cloud::D2(build::<2>(path, n, all)?)),
         3 => Ok(Cloud::D3(build::<3>(path, n, all)?)),
@@ -192,7 +195,12 @@ fn write_npz_frame<const D: usize>(path: &Path, p: &Particles<D>) -> Result<()> 
             z.add_f32(name, &Array1::from(v.clone()))?;
         }
     }
-    for (name, v) in [("id", &p.id), ("source", &p.source)] {
+    for (name, v) in [
+        ("id", &p.id),
+        ("source", &p.source),
+        ("branch", &p.branch),
+        ("patch", &p.patch),
+    ] {
         if let Some(v) = v {
             z.add(name, &AnyArray::I64(Array1::from(v.clone()).into_dyn()))?;
         }

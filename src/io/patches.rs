@@ -316,6 +316,14 @@ pub fn write_decomposition<const D: usize>(
 
 /// Reads a patch decomposition of a `D`-dimensional frame with `points` points; returns it and
 /// the patch radius.
+/// The persistent patch ids of one frame's decomposition file (its `patch_id` only).
+pub fn read_patch_ids(path: &Path) -> Result<Vec<i64>> {
+    let z = NpzIn::open(path)?;
+    let a = z.read_i64("patch_id")?;
+    check_shape(path, "patch_id", a.shape(), &[None], "[P]")?;
+    Ok(into_flat(a))
+}
+
 pub fn read_decomposition<const D: usize>(
     path: &Path,
     points: usize,

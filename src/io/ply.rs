@@ -199,6 +199,8 @@ fn particles_from_vertices<const D: usize>(
         p: scalar(7),
         id: int(0),
         source: int(1),
+        branch: None,
+        patch: None,
     }
 }
 

@@ -153,7 +153,7 @@ pub fn write_points_vtp(path: &Path, points_xyz: Vec<f32>, arrays: Vec<PointArra
 }
 
 /// Writes a particle frame as `.vtp`: `velocity` (3-vector) and whichever of `density`,
-/// `pressure`, `id`, `source` the frame has.
+/// `pressure`, `id`, `source`, `branch`, `patch` the frame has.
 pub fn write_particles_vtp<const D: usize>(path: &Path, p: &Particles<D>) -> Result<()> {
     let mut arrays = vec![PointArray::f32("velocity", 3, pad3(&p.vel))];
     if let Some(r) = &p.rho {
@@ -162,7 +162,12 @@ pub fn write_particles_vtp<const D: usize>(path: &Path, p: &Particles<D>) -> Res
     if let Some(pr) = &p.p {
         arrays.push(PointArray::f32("pressure", 1, pr.clone()));
     }
-    for (name, v) in [("id", &p.id), ("source", &p.source)] {
+    for (name, v) in [
+        ("id", &p.id),
+        ("source", &p.source),
+        ("branch", &p.branch),
+        ("patch", &p.patch),
+    ] {
         if let Some(v) = v {
             arrays.push(PointArray {
                 name: name.into(),
@@ -504,6 +509,8 @@ pub fn read_vtk_particles(path: &Path, dim: usize) -> Result<(crate::particles::
             p,
             id,
             source: None,
+            branch: None,
+            patch: None,
         }
     }
     let (rho, p) = (

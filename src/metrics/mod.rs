@@ -471,6 +471,7 @@ mod tests {
         assert_eq!(sdf_l2(&a, &a, None), 0.0);
     }
 }
+pub mod jitter;
 pub mod plot;
 pub mod report;
 pub mod temporal;

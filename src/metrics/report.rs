@@ -716,3 +716,109 @@ pub fn curves<T: Serialize>(rows: &[T]) -> (Vec<f64>, Vec<(String, Vec<f64>)>) {
     }
     (x, series)
 }
+
+/// Jitter and hand-overs of an upsampled sequence `up` (written by `pc-upsample run`, with
+/// `source`, `branch` and `patch` per point) against the input sequence `lo` it was made from
+/// ([`super::jitter`]): per frame pair and pooled. The input frame of each output frame is
+/// meta.json's `settings.input_frames` (else the same index).
+pub fn jitter(
+    up: &Path,
+    lo: &Path,
+) -> Result<(Vec<super::jitter::JitterRow>, super::jitter::JitterRow), ReportError> {
+    use super::jitter::{LoFrame, UpFrame};
+    let (su, sl) = (
+        io::sequence::Sequence::open(up)?,
+        io::sequence::Sequence::open(lo)?,
+    );
+    let dim = su.meta().dim;
+    if sl.meta().dim != dim {
+        return Err(ReportError::Mismatch(format!(
+            "{} is {}D but {} is {}D",
+            up.display(),
+            dim,
+            lo.display(),
+            sl.meta().dim
+        )));
+    }
+    let input_frames: Vec<usize> = su
+        .meta()
+        .settings
+        .get("input_frames")
+        .and_then(|v| serde_json::from_value(v.clone()).ok())
+        .unwrap_or_else(|| (0..su.len()).collect());
+    if su.len() < 2 {
+        return Err(ReportError::Mismatch(format!(
+            "{}: jitter needs at least 2 frames, it has {}",
+            up.display(),
+            su.len()
+        )));
+    }
+    let mpath = su.dir().join("meta.json");
+    let lo_index = |k: usize| -> Result<usize, ReportError> {
+        match input_frames.get(k) {
+            Some(&i) if i < sl.len() => Ok(i),
+            _ => Err(ReportError::Mismatch(format!(
+                "{}: output frame {k} was made from input frame {}, but {} has {} frames: \
+                 another input sequence?",
+                mpath.display(),
+                input_frames.get(k).map_or("?".into(), |i| i.to_string()),
+                lo.display(),
+                sl.len()
+            ))),
+        }
+    };
+    fn frames<const D: usize>(
+        su: &io::sequence::Sequence,
+        sl: &io::sequence::Sequence,
+        lo_index: &dyn Fn(usize) -> Result<usize, ReportError>,
+    ) -> Result<(Vec<UpFrame<D>>, Vec<LoFrame<D>>), ReportError> {
+        let (mut ups, mut los) = (Vec::new(), Vec::new());
+        for k in 0..su.len() {
+            let path = su.frame_path(k);
+            let u = su.read(k)?.into_dim::<D>().expect("dimension checked");
+            let n_lo;
+            let l = {
+                let i = lo_index(k)?;
+                let p = sl.read(i)?.into_dim::<D>().expect("dimension checked");
+                n_lo = p.pos.len();
+                let ids = p.id.clone().unwrap_or_else(|| (0..n_lo as i64).collect());
+                LoFrame { pos: p.pos, ids }
+            };
+            let need = |name: &str, v: Option<Vec<i64>>| {
+                v.ok_or_else(|| {
+                    ReportError::Mismatch(format!(
+                        "{}: no '{name}' array: jitter needs the identities pc-upsample run \
+                         writes (source, branch, patch)",
+                        path.display()
+                    ))
+                })
+            };
+            let source = need("source", u.source)?;
+            if let Some(&s) = source.iter().find(|&&s| s < 0 || s as usize >= n_lo) {
+                return Err(ReportError::Mismatch(format!(
+                    "{}: source {s} is not a point of the input frame ({n_lo} points)",
+                    path.display()
+                )));
+            }
+            ups.push(UpFrame {
+                pos: u.pos,
+                source,
+                branch: need("branch", u.branch)?,
+                patch: need("patch", u.patch)?,
+            });
+            los.push(l);
+        }
+        Ok((ups, los))
+    }
+    let (h, s) = (su.meta().spacing, sl.meta().spacing);
+    Ok(match dim {
+        2 => {
+            let (u, l) = frames::<2>(&su, &sl, &lo_index)?;
+            super::jitter::jitter(&u, &l, h, s)
+        }
+        _ => {
+            let (u, l) = frames::<3>(&su, &sl, &lo_index)?;
+            super::jitter::jitter(&u, &l, h, s)
+        }
+    })
+}

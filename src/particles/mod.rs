@@ -19,6 +19,12 @@ pub struct Particles<const D: usize> {
     pub id: Option<Vec<i64>>,
     /// In generated (upsampled) frames: the input point each point came from.
     pub source: Option<Vec<i64>>,
+    /// In generated frames: which of the network's r outputs of its source point it is
+    /// (0..r); with `source`, a point's identity over time.
+    pub branch: Option<Vec<i64>>,
+    /// In generated frames: the persistent id of the patch that contributed most to the point
+    /// (−1: none, the point passed through).
+    pub patch: Option<Vec<i64>>,
 }
 
 /// A frame whose dimension is decided by the data.
@@ -67,6 +73,8 @@ impl<const D: usize> Particles<D> {
             ("p", self.p.as_ref().map(Vec::len)),
             ("id", self.id.as_ref().map(Vec::len)),
             ("source", self.source.as_ref().map(Vec::len)),
+            ("branch", self.branch.as_ref().map(Vec::len)),
+            ("patch", self.patch.as_ref().map(Vec::len)),
         ];
         for (name, len) in lens {
             if let Some(len) = len {

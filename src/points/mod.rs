@@ -5,6 +5,7 @@
 pub mod blobs;
 pub mod confine;
 pub mod emd;
+pub mod motion;
 pub mod patch;
 pub mod surface;
 pub mod upsample;

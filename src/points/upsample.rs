@@ -22,6 +22,7 @@
 //! The "previous work" variant of Table 1 uses the same backbone on zero-padded input: every row
 //! is a point (padding sits at the origin and enters groups) and all r·k_max outputs are used.
 
+pub mod blend;
 pub mod loss;
 pub mod run;
 #[cfg(test)]

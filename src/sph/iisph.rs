@@ -1004,6 +1004,8 @@ impl<const D: usize> Iisph<D> {
             p: Some(order.iter().map(|&i| self.press[i]).collect()),
             id: Some(order.iter().map(|&i| self.id[i]).collect()),
             source: None,
+            branch: None,
+            patch: None,
         }
     }
 

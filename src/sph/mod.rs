@@ -177,6 +177,8 @@ fn in_saved_order<const D: usize>(p: Particles<D>, order: &[i64]) -> Option<Part
         p: pick(&p.p),
         id: Some(order.to_vec()),
         source: None,
+        branch: None,
+        patch: None,
     })
 }
 

@@ -58,6 +58,8 @@ fn numpy_reads_our_files() {
         p: Some(ramp_f32(n)),
         id: Some(ramp_i(n)),
         source: Some(ramp_i(n)),
+        branch: None,
+        patch: None,
     };
     write_frame(&d.join("rust_frame3.npz"), &p3).unwrap();
     write_frame(

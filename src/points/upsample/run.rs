@@ -1,10 +1,11 @@
 //! pc-upsample over files: `fit` (training on patch batches), `eval` (Table 1 on held-out
 //! patches) and `run` (whole sequences through the temporally coherent decomposition).
 
+use super::blend::{spatial_weight, temporal_weight, Blend, Lifetimes, Transitions};
 use super::loss::{patch_loss, LossTerms, LossWeights, Matching};
 use super::{Batch, NetConfig, UpsampleNet, Variant};
 use crate::io::outputs::StagedDir;
-use crate::io::patches::read_decomposition;
+use crate::io::patches::{read_decomposition, read_patch_ids};
 use crate::io::patches::{read_patch_batch, write_patch_batch, PatchBatch};
 use crate::io::sequence::{is_sequence_file, Meta, Sequence, SequenceWriter};
 use crate::io::{self, IoError};
@@ -738,6 +739,11 @@ pub struct RunOptions {
     pub relax_dist: f32,
     pub vtk: bool,
     pub ply: Option<crate::io::ply::PlyEncoding>,
+    /// How points are handed between patches ([`super::blend`]).
+    pub transitions: Transitions,
+    /// Frames over which a patch fades in after its birth and out before its death (seamless
+    /// transitions; 0: at once).
+    pub fade: usize,
 }
 
 /// What `run` did.
@@ -925,6 +931,14 @@ impl ReadPatches {
             .map_or(1, |&b| b - self.meta.frames[0])
     }
 
+    /// The patch ids of every frame of the decomposition (for the temporal fade).
+    fn lifetimes(&self) -> Result<Lifetimes, RunError> {
+        let ids = (0..self.meta.frames.len())
+            .map(|k| read_patch_ids(&self.dir.join(format!("patches_{k:05}.npz"))))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Lifetimes::new(ids))
+    }
+
     fn read<const D: usize>(&self, k: usize, points: usize) -> Result<Decomposition<D>, RunError> {
         let path = self.dir.join(format!("patches_{k:05}.npz"));
         Ok(read_decomposition::<D>(&path, points)?.0)
@@ -964,6 +978,8 @@ fn run_settings(
     put("batch", o.batch.into());
     put("relax_iters", o.relax_iters.into());
     put("relax_dist", serde_json::json!(o.relax_dist));
+    put("transitions", serde_json::json!(o.transitions));
+    put("fade", o.fade.into());
     put("vtk", o.vtk.into());
     put("ply", serde_json::json!(o.ply.map(|p| format!("{p:?}"))));
     s
@@ -1038,6 +1054,13 @@ fn run_dim<const D: usize>(
         up.args = whole_run_args(&up.args);
     }
     up.settings = run_settings(model, seq, o);
+    // which input frame each output frame was made from (the whole run's, for every part)
+    let input_frames: Vec<usize> = match &read {
+        Some(rp) => rp.meta.frames.clone(),
+        None => frames.clone(),
+    };
+    up.settings
+        .insert("input_frames".into(), serde_json::json!(input_frames));
     up.alpha = meta.alpha.clone();
     // the scene (tank, obstacles) carries over, so that the output can be checked against it
     up.scene = meta.scene.clone();
@@ -1062,6 +1085,23 @@ fn run_dim<const D: usize>(
     .with_ply(o.ply);
     // velocities as the network saw them in training: displacement per training frame interval
     let vscale_dt = m.json.dt;
+    // the patch ids around every frame, for the temporal fade (a first pass of the decomposer
+    // over the frames, or the decomposition's files): index space of `dis`
+    let seamless = o.transitions == Transitions::Seamless;
+    let fade = if seamless { o.fade } else { 0 };
+    let (lifetimes, dis): (Lifetimes, Vec<usize>) = match (&read, &dec) {
+        _ if fade == 0 => (Lifetimes::default(), (0..frames.len()).collect()),
+        (Some(rp), _) => (rp.lifetimes()?, files.clone()),
+        (None, Some(d0)) => {
+            let mut d1 = d0.clone();
+            let ids = frames
+                .iter()
+                .map(|&fi| Ok(d1.step(&read_tracked::<D>(seq, fi)?).patch_ids))
+                .collect::<Result<Vec<_>, RunError>>()?;
+            (Lifetimes::new(ids), (0..frames.len()).collect())
+        }
+        (None, None) => unreachable!("a decomposition is read or made"),
+    };
     let bar = crate::cli::progress(frames.len() as u64, "frames");
     let (mut n_in, mut n_out, mut patches, mut passed, mut truncated) = (0, 0, 0usize, 0, 0);
     let mut generated = 0usize;
@@ -1102,10 +1142,15 @@ fn run_dim<const D: usize>(
         truncated += (0..np)
             .filter(|&p| (d.offsets[p + 1] - d.offsets[p]) as usize > k_max)
             .count();
-        let mut pos = Vec::new();
-        let mut vel = Vec::new();
-        let mut source = Vec::new();
-        let mut covered = vec![false; fr.pos.len()];
+        let n = fr.pos.len();
+        // seamless: every patch's rows contribute, weighted; switch: the owner's alone
+        let mut blend = Blend::<D>::new(n, r);
+        let tw: Vec<f32> = (0..np)
+            .map(|p| {
+                let (before, after) = lifetimes.around(dis[k], d.patch_ids[p], fade);
+                temporal_weight(before, after, fade)
+            })
+            .collect();
         let order: Vec<usize> = (0..np).collect();
         for (ci, chunk) in order.chunks(o.batch.max(1)).enumerate() {
             // a frame of a million points takes a minute: say how far into it the run is
@@ -1130,32 +1175,51 @@ fn run_dim<const D: usize>(
             for (bi, &p) in chunk.iter().enumerate() {
                 let c = d.centers[p];
                 let rows = &batch.plan.rows[batch.plan.points[bi]..batch.plan.points[bi + 1]];
+                let mut world = vec![[0f32; D]; r];
                 for (q, &row) in rows.iter().enumerate() {
                     let row = row as usize - bi * k_max;
                     let Some(&j) = kept[p].get(row) else { continue };
-                    if d.owner[j] != p as i64 || covered[j] {
+                    let w = if seamless {
+                        let u = vecn::norm2(vecn::sub(fr.pos[j], c)).sqrt() / radius;
+                        spatial_weight(u) * tw[p]
+                    } else if d.owner[j] == p as i64 && !blend.covered(j) {
+                        1.0
+                    } else {
+                        0.0
+                    };
+                    if !(w > 0.0) {
                         continue;
                     }
-                    covered[j] = true;
-                    generated += r;
                     let base = (batch.plan.points[bi] + q) * r;
-                    for g in &pts[base..base + r] {
-                        pos.push(std::array::from_fn(|a| c[a] + radius * g[a]));
-                        vel.push(fr.vel[j]);
-                        source.push(j as i64);
+                    for (wp, g) in world.iter_mut().zip(&pts[base..base + r]) {
+                        *wp = std::array::from_fn(|a| c[a] + radius * g[a]);
                     }
+                    blend.add(j, w, d.patch_ids[p], &world);
                 }
             }
         }
-        for j in 0..fr.pos.len() {
-            if !covered[j] {
+        let mut pos = Vec::with_capacity(n * r);
+        let mut vel = Vec::with_capacity(n * r);
+        let mut source = Vec::with_capacity(n * r);
+        let mut branch = Vec::with_capacity(n * r);
+        let mut patch = Vec::with_capacity(n * r);
+        for j in 0..n {
+            let before = pos.len();
+            if blend.covered(j) {
+                generated += r;
+                let (ys, pid) = blend.outputs(j);
+                pos.extend(ys);
+                patch.extend(std::iter::repeat_n(pid, r));
+            } else {
                 passed += 1;
-                for p in sub_cells(fr.pos[j], meta.spacing as f32, r) {
-                    pos.push(p);
-                    vel.push(fr.vel[j]);
-                    source.push(j as i64);
-                }
+                let cells = sub_cells(fr.pos[j], meta.spacing as f32, r);
+                patch.extend(std::iter::repeat_n(-1, cells.len()));
+                pos.extend(cells);
             }
+            let added = pos.len() - before;
+            vel.extend(std::iter::repeat_n(fr.vel[j], added));
+            source.extend(std::iter::repeat_n(j as i64, added));
+            branch.extend(0..added as i64);
         }
         projected += pos
             .par_iter_mut()
@@ -1171,6 +1235,8 @@ fn run_dim<const D: usize>(
             p: None,
             id: None,
             source: Some(source),
+            branch: Some(branch),
+            patch: Some(patch),
         };
         writer.write(numbers[k], &parts)?;
         bar.inc(1);
