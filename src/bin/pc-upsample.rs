@@ -214,6 +214,15 @@ enum Cmd {
         /// (seamless transitions; 0: at once).
         #[arg(long, value_name = "K", default_value_t = 6)]
         fade: usize,
+        /// Steady outputs: each output point follows the liquid's local motion (moved, turned
+        /// and stretched with its source's neighbourhood) and moves toward the network's answer
+        /// only where it is more than TAU output spacings from it (0: the network's answer every
+        /// frame; docs/pc-upsample.md "Seamless and steady"). A --part restarts it.
+        #[arg(long, value_name = "TAU", default_value_t = 0.5)]
+        steady: f32,
+        /// The fraction of the excess beyond --steady followed per frame, in (0, 1].
+        #[arg(long, value_name = "F", default_value_t = 0.5)]
+        steady_rate: f32,
         /// Also write .vtp frames and frames.pvd.
         #[arg(long)]
         vtk: bool,
@@ -383,6 +392,8 @@ fn run(args: Args) -> anyhow::Result<()> {
             relax_dist,
             transitions,
             fade,
+            steady,
+            steady_rate,
             vtk,
             ply,
             json,
@@ -398,6 +409,11 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
             if !(relax_dist.is_finite() && relax_dist >= 0.0) {
                 return Err(cli::usage("--relax-dist must be a number ≥ 0"));
+            }
+            if !(steady.is_finite() && steady >= 0.0 && steady_rate > 0.0 && steady_rate <= 1.0) {
+                return Err(cli::usage(
+                    "--steady must be a number ≥ 0 and --steady-rate in (0, 1]",
+                ));
             }
             let o = RunOptions {
                 decompose: DecomposeOptions {
@@ -419,6 +435,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                 ply,
                 transitions,
                 fade,
+                steady,
+                steady_rate,
             };
             let s = up::run(&model, &seq, &output, &o).map_err(usage)?;
             log::info!(

@@ -377,8 +377,18 @@ pub fn emd_assignment_auction_bounded<const D: usize>(
         eps = (eps / 5.0).max(eps_final);
     }
     let (phi, price, eps) = done.expect("the first phase always finishes");
+    // weak duality holds for any prices ≥ 0: with |a| < |b| the objects left over keep the
+    // prices of their old bids, above the assigned ones', which loosens the bound; all prices
+    // lowered by the least assigned price (clamped at 0) make it tight again
+    let lower_bound = if n < m {
+        let least = phi.iter().map(|&j| price[j]).fold(f64::INFINITY, f64::min);
+        let shifted: Vec<f64> = price.iter().map(|&p| (p - least).max(0.0)).collect();
+        dual_bound(a, b, &price).max(dual_bound(a, b, &shifted))
+    } else {
+        dual_bound(a, b, &price)
+    };
     Auction {
-        lower_bound: dual_bound(a, b, &price),
+        lower_bound,
         phi,
         eps_rel: eps * n as f64 / scale,
     }

@@ -824,3 +824,44 @@ fn non_finite_settings_and_models_are_refused() {
         "bad/model.json: 'dt' is 0",
     );
 }
+
+/// Issue 41: the same model on the same moving ball, switching at hand-overs (the paper) and
+/// with seamless transitions and steady outputs (the default): eval-metrics jitter reads both
+/// (source, branch and patch per point), and the default moves its points less against the
+/// liquid, with no more jumps; --steady 0 is the blend alone.
+#[test]
+fn seamless_steady_outputs_jitter_less_than_switching_patches() {
+    let d = workdir("pcu-seamless");
+    setup_model(&d);
+    write_moving_ball(&d.join("long"), 12, 0.04, 0.02);
+    let mut stats = Vec::new();
+    for (name, flags) in [
+        ("switch", &["--transitions", "switch", "--steady", "0"][..]),
+        ("blend", &["--steady", "0"][..]),
+        ("steady", &[][..]),
+    ] {
+        let mut a = vec![
+            "run", "--model", "model", "long", "-o", name, "--json", "-q",
+        ];
+        a.extend_from_slice(flags);
+        ok_json(&run_tool("pc-upsample", &d, &a));
+        let f = liquid::io::frame::read_frame(&d.join(name).join("frame_00003.npz")).unwrap();
+        let liquid::Cloud::D3(p) = f else {
+            panic!("3D")
+        };
+        let (b, pa) = (p.branch.unwrap(), p.patch.unwrap());
+        assert!(b.iter().all(|&x| (0..8).contains(&x)) && pa.len() == p.pos.len());
+        let out = run_tool("eval-metrics", &d, &["jitter", name, "long", "--json"]);
+        stats.push(ok_json(&out)["overall"].clone());
+    }
+    let v = |i: usize, k: &str| stats[i][k].as_f64().unwrap();
+    assert!(v(0, "points") > 1000.0, "{:?}", stats[0]);
+    assert!(
+        v(2, "mean") < 0.5 * v(0, "mean"),
+        "steady {} vs switch {}",
+        v(2, "mean"),
+        v(0, "mean")
+    );
+    assert!(v(2, "jump_fraction") <= v(0, "jump_fraction"), "{stats:?}");
+    assert!(v(1, "jump_fraction") <= v(0, "jump_fraction"), "{stats:?}");
+}

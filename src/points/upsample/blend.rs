@@ -139,6 +139,120 @@ impl<const D: usize> Blend<D> {
     }
 }
 
+/// Steady outputs: each output point follows the liquid's local motion from the frame before
+/// ([`crate::points::motion`]: moved, turned and stretched with its source's neighbourhood)
+/// and moves toward the network's answer only where it is more than `tau` from it, by `rate`
+/// of the excess per frame. The network places the points; the liquid carries them. A pattern
+/// the network would have slide, turn against the liquid or wobble by less than `tau` stays
+/// fixed in the material, as the dense ground truth's samples are (paper B's Table 2 counts
+/// every point that slides from one truth sample to another); a hand-over that moves the
+/// network's answer by more is followed over a few frames instead of in one.
+#[derive(Debug, Clone)]
+pub struct Steady<const D: usize> {
+    tau: f32,
+    rate: f32,
+    radius: f32,
+    prev: Option<Held<D>>,
+}
+
+/// The last frame's input points and output offsets.
+#[derive(Debug, Clone)]
+struct Held<const D: usize> {
+    x: Vec<[f32; D]>,
+    index: std::collections::HashMap<i64, usize>,
+    start: Vec<usize>,
+    off: Vec<[f32; D]>,
+}
+
+impl<const D: usize> Steady<D> {
+    /// `tau` (world units, 0: the network's answer every frame), `rate` in (0, 1], `radius`
+    /// of the local motion's neighbourhood (world units).
+    pub fn new(tau: f32, rate: f32, radius: f32) -> Self {
+        Steady {
+            tau,
+            rate,
+            radius,
+            prev: None,
+        }
+    }
+
+    /// Moves this frame's outputs `pos` (the network's answer; source j's outputs are
+    /// `pos[start[j]..start[j + 1]]`, `x` and `ids` the input points) to where the filter keeps
+    /// them; returns how many output points stayed where the liquid carried them (within `tau`
+    /// of the network's answer).
+    pub fn apply(
+        &self,
+        x: &[[f32; D]],
+        ids: &[i64],
+        start: &[usize],
+        pos: &mut [[f32; D]],
+    ) -> usize {
+        let Some(h) = self.prev.as_ref().filter(|_| self.tau > 0.0) else {
+            return 0;
+        };
+        let index: std::collections::HashMap<i64, usize> =
+            ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
+        let next: Vec<Option<usize>> = (0..h.x.len()).map(|_| None).collect();
+        let mut next = next;
+        for (&id, &jp) in &h.index {
+            next[jp] = index.get(&id).copied();
+        }
+        let motion = crate::points::motion::local_motion(&h.x, x, &next, self.radius);
+        let (tau, rate) = (self.tau, self.rate);
+        use rayon::prelude::*;
+        let moved: Vec<(usize, Vec<[f32; D]>, usize)> = (0..x.len())
+            .into_par_iter()
+            .filter_map(|j| {
+                let jp = *h.index.get(&ids[j])?;
+                let m = motion[jp]?;
+                let (s, e) = (start[j], start[j + 1]);
+                let (sp, ep) = (h.start[jp], h.start[jp + 1]);
+                if e - s != ep - sp {
+                    return None;
+                }
+                let mut held = 0;
+                let out = (0..e - s)
+                    .map(|b| {
+                        let adv = m.carry(h.off[sp + b]);
+                        let net: [f32; D] = std::array::from_fn(|a| pos[s + b][a] - x[j][a]);
+                        let dv: [f32; D] = std::array::from_fn(|a| net[a] - adv[a]);
+                        let n = dv.iter().map(|v| v * v).sum::<f32>().sqrt();
+                        let pull = if n > tau { rate * (1.0 - tau / n) } else { 0.0 };
+                        held += usize::from(pull == 0.0);
+                        std::array::from_fn(|a| x[j][a] + adv[a] + pull * dv[a])
+                    })
+                    .collect();
+                Some((s, out, held))
+            })
+            .collect();
+        let mut held = 0;
+        for (s, out, k) in moved {
+            pos[s..s + out.len()].copy_from_slice(&out);
+            held += k;
+        }
+        held
+    }
+
+    /// Keeps this frame's final outputs (after confinement and relaxation) for the next.
+    pub fn remember(&mut self, x: &[[f32; D]], ids: &[i64], start: &[usize], pos: &[[f32; D]]) {
+        if self.tau <= 0.0 {
+            return;
+        }
+        let mut off = Vec::with_capacity(pos.len());
+        for j in 0..x.len() {
+            for p in &pos[start[j]..start[j + 1]] {
+                off.push(std::array::from_fn(|a| p[a] - x[j][a]));
+            }
+        }
+        self.prev = Some(Held {
+            x: x.to_vec(),
+            index: ids.iter().enumerate().map(|(i, &id)| (id, i)).collect(),
+            start: start.to_vec(),
+            off,
+        });
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -183,6 +297,54 @@ mod tests {
             "before frame 0 counts as present"
         );
         assert_eq!(l.around(6, 1, 2), (2, 2));
+    }
+
+    /// A disc turning rigidly: the first frame's outputs are carried along (turned with it)
+    /// while the network's answer stays within tau; an answer moved by more is followed by
+    /// `rate` of the excess per frame.
+    #[test]
+    fn steady_outputs_follow_the_liquid_and_the_network_beyond_tau() {
+        let pts: Vec<[f32; 2]> = (0..100)
+            .map(|i| [(i % 10) as f32 - 4.5, (i / 10) as f32 - 4.5])
+            .collect();
+        let ids: Vec<i64> = (0..100).collect();
+        let start: Vec<usize> = (0..=100).collect();
+        let turn = |p: [f32; 2], a: f32| {
+            [
+                p[0] * a.cos() - p[1] * a.sin(),
+                p[0] * a.sin() + p[1] * a.cos(),
+            ]
+        };
+        let mut st = Steady::<2>::new(0.1, 0.5, 2.2);
+        let x0 = pts.clone();
+        let y0: Vec<[f32; 2]> = x0.iter().map(|p| [p[0] + 0.3, p[1]]).collect();
+        st.remember(&x0, &ids, &start, &y0);
+        // frame 1: turned by 0.1 rad; the network answers the unturned offset (0.3, 0):
+        // 0.03 from the carried one, inside tau: the carried (turned) offset is kept
+        let x1: Vec<[f32; 2]> = pts.iter().map(|&p| turn(p, 0.1)).collect();
+        let mut y1: Vec<[f32; 2]> = x1.iter().map(|p| [p[0] + 0.3, p[1]]).collect();
+        assert_eq!(st.apply(&x1, &ids, &start, &mut y1), 100, "all within tau");
+        let want = turn([0.3, 0.0], 0.1);
+        for (y, x) in y1.iter().zip(&x1).skip(44).take(3) {
+            assert!((y[0] - x[0] - want[0]).abs() < 1e-3 && (y[1] - x[1] - want[1]).abs() < 1e-3);
+        }
+        st.remember(&x1, &ids, &start, &y1);
+        // frame 2: no motion; the network now answers 0.5 away along y: followed by half of the
+        // excess over tau, 0.2
+        let mut y2: Vec<[f32; 2]> = y1.iter().map(|p| [p[0], p[1] + 0.5]).collect();
+        st.apply(&x1, &ids, &start, &mut y2);
+        assert!(
+            (y2[50][1] - (y1[50][1] + 0.2)).abs() < 1e-3,
+            "{:?} {:?}",
+            y2[50],
+            y1[50]
+        );
+        // tau 0: the network's answer as it is
+        let mut off = Steady::<2>::new(0.0, 0.5, 2.2);
+        off.remember(&x1, &ids, &start, &y1);
+        let mut y3 = y2.clone();
+        assert_eq!(off.apply(&x1, &ids, &start, &mut y3), 0);
+        assert_eq!(y3, y2);
     }
 
     #[test]

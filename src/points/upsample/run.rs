@@ -1,7 +1,7 @@
 //! pc-upsample over files: `fit` (training on patch batches), `eval` (Table 1 on held-out
 //! patches) and `run` (whole sequences through the temporally coherent decomposition).
 
-use super::blend::{spatial_weight, temporal_weight, Blend, Lifetimes, Transitions};
+use super::blend::{spatial_weight, temporal_weight, Blend, Lifetimes, Steady, Transitions};
 use super::loss::{patch_loss, LossTerms, LossWeights, Matching};
 use super::{Batch, NetConfig, UpsampleNet, Variant};
 use crate::io::outputs::StagedDir;
@@ -744,6 +744,11 @@ pub struct RunOptions {
     /// Frames over which a patch fades in after its birth and out before its death (seamless
     /// transitions; 0: at once).
     pub fade: usize,
+    /// Steady outputs ([`super::blend::Steady`]): the distance, in output spacings, within
+    /// which an output point follows the liquid instead of the network's answer (0: off).
+    pub steady: f32,
+    /// The fraction of the excess beyond `steady` followed per frame.
+    pub steady_rate: f32,
 }
 
 /// What `run` did.
@@ -763,6 +768,9 @@ pub struct RunSummary {
     /// output spacings (summed over frames).
     pub relaxed: usize,
     pub truncated_patches: usize,
+    /// Output points (summed over frames) that stayed where the liquid carried them, within
+    /// `steady` output spacings of the network's answer.
+    pub held: usize,
     pub seconds: f64,
     /// Of which: the network.
     pub network_seconds: f64,
@@ -843,6 +851,9 @@ pub fn run(model: &Path, lo: &Path, out: &Path, o: &RunOptions) -> Result<RunSum
     staged.commit(is_sequence_file)?;
     Ok(s)
 }
+
+/// Frames a `--part` runs before its own to warm the steady filter up.
+pub const STEADY_WARMUP: usize = 12;
 
 /// The r points standing for an input point no patch covered: a regular m^D sub-cell pattern
 /// around it (spacing s/m) when r = m^D, else the point itself.
@@ -980,6 +991,8 @@ fn run_settings(
     put("relax_dist", serde_json::json!(o.relax_dist));
     put("transitions", serde_json::json!(o.transitions));
     put("fade", o.fade.into());
+    put("steady", serde_json::json!(o.steady));
+    put("steady_rate", serde_json::json!(o.steady_rate));
     put("vtk", o.vtk.into());
     put("ply", serde_json::json!(o.ply.map(|p| format!("{p:?}"))));
     s
@@ -1032,7 +1045,13 @@ fn run_dim<const D: usize>(
             (frames, vec![], numbers, step, params.radius, Some(dec))
         }
         Some(rp) => {
-            let files = rp.select(dopt.frames)?;
+            let mut files = rp.select(dopt.frames)?;
+            // a part with steady outputs first runs up to STEADY_WARMUP frames before its own
+            // (not written), so that its first frames are carried as the whole run's are
+            if o.part && o.steady > 0.0 {
+                let w = files[0].min(STEADY_WARMUP);
+                files.splice(0..0, files[0] - w..files[0]);
+            }
             let frames = files.iter().map(|&k| rp.meta.frames[k]).collect();
             let numbers = if o.part {
                 files.clone()
@@ -1041,6 +1060,14 @@ fn run_dim<const D: usize>(
             };
             (frames, files, numbers, rp.step(), rp.meta.radius, None)
         }
+    };
+    // the frames run only to warm the steady filter up
+    let warm = match &read {
+        Some(_) if o.part && o.steady > 0.0 => {
+            let first = read.as_ref().expect("patches").select(dopt.frames)?[0];
+            files.iter().take_while(|&&f| f < first).count()
+        }
+        _ => 0,
     };
     let mut up = Meta::new(
         "pc-upsample",
@@ -1053,6 +1080,7 @@ fn run_dim<const D: usize>(
     if o.part {
         up.args = whole_run_args(&up.args);
     }
+    let up_spacing = up.spacing;
     up.settings = run_settings(model, seq, o);
     // which input frame each output frame was made from (the whole run's, for every part)
     let input_frames: Vec<usize> = match &read {
@@ -1102,6 +1130,13 @@ fn run_dim<const D: usize>(
         }
         (None, None) => unreachable!("a decomposition is read or made"),
     };
+    // steady outputs: carried by the liquid, corrected beyond `steady` output spacings
+    let mut steady = Steady::<D>::new(
+        o.steady * up_spacing as f32,
+        o.steady_rate,
+        crate::metrics::jitter::MOTION_RADIUS * meta.spacing as f32,
+    );
+    let mut held = 0usize;
     let bar = crate::cli::progress(frames.len() as u64, "frames");
     let (mut n_in, mut n_out, mut patches, mut passed, mut truncated) = (0, 0, 0usize, 0, 0);
     let mut generated = 0usize;
@@ -1203,8 +1238,10 @@ fn run_dim<const D: usize>(
         let mut source = Vec::with_capacity(n * r);
         let mut branch = Vec::with_capacity(n * r);
         let mut patch = Vec::with_capacity(n * r);
+        let mut start = Vec::with_capacity(n + 1);
         for j in 0..n {
             let before = pos.len();
+            start.push(before);
             if blend.covered(j) {
                 generated += r;
                 let (ys, pid) = blend.outputs(j);
@@ -1221,11 +1258,18 @@ fn run_dim<const D: usize>(
             source.extend(std::iter::repeat_n(j as i64, added));
             branch.extend(0..added as i64);
         }
+        start.push(pos.len());
+        held += steady.apply(&fr.pos, &fr.ids, &start, &mut pos);
         projected += pos
             .par_iter_mut()
             .map(|p| confine.project(p) as usize)
             .sum::<usize>();
         relaxed += relax(&mut pos, relax_dist, o.relax_iters, &confine);
+        steady.remember(&fr.pos, &fr.ids, &start, &pos);
+        if k < warm {
+            bar.inc(1);
+            continue;
+        }
         n_in += fr.pos.len();
         n_out += pos.len();
         let parts = Particles {
@@ -1243,14 +1287,15 @@ fn run_dim<const D: usize>(
     }
     bar.finish_and_clear();
     Ok(RunSummary {
-        frames: frames.len(),
+        frames: frames.len() - warm,
         input_points: n_in,
         output_points: n_out,
-        mean_patches: patches as f64 / frames.len().max(1) as f64,
+        mean_patches: patches as f64 / frames.len().max(1) as f64, // warm-up frames included
         passed_through: passed,
         projected,
         relaxed,
         truncated_patches: truncated,
+        held,
         seconds: clock.elapsed().as_secs_f64(),
         network_seconds: net_time,
         points_per_second: generated as f64 / net_time.max(1e-9),
