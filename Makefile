@@ -143,6 +143,12 @@ $(OUT)/table1-3d.txt: $(OUT)/up3d-model/model.json $(OUT)/up3d-model-pw/model.js
 	$(BIN)/pc-upsample eval --model $(OUT)/up3d-model $(OUT)/pairs3d-test.npz --plot $(OUT)/up3d-curves.png | tail -n 1 >> $@
 $(OUT)/up3d/frames.pvd: $(OUT)/up3d-model/model.json $(OUT)/dam3d-low/frames.pvd
 	$(BIN)/pc-upsample run --model $(OUT)/up3d-model $(OUT)/dam3d-low -o $(@D) --vtk --quiet
+# the same run as the paper hands points over (one patch per point, no steady filter), and the
+# previous-work model (no temporal loss), for the jitter table
+$(OUT)/up3d-switch/frames.pvd: $(OUT)/up3d-model/model.json $(OUT)/dam3d-low/frames.pvd
+	$(BIN)/pc-upsample run --model $(OUT)/up3d-model $(OUT)/dam3d-low -o $(@D) --transitions switch --steady 0 --vtk --quiet
+$(OUT)/up3d-pw/frames.pvd: $(OUT)/up3d-model-pw/model.json $(OUT)/dam3d-low/frames.pvd
+	$(BIN)/pc-upsample run --model $(OUT)/up3d-model-pw $(OUT)/dam3d-low -o $(@D) --transitions switch --steady 0 --vtk --quiet
 $(OUT)/patches3d/patches.json: $(OUT)/dam3d-low/frames.pvd | $(BIN)/pc-patch
 	$(BIN)/pc-patch decompose $(OUT)/dam3d-low -o $(@D) --vtk --quiet
 # a surface mesh of the high-res dam break's last frame (from its SDF)
@@ -152,7 +158,7 @@ $(OUT)/dam3d-high-sdf.npz: $(OUT)/dam3d-high/frames.pvd | $(BIN)/sdf-from-partic
 $(OUT)/dam3d-high-sim.csv: $(OUT)/dam3d-high/frames.pvd | $(BIN)/eval-metrics
 	$(BIN)/eval-metrics sim $(OUT)/dam3d-high --csv $@ --plot $(OUT)/dam3d-high-front.png > /dev/null
 
-DEMO_FILES := $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz $(OUT)/dam3d-high-sim.csv $(OUT)/defo2d-beta11.npz $(OUT)/eval2d.txt $(OUT)/gen2d.npz $(OUT)/pairs3d.npz $(OUT)/patches3d/patches.json $(OUT)/table1-3d.txt $(OUT)/up3d/frames.pvd $(OUT)/dam3d-high-sdf.npz
+DEMO_FILES := $(DEMO_RUNS) $(OUT)/dam3d-low/frames.pvd $(OUT)/dam3d-high/frames.pvd $(OUT)/sdf2d/sdf.stamp $(OUT)/dam3d-low-4d.npz $(OUT)/dam3d-high-sim.csv $(OUT)/defo2d-beta11.npz $(OUT)/eval2d.txt $(OUT)/gen2d.npz $(OUT)/pairs3d.npz $(OUT)/patches3d/patches.json $(OUT)/table1-3d.txt $(OUT)/up3d/frames.pvd $(OUT)/up3d-switch/frames.pvd $(OUT)/up3d-pw/frames.pvd $(OUT)/dam3d-high-sdf.npz
 # every file of the demo; `make -q demo-data` tells whether all are up to date
 demo-data: $(DEMO_FILES)
 demo: demo-data
@@ -194,12 +200,15 @@ demo: demo-data
 	@echo "  but do not follow the liquid (its L_EV is twice the full method's); 8 epochs on 68 pairs at 50 fps"
 	@echo "  leave every term far above the paper's (make paper-b-3d trains longer)"
 	@python3 -c "import json; m = json.load(open('$(OUT)/up3d/meta.json')); print('  upsampled run: $(OUT)/up3d (%s, spacing %.4f)' % (m['tool'], m['spacing']))"
-	@echo "make demo: paper B's Table 2 terms against the high-res run (eval-metrics surface; relative density) and clean outputs (eval-metrics clean):"
-	@python3 scripts/table2.py $(BIN)/eval-metrics $(OUT)/dam3d-high low-res=$(OUT)/dam3d-low upsampled=$(OUT)/up3d | sed 's/^/  /'
-	@echo "  (the upsampled run has a 10x steadier density than its input, no point outside the tank and none clumped"
-	@echo "   (pc-upsample projects points back and relaxes them apart), but larger velocity and acceleration errors:"
-	@echo "   even points moving rigidly with their input point, spread over the output spacing, have 1.5x the input's"
-	@echo "   acceleration error on this nearest-sample measure; BENCHMARKS.md, 'Clean outputs')"
+	@echo "make demo: paper B's tranquility: each output point's motion against the liquid's around its source"
+	@echo "           (eval-metrics jitter; output spacings per frame; a jump: > 0.5; owner: the patch it came from):"
+	@python3 scripts/jitter_table.py $(BIN)/eval-metrics $(OUT)/dam3d-low "previous work (no temporal loss)=$(OUT)/up3d-pw" \
+	  "full, patches switched (the paper)=$(OUT)/up3d-switch" "full, seamless + steady (default)=$(OUT)/up3d" \
+	  --clean $(OUT)/dam3d-high | sed 's/^/  /'
+	@echo "  what it shows: the temporal loss moves the output less against the liquid; the seamless, steady"
+	@echo "  hand-over lowers the jumps, most of all where points change patch; at 50 fps and 250 particles the"
+	@echo "  liquid moves most of a patch radius per frame, so jumps remain here (make table2: a surface at the"
+	@echo "  models' input spacing). The high-res run is no reference: the low-res input diverges from it"
 
 # paper B, Table 1: training pairs from high-res runs (low-res input by Poisson-disk
 # down-sampling after smoothing, as the paper does), both variants trained with the paper's
@@ -299,22 +308,40 @@ fig7: $(FIG7)/table.txt
 	@echo "make fig7: the four spectra f(x) (paper B, fig. 7b) in $(FIG7)/fig7.png"
 # paper B, Table 2: the demo's 3D model (temporal losses, γ = μ = 5) and fig. 7's model without
 # them (γ = μ = 0), both trained on the dam break's liquid only, applied to a procedural moving
-# surface (pc-patch surface: three deforming, spinning blobs, 100 frames at 50 fps), against its
-# dense ground truth (docs/pc-patch.md "surface")
+# surface (pc-patch surface: three deforming, spinning blobs, 100 frames at 50 fps) sampled at
+# the models' input spacing (their patch radius / 3: patches hold as many input points as in
+# training), against its dense ground truth (docs/pc-patch.md "surface"); both models as run
+# by default (seamless, steady) and as the paper hands points over (switch, no steady filter)
 T2 := $(OUT)/table2
-$(T2)/surface/lo/meta.json: | $(BIN)/pc-patch
-	$(BIN)/pc-patch surface -o $(T2)/surface --frames 100 --vtk --quiet
+$(T2)/surface/lo/meta.json: $(OUT)/up3d-model/model.json | $(BIN)/pc-patch
+	$(BIN)/pc-patch surface -o $(T2)/surface --frames 100 \
+	  --spacing $$(python3 -c "import json; print(json.load(open('$<'))['radius'] / 3)") --vtk --quiet
 $(T2)/with/frames.pvd: $(OUT)/up3d-model/model.json $(T2)/surface/lo/meta.json | $(BIN)/pc-upsample
 	$(BIN)/pc-upsample run --model $(OUT)/up3d-model $(T2)/surface/lo -o $(@D) --vtk --quiet
 $(T2)/without/frames.pvd: $(FIG7)/no-temporal/model.json $(T2)/surface/lo/meta.json | $(BIN)/pc-upsample
 	$(BIN)/pc-upsample run --model $(FIG7)/no-temporal $(T2)/surface/lo -o $(@D) --vtk --quiet
-$(T2)/table.txt: $(T2)/with/frames.pvd $(T2)/without/frames.pvd | $(BIN)/eval-metrics
-	python3 scripts/table2.py $(BIN)/eval-metrics $(T2)/surface/truth low-res=$(T2)/surface/lo \
-	  without=$(T2)/without with=$(T2)/with --ratio without,with > $@
+$(T2)/with-switch/frames.pvd: $(OUT)/up3d-model/model.json $(T2)/surface/lo/meta.json | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample run --model $(OUT)/up3d-model $(T2)/surface/lo -o $(@D) --transitions switch --steady 0 --vtk --quiet
+$(T2)/without-switch/frames.pvd: $(FIG7)/no-temporal/model.json $(T2)/surface/lo/meta.json | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample run --model $(FIG7)/no-temporal $(T2)/surface/lo -o $(@D) --transitions switch --steady 0 --vtk --quiet
+T2_RUNS := $(T2)/with/frames.pvd $(T2)/without/frames.pvd $(T2)/with-switch/frames.pvd $(T2)/without-switch/frames.pvd
+$(T2)/table.txt: $(T2_RUNS) | $(BIN)/eval-metrics
+	{ echo "the networks alone, points switched between patches as in the paper (--transitions switch --steady 0):"; \
+	  python3 scripts/table2.py $(BIN)/eval-metrics $(T2)/surface/truth low-res=$(T2)/surface/lo \
+	    without=$(T2)/without-switch with=$(T2)/with-switch --ratio without,with; \
+	  echo "as pc-upsample runs by default (seamless transitions, steady outputs):"; \
+	  python3 scripts/table2.py $(BIN)/eval-metrics $(T2)/surface/truth \
+	    without=$(T2)/without with=$(T2)/with --ratio without,with; \
+	  echo "jitter against the surface's motion (eval-metrics jitter, output spacings per frame):"; \
+	  python3 scripts/jitter_table.py $(BIN)/eval-metrics $(T2)/surface/lo \
+	    "without, switched=$(T2)/without-switch" "with, switched=$(T2)/with-switch" \
+	    "without, seamless + steady=$(T2)/without" "with, seamless + steady=$(T2)/with"; } > $@
 table2: $(T2)/table.txt
 	@cat $<
 	@echo "paper B, Table 2 (w/o -> with): velocity error 0.043 -> 0.024 (1.8x), acceleration 0.078 -> 0.043 (1.8x),"
 	@echo "  density d1 variance 0.016 -> 0.00013 (120x), d2 variance 0.038 -> 0.00017 (220x)"
+	@echo "what it shows: the input is an exact sample pattern carried with the surface (no output can be steadier);"
+	@echo "  the temporal loss lowers every term; the steady outputs lower them again, for both models"
 
 .PRECIOUS: $(PB2)/hi.stamp $(PB2)/%/model.json $(PB3)/%.stamp $(PB3)/%-pairs.npz $(PB3)/%-pairs128.npz $(PB3)/%-test.npz $(PB3)/%-test128.npz
 

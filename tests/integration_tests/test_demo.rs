@@ -111,32 +111,32 @@ fn make_demo_prints_tables_is_incremental_and_paraview_opens_every_output() {
     let n = numbers(full);
     assert_eq!(n.len(), 7, "{full}");
     assert!(n.iter().all(|v| v.is_finite() && *v >= 0.0), "{full}");
-    // Table 2 terms and the clean-output checks: numbers, and no upsampled point outside the tank
-    for label in ["| low-res |", "| upsampled |"] {
-        let row = t
+    // the jitter table: numbers for every run, fewer jumps with the seamless, steady default than
+    // with the paper's switching; and the clean-output checks: no upsampled point outside the
+    // tank, none more clumped than the high-res simulation itself
+    let row = |label: &str| -> Vec<f64> {
+        let l = t
             .lines()
-            .find(|l| l.trim_start().starts_with(label))
-            .unwrap_or_else(|| panic!("no Table 2 row {label}:\n{t}"));
-        let n = numbers(row);
-        assert_eq!(n.len(), 6, "{row}");
-        assert!(n.iter().all(|v| v.is_finite() && *v >= 0.0), "{row}");
-        if label.contains("upsampled") {
-            assert_eq!(n[4], 0.0, "points outside the tank: {row}");
-            // no more clumped than the high-res simulation itself (issue 22.7)
-            let truth = t
-                .lines()
-                .find(|l| l.trim_start().starts_with("| truth (itself) |"))
-                .unwrap_or_else(|| panic!("no truth row:\n{t}"));
-            let tn = numbers(truth);
-            assert_eq!(tn.len(), 2, "{truth}");
-            assert!(
-                n[5] <= tn[1],
-                "clumped {} vs the truth's {}: {row}",
-                n[5],
-                tn[1]
-            );
-        }
+            .filter(|l| l.trim_start().starts_with(label))
+            .collect::<Vec<_>>();
+        assert_eq!(l.len(), 2, "a jitter row and a clean row for {label}:\n{t}");
+        let mut n = numbers(l[0]);
+        n.extend(numbers(l[1]));
+        n
+    };
+    let (switch, steady) = (row("full, patches switched"), row("full, seamless + steady"));
+    for n in [&switch, &steady] {
+        assert_eq!(n.len(), 8, "{n:?}");
+        assert!(n.iter().all(|v| v.is_finite() && *v >= 0.0), "{n:?}");
+        assert_eq!(n[6], 0.0, "points outside the tank: {n:?}");
     }
+    assert!(steady[1] <= switch[1] && steady[3] <= switch[3], "p95 and jumps: {steady:?} vs {switch:?}");
+    let truth = t
+        .lines()
+        .find(|l| l.trim_start().starts_with("the high-res simulation itself"))
+        .unwrap_or_else(|| panic!("no truth row:\n{t}"));
+    let tn = numbers(truth);
+    assert!(steady[7] <= tn[0], "clumped {} vs the truth's {}", steady[7], tn[0]);
 
     // nothing to do after a full run
     let q = make(&out, &["-q", "demo-data"]);
@@ -144,7 +144,7 @@ fn make_demo_prints_tables_is_incremental_and_paraview_opens_every_output() {
     let again = make(&out, &["-n", "demo-data"]);
     assert!(planned(&again).is_empty(), "{}", text(&again));
 
-    // touching the low-res run re-plans exactly its three consumers
+    // touching the low-res run re-plans exactly its five consumers
     let pvd = out.join("dam3d-low/frames.pvd");
     let f = std::fs::File::options().append(true).open(&pvd).unwrap();
     f.set_modified(std::time::SystemTime::now() + std::time::Duration::from_secs(5))
@@ -156,6 +156,8 @@ fn make_demo_prints_tables_is_incremental_and_paraview_opens_every_output() {
         p,
         [
             "pc-patch decompose".to_string(),
+            "pc-upsample run".to_string(),
+            "pc-upsample run".to_string(),
             "pc-upsample run".to_string(),
             format!("sdf-from-particles {}", out.join("dam3d-low").display()),
         ],
