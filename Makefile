@@ -292,20 +292,25 @@ $(FIG7)/table.txt: $(OUT)/up3d-model/model.json $(FIG7)/no-temporal/model.json $
 	    $(BIN)/pc-upsample latent --model $${m#*:} $(FIG7)/lo --frames 0:50 --sequences 100 $$flag -o $(FIG7)/latent-$${m%%:*}-$$order.npy --quiet; \
 	  done; \
 	done
-	@{ echo "| latent temporal frequency ∫ x·f(x) dx | frames in order | frames shuffled |"; \
-	  echo "|---|---|---|"; \
+	@{ echo "| latent temporal frequency ∫ x·f(x) dx (appendix C read literally; 5-95% bootstrap over the 100 sequences) | frames in order | frames shuffled | per-dimension mean frequency, in order |"; \
+	  echo "|---|---|---|---|"; \
 	  for v in with without; do \
-	    a=$$($(BIN)/eval-metrics latent $(FIG7)/latent-$$v-ordered.npy --json | python3 -c "import json,sys; print('%.2f' % json.load(sys.stdin)['latent_frequency'])"); \
-	    b=$$($(BIN)/eval-metrics latent $(FIG7)/latent-$$v-shuffled.npy --json | python3 -c "import json,sys; print('%.2f' % json.load(sys.stdin)['latent_frequency'])"); \
-	    echo "| ours, $$v temporal loss | $$a | $$b |"; \
+	    fmt="import json,sys; r = json.load(sys.stdin); print('%.1f [%.1f, %.1f]' % (r['latent_frequency'], *r['interval']))"; \
+	    a=$$($(BIN)/eval-metrics latent $(FIG7)/latent-$$v-ordered.npy --json | python3 -c "$$fmt"); \
+	    b=$$($(BIN)/eval-metrics latent $(FIG7)/latent-$$v-shuffled.npy --json | python3 -c "$$fmt"); \
+	    c=$$($(BIN)/eval-metrics latent $(FIG7)/latent-$$v-ordered.npy --json | python3 -c "import json,sys; print('%.2f' % json.load(sys.stdin)['mean_frequency_per_dimension'])"); \
+	    echo "| ours, $$v temporal loss | $$a | $$b | $$c |"; \
 	  done; \
-	  echo "| paper, with temporal loss | 16.98 | 28.44 |"; \
-	  echo "| paper, without temporal loss | 36.56 | 35.24 |"; } > $@
+	  echo "| paper, with temporal loss | 16.98 | 28.44 | - |"; \
+	  echo "| paper, without temporal loss | 36.56 | 35.24 | - |"; } > $@
 	$(BIN)/eval-metrics latent $(FIG7)/latent-with-ordered.npy $(FIG7)/latent-without-ordered.npy \
 	  $(FIG7)/latent-with-shuffled.npy $(FIG7)/latent-without-shuffled.npy --plot $(FIG7)/fig7.png > /dev/null
 fig7: $(FIG7)/table.txt
 	@cat $<
 	@echo "make fig7: the four spectra f(x) (paper B, fig. 7b) in $(FIG7)/fig7.png"
+	@echo "what it shows: read as appendix C says, the code of the model with temporal loss changes more slowly"
+	@echo "  over the sequences' average than without; per sequence (the per-dimension mean frequency) the two differ"
+	@echo "  little: the average over 100 patches cancels what varies between them (docs/pc-upsample.md, fig. 7)"
 # paper B, Table 2: the demo's 3D model (temporal losses, γ = μ = 5) and fig. 7's model without
 # them (γ = μ = 0), both trained on the dam break's liquid only, applied to a procedural moving
 # surface (pc-patch surface: three deforming, spinning blobs, 100 frames at 50 fps) sampled at

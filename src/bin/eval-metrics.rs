@@ -112,11 +112,17 @@ enum Cmd {
         seq: PathBuf,
     },
     /// Latent-space temporal frequency ∫ x·f(x) dx of latent dumps [S, T, D] (.npy), one row
-    /// each; --plot draws their spectra f(x) on one pair of axes (paper B, fig. 7b).
+    /// each with a 5–95% bootstrap interval over sequences; --plot draws their spectra f(x) on
+    /// one pair of axes (paper B, fig. 7b).
     Latent {
         /// Latent dumps [S, T, D] (.npy), e.g. `pc-upsample latent` output.
         #[arg(required = true)]
         dumps: Vec<PathBuf>,
+        /// How appendix C is read: paper (the components averaged over the sequences into one
+        /// series, normalised by its maximum, the unnormalised ∫x·f(x)) or per-dimension (a
+        /// mean frequency of the per-dimension spectra).
+        #[arg(long, value_enum, default_value = "paper")]
+        reading: report::LatentReading,
     },
 }
 
@@ -204,7 +210,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         Cmd::Temporal { generated, truth } | Cmd::Surface { generated, truth } => {
             vec![generated, truth]
         }
-        Cmd::Latent { dumps } => dumps.iter().map(|p| p.as_path()).collect(),
+        Cmd::Latent { dumps, .. } => dumps.iter().map(|p| p.as_path()).collect(),
         Cmd::Jitter { upsampled, input } => vec![upsampled, input],
     };
     let outs: Vec<(&str, &std::path::Path)> = [("--csv", &args.csv), ("--plot", &args.plot)]
@@ -283,10 +289,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         Cmd::Temporal { generated, truth } => emit(&[report::table1(generated, truth)?], &o),
         Cmd::Surface { generated, truth } => emit(&[report::surface(generated, truth)?], &o),
-        Cmd::Latent { dumps } => {
+        Cmd::Latent { dumps, reading } => {
             let rows = dumps
                 .iter()
-                .map(|d| report::latent(d))
+                .map(|d| report::latent(d, *reading))
                 .collect::<Result<Vec<_>, _>>()?;
             if let Some(path) = &args.plot {
                 let img = liquid::metrics::plot::overlay(

@@ -478,13 +478,33 @@ fn table1_dim<const D: usize>(g: &Patches, t: &Patches) -> Table1 {
 #[derive(Debug, Clone, Serialize)]
 pub struct LatentRow {
     pub dump: String,
+    /// The reading asked for (`paper` by default): appendix C read literally.
+    pub reading: String,
     pub latent_frequency: f64,
+    /// Its 5–95% bootstrap interval over sequences (200 resamplings).
+    pub interval: [f64; 2],
+    /// Both readings: the paper's (one averaged series, unnormalised ∫x·f(x)) and the mean
+    /// frequency of the per-dimension spectra.
+    pub paper_frequency: f64,
+    pub mean_frequency_per_dimension: f64,
     #[serde(skip)]
     pub spectrum: Vec<f64>,
 }
 
-/// Latent temporal frequency of a dump `[S, T, D]` (float NPY).
-pub fn latent(path: &Path) -> Result<LatentRow, ReportError> {
+/// How `eval-metrics latent` reads appendix C.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LatentReading {
+    /// The components averaged over the sequences into one series, mean subtracted,
+    /// normalised by its maximum, the unnormalised ∫x·f(x) (the paper's numbers' scale).
+    Paper,
+    /// Per latent dimension a normalised curve, spectra summed and normalised: a mean
+    /// frequency in cycles per sequence.
+    PerDimension,
+}
+
+/// Latent temporal frequency of a dump `[S, T, D]` (float NPY), in `reading`, with a bootstrap
+/// interval over sequences.
+pub fn latent(path: &Path, reading: LatentReading) -> Result<LatentRow, ReportError> {
     let a = io::npy::read_npy(path)?;
     io::npy::check_finite(path, "", &a)?;
     let shape = a.shape().to_vec();
@@ -502,11 +522,28 @@ pub fn latent(path: &Path) -> Result<LatentRow, ReportError> {
                 .collect()
         })
         .collect();
-    let spectrum = super::temporal::latent_spectrum(&seqs)
-        .ok_or_else(|| ReportError::Mismatch(format!("{}: empty latent dump", path.display())))?;
+    use super::temporal::{bootstrap_sequences, latent_frequency_paper, latent_spectrum};
+    let empty = || ReportError::Mismatch(format!("{}: empty or constant latent dump", path.display()));
+    let per_dim = latent_spectrum(&seqs).ok_or_else(empty)?;
+    let mean_freq = |f: &[f64]| f.iter().enumerate().map(|(x, f)| x as f64 * f).sum::<f64>();
+    let (paper, paper_f) = latent_frequency_paper(&seqs).ok_or_else(empty)?;
+    let per_dim_freq = mean_freq(&per_dim);
+    let (value, spectrum, name) = match reading {
+        LatentReading::Paper => (paper, paper_f, "paper"),
+        LatentReading::PerDimension => (per_dim_freq, per_dim, "per-dimension"),
+    };
+    let interval = bootstrap_sequences(&seqs, 200, 0x7A11, |l| match reading {
+        LatentReading::Paper => latent_frequency_paper(l).map(|r| r.0),
+        LatentReading::PerDimension => latent_spectrum(l).map(|f| mean_freq(&f)),
+    })
+    .unwrap_or((value, value));
     Ok(LatentRow {
         dump: path.display().to_string(),
-        latent_frequency: spectrum.iter().enumerate().map(|(x, f)| x as f64 * f).sum(),
+        reading: name.into(),
+        latent_frequency: value,
+        interval: [interval.0, interval.1],
+        paper_frequency: paper,
+        mean_frequency_per_dimension: per_dim_freq,
         spectrum,
     })
 }

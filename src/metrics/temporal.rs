@@ -82,9 +82,119 @@ pub fn latent_spectrum(latent: &[Vec<Vec<f32>>]) -> Option<Vec<f64>> {
     Some(spectrum)
 }
 
+/// Paper B's latent-space temporal frequency read literally from appendix C: the latent
+/// components averaged over the sequences *and* the dimensions into one series z(t), its mean
+/// subtracted, divided by its largest magnitude; f(x) the Fourier magnitudes at the T/2 + 1
+/// non-negative frequencies x (cycles per sequence), not normalised; the result Σ x·f(x). (Not
+/// a mean frequency: it grows with the spectrum's total magnitude too, which is how the
+/// paper's 36.56 can exceed T/2 = 25.) Returns (the frequency, f); `None` for an empty dump or
+/// a constant series.
+pub fn latent_frequency_paper(latent: &[Vec<Vec<f32>>]) -> Option<(f64, Vec<f64>)> {
+    let s = latent.len();
+    let t = latent.first()?.len();
+    let d = latent.first()?.first()?.len();
+    if t < 2 || d == 0 || s == 0 {
+        return None;
+    }
+    let z: Vec<f64> = (0..t)
+        .map(|i| {
+            latent
+                .iter()
+                .map(|q| q[i].iter().map(|&v| v as f64).sum::<f64>())
+                .sum::<f64>()
+                / (s * d) as f64
+        })
+        .collect();
+    let mu = z.iter().sum::<f64>() / t as f64;
+    let centred: Vec<f64> = z.iter().map(|x| x - mu).collect();
+    let peak = centred.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    if peak == 0.0 {
+        return None;
+    }
+    let f: Vec<f64> = (0..t / 2 + 1)
+        .map(|x| {
+            let (mut re, mut im) = (0.0, 0.0);
+            for (i, v) in centred.iter().enumerate() {
+                let ang = -2.0 * std::f64::consts::PI * (x * i) as f64 / t as f64;
+                re += v / peak * ang.cos();
+                im += v / peak * ang.sin();
+            }
+            (re * re + im * im).sqrt()
+        })
+        .collect();
+    Some((f.iter().enumerate().map(|(x, f)| x as f64 * f).sum(), f))
+}
+
+/// A bootstrap interval of `stat` over sequences: `rounds` resamplings of the S sequences with
+/// replacement (seeded), the 5th and 95th percentile of the statistic.
+pub fn bootstrap_sequences(
+    latent: &[Vec<Vec<f32>>],
+    rounds: usize,
+    seed: u64,
+    stat: impl Fn(&[Vec<Vec<f32>>]) -> Option<f64>,
+) -> Option<(f64, f64)> {
+    let s = latent.len();
+    if s == 0 || rounds == 0 {
+        return None;
+    }
+    let mut state = seed | 1;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    };
+    let mut v: Vec<f64> = (0..rounds)
+        .filter_map(|_| {
+            let pick: Vec<Vec<Vec<f32>>> = (0..s)
+                .map(|_| latent[(next() % s as u64) as usize].clone())
+                .collect();
+            stat(&pick)
+        })
+        .collect();
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    Some((q(0.05), q(0.95)))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_papers_reading_is_the_unnormalised_first_moment_of_one_averaged_series() {
+        // two sequences, two dimensions: the dimensions' sinusoids average into one of 3
+        // cycles with amplitude 1 after normalising; its DFT magnitude at x = 3 is T/2
+        let t = 64;
+        let seq = |phase: f32| -> Vec<Vec<f32>> {
+            (0..t)
+                .map(|i| {
+                    let a = 2.0 * std::f32::consts::PI * 3.0 * i as f32 / t as f32;
+                    vec![(a).sin() + 7.0, (a).sin() - 1.0 + phase * 0.0]
+                })
+                .collect()
+        };
+        let (freq, f) = latent_frequency_paper(&[seq(0.0), seq(1.0)]).unwrap();
+        assert_eq!(f.len(), t / 2 + 1);
+        assert!((f[3] - t as f64 / 2.0).abs() < 1e-3, "{}", f[3]);
+        assert!((freq - 3.0 * t as f64 / 2.0).abs() < 1e-2, "{freq}");
+        // not a mean frequency: twice the cycles doubles it, and a noisier spectrum raises it
+        let fast: Vec<Vec<f32>> = (0..t)
+            .map(|i| vec![(2.0 * std::f32::consts::PI * 6.0 * i as f32 / t as f32).sin()])
+            .collect();
+        let (f6, _) = latent_frequency_paper(&[fast.clone()]).unwrap();
+        assert!((f6 - 6.0 * t as f64 / 2.0).abs() < 1e-2, "{f6}");
+        // a constant code has no frequency; the bootstrap of identical sequences is a point
+        assert!(latent_frequency_paper(&[vec![vec![1.0]; 8]]).is_none());
+        let (lo, hi) = bootstrap_sequences(&[fast.clone(), fast], 50, 3, |l| {
+            latent_frequency_paper(l).map(|r| r.0)
+        })
+        .unwrap();
+        assert!((lo - f6).abs() < 1e-9 && (hi - f6).abs() < 1e-9);
+    }
 
     fn moving(n: usize, t: usize, vel: [f32; 2]) -> Vec<Vec<[f32; 2]>> {
         (0..t)
