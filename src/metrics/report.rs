@@ -523,7 +523,8 @@ pub fn latent(path: &Path, reading: LatentReading) -> Result<LatentRow, ReportEr
         })
         .collect();
     use super::temporal::{bootstrap_sequences, latent_frequency_paper, latent_spectrum};
-    let empty = || ReportError::Mismatch(format!("{}: empty or constant latent dump", path.display()));
+    let empty =
+        || ReportError::Mismatch(format!("{}: empty or constant latent dump", path.display()));
     let per_dim = latent_spectrum(&seqs).ok_or_else(empty)?;
     let mean_freq = |f: &[f64]| f.iter().enumerate().map(|(x, f)| x as f64 * f).sum::<f64>();
     let (paper, paper_f) = latent_frequency_paper(&seqs).ok_or_else(empty)?;

@@ -185,7 +185,7 @@ mod tests {
         let fast: Vec<Vec<f32>> = (0..t)
             .map(|i| vec![(2.0 * std::f32::consts::PI * 6.0 * i as f32 / t as f32).sin()])
             .collect();
-        let (f6, _) = latent_frequency_paper(&[fast.clone()]).unwrap();
+        let (f6, _) = latent_frequency_paper(std::slice::from_ref(&fast)).unwrap();
         assert!((f6 - 6.0 * t as f64 / 2.0).abs() < 1e-2, "{f6}");
         // a constant code has no frequency; the bootstrap of identical sequences is a point
         assert!(latent_frequency_paper(&[vec![vec![1.0]; 8]]).is_none());

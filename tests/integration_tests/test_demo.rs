@@ -124,19 +124,30 @@ fn make_demo_prints_tables_is_incremental_and_paraview_opens_every_output() {
         n.extend(numbers(l[1]));
         n
     };
-    let (switch, steady) = (row("full, patches switched"), row("full, seamless + steady"));
+    let (switch, steady) = (
+        row("full, patches switched"),
+        row("full, seamless + steady"),
+    );
     for n in [&switch, &steady] {
         assert_eq!(n.len(), 8, "{n:?}");
         assert!(n.iter().all(|v| v.is_finite() && *v >= 0.0), "{n:?}");
         assert_eq!(n[6], 0.0, "points outside the tank: {n:?}");
     }
-    assert!(steady[1] <= switch[1] && steady[3] <= switch[3], "p95 and jumps: {steady:?} vs {switch:?}");
+    assert!(
+        steady[1] <= switch[1] && steady[3] <= switch[3],
+        "p95 and jumps: {steady:?} vs {switch:?}"
+    );
     let truth = t
         .lines()
         .find(|l| l.trim_start().starts_with("the high-res simulation itself"))
         .unwrap_or_else(|| panic!("no truth row:\n{t}"));
     let tn = numbers(truth);
-    assert!(steady[7] <= tn[0], "clumped {} vs the truth's {}", steady[7], tn[0]);
+    assert!(
+        steady[7] <= tn[0],
+        "clumped {} vs the truth's {}",
+        steady[7],
+        tn[0]
+    );
 
     // nothing to do after a full run
     let q = make(&out, &["-q", "demo-data"]);
