@@ -35,7 +35,8 @@ const EXAMPLES: &str = "Examples:
   sph-sim sweep sweep.json --index 17 -o runs/sweep
   sph-sim scenes
   # another solver's particle files (SPlisHSPlasH, DualSPHysics, ParaView) as a sequence
-  sph-sim import vtk/ParticleData_Fluid_*.vtk --fps 25 --spacing 0.02 -o runs/imported";
+  sph-sim import vtk/ParticleData_Fluid_*.vtk --fps 25 --spacing 0.02 -o runs/imported
+  sph-sim import paraview/series.pvd --spacing 0.02 -o runs/from-paraview";
 
 #[derive(Debug, Subcommand)]
 enum Cmd {
@@ -55,15 +56,18 @@ enum Cmd {
     /// List the built-in scenes and their parameters.
     Scenes,
     /// Convert another solver's particle files (one per frame: .vtk legacy, .vtp, .vtu, or
-    /// .npz/.npy/.ply) into a sequence directory; frames in the order of the number in their
-    /// names; velocity, density, pressure and id taken from arrays of the usual names.
+    /// .npz/.npy/.ply; or one .pvd series of them) into a sequence directory; frames in the
+    /// order of the number in their names (a .pvd: of its timesteps); velocity, density,
+    /// pressure and id taken from arrays of the usual names. XML files as ParaView writes them
+    /// by default (zlib or LZ4 compressed, appended raw or base64 data) are read.
     Import {
-        /// The frame files (a shell glob is fine: they are put in numeric order).
+        /// The frame files (a shell glob is fine: they are put in numeric order), or one .pvd.
         #[arg(required = true)]
         files: Vec<PathBuf>,
-        /// Frames per second of the series (1 / time between frames).
+        /// Frames per second of the series (1 / time between frames); a .pvd with evenly
+        /// spaced timesteps gives it.
         #[arg(long)]
-        fps: f64,
+        fps: Option<f64>,
         /// The particle spacing (rest distance) of the simulation, in its length unit.
         #[arg(long)]
         spacing: f64,
@@ -292,7 +296,18 @@ fn run(args: Args) -> anyhow::Result<()> {
         }) => {
             let inputs: Vec<&std::path::Path> = files.iter().map(|f| f.as_path()).collect();
             cli::check_outputs(&inputs, &[("-o", &output)])?;
-            if !(fps > 0.0 && fps.is_finite() && spacing > 0.0 && spacing.is_finite()) {
+            let is_pvd = files
+                .iter()
+                .any(|f| f.extension().is_some_and(|e| e.eq_ignore_ascii_case("pvd")));
+            if fps.is_none() && !is_pvd {
+                return Err(cli::usage(
+                    "--fps is needed (only a .pvd series says when its frames are)",
+                ));
+            }
+            if !(fps.is_none_or(|f| f > 0.0 && f.is_finite())
+                && spacing > 0.0
+                && spacing.is_finite())
+            {
                 return Err(cli::usage("--fps and --spacing must be positive"));
             }
             if dim != 2 && dim != 3 {
@@ -304,7 +319,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                     &files,
                     &output,
                     dim,
-                    1.0 / fps,
+                    fps.map(|f| 1.0 / f),
                     spacing,
                     vtk,
                     |k| bar.set_position(k as u64),
@@ -312,9 +327,10 @@ fn run(args: Args) -> anyhow::Result<()> {
             })?;
             bar.finish_and_clear();
             log::info!(
-                "{} frames ({} particles in the first) -> {}",
+                "{} frames ({} particles in the first, {:.6} s apart) -> {}",
                 s.frames,
                 s.particles_first,
+                s.dt,
                 output.display()
             );
             Ok(())

@@ -1,6 +1,7 @@
 //! Particle series written by other solvers, converted into sequences: one VTK particle file per
 //! frame (`.vtk` legacy, `.vtp`, `.vtu`: SPlisHSPlasH's and DualSPHysics' exports, ParaView's
-//! writers) or particle frames we read anyway (`.npz`, `.npy`, `.ply`).
+//! writers) or particle frames we read anyway (`.npz`, `.npy`, `.ply`); or a `.pvd` series of
+//! such files, whose timesteps give the frame order and, where evenly spaced, the frame rate.
 
 use super::outputs::StagedDir;
 use super::sequence::{Meta, SequenceWriter};
@@ -11,6 +12,7 @@ use std::path::{Path, PathBuf};
 /// What `import` did.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct ImportSummary {
+    pub dt: f64,
     pub frames: usize,
     pub particles_first: usize,
     pub domain_min: Vec<f64>,
@@ -50,6 +52,85 @@ pub fn frame_files(files: &[PathBuf]) -> Result<Vec<PathBuf>> {
         }
     }
     Ok(ordered)
+}
+
+/// The frame files of the input and the time between frames: a `.pvd` (given alone) gives its
+/// data sets in timestep order and, when `dt` is `None`, the timesteps' even spacing; other
+/// files go through [`frame_files`] and need `dt`.
+pub fn series_files(files: &[PathBuf], dt: Option<f64>) -> Result<(Vec<PathBuf>, f64)> {
+    let pvd: Vec<&PathBuf> = files
+        .iter()
+        .filter(|f| super::extension(f) == "pvd")
+        .collect();
+    let Some(&series) = pvd.first() else {
+        let dt = dt.ok_or_else(|| {
+            IoError::format(
+                &files[0],
+                "no frame rate: only a .pvd series says when its frames are (give --fps)",
+            )
+        })?;
+        return Ok((frame_files(files)?, dt));
+    };
+    if files.len() > 1 {
+        return Err(IoError::format(
+            series,
+            "a .pvd series is imported alone (it lists its frame files itself)",
+        ));
+    }
+    let mut entries = super::vtk::read_pvd(series)?;
+    if entries.is_empty() {
+        return Err(IoError::format(series, "the series lists no data set"));
+    }
+    entries.sort_by(|a, b| a.0.total_cmp(&b.0));
+    if let Some(w) = entries.windows(2).find(|w| w[0].0 == w[1].0) {
+        return Err(IoError::format(
+            series,
+            format!(
+                "timestep {} appears twice ({} and {}): series of several parts per step are not                  supported",
+                w[0].0,
+                w[0].1.display(),
+                w[1].1.display()
+            ),
+        ));
+    }
+    let steps: Vec<f64> = entries.windows(2).map(|w| w[1].0 - w[0].0).collect();
+    let even = steps.first().copied().filter(|&d0| {
+        d0 > 0.0 && d0.is_finite() && steps.iter().all(|d| (d - d0).abs() <= 1e-3 * d0)
+    });
+    let mean = steps.iter().sum::<f64>() / steps.len().max(1) as f64;
+    let dt =
+        match (dt, even) {
+            (Some(dt), Some(e)) => {
+                if (dt - mean).abs() > 1e-3 * dt {
+                    log::warn!(
+                        "{}: its timesteps are {e} apart, --fps says {dt}: --fps is used",
+                        series.display()
+                    );
+                }
+                dt
+            }
+            (Some(dt), None) => dt,
+            (None, Some(_)) => mean,
+            (None, None) if entries.len() == 1 => {
+                return Err(IoError::format(
+                    series,
+                    "one data set, so no time between frames: give --fps",
+                ))
+            }
+            (None, None) => return Err(IoError::format(
+                series,
+                "its timesteps are not evenly spaced: give --fps (the frames are then taken as \
+                 evenly spaced, in timestep order)",
+            )),
+        };
+    let files: Vec<PathBuf> = entries.into_iter().map(|(_, f)| f).collect();
+    if let Some(m) = files.iter().find(|f| !f.is_file()) {
+        return Err(IoError::format(
+            series,
+            format!("lists {}, which does not exist", m.display()),
+        ));
+    }
+    Ok((files, dt))
 }
 
 /// The last run of digits in a file's name.
@@ -105,14 +186,15 @@ fn read_one(path: &Path, dim: usize) -> Result<(Cloud, bool)> {
     Ok((cloud, has_vel))
 }
 
-/// Converts `files` (one frame each, put in [`frame_order`]) into the sequence `out`: frames
-/// `dt` seconds apart, particle spacing `spacing`; the domain is the particles' bounds over all
-/// frames padded by two spacings. Written beside `out` and moved in on success.
+/// Converts `files` (one frame each, put in [`frame_order`], or one `.pvd`: [`series_files`])
+/// into the sequence `out`: frames `dt` seconds apart (`None`: the `.pvd`'s timesteps), particle
+/// spacing `spacing`; the domain is the particles' bounds over all frames padded by two
+/// spacings. Written beside `out` and moved in on success.
 pub fn import_series(
     files: &[PathBuf],
     out: &Path,
     dim: usize,
-    dt: f64,
+    dt: Option<f64>,
     spacing: f64,
     vtk: bool,
     mut progress: impl FnMut(usize),
@@ -120,7 +202,7 @@ pub fn import_series(
     if files.is_empty() {
         return Err(IoError::format(out, "no input files to import"));
     }
-    let files = frame_files(files)?;
+    let (files, dt) = series_files(files, dt)?;
     // first pass: bounds (frames are read twice rather than held in memory)
     let (mut lo, mut hi) = (vec![f64::INFINITY; dim], vec![f64::NEG_INFINITY; dim]);
     let mut first = 0;
@@ -171,6 +253,7 @@ pub fn import_series(
     drop(w);
     staged.commit(super::sequence::is_sequence_file)?;
     Ok(ImportSummary {
+        dt,
         frames: files.len(),
         particles_first: first,
         domain_min,

@@ -24,6 +24,7 @@ pub mod patches;
 pub mod ply;
 pub mod sequence;
 pub mod vtk;
+pub mod vtkxml;
 
 use std::fs::File;
 use std::io::{BufWriter, Seek, SeekFrom, Write};

@@ -32,12 +32,15 @@ pub enum ArrayData {
 }
 
 impl ArrayData {
-    fn len(&self) -> usize {
+    pub fn len(&self) -> usize {
         match self {
             ArrayData::F32(v) => v.len(),
             ArrayData::F64(v) => v.len(),
             ArrayData::I64(v) => v.len(),
         }
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
     }
     /// The values as f64 (for checks and tests).
     pub fn to_f64(&self) -> Vec<f64> {
@@ -330,26 +333,45 @@ fn buffer_data(path: &Path, name: &str, b: IOBuffer) -> Result<ArrayData> {
     })
 }
 
-fn import(path: &Path) -> Result<Vtk> {
-    // vtkio's reader can panic on some inputs (inline LZ4): turn that into an error.
-    let owned = path.to_path_buf();
-    let hint = if matches!(super::extension(path).as_str(), "vtp" | "vtu") {
-        "; XML files with zlib-compressed or raw appended data (ParaView's default) are not \
-         supported: save with Compressor None and Data Mode Binary or Ascii, or as legacy .vtk"
-    } else {
-        ""
-    };
-    match super::catch_quietly(move || Vtk::import(&owned)) {
+/// Reads a legacy `.vtk` with vtkio, without the METADATA blocks of VTK 5.1 files (ParaView's
+/// `SaveData(..., FileType=...)`), which vtkio does not know; XML files go to [`super::vtkxml`].
+fn import_legacy(path: &Path) -> Result<Vtk> {
+    let bytes = std::fs::read(path).map_err(|e| IoError::os(path, e))?;
+    let bytes = strip_metadata(bytes);
+    // vtkio's reader can panic on some inputs: turn that into an error
+    match super::catch_quietly(move || Vtk::parse_legacy_be(&bytes[..])) {
         Ok(Ok(v)) => Ok(v),
         Ok(Err(e)) => Err(IoError::format(
             path,
-            format!("cannot read VTK file ({e}){hint}"),
+            format!("cannot read legacy VTK file ({e})"),
         )),
         Err(_) => Err(IoError::format(
             path,
-            format!("cannot read VTK file (the reader failed on its content){hint}"),
+            "cannot read legacy VTK file (the reader failed on its content)",
         )),
     }
+}
+
+/// Removes each `METADATA` block (a line `METADATA`, up to and including the next empty line)
+/// from a legacy VTK file: it only names the arrays' component names and information keys.
+fn strip_metadata(mut bytes: Vec<u8>) -> Vec<u8> {
+    const TAG: &[u8] = b"\nMETADATA";
+    let mut from = 0;
+    while let Some(k) = bytes[from..].windows(TAG.len()).position(|w| w == TAG) {
+        let at = from + k + 1;
+        let after = &bytes[at + TAG.len() - 1..];
+        if !matches!(after.first(), Some(b'\n') | Some(b'\r')) {
+            from = at;
+            continue;
+        }
+        let end = after
+            .windows(2)
+            .position(|w| w == b"\n\n")
+            .map_or(bytes.len(), |e| at + TAG.len() - 1 + e + 2);
+        bytes.drain(at..end);
+        from = at;
+    }
+    bytes
 }
 
 fn attributes(path: &Path, attrs: Vec<Attribute>) -> Result<Vec<PointArray>> {
@@ -389,7 +411,25 @@ fn attributes(path: &Path, attrs: Vec<Attribute>) -> Result<Vec<PointArray>> {
 /// Reads a point cloud with its point data from a `.vtp`, or from a legacy `.vtk` / XML `.vtu`
 /// (PolyData or UnstructuredGrid, as SPlisHSPlasH's and DualSPHysics' particle exports are).
 pub fn read_vtp(path: &Path) -> Result<VtpContent> {
-    let vtk = import(path)?;
+    if super::extension(path) != "vtk" {
+        let c = super::vtkxml::read(path)?;
+        if c.kind == "ImageData" {
+            return Err(IoError::format(
+                path,
+                "an ImageData file (a grid), not particles: expected PolyData or UnstructuredGrid",
+            ));
+        }
+        return Ok(VtpContent {
+            points: c
+                .points
+                .chunks_exact(3)
+                .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+                .collect(),
+            verts: c.cells,
+            arrays: c.arrays,
+        });
+    }
+    let vtk = import_legacy(path)?;
     let single = |n: usize| {
         IoError::format(
             path,
@@ -555,34 +595,16 @@ pub struct VtiContent {
 
 /// Reads a single-piece `.vti`.
 pub fn read_vti(path: &Path) -> Result<VtiContent> {
-    let vtk = import(path)?;
-    match vtk.data {
-        DataSet::ImageData {
-            extent,
-            origin,
-            spacing,
-            mut pieces,
-            ..
-        } if pieces.len() == 1 => {
-            let piece = match pieces.remove(0) {
-                Piece::Inline(p) => *p,
-                _ => {
-                    return Err(IoError::format(
-                        path,
-                        "only inline VTI pieces are supported",
-                    ))
-                }
-            };
-            let d = extent.into_dims();
-            Ok(VtiContent {
-                dims: [d[0] as usize, d[1] as usize, d[2] as usize],
-                origin,
-                spacing,
-                arrays: attributes(path, piece.data.point)?,
-            })
-        }
-        _ => Err(IoError::format(path, "not a single-piece ImageData file")),
-    }
+    let c = super::vtkxml::read(path)?;
+    let Some(im) = c.image.as_ref() else {
+        return Err(IoError::format(path, "not an ImageData file (a grid)"));
+    };
+    Ok(VtiContent {
+        dims: im.dims(),
+        origin: im.origin.map(|v| v as f32),
+        spacing: im.spacing.map(|v| v as f32),
+        arrays: c.arrays,
+    })
 }
 
 /// Writes a mesh as `.vtp`: triangles as `polys` (cell size 3) or segments as `lines` (2).

@@ -162,8 +162,15 @@ fn table1_on_patch_batches_and_latent_frequency() {
     .unwrap();
     let out = run_tool("eval-metrics", &d, &["latent", "lat.npy", "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    // appendix C's reading: the series normalised by its largest magnitude, Σ x·f(x) over the
+    // unnormalised Fourier magnitudes: a unit sine of 5 cycles in T = 32 frames has magnitude
+    // T/2 = 16 at x = 5, so 5 · 16 = 80; per dimension the mean frequency is 5
     assert!(
-        (v["latent_frequency"].as_f64().unwrap() - 5.0).abs() < 1e-3,
+        (v["latent_frequency"].as_f64().unwrap() - 80.0).abs() < 1e-2,
+        "{v}"
+    );
+    assert!(
+        (v["mean_frequency_per_dimension"].as_f64().unwrap() - 5.0).abs() < 1e-3,
         "{v}"
     );
     // two dumps: one row each, and fig. 7b's spectra drawn into one plot
@@ -184,7 +191,7 @@ fn table1_on_patch_batches_and_latent_frequency() {
     );
     let v = super::ok_json(&out);
     let f: Vec<f64> = (0..2)
-        .map(|k| v[k]["latent_frequency"].as_f64().unwrap())
+        .map(|k| v[k]["mean_frequency_per_dimension"].as_f64().unwrap())
         .collect();
     assert!(
         (f[0] - 5.0).abs() < 1e-3 && (f[1] - 2.0).abs() < 1e-3,

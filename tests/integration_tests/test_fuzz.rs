@@ -238,6 +238,10 @@ const TARGETS: &[(&str, Reader)] = &[
     ("aligned/ustar_1.npz", read_aligned),
     ("Fluid_1.vtk", read_foreign_particles),
     ("Fluid_2.vtp", read_foreign_particles),
+    // ParaView's writers: appended raw zlib, inline LZ4, appended base64 (5 points each)
+    ("Fluid_3.vtp", read_foreign_particles),
+    ("Fluid_4.vtp", read_foreign_particles),
+    ("Fluid_5.vtp", read_foreign_particles),
     ("request.http", read_request),
 ];
 

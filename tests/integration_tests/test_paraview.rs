@@ -2,7 +2,7 @@
 //! and .pvd series (particles and a 4D grid) and checks point counts, array names and
 //! timesteps. Runs when `pvpython` is present; LIQUID_REQUIRE_PARAVIEW=1 (set by .ci/run)
 //! makes its absence a failure.
-use super::{paraview, workdir};
+use super::{paraview, run_tool, workdir};
 use liquid::io::grid::write_grid_vtk;
 use liquid::io::sequence::{Meta, SequenceWriter};
 use liquid::{AnyGrid, Grid, Particles};
@@ -64,4 +64,129 @@ fn paraview_opens_our_vtk_files() {
     );
     assert!(out.status.success(), "ParaView check failed:\n{text}");
     assert_eq!(text.matches("FILE ").count(), 5, "{text}");
+}
+
+/// What ParaView's and VTK's own writers make, in every setting (scripts/pv_writer_variants.py:
+/// ascii, binary and appended raw / base64 data; no, zlib and LZ4 compression; UInt32 and
+/// UInt64 headers; .vtu; SaveData's defaults; legacy 5.1 with METADATA; a .pvd series; .vti),
+/// imported by `sph-sim import` and read back value by value.
+#[test]
+fn paraviews_own_writers_import_in_every_setting() {
+    if !paraview() {
+        return;
+    }
+    let d = workdir("paraview-writers");
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/pv_writer_variants.py");
+    let out = Command::new("pvpython")
+        .arg(script)
+        .arg(d.join("pv"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut files: Vec<String> = std::fs::read_dir(d.join("pv"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|f| {
+            f.ends_with(".vtp") && !f.starts_with("step_")
+                || f.ends_with(".vtu")
+                || f.ends_with(".vtk")
+        })
+        .collect();
+    files.sort();
+    assert_eq!(files.len(), 24 + 1 + 2 + 2, "{files:?}");
+    let check = |frame: &std::path::Path, shift: f32| {
+        let liquid::particles::Cloud::D3(p) = liquid::io::frame::read_frame(frame).unwrap() else {
+            panic!("not 3D")
+        };
+        assert_eq!(p.len(), 50);
+        for k in 0..50 {
+            let kf = k as f32;
+            let x = [
+                0.01 * kf + shift,
+                0.02 * (k % 7) as f32,
+                0.5 + 0.001 * kf * kf,
+            ];
+            for a in 0..3 {
+                assert!((p.pos[k][a] - x[a]).abs() < 1e-6, "{frame:?} point {k}");
+            }
+            assert_eq!(p.vel[k], [kf, -kf, 0.5 * kf], "{frame:?}");
+            assert_eq!(p.rho.as_ref().unwrap()[k], 1000.0 + kf, "{frame:?}");
+            assert_eq!(p.id.as_ref().unwrap()[k], 3 * k as i64 + 1, "{frame:?}");
+        }
+    };
+    for f in &files {
+        let seq = format!("seq-{f}");
+        let input = format!("pv/{f}");
+        let out = run_tool(
+            "sph-sim",
+            &d,
+            &[
+                "import",
+                &input,
+                "--fps",
+                "50",
+                "--spacing",
+                "0.01",
+                "-o",
+                &seq,
+                "--quiet",
+            ],
+        );
+        assert!(
+            out.status.success(),
+            "{f}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        check(&d.join(&seq).join("frame_00000.npz"), 0.0);
+    }
+    // a .pvd series: its timesteps give the order and the frame rate
+    let out = run_tool(
+        "sph-sim",
+        &d,
+        &[
+            "import",
+            "pv/series.pvd",
+            "--spacing",
+            "0.01",
+            "-o",
+            "series",
+            "--quiet",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for s in 0..3 {
+        check(&d.join(format!("series/frame_{s:05}.npz")), 0.1 * s as f32);
+    }
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("series/meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["dt_frame"].as_f64(), Some(1.0));
+    // ParaView's image data: the compressed and appended files hold the ascii file's values
+    let ascii = liquid::io::vtk::read_vti(&d.join("pv/w_ascii.vti")).unwrap();
+    assert_eq!(ascii.dims, [7, 5, 4]);
+    assert_eq!(ascii.arrays[0].name, "RTData");
+    assert_eq!(ascii.arrays[0].data.len(), 140);
+    for f in ["w_zlib.vti", "w_lz4.vti"] {
+        let v = liquid::io::vtk::read_vti(&d.join("pv").join(f)).unwrap();
+        assert_eq!(
+            (v.dims, v.origin, v.spacing),
+            (ascii.dims, ascii.origin, ascii.spacing)
+        );
+        // ascii keeps 6 significant digits
+        for (a, b) in v.arrays[0]
+            .data
+            .to_f64()
+            .iter()
+            .zip(ascii.arrays[0].data.to_f64())
+        {
+            assert!((a - b).abs() <= 1e-5 * b.abs().max(1.0), "{f}: {a} vs {b}");
+        }
+    }
 }

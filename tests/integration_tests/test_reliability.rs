@@ -315,10 +315,10 @@ fn pair_files_whose_counts_differ_between_frames_are_refused_on_reading() {
     assert!(!d.join("m").exists());
 }
 
-/// A zlib-compressed XML PolyData (what ParaView writes by default), made by hand: the import
-/// gives one line of ours, never a library's panic text.
+/// A zlib-compressed XML PolyData (what ParaView writes by default), made by hand: imported
+/// exactly; the same file cut short gives one line of ours, never a library's panic text.
 #[test]
-fn a_compressed_vtp_is_one_line_without_panic_text() {
+fn a_compressed_vtp_imports_and_a_cut_one_is_one_line() {
     let d = workdir("rel-zlib");
     // one block of three points, compressed with zlib, in the vtkZLibDataCompressor layout
     let raw: Vec<u8> = [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
@@ -365,9 +365,35 @@ fn a_compressed_vtp_is_one_line_without_panic_text() {
     );
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!err.contains("panicked"), "{err}");
-    if !out.status.success() {
-        fails_with("sph-sim", &out, 1, "Fluid_0.vtp");
-    }
+    assert!(out.status.success(), "{err}");
+    let liquid::particles::Cloud::D3(p) =
+        liquid::io::frame::read_frame(&d.join("seq/frame_00000.npz")).unwrap()
+    else {
+        panic!("not 3D")
+    };
+    assert_eq!(
+        p.pos,
+        vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+    );
+    // the same file cut short: one line naming it
+    let text = std::fs::read_to_string(d.join("Fluid_0.vtp")).unwrap();
+    let cut = text.find("</DataArray>").unwrap() - 6;
+    std::fs::write(d.join("Fluid_1.vtp"), &text[..cut]).unwrap();
+    let out = run_tool(
+        "sph-sim",
+        &d,
+        &[
+            "import",
+            "Fluid_1.vtp",
+            "--fps",
+            "50",
+            "--spacing",
+            "0.1",
+            "-o",
+            "seq1",
+        ],
+    );
+    fails_with("sph-sim", &out, 1, "Fluid_1.vtp");
 }
 
 fn python(code: &str, args: &[&str]) -> std::process::Output {
