@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build install lint check-pysph previews test fuzz demo demo-data bench bench-io bench-emd bench-sph bench-sph-vs-splishsplash bench-million bench-serve bench-sdf explore clean help paper-a paper-a-2d paper-a-4d paper-a-stairs paper-b paper-b-2d paper-b-3d fig7 table2
+.PHONY: all build install lint check-pysph previews test fuzz demo demo-data seams-3d bench bench-io bench-emd bench-sph bench-sph-vs-splishsplash bench-million bench-serve bench-sdf explore clean help paper-a paper-a-2d paper-a-4d paper-a-stairs paper-b paper-b-2d paper-b-3d fig7 table2
 
 all: build
 
@@ -26,6 +26,7 @@ help:
 	@echo "make paper-a-stairs the same on a 5 x 5 x 5 stairs-3d sweep (wall, two steps) as 50^4-node space-time SDFs (about 90 minutes)"
 	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break at 200 fps, r = 9, both variants (about 25 minutes)"
 	@echo "make paper-b-3d paper B's Table 1 in 3D at the paper's settings: five training runs (three dam-break aspects, a drop, a fall down two steps) and a held-out one at 400 fps, 6,000 pairs, r = 8, k_max 1280 (about 55 minutes)"
+	@echo "make seams-3d   issue 41: paper-b-3d's model with and without temporal loss, switched and seamless + steady, on a procedural surface and a low-res dam break: Table 2 and the jitter table (about 80 minutes with its training)"
 	@echo "make explore    paper A's interactive page on paper-a-4d's 4D drop model (builds it when missing), at http://127.0.0.1:8470/"
 	@echo "make bench-serve the page's benchmark in headless Chromium (slider drag to picture, playback)"
 	@echo "make fig7       paper B's fig. 7: latent-space temporal frequency with and without temporal loss (15 s after make demo)"
@@ -46,6 +47,10 @@ install: build
 	install -d $(DESTDIR)$(PREFIX)/bin
 	install -m 755 $(addprefix $(BIN)/,$(TOOLS)) $(DESTDIR)$(PREFIX)/bin/
 	@echo "installed $(TOOLS) into $(DESTDIR)$(PREFIX)/bin"
+	@case ":$$PATH:" in *":$(PREFIX)/bin:"*) ;; *) \
+	  echo "make install: $(PREFIX)/bin is not on your PATH; add it (e.g. to ~/.bashrc):"; \
+	  echo "  export PATH=\"$(PREFIX)/bin:\$$PATH\""; \
+	  echo "  (or install where PATH already looks: make install PREFIX=/usr/local)";; esac
 
 # PNG previews of every stage of the demo, rendered by ParaView from the shipped manifest, and a
 # ParaView state file (previews/demo.pvsm) that opens the main 3D outputs side by side
@@ -66,6 +71,7 @@ lint:
 test:
 	@python3 -c "import numpy" 2>/dev/null || { echo "make test: python3 with numpy is required (pip install numpy)"; exit 1; }
 	LIQUID_REQUIRE_NUMPY=1 $(CARGO) test --release
+	@python3 -c "import pysph" 2>/dev/null || echo "make test: skipped the PySPH conversion run (a_pysph_run...: pysph is not installed; make check-pysph installs it and runs it)"
 	@log=$$(mktemp); if scripts/readme_shell.sh $(BIN) > $$log 2>&1; then tail -n 1 $$log; rm -f $$log; \
 	  else tail -n 30 $$log; echo "make test: README.md's shell block failed (scripts/readme_shell.sh; log above)"; rm -f $$log; exit 1; fi
 
@@ -347,6 +353,46 @@ table2: $(T2)/table.txt
 	@echo "  density d1 variance 0.016 -> 0.00013 (120x), d2 variance 0.038 -> 0.00017 (220x)"
 	@echo "what it shows: the input is an exact sample pattern carried with the surface (no output can be steadier);"
 	@echo "  the temporal loss lowers every term; the steady outputs lower them again, for both models"
+
+# issue 41's measurement at paper-b-3d's settings (docs/pc-upsample.md "Seamless and steady"):
+# make paper-b-3d's full model and the same trained without the temporal losses (γ = μ = 0), on
+# a procedural surface (50 frames) and a low-res dam break (1 s at 50 fps), both at the models'
+# input spacing (radius / 3); each model as run by default and switched as in the paper
+SEAMS := $(OUT)/seams-3d
+PB3_SPACING = $$(python3 -c "import json; print(json.load(open('$(PB3)/full/model.json'))['radius'] / 3)")
+$(PB3)/no-temporal/model.json: $(PB3_TRAIN) $(PB3)/tall-test.npz | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample fit $(PB3_TRAIN) --val $(PB3)/tall-test.npz -o $(@D) --variant full --gamma 0 --mu 0 --epochs 4 --batch 4 --quiet
+$(SEAMS)/surface/lo/meta.json: $(PB3)/full/model.json | $(BIN)/pc-patch
+	$(BIN)/pc-patch surface -o $(SEAMS)/surface --frames 50 --spacing $(PB3_SPACING) --quiet
+$(SEAMS)/dam/lo/meta.json: $(PB3)/full/model.json | $(BIN)/sph-sim
+	$(BIN)/sph-sim --scene dam-break-3d --spacing $(PB3_SPACING) --duration 1.0 --fps 50 -o $(@D) --quiet
+$(SEAMS)/%/with/meta.json: $(SEAMS)/%/lo/meta.json $(PB3)/full/model.json | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample run --model $(PB3)/full $(SEAMS)/$*/lo -o $(@D) --quiet
+$(SEAMS)/%/without/meta.json: $(SEAMS)/%/lo/meta.json $(PB3)/no-temporal/model.json | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample run --model $(PB3)/no-temporal $(SEAMS)/$*/lo -o $(@D) --quiet
+$(SEAMS)/%/with-switch/meta.json: $(SEAMS)/%/lo/meta.json $(PB3)/full/model.json | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample run --model $(PB3)/full $(SEAMS)/$*/lo -o $(@D) --transitions switch --steady 0 --quiet
+$(SEAMS)/%/without-switch/meta.json: $(SEAMS)/%/lo/meta.json $(PB3)/no-temporal/model.json | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample run --model $(PB3)/no-temporal $(SEAMS)/$*/lo -o $(@D) --transitions switch --steady 0 --quiet
+SEAMS_RUNS := $(foreach d,surface dam,$(foreach r,with without with-switch without-switch,$(SEAMS)/$(d)/$(r)/meta.json))
+$(SEAMS)/table.txt: $(SEAMS_RUNS) | $(BIN)/eval-metrics
+	{ echo "procedural surface, Table 2, the networks alone, points switched between patches as in the paper:"; \
+	  python3 scripts/table2.py $(BIN)/eval-metrics $(SEAMS)/surface/truth low-res=$(SEAMS)/surface/lo \
+	    without=$(SEAMS)/surface/without-switch with=$(SEAMS)/surface/with-switch --ratio without,with; \
+	  echo "procedural surface, Table 2, as pc-upsample runs by default (seamless transitions, steady outputs):"; \
+	  python3 scripts/table2.py $(BIN)/eval-metrics $(SEAMS)/surface/truth \
+	    without=$(SEAMS)/surface/without with=$(SEAMS)/surface/with --ratio without,with; \
+	  for d in surface dam; do \
+	    echo "$$d, jitter against the input's local motion (eval-metrics jitter, output spacings per frame):"; \
+	    python3 scripts/jitter_table.py $(BIN)/eval-metrics $(SEAMS)/$$d/lo \
+	      "without, switched=$(SEAMS)/$$d/without-switch" "with, switched=$(SEAMS)/$$d/with-switch" \
+	      "without, seamless + steady=$(SEAMS)/$$d/without" "with, seamless + steady=$(SEAMS)/$$d/with"; \
+	  done; } > $@
+seams-3d: $(SEAMS)/table.txt
+	@cat $<
+	@echo "what it shows: the hand-overs and the wobble of paper-b-3d's models, switched as in the paper and as"
+	@echo "  pc-upsample runs by default; issue 41's goals: jumps <= 0.2%, median jitter <= 1/2 of switched,"
+	@echo "  Table 2 velocity/acceleration <= 1/2 and densities <= 1/3 of switched (with temporal loss)"
 
 .PRECIOUS: $(PB2)/hi.stamp $(PB2)/%/model.json $(PB3)/%.stamp $(PB3)/%-pairs.npz $(PB3)/%-pairs128.npz $(PB3)/%-test.npz $(PB3)/%-test128.npz
 

@@ -29,8 +29,6 @@ struct Args {
     #[command(subcommand)]
     cmd: Cmd,
     #[command(flatten)]
-    vtk: VtkArgs,
-    #[command(flatten)]
     common: CommonArgs,
 }
 
@@ -151,6 +149,9 @@ enum Cmd {
         /// OUT_surface.pvd.
         #[arg(long)]
         mesh: bool,
+        // only generate writes files ParaView opens: --vtk is not a flag of the others
+        #[command(flatten)]
+        vtk: VtkArgs,
     },
     /// The interactive page: sliders for α and time, the generated surface drawn in the
     /// browser (WebGL2), the training samples and ψ0 as overlays. Prints the page's URL on
@@ -290,6 +291,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
         }
         Cmd::Generate {
+            vtk,
             model,
             alpha,
             alphas,
@@ -299,12 +301,12 @@ fn run(args: Args) -> anyhow::Result<()> {
             let mut inputs = vec![model.as_path()];
             inputs.extend(alphas.as_deref());
             cli::check_outputs(&inputs, &[("-o", &output)])?;
-            cli::side_outputs_need_a_name(&output, &[("--vtk", args.vtk.vtk), ("--mesh", mesh)])?;
+            cli::side_outputs_need_a_name(&output, &[("--vtk", vtk.vtk), ("--mesh", mesh)])?;
             let (list, outs, dir) = match alphas {
                 Some(f) => {
                     let lines = read_alphas(&f)?;
                     let mj: train::ModelJson =
-                        liquid::io::read_json(&model.join(train::MODEL_JSON))?;
+                        liquid::io::read_model_json(&model.join(train::MODEL_JSON), "defo-train")?;
                     // each α against the model, naming the file and line
                     for (line, a) in &lines {
                         train::check_alpha(a, mj.net.n).map_err(|m| {
@@ -322,8 +324,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 }
                 None => (vec![alpha], vec![output.clone()], None),
             };
-            let secs =
-                train::generate(&model, &list, &outs, dir, args.vtk.vtk, mesh).map_err(usage)?;
+            let secs = train::generate(&model, &list, &outs, dir, vtk.vtk, mesh).map_err(usage)?;
             log::info!(
                 "{} SDF(s), {:.1} ms each (networks + deformation) -> {}",
                 list.len(),

@@ -227,7 +227,7 @@ struct State {
 /// Loads the model, binds, calls `ready` with the page's URL and serves until the process
 /// ends. Errors before `ready` (a model that does not load, an address in use) are returned.
 pub fn serve(dir: &Path, o: &ServeOptions, ready: impl FnOnce(&str)) -> Result<(), RunError> {
-    let json: ModelJson = io::read_json(&dir.join(MODEL_JSON))?;
+    let json: ModelJson = io::read_model_json(&dir.join(MODEL_JSON), "defo-train")?;
     match json.dim {
         2 => serve_dim::<2>(dir, json, o, ready),
         3 => serve_dim::<3>(dir, json, o, ready),

@@ -242,7 +242,7 @@ impl<const D: usize> Model<D> {
 
     /// Loads a model directory.
     pub fn load(dir: &Path) -> Result<Self, RunError> {
-        let json: ModelJson = io::read_json(&dir.join(MODEL_JSON))?;
+        let json: ModelJson = io::read_model_json(&dir.join(MODEL_JSON), "defo-train")?;
         if json.dim != D {
             return Err(IoError::format(
                 &dir.join(MODEL_JSON),
@@ -983,7 +983,7 @@ pub fn generate(
     vtk: bool,
     mesh: bool,
 ) -> Result<f64, RunError> {
-    let json: ModelJson = io::read_json(&model.join(MODEL_JSON))?;
+    let json: ModelJson = io::read_model_json(&model.join(MODEL_JSON), "defo-train")?;
     match json.dim {
         2 => generate_dim::<2>(model, alphas, outs, out_dir, vtk, mesh),
         3 => generate_dim::<3>(model, alphas, outs, out_dir, vtk, mesh),
@@ -1066,7 +1066,7 @@ pub fn eval(
     include_training: bool,
     fit_beta: usize,
 ) -> Result<EvalReport, RunError> {
-    let json: ModelJson = io::read_json(&model.join(MODEL_JSON))?;
+    let json: ModelJson = io::read_model_json(&model.join(MODEL_JSON), "defo-train")?;
     match json.dim {
         2 => eval_dim::<2>(model, test, include_training, fit_beta),
         3 => eval_dim::<3>(model, test, include_training, fit_beta),

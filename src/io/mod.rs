@@ -658,6 +658,31 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     serde_json::from_str(&text).map_err(|e| IoError::format(path, format!("invalid JSON: {e}")))
 }
 
+/// Reads the `model.json` of a `tool` ("pc-upsample" or "defo-train") model directory, first
+/// telling the two kinds apart so that the other tool's model is named as such rather than
+/// reported as a missing field.
+pub fn read_model_json<T: serde::de::DeserializeOwned>(path: &Path, tool: &str) -> Result<T> {
+    let v: serde_json::Value = read_json(path)?;
+    let kind = match v.get("format").and_then(|f| f.as_str()) {
+        Some(f) => f.to_string(),
+        None if v.get("psi0").is_some() && v.get("aligned").is_some() => "defo-train".into(),
+        None => String::new(),
+    };
+    if !kind.is_empty() && kind != tool {
+        let what = match kind.as_str() {
+            "pc-upsample" => "a pc-upsample model (paper B's upsampling network)".to_string(),
+            "defo-train" => "a defo-train model (paper A's deformation networks)".to_string(),
+            k => format!("a '{k}' model"),
+        };
+        return Err(IoError::format(
+            path,
+            format!("{what}, not {tool}'s: give --model a directory that `{tool} fit` wrote"),
+        ));
+    }
+    serde_json::from_value(v)
+        .map_err(|e| IoError::format(path, format!("not a {tool} model.json ({e})")))
+}
+
 /// The lower-case extension of a path ("npz", "ply", …), or "" if none.
 /// A path's lower-case extension; `-` (standard output) counts as `npz`.
 pub(crate) fn extension(path: &Path) -> String {

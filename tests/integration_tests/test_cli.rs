@@ -1,5 +1,5 @@
 //! Every binary answers --help and --version truthfully and refuses work it cannot do yet.
-use super::{run_tool, workdir};
+use super::{fails_with, run_tool, workdir};
 
 const TOOLS: [&str; 7] = [
     "sph-sim",
@@ -269,4 +269,34 @@ fn parser_errors_are_one_line_naming_the_tool() {
         err.trim_end().lines().count() == 1 && err.contains("[possible values: binary, ascii]"),
         "{err}"
     );
+}
+
+/// One tool's model given to the other is named as such (not "missing field"), and `--vtk` is
+/// offered only where a subcommand writes files ParaView opens.
+#[test]
+fn the_other_tools_model_is_named_and_flags_fit_their_subcommand() {
+    let d = workdir("cli-model-kind");
+    let fz = concat!(env!("CARGO_MANIFEST_DIR"), "/testdata/fuzz");
+    let (umodel, dmodel) = (format!("{fz}/umodel"), format!("{fz}/dmodel"));
+    let lo = format!("{fz}/seq");
+    let out = run_tool(
+        "pc-upsample",
+        &d,
+        &["run", "--model", &dmodel, &lo, "-o", "up"],
+    );
+    fails_with("pc-upsample", &out, 1, "a defo-train model");
+    assert!(!d.join("up").exists());
+    for args in [
+        vec![
+            "generate", "--model", &umodel, "--alpha", "0.5", "-o", "g.npz",
+        ],
+        vec!["eval", "--model", &umodel, &lo],
+    ] {
+        let out = run_tool("defo-train", &d, &args);
+        fails_with("defo-train", &out, 1, "a pc-upsample model");
+    }
+    let help = |args: &[&str]| String::from_utf8(run_tool("defo-train", &d, args).stdout).unwrap();
+    assert!(!help(&["serve", "--help"]).contains("--vtk"));
+    assert!(!help(&["fit", "--help"]).contains("--vtk"));
+    assert!(help(&["generate", "--help"]).contains("--vtk"));
 }

@@ -126,7 +126,7 @@ impl Model {
 
     pub fn load(dir: &Path) -> Result<Self, RunError> {
         let mj = dir.join(MODEL_JSON);
-        let json: ModelJson = io::read_json(&mj)?;
+        let json: ModelJson = io::read_model_json(&mj, "pc-upsample")?;
         if json.format != "pc-upsample" {
             return Err(IoError::format(
                 &mj,
