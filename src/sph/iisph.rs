@@ -534,10 +534,25 @@ impl<const D: usize> Iisph<D> {
         };
         // the solve left the end-of-step velocities in vadv (rewritten whole next step)
         std::mem::swap(&mut self.vel, &mut self.vadv);
+        // particles never leave the tank: a centre the boundary pressure did not stop within
+        // the step is put back on the wall plane, its velocity into the wall removed (a few
+        // fluid particles of the demo's high-res dam break reached 0.4 mm below the floor)
+        let (lo, hi) = prm.domain;
         self.pos
             .par_iter_mut()
-            .zip(self.vel.par_iter())
-            .for_each(|(x, v)| *x = axpy(*x, dtf, *v));
+            .zip(self.vel.par_iter_mut())
+            .for_each(|(x, v)| {
+                *x = axpy(*x, dtf, *v);
+                for a in 0..D {
+                    if x[a] < lo[a] {
+                        x[a] = lo[a];
+                        v[a] = v[a].max(0.0);
+                    } else if x[a] > hi[a] {
+                        x[a] = hi[a];
+                        v[a] = v[a].min(0.0);
+                    }
+                }
+            });
         if prm.xsph > 0.0 {
             self.apply_xsph();
         }

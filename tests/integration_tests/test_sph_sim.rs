@@ -230,8 +230,9 @@ fn check_invariants<const D: usize>(
         for x in &f.pos {
             for a in 0..D {
                 assert!(x[a].is_finite());
+                // no centre outside the tank's walls, not even by a fraction of a particle
                 assert!(
-                    (x[a] as f64) >= lo[a] - r && (x[a] as f64) <= hi[a] + r,
+                    x[a] >= lo[a] as f32 && x[a] <= hi[a] as f32,
                     "frame {k}: particle at {x:?} outside the tank"
                 );
             }
@@ -299,6 +300,37 @@ fn mass_containment_ids_with_obstacles_2d_and_3d() {
     // the 0.15 × 0.24 m inlet
     assert_eq!(f3[0].len(), 18);
     assert!(f3.windows(2).all(|w| w[1].len() > w[0].len()), "inflow");
+
+    // the 3D dam break's impact on the far wall and the floor pushed 57 particle centres of 16
+    // frames past the walls (up to 0.4 mm) before they were held in
+    sim(
+        &d,
+        &[
+            "--scene",
+            "dam-break-3d",
+            "--spacing",
+            "0.01143",
+            "--duration",
+            "0.3",
+            "--fps",
+            "50",
+            "-o",
+            "dam3",
+            "-q",
+        ],
+    );
+    let s = Sequence::open(&d.join("dam3")).unwrap();
+    let f3: Vec<Particles<3>> = (0..s.len())
+        .map(|i| match s.read(i).unwrap() {
+            Cloud::D3(p) => p,
+            _ => panic!(),
+        })
+        .collect();
+    let db = liquid::sph::preset("dam-break-3d")
+        .unwrap()
+        .scene(&[], Some(0.01143))
+        .unwrap();
+    check_invariants(&f3, &db.domain.min, &db.domain.max, 0.0, &[]);
 }
 
 #[test]
