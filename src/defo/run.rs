@@ -301,8 +301,9 @@ impl StepLoss {
 pub const LITTLE_REMOVED: f64 = 0.5;
 
 /// Prints what u_i did against c_i, and warns with the likely cause and remedy when it removed
-/// little of the loss.
-fn report_step(i: usize, target: &Path, loss: &StepLoss) {
+/// little of the loss: `liquid` is the share of grid nodes inside the liquid in ψ0 (as deformed
+/// so far) and in the target, which tells a lack of liquid from surfaces that move too far.
+fn report_step(i: usize, target: &Path, loss: &StepLoss, liquid: (f64, f64)) {
     let removed = loss.removed();
     log::info!(
         "u_{i}: tanh loss against {} {:.4e} -> {:.4e} ({:.0}% removed)",
@@ -311,17 +312,39 @@ fn report_step(i: usize, target: &Path, loss: &StepLoss) {
         loss.after,
         100.0 * removed
     );
-    if removed < LITTLE_REMOVED {
+    if removed >= LITTLE_REMOVED {
+        return;
+    }
+    let (have, want) = liquid;
+    // a deformation moves surfaces; only where the target holds clearly more liquid than
+    // ψ0 is that the cause
+    if want > 1.1 * have {
         log::warn!(
-            "u_{i} removed only {:.0}% of the loss against {}: most likely psi0 (as deformed so \
-             far) lacks liquid this corner has, and a deformation moves surfaces, it cannot \
-             create liquid: pick as psi0 the configuration with the most liquid (in a sweep: \
-             reverse that parameter's range, e.g. \"range\": [1, 0] for drop_size); if psi0 \
-             has it all, the surfaces move further than the flow reaches: try a finer --res",
+            "u_{i} removed only {:.0}% of the loss against {}: it holds {:.0}% more liquid than \
+             psi0 as deformed so far, and a deformation moves surfaces, it cannot create liquid: \
+             pick as psi0 the configuration with the most liquid (in a sweep: reverse that \
+             parameter's range, e.g. \"range\": [1, 0] for drop_size)",
             100.0 * removed.max(0.0),
-            target.display()
+            target.display(),
+            100.0 * (want / have.max(1e-12) - 1.0)
+        );
+    } else {
+        log::warn!(
+            "u_{i} removed only {:.0}% of the loss against {} (psi0 has the liquid it needs: \
+             {:.1}% of the nodes against the target's {:.1}%): the surfaces move further or \
+             change shape more than the flow reaches: try a finer --res",
+            100.0 * removed.max(0.0),
+            target.display(),
+            100.0 * have,
+            100.0 * want
         );
     }
+}
+
+/// The share of a grid's nodes inside the liquid (φ < 0).
+fn liquid_share<const D: usize>(g: &Grid<D>) -> f64 {
+    let d = g.data();
+    d.iter().filter(|&&v| v < 0.0).count() as f64 / d.len().max(1) as f64
 }
 
 fn endpoints_dim<const D: usize>(
@@ -357,7 +380,7 @@ fn endpoints_dim<const D: usize>(
             before: sdf_l2(&cur, t, w),
             after: sdf_l2(&next, t, w),
         };
-        report_step(i + 1, tp, &loss);
+        report_step(i + 1, tp, &loss, (liquid_share(&cur), liquid_share(t)));
         let name = format!("u_{}.npz", i + 1);
         let path = out_dir.join(&name);
         write_out(&path, &u, None, o.vtk.then_some("u"), st)?;
