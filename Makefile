@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build install lint check-pysph previews test fuzz demo demo-data seams-3d bench bench-io bench-emd bench-sph bench-sph-vs-splishsplash bench-million bench-serve bench-sdf explore clean help paper-a paper-a-2d paper-a-4d paper-a-stairs paper-b paper-b-2d paper-b-3d fig7 table2
+.PHONY: all build install lint check-pysph previews video test fuzz demo demo-data seams-3d bench bench-io bench-emd bench-sph bench-sph-vs-splishsplash bench-million bench-serve bench-sdf explore clean help paper-a paper-a-2d paper-a-4d paper-a-stairs paper-b paper-b-2d paper-b-3d fig7 table2
 
 all: build
 
@@ -17,6 +17,7 @@ help:
 	@echo "make install    the seven tools into PREFIX/bin (default ~/.local/bin; PREFIX=/usr/local for all users)"
 	@echo "make lint       cargo fmt --check and cargo clippy -D warnings (CI runs it)"
 	@echo "make previews   PNGs of every demo stage rendered by ParaView, and a ParaView state file (after make demo: 15 s)"
+	@echo "make video      MP4s (ParaView + ffmpeg) of the demo's dam break (low-res | upsampled | high-res) and of patch hand-overs switched vs seamless + steady (after make demo: about 2 minutes)"
 	@echo "make test       the test suite, one real make demo included (needs python3 + numpy; uses pvpython and xvfb-run if present)"
 	@echo "make fuzz       every reader on mutated inputs from testdata/fuzz/ (FUZZ_ITERATIONS=10000 per file, a fresh FUZZ_SEED; about 4 minutes)"
 	@echo "make demo       the main job on a small embedded default (outputs in $(OUT)/)"
@@ -354,10 +355,29 @@ table2: $(T2)/table.txt
 	@echo "what it shows: the input is an exact sample pattern carried with the surface (no output can be steadier);"
 	@echo "  the temporal loss lowers every term; the steady outputs lower them again, for both models"
 
+# the papers' evidence as video (ParaView renders each frame, ffmpeg stacks the panels): the demo's
+# dam break (low-res input | upsampled, coloured by the input point each output point came from |
+# high-res run), and issue 41's hand-overs on make table2's procedural surface (the full model,
+# points switched between patches as in the paper | seamless + steady, pc-upsample's default)
+VIDEO := $(OUT)/video
+$(VIDEO)/dam.mp4: $(OUT)/dam3d-low/frames.pvd $(OUT)/up3d/frames.pvd $(OUT)/dam3d-high/frames.pvd
+	@mkdir -p $(@D)
+	$(if $(DISPLAY),,xvfb-run -a) pvpython scripts/video.py $@ --fps 5 "low-res input=$(OUT)/dam3d-low" \
+	  "upsampled (colour: source point)=$(OUT)/up3d" "high-res simulation=$(OUT)/dam3d-high"
+$(VIDEO)/seams.mp4: $(T2)/with-switch/frames.pvd $(T2)/with/frames.pvd
+	@mkdir -p $(@D)
+	$(if $(DISPLAY),,xvfb-run -a) pvpython scripts/video.py $@ --fps 10 \
+	  "patches switched (the paper)=$(T2)/with-switch" "seamless + steady (default)=$(T2)/with"
+video: $(VIDEO)/dam.mp4 $(VIDEO)/seams.mp4
+	@command -v ffprobe >/dev/null && for v in $^; do \
+	  echo "$$v: $$(ffprobe -v error -count_frames -select_streams v:0 -show_entries stream=nb_read_frames,width,height -of csv=p=0 $$v) (frames, width, height)"; done
+
 # issue 41's measurement at paper-b-3d's settings (docs/pc-upsample.md "Seamless and steady"):
 # make paper-b-3d's full model and the same trained without the temporal losses (γ = μ = 0), on
-# a procedural surface (50 frames) and a low-res dam break (1 s at 50 fps), both at the models'
-# input spacing (radius / 3); each model as run by default and switched as in the paper
+# a procedural surface (50 frames) and a low-res dam break (0.3 s at 200 fps, 61 frames: at 50 fps
+# its splashes move up to 7 input spacings a frame, beyond what a local motion estimate or the
+# models, trained at 400 fps, follow), both at the models' input spacing (radius / 3); each model
+# as run by default and switched as in the paper
 SEAMS := $(OUT)/seams-3d
 PB3_SPACING = $$(python3 -c "import json; print(json.load(open('$(PB3)/full/model.json'))['radius'] / 3)")
 $(PB3)/no-temporal/model.json: $(PB3_TRAIN) $(PB3)/tall-test.npz | $(BIN)/pc-upsample
@@ -365,7 +385,7 @@ $(PB3)/no-temporal/model.json: $(PB3_TRAIN) $(PB3)/tall-test.npz | $(BIN)/pc-ups
 $(SEAMS)/surface/lo/meta.json: $(PB3)/full/model.json | $(BIN)/pc-patch
 	$(BIN)/pc-patch surface -o $(SEAMS)/surface --frames 50 --spacing $(PB3_SPACING) --quiet
 $(SEAMS)/dam/lo/meta.json: $(PB3)/full/model.json | $(BIN)/sph-sim
-	$(BIN)/sph-sim --scene dam-break-3d --spacing $(PB3_SPACING) --duration 1.0 --fps 50 -o $(@D) --quiet
+	$(BIN)/sph-sim --scene dam-break-3d --spacing $(PB3_SPACING) --duration 0.3 --fps 200 -o $(@D) --quiet
 $(SEAMS)/%/with/meta.json: $(SEAMS)/%/lo/meta.json $(PB3)/full/model.json | $(BIN)/pc-upsample
 	$(BIN)/pc-upsample run --model $(PB3)/full $(SEAMS)/$*/lo -o $(@D) --quiet
 $(SEAMS)/%/without/meta.json: $(SEAMS)/%/lo/meta.json $(PB3)/no-temporal/model.json | $(BIN)/pc-upsample

@@ -155,6 +155,8 @@ fn make_demo_prints_tables_is_incremental_and_paraview_opens_every_output() {
     let again = make(&out, &["-n", "demo-data"]);
     assert!(planned(&again).is_empty(), "{}", text(&again));
 
+    videos(&out);
+
     // touching the low-res run re-plans exactly its five consumers
     let pvd = out.join("dam3d-low/frames.pvd");
     let f = std::fs::File::options().append(true).open(&pvd).unwrap();
@@ -176,6 +178,44 @@ fn make_demo_prints_tables_is_incremental_and_paraview_opens_every_output() {
     );
 
     paraview_opens(&out, &d.join("png"));
+}
+
+/// `make video`: each MP4 has the frame count of its sequences, the panels' width, and a
+/// decoded middle frame that is not blank (ffprobe and ffmpeg, the real clients).
+fn videos(out: &Path) {
+    if !paraview() || !have("ffprobe", &["-version"]) {
+        assert!(
+            !super::required("LIQUID_REQUIRE_FFMPEG"),
+            "ffmpeg is required (LIQUID_REQUIRE_FFMPEG=1)"
+        );
+        eprintln!("skipping make video: pvpython or ffprobe not found");
+        return;
+    }
+    let v = make(out, &["video"]);
+    assert!(v.status.success(), "make video:\n{}", text(&v));
+    for (name, frames, width) in [("dam.mp4", 11, 3 * 480), ("seams.mp4", 100, 2 * 480)] {
+        let mp4 = out.join("video").join(name);
+        let probe = Command::new("ffprobe")
+            .args(["-v", "error", "-count_frames", "-select_streams", "v:0"])
+            .args(["-show_entries", "stream=nb_read_frames,width,height", "-of", "csv=p=0"])
+            .arg(&mp4)
+            .output()
+            .unwrap();
+        let s = String::from_utf8_lossy(&probe.stdout).trim().to_string();
+        assert_eq!(s, format!("{width},360,{frames}"), "{name}: {}", text(&probe));
+        // one decoded frame as raw grey bytes: points drawn on the white background
+        let raw = Command::new("ffmpeg")
+            .args(["-v", "error", "-i"])
+            .arg(&mp4)
+            .args(["-vf", &format!("select=eq(n\\,{})", frames / 2), "-frames:v", "1"])
+            .args(["-f", "rawvideo", "-pix_fmt", "gray", "-"])
+            .output()
+            .unwrap();
+        let px = &raw.stdout;
+        assert_eq!(px.len(), width * 360, "{name}: {}", text(&raw));
+        let dark = px.iter().filter(|&&g| g < 200).count();
+        assert!(dark > 10_000, "{name}: a blank frame ({dark} drawn pixels)");
+    }
 }
 
 fn paraview_opens(out: &Path, png: &Path) {
