@@ -197,17 +197,32 @@ fn videos(out: &Path) {
         let mp4 = out.join("video").join(name);
         let probe = Command::new("ffprobe")
             .args(["-v", "error", "-count_frames", "-select_streams", "v:0"])
-            .args(["-show_entries", "stream=nb_read_frames,width,height", "-of", "csv=p=0"])
+            .args([
+                "-show_entries",
+                "stream=nb_read_frames,width,height",
+                "-of",
+                "csv=p=0",
+            ])
             .arg(&mp4)
             .output()
             .unwrap();
         let s = String::from_utf8_lossy(&probe.stdout).trim().to_string();
-        assert_eq!(s, format!("{width},360,{frames}"), "{name}: {}", text(&probe));
+        assert_eq!(
+            s,
+            format!("{width},360,{frames}"),
+            "{name}: {}",
+            text(&probe)
+        );
         // one decoded frame as raw grey bytes: points drawn on the white background
         let raw = Command::new("ffmpeg")
             .args(["-v", "error", "-i"])
             .arg(&mp4)
-            .args(["-vf", &format!("select=eq(n\\,{})", frames / 2), "-frames:v", "1"])
+            .args([
+                "-vf",
+                &format!("select=eq(n\\,{})", frames / 2),
+                "-frames:v",
+                "1",
+            ])
             .args(["-f", "rawvideo", "-pix_fmt", "gray", "-"])
             .output()
             .unwrap();
