@@ -359,15 +359,17 @@ table2: $(T2)/table.txt
 # dam break (low-res input | upsampled, coloured by the input point each output point came from |
 # high-res run), and issue 41's hand-overs on make table2's procedural surface (the full model,
 # points switched between patches as in the paper | seamless + steady, pc-upsample's default)
+# (a second try: on a loaded host Xvfb can come up too late for pvpython's first connection)
 VIDEO := $(OUT)/video
+PV_VIDEO = $(if $(DISPLAY),,xvfb-run -a) pvpython scripts/video.py
 $(VIDEO)/dam.mp4: $(OUT)/dam3d-low/frames.pvd $(OUT)/up3d/frames.pvd $(OUT)/dam3d-high/frames.pvd
 	@mkdir -p $(@D)
-	$(if $(DISPLAY),,xvfb-run -a) pvpython scripts/video.py $@ --fps 5 "low-res input=$(OUT)/dam3d-low" \
-	  "upsampled (colour: source point)=$(OUT)/up3d" "high-res simulation=$(OUT)/dam3d-high"
+	set -- $@ --fps 5 "low-res input=$(OUT)/dam3d-low" "upsampled (colour: source point)=$(OUT)/up3d" \
+	  "high-res simulation=$(OUT)/dam3d-high"; $(PV_VIDEO) "$$@" || { sleep 3; $(PV_VIDEO) "$$@"; }
 $(VIDEO)/seams.mp4: $(T2)/with-switch/frames.pvd $(T2)/with/frames.pvd
 	@mkdir -p $(@D)
-	$(if $(DISPLAY),,xvfb-run -a) pvpython scripts/video.py $@ --fps 10 \
-	  "patches switched (the paper)=$(T2)/with-switch" "seamless + steady (default)=$(T2)/with"
+	set -- $@ --fps 10 "patches switched (the paper)=$(T2)/with-switch" \
+	  "seamless + steady (default)=$(T2)/with"; $(PV_VIDEO) "$$@" || { sleep 3; $(PV_VIDEO) "$$@"; }
 video: $(VIDEO)/dam.mp4 $(VIDEO)/seams.mp4
 	@command -v ffprobe >/dev/null && for v in $^; do \
 	  echo "$$v: $$(ffprobe -v error -count_frames -select_streams v:0 -show_entries stream=nb_read_frames,width,height -of csv=p=0 $$v) (frames, width, height)"; done
