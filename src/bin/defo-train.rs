@@ -101,9 +101,10 @@ enum Cmd {
         /// How ∂v_fin/∂β is computed.
         #[arg(long, value_enum, default_value = "forward")]
         gradient: BetaGradient,
-        /// How the refinement field w is read between its nodes: constant over each node's
-        /// region (Eq. 21, the paper's) or smooth (multilinear; no steps in the surface).
-        /// Generation uses the model's. Default: constant, or the resumed model's
+        /// How the refinement field w is read between its nodes: smooth (multilinear; no steps
+        /// in the surface; lower held-out loss) or constant over each node's region (Eq. 21,
+        /// the paper's; faster generation). Generation uses the model's. Default: smooth, or
+        /// the resumed model's
         #[arg(long, value_enum, value_name = "MODE")]
         refinement: Option<Refinement>,
         /// Fraction of DATA_DIR held out for validation (by α, seeded).

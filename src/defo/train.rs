@@ -87,7 +87,7 @@ pub struct FitOptions {
     pub defo_res: Option<usize>,
     pub channels: Vec<usize>,
     pub gradient: BetaGradient,
-    /// The refinement's interpolation (None: a resumed model's, else constant).
+    /// The refinement's interpolation (None: a resumed model's, else smooth).
     pub refinement: Option<Refinement>,
     pub val_fraction: f64,
     pub val_every: usize,
@@ -656,7 +656,7 @@ fn fit_dim<const D: usize>(
             },
             tanh_width: width,
             gradient: o.gradient,
-            refinement: o.refinement.unwrap_or_default(),
+            refinement: o.refinement.unwrap_or(Refinement::Smooth),
             lr: o.lr,
             batch: o.batch,
             gamma1: o.gamma1,

@@ -271,7 +271,8 @@ fn smooth_refinement_trains_generates_and_is_kept_by_the_model() {
         a.extend_from_slice(extra);
         run_tool("defo-train", &d, &a)
     };
-    ok(&fit(&["--refinement", "smooth"]));
+    // smooth is the default for a new model (issue 42: constant's plateaus were what users saw)
+    ok(&fit(&[]));
     let path = d.join("model/model.json");
     let json = std::fs::read_to_string(&path).unwrap();
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
