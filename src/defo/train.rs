@@ -37,6 +37,42 @@ pub struct HistoryEntry {
     pub val_loss: Option<f64>,
 }
 
+/// The tank's box, per spatial axis.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Tank {
+    pub min: Vec<f64>,
+    pub max: Vec<f64>,
+}
+
+/// Keeps the liquid of an SDF inside the tank: ψ = max(ψ, d) with d the tank box's signed
+/// distance (negative inside; the intersection of the two liquids), on the nodes `nodes`
+/// (linear indices). The spatial axes are the first `tank.min.len()`; a further (time) axis is
+/// left alone. Idempotent, so parts of a grid may be done in any order, twice.
+pub fn keep_in_tank<const D: usize>(g: &mut Grid<D>, tank: &Tank, nodes: std::ops::Range<usize>) {
+    use rayon::prelude::*;
+    let dims = g.dims();
+    let (o, h) = (g.origin(), g.spacing());
+    let k = tank.min.len().min(D);
+    let (lo, hi) = (tank.min.clone(), tank.max.clone());
+    let data = &mut g.data_mut()[nodes.clone()];
+    data.par_iter_mut().enumerate().for_each(|(j, v)| {
+        let mut rest = nodes.start + j;
+        let (mut out2, mut inside) = (0.0f64, f64::NEG_INFINITY);
+        for a in 0..D {
+            let i = rest % dims[a];
+            rest /= dims[a];
+            if a < k {
+                let x = o[a] + h[a] * i as f64;
+                let q = (lo[a] - x).max(x - hi[a]);
+                out2 += q.max(0.0) * q.max(0.0);
+                inside = inside.max(q);
+            }
+        }
+        let d = out2.sqrt() + inside.min(0.0);
+        *v = v.max(d as f32);
+    });
+}
+
 /// `model.json`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ModelJson {
@@ -50,6 +86,10 @@ pub struct ModelJson {
     /// How the refinement field is read between its nodes (models before it: constant).
     #[serde(default)]
     pub refinement: Refinement,
+    /// The tank ψ0's liquid is in (its SDF file's `domain_min`/`domain_max`): generated liquid
+    /// is kept inside it. None for SDFs that do not record it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tank: Option<Tank>,
     pub lr: f64,
     pub batch: usize,
     pub gamma1: f64,
@@ -360,6 +400,10 @@ impl<const D: usize> Model<D> {
                 .map_err(|e| RunError::Defo("refinement".into(), e))?;
             self.psi_t = Some(psi_t);
         }
+        if let Some(t) = &self.json.tank {
+            let n = out.data().len();
+            keep_in_tank(&mut out, t, 0..n);
+        }
         Ok(self.out.insert(out))
     }
 }
@@ -521,6 +565,13 @@ impl<const D: usize> Model<D> {
                 res
             }
         };
+        if let Some(tank) = &self.json.tank {
+            let plane = out.data().len() / (t * per).max(1);
+            for r in runs_of((0..t).map(|k| (a..b).contains(&k) && !st.out_done[k])) {
+                let p = planes(r);
+                keep_in_tank(&mut out, tank, p.start * plane..p.end * plane);
+            }
+        }
         st.out_done[a..b].iter_mut().for_each(|d| *d = true);
         self.staged = Some(st);
         result?;
@@ -657,6 +708,11 @@ fn fit_dim<const D: usize>(
             tanh_width: width,
             gradient: o.gradient,
             refinement: o.refinement.unwrap_or(Refinement::Smooth),
+            tank: crate::io::grid::read_grid(psi0_path)
+                .ok()
+                .and_then(|f| f.tank)
+                .filter(|(lo, _)| lo.len() == D || lo.len() + 1 == D)
+                .map(|(min, max)| Tank { min, max }),
             lr: o.lr,
             batch: o.batch,
             gamma1: o.gamma1,
@@ -1363,6 +1419,35 @@ fn corner_interpolation<const D: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Hand-computed: all liquid (φ = -1) on [-1, 2]² in a [0, 1]² tank; outside a node is its
+    /// distance from the tank (corner: diagonal), inside the depth is capped by the nearest
+    /// wall; a 2D+t grid leaves its time axis alone; doing a part twice changes nothing.
+    #[test]
+    fn keep_in_tank_is_the_intersection_with_the_tanks_box() {
+        let tank = Tank {
+            min: vec![0.0, 0.0],
+            max: vec![1.0, 1.0],
+        };
+        let mut g = Grid::<2>::from_fn([7, 7], [-1.0; 2], [0.5; 2], |_| -1.0).unwrap();
+        let n = g.data().len();
+        keep_in_tank(&mut g, &tank, 0..n);
+        let at = |g: &Grid<2>, i: usize, j: usize| g.data()[i + 7 * j];
+        assert_eq!(at(&g, 0, 3), 1.0); // (-1, 0.5): 1 left of the wall
+        assert!((at(&g, 0, 0) - 2f32.sqrt()).abs() < 1e-6); // (-1, -1): the corner's diagonal
+        assert_eq!(at(&g, 3, 3), -0.5); // (0.5, 0.5): half a unit from every wall
+        assert_eq!(at(&g, 2, 3), 0.0); // (0, 0.5): on the wall
+        let once = g.clone();
+        keep_in_tank(&mut g, &tank, 0..n / 2);
+        assert_eq!(g, once);
+        // 2D+t: x and y are spatial, the last axis (t from -1 to 2) is not
+        let mut st = Grid::<3>::from_fn([7, 7, 7], [-1.0; 3], [0.5; 3], |_| -1.0).unwrap();
+        let m = st.data().len();
+        keep_in_tank(&mut st, &tank, 0..m);
+        for k in 0..7 {
+            assert_eq!(st.data()[3 + 7 * 3 + 49 * k], -0.5, "time node {k}");
+        }
+    }
 
     #[test]
     fn split_holds_out_the_fraction_and_never_a_corner() {

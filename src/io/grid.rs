@@ -19,6 +19,9 @@ pub struct GridFile {
     /// The last axis is time (always for 4D grids; for 3D grids a 2D+t space-time SDF, marked
     /// by the optional array `time_axis` = [1]).
     pub time_axis: bool,
+    /// The tank (simulation domain) the SDF's liquid is in, min and max per spatial axis,
+    /// if recorded (`domain_min`, `domain_max`).
+    pub tank: Option<(Vec<f64>, Vec<f64>)>,
 }
 
 /// Reads a grid NPZ, checking that `values`, `origin` and `spacing` agree.
@@ -41,6 +44,7 @@ pub fn read_grid(path: &Path) -> Result<GridFile> {
             grid,
             alpha,
             time_axis: false,
+            tank: read_tank(&z, d_spatial_of(&z)?)?,
         });
     }
     let origin = z.read_f64_finite("origin")?;
@@ -86,11 +90,39 @@ pub fn read_grid(path: &Path) -> Result<GridFile> {
         3 => AnyGrid::D3(grid_from_values::<3>(path, &origin, &spacing, values)?),
         _ => AnyGrid::D4(grid_from_values::<4>(path, &origin, &spacing, values)?),
     };
+    let spatial = if time_axis { d - 1 } else { d };
     Ok(GridFile {
         grid,
         alpha,
         time_axis,
+        tank: read_tank(&z, spatial)?,
     })
+}
+
+/// The spatial dimension of a sparse grid file (its origin's length).
+fn d_spatial_of(z: &NpzIn) -> Result<usize> {
+    Ok(super::npy::into_flat(z.read_f64_finite("origin")?).len())
+}
+
+/// The optional tank of a grid file: `domain_min` and `domain_max`, `spatial` finite numbers
+/// each with min < max.
+fn read_tank(z: &NpzIn, spatial: usize) -> Result<Option<(Vec<f64>, Vec<f64>)>> {
+    if !z.has("domain_min") && !z.has("domain_max") {
+        return Ok(None);
+    }
+    let path = z.path().to_path_buf();
+    let lo = super::npy::into_flat(z.read_f64_finite("domain_min")?);
+    let hi = super::npy::into_flat(z.read_f64_finite("domain_max")?);
+    if lo.len() != spatial || hi.len() != spatial || lo.iter().zip(&hi).any(|(a, b)| a >= b) {
+        return Err(IoError::format(
+            &path,
+            format!(
+                "'domain_min' {lo:?} and 'domain_max' {hi:?}: expected {spatial} numbers each, \
+                 min < max"
+            ),
+        ));
+    }
+    Ok(Some((lo, hi)))
 }
 
 fn grid_from_values<const D: usize>(
@@ -339,6 +371,18 @@ pub fn write_grid_st<const D: usize>(
     alpha: Option<&[f64]>,
     time_axis: bool,
 ) -> Result<()> {
+    write_grid_tank(path, g, alpha, time_axis, None)
+}
+
+/// [`write_grid_st`] recording the tank the liquid is in (`domain_min`, `domain_max`: the
+/// simulation's domain, per spatial axis), which generation keeps its liquid inside.
+pub fn write_grid_tank<const D: usize>(
+    path: &Path,
+    g: &Grid<D>,
+    alpha: Option<&[f64]>,
+    time_axis: bool,
+    tank: Option<(&[f64], &[f64])>,
+) -> Result<()> {
     let mut shape: Vec<usize> = g.dims().iter().rev().copied().collect();
     if g.ncomp() > 1 {
         shape.push(g.ncomp());
@@ -353,6 +397,10 @@ pub fn write_grid_st<const D: usize>(
     }
     if time_axis && D == 3 {
         z.add_i64("time_axis", &Array1::from(vec![1i64]))?;
+    }
+    if let Some((lo, hi)) = tank {
+        z.add_f64("domain_min", &Array1::from(lo.to_vec()))?;
+        z.add_f64("domain_max", &Array1::from(hi.to_vec()))?;
     }
     z.finish()
 }

@@ -192,8 +192,9 @@ fn write_any(
     alpha: Option<&[f64]>,
     vtk: bool,
     time_axis: bool,
+    tank: Option<(&[f64], &[f64])>,
 ) -> Result<Vec<PathBuf>, RunError> {
-    crate::with_grid!(&g, x => io::grid::write_grid_st(out, x, alpha, time_axis))?;
+    crate::with_grid!(&g, x => io::grid::write_grid_tank(out, x, alpha, time_axis, tank))?;
     let mut files = vec![out.to_path_buf()];
     if vtk {
         files.push(io::grid::write_grid_vtk_st(
@@ -356,7 +357,7 @@ fn frame_to_file<const D: usize>(
         files.push(mesh_path.clone());
     }
     let any = AnyGrid::from_dim(g);
-    files.extend(write_any(out, any, alpha, opts.vtk, false)?);
+    files.extend(write_any(out, any, alpha, opts.vtk, false, None)?);
     Ok((dims, files))
 }
 
@@ -417,7 +418,8 @@ fn sequence_dim<const D: usize, const E: usize>(
         }
         let dims = g.dims().to_vec();
         let any = AnyGrid::from_dim(g);
-        let files = write_any(out, any, meta.alpha.as_deref(), opts.vtk, true)?;
+        let tank = Some((&meta.domain_min[..], &meta.domain_max[..]));
+        let files = write_any(out, any, meta.alpha.as_deref(), opts.vtk, true, tank)?;
         return Ok(Summary {
             grids: 1,
             dims,
@@ -433,7 +435,8 @@ fn sequence_dim<const D: usize, const E: usize>(
         dims = g.dims().to_vec();
         let path = out.join(format!("sdf_{k:05}.npz"));
         let any = AnyGrid::from_dim(g);
-        let files = write_any(&path, any, meta.alpha.as_deref(), opts.vtk, false)?;
+        let tank = Some((&meta.domain_min[..], &meta.domain_max[..]));
+        let files = write_any(&path, any, meta.alpha.as_deref(), opts.vtk, false, tank)?;
         if opts.vtk {
             pvd.push((k as f64 * meta.dt_frame, files[1].clone()));
         }

@@ -156,6 +156,7 @@ fn make_demo_prints_tables_is_incremental_and_paraview_opens_every_output() {
     assert!(planned(&again).is_empty(), "{}", text(&again));
 
     videos(&out);
+    generated_liquid_stays_in_the_tank(&out);
 
     // touching the low-res run re-plans exactly its five consumers
     let pvd = out.join("dam3d-low/frames.pvd");
@@ -231,6 +232,38 @@ fn videos(out: &Path) {
         let dark = px.iter().filter(|&&g| g < 200).count();
         assert!(dark > 10_000, "{name}: a blank frame ({dark} drawn pixels)");
     }
+}
+
+/// The demo's 2D model knows its tank (the sweep's domain, recorded in the SDFs) and its
+/// generated SDF has no liquid outside it: every node outside is at least its distance from the
+/// tank (the constant-refinement gen2d had liquid at x = -0.036 in a [0, 1] tank).
+fn generated_liquid_stays_in_the_tank(out: &Path) {
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("model2d/model.json")).unwrap()).unwrap();
+    let lo: Vec<f64> = serde_json::from_value(m["tank"]["min"].clone()).expect("a tank");
+    let hi: Vec<f64> = serde_json::from_value(m["tank"]["max"].clone()).expect("a tank");
+    let g = read_grid(&out.join("gen2d.npz")).unwrap();
+    let AnyGrid::D2(g) = g.grid else {
+        panic!("gen2d is 2D")
+    };
+    let (o, h, d) = (g.origin(), g.spacing(), g.dims());
+    let mut outside = 0;
+    for j in 0..d[1] {
+        for i in 0..d[0] {
+            let x = [o[0] + h[0] * i as f64, o[1] + h[1] * j as f64];
+            let q: Vec<f64> = (0..2).map(|a| (lo[a] - x[a]).max(x[a] - hi[a])).collect();
+            let dist = q.iter().map(|v| v.max(0.0).powi(2)).sum::<f64>().sqrt();
+            if dist > 0.0 {
+                outside += 1;
+                let phi = g.data()[i + d[0] * j] as f64;
+                assert!(
+                    phi >= dist - 1e-6,
+                    "liquid outside the tank at {x:?}: {phi}"
+                );
+            }
+        }
+    }
+    assert!(outside > 0, "the grid reaches beyond the tank");
 }
 
 fn paraview_opens(out: &Path, png: &Path) {
