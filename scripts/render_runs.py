@@ -10,8 +10,8 @@ import os
 import sys
 import tempfile
 
-from pvutil import drawn_pixels
-from paraview.simple import (ColorBy, CreateView, Delete, GetColorTransferFunction, OpenDataFile,
+from pvutil import drawn_pixels, white_view
+from paraview.simple import (ColorBy, Delete, GetColorTransferFunction, OpenDataFile,
                              Outline, SaveScreenshot, Show, Text, Threshold)
 
 args = sys.argv[1:]
@@ -40,14 +40,7 @@ def panel(run, title, png):
     pvd = os.path.join(run, "frames.pvd")
     if not os.path.isfile(pvd):
         sys.exit(f"render_runs: {run}: no frames.pvd (run sph-sim with --vtk)")
-    view = CreateView("RenderView")
-    view.ViewSize = [600, 450]
-    view.OrientationAxesVisibility = 0
-    view.Background = [1, 1, 1]
-    try:
-        view.UseColorPaletteForBackground = 0
-    except AttributeError:
-        pass
+    view = white_view(600, 450)
     frames = OpenDataFile(pvd)
     steps = list(frames.TimestepValues or [0.0])
     view.ViewTime = min(steps, key=lambda s: abs(s - t))

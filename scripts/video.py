@@ -17,8 +17,8 @@ import subprocess
 import sys
 import tempfile
 
-from pvutil import drawn_pixels
-from paraview.simple import (Box, ColorBy, CreateView, Delete, GetColorTransferFunction,
+from pvutil import drawn_pixels, white_view
+from paraview.simple import (Box, ColorBy, Delete, GetColorTransferFunction,
                              SaveScreenshot, SetActiveView, Show, Text, XMLPolyDataReader)
 
 args = sys.argv[1:]
@@ -54,14 +54,7 @@ tmp = tempfile.mkdtemp(prefix="liquid-video-")
 W, H = 480, 360
 try:
     for p, ((title, d), files) in enumerate(zip(panels, frames)):
-        view = CreateView("RenderView")
-        view.ViewSize = [W, H]
-        view.OrientationAxesVisibility = 0
-        view.Background = [1, 1, 1]
-        try:
-            view.UseColorPaletteForBackground = 0
-        except AttributeError:
-            pass
+        view = white_view(W, H)
         SetActiveView(view)
         reader = XMLPolyDataReader(FileName=files[:n])
         rep = Show(reader, view)

@@ -53,7 +53,7 @@ pub fn keep_in_tank<const D: usize>(g: &mut Grid<D>, tank: &Tank, nodes: std::op
     let dims = g.dims();
     let (o, h) = (g.origin(), g.spacing());
     let k = tank.min.len().min(D);
-    let (lo, hi) = (tank.min.clone(), tank.max.clone());
+    let (lo, hi) = (&tank.min, &tank.max);
     let data = &mut g.data_mut()[nodes.clone()];
     data.par_iter_mut().enumerate().for_each(|(j, v)| {
         let mut rest = nodes.start + j;
@@ -610,7 +610,8 @@ pub fn fit(
             f.grid.dim()
         )));
     }
-    crate::with_grid!(&f.grid, g => fit_dim(g.clone(), data, psi0, aligned, out, o))
+    let tank = f.tank.clone();
+    crate::with_grid!(&f.grid, g => fit_dim(g.clone(), tank, data, psi0, aligned, out, o))
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -619,6 +620,7 @@ fn mean(v: &[f64]) -> f64 {
 
 fn fit_dim<const D: usize>(
     psi0: Grid<D>,
+    tank: Option<(Vec<f64>, Vec<f64>)>,
     data: &Path,
     psi0_path: &Path,
     aligned: &Path,
@@ -708,9 +710,8 @@ fn fit_dim<const D: usize>(
             tanh_width: width,
             gradient: o.gradient,
             refinement: o.refinement.unwrap_or(Refinement::Smooth),
-            tank: crate::io::grid::read_grid(psi0_path)
-                .ok()
-                .and_then(|f| f.tank)
+            // ψ0's spatial axes: all D, or D − 1 of a space-time grid
+            tank: tank
                 .filter(|(lo, _)| lo.len() == D || lo.len() + 1 == D)
                 .map(|(min, max)| Tank { min, max }),
             lr: o.lr,

@@ -14,6 +14,16 @@ fn frames2(dir: &Path) -> Vec<Particles<2>> {
         .collect()
 }
 
+fn frames3(dir: &Path) -> Vec<Particles<3>> {
+    let s = Sequence::open(dir).unwrap();
+    (0..s.len())
+        .map(|i| match s.read(i).unwrap() {
+            Cloud::D3(p) => p,
+            _ => panic!("3D expected"),
+        })
+        .collect()
+}
+
 fn sim(dir: &Path, args: &[&str]) {
     let out = run_tool("sph-sim", dir, args);
     assert!(
@@ -279,13 +289,7 @@ fn mass_containment_ids_with_obstacles_2d_and_3d() {
             "-q",
         ],
     );
-    let s = Sequence::open(&d.join("run3")).unwrap();
-    let f3: Vec<Particles<3>> = (0..s.len())
-        .map(|i| match s.read(i).unwrap() {
-            Cloud::D3(p) => p,
-            _ => panic!(),
-        })
-        .collect();
+    let f3 = frames3(&d.join("run3"));
     let st = liquid::sph::preset("stairs-3d")
         .unwrap()
         .scene(&[], Some(0.04))
@@ -319,13 +323,7 @@ fn mass_containment_ids_with_obstacles_2d_and_3d() {
             "-q",
         ],
     );
-    let s = Sequence::open(&d.join("dam3")).unwrap();
-    let f3: Vec<Particles<3>> = (0..s.len())
-        .map(|i| match s.read(i).unwrap() {
-            Cloud::D3(p) => p,
-            _ => panic!(),
-        })
-        .collect();
+    let f3 = frames3(&d.join("dam3"));
     let db = liquid::sph::preset("dam-break-3d")
         .unwrap()
         .scene(&[], Some(0.01143))

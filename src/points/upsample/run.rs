@@ -126,14 +126,8 @@ impl Model {
 
     pub fn load(dir: &Path) -> Result<Self, RunError> {
         let mj = dir.join(MODEL_JSON);
+        // another tool's or kind's model is refused there, naming it
         let json: ModelJson = io::read_model_json(&mj, "pc-upsample")?;
-        if json.format != "pc-upsample" {
-            return Err(IoError::format(
-                &mj,
-                format!("a '{}' model, not pc-upsample's", json.format),
-            )
-            .into());
-        }
         json.net.validate().map_err(|e| IoError::format(&mj, e))?;
         json.check().map_err(|e| IoError::format(&mj, e))?;
         let wpath = dir.join(MODEL_WEIGHTS);
