@@ -69,23 +69,49 @@ function matchingSample() {
 }
 
 // ---------------------------------------------------------------- UI
+// a parameter's doc and unit, where a built-in scene names it ("drop radius (m)" → m)
+function paramDoc(i) { return (S.info.param_docs || [])[i] || null; }
+function paramUnit(i) {
+  const d = paramDoc(i), m = d && d.match(/\(([^;)]*)/);
+  return m ? m[1].trim() : '';
+}
+
 function buildUI() {
   const info = S.info;
+  const timed = info.dims[3] > 1;
   $('modelname').textContent = info.model + ' · ' + info.space + 'D' +
-    (info.dims[3] > 1 ? ' + time (' + info.dims[3] + ' nodes)' : '') + ' · ' +
-    info.dims.slice(0, info.space).join('×');
+    (timed ? ' + time (' + info.dims[3] + ' nodes)' : '') + ' · ' +
+    info.dims.slice(0, info.space).join('×') + ' nodes';
+  $('what').textContent = (timed ? 'The liquid surface over time' : 'The liquid') +
+    ' generated for the parameters below: ψ0, one simulation\'s SDF, deformed by the weighted ' +
+    'deformations and the generated refinement (paper A).';
   const box = $('params');
   for (let i = 0; i < info.n_params; i++) {
     const a0 = Q.has('alpha') ? parseFloat(Q.get('alpha').split(',')[i]) : 0.5;
-    S.alpha.push(Number.isFinite(a0) ? a0 : 0.5);
+    S.alpha.push(Number.isFinite(a0) ? Math.min(1, Math.max(0, a0)) : 0.5);
     const div = document.createElement('div');
     div.className = 'ctl';
-    div.innerHTML = '<label><span>' + paramName(i) + '</span><span class="val" id="pv' + i + '"></span></label>' +
-      '<input type="range" min="0" max="1" step="any" id="p' + i + '">';
+    const doc = paramDoc(i);
+    div.innerHTML = '<label' + (doc ? ' title="' + doc.replace(/"/g, '&quot;') + '"' : '') + '><span>' + paramName(i) +
+      '</span><span class="val" id="pv' + i + '"></span></label>' +
+      '<div class="row"><input type="range" min="0" max="1" step="any" id="p' + i + '" aria-label="' + paramName(i) + ' (α)">' +
+      '<input type="number" min="0" max="1" step="0.001" id="n' + i + '" title="α: type an exact value in [0, 1]"></div>' +
+      (doc ? '<div class="doc">' + doc + '</div>' : '');
     box.appendChild(div);
-    const el = div.querySelector('input');
+    const el = div.querySelector('input[type=range]'), num = div.querySelector('input[type=number]');
     el.value = S.alpha[i];
-    el.addEventListener('input', () => { S.alpha[i] = parseFloat(el.value); paramsChanged(); });
+    const set = (v) => {
+      S.alpha[i] = v;
+      inputs.push([performance.now(), alphaKey(S.alpha)]);
+      paramsChanged();
+    };
+    el.addEventListener('input', () => set(parseFloat(el.value)));
+    num.addEventListener('change', () => {
+      const v = parseFloat(num.value);
+      if (!Number.isFinite(v)) { showParams(); return; }
+      el.value = Math.min(1, Math.max(0, v));
+      set(parseFloat(el.value));
+    });
   }
   const T = info.dims[3];
   if (T <= 1) $('timectl').style.display = 'none';
@@ -103,7 +129,8 @@ function buildUI() {
   for (const s of info.samples) {
     const o = document.createElement('option');
     o.value = s.index;
-    o.textContent = s.set + ' ' + s.name + ' (' + s.alpha.map((a) => a.toFixed(3)).join(', ') + ')';
+    o.textContent = s.name.replace(/\.npz$/, '') + ' · ' + (s.set === 'validation' ? 'held out' : 'train');
+    o.title = 'α = ' + s.alpha.map((a) => a.toFixed(3)).join(', ');
     sel.appendChild(o);
   }
   sel.addEventListener('change', () => {
@@ -112,14 +139,27 @@ function buildUI() {
     s.alpha.forEach((a, i) => { S.alpha[i] = a; $('p' + i).value = a; });
     paramsChanged();
   });
+  // the legend: only what this model's view can show
+  $('legend').innerHTML = [
+    ['#4d94eb', timed || info.space === 3 ? 'generated surface' : 'generated liquid (its contour white)'],
+    ['#f28c33', 'overlay: the simulation at this α (a training or held-out sample)'],
+    ['#bfbfbf', 'overlay: ψ0, the undeformed input'],
+    ['#bfccd9', tankBox() ? 'lines: the tank' + (info.parameters && info.parameters.obstacles.length ? ' and its obstacles' : '')
+      : info.space === 3 ? "lines: the grid's box" : null],
+  ].filter(([, t]) => t).map(([c, t]) => '<div><span class="sw" style="background:' + c + '"></span>' + t + '</div>').join('');
+  $('hint').textContent = info.space === 3 ? 'view: drag to orbit · wheel to zoom · double-click to reset' : '';
   showParams();
 }
 
 function showParams() {
   for (let i = 0; i < S.alpha.length; i++) {
-    const p = phys(i, S.alpha[i]);
-    $('pv' + i).textContent = 'α ' + S.alpha[i].toFixed(3) + (p === null ? '' : ' · ' + p.toPrecision(4));
+    const p = phys(i, S.alpha[i]), u = paramUnit(i);
+    $('pv' + i).textContent = p === null ? '' : p.toPrecision(3) + (u ? ' ' + u : '');
+    const num = $('n' + i);
+    if (document.activeElement !== num) num.value = S.alpha[i].toFixed(3);
   }
+  const s = matchingSample();
+  $('samplenote').textContent = s ? 'this α is ' + (s.set === 'validation' ? 'held-out' : 'training') + ' sample ' + s.name.replace(/\.npz$/, '') : '';
 }
 
 function paramsChanged() {
@@ -148,47 +188,75 @@ async function overlayChanged() {
   }
 }
 
-// A new α: first the time node on screen (/slice: v_fin, the networks and that node only),
-// drawn at once; then the whole space-time SDF, which the server finishes right after the node
-// (or gives up when we ask for another α first). One node request in flight; the newest α wins
-// (the server answers our stale queued requests 409).
-let inFlight = false, wanted = false;
+// A new α, and the drag: exactly one generation request in flight, always for the newest α;
+// every answer that arrives is drawn at once, even when the slider has moved on meanwhile (it is
+// the latest finished picture, and the next request, for the slider's α now, leaves as it is
+// drawn), so a dragged slider updates the surface continuously. Space-time models are asked for
+// the time node on screen (/slice: v_fin, the networks and that node only); the whole space-time
+// SDF (for playback) only once the slider rests at the α just drawn. The server answers our
+// stale queued requests 409; playback pauses while a request is out (it would compete for the
+// cores the server generates on).
+let inFlight = false, wanted = false, busy = 0;
 const alphaKey = (a) => a.map((x) => x.toFixed(6)).join(',');
+// what the page has drawn, for the drag benchmark: [performance.now(), α key] per picture
+const presented = [], inputs = [], requestTimes = [];
 async function requestGenerate() {
   wanted = true;
   if (inFlight) return;
   inFlight = true;
-  while (wanted) {
-    wanted = false;
-    await generateOnce(S.alpha.slice());
+  try {
+    while (wanted) {
+      wanted = false;
+      const r = await generateOnce(S.alpha.slice());
+      if (r.first && alphaKey(S.alpha) !== r.key) wanted = true;
+    }
+  } finally {
+    inFlight = false;
   }
-  inFlight = false;
 }
 
-// the node first (space-time models), then the whole grid; resolves when the node is drawn,
-// `full` when the whole grid has arrived (null when α changed first)
+function show(field, key, t0) {
+  field.fetchMs = performance.now() - t0;
+  S.gen = field;
+  S.genKey = key;
+  draw();
+  sync();
+  S.dirty = false;
+  const now = performance.now();
+  presented.push([now, key]);
+  requestTimes.push(now - t0); // request to presented picture
+
+}
+
+// One request for α: resolves when its answer is drawn ({first: the field or null when the
+// server superseded it}); `full`: the whole space-time grid, fetched when the slider still shows
+// this α (null otherwise, or when a newer α superseded it).
 function generateOnce(alpha) {
   const key = alphaKey(alpha), t0 = performance.now();
   const T = S.info.dims[3];
   const url = (what) => what + '?alpha=' + key + '&client=' + CLIENT;
-  const whole = () => fetchField(url('/sdf')).then((f) => {
-    if (!f || alphaKey(S.alpha) !== key) return null;
-    f.fetchMs = performance.now() - t0;
-    S.gen = f;
-    S.dirty = true;
-    return f;
-  });
-  if (T <= 1) return whole().then((f) => ({ first: f, full: Promise.resolve(f) }));
+  busy++;
+  const answered = (f) => { busy--; return f; };
+  const failed = (e) => { busy--; throw e; };
+  if (T <= 1) {
+    return fetchField(url('/sdf')).then(answered, failed).then((f) => {
+      if (f) show(f, key, t0);
+      return { key, first: f, full: Promise.resolve(f) };
+    });
+  }
   const k = Math.min(T - 1, Math.round(S.t));
-  return fetchField(url('/slice') + '&t=' + k).then((sl) => {
-    if (!sl || alphaKey(S.alpha) !== key) return { first: null, full: Promise.resolve(null) };
-    sl.fetchMs = performance.now() - t0;
-    S.gen = sl;
-    // drawn now, before the server makes the rest (on the same cores, it would slow the draw)
-    draw();
-    sync();
-    S.dirty = false;
-    return { first: sl, full: whole() };
+  return fetchField(url('/slice') + '&t=' + k).then(answered, failed).then((sl) => {
+    if (!sl) return { key, first: null, full: Promise.resolve(null) };
+    show(sl, key, t0);
+    const rest = alphaKey(S.alpha) !== key ? Promise.resolve(null) : fetchField(url('/sdf')).then((f) => {
+      // kept only while it is still the α on screen (the slider may have moved meanwhile)
+      if (!f || S.genKey !== key || alphaKey(S.alpha) !== key) return null;
+      f.fetchMs = performance.now() - t0;
+      S.gen = f;
+      S.dirty = true;
+      return f;
+    });
+    return { key, first: sl, full: rest };
   });
 }
 
@@ -464,9 +532,10 @@ function initGL() {
   }
   gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
   buildLines();
-  const box = gridBox();
+  const box = sceneBox();
   S.target = box.min.map((m, a) => 0.5 * (m + box.max[a]));
   S.extent = Math.max(...box.max.map((m, a) => m - box.min[a]));
+  S.radius = 0.5 * Math.hypot(...box.max.map((m, a) => m - box.min[a]));
   resetView();
   attachOrbit(canvas);
 }
@@ -492,23 +561,41 @@ function gridBox() {
   return { min, max };
 }
 
-// the tank and the obstacles (from the sweep's parameters.json), else the grid's box
+// the tank and the obstacles (from the sweep's parameters.json), else the grid's box; in 2D as
+// rectangles in the plane
+function tankBox() {
+  const p = S.info.parameters, t = S.info.tank;
+  if (p) return { min: p.domain_min, max: p.domain_max };
+  return t ? { min: t.min, max: t.max } : null;
+}
+function sceneBox() {
+  const b = gridBox(), tank = tankBox();
+  if (!tank) return b;
+  const lo = tank.min.slice(0, 3), hi = tank.max.slice(0, 3);
+  if (lo.length < 3) { lo.push(b.min[2]); hi.push(b.max[2]); }
+  if (S.info.space === 2) { lo[2] = b.min[2]; hi[2] = b.max[2]; }
+  return { min: b.min.map((m, a) => Math.min(m, lo[a])), max: b.max.map((m, a) => Math.max(m, hi[a])) };
+}
 function buildLines() {
   const segs = [];
+  const flat = S.info.space === 2, zc = 0.5 * (gridBox().min[2] + gridBox().max[2]);
   const addBox = (lo, hi) => {
+    if (flat) {
+      const c = [[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]];
+      for (let k = 0; k < 4; k++) segs.push(...c[k], zc, ...c[(k + 1) % 4], zc);
+      return;
+    }
     const c = (m) => [m & 1 ? hi[0] : lo[0], m & 2 ? hi[1] : lo[1], m & 4 ? hi[2] : lo[2]];
     for (let m = 0; m < 8; m++) for (const bit of [1, 2, 4]) if (!(m & bit)) segs.push(...c(m), ...c(m | bit));
   };
-  const p = S.info.parameters;
+  const p = S.info.parameters, tank = tankBox();
   const z = (v, d) => (v.length > 2 ? v : [v[0], v[1], d]);
-  if (S.info.space === 3) {
-    if (p) {
-      addBox(z(p.domain_min, 0), z(p.domain_max, 0));
-      for (const o of p.obstacles) addBox(o.min, o.max);
-    } else {
-      const b = gridBox();
-      addBox(b.min, b.max);
-    }
+  if (tank) {
+    addBox(z(tank.min, 0), z(tank.max, 0));
+    for (const o of p ? p.obstacles : []) addBox(o.min, o.max);
+  } else if (!flat) {
+    const b = gridBox();
+    addBox(b.min, b.max);
   }
   lineCount = segs.length / 3;
   lineBuf = gl.createBuffer();
@@ -517,7 +604,15 @@ function buildLines() {
 }
 
 // ---------------------------------------------------------------- camera
-function resetView() { S.yaw = 0.6; S.pitch = 0.45; S.dist = 2.2 * S.extent; S.dirty = true; }
+// the whole scene box in view: its bounding sphere inside the narrower of the two fields of view
+const FOVY = 0.7;
+function resetView() {
+  S.yaw = 0.6; S.pitch = 0.45;
+  const c = gl.canvas, aspect = Math.max(0.2, (c.clientWidth || 4) / (c.clientHeight || 3));
+  const fov = Math.min(FOVY, 2 * Math.atan(Math.tan(FOVY / 2) * aspect));
+  S.dist = 1.05 * S.radius / Math.sin(fov / 2);
+  S.dirty = true;
+}
 function attachOrbit(canvas) {
   let drag = null;
   canvas.addEventListener('pointerdown', (e) => { drag = [e.clientX, e.clientY]; canvas.setPointerCapture(e.pointerId); });
@@ -564,7 +659,7 @@ const M = {
 // view-projection: the orbit camera, or for ?view=front (and 2D) an orthographic view along −z
 // that maps the grid's x/y box onto the canvas exactly
 function viewProj(w, h) {
-  const b = gridBox();
+  const b = Q.get('view') === 'front' ? gridBox() : sceneBox();
   if (S.info.space === 2 || Q.get('view') === 'front') {
     let [l, r, bo, t] = [b.min[0], b.max[0], b.min[1], b.max[1]];
     if (Q.get('view') !== 'front') {
@@ -580,7 +675,7 @@ function viewProj(w, h) {
   const c = S.target;
   const e = [c[0] + S.dist * Math.cos(S.pitch) * Math.sin(S.yaw), c[1] + S.dist * Math.sin(S.pitch), c[2] + S.dist * Math.cos(S.pitch) * Math.cos(S.yaw)];
   const view = M.lookAt(e, c, [0, 1, 0]);
-  return M.mul(M.persp(0.7, w / h, 0.01 * S.extent, 20 * S.extent), view);
+  return M.mul(M.persp(FOVY, w / h, 0.01 * S.extent, 20 * S.extent), view);
 }
 
 // ---------------------------------------------------------------- drawing
@@ -647,6 +742,7 @@ function draw() {
 
 function drawLines(VP) {
   if (lineCount > 0 && Q.get('lines') !== '0') {
+    if (S.info.space === 2) gl.disable(gl.DEPTH_TEST);
     gl.useProgram(progLine);
     gl.uniformMatrix4fv(progLine.u('VP'), false, VP);
     gl.uniform4fv(progLine.u('tint'), [0.75, 0.8, 0.85, 0.8]);
@@ -718,7 +814,9 @@ function drawMeshes(w, h, k0, k1, tf) {
   for (const [slot, field, base, alpha] of draws) {
     const single = field.h.dims[3] === 1;
     const m = single ? meshOf(slot, field, 0, 0, 0) : meshOf(slot, field, k0, k1, tf);
-    if (alpha < 1) { gl.enable(gl.BLEND); gl.blendFunc(gl.SRC_ALPHA, gl.ONE_MINUS_SRC_ALPHA); gl.depthMask(false); } else { gl.disable(gl.BLEND); gl.depthMask(true); }
+    // the overlay: translucent, and pulled towards the eye where it coincides with the generated
+    // surface (no z-fighting)
+    if (alpha < 1) { gl.enable(gl.BLEND); gl.blendFunc(gl.SRC_ALPHA, gl.ONE_MINUS_SRC_ALPHA); gl.depthMask(false); gl.enable(gl.POLYGON_OFFSET_FILL); gl.polygonOffset(-1, -4); } else { gl.disable(gl.BLEND); gl.depthMask(true); gl.disable(gl.POLYGON_OFFSET_FILL); }
     gl.uniform3fv(progMesh.u('base'), base);
     gl.uniform1f(progMesh.u('alpha'), alpha);
     gl.bindVertexArray(m.vao);
@@ -726,12 +824,13 @@ function drawMeshes(w, h, k0, k1, tf) {
     gl.bindVertexArray(null);
   }
   gl.depthMask(true);
+  gl.disable(gl.POLYGON_OFFSET_FILL);
 }
 
 let lastFrame = null;
 function frame(now) {
   const T = S.gen ? S.gen.h.dims[3] : 1;
-  if (S.playing && T > 1 && lastFrame !== null && !benchRunning) {
+  if (S.playing && T > 1 && lastFrame !== null && !benchRunning && busy === 0) {
     S.t = (S.t + (now - lastFrame) / 1000 * S.speed * 10) % (T - 1);
     S.dirty = true;
   }
@@ -746,10 +845,11 @@ const stats = (xs) => { const s = [...xs].sort((a, b) => a - b); return { min: s
 const sync = () => gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(4));
 const nextFrame = () => new Promise((r) => requestAnimationFrame(r));
 
-// ?bench=N: N α changes along a closed path, each timed from the request to the drawn picture
-// (generate + transfer + upload + draw); then playback over time.
+// ?bench=N: N α changes along a closed path (clicks: one at a time, with the page's frame loop and
+// playback running as for a user), each timed from the request to the presented picture
+// (generate + transfer + mesh/upload + draw, fenced by readPixels); then playback over time.
+// The drag (continuous input events) is measured from outside: scripts/serve_page.py drag.
 async function runBench(n) {
-  benchRunning = true;
   const drag = [], gen = [], fetchT = [], drawT = [], fullT = [];
   S.t = Math.floor(S.info.dims[3] / 2);
   for (let i = 0; i < n; i++) {
@@ -762,6 +862,7 @@ async function runBench(n) {
     await r.full;
     fullT.push(performance.now() - t0);
   }
+  benchRunning = true;
   const dragNets = netTimes.splice(0);
   const T = S.gen.h.dims[3];
   const play = [];
@@ -788,6 +889,9 @@ async function runBench(n) {
   benchRunning = false;
   await report(res);
 }
+
+// for scripts/serve_page.py drag: the slider's input events and the pictures presented
+window.dragLog = () => JSON.stringify({ inputs, presented, requests: requestTimes });
 
 // ?shot=1: draw α (and ?t, ?view=front) once and send the picture
 async function runShot() {

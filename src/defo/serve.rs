@@ -149,6 +149,11 @@ struct Info {
     spacing: [f64; 4],
     band: f64,
     parameters: Option<SweepInfo>,
+    /// What each parameter is, with its unit, where a built-in scene names it
+    /// ("drop radius (m)"); null otherwise.
+    param_docs: Vec<Option<&'static str>>,
+    /// The tank generated liquid stays in (model.json's `tank`), drawn by the page.
+    tank: Option<super::train::Tank>,
     samples: Vec<Sample>,
 }
 
@@ -302,6 +307,13 @@ fn serve_dim<const D: usize>(
         spacing: layout.spacing,
         band: layout.band,
         parameters: json.parameters.clone(),
+        param_docs: json.parameters.as_ref().map_or_else(Vec::new, |p| {
+            p.params
+                .iter()
+                .map(|a| crate::sph::scene::param_doc(&a.name))
+                .collect()
+        }),
+        tank: json.tank.clone(),
         samples: samples(&json),
     };
     let state = Arc::new(State {

@@ -461,6 +461,16 @@ pub const PRESETS: &[Preset] = &[
     },
 ];
 
+/// What a built-in scene's parameter `name` is, with its unit (`ParamSpec::doc`); None for a
+/// name no preset has.
+pub fn param_doc(name: &str) -> Option<&'static str> {
+    PRESETS
+        .iter()
+        .flat_map(|p| p.params)
+        .find(|s| s.name == name)
+        .map(|s| s.doc)
+}
+
 /// Looks up a preset by name.
 pub fn preset(name: &str) -> Result<&'static Preset, SceneError> {
     PRESETS.iter().find(|p| p.name == name).ok_or_else(|| {

@@ -575,3 +575,23 @@ fn the_page_loads_without_errors_and_draws_the_zero_sets_of_two_alpha() {
         "{diff_got} of {diff_want}"
     );
 }
+
+/// A slider dragged with real mouse events (Chromium's DevTools protocol): the page draws new
+/// surfaces while the mouse is still moving (it used to draw none until the drag stopped, dropping
+/// every answer whose α the slider had left), every picture shows an α the slider had, and the
+/// last one the α where the drag ended.
+#[test]
+fn a_dragged_slider_updates_the_surface_during_the_drag() {
+    if !chromium() {
+        return;
+    }
+    let r = page(&["drag", "3"]);
+    assert_eq!(r["kind"], "drag");
+    let events = r["input_events"].as_u64().unwrap();
+    let pictures = r["pictures_during_drag"].as_u64().unwrap();
+    assert!(events >= 10, "the mouse moved the slider: {r}");
+    // one picture per answer: a few per second even on a loaded machine (16 measured here)
+    assert!(pictures >= 3, "pictures during a 3 s drag: {r}");
+    assert_eq!(r["stale_pictures"], 0, "{r}");
+    assert_eq!(r["final_alpha_shown"], true, "{r}");
+}
