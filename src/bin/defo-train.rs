@@ -150,6 +150,11 @@ enum Cmd {
         /// OUT_surface.pvd.
         #[arg(long)]
         mesh: bool,
+        /// Also write OpenVDB level sets (grid "surface", for Houdini, Blender, Maya): a 3D SDF
+        /// to FILE.vdb, a space-time SDF as FILE.0001.vdb, … (one per time node). An OUT ending
+        /// in .vdb writes only that.
+        #[arg(long, value_name = "FILE.vdb", conflicts_with = "alphas")]
+        vdb: Option<PathBuf>,
         // only generate writes files ParaView opens: --vtk is not a flag of the others
         #[command(flatten)]
         vtk: VtkArgs,
@@ -298,10 +303,14 @@ fn run(args: Args) -> anyhow::Result<()> {
             alphas,
             output,
             mesh,
+            vdb,
         } => {
             let mut inputs = vec![model.as_path()];
             inputs.extend(alphas.as_deref());
-            cli::check_outputs(&inputs, &[("-o", &output)])?;
+            let mut outs = vec![("-o", output.as_path())];
+            outs.extend(vdb.as_deref().map(|v| ("--vdb", v)));
+            cli::check_outputs(&inputs, &outs)?;
+            cli::vdb_name(vdb.as_deref())?;
             cli::side_outputs_need_a_name(&output, &[("--vtk", vtk.vtk), ("--mesh", mesh)])?;
             let (list, outs, dir) = match alphas {
                 Some(f) => {
@@ -325,7 +334,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                 }
                 None => (vec![alpha], vec![output.clone()], None),
             };
-            let secs = train::generate(&model, &list, &outs, dir, vtk.vtk, mesh).map_err(usage)?;
+            let secs = train::generate(&model, &list, &outs, dir, vtk.vtk, mesh, vdb.as_deref())
+                .map_err(usage)?;
             log::info!(
                 "{} SDF(s), {:.1} ms each (networks + deformation) -> {}",
                 list.len(),

@@ -106,6 +106,11 @@ enum Cmd {
         /// Also write the assembled deformation v_fin.
         #[arg(long, value_name = "FILE")]
         save_vfin: Option<PathBuf>,
+        /// Also write the result as OpenVDB level sets (grid "surface"): a 3D grid to FILE.vdb, a
+        /// space-time grid as FILE.0001.vdb, … (one per time node). An -o ending in .vdb writes
+        /// only that.
+        #[arg(long, value_name = "FILE.vdb")]
+        vdb: Option<PathBuf>,
         /// Output SDF (.npz).
         #[arg(short, long, value_name = "OUT")]
         output: PathBuf,
@@ -244,6 +249,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             beta,
             refine,
             save_vfin,
+            vdb,
             output,
         } => {
             let mut inputs = vec![psi0.as_path()];
@@ -252,6 +258,8 @@ fn run(args: Args) -> anyhow::Result<()> {
             inputs.extend(refine.as_deref());
             let mut outs = vec![("-o", output.as_path())];
             outs.extend(save_vfin.as_deref().map(|p| ("--save-vfin", p)));
+            outs.extend(vdb.as_deref().map(|p| ("--vdb", p)));
+            cli::vdb_name(vdb.as_deref())?;
             cli::check_outputs(&inputs, &outs)?;
             cli::side_outputs_need_a_name(&output, &[("--vtk", vtk)])?;
             if beta.iter().any(|b| !b.is_finite()) {
@@ -268,6 +276,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 refine,
                 save_vfin,
                 vtk,
+                vdb,
             };
             let s = defo::apply(&psi0, &dir, &output, &opts).map_err(usage)?;
             log::info!(

@@ -21,7 +21,7 @@ const TOOL: &str = "sdf-from-particles";
 struct Args {
     /// A particle frame, a sequence directory, or a directory of sequences.
     input: PathBuf,
-    /// Output grid (.npz) or directory.
+    /// Output grid (.npz; .vdb: OpenVDB level sets only) or directory.
     #[arg(short, long, value_name = "OUT")]
     output: PathBuf,
     /// Cells along the longest axis (default 64 unless --dx is given).
@@ -101,6 +101,11 @@ struct Args {
         help_heading = "Output"
     )]
     mesh_vertices: VertexPlacement,
+    /// Also write OpenVDB level sets (grid "surface", what Houdini, Blender and Maya read): a 3D
+    /// grid to FILE.vdb; a space-time grid (--stack) or a sequence's frames as FILE.0001.vdb, …
+    /// (one per time node or frame). 2D grids have no .vdb form.
+    #[arg(long, value_name = "FILE.vdb", help_heading = "Output")]
+    vdb: Option<PathBuf>,
     #[command(flatten)]
     vtk: VtkArgs,
     #[command(flatten)]
@@ -113,12 +118,15 @@ const EXAMPLES: &str = "Examples:
   sdf-from-particles runs/drop --stack -o drop4d.npz     # one space-time grid
   sdf-from-particles runs/sweep --stack --res 40 --res-t 40 -o sdfs   # every run of a sweep
   sdf-from-particles frame.npz -o sdf.npz --mesh surface.ply
+  sdf-from-particles runs/drop -o sdfs/drop --vdb vdb/drop.vdb   # vdb/drop.0001.vdb, … for Houdini
   sdf-from-particles frame.npz -o band.npz --sparse --dx 0.005 --mesh surface.ply   # narrow band";
 
 fn run(args: Args) -> anyhow::Result<()> {
     cli::setup(TOOL, &args.common)?;
     let mut outs = vec![("-o", args.output.as_path())];
     outs.extend(args.mesh.as_deref().map(|m| ("--mesh", m)));
+    outs.extend(args.vdb.as_deref().map(|v| ("--vdb", v)));
+    cli::vdb_name(args.vdb.as_deref())?;
     cli::check_outputs(&[&args.input], &outs)?;
     cli::side_outputs_need_a_name(&args.output, &[("--vtk", args.vtk.vtk)])?;
     if args.spacing.is_some_and(|s| !(s > 0.0 && s.is_finite()))
@@ -155,6 +163,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         frames: args.frames.unwrap_or((0, None, 1)),
         res_t: args.res_t,
         vtk: args.vtk.vtk,
+        vdb: args.vdb,
         mesh: args.mesh,
         mesh_vertices: args.mesh_vertices,
     };

@@ -128,6 +128,17 @@ pub fn side_outputs_need_a_name(output: &Path, flags: &[(&str, bool)]) -> anyhow
     Ok(())
 }
 
+/// A `--vdb` path must name a `.vdb` file.
+pub fn vdb_name(vdb: Option<&Path>) -> anyhow::Result<()> {
+    match vdb {
+        Some(v) if !crate::io::grid::is_vdb(v) => Err(usage(format!(
+            "--vdb {}: the file name must end in .vdb",
+            v.display()
+        ))),
+        _ => Ok(()),
+    }
+}
+
 static QUIET: AtomicBool = AtomicBool::new(false);
 
 fn multi() -> &'static MultiProgress {

@@ -103,12 +103,15 @@ pub(crate) fn read_dim<const D: usize>(
     }
 }
 
+const VDB_CREATOR: &str = concat!("liquid-dl optical-flow-defo ", env!("CARGO_PKG_VERSION"));
+
 fn vtk_stem(path: &Path) -> PathBuf {
     path.with_extension("")
 }
 
 /// Writes a grid (and its ParaView files for `vtk`); `st`: the last axis is time (as in the
 /// input it was made from).
+/// An output ending in .vdb is written as OpenVDB level sets only (`io::grid::write_grid_vdb`).
 fn write_out<const D: usize>(
     path: &Path,
     g: &Grid<D>,
@@ -116,6 +119,10 @@ fn write_out<const D: usize>(
     vtk: Option<&str>,
     st: bool,
 ) -> Result<(), RunError> {
+    if crate::io::grid::is_vdb(path) {
+        crate::io::grid::write_grid_vdb(path, &AnyGrid::from_dim(g.clone()), st, VDB_CREATOR)?;
+        return Ok(());
+    }
     write_grid_st(path, g, alpha, st)?;
     if let Some(name) = vtk {
         write_grid_vtk_st(&vtk_stem(path), &AnyGrid::from_dim(g.clone()), name, st)?;
@@ -536,6 +543,8 @@ pub struct ApplyOptions {
     /// Also write v_fin here.
     pub save_vfin: Option<PathBuf>,
     pub vtk: bool,
+    /// Also write the result as OpenVDB level sets here (`io::grid::write_grid_vdb`).
+    pub vdb: Option<PathBuf>,
 }
 
 /// What `apply` did.
@@ -603,6 +612,9 @@ fn apply_dim<const D: usize>(
         write_out(p, &v, None, o.vtk.then_some("v_fin"), st)?;
     }
     write_out(out, &result, None, o.vtk.then_some("sdf"), st)?;
+    if let Some(v) = &o.vdb {
+        crate::io::grid::write_grid_vdb(v, &AnyGrid::from_dim(result.clone()), st, VDB_CREATOR)?;
+    }
     Ok(ApplySummary {
         dims: result.dims().to_vec(),
         deformations: n,

@@ -1039,14 +1039,17 @@ pub fn generate(
     out_dir: Option<&Path>,
     vtk: bool,
     mesh: bool,
+    vdb: Option<&Path>,
 ) -> Result<f64, RunError> {
     let json: ModelJson = io::read_model_json(&model.join(MODEL_JSON), "defo-train")?;
     match json.dim {
-        2 => generate_dim::<2>(model, alphas, outs, out_dir, vtk, mesh),
-        3 => generate_dim::<3>(model, alphas, outs, out_dir, vtk, mesh),
-        _ => generate_dim::<4>(model, alphas, outs, out_dir, vtk, mesh),
+        2 => generate_dim::<2>(model, alphas, outs, out_dir, vtk, mesh, vdb),
+        3 => generate_dim::<3>(model, alphas, outs, out_dir, vtk, mesh, vdb),
+        _ => generate_dim::<4>(model, alphas, outs, out_dir, vtk, mesh, vdb),
     }
 }
+
+const VDB_CREATOR: &str = concat!("liquid-dl defo-train ", env!("CARGO_PKG_VERSION"));
 
 fn generate_dim<const D: usize>(
     dir: &Path,
@@ -1055,6 +1058,7 @@ fn generate_dim<const D: usize>(
     out_dir: Option<&Path>,
     vtk: bool,
     mesh: bool,
+    vdb: Option<&Path>,
 ) -> Result<f64, RunError> {
     let mut m = Model::<D>::load(dir)?;
     // a 2D+t model generates 2D+t grids (as its ψ0 is)
@@ -1074,7 +1078,15 @@ fn generate_dim<const D: usize>(
         let clock = std::time::Instant::now();
         let g = m.generate(&af)?;
         seconds += clock.elapsed().as_secs_f64();
-        write_grid_st(out, g, Some(a), st)?;
+        // an output ending in .vdb is OpenVDB only; --vdb adds OpenVDB beside the .npz
+        if io::grid::is_vdb(out) {
+            io::grid::write_grid_vdb(out, &AnyGrid::from_dim(g.clone()), st, VDB_CREATOR)?;
+        } else {
+            write_grid_st(out, g, Some(a), st)?;
+        }
+        if let Some(v) = vdb {
+            io::grid::write_grid_vdb(v, &AnyGrid::from_dim(g.clone()), st, VDB_CREATOR)?;
+        }
         if mesh || vtk {
             let any = AnyGrid::from_dim(g.clone());
             if mesh {

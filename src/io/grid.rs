@@ -487,3 +487,63 @@ pub fn write_surface_vtk(stem: &Path, s: &crate::mesh::Surfaces) -> Result<PathB
         }
     }
 }
+
+/// The file of time node (or frame) `k` of an OpenVDB series named after `path`
+/// (`out/drop.vdb` → `out/drop.0001.vdb` for k = 0): 1-based, 4 digits, the `name.$F4.vdb`
+/// pattern Houdini and Blender read as an image sequence.
+pub fn vdb_series_path(path: &Path, k: usize) -> PathBuf {
+    path.with_extension(format!("{:04}.vdb", k + 1))
+}
+
+/// Whether `path` names an OpenVDB file (`.vdb`).
+pub fn is_vdb(path: &Path) -> bool {
+    super::extension(path) == "vdb"
+}
+
+/// Writes a scalar SDF as OpenVDB level sets (grid "surface", [`super::vdb`]): a 3D grid to
+/// `path`; a space-time grid (4D) as one file per time node, [`vdb_series_path`]. 2D grids (and
+/// 2D + t) are refused: OpenVDB grids are 3D. Returns the files written.
+pub fn write_grid_vdb(
+    path: &Path,
+    grid: &AnyGrid,
+    time_axis: bool,
+    creator: &str,
+) -> Result<Vec<PathBuf>> {
+    if !is_vdb(path) {
+        return Err(IoError::format(path, "an OpenVDB output must end in .vdb"));
+    }
+    let one = |p: &Path, g: &Grid<3>| -> Result<()> {
+        if g.ncomp() != 1 {
+            return Err(IoError::format(
+                p,
+                format!(
+                    "a {}-component grid is not a level set (OpenVDB outputs take SDFs)",
+                    g.ncomp()
+                ),
+            ));
+        }
+        let ls = super::vdb::LevelSet {
+            name: "surface",
+            dims: g.dims(),
+            origin: g.origin(),
+            spacing: g.spacing(),
+            values: g.data(),
+            creator,
+        };
+        super::vdb::write_level_set(p, &ls)
+    };
+    match grid {
+        AnyGrid::D3(g) if !time_axis => one(path, g).map(|_| vec![path.to_path_buf()]),
+        AnyGrid::D4(g) => (0..g.dims()[3])
+            .map(|k| {
+                let p = vdb_series_path(path, k);
+                let slices = g.time_slice::<3>(k);
+                one(&p, &slices[0]).map(|_| p)
+            })
+            .collect(),
+        _ => Err(IoError::format(
+            path,
+            "OpenVDB grids are 3D: a 2D (or 2D + time) SDF has no .vdb form (write .npz, or --vtk for ParaView)",
+        )),
+    }
+}

@@ -23,6 +23,7 @@ pub mod outputs;
 pub mod patches;
 pub mod ply;
 pub mod sequence;
+pub mod vdb;
 pub mod vtk;
 pub mod vtkxml;
 

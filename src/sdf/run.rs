@@ -48,6 +48,9 @@ pub struct SdfOptions {
     /// Number of time nodes of a stacked grid (resampled with filtering).
     pub res_t: Option<usize>,
     pub vtk: bool,
+    /// Also write OpenVDB level sets here (a 3D grid: this file; a space-time grid or a
+    /// sequence's frames: one file per time node or frame, `io::grid::vdb_series_path`).
+    pub vdb: Option<PathBuf>,
     pub mesh: Option<PathBuf>,
     /// Where the mesh's vertices go in their cells.
     pub mesh_vertices: super::mesh::VertexPlacement,
@@ -185,7 +188,11 @@ fn vtk_stem(out: &Path) -> PathBuf {
     out.with_extension("")
 }
 
-/// Writes a grid (and with `vtk` its ParaView files); `time_axis`: a space-time grid.
+/// What writes OpenVDB files: the "creator" metadata.
+const VDB_CREATOR: &str = concat!("liquid-dl sdf-from-particles ", env!("CARGO_PKG_VERSION"));
+
+/// Writes a grid (and with `vtk` its ParaView files, with `vdb` its OpenVDB level sets);
+/// `time_axis`: a space-time grid. An output ending in .vdb is written as OpenVDB only.
 fn write_any(
     out: &Path,
     g: AnyGrid,
@@ -193,9 +200,18 @@ fn write_any(
     vtk: bool,
     time_axis: bool,
     tank: Option<(&[f64], &[f64])>,
+    vdb: Option<&Path>,
 ) -> Result<Vec<PathBuf>, RunError> {
-    crate::with_grid!(&g, x => io::grid::write_grid_tank(out, x, alpha, time_axis, tank))?;
-    let mut files = vec![out.to_path_buf()];
+    let mut files = Vec::new();
+    if io::grid::is_vdb(out) {
+        files.extend(io::grid::write_grid_vdb(out, &g, time_axis, VDB_CREATOR)?);
+    } else {
+        crate::with_grid!(&g, x => io::grid::write_grid_tank(out, x, alpha, time_axis, tank))?;
+        files.push(out.to_path_buf());
+    }
+    if let Some(v) = vdb {
+        files.extend(io::grid::write_grid_vdb(v, &g, time_axis, VDB_CREATOR)?);
+    }
     if vtk {
         files.push(io::grid::write_grid_vtk_st(
             &vtk_stem(out),
@@ -225,6 +241,18 @@ pub fn run(input: &Path, out: &Path, opts: &SdfOptions) -> Result<Summary, RunEr
         return Err(RunError::Usage("--sparse applies to a single frame".into()));
     }
     let sweep = input.is_dir() && !input.join("meta.json").exists();
+    if sweep && opts.vdb.is_some() {
+        return Err(RunError::Usage(
+            "--vdb applies to one frame or one sequence, not a directory of runs".into(),
+        ));
+    }
+    if io::grid::is_vdb(out) && (sweep || !opts.stack) {
+        return Err(RunError::Usage(format!(
+            "-o {}: a sequence's frames are a directory of grids; write them with --vdb NAME.vdb \
+             (NAME.0001.vdb, …) or stack them (--stack) into one space-time grid",
+            out.display()
+        )));
+    }
     if !input.is_dir() || (!sweep && opts.stack) {
         return run_sequence(input, out, opts);
     }
@@ -333,8 +361,27 @@ fn frame_to_file<const D: usize>(
             )?;
             files.push(mesh_path.clone());
         }
-        io::grid::write_sparse_grid(out, &g, alpha)?;
-        files.push(out.to_path_buf());
+        if let Some(v) = &opts.vdb {
+            let dense = g.to_dense().map_err(|e| at(input)(e.into()))?;
+            files.extend(io::grid::write_grid_vdb(
+                v,
+                &AnyGrid::from_dim(dense),
+                false,
+                VDB_CREATOR,
+            )?);
+        }
+        if io::grid::is_vdb(out) {
+            let dense = g.to_dense().map_err(|e| at(input)(e.into()))?;
+            files.extend(io::grid::write_grid_vdb(
+                out,
+                &AnyGrid::from_dim(dense),
+                false,
+                VDB_CREATOR,
+            )?);
+        } else {
+            io::grid::write_sparse_grid(out, &g, alpha)?;
+            files.push(out.to_path_buf());
+        }
         if opts.vtk {
             let dense = g.to_dense().map_err(|e| at(input)(e.into()))?;
             files.push(io::grid::write_grid_vtk_st(
@@ -357,7 +404,15 @@ fn frame_to_file<const D: usize>(
         files.push(mesh_path.clone());
     }
     let any = AnyGrid::from_dim(g);
-    files.extend(write_any(out, any, alpha, opts.vtk, false, None)?);
+    files.extend(write_any(
+        out,
+        any,
+        alpha,
+        opts.vtk,
+        false,
+        None,
+        opts.vdb.as_deref(),
+    )?);
     Ok((dims, files))
 }
 
@@ -419,7 +474,15 @@ fn sequence_dim<const D: usize, const E: usize>(
         let dims = g.dims().to_vec();
         let any = AnyGrid::from_dim(g);
         let tank = Some((&meta.domain_min[..], &meta.domain_max[..]));
-        let files = write_any(out, any, meta.alpha.as_deref(), opts.vtk, true, tank)?;
+        let files = write_any(
+            out,
+            any,
+            meta.alpha.as_deref(),
+            opts.vtk,
+            true,
+            tank,
+            opts.vdb.as_deref(),
+        )?;
         return Ok(Summary {
             grids: 1,
             dims,
@@ -430,15 +493,26 @@ fn sequence_dim<const D: usize, const E: usize>(
     let mut outputs = Vec::new();
     let mut pvd = Vec::new();
     let mut dims = Vec::new();
-    for &k in picked {
+    for (n, &k) in picked.iter().enumerate() {
         let g = grid_of(k)?;
         dims = g.dims().to_vec();
         let path = out.join(format!("sdf_{k:05}.npz"));
         let any = AnyGrid::from_dim(g);
         let tank = Some((&meta.domain_min[..], &meta.domain_max[..]));
-        let files = write_any(&path, any, meta.alpha.as_deref(), opts.vtk, false, tank)?;
+        // the frames as one OpenVDB series: the n-th selected frame is name.{n+1:04}.vdb
+        let vdb = opts.vdb.as_ref().map(|v| io::grid::vdb_series_path(v, n));
+        let files = write_any(
+            &path,
+            any,
+            meta.alpha.as_deref(),
+            opts.vtk,
+            false,
+            tank,
+            vdb.as_deref(),
+        )?;
         if opts.vtk {
-            pvd.push((k as f64 * meta.dt_frame, files[1].clone()));
+            // the ParaView file is the last written
+            pvd.push((k as f64 * meta.dt_frame, files[files.len() - 1].clone()));
         }
         outputs.extend(files);
     }

@@ -19,6 +19,7 @@ mod test_reliability;
 mod test_sdf;
 mod test_serve;
 mod test_sph_sim;
+mod test_vdb;
 
 /// A fresh, empty directory for one test.
 pub fn workdir(name: &str) -> PathBuf {

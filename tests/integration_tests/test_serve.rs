@@ -27,7 +27,7 @@ fn sample(a: [f64; 2]) -> Grid4 {
 }
 
 /// The synthetic 4D model, built once for every test of this file.
-fn model() -> &'static Path {
+pub(super) fn model() -> &'static Path {
     static MODEL: OnceLock<PathBuf> = OnceLock::new();
     MODEL.get_or_init(|| {
         let d = workdir("serve-model");
