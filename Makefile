@@ -29,7 +29,7 @@ help:
 	@echo "make paper-b-3d paper B's Table 1 in 3D at the paper's settings: five training runs (three dam-break aspects, a drop, a fall down two steps) and a held-out one at 400 fps, 6,000 pairs, r = 8, k_max 1280 (about 55 minutes)"
 	@echo "make seams-3d   issue 41: paper-b-3d's model with and without temporal loss, switched and seamless + steady, on a procedural surface and a low-res dam break: Table 2 and the jitter table (about 80 minutes with its training)"
 	@echo "make explore    paper A's interactive page on paper-a-4d's 4D drop model (builds it when missing), at http://127.0.0.1:8470/"
-	@echo "make bench-serve the page's benchmark in headless Chromium (slider drag to picture, playback)"
+	@echo "make bench-serve the page's benchmark in headless Chromium (click to presented picture, a 5 s slider drag with real mouse events: pictures per second, lag; playback)"
 	@echo "make fig7       paper B's fig. 7: latent-space temporal frequency with and without temporal loss (15 s after make demo)"
 	@echo "make table2     paper B's Table 2: the demo's 3D models with and without temporal loss on a procedural moving surface (about 2 minutes, the demo's models included)"
 	@echo "make bench-io   I/O throughput against numpy"
@@ -506,6 +506,7 @@ explore: $(PA4)/model/model.json | $(BIN)/defo-train
 # the page's own benchmark in headless Chromium: 100 alpha changes, then playback
 bench-serve: $(PA4)/model/model.json | $(BIN)/defo-train
 	python3 scripts/serve_page.py $(BIN)/defo-train $(PA4)/model bench 100
+	python3 scripts/serve_page.py $(BIN)/defo-train $(PA4)/model drag 5
 bench: bench-io bench-sph
 
 bench-sph: | $(BIN)/sph-sim

@@ -280,7 +280,7 @@ def main():
         r, errors, _ = run(tool, model, f"bench={n}{extra}", "bench", timeout=60 + 2 * n)
         print(json.dumps(r))
         print(f"{'stage':<22} {'min':>9} {'median':>9} {'max':>9}   (ms, {n} α changes, {r['dims']})")
-        for k in ("drag_ms", "request_ms", "generate_ms", "upload_draw_ms", "mesh_ms", "whole_sdf_ms",
+        for k in ("click_ms", "request_ms", "generate_ms", "upload_draw_ms", "mesh_ms", "whole_sdf_ms",
                   "playback_frame_ms", "playback_mesh_ms"):
             s = r.get(k)
             if not s:

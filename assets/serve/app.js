@@ -188,31 +188,58 @@ async function overlayChanged() {
   }
 }
 
-// A new α, and the drag: exactly one generation request in flight, always for the newest α;
-// every answer that arrives is drawn at once, even when the slider has moved on meanwhile (it is
-// the latest finished picture, and the next request, for the slider's α now, leaves as it is
-// drawn), so a dragged slider updates the surface continuously. Space-time models are asked for
-// the time node on screen (/slice: v_fin, the networks and that node only); the whole space-time
-// SDF (for playback) only once the slider rests at the α just drawn. The server answers our
-// stale queued requests 409; playback pauses while a request is out (it would compete for the
-// cores the server generates on).
-let inFlight = false, wanted = false, busy = 0;
+// A new α, and the drag: exactly one generation request in flight, always for the newest α.
+// Every answer is drawn at once, even when the slider has moved on meanwhile (it is the latest
+// finished picture), and the request for the slider's α now leaves before that draw, so the
+// server generates while the page draws: a dragged slider updates the surface continuously.
+// Space-time models are asked for the time node on screen (/slice: v_fin, the networks and that
+// node only); the whole space-time SDF (for playback) only once the slider rests at the α just
+// drawn. The server answers our stale queued requests 409; playback pauses while a request is
+// out (it would compete for the cores the server generates on).
+let inFlight = false, busy = 0;
 const alphaKey = (a) => a.map((x) => x.toFixed(6)).join(',');
 // what the page has drawn, for the drag benchmark: [performance.now(), α key] per picture
 const presented = [], inputs = [], requestTimes = [];
 async function requestGenerate() {
-  wanted = true;
-  if (inFlight) return;
+  if (inFlight) return; // the answer in flight sends the next request for the newest α
   inFlight = true;
   try {
-    while (wanted) {
-      wanted = false;
-      const r = await generateOnce(S.alpha.slice());
-      if (r.first && alphaKey(S.alpha) !== r.key) wanted = true;
+    let next = request(S.alpha.slice());
+    while (next) {
+      const r = await next;
+      // the slider moved while this was generated: ask for where it is now, then draw
+      next = alphaKey(S.alpha) !== r.key ? request(S.alpha.slice()) : null;
+      if (r.field) show(r.field, r.key, r.t0);
+      if (!next && r.field) fetchWhole(r.key, r.t0);
     }
   } finally {
     inFlight = false;
   }
+}
+
+// the answer to one generation request for α: {key, t0, field} (field null when superseded);
+// space-time models: the time node on screen
+function request(alpha) {
+  const key = alphaKey(alpha), t0 = performance.now();
+  const T = S.info.dims[3];
+  let url = (T <= 1 ? '/sdf' : '/slice') + '?alpha=' + key + '&client=' + CLIENT;
+  if (T > 1) url += '&t=' + Math.min(T - 1, Math.round(S.t));
+  busy++;
+  return fetchField(url).then(
+    (field) => { busy--; return { key, t0, field }; },
+    (e) => { busy--; throw e; });
+}
+
+// the whole space-time grid of the α on screen, kept while it still is (the slider may move)
+function fetchWhole(key, t0) {
+  if (S.info.dims[3] <= 1) return Promise.resolve(S.gen);
+  return fetchField('/sdf?alpha=' + key + '&client=' + CLIENT).then((f) => {
+    if (!f || S.genKey !== key || alphaKey(S.alpha) !== key) return null;
+    f.fetchMs = performance.now() - t0;
+    S.gen = f;
+    S.dirty = true;
+    return f;
+  });
 }
 
 function show(field, key, t0) {
@@ -225,38 +252,15 @@ function show(field, key, t0) {
   const now = performance.now();
   presented.push([now, key]);
   requestTimes.push(now - t0); // request to presented picture
-
 }
 
-// One request for α: resolves when its answer is drawn ({first: the field or null when the
-// server superseded it}); `full`: the whole space-time grid, fetched when the slider still shows
-// this α (null otherwise, or when a newer α superseded it).
+// One α at a time (the benchmark's clicks): resolves when its answer is drawn ({first: the
+// field, or null when superseded}); `full`: the whole space-time grid.
 function generateOnce(alpha) {
-  const key = alphaKey(alpha), t0 = performance.now();
-  const T = S.info.dims[3];
-  const url = (what) => what + '?alpha=' + key + '&client=' + CLIENT;
-  busy++;
-  const answered = (f) => { busy--; return f; };
-  const failed = (e) => { busy--; throw e; };
-  if (T <= 1) {
-    return fetchField(url('/sdf')).then(answered, failed).then((f) => {
-      if (f) show(f, key, t0);
-      return { key, first: f, full: Promise.resolve(f) };
-    });
-  }
-  const k = Math.min(T - 1, Math.round(S.t));
-  return fetchField(url('/slice') + '&t=' + k).then(answered, failed).then((sl) => {
-    if (!sl) return { key, first: null, full: Promise.resolve(null) };
-    show(sl, key, t0);
-    const rest = alphaKey(S.alpha) !== key ? Promise.resolve(null) : fetchField(url('/sdf')).then((f) => {
-      // kept only while it is still the α on screen (the slider may have moved meanwhile)
-      if (!f || S.genKey !== key || alphaKey(S.alpha) !== key) return null;
-      f.fetchMs = performance.now() - t0;
-      S.gen = f;
-      S.dirty = true;
-      return f;
-    });
-    return { key, first: sl, full: rest };
+  return request(alpha).then((r) => {
+    if (!r.field) return { key: r.key, first: null, full: Promise.resolve(null) };
+    show(r.field, r.key, r.t0);
+    return { key: r.key, first: r.field, full: fetchWhole(r.key, r.t0) };
   });
 }
 
@@ -880,7 +884,7 @@ async function runBench(n) {
   const res = {
     kind: 'bench', n, dims: S.gen.h.dims, bytes: S.gen.bytes.length,
     canvas: [gl.canvas.width, gl.canvas.height],
-    drag_ms: stats(drag), request_ms: stats(fetchT), whole_sdf_ms: stats(fullT), upload_draw_ms: stats(drawT), generate_ms: stats(gen),
+    click_ms: stats(drag), request_ms: stats(fetchT), whole_sdf_ms: stats(fullT), upload_draw_ms: stats(drawT), generate_ms: stats(gen),
     playback_frame_ms: stats(play), render: S.info.space === 3 ? RENDER : 'contour',
     mesh_ms: dragNets.length ? stats(dragNets) : null, playback_mesh_ms: netTimes.length ? stats(netTimes.splice(0)) : null, playback_fps_bound: 1000 / stats(play).median, raf_fps: rafFps,
     renderer: S.rendererName || gl.getParameter(gl.RENDERER), antialias: gl.getContextAttributes().antialias,
