@@ -8,7 +8,7 @@ BIN        := $(TARGET_DIR)/release
 OUT        ?= demo-out
 TOOLS      := sph-sim sdf-from-particles optical-flow-defo defo-train pc-patch pc-upsample eval-metrics
 
-.PHONY: all build install lint check-pysph previews video test fuzz demo demo-data seams-3d bench bench-io bench-emd bench-sph bench-sph-vs-splishsplash bench-million bench-serve bench-sdf explore clean help paper-a paper-a-2d paper-a-4d paper-a-stairs paper-b paper-b-2d paper-b-3d fig7 table2
+.PHONY: all build install lint check-pysph previews video video-4d test fuzz demo demo-data seams-3d bench bench-io bench-emd bench-sph bench-sph-vs-splishsplash bench-million bench-serve bench-sdf explore clean help paper-a paper-a-2d paper-a-4d paper-a-stairs paper-b paper-b-2d paper-b-3d fig7 table2
 
 all: build
 
@@ -17,7 +17,8 @@ help:
 	@echo "make install    the seven tools into PREFIX/bin (default ~/.local/bin; PREFIX=/usr/local for all users)"
 	@echo "make lint       cargo fmt --check and cargo clippy -D warnings (CI runs it)"
 	@echo "make previews   PNGs of every demo stage rendered by ParaView, and a ParaView state file (after make demo: 15 s)"
-	@echo "make video      MP4s (ParaView + ffmpeg) of the demo's dam break (low-res | upsampled | high-res) and of patch hand-overs switched vs seamless + steady (after make demo: about 1 minute)"
+	@echo "make video      MP4s (ParaView + ffmpeg) of the demo's dam break (low-res | upsampled | high-res), patch hand-overs switched vs seamless + steady, and the models without | with temporal loss (after make demo: about 1 minute)"
+	@echo "make video-4d   MP4 of paper A's 4D drop model (make paper-a-4d) generating two new alpha as surfaces over time"
 	@echo "make test       the test suite, one real make demo included (needs python3 + numpy; uses pvpython and xvfb-run if present)"
 	@echo "make fuzz       every reader on mutated inputs from testdata/fuzz/ (FUZZ_ITERATIONS=10000 per file, a fresh FUZZ_SEED; about 4 minutes)"
 	@echo "make demo       the main job on a small embedded default (outputs in $(OUT)/)"
@@ -370,9 +371,14 @@ $(VIDEO)/seams.mp4: $(T2)/with-switch/frames.pvd $(T2)/with/frames.pvd
 	@mkdir -p $(@D)
 	set -- $@ --fps 10 "patches switched (the paper)=$(T2)/with-switch" \
 	  "seamless + steady (default)=$(T2)/with"; $(PV_VIDEO) "$$@" || { sleep 3; $(PV_VIDEO) "$$@"; }
-video: $(VIDEO)/dam.mp4 $(VIDEO)/seams.mp4
-	@command -v ffprobe >/dev/null && for v in $^; do \
+$(VIDEO)/temporal.mp4: $(T2)/without-switch/frames.pvd $(T2)/with-switch/frames.pvd
+	@mkdir -p $(@D)
+	set -- $@ --fps 10 "without temporal loss (gamma = mu = 0)=$(T2)/without-switch" \
+	  "with temporal loss (gamma = mu = 5)=$(T2)/with-switch"; $(PV_VIDEO) "$$@" || { sleep 3; $(PV_VIDEO) "$$@"; }
+PROBE = command -v ffprobe >/dev/null && for v in $^; do \
 	  echo "$$v: $$(ffprobe -v error -count_frames -select_streams v:0 -show_entries stream=nb_read_frames,width,height -of csv=p=0 $$v) (frames, width, height)"; done
+video: $(VIDEO)/dam.mp4 $(VIDEO)/seams.mp4 $(VIDEO)/temporal.mp4
+	@$(PROBE)
 
 # issue 41's measurement at paper-b-3d's settings (docs/pc-upsample.md "Seamless and steady"):
 # make paper-b-3d's full model and the same trained without the temporal losses (γ = μ = 0), on
@@ -465,6 +471,18 @@ $(PA4)/eval.txt: $(PA4)/model/model.json
 paper-a-4d: $(PA4)/eval.txt
 	@cat $(PA4)/eval.txt
 	@echo "paper A (Drop 4D, 1764 SDFs of 40^4): parameter network 55.6%, full 22.2% of the undeformed loss"
+# paper A's 4D drop model (make paper-a-4d) generating two new alpha, their surfaces over the 40
+# time nodes side by side (defo-train generate --mesh: one surface per time node)
+PA4_VIDEO_ALPHA := 0.2,0.8,0.3 0.9,0.1,0.9
+$(VIDEO)/drop4d.mp4: $(PA4)/model/model.json | $(BIN)/defo-train
+	@mkdir -p $(VIDEO)/drop4d
+	set -- $@ --fps 10 --box $$(python3 -c "import json; t = json.load(open('$(PA4)/model/model.json'))['tank']; print(','.join(map(str, t['min'] + t['max'])))"); \
+	k=0; for a in $(PA4_VIDEO_ALPHA); do k=$$((k + 1)); \
+	  $(BIN)/defo-train generate --model $(PA4)/model --alpha $$a -o $(VIDEO)/drop4d/gen$$k.npz --mesh --quiet || exit 1; \
+	  set -- "$$@" "generated for alpha $$a=$(VIDEO)/drop4d/gen$$k""_surface.pvd"; done; \
+	$(PV_VIDEO) "$$@" || { sleep 3; $(PV_VIDEO) "$$@"; }
+video-4d: $(VIDEO)/drop4d.mp4
+	@$(PROBE)
 # paper A, stairs (section 5, figs. 4 and 9): a 5 x 5 x 5 stairs-3d sweep (divider wall, upper
 # step, lower step), inflow in a corner and a sink, 2.5 s at 20 fps; each run a 67 x 43 x 43 x 50
 # space-time SDF (6.2M nodes, the paper's 50^4 = 6.25M on this 1.0 x 0.6 x 0.6 m tank), end-point

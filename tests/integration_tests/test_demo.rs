@@ -194,7 +194,11 @@ fn videos(out: &Path) {
     }
     let v = make(out, &["video"]);
     assert!(v.status.success(), "make video:\n{}", text(&v));
-    for (name, frames, width) in [("dam.mp4", 11, 3 * 480), ("seams.mp4", 100, 2 * 480)] {
+    for (name, frames, width) in [
+        ("dam.mp4", 11, 3 * 480),
+        ("seams.mp4", 100, 2 * 480),
+        ("temporal.mp4", 100, 2 * 480),
+    ] {
         let mp4 = out.join("video").join(name);
         let probe = Command::new("ffprobe")
             .args(["-v", "error", "-count_frames", "-select_streams", "v:0"])

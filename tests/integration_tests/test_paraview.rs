@@ -190,3 +190,83 @@ fn paraviews_own_writers_import_in_every_setting() {
         }
     }
 }
+
+/// scripts/video.py's surface panels (what `make video-4d` renders from paper A's 4D model): a
+/// 4D model's generated surfaces for two α (`defo-train generate --mesh`, one surface per time
+/// node) side by side, one video frame per time node, not blank.
+#[test]
+fn video_renders_generated_surfaces_over_time() {
+    let have_ffmpeg = super::have("ffprobe", &["-version"]);
+    if !paraview() || !have_ffmpeg {
+        assert!(
+            !super::required("LIQUID_REQUIRE_FFMPEG"),
+            "ffmpeg is required (LIQUID_REQUIRE_FFMPEG=1)"
+        );
+        eprintln!("skipping the surface video: pvpython or ffprobe not found");
+        return;
+    }
+    let d = workdir("video-surfaces");
+    let model = super::test_serve::model();
+    let mut panels = Vec::new();
+    for (k, a) in ["0.1,0.9", "0.9,0.1"].iter().enumerate() {
+        let out = run_tool(
+            "defo-train",
+            &d,
+            &[
+                "generate",
+                "--model",
+                model.to_str().unwrap(),
+                "--alpha",
+                a,
+                "-o",
+                &format!("g{k}.npz"),
+                "--mesh",
+                "-q",
+            ],
+        );
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        panels.push(format!(
+            "alpha {a}={}",
+            d.join(format!("g{k}_surface.pvd")).display()
+        ));
+    }
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/video.py");
+    let mp4 = d.join("v.mp4");
+    let mut cmd = if std::env::var_os("DISPLAY").is_some() {
+        Command::new("pvpython")
+    } else {
+        let mut c = Command::new("xvfb-run");
+        c.args(["-a", "pvpython"]);
+        c
+    };
+    let out = cmd
+        .arg(&script)
+        .arg(&mp4)
+        .args(["--fps", "5", "--box", "0,0,0,1,1,1"])
+        .args(&panels)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "video.py: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let probe = Command::new("ffprobe")
+        .args(["-v", "error", "-count_frames", "-select_streams", "v:0"])
+        .args([
+            "-show_entries",
+            "stream=nb_read_frames,width,height",
+            "-of",
+            "csv=p=0",
+        ])
+        .arg(&mp4)
+        .output()
+        .unwrap();
+    // the model's 6 time nodes, two 480 × 360 panels
+    assert_eq!(String::from_utf8_lossy(&probe.stdout).trim(), "960,360,6");
+}
