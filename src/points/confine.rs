@@ -71,12 +71,22 @@ impl<const D: usize> Confinement<D> {
             && !self.obstacles.iter().any(|o| strictly_inside(p, o))
     }
 
-    /// Moves `p` to a near point of the region: clamped into the tank, then, if inside a solid,
-    /// moved to the nearest of the points reached by one (else two) moves onto a face of an
-    /// obstacle, along one axis each, that lie in the region. Returns whether it moved.
+    /// Moves `p` to a near point of the region: mirrored at the tank's walls (a point d beyond a
+    /// wall lands d inside it, so that what overflows a wall keeps its spread instead of piling
+    /// up in the wall's plane; clamped where the mirror image would cross the opposite wall),
+    /// then, if inside a solid, moved to the nearest of the points reached by one (else two)
+    /// moves onto a face of an obstacle, along one axis each, that lie in the region. Returns
+    /// whether it moved.
     pub fn project(&self, p: &mut [f32; D]) -> bool {
         if self.contains(p) {
             return false;
+        }
+        for a in 0..D {
+            if p[a] < self.lo[a] {
+                p[a] = 2.0 * self.lo[a] - p[a];
+            } else if p[a] > self.hi[a] {
+                p[a] = 2.0 * self.hi[a] - p[a];
+            }
         }
         self.clamp(p);
         if self.contains(p) {
@@ -244,14 +254,18 @@ mod tests {
         let mut p = [0.5, 0.5];
         assert!(!c.project(&mut p));
         assert_eq!(p, [0.5, 0.5]);
-        // below the floor: onto the floor's margin
+        // 0.21 below the floor's margin: mirrored, 0.21 above it
         let mut p = [0.7, -0.2];
         assert!(c.project(&mut p));
-        assert_eq!(p, [0.7, 0.01]);
-        // beyond the right wall and the ceiling
+        assert!((p[0] - 0.7).abs() < 1e-6 && (p[1] - 0.22).abs() < 1e-6, "{p:?}");
+        // beyond the right wall and the ceiling: mirrored at both
         let mut p = [1.3, 1.2];
         assert!(c.project(&mut p));
-        assert_eq!(p, [0.99, 0.99]);
+        assert!((p[0] - 0.68).abs() < 1e-6 && (p[1] - 0.78).abs() < 1e-6, "{p:?}");
+        // so far out that the mirror image crosses the opposite wall: clamped there
+        let mut p = [0.7, 2.5];
+        assert!(c.project(&mut p));
+        assert_eq!(p, [0.7, 0.01]);
         // inside the step, nearer its top (0.3 + 0.01) than its right face (0.4 + 0.01)
         let mut p = [0.2, 0.28];
         assert!(c.project(&mut p));
@@ -275,6 +289,31 @@ mod tests {
         );
         for p in [[0.5f32, 0.0], [0.2, 0.2], [1.0, 0.5]] {
             assert!(!c.contains(&p), "{p:?}");
+        }
+    }
+
+    #[test]
+    fn what_overflows_a_wall_keeps_its_spread_instead_of_a_sheet_on_the_wall() {
+        // a blob straddling the floor: clamping put every point below onto the floor's plane
+        // (the "row of points pinned along the floor" of the upsampled dam break)
+        let c = tank();
+        let mut rng = crate::spatial::SplitMix64(3);
+        let mut u = || (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
+        let pts: Vec<[f32; 2]> = (0..2000).map(|_| [0.5 + 0.1 * u(), -0.05 + 0.1 * u()]).collect();
+        let below = pts.iter().filter(|p| p[1] < 0.01).count();
+        assert!(below > 1000, "{below}");
+        let mut moved = pts.clone();
+        for p in &mut moved {
+            c.project(p);
+            assert!(c.contains(p));
+        }
+        let on_plane = moved.iter().filter(|p| (p[1] - 0.01).abs() < 1e-4).count();
+        assert!(on_plane <= 10, "{on_plane} of {below} points on the floor's plane");
+        // each mirrored point is as far above the plane as it was below
+        for (a, b) in pts.iter().zip(&moved) {
+            if a[1] < 0.01 {
+                assert!(((b[1] - 0.01) - (0.01 - a[1])).abs() < 1e-6);
+            }
         }
     }
 
