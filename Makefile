@@ -192,6 +192,11 @@ demo: demo-data
 	@echo "make demo: paper A's pre-computed deformations with beta = (1, 1) against the corner alpha = (1, 1)"
 	@echo "           they were made for (l2_tanh_relative: the loss as a fraction of the undeformed psi0's):"
 	@$(BIN)/eval-metrics sdf $(OUT)/defo2d-beta11.npz $(OUT)/sdf2d/run_00015/sdf_00010.npz --baseline $(OUT)/sdf2d/run_00000/sdf_00010.npz | sed 's/^/  /'
+	@echo "  (l2 = 1/2 sum over nodes of (psi - phi)^2 in m^2, l2_tanh the same on tanh(./w) (paper A, Eq. 2), *_relative: as a"
+	@echo "  fraction of the undeformed psi0's; volume_a/b: the deformed and the target liquid's area in m^2 (2D); iou of the"
+	@echo "  two; surface_mean/max: distance in m between the two zero level sets; the tank is 1 m wide, a cell about 0.016 m)"
+	@echo "  what it shows: the share of psi0's loss that the deformations leave against the corner they were made for"
+	@echo "  (l2_tanh_relative, well under 1 when the flow reached the target) and how close the two surfaces come"
 	@echo "make demo: paper A's fig. 4 ablation (defo-train eval; $(OUT)/eval2d.txt):"; sed 's/^/  /' $(OUT)/eval2d.txt
 	@echo "  (paper A, Liquid 2D: parameter network 59.4%, full 26.6%; make paper-a-2d runs a 20 x 20 sweep)"
 	@echo "  what it shows: the deformation network takes the loss well below the parameter network's alone;"
