@@ -101,7 +101,7 @@ $(OUT)/drop2d/run_%/frames.pvd: $(DEMO_SWEEP) | $(BIN)/sph-sim
 $(OUT)/dam3d-low/frames.pvd: | $(BIN)/sph-sim
 	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.01143 --duration 0.2 --fps 50 -o $(@D) --vtk --quiet
 $(OUT)/dam3d-high/frames.pvd: | $(BIN)/sph-sim
-	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.005715 --duration 0.2 --fps 50 -o $(@D) --vtk --quiet
+	$(BIN)/sph-sim --scene dam-break-3d --spacing 0.005715 --duration 0.2 --fps 200 -o $(@D) --vtk --quiet
 
 # cargo leaves a tool it did not need to relink with its old time: touch it, or make would call
 # cargo again on every run (and `make -q demo-data` would never say "up to date")
@@ -136,12 +136,15 @@ $(OUT)/gen2d.npz: $(OUT)/model2d/model.json
 # (low-res input by down-sampling, r = 8), both variants of Table 1 trained briefly (half-width
 # networks), Table 1 on the held-out pairs, the low-res run upsampled through the temporally
 # coherent decomposition, and the decomposition itself
-PB_PAIRS   := --factor 8 --k-max 128 --n-max 1024 --patches-per-frame 16
+# the high-res run at 200 fps (41 frames): its targets move 0.06 patch radii per frame (95th
+# percentile), under pc-patch's 0.1 (at 50 fps: 0.21, warned, and the temporal terms of Table 1
+# 4-28x higher); training pairs from frames 0-31, held-out pairs from 32-40
+PB_PAIRS   := --factor 8 --k-max 128 --n-max 1024 --patches-per-frame 2
 PB_FIT     := --epochs 8 --width-scale 0.5 --quiet
 $(OUT)/pairs3d.npz: $(OUT)/dam3d-high/frames.pvd | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(OUT)/dam3d-high $(PB_PAIRS) --frames 0:8:1 -o $@ --vtk --quiet
+	$(BIN)/pc-patch pairs $(OUT)/dam3d-high $(PB_PAIRS) --frames 0:32:1 -o $@ --vtk --quiet
 $(OUT)/pairs3d-test.npz: $(OUT)/dam3d-high/frames.pvd | $(BIN)/pc-patch
-	$(BIN)/pc-patch pairs $(OUT)/dam3d-high $(PB_PAIRS) --frames 8:11:1 --seed 1 -o $@ --quiet
+	$(BIN)/pc-patch pairs $(OUT)/dam3d-high $(PB_PAIRS) --frames 32:41:1 --seed 1 -o $@ --quiet
 $(OUT)/up3d-model/model.json: $(OUT)/pairs3d.npz $(OUT)/pairs3d-test.npz | $(BIN)/pc-upsample
 	$(BIN)/pc-upsample fit $(OUT)/pairs3d.npz --val $(OUT)/pairs3d-test.npz -o $(@D) $(PB_FIT)
 $(OUT)/up3d-model-pw/model.json: $(OUT)/pairs3d.npz $(OUT)/pairs3d-test.npz | $(BIN)/pc-upsample
@@ -161,7 +164,7 @@ $(OUT)/patches3d/patches.json: $(OUT)/dam3d-low/frames.pvd | $(BIN)/pc-patch
 	$(BIN)/pc-patch decompose $(OUT)/dam3d-low -o $(@D) --vtk --quiet
 # a surface mesh of the high-res dam break's last frame (from its SDF)
 $(OUT)/dam3d-high-sdf.npz: $(OUT)/dam3d-high/frames.pvd | $(BIN)/sdf-from-particles
-	$(BIN)/sdf-from-particles $(OUT)/dam3d-high/frame_00010.npz --res 96 --mesh $(OUT)/dam3d-high-surface.vtp -o $@ --vtk --quiet
+	$(BIN)/sdf-from-particles $(OUT)/dam3d-high/frame_00040.npz --res 96 --mesh $(OUT)/dam3d-high-surface.vtp -o $@ --vtk --quiet
 # numbers: the high-res dam break's front against Martin & Moyce, the two resolutions' clouds
 $(OUT)/dam3d-high-sim.csv: $(OUT)/dam3d-high/frames.pvd | $(BIN)/eval-metrics
 	$(BIN)/eval-metrics sim $(OUT)/dam3d-high --csv $@ --plot $(OUT)/dam3d-high-front.png > /dev/null
@@ -187,7 +190,7 @@ demo: demo-data
 	@echo "make demo: dam break (high res) per frame: front x/a against Martin & Moyce's measured front at T = t sqrt(2g/a)"
 	@echo "           ($(OUT)/dam3d-high-sim.csv; plotted in $(OUT)/dam3d-high-front.png):"
 	@awk -F, 'NR == 1 { for (i = 1; i <= NF; i++) c[$$i] = i; printf "  %-10s %-10s %-10s %-18s %s\n", "time", "T", "front", "Martin & Moyce", "column height"; next } \
-	  { printf "  %-10s %-10s %-10s %-18s %s\n", $$c["time"], $$c["t_dimensionless"], $$c["front"], ($$c["front_martin_moyce"] == "" ? "-" : $$c["front_martin_moyce"]), $$c["column_height"] }' $(OUT)/dam3d-high-sim.csv
+	  (NR - 2) % 4 == 0 { printf "  %-10s %-10s %-10s %-18s %s\n", $$c["time"], $$c["t_dimensionless"], $$c["front"], ($$c["front_martin_moyce"] == "" ? "-" : $$c["front_martin_moyce"]), $$c["column_height"] }' $(OUT)/dam3d-high-sim.csv
 	@echo "  (the 3D run is 10 particles across the column; Martin & Moyce measured a 2.25 in column, n^2 = 2, to T = 3.33)"
 	@echo "make demo: paper A's pre-computed deformations with beta = (1, 1) against the corner alpha = (1, 1)"
 	@echo "           they were made for (l2_tanh_relative: the loss as a fraction of the undeformed psi0's):"
@@ -208,10 +211,9 @@ demo: demo-data
 	@echo "make demo: paper B's Table 1 on the held-out pairs (8 epochs, half-width networks; $(OUT)/table1-3d.txt):"
 	@sed 's/^/  /' $(OUT)/table1-3d.txt
 	@echo "  (paper B, 3D: previous work 0.0948 0.494 10.558 0.325 1.299 0.19 0.365; full 0.0346 0.00406 3.848 8.04e-4 2.0e-6 0.00179 7.09e-4)"
-	@echo "  what it shows: the full method wins L_S, L_N, L_2A, L_EV and L_EA; previous work's lower L_M and L_2V"
-	@echo "  come from its fixed n_max outputs spread over the patch (it has no masking: L_N 0.61), which move little"
-	@echo "  but do not follow the liquid (its L_EV is twice the full method's); 8 epochs on 68 pairs at 50 fps"
-	@echo "  leave every term far above the paper's (make paper-b-3d trains longer)"
+	@echo "  what it shows: the full method wins every term but L_M (previous work's fixed n_max outputs spread over"
+	@echo "  the patch: no masking, L_N 0.5), its temporal terms L_2V, L_EV, L_EA 2-16x below previous work's and of"
+	@echo "  the paper's size; 8 epochs on 60 pairs of one small run (high-res at 200 fps) leave L_2A above it"
 	@python3 -c "import json; m = json.load(open('$(OUT)/up3d/meta.json')); print('  upsampled run: $(OUT)/up3d (%s, spacing %.4f)' % (m['tool'], m['spacing']))"
 	@echo "make demo: paper B's tranquility: each output point's motion against the liquid's around its source"
 	@echo "           (eval-metrics jitter; output spacings per frame; a jump: > 0.5; owner: the patch it came from):"
@@ -371,7 +373,7 @@ PV_VIDEO = $(if $(DISPLAY),,xvfb-run -a) pvpython scripts/video.py
 $(VIDEO)/dam.mp4: $(OUT)/dam3d-low/frames.pvd $(OUT)/up3d/frames.pvd $(OUT)/dam3d-high/frames.pvd
 	@mkdir -p $(@D)
 	set -- $@ --fps 5 "low-res input=$(OUT)/dam3d-low" "upsampled (colour: source point)=$(OUT)/up3d" \
-	  "high-res simulation=$(OUT)/dam3d-high"; $(PV_VIDEO) "$$@" || { sleep 3; $(PV_VIDEO) "$$@"; }
+	  "high-res simulation=$(OUT)/dam3d-high@4"; $(PV_VIDEO) "$$@" || { sleep 3; $(PV_VIDEO) "$$@"; }
 $(VIDEO)/seams.mp4: $(T2)/with-switch/frames.pvd $(T2)/with/frames.pvd
 	@mkdir -p $(@D)
 	set -- $@ --fps 10 "patches switched (the paper)=$(T2)/with-switch" \

@@ -2,13 +2,14 @@
 # pictures, ffmpeg for the video):
 #
 #   xvfb-run -a pvpython scripts/video.py OUT.mp4 [--fps 10] [--color ARRAY] [--box LO,HI]
-#       TITLE=SEQ_DIR|SURFACES.pvd ...
+#       TITLE=SEQ_DIR[@N]|SURFACES.pvd ...
 #
 # Each SEQ_DIR is a sequence written with --vtk (frame_%05d.vtp): the panel shows its points,
 # coloured by ARRAY (default: source, the input point each output point came from; a panel
 # without that array is drawn in one colour). A SURFACES.pvd is a series of surfaces (e.g.
 # defo-train generate --mesh on a 4D model: OUT_surface.pvd, one mesh per time node): the panel
-# shows them shaded. Panels are titled TITLE, for the frames every panel has. The camera looks at
+# shows them shaded. SEQ_DIR@N takes every N-th frame (a run written at N times the others'
+# frame rate). Panels are titled TITLE, for the frames every panel has. The camera looks at
 # the domain (--box x0,y0,z0,x1,y1,z1, else the first panel's meta.json; drawn as a grey box)
 # from the front, a little from above.
 # Exits 1 when a panel has no frames or a picture comes out blank.
@@ -53,7 +54,11 @@ def series(path):
         sets = ET.parse(path).getroot().iter("DataSet")
         files = [os.path.join(base, e.get("file")) for e in sorted(sets, key=lambda e: float(e.get("timestep", 0)))]
         return files, True
-    return sorted(glob.glob(os.path.join(path, "frame_*.vtp"))), False
+    step = 1
+    if "@" in os.path.basename(path):
+        path, n = path.rsplit("@", 1)
+        step = int(n)
+    return sorted(glob.glob(os.path.join(path, "frame_*.vtp")))[::step], False
 
 
 frames, surface = [], []
@@ -65,7 +70,7 @@ for title, d in panels:
     surface.append(surf)
 n = min(len(f) for f in frames)
 if box is None:
-    with open(os.path.join(panels[0][1], "meta.json")) as f:
+    with open(os.path.join(panels[0][1].rsplit("@", 1)[0], "meta.json")) as f:
         meta = json.load(f)
     box = meta["domain_min"] + [0.0] * (3 - len(meta["domain_min"])) + \
         meta["domain_max"] + [0.0] * (3 - len(meta["domain_max"]))
