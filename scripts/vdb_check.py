@@ -3,6 +3,7 @@
 compare it with the grid .npz it was written from.
 
     vdb_check.py FILE.vdb GRID.npz [N [T]]   # N random voxels (default 1000); T: time node of a 4D .npz
+    vdb_check.py FILE.vdb -                  # the grid's name, class, background, active voxels only
 
 Prints one JSON line: the grid's name, class, background, voxel size, the index-to-world map at
 two voxels against the .npz's origin + spacing·ijk, the number of active voxels against the
@@ -27,6 +28,11 @@ def main():
     t = int(sys.argv[4]) if len(sys.argv) > 4 else None
     grids, _ = vdb.readAll(path)
     g = grids[0]
+    if npz == "-":
+        print(json.dumps({"grids": len(grids), "name": g.name, "class": str(g.gridClass),
+                          "background": g.background, "active": g.activeVoxelCount(),
+                          "voxel_size": list(g.transform.voxelSize())}))
+        return
     d = np.load(npz)
     v = d["values"]
     origin, spacing = d["origin"][:3], d["spacing"][:3]

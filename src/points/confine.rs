@@ -257,11 +257,17 @@ mod tests {
         // 0.21 below the floor's margin: mirrored, 0.21 above it
         let mut p = [0.7, -0.2];
         assert!(c.project(&mut p));
-        assert!((p[0] - 0.7).abs() < 1e-6 && (p[1] - 0.22).abs() < 1e-6, "{p:?}");
+        assert!(
+            (p[0] - 0.7).abs() < 1e-6 && (p[1] - 0.22).abs() < 1e-6,
+            "{p:?}"
+        );
         // beyond the right wall and the ceiling: mirrored at both
         let mut p = [1.3, 1.2];
         assert!(c.project(&mut p));
-        assert!((p[0] - 0.68).abs() < 1e-6 && (p[1] - 0.78).abs() < 1e-6, "{p:?}");
+        assert!(
+            (p[0] - 0.68).abs() < 1e-6 && (p[1] - 0.78).abs() < 1e-6,
+            "{p:?}"
+        );
         // so far out that the mirror image crosses the opposite wall: clamped there
         let mut p = [0.7, 2.5];
         assert!(c.project(&mut p));
@@ -299,7 +305,9 @@ mod tests {
         let c = tank();
         let mut rng = crate::spatial::SplitMix64(3);
         let mut u = || (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
-        let pts: Vec<[f32; 2]> = (0..2000).map(|_| [0.5 + 0.1 * u(), -0.05 + 0.1 * u()]).collect();
+        let pts: Vec<[f32; 2]> = (0..2000)
+            .map(|_| [0.5 + 0.1 * u(), -0.05 + 0.1 * u()])
+            .collect();
         let below = pts.iter().filter(|p| p[1] < 0.01).count();
         assert!(below > 1000, "{below}");
         let mut moved = pts.clone();
@@ -308,7 +316,10 @@ mod tests {
             assert!(c.contains(p));
         }
         let on_plane = moved.iter().filter(|p| (p[1] - 0.01).abs() < 1e-4).count();
-        assert!(on_plane <= 10, "{on_plane} of {below} points on the floor's plane");
+        assert!(
+            on_plane <= 10,
+            "{on_plane} of {below} points on the floor's plane"
+        );
         // each mirrored point is as far above the plane as it was below
         for (a, b) in pts.iter().zip(&moved) {
             if a[1] < 0.01 {

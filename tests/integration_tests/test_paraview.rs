@@ -236,20 +236,28 @@ fn video_renders_generated_surfaces_over_time() {
     }
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/video.py");
     let mp4 = d.join("v.mp4");
-    let mut cmd = if std::env::var_os("DISPLAY").is_some() {
-        Command::new("pvpython")
-    } else {
-        let mut c = Command::new("xvfb-run");
-        c.args(["-a", "pvpython"]);
-        c
+    // its own X server numbers (from 240: the demo test's make video starts xvfb-run at 99 at
+    // the same time) and one more try, as make video does: Xvfb can come up too late
+    let render = || {
+        let mut cmd = if std::env::var_os("DISPLAY").is_some() {
+            Command::new("pvpython")
+        } else {
+            let mut c = Command::new("xvfb-run");
+            c.args(["-a", "-n", "240", "pvpython"]);
+            c
+        };
+        cmd.arg(&script)
+            .arg(&mp4)
+            .args(["--fps", "5", "--box", "0,0,0,1,1,1"])
+            .args(&panels)
+            .output()
+            .unwrap()
     };
-    let out = cmd
-        .arg(&script)
-        .arg(&mp4)
-        .args(["--fps", "5", "--box", "0,0,0,1,1,1"])
-        .args(&panels)
-        .output()
-        .unwrap();
+    let mut out = render();
+    if !out.status.success() {
+        std::thread::sleep(std::time::Duration::from_secs(3));
+        out = render();
+    }
     assert!(
         out.status.success(),
         "video.py: {}{}",

@@ -108,8 +108,32 @@ fn sdf_from_particles_writes_level_sets_that_openvdb_reads_exactly() {
         std::fs::read(d.join("sdf.vdb")).unwrap(),
         std::fs::read(d.join("only.vdb")).unwrap()
     );
+    // the narrow band (--sparse) goes out as a level set too
+    let out = with(&["-o", "band.npz", "--sparse", "--vdb", "band.vdb"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let Some(py) = openvdb_python() else { return };
+    let out = Command::new(py)
+        .arg(script("vdb_check.py"))
+        .arg(d.join("band.vdb"))
+        .arg("-")
+        .output()
+        .unwrap();
+    let band: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(band["class"], "level set", "{band}");
     let r = check(py, &d.join("sdf.vdb"), &d.join("sdf.npz"), None);
+    // the same surface: the band's active voxels within 10% of the dense grid's
+    let (a, b) = (
+        band["active"].as_f64().unwrap(),
+        r["active"].as_f64().unwrap(),
+    );
+    assert!(
+        (a - b).abs() < 0.1 * b,
+        "sparse {a} vs dense {b} active voxels"
+    );
     assert_same(&r, 0.02);
     assert!(r["creator"]
         .as_str()
