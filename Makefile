@@ -455,7 +455,8 @@ paper-a-2d: $(PA2)/eval.txt
 	@echo "paper A (Liquid 2D, 2156 samples of 100^2): parameter network 59.4%, full 26.6% of the undeformed loss"
 # paper A, 4D: a 3 x 3 x 3 sweep of drop-3d (drop x, y, size; the size range reversed so that
 # psi0, alpha = 0, is the largest drop in one corner, as in the paper), each run a 40^4 space-time SDF,
-# end-point deformations on 20^4, a 12^4 refinement field (the paper: 5 x 5 x 5 and more at 40^4
+# end-point deformations on 28^4 (on 20^4 u_1 and u_2 removed only 44% and 48% of their corners' loss:
+# optical-flow-defo warned; 28^4: 56%, 55%, 67%), a 12^4 refinement field (the paper: 5 x 5 x 5 and more at 40^4
 # with 10^4; this is what fits 2 cores in minutes)
 PA4       := $(OUT)/paper-a-4d
 PA4_SWEEP := testdata/paper_a_drop3d_sweep.json
@@ -468,7 +469,7 @@ $(PA4)/sdfs.stamp: $(PA4)/runs.stamp | $(BIN)/sdf-from-particles
 	$(BIN)/sdf-from-particles $(PA4)/runs --stack --res 40 --res-t 40 -o $(PA4)/sdfs --quiet
 	touch $@
 $(PA4)/aligned/deformations.json: $(PA4)/sdfs.stamp | $(BIN)/optical-flow-defo
-	$(BIN)/optical-flow-defo endpoints --corners-from $(PA4)/sdfs --res 20 -o $(PA4)/defos --quiet
+	$(BIN)/optical-flow-defo endpoints --corners-from $(PA4)/sdfs --res 28 -o $(PA4)/defos --quiet
 	$(BIN)/optical-flow-defo align $(PA4)/defos -o $(PA4)/aligned --vtk --quiet
 $(PA4)/model/model.json: $(PA4)/aligned/deformations.json | $(BIN)/defo-train
 	$(BIN)/defo-train fit $(PA4)/sdfs --psi0 $(PA4)/sdfs/run_00000.npz --aligned $(PA4)/aligned \
