@@ -42,6 +42,15 @@ def chromium():
     sys.exit("serve_page.py: no chromium on PATH (Debian: apt-get install chromium)")
 
 
+def stop(browser, server, profile):
+    """Ends the browser and the server and removes the browser's profile."""
+    for p in (browser, server):
+        if p and p.poll() is None:
+            p.kill()
+            p.wait()
+    shutil.rmtree(profile, ignore_errors=True)
+
+
 def run(tool, model, query, want, timeout, size="1280,800"):
     server = subprocess.Popen(
         [tool, "serve", "--model", model, "--port", "0", "--quiet"],
@@ -97,11 +106,7 @@ def run(tool, model, query, want, timeout, size="1280,800"):
             if r.get("kind") == want:
                 return r, errors, reports
     finally:
-        for p in (browser, server):
-            if p and p.poll() is None:
-                p.kill()
-                p.wait()
-        shutil.rmtree(profile, ignore_errors=True)
+        stop(browser, server, profile)
 
 
 class DevTools:
@@ -238,11 +243,7 @@ def drag(tool, model, seconds, hz):
         final = dt.eval("alphaKey(S.alpha)")
         shown = dt.eval("S.genKey")
     finally:
-        for p in (browser, server):
-            if p and p.poll() is None:
-                p.kill()
-                p.wait()
-        shutil.rmtree(profile, ignore_errors=True)
+        stop(browser, server, profile)
     inputs, presented = log["inputs"], log["presented"]
     if not inputs:
         sys.exit("serve_page.py: the mouse moves reached no slider input event")

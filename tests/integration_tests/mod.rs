@@ -99,6 +99,22 @@ pub fn fails_with(tool: &str, out: &Output, code: i32, what: &str) {
     );
 }
 
+/// ffprobe's `width,height,frames` of a video's first stream (frames counted by decoding).
+pub fn probe_video(mp4: &Path) -> String {
+    let out = Command::new("ffprobe")
+        .args(["-v", "error", "-count_frames", "-select_streams", "v:0"])
+        .args([
+            "-show_entries",
+            "stream=width,height,nb_read_frames",
+            "-of",
+            "csv=p=0",
+        ])
+        .arg(mp4)
+        .output()
+        .expect("ffprobe starts");
+    String::from_utf8_lossy(&out.stdout).trim().to_string()
+}
+
 /// Whether an external program is required (env var set to 1) rather than optional.
 pub fn required(var: &str) -> bool {
     std::env::var(var).is_ok_and(|v| v == "1")

@@ -200,23 +200,11 @@ fn videos(out: &Path) {
         ("temporal.mp4", 100, 2 * 480),
     ] {
         let mp4 = out.join("video").join(name);
-        let probe = Command::new("ffprobe")
-            .args(["-v", "error", "-count_frames", "-select_streams", "v:0"])
-            .args([
-                "-show_entries",
-                "stream=nb_read_frames,width,height",
-                "-of",
-                "csv=p=0",
-            ])
-            .arg(&mp4)
-            .output()
-            .unwrap();
-        let s = String::from_utf8_lossy(&probe.stdout).trim().to_string();
+        let s = super::probe_video(&mp4);
         assert_eq!(
             s,
             format!("{width},360,{frames}"),
-            "{name}: {}",
-            text(&probe)
+            "{name}: ffprobe's width, height, frames"
         );
         // one decoded frame as raw grey bytes: points drawn on the white background
         let raw = Command::new("ffmpeg")

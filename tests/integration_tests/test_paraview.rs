@@ -264,17 +264,6 @@ fn video_renders_generated_surfaces_over_time() {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    let probe = Command::new("ffprobe")
-        .args(["-v", "error", "-count_frames", "-select_streams", "v:0"])
-        .args([
-            "-show_entries",
-            "stream=nb_read_frames,width,height",
-            "-of",
-            "csv=p=0",
-        ])
-        .arg(&mp4)
-        .output()
-        .unwrap();
     // the model's 6 time nodes, two 480 × 360 panels
-    assert_eq!(String::from_utf8_lossy(&probe.stdout).trim(), "960,360,6");
+    assert_eq!(super::probe_video(&mp4), "960,360,6");
 }
