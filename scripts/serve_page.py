@@ -238,7 +238,10 @@ def drag(tool, model, seconds, hz):
             moves += 1
             time.sleep(max(0.0, start + moves / hz - time.perf_counter()))
         mouse("mouseReleased", x_of(v))
-        time.sleep(2.0)  # the last α's picture (and its whole grid)
+        # the last α's picture (and its whole grid): up to 10 s on a loaded machine
+        deadline = time.time() + 10
+        while time.time() < deadline and not dt.eval("S.genKey === alphaKey(S.alpha) && !inFlight"):
+            time.sleep(0.1)
         log = json.loads(dt.eval("dragLog()"))
         final = dt.eval("alphaKey(S.alpha)")
         shown = dt.eval("S.genKey")
