@@ -17,7 +17,7 @@ help:
 	@echo "make install    the seven tools into PREFIX/bin (default ~/.local/bin; PREFIX=/usr/local for all users)"
 	@echo "make lint       cargo fmt --check and cargo clippy -D warnings (CI runs it)"
 	@echo "make previews   PNGs of every demo stage rendered by ParaView, and a ParaView state file (after make demo: 15 s)"
-	@echo "make video      MP4s (ParaView + ffmpeg) of the demo's dam break (low-res | upsampled | high-res), patch hand-overs switched vs seamless + steady, and the models without | with temporal loss (after make demo: about 1 minute)"
+	@echo "make video      MP4s (ParaView + ffmpeg) of the demo's dam break (low-res | upsampled | high-res), patch hand-overs switched vs seamless + steady, and the models without | with temporal loss (after make demo: about 2.5 minutes, table2's runs included)"
 	@echo "make video-4d   MP4 of paper A's 4D drop model (make paper-a-4d) generating two new alpha as surfaces over time"
 	@echo "make test       the test suite, one real make demo included (needs python3 + numpy; uses pvpython and xvfb-run if present)"
 	@echo "make fuzz       every reader on mutated inputs from testdata/fuzz/ (FUZZ_ITERATIONS=10000 per file, a fresh FUZZ_SEED; about 4 minutes)"
