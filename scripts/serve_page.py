@@ -254,7 +254,8 @@ def drag(tool, model, seconds, hz):
     first_time = {}
     for t, k in inputs:
         first_time.setdefault(k, t)
-    during = [(t, k) for t, k in presented if t_first <= t <= t_last]
+    moved_on = sum(1 for t, _, m in presented if t_first <= t <= t_last and m)
+    during = [(t, k) for t, k, _ in presented if t_first <= t <= t_last]
     lags = sorted(t - first_time[k] for t, k in during if k in first_time)
     times = [t_first] + [t for t, _ in during] + [t_last]
     gaps = sorted(b - a for a, b in zip(times, times[1:]))
@@ -269,6 +270,8 @@ def drag(tool, model, seconds, hz):
         "request_to_picture_ms_median": med(req),
         "lag_within_2_requests": sum(1 for l in lags if l <= 2 * med(req)) / max(1, len(lags)),
         "stale_pictures": sum(1 for _, k in during if k not in first_time),
+        # drawn although the slider had moved on meanwhile (the page used to drop these)
+        "drawn_after_slider_moved": moved_on,
         "final_alpha_shown": final == shown,
     }
     return res

@@ -250,7 +250,8 @@ function show(field, key, t0) {
   sync();
   S.dirty = false;
   const now = performance.now();
-  presented.push([now, key]);
+  // [time, α key, whether the slider had already moved on: an answer the old page dropped]
+  presented.push([now, key, alphaKey(S.alpha) !== key]);
   requestTimes.push(now - t0); // request to presented picture
 }
 

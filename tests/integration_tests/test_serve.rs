@@ -593,5 +593,11 @@ fn a_dragged_slider_updates_the_surface_during_the_drag() {
     // one picture per answer: a few per second even on a loaded machine (16 measured here)
     assert!(pictures >= 3, "pictures during a 3 s drag: {r}");
     assert_eq!(r["stale_pictures"], 0, "{r}");
+    // answers that arrive after the slider moved on are drawn (the old page dropped every one:
+    // with mouse moves faster than a request, it drew nothing until the drag stopped)
+    assert!(
+        r["drawn_after_slider_moved"].as_u64().unwrap() >= 1,
+        "no answer drawn once the slider had moved: {r}"
+    );
     assert_eq!(r["final_alpha_shown"], true, "{r}");
 }
