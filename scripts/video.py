@@ -119,7 +119,6 @@ try:
         SetActiveView(view)
         reader = XMLPolyDataReader(FileName=files[:n])
         rep = Show(reader, view)
-        names = reader.PointData.keys()
         if surface[p]:
             rep.SetRepresentationType("Surface")
             rep.ColorArrayName = ["POINTS", ""]
@@ -127,16 +126,14 @@ try:
         else:
             rep.SetRepresentationType("Points")
             rep.PointSize = 2
-        if surface[p]:
-            pass
-        elif color in names:
-            ColorBy(rep, ("POINTS", color))
-            # one colour range for all frames: the first frame's, kept
-            rep.RescaleTransferFunctionToDataRange(True, False)
-            GetColorTransferFunction(color).AutomaticRescaleRangeMode = "Never"
-        else:
-            ColorBy(rep, None)
-            rep.AmbientColor = rep.DiffuseColor = [0.2, 0.4, 0.8]
+            if color in reader.PointData.keys():
+                ColorBy(rep, ("POINTS", color))
+                # one colour range for all frames: the first frame's, kept
+                rep.RescaleTransferFunctionToDataRange(True, False)
+                GetColorTransferFunction(color).AutomaticRescaleRangeMode = "Never"
+            else:
+                ColorBy(rep, None)
+                rep.AmbientColor = rep.DiffuseColor = [0.2, 0.4, 0.8]
         tank = Show(Box(Center=centre, XLength=hi[0] - lo[0], YLength=hi[1] - lo[1],
                         ZLength=max(hi[2] - lo[2], 1e-6)), view)
         tank.SetRepresentationType("Outline")

@@ -7,7 +7,7 @@
 use super::flow::{optical_flow, scaled_dims, FlowParams, LevelReport};
 use super::{align, apply_sequential, refine, DefoError, Deformer};
 use crate::grid::{AnyGrid, Grid};
-use crate::io::grid::{read_alpha, read_grid, write_grid_st, write_grid_vtk_st};
+use crate::io::grid::{read_alpha, read_grid, write_grid_vtk_st};
 use crate::io::outputs::StagedDir;
 use crate::io::{self, IoError};
 use crate::metrics::sdf_l2;
@@ -109,21 +109,18 @@ fn vtk_stem(path: &Path) -> PathBuf {
     path.with_extension("")
 }
 
-/// Writes a grid (and its ParaView files for `vtk`); `st`: the last axis is time (as in the
-/// input it was made from).
-/// An output ending in .vdb is written as OpenVDB level sets only (`io::grid::write_grid_vdb`).
+/// Writes a grid (an output ending in .vdb as OpenVDB level sets only, and `vdb` as OpenVDB
+/// too: `io::grid::write_sdf`) and its ParaView files for `vtk`; `st`: the last axis is time (as
+/// in the input it was made from).
 fn write_out<const D: usize>(
     path: &Path,
     g: &Grid<D>,
     alpha: Option<&[f64]>,
     vtk: Option<&str>,
     st: bool,
+    vdb: Option<&Path>,
 ) -> Result<(), RunError> {
-    if crate::io::grid::is_vdb(path) {
-        crate::io::grid::write_grid_vdb(path, &AnyGrid::from_dim(g.clone()), st, VDB_CREATOR)?;
-        return Ok(());
-    }
-    write_grid_st(path, g, alpha, st)?;
+    crate::io::grid::write_sdf(path, g, alpha, st, None, vdb, VDB_CREATOR)?;
     if let Some(name) = vtk {
         write_grid_vtk_st(&vtk_stem(path), &AnyGrid::from_dim(g.clone()), name, st)?;
     }
@@ -159,7 +156,7 @@ fn flow_dim<const D: usize>(
     let w = Some(o.tanh_width);
     let loss_before = sdf_l2(ga, &gb, w);
     let loss_after = sdf_l2(&super::advect_sdf(ga, &u, 1.0), &gb, w);
-    write_out(out, &u, None, o.vtk.then_some("u"), st)?;
+    write_out(out, &u, None, o.vtk.then_some("u"), st, None)?;
     Ok(FlowSummary {
         sdf_dims: ga.dims().to_vec(),
         defo_dims: u.dims().to_vec(),
@@ -390,13 +387,14 @@ fn endpoints_dim<const D: usize>(
         report_step(i + 1, tp, &loss, (liquid_share(&cur), liquid_share(t)));
         let name = format!("u_{}.npz", i + 1);
         let path = out_dir.join(&name);
-        write_out(&path, &u, None, o.vtk.then_some("u"), st)?;
+        write_out(&path, &u, None, o.vtk.then_some("u"), st, None)?;
         write_out(
             &out_dir.join(format!("psi_{}.npz", i + 1)),
             &next,
             None,
             o.vtk.then_some("sdf"),
             st,
+            None,
         )?;
         names.push(name);
         files.push(path);
@@ -511,7 +509,7 @@ fn align_dim<const D: usize>(
     for (i, u) in aligned.iter().enumerate() {
         let name = format!("ustar_{}.npz", i + 1);
         let p = out_dir.join(&name);
-        write_out(&p, u, None, vtk.then_some("ustar"), st)?;
+        write_out(&p, u, None, vtk.then_some("ustar"), st, None)?;
         names.push(name);
         paths.push(p);
     }
@@ -609,12 +607,16 @@ fn apply_dim<const D: usize>(
     if let Some(p) = &o.save_vfin {
         let v =
             vfin.ok_or_else(|| RunError::Usage("--save-vfin needs the aligned method".into()))?;
-        write_out(p, &v, None, o.vtk.then_some("v_fin"), st)?;
+        write_out(p, &v, None, o.vtk.then_some("v_fin"), st, None)?;
     }
-    write_out(out, &result, None, o.vtk.then_some("sdf"), st)?;
-    if let Some(v) = &o.vdb {
-        crate::io::grid::write_grid_vdb(v, &AnyGrid::from_dim(result.clone()), st, VDB_CREATOR)?;
-    }
+    write_out(
+        out,
+        &result,
+        None,
+        o.vtk.then_some("sdf"),
+        st,
+        o.vdb.as_deref(),
+    )?;
     Ok(ApplySummary {
         dims: result.dims().to_vec(),
         deformations: n,

@@ -10,7 +10,7 @@ use super::nets::{DefoInference, DefoNet, NetConfig, ParamNet};
 use super::run::{read_aligned, read_dim, RunError};
 use super::{refine_into, Deformer, Refinement};
 use crate::grid::{AnyGrid, Grid};
-use crate::io::grid::{read_grid, write_grid, write_grid_st, write_grid_vtk_st};
+use crate::io::grid::{read_grid, write_grid, write_grid_vtk_st};
 use crate::io::outputs::StagedDir;
 use crate::io::{self, IoError};
 use crate::spatial::{shuffled, SplitMix64};
@@ -1079,14 +1079,7 @@ fn generate_dim<const D: usize>(
         let g = m.generate(&af)?;
         seconds += clock.elapsed().as_secs_f64();
         // an output ending in .vdb is OpenVDB only; --vdb adds OpenVDB beside the .npz
-        if io::grid::is_vdb(out) {
-            io::grid::write_grid_vdb(out, &AnyGrid::from_dim(g.clone()), st, VDB_CREATOR)?;
-        } else {
-            write_grid_st(out, g, Some(a), st)?;
-        }
-        if let Some(v) = vdb {
-            io::grid::write_grid_vdb(v, &AnyGrid::from_dim(g.clone()), st, VDB_CREATOR)?;
-        }
+        io::grid::write_sdf(out, g, Some(a), st, None, vdb, VDB_CREATOR)?;
         if mesh || vtk {
             let any = AnyGrid::from_dim(g.clone());
             if mesh {

@@ -501,49 +501,78 @@ pub fn is_vdb(path: &Path) -> bool {
 }
 
 /// Writes a scalar SDF as OpenVDB level sets (grid "surface", [`super::vdb`]): a 3D grid to
-/// `path`; a space-time grid (4D) as one file per time node, [`vdb_series_path`]. 2D grids (and
-/// 2D + t) are refused: OpenVDB grids are 3D. Returns the files written.
-pub fn write_grid_vdb(
+/// `path`; a space-time grid (4D) as one file per time node, [`vdb_series_path`], each node's
+/// contiguous block of the grid written in place. 2D grids (and 2D + t) are refused: OpenVDB
+/// grids are 3D. Returns the files written.
+pub fn write_grid_vdb<const D: usize>(
     path: &Path,
-    grid: &AnyGrid,
+    g: &Grid<D>,
     time_axis: bool,
     creator: &str,
 ) -> Result<Vec<PathBuf>> {
     if !is_vdb(path) {
         return Err(IoError::format(path, "an OpenVDB output must end in .vdb"));
     }
-    let one = |p: &Path, g: &Grid<3>| -> Result<()> {
-        if g.ncomp() != 1 {
+    let nodes = match (D, time_axis) {
+        (3, false) => 1,
+        (4, _) => g.dims()[3],
+        _ => {
             return Err(IoError::format(
-                p,
-                format!(
-                    "a {}-component grid is not a level set (OpenVDB outputs take SDFs)",
-                    g.ncomp()
-                ),
-            ));
+                path,
+                "OpenVDB grids are 3D: a 2D (or 2D + time) SDF has no .vdb form (write .npz, or --vtk for ParaView)",
+            ))
         }
-        let ls = super::vdb::LevelSet {
-            name: "surface",
-            dims: g.dims(),
-            origin: g.origin(),
-            spacing: g.spacing(),
-            values: g.data(),
-            creator,
-        };
-        super::vdb::write_level_set(p, &ls)
     };
-    match grid {
-        AnyGrid::D3(g) if !time_axis => one(path, g).map(|_| vec![path.to_path_buf()]),
-        AnyGrid::D4(g) => (0..g.dims()[3])
-            .map(|k| {
-                let p = vdb_series_path(path, k);
-                let slices = g.time_slice::<3>(k);
-                one(&p, &slices[0]).map(|_| p)
-            })
-            .collect(),
-        _ => Err(IoError::format(
+    if g.ncomp() != 1 {
+        return Err(IoError::format(
             path,
-            "OpenVDB grids are 3D: a 2D (or 2D + time) SDF has no .vdb form (write .npz, or --vtk for ParaView)",
-        )),
+            format!(
+                "a {}-component grid is not a level set (OpenVDB outputs take SDFs)",
+                g.ncomp()
+            ),
+        ));
     }
+    let n: usize = g.dims()[..3].iter().product();
+    (0..nodes)
+        .map(|k| {
+            let p = if D == 4 {
+                vdb_series_path(path, k)
+            } else {
+                path.to_path_buf()
+            };
+            let ls = super::vdb::LevelSet {
+                name: "surface",
+                dims: std::array::from_fn(|a| g.dims()[a]),
+                origin: std::array::from_fn(|a| g.origin()[a]),
+                spacing: std::array::from_fn(|a| g.spacing()[a]),
+                values: &g.data()[k * n..(k + 1) * n],
+                creator,
+            };
+            super::vdb::write_level_set(&p, &ls).map(|_| p)
+        })
+        .collect()
+}
+
+/// Writes an SDF where the tools' `-o OUT [--vdb FILE.vdb]` say: OUT as a grid .npz (with α, the
+/// time axis and the tank), or, when OUT ends in .vdb, as OpenVDB level sets only; then `vdb`, if
+/// given, as OpenVDB level sets too. Returns the files written.
+pub fn write_sdf<const D: usize>(
+    out: &Path,
+    g: &Grid<D>,
+    alpha: Option<&[f64]>,
+    time_axis: bool,
+    tank: Option<(&[f64], &[f64])>,
+    vdb: Option<&Path>,
+    creator: &str,
+) -> Result<Vec<PathBuf>> {
+    let mut files = if is_vdb(out) {
+        write_grid_vdb(out, g, time_axis, creator)?
+    } else {
+        write_grid_tank(out, g, alpha, time_axis, tank)?;
+        vec![out.to_path_buf()]
+    };
+    if let Some(v) = vdb {
+        files.extend(write_grid_vdb(v, g, time_axis, creator)?);
+    }
+    Ok(files)
 }

@@ -202,16 +202,7 @@ fn write_any(
     tank: Option<(&[f64], &[f64])>,
     vdb: Option<&Path>,
 ) -> Result<Vec<PathBuf>, RunError> {
-    let mut files = Vec::new();
-    if io::grid::is_vdb(out) {
-        files.extend(io::grid::write_grid_vdb(out, &g, time_axis, VDB_CREATOR)?);
-    } else {
-        crate::with_grid!(&g, x => io::grid::write_grid_tank(out, x, alpha, time_axis, tank))?;
-        files.push(out.to_path_buf());
-    }
-    if let Some(v) = vdb {
-        files.extend(io::grid::write_grid_vdb(v, &g, time_axis, VDB_CREATOR)?);
-    }
+    let mut files = crate::with_grid!(&g, x => io::grid::write_sdf(out, x, alpha, time_axis, tank, vdb, VDB_CREATOR))?;
     if vtk {
         files.push(io::grid::write_grid_vtk_st(
             &vtk_stem(out),
@@ -361,32 +352,27 @@ fn frame_to_file<const D: usize>(
             )?;
             files.push(mesh_path.clone());
         }
+        // the dense form, made once, for what cannot take the band (OpenVDB, ParaView)
+        let dense = if opts.vdb.is_some() || io::grid::is_vdb(out) || opts.vtk {
+            Some(g.to_dense().map_err(|e| at(input)(e.into()))?)
+        } else {
+            None
+        };
         if let Some(v) = &opts.vdb {
-            let dense = g.to_dense().map_err(|e| at(input)(e.into()))?;
-            files.extend(io::grid::write_grid_vdb(
-                v,
-                &AnyGrid::from_dim(dense),
-                false,
-                VDB_CREATOR,
-            )?);
+            let d = dense.as_ref().expect("made for --vdb");
+            files.extend(io::grid::write_grid_vdb(v, d, false, VDB_CREATOR)?);
         }
         if io::grid::is_vdb(out) {
-            let dense = g.to_dense().map_err(|e| at(input)(e.into()))?;
-            files.extend(io::grid::write_grid_vdb(
-                out,
-                &AnyGrid::from_dim(dense),
-                false,
-                VDB_CREATOR,
-            )?);
+            let d = dense.as_ref().expect("made for -o .vdb");
+            files.extend(io::grid::write_grid_vdb(out, d, false, VDB_CREATOR)?);
         } else {
             io::grid::write_sparse_grid(out, &g, alpha)?;
             files.push(out.to_path_buf());
         }
-        if opts.vtk {
-            let dense = g.to_dense().map_err(|e| at(input)(e.into()))?;
+        if let (true, Some(d)) = (opts.vtk, dense) {
             files.push(io::grid::write_grid_vtk_st(
                 &vtk_stem(out),
-                &AnyGrid::from_dim(dense),
+                &AnyGrid::from_dim(d),
                 "phi",
                 false,
             )?);
