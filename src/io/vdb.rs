@@ -1,4 +1,4 @@
-//! OpenVDB level sets: our own writer of the `.vdb` file format (version 224, what OpenVDB 8–12
+//! OpenVDB level sets: our own writer of the `.vdb` file format (version 224, what OpenVDB 6–12
 //! write), for one float grid of class "level set" (docs/FORMATS.md, "OpenVDB level sets").
 //!
 //! The tree is OpenVDB's standard 5-4-3 configuration: a root table of 4096³-voxel internal nodes,
@@ -117,8 +117,9 @@ pub fn encode(ls: &LevelSet) -> std::result::Result<Vec<u8>, String> {
         }
     };
     let leaf = |o: [usize; 3]| -> Block<Leaf> {
+        // on the stack: most blocks hold no active voxel and are dropped
         let mut active = [0u64; 8];
-        let mut values = Box::new([0f32; 512]);
+        let mut values = [0f32; 512];
         let (mut any_active, mut any_in, mut any_out) = (false, false, false);
         for i in 0..8 {
             for j in 0..8 {
@@ -140,7 +141,10 @@ pub fn encode(ls: &LevelSet) -> std::result::Result<Vec<u8>, String> {
         match (any_active, any_in, any_out) {
             (false, true, false) => Block::Inside,
             (false, false, _) => Block::Outside,
-            _ => Block::Node(Leaf { active, values }),
+            _ => Block::Node(Leaf {
+                active,
+                values: Box::new(values),
+            }),
         }
     };
     // an internal node of 2^log slots per axis over children of `span` voxels each
@@ -294,11 +298,12 @@ fn write_file(ls: &LevelSet, bg: f32, root: &[([i32; 3], Block<Upper>)]) -> Vec<
     o.u32(FILE_VERSION);
     o.u32(LIBRARY_VERSION.0);
     o.u32(LIBRARY_VERSION.1);
-    o.u8(1); // grid offsets follow
+    // grid offsets follow; the UUID; no file metadata
+    o.u8(1);
     o.0.extend_from_slice(uuid(ls).as_bytes());
-    o.u32(0); // no file metadata
-    o.i32(1); // one grid
-              // the grid descriptor: unique name, type, instance parent; then its three stream offsets
+    o.u32(0);
+    // one grid; its descriptor: unique name, type, instance parent, then its three stream offsets
+    o.i32(1);
     o.string(ls.name);
     o.string(GRID_TYPE);
     o.string("");
@@ -308,7 +313,7 @@ fn write_file(ls: &LevelSet, bg: f32, root: &[([i32; 3], Block<Upper>)]) -> Vec<
     o.i64(0);
     let grid_pos = o.0.len();
     o.u32(COMPRESS_ACTIVE_MASK);
-    // the grid's metadata, in name order as OpenVDB's MetaMap keeps it
+    // the leaves in the order the topology and the buffers list them
     let leaves: Vec<&Leaf> = root
         .iter()
         .filter_map(|(_, b)| match b {
@@ -321,6 +326,7 @@ fn write_file(ls: &LevelSet, bg: f32, root: &[([i32; 3], Block<Upper>)]) -> Vec<
                 .flat_map(|(_, l)| l.children.iter().map(|(_, f)| f))
         })
         .collect();
+    // the grid's metadata, in name order as OpenVDB's MetaMap keeps it
     let (bbox, count) = active_bbox(root);
     let mut meta: Vec<(&str, &str, Vec<u8>)> = vec![
         ("class", "string", b"level set".to_vec()),
