@@ -42,6 +42,19 @@ def chromium():
     sys.exit("serve_page.py: no chromium on PATH (Debian: apt-get install chromium)")
 
 
+def headless(profile, size, *extra):
+    """Chromium's command line: headless, SwiftShader's WebGL2 (no GPU), its own profile."""
+    return [chromium(), "--headless", "--no-sandbox", "--use-angle=swiftshader",
+            "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist", "--no-first-run",
+            "--user-data-dir=" + profile, "--window-size=" + size, *extra]
+
+
+def serve(tool, model, stderr=subprocess.PIPE):
+    """`defo-train serve` on a free loopback port, quiet (its stdout: the URL, then reports)."""
+    return subprocess.Popen([tool, "serve", "--model", model, "--port", "0", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=stderr, text=True)
+
+
 def stop(browser, server, profile):
     """Ends the browser and the server and removes the browser's profile."""
     for p in (browser, server):
@@ -52,9 +65,7 @@ def stop(browser, server, profile):
 
 
 def run(tool, model, query, want, timeout, size="1280,800"):
-    server = subprocess.Popen(
-        [tool, "serve", "--model", model, "--port", "0", "--quiet"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    server = serve(tool, model)
     lines = queue.Queue()
 
     def pump(stream, tag):
@@ -71,10 +82,8 @@ def run(tool, model, query, want, timeout, size="1280,800"):
         if url is None or not url.startswith("http"):
             sys.exit("serve_page.py: the server did not start: " + server.stderr.read())
         browser = subprocess.Popen(
-            [chromium(), "--headless", "--no-sandbox", "--use-angle=swiftshader",
-             "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist", "--disable-gpu-vsync",
-             "--no-first-run", "--user-data-dir=" + profile, "--window-size=" + size,
-             "--enable-logging=stderr", "--v=0", url + "?" + query],
+            headless(profile, size, "--disable-gpu-vsync", "--enable-logging=stderr", "--v=0",
+                     url + "?" + query),
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         threading.Thread(target=pump, args=(browser.stderr, "browser"), daemon=True).start()
         deadline = time.time() + timeout
@@ -184,8 +193,7 @@ class DevTools:
 
 
 def drag(tool, model, seconds, hz):
-    server = subprocess.Popen([tool, "serve", "--model", model, "--port", "0", "--quiet"],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    server = serve(tool, model)
     profile = tempfile.mkdtemp(prefix="serve-page-")
     browser = None
     try:
@@ -193,10 +201,8 @@ def drag(tool, model, seconds, hz):
         if not url.startswith("http"):
             sys.exit("serve_page.py: the server did not start: " + server.stderr.read())
         browser = subprocess.Popen(
-            [chromium(), "--headless", "--no-sandbox", "--use-angle=swiftshader",
-             "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist", "--no-first-run",
-             "--user-data-dir=" + profile, "--window-size=1280,800", "--remote-debugging-port=0",
-             "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            headless(profile, "1280,800", "--remote-debugging-port=0", "about:blank"),
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         port_file = os.path.join(profile, "DevToolsActivePort")
         deadline = time.time() + 60
         while not os.path.exists(port_file) or os.path.getsize(port_file) == 0:
@@ -310,15 +316,12 @@ def main():
         # virtual time; QUERY sets the state, e.g. alpha=0.3,0.6,0.2&t=14&overlay=psi0
         out = sys.argv[4]
         query = sys.argv[5] if len(sys.argv) > 5 else ""
-        server = subprocess.Popen([tool, "serve", "--model", model, "--port", "0", "--quiet"],
-                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        server = serve(tool, model, stderr=subprocess.DEVNULL)
         profile = tempfile.mkdtemp(prefix="serve-page-")
         try:
             url = server.stdout.readline().strip()
-            subprocess.run([chromium(), "--headless", "--no-sandbox", "--use-angle=swiftshader",
-                            "--enable-unsafe-swiftshader", "--user-data-dir=" + profile,
-                            "--window-size=1100,640", "--virtual-time-budget=8000",
-                            "--screenshot=" + os.path.abspath(out), f"{url}?stats=0&{query}"],
+            subprocess.run(headless(profile, "1100,640", "--virtual-time-budget=8000",
+                                    "--screenshot=" + os.path.abspath(out), f"{url}?stats=0&{query}"),
                            check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=120)
         finally:
             server.kill()

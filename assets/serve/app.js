@@ -198,7 +198,8 @@ async function overlayChanged() {
 // out (it would compete for the cores the server generates on).
 let inFlight = false, busy = 0;
 const alphaKey = (a) => a.map((x) => x.toFixed(6)).join(',');
-// what the page has drawn, for the drag benchmark: [performance.now(), α key] per picture
+// for the drag benchmark: the slider's input events [time, α key], the pictures presented
+// [time, α key, whether the slider had moved on], each request's time to its picture (ms)
 const presented = [], inputs = [], requestTimes = [];
 async function requestGenerate() {
   if (inFlight) return; // the answer in flight sends the next request for the newest α
@@ -566,13 +567,13 @@ function gridBox() {
   return { min, max };
 }
 
-// the tank and the obstacles (from the sweep's parameters.json), else the grid's box; in 2D as
-// rectangles in the plane
+// the tank: the sweep's domain (parameters.json), else model.json's tank, else none
 function tankBox() {
   const p = S.info.parameters, t = S.info.tank;
   if (p) return { min: p.domain_min, max: p.domain_max };
   return t ? { min: t.min, max: t.max } : null;
 }
+// what the camera frames: the grid's box and the tank's
 function sceneBox() {
   const b = gridBox(), tank = tankBox();
   if (!tank) return b;
@@ -581,6 +582,7 @@ function sceneBox() {
   if (S.info.space === 2) { lo[2] = b.min[2]; hi[2] = b.max[2]; }
   return { min: b.min.map((m, a) => Math.min(m, lo[a])), max: b.max.map((m, a) => Math.max(m, hi[a])) };
 }
+// the tank and its obstacles as lines (rectangles in the plane for 2D), else the grid's box (3D)
 function buildLines() {
   const segs = [];
   const flat = S.info.space === 2, zc = 0.5 * (gridBox().min[2] + gridBox().max[2]);
