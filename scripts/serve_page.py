@@ -8,8 +8,8 @@
     serve_page.py DEFO_TRAIN MODEL drag [SECONDS [HZ]]   # a slider dragged with real mouse events
 
 `drag` drives the page through Chromium's DevTools protocol (Input.dispatchMouseEvent: press on
-the first slider's thumb, moves at HZ (default 60) sweeping it back and forth for SECONDS (default
-5), release) and reports what the page presented meanwhile: pictures per second during the drag,
+the first slider's thumb, moves posted at HZ (default 60) sweeping it back and forth for SECONDS
+(default 5), release) and reports what the page presented meanwhile: pictures per second during the drag,
 the longest gap, and each picture's lag behind the slider (from the input event that set the α it
 shows to the readPixels-fenced draw), against the page's own request times (request sent to
 picture presented).
@@ -175,6 +175,11 @@ class DevTools:
             if b0 & 0x80:
                 return json.loads(parts)
 
+    def post(self, method, **params):
+        """Sends a command without waiting for its answer (the next `call` skips it)."""
+        self.next_id += 1
+        self._send(1, json.dumps({"id": self.next_id, "method": method, "params": params}).encode())
+
     def call(self, method, **params):
         self.next_id += 1
         self._send(1, json.dumps({"id": self.next_id, "method": method, "params": params}).encode())
@@ -227,9 +232,11 @@ def drag(tool, model, seconds, hz):
         x_of = lambda v: box["left"] + thumb + v * (box["width"] - 2 * thumb)
         y = box["top"] + box["height"] / 2
         v0 = float(dt.eval("document.getElementById('p0').value"))
-        mouse = lambda kind, x: dt.call("Input.dispatchMouseEvent", type=kind, x=x, y=y,
-                                        button="left", buttons=1 if kind != "mouseReleased" else 0,
-                                        clickCount=1)
+        # the moves are posted at the mouse's pace, not after the page handled the last one (a
+        # real mouse does not wait for the page either); press and release wait
+        mouse = lambda kind, x, send=dt.call: send(
+            "Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left",
+            buttons=1 if kind != "mouseReleased" else 0, clickCount=1)
         mouse("mousePressed", x_of(v0))
         start = time.perf_counter()
         moves = 0
@@ -240,7 +247,7 @@ def drag(tool, model, seconds, hz):
             # a triangle wave over [0.1, 0.9], one sweep per 2.5 s, from where the thumb was
             phase = (t / 2.5 + 0.0) % 2.0
             v = 0.1 + 0.8 * (phase if phase < 1 else 2 - phase)
-            mouse("mouseMoved", x_of(v))
+            mouse("mouseMoved", x_of(v), dt.post)
             moves += 1
             time.sleep(max(0.0, start + moves / hz - time.perf_counter()))
         mouse("mouseReleased", x_of(v))
@@ -257,12 +264,14 @@ def drag(tool, model, seconds, hz):
     if not inputs:
         sys.exit("serve_page.py: the mouse moves reached no slider input event")
     t_first, t_last = inputs[0][0], inputs[-1][0]
-    first_time = {}
-    for t, k in inputs:
-        first_time.setdefault(k, t)
+    # a picture's lag: from the latest input event before it that set the α it shows (the sweep
+    # passes each slider position more than once)
+    def set_at(k, t):
+        times = [ti for ti, ki in inputs if ki == k and ti <= t]
+        return times[-1] if times else None
     moved_on = sum(1 for t, _, m in presented if t_first <= t <= t_last and m)
     during = [(t, k) for t, k, _ in presented if t_first <= t <= t_last]
-    lags = sorted(t - first_time[k] for t, k in during if k in first_time)
+    lags = sorted(t - set_at(k, t) for t, k in during if set_at(k, t) is not None)
     times = [t_first] + [t for t, _ in during] + [t_last]
     gaps = sorted(b - a for a, b in zip(times, times[1:]))
     req = sorted(log["requests"])
@@ -275,7 +284,7 @@ def drag(tool, model, seconds, hz):
         "lag_ms": {"median": med(lags), "max": lags[-1] if lags else None},
         "request_to_picture_ms_median": med(req),
         "lag_within_2_requests": sum(1 for l in lags if l <= 2 * med(req)) / max(1, len(lags)),
-        "stale_pictures": sum(1 for _, k in during if k not in first_time),
+        "stale_pictures": sum(1 for t, k in during if set_at(k, t) is None),
         # drawn although the slider had moved on meanwhile (the page used to drop these)
         "drawn_after_slider_moved": moved_on,
         "final_alpha_shown": final == shown,
