@@ -216,13 +216,19 @@ enum Cmd {
         fade: usize,
         /// Steady outputs: each output point follows the liquid's local motion (moved, turned
         /// and stretched with its source's neighbourhood) and moves toward the network's answer
-        /// only where it is more than TAU output spacings from it (0: the network's answer every
-        /// frame; docs/pc-upsample.md "Seamless and steady"). A --part restarts it.
-        #[arg(long, value_name = "TAU", default_value_t = 0.5)]
+        /// only where it is more than TAU output spacings from it, or has left the liquid (more
+        /// than 1.25 input spacings from every input point); 0: the network's answer every
+        /// frame (docs/pc-upsample.md "Seamless and steady"). A --part restarts it.
+        #[arg(long, value_name = "TAU", default_value_t = 2.0)]
         steady: f32,
         /// The fraction of the excess beyond --steady followed per frame, in (0, 1].
         #[arg(long, value_name = "F", default_value_t = 0.5)]
         steady_rate: f32,
+        /// The longest correction toward the network's answer per frame, in output spacings
+        /// (> 0; `inf`: no limit): a point whose answer moved far glides there over several
+        /// frames instead of jumping (a jump: more than 0.5 spacings against the liquid).
+        #[arg(long, value_name = "S", default_value_t = 0.25)]
+        steady_step: f32,
         /// Also write .vtp frames and frames.pvd.
         #[arg(long)]
         vtk: bool,
@@ -394,6 +400,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             fade,
             steady,
             steady_rate,
+            steady_step,
             vtk,
             ply,
             json,
@@ -410,9 +417,14 @@ fn run(args: Args) -> anyhow::Result<()> {
             if !(relax_dist.is_finite() && relax_dist >= 0.0) {
                 return Err(cli::usage("--relax-dist must be a number ≥ 0"));
             }
-            if !(steady.is_finite() && steady >= 0.0 && steady_rate > 0.0 && steady_rate <= 1.0) {
+            if !(steady.is_finite()
+                && steady >= 0.0
+                && steady_rate > 0.0
+                && steady_rate <= 1.0
+                && steady_step > 0.0)
+            {
                 return Err(cli::usage(
-                    "--steady must be a number ≥ 0 and --steady-rate in (0, 1]",
+                    "--steady must be a number ≥ 0, --steady-rate in (0, 1] and --steady-step > 0",
                 ));
             }
             let o = RunOptions {
@@ -437,6 +449,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 fade,
                 steady,
                 steady_rate,
+                steady_step,
             };
             let s = up::run(&model, &seq, &output, &o).map_err(usage)?;
             log::info!(

@@ -142,15 +142,20 @@ impl<const D: usize> Blend<D> {
 /// Steady outputs: each output point follows the liquid's local motion from the frame before
 /// ([`crate::points::motion`]: moved, turned and stretched with its source's neighbourhood)
 /// and moves toward the network's answer only where it is more than `tau` from it, by `rate`
-/// of the excess per frame. The network places the points; the liquid carries them. A pattern
-/// the network would have slide, turn against the liquid or wobble by less than `tau` stays
-/// fixed in the material, as the dense ground truth's samples are (paper B's Table 2 counts
-/// every point that slides from one truth sample to another); a hand-over that moves the
-/// network's answer by more is followed over a few frames instead of in one.
+/// of the excess per frame and never more than `step`. The network places the points; the
+/// liquid carries them. A pattern the network would have slide, turn against the liquid or
+/// wobble by less than `tau` stays fixed in the material, as the dense ground truth's samples
+/// are (paper B's Table 2 counts every point that slides from one truth sample to another); an
+/// answer that moved by more is followed, gliding at most `step` per frame instead of jumping.
+/// A carried point farther than `leash` from every input point has left the liquid (the affine
+/// carry extrapolated it off a stretching surface or out of a splash) and follows its answer
+/// without the dead zone, at the same rate and step.
 #[derive(Debug, Clone)]
 pub struct Steady<const D: usize> {
     tau: f32,
     rate: f32,
+    step: f32,
+    leash: f32,
     radius: f32,
     prev: Option<Held<D>>,
 }
@@ -165,12 +170,17 @@ struct Held<const D: usize> {
 }
 
 impl<const D: usize> Steady<D> {
-    /// `tau` (world units, 0: the network's answer every frame), `rate` in (0, 1], `radius`
-    /// of the local motion's neighbourhood (world units).
-    pub fn new(tau: f32, rate: f32, radius: f32) -> Self {
+    /// `tau` (world units, 0: the network's answer every frame), `rate` in (0, 1], `step` the
+    /// longest correction per frame (world units, > 0; infinite: no limit), `leash` the
+    /// distance from every input point beyond which a carried point has left the liquid and
+    /// is corrected without the dead zone (world units; 0: never), `radius` of the local
+    /// motion's neighbourhood (world units).
+    pub fn new(tau: f32, rate: f32, step: f32, leash: f32, radius: f32) -> Self {
         Steady {
             tau,
             rate,
+            step,
+            leash,
             radius,
             prev: None,
         }
@@ -179,7 +189,7 @@ impl<const D: usize> Steady<D> {
     /// Moves this frame's outputs `pos` (the network's answer; source j's outputs are
     /// `pos[start[j]..start[j + 1]]`, `x` and `ids` the input points) to where the filter keeps
     /// them; returns how many output points stayed where the liquid carried them (within `tau`
-    /// of the network's answer).
+    /// of the network's answer, inside the liquid).
     pub fn apply(
         &self,
         x: &[[f32; D]],
@@ -192,13 +202,20 @@ impl<const D: usize> Steady<D> {
         };
         let index: std::collections::HashMap<i64, usize> =
             ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
-        let next: Vec<Option<usize>> = (0..h.x.len()).map(|_| None).collect();
-        let mut next = next;
+        let mut next: Vec<Option<usize>> = vec![None; h.x.len()];
         for (&id, &jp) in &h.index {
             next[jp] = index.get(&id).copied();
         }
         let motion = crate::points::motion::local_motion(&h.x, x, &next, self.radius);
-        let (tau, rate) = (self.tau, self.rate);
+        let (tau, rate, step, leash) = (self.tau, self.rate, self.step, self.leash);
+        let grid = (leash > 0.0).then(|| crate::spatial::CellGrid::build(leash, x));
+        let in_liquid = |c: [f32; D]| {
+            grid.as_ref().is_none_or(|g| {
+                let mut any = false;
+                g.for_each_neighbor(x, c, leash, |_, _, _| any = true);
+                any
+            })
+        };
         use rayon::prelude::*;
         let moved: Vec<(usize, Vec<[f32; D]>, usize)> = (0..x.len())
             .into_par_iter()
@@ -213,13 +230,23 @@ impl<const D: usize> Steady<D> {
                 let mut held = 0;
                 let out = (0..e - s)
                     .map(|b| {
-                        let adv = m.carry(h.off[sp + b]);
-                        let net: [f32; D] = std::array::from_fn(|a| pos[s + b][a] - x[j][a]);
-                        let dv: [f32; D] = std::array::from_fn(|a| net[a] - adv[a]);
+                        // where the liquid carried the point, and how far the answer is
+                        let c: [f32; D] = {
+                            let adv = m.carry(h.off[sp + b]);
+                            std::array::from_fn(|a| x[j][a] + adv[a])
+                        };
+                        let dv: [f32; D] = std::array::from_fn(|a| pos[s + b][a] - c[a]);
                         let n = dv.iter().map(|v| v * v).sum::<f32>().sqrt();
-                        let pull = if n > tau { rate * (1.0 - tau / n) } else { 0.0 };
+                        // `rate` of the excess beyond tau (of all of it once the point has
+                        // left the liquid), never more than `step`
+                        let zone = if in_liquid(c) { tau } else { 0.0 };
+                        let pull = if n > zone {
+                            (rate * (1.0 - zone / n)).min(step / n)
+                        } else {
+                            0.0
+                        };
                         held += usize::from(pull == 0.0);
-                        std::array::from_fn(|a| x[j][a] + adv[a] + pull * dv[a])
+                        std::array::from_fn(|a| c[a] + pull * dv[a])
                     })
                     .collect();
                 Some((s, out, held))
@@ -315,7 +342,7 @@ mod tests {
                 p[0] * a.sin() + p[1] * a.cos(),
             ]
         };
-        let mut st = Steady::<2>::new(0.1, 0.5, 2.2);
+        let mut st = Steady::<2>::new(0.1, 0.5, f32::INFINITY, 0.0, 2.2);
         let x0 = pts.clone();
         let y0: Vec<[f32; 2]> = x0.iter().map(|p| [p[0] + 0.3, p[1]]).collect();
         st.remember(&x0, &ids, &start, &y0);
@@ -339,12 +366,60 @@ mod tests {
             y2[50],
             y1[50]
         );
+        // a step limit of 0.05: the same answer is followed by 0.05 per frame, along it
+        let mut lim = Steady::<2>::new(0.1, 0.5, 0.05, 0.0, 2.2);
+        lim.remember(&x1, &ids, &start, &y1);
+        let mut y4: Vec<[f32; 2]> = y1.iter().map(|p| [p[0], p[1] + 0.5]).collect();
+        lim.apply(&x1, &ids, &start, &mut y4);
+        assert!(
+            (y4[50][1] - (y1[50][1] + 0.05)).abs() < 1e-4 && (y4[50][0] - y1[50][0]).abs() < 1e-4,
+            "{:?} {:?}",
+            y4[50],
+            y1[50]
+        );
         // tau 0: the network's answer as it is
-        let mut off = Steady::<2>::new(0.0, 0.5, 2.2);
+        let mut off = Steady::<2>::new(0.0, 0.5, f32::INFINITY, 0.0, 2.2);
         off.remember(&x1, &ids, &start, &y1);
         let mut y3 = y2.clone();
         assert_eq!(off.apply(&x1, &ids, &start, &mut y3), 0);
         assert_eq!(y3, y2);
+    }
+
+    /// A point the liquid carried out of the liquid (farther than the leash from every input
+    /// point) follows its answer without the dead zone; one inside stays within it.
+    #[test]
+    fn a_carried_point_that_left_the_liquid_is_pulled_back_without_the_dead_zone() {
+        let x: Vec<[f32; 2]> = (0..25).map(|i| [(i % 5) as f32, (i / 5) as f32]).collect();
+        let ids: Vec<i64> = (0..25).collect();
+        let start: Vec<usize> = (0..=25).collect();
+        // point 0's output 3 from its source, outside the lattice; the others 0.3 inside
+        let y0: Vec<[f32; 2]> = x
+            .iter()
+            .enumerate()
+            .map(|(j, p)| {
+                if j == 0 {
+                    [p[0] - 3.0, p[1]]
+                } else {
+                    [p[0] + 0.3, p[1]]
+                }
+            })
+            .collect();
+        let mut st = Steady::<2>::new(10.0, 0.5, f32::INFINITY, 1.25, 2.2);
+        st.remember(&x, &ids, &start, &y0);
+        // no motion; every answer 1 toward +x: inside the dead zone of 10 for all
+        let mut y1: Vec<[f32; 2]> = y0.iter().map(|p| [p[0] + 1.0, p[1]]).collect();
+        assert_eq!(
+            st.apply(&x, &ids, &start, &mut y1),
+            24,
+            "all but the stray held"
+        );
+        assert!((y1[0][0] - (y0[0][0] + 0.5)).abs() < 1e-5, "{:?}", y1[0]);
+        assert!((y1[7][0] - y0[7][0]).abs() < 1e-6, "{:?}", y1[7]);
+        // without the leash the stray is held too
+        let mut free = Steady::<2>::new(10.0, 0.5, f32::INFINITY, 0.0, 2.2);
+        free.remember(&x, &ids, &start, &y0);
+        let mut y2: Vec<[f32; 2]> = y0.iter().map(|p| [p[0] + 1.0, p[1]]).collect();
+        assert_eq!(free.apply(&x, &ids, &start, &mut y2), 25);
     }
 
     #[test]

@@ -743,6 +743,8 @@ pub struct RunOptions {
     pub steady: f32,
     /// The fraction of the excess beyond `steady` followed per frame.
     pub steady_rate: f32,
+    /// The longest correction toward the network's answer per frame, in output spacings.
+    pub steady_step: f32,
 }
 
 /// What `run` did.
@@ -845,6 +847,10 @@ pub fn run(model: &Path, lo: &Path, out: &Path, o: &RunOptions) -> Result<RunSum
     staged.commit(is_sequence_file)?;
     Ok(s)
 }
+
+/// Input spacings from every input point beyond which a carried output point has left the
+/// liquid (the network's answers lie within about 1.5 of an input point; docs/pc-upsample.md).
+const STEADY_LEASH: f32 = 1.25;
 
 /// Frames a `--part` runs before its own to warm the steady filter up.
 pub const STEADY_WARMUP: usize = 12;
@@ -987,6 +993,7 @@ fn run_settings(
     put("fade", o.fade.into());
     put("steady", serde_json::json!(o.steady));
     put("steady_rate", serde_json::json!(o.steady_rate));
+    put("steady_step", serde_json::json!(o.steady_step));
     put("vtk", o.vtk.into());
     put("ply", serde_json::json!(o.ply.map(|p| format!("{p:?}"))));
     s
@@ -1128,6 +1135,8 @@ fn run_dim<const D: usize>(
     let mut steady = Steady::<D>::new(
         o.steady * up_spacing as f32,
         o.steady_rate,
+        o.steady_step * up_spacing as f32,
+        STEADY_LEASH * meta.spacing as f32,
         crate::metrics::jitter::MOTION_RADIUS * meta.spacing as f32,
     );
     let mut held = 0usize;
@@ -1253,11 +1262,18 @@ fn run_dim<const D: usize>(
             branch.extend(0..added as i64);
         }
         start.push(pos.len());
+        // the network's answer where liquid can be, then carried points compared with it (a
+        // filter pulling toward an answer beyond a wall would drag carried points onto the wall
+        // the projection then mirrors away from: 0.6 output spacings a frame), and what the
+        // liquid carried out of the region brought back
+        let project = |pos: &mut [[f32; D]]| {
+            pos.par_iter_mut()
+                .map(|p| confine.project(p) as usize)
+                .sum::<usize>()
+        };
+        projected += project(&mut pos);
         held += steady.apply(&fr.pos, &fr.ids, &start, &mut pos);
-        projected += pos
-            .par_iter_mut()
-            .map(|p| confine.project(p) as usize)
-            .sum::<usize>();
+        project(&mut pos);
         relaxed += relax(&mut pos, relax_dist, o.relax_iters, &confine);
         steady.remember(&fr.pos, &fr.ids, &start, &pos);
         if k < warm {
