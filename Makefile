@@ -38,7 +38,7 @@ help:
 	@echo "make bench-sdf  sdf-from-particles --sparse beside splashsurf (SPLASHSURF=path), about 8 minutes"
 	@echo "make bench-sph  sph-sim alone on SPlisHSPlasH's dam-break scene (two sizes, about 2 minutes)"
 	@echo "make bench-sph-vs-splishsplash  sph-sim beside SPlisHSPlasH IISPH/DFSPH, built from SPLISHSPLASH_SRC and SPLISHSPLASH_DEPS (builds once ~18 min, runs ~12 min)"
-	@echo "make bench-million pc-upsample run on 512,000 particles per frame, Table 3's scale (about 6 minutes)"
+	@echo "make bench-million pc-upsample run on 512,000 particles per frame, Table 3's scale, full coverage seamless + steady and switched, surface-only, decomposition read (about 8 minutes)"
 
 build:
 	$(CARGO) build --release --bins
@@ -389,9 +389,9 @@ video: $(VIDEO)/dam.mp4 $(VIDEO)/seams.mp4 $(VIDEO)/temporal.mp4
 
 # issue 41's measurement at paper-b-3d's settings (docs/pc-upsample.md "Seamless and steady"):
 # make paper-b-3d's full model and the same trained without the temporal losses (γ = μ = 0), on
-# a procedural surface (50 frames) and a low-res dam break (0.3 s at 200 fps, 61 frames: at 50 fps
-# its splashes move up to 7 input spacings a frame, beyond what a local motion estimate or the
-# models, trained at 400 fps, follow), both at the models' input spacing (radius / 3); each model
+# a procedural surface (50 frames) and a low-res dam break (0.3 s at 400 fps, the models' training
+# rate, 121 frames: at 50 fps its splashes move up to 7 input spacings a frame, beyond what a local
+# motion estimate or the models follow), both at the models' input spacing (radius / 3); each model
 # as run by default and switched as in the paper
 SEAMS := $(OUT)/seams-3d
 PB3_SPACING = $$(python3 -c "import json; print(json.load(open('$(PB3)/full/model.json'))['radius'] / 3)")
@@ -400,7 +400,7 @@ $(PB3)/no-temporal/model.json: $(PB3_TRAIN) $(PB3)/tall-test.npz | $(BIN)/pc-ups
 $(SEAMS)/surface/lo/meta.json: $(PB3)/full/model.json | $(BIN)/pc-patch
 	$(BIN)/pc-patch surface -o $(SEAMS)/surface --frames 50 --spacing $(PB3_SPACING) --quiet
 $(SEAMS)/dam/lo/meta.json: $(PB3)/full/model.json | $(BIN)/sph-sim
-	$(BIN)/sph-sim --scene dam-break-3d --spacing $(PB3_SPACING) --duration 0.3 --fps 200 -o $(@D) --quiet
+	$(BIN)/sph-sim --scene dam-break-3d --spacing $(PB3_SPACING) --duration 0.3 --fps 400 -o $(@D) --quiet
 $(SEAMS)/%/with/meta.json: $(SEAMS)/%/lo/meta.json $(PB3)/full/model.json | $(BIN)/pc-upsample
 	$(BIN)/pc-upsample run --model $(PB3)/full $(SEAMS)/$*/lo -o $(@D) --quiet
 $(SEAMS)/%/without/meta.json: $(SEAMS)/%/lo/meta.json $(PB3)/no-temporal/model.json | $(BIN)/pc-upsample

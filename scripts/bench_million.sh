@@ -3,7 +3,8 @@
 # (SPlisHSPlasH's dam-break block at spacing 0.0125 m: 80³ particles), r = 8, appendix-B widths
 # (k_max 1280), the inference patch radius of 3 input spacings; full coverage (every point in
 # a patch) and --surface-only (the paper's inference: interior points become the 2×2×2
-# sub-cell pattern). Prints seconds per frame and peak memory (GNU time).
+# sub-cell pattern), and full coverage with the paper's hand-over (switched, no steady filter:
+# what the seamless, steady default costs). Prints seconds per frame and peak memory (GNU time).
 #
 #   scripts/bench_million.sh [BIN_DIR] [WORK_DIR] [FRAMES]
 #
@@ -45,5 +46,6 @@ echo
 echo "| coverage | input points / frame | output points / frame | patches / frame | passed through / frame | s / frame | network s / frame | peak GiB |"
 echo "|---|---|---|---|---|---|---|---|"
 row full --radius $R
+row full-switched --radius $R --transitions switch --steady 0
 row surface-only --radius $R --surface-only
 row full-from-decomposition --patches dec

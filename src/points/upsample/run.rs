@@ -757,8 +757,9 @@ pub struct RunSummary {
     /// Input points no patch generated from (surface-only interior, or cut from a full patch):
     /// replaced by a regular sub-cell pattern of r points (r = m^D) or passed through.
     pub passed_through: usize,
-    /// Output points that left the tank or entered an obstacle (meta.json's domain and
-    /// `scene.obstacles`) and were projected back, half an output spacing inside.
+    /// Output points of the network's answer that left the tank or entered an obstacle
+    /// (meta.json's domain and `scene.obstacles`) and were projected back, half an output
+    /// spacing inside, before the steady filter (points it carries out are projected too).
     pub projected: usize,
     /// Output points the relaxation moved apart from a neighbour closer than `relax_dist`
     /// output spacings (summed over frames).
