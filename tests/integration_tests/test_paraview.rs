@@ -82,11 +82,7 @@ fn paraviews_own_writers_import_in_every_setting() {
         .arg(d.join("pv"))
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    super::ok_json(&out);
     let mut files: Vec<String> = std::fs::read_dir(d.join("pv"))
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
@@ -157,11 +153,7 @@ fn paraviews_own_writers_import_in_every_setting() {
             "--quiet",
         ],
     );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    super::ok_json(&out);
     for s in 0..3 {
         check(&d.join(format!("series/frame_{s:05}.npz")), 0.1 * s as f32);
     }
@@ -224,11 +216,7 @@ fn video_renders_generated_surfaces_over_time() {
                 "-q",
             ],
         );
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        super::ok_json(&out);
         panels.push(format!(
             "alpha {a}={}",
             d.join(format!("g{k}_surface.pvd")).display()

@@ -91,18 +91,10 @@ fn sdf_from_particles_writes_level_sets_that_openvdb_reads_exactly() {
         run_tool("sdf-from-particles", &d, &a)
     };
     let out = with(&["-o", "sdf.npz", "--vdb", "sdf.vdb"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    super::ok_json(&out);
     // -o NAME.vdb writes only the level set, and the same bytes (the UUID follows the content)
     let out = with(&["-o", "only.vdb"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    super::ok_json(&out);
     assert!(!d.join("only.npz").exists());
     assert_eq!(
         std::fs::read(d.join("sdf.vdb")).unwrap(),
@@ -110,11 +102,7 @@ fn sdf_from_particles_writes_level_sets_that_openvdb_reads_exactly() {
     );
     // the narrow band (--sparse) goes out as a level set too
     let out = with(&["-o", "band.npz", "--sparse", "--vdb", "band.vdb"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    super::ok_json(&out);
     let Some(py) = openvdb_python() else { return };
     let out = Command::new(py)
         .arg(script("vdb_check.py"))
@@ -229,11 +217,7 @@ fn space_time_grids_and_sequences_become_numbered_series() {
         a.extend_from_slice(extra);
         a.extend_from_slice(&grid);
         let out = run_tool("sdf-from-particles", &d, &a);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        super::ok_json(&out);
     };
     go(&["--stack", "-o", "st.npz", "--vdb", "vdb/st.vdb"]);
     go(&["-o", "frames", "--vdb", "vdb/f.vdb"]);
@@ -286,11 +270,7 @@ fn generate_writes_a_4d_model_s_sdf_as_one_level_set_per_time_node() {
             "-q",
         ],
     );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    super::ok_json(&out);
     let nodes = (1..=6)
         .filter(|k| d.join(format!("g.{k:04}.vdb")).is_file())
         .count();
