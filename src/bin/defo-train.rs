@@ -41,7 +41,9 @@ const EXAMPLES: &str = "Examples:
   # the interactive page: open the printed URL in a browser
   defo-train serve --model model/ --port 8470
   # also β fitted per grid: the parameter network's ceiling
-  defo-train eval --model model/ sdfs/ --fit-beta 40";
+  defo-train eval --model model/ sdfs/ --fit-beta 40
+  # the same model at a quarter of the size (int16 grids, compressed)
+  defo-train pack --model model/ -o model-packed/";
 
 #[derive(Debug, Subcommand)]
 enum Cmd {
@@ -125,8 +127,8 @@ enum Cmd {
     },
     /// A new SDF for α (networks, deformation assembly, advection, refinement).
     Generate {
-        /// The model directory.
-        #[arg(long, value_name = "DIR")]
+        /// The model directory, or a shipped model's name (drop-4d).
+        #[arg(long, value_name = "DIR|NAME", value_parser = cli::model_dir)]
         model: PathBuf,
         /// α_1, …, α_N in [0, 1] (comma-separated).
         #[arg(
@@ -164,8 +166,8 @@ enum Cmd {
     /// stdout, then one line per report the page posts (its benchmark, screenshots); runs
     /// until interrupted.
     Serve {
-        /// The model directory.
-        #[arg(long, value_name = "DIR")]
+        /// The model directory, or a shipped model's name (drop-4d).
+        #[arg(long, value_name = "DIR|NAME", value_parser = cli::model_dir)]
         model: PathBuf,
         /// Port (0: any free one; the URL printed says which).
         #[arg(long, value_name = "P", default_value_t = 8470)]
@@ -175,9 +177,25 @@ enum Cmd {
         #[arg(long, value_name = "ADDR", default_value = "127.0.0.1")]
         bind: String,
     },
+    /// A smaller copy of a model: ψ0 and the aligned deformations quantised to int16 in
+    /// compressed archives (docs/FORMATS.md, "Packed grid"; a quarter of the size or less),
+    /// checked by generating α = (0.5, …) with both models. Every command reads it as it reads
+    /// the original.
+    Pack {
+        /// The model directory, or a shipped model's name (drop-4d).
+        #[arg(long, value_name = "DIR|NAME", value_parser = cli::model_dir)]
+        model: PathBuf,
+        /// The packed model's directory.
+        #[arg(short, long, value_name = "DIR")]
+        output: PathBuf,
+        /// Print the summary as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// The ablation of paper A, fig. 4, on the grids of TEST_DIR the model was not trained on.
     Eval {
-        #[arg(long, value_name = "DIR")]
+        /// The model directory, or a shipped model's name (drop-4d).
+        #[arg(long, value_name = "DIR|NAME", value_parser = cli::model_dir)]
         model: PathBuf,
         /// Directory of SDFs with 'alpha'.
         test: PathBuf,
@@ -354,6 +372,33 @@ fn run(args: Args) -> anyhow::Result<()> {
                 log::info!("serving {} at {url} (Ctrl-C ends it)", model.display());
             })
             .map_err(usage)?;
+        }
+        Cmd::Pack {
+            model,
+            output,
+            json,
+        } => {
+            cli::check_outputs(&[&model], &[("-o", &output)])?;
+            let s = train::pack(&model, &output).map_err(usage)?;
+            if json {
+                println!("{}", serde_json::to_string(&s)?);
+            } else {
+                let mb = |b: u64| b as f64 / 1e6;
+                println!(
+                    "{}: {:.1} MB -> {:.1} MB; generated SDF at alpha = 0.5 differs by at most {:.2e} ({:.4} cells)",
+                    output.display(),
+                    mb(s.bytes_before),
+                    mb(s.bytes_after),
+                    s.generated_max_diff,
+                    s.generated_max_diff_cells
+                );
+                for g in &s.grids {
+                    println!(
+                        "  {}: quantisation error at most {:.2e}",
+                        g.file, g.max_error
+                    );
+                }
+            }
         }
         Cmd::Eval {
             model,

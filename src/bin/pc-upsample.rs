@@ -106,7 +106,8 @@ enum Cmd {
     },
     /// Table 1's terms (L_S, L_N, L_M, L_2V, L_2A, L_EV, L_EA) on held-out pairs.
     Eval {
-        #[arg(long, value_name = "DIR")]
+        /// The model directory, or a shipped model's name (liquid-3d).
+        #[arg(long, value_name = "DIR|NAME", value_parser = cli::model_dir)]
         model: PathBuf,
         /// Held-out pairs.
         pairs: PathBuf,
@@ -127,8 +128,8 @@ enum Cmd {
     /// Dump the latent code at the centre of patches that follow S particles over T frames
     /// (appendix C): a float32 NPY [S, T, L] (L = 4 levels × 64) for `eval-metrics latent`.
     Latent {
-        /// The model directory (`fit`'s output).
-        #[arg(long, value_name = "DIR")]
+        /// The model directory, or a shipped model's name (liquid-3d).
+        #[arg(long, value_name = "DIR|NAME", value_parser = cli::model_dir)]
         model: PathBuf,
         /// The low-resolution sequence.
         seq: PathBuf,
@@ -156,7 +157,8 @@ enum Cmd {
     /// Upsample a whole sequence: frames of the generated points with `pos`, `vel` (that of the
     /// input point) and `source` (the index of the input point each was generated from).
     Run {
-        #[arg(long, value_name = "DIR")]
+        /// The model directory, or a shipped model's name (liquid-3d).
+        #[arg(long, value_name = "DIR|NAME", value_parser = cli::model_dir)]
         model: PathBuf,
         /// The low-resolution sequence.
         seq: PathBuf,

@@ -88,6 +88,12 @@ pub fn usage(msg: impl Into<String>) -> anyhow::Error {
     UsageError(msg.into()).into()
 }
 
+/// Clap's parser for `--model`: a model directory, or the name of a shipped model
+/// ([`crate::io::resolve_model`]).
+pub fn model_dir(arg: &str) -> Result<std::path::PathBuf, String> {
+    crate::io::resolve_model(Path::new(arg))
+}
+
 /// The usage check every tool makes before it reads or writes anything: no output (`(flag,
 /// path)`) is, contains or lies inside an input, so that a run can never overwrite or delete its
 /// own input (paths are compared resolved: absolute, through symbolic links). `-` (a pipe) is

@@ -72,7 +72,7 @@ pub fn read_grid(path: &Path) -> Result<GridFile> {
         &[Some(d)],
         &format!("[{d}] like 'origin'"),
     )?;
-    let values = z.read_f32_finite("values")?;
+    let values = read_values(&z)?;
     let alpha = match z.has("alpha") {
         true => {
             let a = z.read_f64_finite("alpha")?;
@@ -97,6 +97,34 @@ pub fn read_grid(path: &Path) -> Result<GridFile> {
         time_axis,
         tank: read_tank(&z, spatial)?,
     })
+}
+
+/// A dense grid's values: `values` (float), or a packed grid's `values_q` (int16) times
+/// `values_scale` (one positive number), as [`write_grid_packed`] stores them.
+fn read_values(z: &NpzIn) -> Result<ArrayD<f32>> {
+    if z.has("values") || !z.has("values_q") {
+        return z.read_f32_finite("values");
+    }
+    let path = z.path();
+    let q = match z.read("values_q")? {
+        super::npy::AnyArray::I16(q) => q,
+        other => {
+            return Err(IoError::Dtype {
+                path: path.to_path_buf(),
+                name: "values_q".into(),
+                found: other.dtype().into(),
+                expected: "int16 (a packed grid's quantised values)".into(),
+            })
+        }
+    };
+    let scale = super::npy::into_flat(z.read_f64_finite("values_scale")?);
+    match scale[..] {
+        [s] if s > 0.0 => Ok(q.mapv(|v| (f64::from(v) * s) as f32)),
+        _ => Err(IoError::format(
+            path,
+            format!("'values_scale' {scale:?}: expected one positive number"),
+        )),
+    }
 }
 
 /// The spatial dimension of a sparse grid file (its origin's length).
@@ -383,13 +411,59 @@ pub fn write_grid_tank<const D: usize>(
     time_axis: bool,
     tank: Option<(&[f64], &[f64])>,
 ) -> Result<()> {
+    write_grid_npz(path, g, alpha, time_axis, tank, false).map(|_| ())
+}
+
+/// A packed grid file (docs/FORMATS.md, "Packed grid"): the values quantised to int16
+/// (`values_q`, times `values_scale` = max |value| / 32767) in a deflate-compressed archive, a
+/// quarter of the float32 file's size or less for smooth fields. Returns the largest absolute
+/// difference between a stored value and the grid's (at most `values_scale` / 2).
+pub fn write_grid_packed<const D: usize>(
+    path: &Path,
+    g: &Grid<D>,
+    alpha: Option<&[f64]>,
+    time_axis: bool,
+    tank: Option<(&[f64], &[f64])>,
+) -> Result<f64> {
+    write_grid_npz(path, g, alpha, time_axis, tank, true)
+}
+
+fn write_grid_npz<const D: usize>(
+    path: &Path,
+    g: &Grid<D>,
+    alpha: Option<&[f64]>,
+    time_axis: bool,
+    tank: Option<(&[f64], &[f64])>,
+    packed: bool,
+) -> Result<f64> {
     let mut shape: Vec<usize> = g.dims().iter().rev().copied().collect();
     if g.ncomp() > 1 {
         shape.push(g.ncomp());
     }
-    let values = ArrayD::from_shape_vec(IxDyn(&shape), g.data().to_vec()).expect("grid layout");
-    let mut z = NpzOut::create(path, false)?;
-    z.add_f32("values", &values)?;
+    let mut z = NpzOut::create(path, packed)?;
+    let mut err = 0.0f64;
+    if packed {
+        let top = g
+            .data()
+            .iter()
+            .fold(0.0f64, |m, &v| m.max(f64::from(v).abs()));
+        let scale = if top > 0.0 { top / 32767.0 } else { 1.0 };
+        let q: Vec<i16> = g
+            .data()
+            .iter()
+            .map(|&v| {
+                let q = (f64::from(v) / scale).round().clamp(-32767.0, 32767.0);
+                err = err.max((q * scale - f64::from(v)).abs());
+                q as i16
+            })
+            .collect();
+        let q = ArrayD::from_shape_vec(IxDyn(&shape), q).expect("grid layout");
+        z.add("values_q", &super::npy::AnyArray::I16(q))?;
+        z.add_f64("values_scale", &Array1::from(vec![scale]))?;
+    } else {
+        let values = ArrayD::from_shape_vec(IxDyn(&shape), g.data().to_vec()).expect("grid layout");
+        z.add_f32("values", &values)?;
+    }
     z.add_f64("origin", &Array1::from(g.origin().to_vec()))?;
     z.add_f64("spacing", &Array1::from(g.spacing().to_vec()))?;
     if let Some(a) = alpha {
@@ -402,7 +476,8 @@ pub fn write_grid_tank<const D: usize>(
         z.add_f64("domain_min", &Array1::from(lo.to_vec()))?;
         z.add_f64("domain_max", &Array1::from(hi.to_vec()))?;
     }
-    z.finish()
+    z.finish()?;
+    Ok(err)
 }
 
 /// `stem` with `suffix` appended to its file name (`out/gen` + `_surface.vtp`).

@@ -574,6 +574,67 @@ pub fn list_dir(dir: &Path, keep: impl Fn(&Path) -> bool) -> Result<Vec<PathBuf>
     Ok(out)
 }
 
+/// The models shipped with the toolchain (`models/NAME/` in the repository; `make install`
+/// puts them in `PREFIX/share/liquid-dl/models/`), which `--model NAME` finds.
+pub const SHIPPED_MODELS: &[&str] = &["liquid-3d", "drop-4d"];
+
+/// Where shipped models are looked for, in order: the directories of `$LIQUID_DL_MODELS`
+/// (colon-separated), `share/liquid-dl/models` beside the executable's `bin/` (an install), and
+/// the `models/` directory of the source tree the executable was built from.
+pub fn model_search_path() -> Vec<PathBuf> {
+    let mut dirs: Vec<PathBuf> = std::env::var_os("LIQUID_DL_MODELS")
+        .map(|v| {
+            std::env::split_paths(&v)
+                .filter(|p| !p.as_os_str().is_empty())
+                .collect()
+        })
+        .unwrap_or_default();
+    if let Some(prefix) = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().and_then(Path::parent).map(Path::to_path_buf))
+    {
+        dirs.push(prefix.join("share/liquid-dl/models"));
+    }
+    dirs.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("models"));
+    dirs
+}
+
+/// A `--model` argument as a model directory: an existing path as it is; otherwise a bare
+/// name (no `/` or `.`) is looked up in [`model_search_path`] (a directory NAME holding model.json).
+/// Anything else is returned unchanged, for the reader to report.
+pub fn resolve_model(arg: &Path) -> std::result::Result<PathBuf, String> {
+    let s = arg.to_string_lossy();
+    if arg.exists() || s.is_empty() || s.contains(['/', '.']) {
+        return Ok(arg.to_path_buf());
+    }
+    let dirs = model_search_path();
+    if let Some(d) = dirs
+        .iter()
+        .map(|d| d.join(arg))
+        .find(|d| d.join("model.json").is_file())
+    {
+        return Ok(d);
+    }
+    let looked: Vec<String> = dirs.iter().map(|d| d.display().to_string()).collect();
+    Err(format!(
+        "'{}' is no model directory and no shipped model (shipped: {}; looked in {}; set \
+         LIQUID_DL_MODELS to a directory of models)",
+        arg.display(),
+        SHIPPED_MODELS.join(", "),
+        looked.join(", ")
+    ))
+}
+
+/// The bytes of the regular files directly in `dir`.
+pub fn dir_bytes(dir: &Path) -> Result<u64> {
+    let files = list_dir(dir, |p| p.is_file())?;
+    files.iter().try_fold(0u64, |n, f| {
+        std::fs::metadata(f)
+            .map(|m| n + m.len())
+            .map_err(|e| IoError::os(f, e))
+    })
+}
+
 /// Renames a file (used to publish a file written under a temporary name by another library).
 pub fn rename(from: &Path, to: &Path) -> Result<()> {
     std::fs::rename(from, to).map_err(|e| IoError::os(to, e))
@@ -741,6 +802,89 @@ mod tests {
         write_atomic(&target, |w| w.write_all(b"complete")).unwrap();
         assert_eq!(std::fs::read(&target).unwrap(), b"complete");
         assert_eq!(std::fs::read_dir(&d).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn a_packed_grid_reads_back_within_its_quantisation_step() {
+        use crate::grid::Grid;
+        let d = tmpdir("packed");
+        // a sphere's SDF over a 3D grid with two components (value, value²): smooth and signed
+        let dims = [24, 20, 16];
+        let mut v = Vec::new();
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let x = [i as f64 * 0.05, j as f64 * 0.05, k as f64 * 0.05];
+                    let r =
+                        ((x[0] - 0.6).powi(2) + (x[1] - 0.5).powi(2) + (x[2] - 0.4).powi(2)).sqrt();
+                    v.extend([(r - 0.3) as f32, ((r - 0.3) * (r - 0.3)) as f32]);
+                }
+            }
+        }
+        let g = Grid::<3>::from_vec(dims, [0.1, 0.2, 0.3], [0.05; 3], 2, v).unwrap();
+        let (plain, packed) = (d.join("plain.npz"), d.join("packed.npz"));
+        grid::write_grid(&plain, &g, Some(&[0.25])).unwrap();
+        let err = grid::write_grid_packed(&packed, &g, Some(&[0.25]), false, None).unwrap();
+        let top = g.data().iter().fold(0.0f32, |m, x| m.max(x.abs())) as f64;
+        assert!(err > 0.0 && err <= 0.5 * top / 32767.0 * 1.0001, "{err}");
+        let back = grid::read_grid(&packed).unwrap();
+        assert_eq!(back.alpha, Some(vec![0.25]));
+        let crate::grid::AnyGrid::D3(b) = back.grid else {
+            panic!("3D")
+        };
+        assert_eq!((b.dims(), b.ncomp()), (dims, 2));
+        assert_eq!((b.origin(), b.spacing()), (g.origin(), g.spacing()));
+        let worst = b
+            .data()
+            .iter()
+            .zip(g.data())
+            .fold(0.0f64, |m, (x, y)| m.max(f64::from((x - y).abs())));
+        assert!(worst <= err * 1.0001 + 1e-9, "{worst} > {err}");
+        // a quarter of the float32 file or less
+        let size = |p: &Path| std::fs::metadata(p).unwrap().len();
+        assert!(
+            4 * size(&packed) < size(&plain),
+            "{} vs {}",
+            size(&packed),
+            size(&plain)
+        );
+        // a packed file whose scale is missing or not positive is refused, naming it
+        let mut z = npy::NpzOut::create(&d.join("bad.npz"), true).unwrap();
+        z.add(
+            "values_q",
+            &npy::AnyArray::I16(ndarray::ArrayD::zeros(ndarray::IxDyn(&[2, 2]))),
+        )
+        .unwrap();
+        z.add_f64("values_scale", &ndarray::Array1::from(vec![-1.0]))
+            .unwrap();
+        z.add_f64("origin", &ndarray::Array1::from(vec![0.0, 0.0]))
+            .unwrap();
+        z.add_f64("spacing", &ndarray::Array1::from(vec![1.0, 1.0]))
+            .unwrap();
+        z.finish().unwrap();
+        let msg = grid::read_grid(&d.join("bad.npz")).unwrap_err().to_string();
+        assert!(
+            msg.contains("bad.npz") && msg.contains("values_scale"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn a_shipped_model_is_found_by_name_and_a_missing_one_named() {
+        // the source tree's models/ is on the search path
+        let m = resolve_model(Path::new("liquid-3d")).unwrap();
+        assert!(m.join("model.json").is_file(), "{}", m.display());
+        // an existing path is kept as it is, a path with '/' or '.' is left to its reader
+        assert_eq!(resolve_model(Path::new("src")).unwrap(), Path::new("src"));
+        assert_eq!(
+            resolve_model(Path::new("no/such")).unwrap(),
+            Path::new("no/such")
+        );
+        let e = resolve_model(Path::new("no-such-model")).unwrap_err();
+        assert!(
+            e.contains("'no-such-model'") && e.contains("liquid-3d, drop-4d"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! NPY and NPZ arrays through ndarray-npy, with dtype and shape checks that name the file.
 //!
-//! Reading accepts float32, float64, int32 and int64 in either byte order and in C or Fortran
+//! Reading accepts float32, float64, int16, int32 and int64 in either byte order and in C or Fortran
 //! order (Fortran input is converted to C order). Conversions between dtypes are explicit:
 //! [`AnyArray::into_f32`] accepts any float or integer array, [`AnyArray::into_i64`] only
 //! integer arrays. Writing produces little-endian C-order arrays that `numpy.load` opens as is;
@@ -17,6 +17,7 @@ use std::path::{Path, PathBuf};
 pub enum AnyArray {
     F32(ArrayD<f32>),
     F64(ArrayD<f64>),
+    I16(ArrayD<i16>),
     I32(ArrayD<i32>),
     I64(ArrayD<i64>),
 }
@@ -26,6 +27,7 @@ impl AnyArray {
         match self {
             AnyArray::F32(_) => "float32",
             AnyArray::F64(_) => "float64",
+            AnyArray::I16(_) => "int16",
             AnyArray::I32(_) => "int32",
             AnyArray::I64(_) => "int64",
         }
@@ -35,6 +37,7 @@ impl AnyArray {
         match self {
             AnyArray::F32(a) => a.shape(),
             AnyArray::F64(a) => a.shape(),
+            AnyArray::I16(a) => a.shape(),
             AnyArray::I32(a) => a.shape(),
             AnyArray::I64(a) => a.shape(),
         }
@@ -45,6 +48,7 @@ impl AnyArray {
         match self {
             AnyArray::F32(a) => a,
             AnyArray::F64(a) => a.mapv(|v| v as f32),
+            AnyArray::I16(a) => a.mapv(f32::from),
             AnyArray::I32(a) => a.mapv(|v| v as f32),
             AnyArray::I64(a) => a.mapv(|v| v as f32),
         }
@@ -55,6 +59,7 @@ impl AnyArray {
         match self {
             AnyArray::F32(a) => a.mapv(f64::from),
             AnyArray::F64(a) => a,
+            AnyArray::I16(a) => a.mapv(f64::from),
             AnyArray::I32(a) => a.mapv(f64::from),
             AnyArray::I64(a) => a.mapv(|v| v as f64),
         }
@@ -63,6 +68,7 @@ impl AnyArray {
     /// As int64; `None` for float arrays (a float is never silently truncated to an index).
     pub fn into_i64(self) -> Option<ArrayD<i64>> {
         match self {
+            AnyArray::I16(a) => Some(a.mapv(i64::from)),
             AnyArray::I32(a) => Some(a.mapv(i64::from)),
             AnyArray::I64(a) => Some(a),
             _ => None,
@@ -72,6 +78,7 @@ impl AnyArray {
     /// As int32; `None` for float arrays and for int64 values out of range.
     pub fn into_i32(self) -> Option<ArrayD<i32>> {
         match self {
+            AnyArray::I16(a) => Some(a.mapv(i32::from)),
             AnyArray::I32(a) => Some(a),
             AnyArray::I64(a) => {
                 if a.iter().all(|&v| i32::try_from(v).is_ok()) {
@@ -146,7 +153,13 @@ where
     F: FnMut(Attempt) -> std::result::Result<AnyArray, ReadNpyError>,
 {
     let mut descr = String::new();
-    for attempt in [Attempt::F32, Attempt::F64, Attempt::I32, Attempt::I64] {
+    for attempt in [
+        Attempt::F32,
+        Attempt::F64,
+        Attempt::I16,
+        Attempt::I32,
+        Attempt::I64,
+    ] {
         match read(attempt) {
             Ok(a) => return Ok(a),
             Err(ReadNpyError::WrongDescriptor(d)) => descr = d.to_string(),
@@ -158,7 +171,7 @@ where
         path: path.to_path_buf(),
         name: name.to_string(),
         found: dtype_name(&descr),
-        expected: "float32, float64, int32 or int64".into(),
+        expected: "float32, float64, int16, int32 or int64".into(),
     })
 }
 
@@ -180,6 +193,7 @@ fn read_up_to(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
 enum Attempt {
     F32,
     F64,
+    I16,
     I32,
     I64,
 }
@@ -196,6 +210,7 @@ fn read_attempt<R: Read>(r: R, attempt: Attempt) -> std::result::Result<AnyArray
     Ok(match attempt {
         Attempt::F32 => AnyArray::F32(std(ArrayD::<f32>::read_npy(r)?)),
         Attempt::F64 => AnyArray::F64(std(ArrayD::<f64>::read_npy(r)?)),
+        Attempt::I16 => AnyArray::I16(std(ArrayD::<i16>::read_npy(r)?)),
         Attempt::I32 => AnyArray::I32(std(ArrayD::<i32>::read_npy(r)?)),
         Attempt::I64 => AnyArray::I64(std(ArrayD::<i64>::read_npy(r)?)),
     })
@@ -304,6 +319,7 @@ pub fn write_npy(path: &Path, array: &AnyArray) -> Result<()> {
     let r = match array {
         AnyArray::F32(a) => a.write_npy(&mut f),
         AnyArray::F64(a) => a.write_npy(&mut f),
+        AnyArray::I16(a) => a.write_npy(&mut f),
         AnyArray::I32(a) => a.write_npy(&mut f),
         AnyArray::I64(a) => a.write_npy(&mut f),
     };
@@ -412,6 +428,9 @@ impl NpzIn {
                 Attempt::F64 => zip
                     .by_name::<ndarray::OwnedRepr<f64>, IxDyn>(name)
                     .map(AnyArray::F64),
+                Attempt::I16 => zip
+                    .by_name::<ndarray::OwnedRepr<i16>, IxDyn>(name)
+                    .map(AnyArray::I16),
                 Attempt::I32 => zip
                     .by_name::<ndarray::OwnedRepr<i32>, IxDyn>(name)
                     .map(AnyArray::I32),
@@ -505,6 +524,7 @@ fn standard(a: AnyArray) -> AnyArray {
     match a {
         AnyArray::F32(a) => AnyArray::F32(s(a)),
         AnyArray::F64(a) => AnyArray::F64(s(a)),
+        AnyArray::I16(a) => AnyArray::I16(s(a)),
         AnyArray::I32(a) => AnyArray::I32(s(a)),
         AnyArray::I64(a) => AnyArray::I64(s(a)),
     }
@@ -575,6 +595,7 @@ impl NpzOut {
         let r = match array {
             AnyArray::F32(a) => self.zip.add_array(name, a),
             AnyArray::F64(a) => self.zip.add_array(name, a),
+            AnyArray::I16(a) => self.zip.add_array(name, a),
             AnyArray::I32(a) => self.zip.add_array(name, a),
             AnyArray::I64(a) => self.zip.add_array(name, a),
         };
@@ -676,14 +697,17 @@ mod tests {
         let f64a = Array2::from_shape_fn((3, 2), |(i, j)| (i as f64 - j as f64) * 1e-9).into_dyn();
         let i32a = ndarray::arr1(&[-7i32, 0, 2147483647]).into_dyn();
         let i64a = ndarray::arr1(&[i64::MIN, 5, i64::MAX]).into_dyn();
+        let i16a = ndarray::arr1(&[i16::MIN, -1, i16::MAX]).into_dyn();
         let mut w = NpzOut::create(&p, false).unwrap();
+        w.add("e", &AnyArray::I16(i16a.clone())).unwrap();
         w.add("a", &AnyArray::F32(f32a.clone())).unwrap();
         w.add("b", &AnyArray::F64(f64a.clone())).unwrap();
         w.add("c", &AnyArray::I32(i32a.clone())).unwrap();
         w.add("d", &AnyArray::I64(i64a.clone())).unwrap();
         w.finish().unwrap();
         let r = NpzIn::open(&p).unwrap();
-        assert_eq!(r.names(), &["a", "b", "c", "d"]);
+        assert_eq!(r.names(), &["e", "a", "b", "c", "d"]);
+        assert_eq!(r.read("e").unwrap(), AnyArray::I16(i16a));
         assert_eq!(r.read("a").unwrap(), AnyArray::F32(f32a));
         assert_eq!(r.read("b").unwrap(), AnyArray::F64(f64a));
         assert_eq!(r.read("c").unwrap(), AnyArray::I32(i32a));

@@ -35,6 +35,9 @@ pub struct PatchBatch {
     pub frame: Vec<i32>,
     /// Frame interval Δt of the velocity normalisation (v − v_c)·Δt/R.
     pub dt: f32,
+    /// The input (low-res) particle spacing the patches were cut from (None: not recorded,
+    /// or files of different spacings appended).
+    pub spacing: Option<f32>,
     /// [B, T, n_max]: in generated batches, the input point each output came from.
     pub source: Option<Vec<i64>>,
 }
@@ -66,6 +69,9 @@ impl PatchBatch {
                  mean different things",
                 o.dt, self.dt
             ));
+        }
+        if o.spacing != self.spacing {
+            self.spacing = None;
         }
         match (&mut self.source, o.source) {
             (Some(a), Some(b)) => a.extend(b),
@@ -101,6 +107,9 @@ pub fn write_patch_batch(path: &Path, b: &PatchBatch) -> Result<()> {
     z.add_f32("radius", &Array1::from(b.radius.clone()))?;
     z.add_i32("frame", &Array1::from(b.frame.clone()))?;
     z.add_f32("dt", &Array0::from_elem((), b.dt))?;
+    if let Some(s) = b.spacing {
+        z.add_f32("spacing", &Array0::from_elem((), s))?;
+    }
     if let Some(s) = &b.source {
         z.add_i64("source", &arr(&[nb, t, b.n_max], s))?;
     }
@@ -191,6 +200,18 @@ pub fn read_patch_batch(path: &Path) -> Result<PatchBatch> {
             .unwrap_or(0.0),
         false => 0.0,
     };
+    let spacing = match z.has("spacing") {
+        true => match into_flat(z.read_f32_finite("spacing")?)[..] {
+            [s] if s > 0.0 => Some(s),
+            _ => {
+                return Err(IoError::format(
+                    path,
+                    "'spacing': expected one positive number",
+                ))
+            }
+        },
+        false => None,
+    };
     let source = match z.has("source") {
         true => {
             let s = z.read_i64("source")?;
@@ -237,6 +258,7 @@ pub fn read_patch_batch(path: &Path) -> Result<PatchBatch> {
         radius,
         frame,
         dt,
+        spacing,
         source,
     })
 }

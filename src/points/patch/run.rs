@@ -270,7 +270,8 @@ fn pairs_dim<const D: usize>(
             shi.dir().display()
         )));
     }
-    let batch = assemble::<D>(&pairs, k_max, n_max, radius, dt);
+    let mut batch = assemble::<D>(&pairs, k_max, n_max, radius, dt);
+    batch.spacing = Some(s_lo);
     crate::io::patches::write_patch_batch(out, &batch)?;
     if o.vtk {
         write_pair_sample(out, &pairs, k_max, n_max, radius)?;

@@ -99,6 +99,13 @@ pub struct ModelJson {
     pub loss: LossWeights,
     /// Patch radius R (world units) of the training data.
     pub radius: f32,
+    /// The input particle spacing s of the training data (None: not recorded). `run` scales
+    /// R (and the velocity features) to a sequence of another spacing, keeping R/s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spacing: Option<f32>,
+    /// Where a shipped model came from: data, settings, held-out figures (free-form).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<serde_json::Value>,
     /// Frame interval of the training data's velocity normalisation.
     pub dt: f32,
     pub n_max: usize,
@@ -544,6 +551,8 @@ pub fn fit(pairs: &[PathBuf], out: &Path, o: &FitOptions) -> Result<FitSummary, 
             net,
             loss: loss_weights(pb.dim, o),
             radius: pb.radius.first().copied().unwrap_or(1.0),
+            spacing: pb.spacing,
+            provenance: None,
             dt: pb.dt,
             n_max: pb.n_max,
             seed: o.seed,
@@ -773,6 +782,75 @@ pub struct RunSummary {
     pub network_seconds: f64,
     /// Generated points per second of network time.
     pub points_per_second: f64,
+}
+
+/// The spacings a model that records its training spacing s_m is applied at: a sequence of
+/// spacing s gets patches of radius R·s/s_m (the same number of particles as in training) when
+/// s/s_m lies in this range, and is refused outside it (docs/pc-upsample.md, "Shipped model").
+pub const SCALE_RANGE: (f64, f64) = (0.25, 4.0);
+
+/// How far (relative) an explicit patch radius, in input spacings, may differ from the one the
+/// model was trained with.
+const RADIUS_TOLERANCE: f64 = 0.25;
+
+/// How a model's patches fit a sequence of input spacing `spacing`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PatchScale {
+    /// λ = s / s_m (1 for a model that does not record s_m).
+    pub scale: f64,
+    /// Patch radius R (world units): `radius` when given, else the model's R·λ.
+    pub radius: f32,
+    /// Frame interval of the velocity features (v − v_c)·Δt/R: the model's Δt·√λ, so that a
+    /// Froude-similar flow (velocities ∝ √λ) gives the features of training.
+    pub dt: f32,
+}
+
+/// The patch radius and velocity normalisation of model `m` on a sequence of input spacing
+/// `spacing` (`seq` names it in errors), with an explicit radius `radius` (--radius, or that of
+/// a decomposition read from a file) checked against the model's radius in input spacings.
+pub fn patch_scale(
+    m: &ModelJson,
+    seq: &Path,
+    spacing: f64,
+    radius: Option<f32>,
+) -> Result<PatchScale, RunError> {
+    let Some(sm) = m.spacing else {
+        return Ok(PatchScale {
+            scale: 1.0,
+            radius: radius.unwrap_or(m.radius),
+            dt: m.dt,
+        });
+    };
+    let lambda = spacing / f64::from(sm);
+    let cells = f64::from(m.radius) / f64::from(sm);
+    if !(SCALE_RANGE.0..=SCALE_RANGE.1).contains(&lambda) {
+        return Err(RunError::Usage(format!(
+            "{}: particle spacing {spacing} is {lambda:.3} times the model's training spacing {sm} \
+             (range {}-{}: beyond it the network sees flows unlike its training data, whose \
+             velocities and patch sizes scale with the spacing); resample the sequence or train \
+             a model at this spacing",
+            seq.display(),
+            SCALE_RANGE.0,
+            SCALE_RANGE.1
+        )));
+    }
+    if let Some(r) = radius {
+        let got = f64::from(r) / spacing;
+        if (got / cells - 1.0).abs() > RADIUS_TOLERANCE {
+            return Err(RunError::Usage(format!(
+                "{}: a patch radius of {r} is {got:.2} input spacings of this sequence; the \
+                 network was trained on patches of {cells:.2} (give about {:.4}, or leave the \
+                 radius to the model)",
+                seq.display(),
+                cells * spacing
+            )));
+        }
+    }
+    Ok(PatchScale {
+        scale: lambda,
+        radius: radius.unwrap_or((f64::from(m.radius) * lambda) as f32),
+        dt: (f64::from(m.dt) * lambda.sqrt()) as f32,
+    })
 }
 
 /// The model and the low-res sequence it is applied to, of the same dimension.
@@ -1027,14 +1105,16 @@ fn run_dim<const D: usize>(
     let cfg = &m.json.net;
     let (r, k_max, f) = (cfg.r, cfg.k_max, cfg.features);
     let mut dopt = o.decompose.clone();
-    if dopt.radius.is_none() {
-        dopt.radius = Some(m.json.radius);
-    }
     let read = o
         .patches
         .as_deref()
         .map(|p| ReadPatches::open(p, seq, D))
         .transpose()?;
+    // the model's patches scaled to the sequence's spacing (a decomposition read from a file
+    // has its own radius, checked against the model's)
+    let given = read.as_ref().map(|rp| rp.meta.radius).or(dopt.radius);
+    let ps = patch_scale(&m.json, seq.dir(), meta.spacing, given)?;
+    dopt.radius = Some(ps.radius);
     // the input frames, the decomposition's file for each (when read), and the output numbers
     let (frames, files, numbers, frame_step, radius, mut dec) = match &read {
         None => {
@@ -1084,6 +1164,11 @@ fn run_dim<const D: usize>(
     }
     let up_spacing = up.spacing;
     up.settings = run_settings(model, seq, o);
+    // the radius used and the model's scale to this sequence (its spacing over the training's)
+    up.settings
+        .insert("radius".into(), serde_json::json!(ps.radius));
+    up.settings
+        .insert("model_scale".into(), serde_json::json!(ps.scale));
     // which input frame each output frame was made from (the whole run's, for every part)
     let input_frames: Vec<usize> = match &read {
         Some(rp) => rp.meta.frames.clone(),
@@ -1114,7 +1199,7 @@ fn run_dim<const D: usize>(
     }
     .with_ply(o.ply);
     // velocities as the network saw them in training: displacement per training frame interval
-    let vscale_dt = m.json.dt;
+    let vscale_dt = ps.dt;
     // the patch ids around every frame, for the temporal fade (a first pass of the decomposer
     // over the frames, or the decomposition's files): index space of `dis`
     let seamless = o.transitions == Transitions::Seamless;
@@ -1406,7 +1491,8 @@ fn latent_dim<const D: usize>(
     }
     let surface_centres = anchors.len().min(surface.len());
     let cfg = &m.json.net;
-    let (k_max, f, radius) = (cfg.k_max, cfg.features, m.json.radius);
+    let ps = patch_scale(&m.json, seq.dir(), seq.meta().spacing, None)?;
+    let (k_max, f, radius) = (cfg.k_max, cfg.features, ps.radius);
     let (s_n, t_n) = (anchors.len(), frames.len());
     let mut dump: Vec<Vec<f32>> = vec![Vec::new(); s_n * t_n];
     let mut width = 0;
@@ -1428,7 +1514,7 @@ fn latent_dim<const D: usize>(
                 mem.truncate(k_max);
                 let xp = &mut x[bi * k_max * f..(bi + 1) * k_max * f];
                 let rows = mem.iter().map(|&(_, j)| j as usize);
-                fill_patch_rows(xp, f, fr, rows, (c, vc), radius, m.json.dt);
+                fill_patch_rows(xp, f, fr, rows, (c, vc), radius, ps.dt);
             }
             let batch = Batch::new(cfg, x);
             let z = m.net.latent(&batch).map_err(nn_err("latent code"))?;

@@ -314,6 +314,8 @@ fn train(variant: Variant, data: &PatchBatch, steps: usize) -> Model {
             matching: Matching::Bisect,
         },
         radius: 1.0,
+        spacing: None,
+        provenance: None,
         dt: data.dt,
         n_max: data.n_max,
         seed: 7,
@@ -375,4 +377,46 @@ fn the_weight_count_is_what_the_network_holds() {
             .sum();
         assert_eq!(cfg.weights(), held as f64);
     }
+}
+
+#[test]
+fn a_model_scales_its_patches_to_the_sequence_spacing() {
+    use super::run::{patch_scale, PatchScale};
+    let data = synthetic(4, 1);
+    let mut m = train(Variant::Full, &data, 0).json;
+    let seq = std::path::Path::new("lo");
+    // a model without its training spacing: its radius and Δt as they are
+    let same = PatchScale {
+        scale: 1.0,
+        radius: 1.0,
+        dt: data.dt,
+    };
+    assert_eq!(patch_scale(&m, seq, 0.37, None).unwrap(), same);
+    // trained at s_m = 0.25 with R = 1 (4 spacings): at s = 1, R = 4 and Δt·√4
+    m.spacing = Some(0.25);
+    let p = patch_scale(&m, seq, 1.0, None).unwrap();
+    assert!(
+        (p.scale - 4.0).abs() < 1e-12 && (p.radius - 4.0).abs() < 1e-6,
+        "{p:?}"
+    );
+    assert!((p.dt - 2.0 * data.dt).abs() < 1e-7, "{p:?}");
+    let p = patch_scale(&m, seq, 0.125, None).unwrap();
+    assert!((p.radius - 0.5).abs() < 1e-6 && (p.dt - data.dt / 2f32.sqrt()).abs() < 1e-7);
+    // beyond 4x either way: refused with the reason, naming the sequence
+    for s in [1.01, 0.06] {
+        let e = patch_scale(&m, seq, s, None).unwrap_err().to_string();
+        assert!(
+            e.starts_with("lo: particle spacing") && e.contains("training spacing 0.25"),
+            "{e}"
+        );
+    }
+    // an explicit radius: within 25% of 4 spacings kept, else refused with the one to give
+    assert_eq!(patch_scale(&m, seq, 0.5, Some(2.2)).unwrap().radius, 2.2);
+    let e = patch_scale(&m, seq, 0.5, Some(1.0))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("2.00 input spacings") && e.contains("4.00") && e.contains("2.0000"),
+        "{e}"
+    );
 }
