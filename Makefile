@@ -29,7 +29,7 @@ help:
 	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break at 200 fps, r = 9, both variants (about 25 minutes)"
 	@echo "make paper-b-3d paper B's Table 1 in 3D at the paper's settings: five training runs (three dam-break aspects, a drop, a fall down two steps) and a held-out one at 400 fps, 6,000 pairs, r = 8, k_max 1280 (about 55 minutes)"
 	@echo "make seams-3d   issue 41: paper-b-3d's model with and without temporal loss, switched and seamless + steady, on a procedural surface and a low-res dam break: Table 2 and the jitter table (about 80 minutes with its training)"
-	@echo "make explore    paper A's interactive page on paper-a-4d's 4D drop model (builds it when missing), at http://127.0.0.1:8470/"
+	@echo "make explore    paper A's interactive page on the shipped 4D drop model (drop-4d, make paper-a-4d's), at http://127.0.0.1:8470/"
 	@echo "make bench-serve the page's benchmark in headless Chromium (click to presented picture, a 5 s slider drag with real mouse events: pictures per second, lag; playback)"
 	@echo "make fig7       paper B's fig. 7: latent-space temporal frequency with and without temporal loss (15 s after make demo)"
 	@echo "make table2     paper B's Table 2: the demo's 3D models with and without temporal loss on a procedural moving surface (about 2 minutes, the demo's models included)"
@@ -49,6 +49,8 @@ install: build
 	install -d $(DESTDIR)$(PREFIX)/bin
 	install -m 755 $(addprefix $(BIN)/,$(TOOLS)) $(DESTDIR)$(PREFIX)/bin/
 	@echo "installed $(TOOLS) into $(DESTDIR)$(PREFIX)/bin"
+	for m in models/*/; do install -d $(DESTDIR)$(PREFIX)/share/liquid-dl/$$m && install -m 644 $$m* $(DESTDIR)$(PREFIX)/share/liquid-dl/$$m; done
+	@echo "installed the shipped models ($(notdir $(wildcard models/*))) into $(DESTDIR)$(PREFIX)/share/liquid-dl/models"
 	@case ":$$PATH:" in *":$(PREFIX)/bin:"*) ;; *) \
 	  echo "make install: $(PREFIX)/bin is not on your PATH; add it (e.g. to ~/.bashrc):"; \
 	  echo "  export PATH=\"$(PREFIX)/bin:\$$PATH\""; \
@@ -152,12 +154,16 @@ $(OUT)/up3d-model-pw/model.json: $(OUT)/pairs3d.npz $(OUT)/pairs3d-test.npz | $(
 $(OUT)/table1-3d.txt: $(OUT)/up3d-model/model.json $(OUT)/up3d-model-pw/model.json
 	$(BIN)/pc-upsample eval --model $(OUT)/up3d-model-pw $(OUT)/pairs3d-test.npz > $@
 	$(BIN)/pc-upsample eval --model $(OUT)/up3d-model $(OUT)/pairs3d-test.npz --plot $(OUT)/up3d-curves.png | tail -n 1 >> $@
-$(OUT)/up3d/frames.pvd: $(OUT)/up3d-model/model.json $(OUT)/dam3d-low/frames.pvd
-	$(BIN)/pc-upsample run --model $(OUT)/up3d-model $(OUT)/dam3d-low -o $(@D) --vtk --quiet
+# the upsampled run uses the shipped model liquid-3d (make paper-b-3d's, models/liquid-3d: trained
+# at input spacing 0.005715, scaled to the low-res run's 0.01143); the demo's small models give
+# Table 1 and the previous-work row of the jitter table
+SHIPPED_3D := models/liquid-3d/model.json
+$(OUT)/up3d/frames.pvd: $(SHIPPED_3D) $(OUT)/dam3d-low/frames.pvd | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample run --model liquid-3d $(OUT)/dam3d-low -o $(@D) --vtk --quiet
 # the same run as the paper hands points over (one patch per point, no steady filter), and the
 # previous-work model (no temporal loss), for the jitter table
-$(OUT)/up3d-switch/frames.pvd: $(OUT)/up3d-model/model.json $(OUT)/dam3d-low/frames.pvd
-	$(BIN)/pc-upsample run --model $(OUT)/up3d-model $(OUT)/dam3d-low -o $(@D) --transitions switch --steady 0 --vtk --quiet
+$(OUT)/up3d-switch/frames.pvd: $(SHIPPED_3D) $(OUT)/dam3d-low/frames.pvd | $(BIN)/pc-upsample
+	$(BIN)/pc-upsample run --model liquid-3d $(OUT)/dam3d-low -o $(@D) --transitions switch --steady 0 --vtk --quiet
 $(OUT)/up3d-pw/frames.pvd: $(OUT)/up3d-model-pw/model.json $(OUT)/dam3d-low/frames.pvd
 	$(BIN)/pc-upsample run --model $(OUT)/up3d-model-pw $(OUT)/dam3d-low -o $(@D) --transitions switch --steady 0 --vtk --quiet
 $(OUT)/patches3d/patches.json: $(OUT)/dam3d-low/frames.pvd | $(BIN)/pc-patch
@@ -214,16 +220,17 @@ demo: demo-data
 	@echo "  what it shows: the full method wins every term but L_M (previous work's fixed n_max outputs spread over"
 	@echo "  the patch: no masking, L_N 0.5), its temporal terms L_2V, L_EV, L_EA 2-16x below previous work's and of"
 	@echo "  the paper's size; 8 epochs on 60 pairs of one small run (high-res at 200 fps) leave L_2A above it"
-	@python3 -c "import json; m = json.load(open('$(OUT)/up3d/meta.json')); print('  upsampled run: $(OUT)/up3d (%s, spacing %.4f)' % (m['tool'], m['spacing']))"
+	@python3 -c "import json; m = json.load(open('$(OUT)/up3d/meta.json')); print('  upsampled run: $(OUT)/up3d (%s with the shipped model liquid-3d scaled %.2fx, spacing %.4f)' % (m['tool'], m['settings']['model_scale'], m['spacing']))"
 	@echo "make demo: paper B's tranquility: each output point's motion against the liquid's around its source"
 	@echo "           (eval-metrics jitter; output spacings per frame; a jump: > 0.5; owner: the patch it came from):"
-	@python3 scripts/jitter_table.py $(BIN)/eval-metrics $(OUT)/dam3d-low "previous work (no temporal loss)=$(OUT)/up3d-pw" \
-	  "full, patches switched (the paper)=$(OUT)/up3d-switch" "full, seamless + steady (default)=$(OUT)/up3d" \
+	@python3 scripts/jitter_table.py $(BIN)/eval-metrics $(OUT)/dam3d-low "previous work (small, no temporal loss)=$(OUT)/up3d-pw" \
+	  "liquid-3d, patches switched (the paper)=$(OUT)/up3d-switch" "liquid-3d, seamless + steady (default)=$(OUT)/up3d" \
 	  --clean $(OUT)/dam3d-high | sed 's/^/  /'
-	@echo "  what it shows: the temporal loss moves the output less against the liquid; the seamless, steady"
-	@echo "  hand-over lowers the jumps, most of all where points change patch; at 50 fps and 250 particles the"
-	@echo "  liquid moves most of a patch radius per frame, so jumps remain here (make table2: a surface at the"
-	@echo "  models' input spacing). The high-res run is no reference: the low-res input diverges from it"
+	@echo "  what it shows: the shipped model, trained with the temporal loss, moves the output less against the"
+	@echo "  liquid than the small previous-work model; the seamless, steady hand-over removes most jumps, above"
+	@echo "  all where points change patch; at 50 fps and 250 particles the liquid moves most of a patch radius per"
+	@echo "  frame, so some remain (make seams-3d: at the models' 400 fps). The high-res run is no reference for"
+	@echo "  jitter: the low-res input diverges from it"
 
 # paper B, Table 1: training pairs from high-res runs (low-res input by Poisson-disk
 # down-sampling after smoothing, as the paper does), both variants trained with the paper's
@@ -524,15 +531,17 @@ paper-a-stairs: $(PAS)/eval.txt $(PAS)/heldout.png
 	@echo "make paper-a-stairs: held-out figure $(PAS)/heldout.png"
 paper-a: paper-a-2d paper-a-4d paper-a-stairs
 
-# paper A's interactive app: the 4D drop model of paper-a-4d (built when missing) in the browser
+# paper A's interactive app in the browser: the shipped 4D drop model (make paper-a-4d's, packed;
+# EXPLORE_MODEL=demo-out/paper-a-4d/model for a freshly trained one)
 EXPLORE_PORT ?= 8470
-explore: $(PA4)/model/model.json | $(BIN)/defo-train
+EXPLORE_MODEL ?= drop-4d
+explore: | $(BIN)/defo-train
 	@echo "make explore: open the URL below in a browser; Ctrl-C stops the server"
-	$(BIN)/defo-train serve --model $(PA4)/model --port $(EXPLORE_PORT)
+	$(BIN)/defo-train serve --model $(EXPLORE_MODEL) --port $(EXPLORE_PORT)
 # the page's own benchmark in headless Chromium: 100 alpha changes, then playback
-bench-serve: $(PA4)/model/model.json | $(BIN)/defo-train
-	python3 scripts/serve_page.py $(BIN)/defo-train $(PA4)/model bench 100
-	python3 scripts/serve_page.py $(BIN)/defo-train $(PA4)/model drag 5
+bench-serve: | $(BIN)/defo-train
+	python3 scripts/serve_page.py $(BIN)/defo-train $(EXPLORE_MODEL) bench 100
+	python3 scripts/serve_page.py $(BIN)/defo-train $(EXPLORE_MODEL) drag 5
 bench: bench-io bench-sph
 
 bench-sph: | $(BIN)/sph-sim

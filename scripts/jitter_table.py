@@ -34,9 +34,10 @@ def main():
             sys.exit(f"jitter_table.py: {out.stderr.strip()}")
         o = json.loads(out.stdout)["overall"]
         rows.append((label, o))
-    print(f"{'':<34} {'median':>9} {'p95':>8} {'p99':>8} {'jumps':>8} {'owner kept':>11} {'owner changed':>14}")
+    w = max([34, len("the high-res simulation itself")] + [len(l) for l, _ in rows])
+    print(f"{'':<{w}} {'median':>9} {'p95':>8} {'p99':>8} {'jumps':>8} {'owner kept':>11} {'owner changed':>14}")
     for label, o in rows:
-        print(f"{label:<34} {o['median']:>9.4f} {o['p95']:>8.4f} {o['p99']:>8.4f} "
+        print(f"{label:<{w}} {o['median']:>9.4f} {o['p95']:>8.4f} {o['p99']:>8.4f} "
               f"{100 * o['jump_fraction']:>7.3f}% {100 * o['jump_owner_same']:>10.3f}% "
               f"{100 * o['jump_owner_changed']:>13.3f}%")
     if truth is None:
@@ -48,12 +49,12 @@ def main():
         m = json.loads(out.stdout)
         m = m.get("mean", m)
         return m["outside"], m["clumped"]
-    print(f"{'clean outputs':<34} {'outside the tank (per frame)':>29} {'clumped':>9}")
+    print(f"{'clean outputs':<{w}} {'outside the tank (per frame)':>29} {'clumped':>9}")
     for arg in args:
         label, _, seq = arg.partition("=")
         outside, clumped = clean(seq)
-        print(f"{label:<34} {outside:>29.2f} {100 * clumped:>8.3f}%")
-    print(f"{'the high-res simulation itself':<34} {'':>29} {100 * clean(truth)[1]:>8.3f}%")
+        print(f"{label:<{w}} {outside:>29.2f} {100 * clumped:>8.3f}%")
+    print(f"{'the high-res simulation itself':<{w}} {'':>29} {100 * clean(truth)[1]:>8.3f}%")
 
 
 if __name__ == "__main__":

@@ -125,8 +125,8 @@ fn make_demo_prints_tables_is_incremental_and_paraview_opens_every_output() {
         n
     };
     let (switch, steady) = (
-        row("full, patches switched"),
-        row("full, seamless + steady"),
+        row("liquid-3d, patches switched"),
+        row("liquid-3d, seamless + steady"),
     );
     for n in [&switch, &steady] {
         assert_eq!(n.len(), 8, "{n:?}");

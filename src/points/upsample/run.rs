@@ -786,7 +786,8 @@ pub struct RunSummary {
 
 /// The spacings a model that records its training spacing s_m is applied at: a sequence of
 /// spacing s gets patches of radius R·s/s_m (the same number of particles as in training) when
-/// s/s_m lies in this range, and is refused outside it (docs/pc-upsample.md, "Shipped model").
+/// s/s_m lies in this range (where the shipped model was measured), and is refused outside it
+/// unless the radius is given (docs/pc-upsample.md, "The shipped model").
 pub const SCALE_RANGE: (f64, f64) = (0.25, 4.0);
 
 /// How far (relative) an explicit patch radius, in input spacings, may differ from the one the
@@ -823,15 +824,15 @@ pub fn patch_scale(
     };
     let lambda = spacing / f64::from(sm);
     let cells = f64::from(m.radius) / f64::from(sm);
-    if !(SCALE_RANGE.0..=SCALE_RANGE.1).contains(&lambda) {
+    if radius.is_none() && !(SCALE_RANGE.0..=SCALE_RANGE.1).contains(&lambda) {
         return Err(RunError::Usage(format!(
-            "{}: particle spacing {spacing} is {lambda:.3} times the model's training spacing {sm} \
-             (range {}-{}: beyond it the network sees flows unlike its training data, whose \
-             velocities and patch sizes scale with the spacing); resample the sequence or train \
-             a model at this spacing",
+            "{}: particle spacing {spacing} is {lambda:.3} times the model's training spacing {sm}, \
+             outside the range it was checked in ({}-{}x); train a model at this spacing, or \
+             give --radius {:.4} ({cells:.2} input spacings) to apply it anyway",
             seq.display(),
             SCALE_RANGE.0,
-            SCALE_RANGE.1
+            SCALE_RANGE.1,
+            cells * spacing
         )));
     }
     if let Some(r) = radius {

@@ -402,13 +402,17 @@ fn a_model_scales_its_patches_to_the_sequence_spacing() {
     assert!((p.dt - 2.0 * data.dt).abs() < 1e-7, "{p:?}");
     let p = patch_scale(&m, seq, 0.125, None).unwrap();
     assert!((p.radius - 0.5).abs() < 1e-6 && (p.dt - data.dt / 2f32.sqrt()).abs() < 1e-7);
-    // beyond 4x either way: refused with the reason, naming the sequence
+    // beyond 4x either way: refused with the reason, naming the sequence, unless the radius
+    // is given
     for s in [1.01, 0.06] {
         let e = patch_scale(&m, seq, s, None).unwrap_err().to_string();
         assert!(
             e.starts_with("lo: particle spacing") && e.contains("training spacing 0.25"),
             "{e}"
         );
+        assert!(e.contains(&format!("--radius {:.4}", 4.0 * s)), "{e}");
+        let p = patch_scale(&m, seq, s, Some(4.0 * s as f32)).unwrap();
+        assert!((p.scale - s / 0.25).abs() < 1e-9, "{p:?}");
     }
     // an explicit radius: within 25% of 4 spacings kept, else refused with the one to give
     assert_eq!(patch_scale(&m, seq, 0.5, Some(2.2)).unwrap().radius, 2.2);
