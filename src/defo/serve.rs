@@ -271,7 +271,13 @@ fn samples(json: &ModelJson) -> Vec<Sample> {
         })
         .collect();
     let missing = found.iter().filter(|s| s.is_none()).count();
-    if missing > 0 {
+    if missing > 0 && missing == found.len() {
+        // a model away from its training data (a shipped or copied one): nothing is wrong
+        log::info!(
+            "the model's training data ({}) is not here: the page offers no reference overlays",
+            data.display()
+        );
+    } else if missing > 0 {
         log::warn!(
             "{} of the model's {} data grids are not in {} (the page offers no reference for them)",
             missing,

@@ -865,3 +865,127 @@ fn seamless_steady_outputs_jitter_less_than_switching_patches() {
     assert!(v(2, "jump_fraction") <= v(0, "jump_fraction"), "{stats:?}");
     assert!(v(1, "jump_fraction") <= v(0, "jump_fraction"), "{stats:?}");
 }
+
+/// The shipped model (make paper-b-3d's, trained on dam breaks, drops and steps at input
+/// spacing 0.005715) on a spinning, moving lattice ball at twice that spacing, a shape and a
+/// scale it never saw: the patches scale to 3 input spacings, and the output fills the ball at
+/// the output spacing without leaving it. A spacing beyond its range and a radius unlike its
+/// training's are refused with the reason.
+#[test]
+fn the_shipped_model_upsamples_a_ball_it_was_not_trained_on() {
+    let d = workdir("pcu-shipped");
+    let s = 0.01143f32;
+    write_moving_ball(&d.join("lo"), 3, s, 0.02);
+    let u = |a: &[&str]| run_tool("pc-upsample", &d, a);
+    let out = ok_json(&u(&[
+        "run",
+        "--model",
+        "liquid-3d",
+        "lo",
+        "-o",
+        "up",
+        "--json",
+        "-q",
+    ]));
+    let meta = Sequence::open(&d.join("up")).unwrap().meta().clone();
+    assert!(
+        (meta.spacing - s as f64 / 2.0).abs() < 1e-6,
+        "{}",
+        meta.spacing
+    );
+    assert!((meta.settings["model_scale"].as_f64().unwrap() - 2.0).abs() < 1e-3);
+    assert!((meta.settings["radius"].as_f64().unwrap() - 3.0 * s as f64).abs() < 1e-5);
+    let h = s / 2.0;
+    let (r, c0, v, omega) = (0.12f32, [0.5f32; 3], [0.2f32, -0.1, 0.05], 1.0f32);
+    let mut inside = (0, 0);
+    let mut covered = (0, 0);
+    let mut nn = (0.0f64, 0);
+    for f in 0..3 {
+        let liquid::Cloud::D3(p) =
+            liquid::io::frame::read_frame(&d.join(format!("up/frame_{f:05}.npz"))).unwrap()
+        else {
+            panic!("3D")
+        };
+        let liquid::Cloud::D3(lo) =
+            liquid::io::frame::read_frame(&d.join(format!("lo/frame_{f:05}.npz"))).unwrap()
+        else {
+            panic!("3D")
+        };
+        assert_eq!(
+            p.pos.len(),
+            8 * lo.pos.len(),
+            "r = 8 outputs per input point"
+        );
+        let t = f as f32 * 0.02;
+        let c: [f32; 3] = std::array::from_fn(|a| c0[a] + v[a] * t);
+        let dist = |x: &[f32; 3]| (0..3).map(|a| (x[a] - c[a]).powi(2)).sum::<f32>().sqrt();
+        // the ball's surface is half an input spacing beyond its outer particles: every output
+        // point within half an output spacing of it (the network spreads its points a little)
+        inside.0 += p.pos.iter().filter(|x| dist(x) <= r + 0.75 * s).count();
+        inside.1 += p.pos.len();
+        assert!(p.pos.iter().all(|x| dist(x) < r + 1.5 * s), "a point far off the ball");
+        // a dense lattice ball at the output spacing (the rotation does not matter for
+        // coverage): its points deeper than one input spacing each have an output point nearby
+        let grid = liquid::spatial::CellGrid::build(h, &p.pos);
+        for x in liquid::testutil::lattice_ball(c, r - s, h, 0.0, 9) {
+            let mut near = false;
+            grid.for_each_neighbor(&p.pos, x, h, |_, _, _| near = true);
+            covered.0 += usize::from(near);
+            covered.1 += 1;
+        }
+        for (i, &x) in p.pos.iter().enumerate().step_by(7) {
+            let mut best = f32::INFINITY;
+            grid.for_each_neighbor(&p.pos, x, 3.0 * h, |j, _, d2| {
+                if j as usize != i {
+                    best = best.min(d2.sqrt());
+                }
+            });
+            nn.0 += best.min(3.0 * h) as f64;
+            nn.1 += 1;
+        }
+    }
+    let inside = inside.0 as f64 / inside.1 as f64;
+    let covered = covered.0 as f64 / covered.1 as f64;
+    let nn = nn.0 / nn.1 as f64 / h as f64;
+    eprintln!(
+        "shipped model on a ball: inside {inside:.4}, covered {covered:.4}, nn {nn:.3} h; {out}"
+    );
+    assert!(inside > 0.99, "{inside}");
+    assert!(covered > 0.9, "{covered}");
+    assert!(
+        (0.4..1.2).contains(&nn),
+        "mean nearest-neighbour distance {nn} output spacings"
+    );
+
+    // a sequence at 5.2x the training spacing, and a radius of 1.5 input spacings (the model's
+    // own radius in world units, unscaled): refused, naming the sequence, with nothing written
+    write_moving_ball(&d.join("coarse"), 2, 0.03, 0.02);
+    let e = u(&[
+        "run",
+        "--model",
+        "liquid-3d",
+        "coarse",
+        "-o",
+        "up-coarse",
+        "-q",
+    ]);
+    fails(&e, 2, "coarse: particle spacing 0.03 is 5.249 times");
+    assert!(!d.join("up-coarse").exists());
+    let e = u(&[
+        "run",
+        "--model",
+        "liquid-3d",
+        "lo",
+        "--radius",
+        "0.017145",
+        "-o",
+        "up-r",
+        "-q",
+    ]);
+    fails(
+        &e,
+        2,
+        "1.50 input spacings of this sequence; the network was trained on patches of 3.00",
+    );
+    assert!(!d.join("up-r").exists());
+}

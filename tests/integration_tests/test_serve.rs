@@ -108,9 +108,13 @@ struct Server {
 
 impl Server {
     fn start(extra: &[&str]) -> Server {
+        Self::start_model(model().as_os_str(), extra)
+    }
+
+    fn start_model(model: &std::ffi::OsStr, extra: &[&str]) -> Server {
         let mut child = Command::new(bin("defo-train"))
             .args(["serve", "--model"])
-            .arg(model())
+            .arg(model)
             .args(["--port", "0", "-q"])
             .args(extra)
             .stdout(Stdio::piped())
@@ -600,4 +604,122 @@ fn a_dragged_slider_updates_the_surface_during_the_drag() {
         "no answer drawn once the slider had moved: {r}"
     );
     assert_eq!(r["final_alpha_shown"], true, "{r}");
+}
+
+/// `defo-train pack`: ψ0 and the deformations as int16 in compressed archives; the packed model
+/// generates what the original does within the quantisation errors it reports, from grid files
+/// a third of the size or less.
+#[test]
+fn a_packed_model_generates_what_the_original_does() {
+    let d = workdir("serve-pack");
+    let m = model().to_str().unwrap();
+    let s = ok_json(&run_tool(
+        "defo-train",
+        &d,
+        &["pack", "--model", m, "-o", "packed", "--json", "-q"],
+    ));
+    let errs: f64 = s["grids"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| g["max_error"].as_f64().unwrap())
+        .sum();
+    assert!(
+        errs > 0.0 && s["bytes_after"].as_u64() < s["bytes_before"].as_u64(),
+        "{s}"
+    );
+    let size = |p: &Path| std::fs::metadata(p).unwrap().len();
+    for f in ["psi0.npz", "ustar_1.npz"] {
+        assert!(
+            3 * size(&d.join("packed").join(f)) <= size(&model().join(f)),
+            "{f}"
+        );
+    }
+    let gen = |model: &str, out: &str| {
+        ok_json(&run_tool(
+            "defo-train",
+            &d,
+            &[
+                "generate",
+                "--model",
+                model,
+                "--alpha",
+                "0.25,0.75",
+                "-o",
+                out,
+                "-q",
+            ],
+        ));
+        read_grid(&d.join(out))
+            .unwrap()
+            .grid
+            .as_dim::<4>()
+            .unwrap()
+            .clone()
+    };
+    let (a, b) = (gen(m, "a.npz"), gen("packed", "b.npz"));
+    let worst = a
+        .data()
+        .iter()
+        .zip(b.data())
+        .fold(0.0f64, |w, (x, y)| w.max(f64::from((x - y).abs())));
+    // the SDF's gradient is at most ~1: a deformation error moves values by about as much
+    assert!(worst <= 2.0 * errs + 1e-6, "{worst} vs errors {errs}");
+    assert!(
+        worst <= s["generated_max_diff"].as_f64().unwrap() * 10.0 + 1e-6,
+        "{s}"
+    );
+}
+
+/// The shipped 4D drop model (`--model drop-4d`, make paper-a-4d's, packed): at α = 0 it
+/// generates its own ψ0 (the simulation at α = 0) back, at the centre α a space-time SDF whose
+/// liquid volume holds over time, and `serve` serves it by name.
+#[test]
+fn the_shipped_drop_model_generates_and_serves_by_name() {
+    let d = workdir("serve-shipped");
+    let g = |alpha: &str, out: &str| {
+        ok_json(&run_tool(
+            "defo-train",
+            &d,
+            &[
+                "generate", "--model", "drop-4d", "--alpha", alpha, "-o", out, "-q",
+            ],
+        ));
+    };
+    g("0,0,0", "zero.npz");
+    let psi0 = liquid::io::resolve_model(Path::new("drop-4d"))
+        .unwrap()
+        .join("psi0.npz");
+    let e = ok_json(&run_tool(
+        "eval-metrics",
+        &d,
+        &["sdf", "zero.npz", psi0.to_str().unwrap(), "--json"],
+    ));
+    let iou = e["iou"].as_f64().unwrap_or_else(|| panic!("{e}"));
+    assert!(iou > 0.95, "IoU {iou} with psi0: {e}");
+    g("0.5,0.5,0.5", "mid.npz");
+    let mid = read_grid(&d.join("mid.npz")).unwrap();
+    let mid = mid.grid.as_dim::<4>().unwrap();
+    let [nx, ny, nz, nt] = mid.dims();
+    let vol: Vec<f64> = (0..nt)
+        .map(|t| {
+            let s = &mid.data()[t * nx * ny * nz..(t + 1) * nx * ny * nz];
+            s.iter().filter(|v| **v < 0.0).count() as f64
+        })
+        .collect();
+    let mean = vol.iter().sum::<f64>() / nt as f64;
+    assert!(mean > 0.05 * (nx * ny * nz) as f64, "some liquid: {vol:?}");
+    assert!(
+        vol.iter().all(|v| (v / mean - 1.0).abs() < 0.05),
+        "volume over time: {vol:?}"
+    );
+    let srv = Server::start_model(std::ffi::OsStr::new("drop-4d"), &[]);
+    let (st, info) = srv.request("GET", "/model");
+    assert_eq!(st, 200);
+    let info: serde_json::Value = serde_json::from_slice(&info).unwrap();
+    assert_eq!(info["n_params"], 3);
+    assert_eq!(info["dims"], serde_json::json!([41, 41, 41, 40]));
+    assert_eq!(info["parameters"]["params"][2]["name"], "drop_size");
+    let (st, body) = srv.request("GET", "/sdf?alpha=0.5%2C0.5%2C0.5&client=t");
+    assert_eq!((st, body.len()), (200, WIRE_HEADER + nx * ny * nz * nt));
 }

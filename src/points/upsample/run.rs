@@ -826,10 +826,11 @@ pub fn patch_scale(
     let cells = f64::from(m.radius) / f64::from(sm);
     if radius.is_none() && !(SCALE_RANGE.0..=SCALE_RANGE.1).contains(&lambda) {
         return Err(RunError::Usage(format!(
-            "{}: particle spacing {spacing} is {lambda:.3} times the model's training spacing {sm}, \
+            "{}: particle spacing {} is {lambda:.3} times the model's training spacing {sm}, \
              outside the range it was checked in ({}-{}x); train a model at this spacing, or \
              give --radius {:.4} ({cells:.2} input spacings) to apply it anyway",
             seq.display(),
+            spacing as f32,
             SCALE_RANGE.0,
             SCALE_RANGE.1,
             cells * spacing
