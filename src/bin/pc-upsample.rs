@@ -228,7 +228,8 @@ enum Cmd {
         steady_rate: f32,
         /// The longest correction toward the network's answer per frame, in output spacings
         /// (> 0; `inf`: no limit): a point whose answer moved far glides there over several
-        /// frames instead of jumping (a jump: more than 0.5 spacings against the liquid).
+        /// frames instead of jumping (a jump: more than 0.5 spacings against the liquid). A
+        /// point that has left the liquid moves at least back to 1.25 input spacings from it.
         #[arg(long, value_name = "S", default_value_t = 0.25)]
         steady_step: f32,
         /// Also write .vtp frames and frames.pvd.

@@ -923,7 +923,10 @@ fn the_shipped_model_upsamples_a_ball_it_was_not_trained_on() {
         // point within half an output spacing of it (the network spreads its points a little)
         inside.0 += p.pos.iter().filter(|x| dist(x) <= r + 0.75 * s).count();
         inside.1 += p.pos.len();
-        assert!(p.pos.iter().all(|x| dist(x) < r + 1.5 * s), "a point far off the ball");
+        assert!(
+            p.pos.iter().all(|x| dist(x) < r + 1.5 * s),
+            "a point far off the ball"
+        );
         // a dense lattice ball at the output spacing (the rotation does not matter for
         // coverage): its points deeper than one input spacing each have an output point nearby
         let grid = liquid::spatial::CellGrid::build(h, &p.pos);
@@ -957,9 +960,9 @@ fn the_shipped_model_upsamples_a_ball_it_was_not_trained_on() {
         "mean nearest-neighbour distance {nn} output spacings"
     );
 
-    // a sequence at 5.2x the training spacing, and a radius of 1.5 input spacings (the model's
+    // a sequence at 8.7x the training spacing, and a radius of 1.5 input spacings (the model's
     // own radius in world units, unscaled): refused, naming the sequence, with nothing written
-    write_moving_ball(&d.join("coarse"), 2, 0.03, 0.02);
+    write_moving_ball(&d.join("coarse"), 2, 0.05, 0.02);
     let e = u(&[
         "run",
         "--model",
@@ -969,7 +972,7 @@ fn the_shipped_model_upsamples_a_ball_it_was_not_trained_on() {
         "up-coarse",
         "-q",
     ]);
-    fails(&e, 2, "coarse: particle spacing 0.03 is 5.249 times");
+    fails(&e, 2, "coarse: particle spacing 0.05 is 8.749 times");
     assert!(!d.join("up-coarse").exists());
     let e = u(&[
         "run",

@@ -149,7 +149,8 @@ impl<const D: usize> Blend<D> {
 /// answer that moved by more is followed, gliding at most `step` per frame instead of jumping.
 /// A carried point farther than `leash` from every input point has left the liquid (the affine
 /// carry extrapolated it off a stretching surface or out of a splash) and follows its answer
-/// without the dead zone, at the same rate and step.
+/// without the dead zone, at the same rate, with a step of at least how far beyond the leash
+/// it is (a point that drifted out faster than the step brought it back returns at once).
 #[derive(Debug, Clone)]
 pub struct Steady<const D: usize> {
     tau: f32,
@@ -207,13 +208,15 @@ impl<const D: usize> Steady<D> {
             next[jp] = index.get(&id).copied();
         }
         let motion = crate::points::motion::local_motion(&h.x, x, &next, self.radius);
-        let (tau, rate, step, leash) = (self.tau, self.rate, self.step, self.leash);
+        let (tau, leash) = (self.tau, self.leash);
         let grid = (leash > 0.0).then(|| crate::spatial::CellGrid::build(leash, x));
-        let in_liquid = |c: [f32; D]| {
-            grid.as_ref().is_none_or(|g| {
-                let mut any = false;
-                g.for_each_neighbor(x, c, leash, |_, _, _| any = true);
-                any
+        // how far beyond the leash a point is from every input point (0: in the liquid; looked
+        // for up to 4 leashes out)
+        let gap = |c: [f32; D]| -> f32 {
+            grid.as_ref().map_or(0.0, |g| {
+                let mut best = (4.0 * leash) * (4.0 * leash);
+                g.for_each_neighbor(x, c, 4.0 * leash, |_, _, d2| best = best.min(d2));
+                (best.sqrt() - leash).max(0.0)
             })
         };
         use rayon::prelude::*;
@@ -239,7 +242,15 @@ impl<const D: usize> Steady<D> {
                         let n = dv.iter().map(|v| v * v).sum::<f32>().sqrt();
                         // `rate` of the excess beyond tau (of all of it once the point has
                         // left the liquid), never more than `step`
-                        let zone = if in_liquid(c) { tau } else { 0.0 };
+                        // a point out of the liquid: without the dead zone, and at once back
+                        // to the leash's distance at least (it drifted there a little each
+                        // frame, faster than the step could bring it back)
+                        let g = gap(c);
+                        let (zone, rate, step) = if g == 0.0 {
+                            (tau, self.rate, self.step)
+                        } else {
+                            (0.0, self.rate, self.step.max(g))
+                        };
                         let pull = if n > zone {
                             (rate * (1.0 - zone / n)).min(step / n)
                         } else {
@@ -420,6 +431,14 @@ mod tests {
         free.remember(&x, &ids, &start, &y0);
         let mut y2: Vec<[f32; 2]> = y0.iter().map(|p| [p[0] + 1.0, p[1]]).collect();
         assert_eq!(free.apply(&x, &ids, &start, &mut y2), 25);
+        // a step of 0.2: the stray, 1.75 beyond the leash, may move that far at once (the rate
+        // takes it half way, 0.5); a point in the liquid glides 0.2
+        let mut slow = Steady::<2>::new(0.5, 0.5, 0.2, 1.25, 2.2);
+        slow.remember(&x, &ids, &start, &y0);
+        let mut y4: Vec<[f32; 2]> = y0.iter().map(|p| [p[0] + 1.0, p[1]]).collect();
+        slow.apply(&x, &ids, &start, &mut y4);
+        assert!((y4[0][0] - (y0[0][0] + 0.5)).abs() < 1e-5, "{:?}", y4[0]);
+        assert!((y4[7][0] - (y0[7][0] + 0.2)).abs() < 1e-5, "{:?}", y4[7]);
     }
 
     #[test]

@@ -788,7 +788,7 @@ pub struct RunSummary {
 /// spacing s gets patches of radius R·s/s_m (the same number of particles as in training) when
 /// s/s_m lies in this range (where the shipped model was measured), and is refused outside it
 /// unless the radius is given (docs/pc-upsample.md, "The shipped model").
-pub const SCALE_RANGE: (f64, f64) = (0.25, 4.0);
+pub const SCALE_RANGE: (f64, f64) = (0.25, 8.0);
 
 /// How far (relative) an explicit patch radius, in input spacings, may differ from the one the
 /// model was trained with.

@@ -402,9 +402,8 @@ fn a_model_scales_its_patches_to_the_sequence_spacing() {
     assert!((p.dt - 2.0 * data.dt).abs() < 1e-7, "{p:?}");
     let p = patch_scale(&m, seq, 0.125, None).unwrap();
     assert!((p.radius - 0.5).abs() < 1e-6 && (p.dt - data.dt / 2f32.sqrt()).abs() < 1e-7);
-    // beyond 4x either way: refused with the reason, naming the sequence, unless the radius
-    // is given
-    for s in [1.01, 0.06] {
+    // beyond 1/4-8x: refused with the reason, naming the sequence, unless the radius is given
+    for s in [2.01, 0.06] {
         let e = patch_scale(&m, seq, s, None).unwrap_err().to_string();
         assert!(
             e.starts_with("lo: particle spacing") && e.contains("training spacing 0.25"),
