@@ -104,6 +104,8 @@ fn main() {
             matching: Matching::Bisect,
         },
         radius: 1.0,
+        spacing: None,
+        provenance: None,
         dt: 0.02,
         n_max,
         seed: 1,

@@ -771,7 +771,7 @@ mod tests {
         std::fs::write(&p, bytes).unwrap();
         let msg = read_npy(&p).unwrap_err().to_string();
         assert!(
-            msg.ends_with("has dtype uint8, expected float32, float64, int32 or int64"),
+            msg.ends_with("has dtype uint8, expected float32, float64, int16, int32 or int64"),
             "{msg}"
         );
     }

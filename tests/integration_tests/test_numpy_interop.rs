@@ -118,7 +118,9 @@ fn we_read_numpy_files() {
     );
     let msg = read_npy(&d.join("u8.npy")).unwrap_err().to_string();
     assert!(
-        msg.ends_with("u8.npy: array has dtype uint8, expected float32, float64, int32 or int64"),
+        msg.ends_with(
+            "u8.npy: array has dtype uint8, expected float32, float64, int16, int32 or int64"
+        ),
         "{msg}"
     );
     for name in ["frame.npz", "frame_compressed.npz"] {

@@ -896,7 +896,7 @@ fn the_shipped_model_upsamples_a_ball_it_was_not_trained_on() {
     assert!((meta.settings["model_scale"].as_f64().unwrap() - 2.0).abs() < 1e-3);
     assert!((meta.settings["radius"].as_f64().unwrap() - 3.0 * s as f64).abs() < 1e-5);
     let h = s / 2.0;
-    let (r, c0, v, omega) = (0.12f32, [0.5f32; 3], [0.2f32, -0.1, 0.05], 1.0f32);
+    let (r, c0, v) = (0.12f32, [0.5f32; 3], [0.2f32, -0.1, 0.05]);
     let mut inside = (0, 0);
     let mut covered = (0, 0);
     let mut nn = (0.0f64, 0);
