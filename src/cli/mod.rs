@@ -91,7 +91,7 @@ pub fn usage(msg: impl Into<String>) -> anyhow::Error {
 /// Clap's parser for `--model`: a model directory, or the name of a shipped model
 /// ([`crate::io::resolve_model`]).
 pub fn model_dir(arg: &str) -> Result<std::path::PathBuf, String> {
-    crate::io::resolve_model(Path::new(arg))
+    Ok(crate::io::resolve_model(Path::new(arg)))
 }
 
 /// The usage check every tool makes before it reads or writes anything: no output (`(flag,

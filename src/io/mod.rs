@@ -599,30 +599,25 @@ pub fn model_search_path() -> Vec<PathBuf> {
     dirs
 }
 
-/// A `--model` argument as a model directory: an existing path as it is; otherwise a bare
-/// name (no `/` or `.`) is looked up in [`model_search_path`] (a directory NAME holding model.json).
-/// Anything else is returned unchanged, for the reader to report.
-pub fn resolve_model(arg: &Path) -> std::result::Result<PathBuf, String> {
+/// Whether `arg` may name a shipped model: a bare name (no `/` or `.`).
+fn is_model_name(arg: &Path) -> bool {
     let s = arg.to_string_lossy();
-    if arg.exists() || s.is_empty() || s.contains(['/', '.']) {
-        return Ok(arg.to_path_buf());
+    !s.is_empty() && !s.contains(['/', '.'])
+}
+
+/// A `--model` argument as a model directory: an existing path as it is; otherwise a bare
+/// name (no `/` or `.`) is looked up in [`model_search_path`] (a directory NAME holding
+/// model.json). Anything not found is returned unchanged, for the reader to report
+/// ([`read_model_json`] then names the shipped models).
+pub fn resolve_model(arg: &Path) -> PathBuf {
+    if arg.exists() || !is_model_name(arg) {
+        return arg.to_path_buf();
     }
-    let dirs = model_search_path();
-    if let Some(d) = dirs
+    model_search_path()
         .iter()
         .map(|d| d.join(arg))
         .find(|d| d.join("model.json").is_file())
-    {
-        return Ok(d);
-    }
-    let looked: Vec<String> = dirs.iter().map(|d| d.display().to_string()).collect();
-    Err(format!(
-        "'{}' is no model directory and no shipped model (shipped: {}; looked in {}; set \
-         LIQUID_DL_MODELS to a directory of models)",
-        arg.display(),
-        SHIPPED_MODELS.join(", "),
-        looked.join(", ")
-    ))
+        .unwrap_or_else(|| arg.to_path_buf())
 }
 
 /// The bytes of the regular files directly in `dir`.
@@ -724,6 +719,22 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
 /// telling the two kinds apart so that the other tool's model is named as such rather than
 /// reported as a missing field.
 pub fn read_model_json<T: serde::de::DeserializeOwned>(path: &Path, tool: &str) -> Result<T> {
+    if let Some(dir) = path.parent().filter(|d| !d.exists() && is_model_name(d)) {
+        let looked: Vec<String> = model_search_path()
+            .iter()
+            .map(|d| d.display().to_string())
+            .collect();
+        return Err(IoError::format(
+            path,
+            format!(
+                "no model directory '{}', and no shipped model of that name (shipped: {}; \
+                 looked in {}; LIQUID_DL_MODELS adds directories)",
+                dir.display(),
+                SHIPPED_MODELS.join(", "),
+                looked.join(", ")
+            ),
+        ));
+    }
     let v: serde_json::Value = read_json(path)?;
     let kind = match v.get("format").and_then(|f| f.as_str()) {
         Some(f) => f.to_string(),
@@ -872,17 +883,19 @@ mod tests {
     #[test]
     fn a_shipped_model_is_found_by_name_and_a_missing_one_named() {
         // the source tree's models/ is on the search path
-        let m = resolve_model(Path::new("liquid-3d")).unwrap();
+        let m = resolve_model(Path::new("liquid-3d"));
         assert!(m.join("model.json").is_file(), "{}", m.display());
-        // an existing path is kept as it is, a path with '/' or '.' is left to its reader
-        assert_eq!(resolve_model(Path::new("src")).unwrap(), Path::new("src"));
-        assert_eq!(
-            resolve_model(Path::new("no/such")).unwrap(),
-            Path::new("no/such")
-        );
-        let e = resolve_model(Path::new("no-such-model")).unwrap_err();
+        // an existing path is kept as it is, one not found is left to its reader
+        assert_eq!(resolve_model(Path::new("src")), Path::new("src"));
+        assert_eq!(resolve_model(Path::new("no/such")), Path::new("no/such"));
+        let missing = resolve_model(Path::new("no-such-model"));
+        assert_eq!(missing, Path::new("no-such-model"));
+        let e = read_model_json::<serde_json::Value>(&missing.join("model.json"), "pc-upsample")
+            .unwrap_err()
+            .to_string();
         assert!(
-            e.contains("'no-such-model'") && e.contains("liquid-3d, drop-4d"),
+            e.starts_with("no-such-model/model.json: no model directory 'no-such-model'")
+                && e.contains("liquid-3d, drop-4d"),
             "{e}"
         );
     }

@@ -687,9 +687,7 @@ fn the_shipped_drop_model_generates_and_serves_by_name() {
         ));
     };
     g("0,0,0", "zero.npz");
-    let psi0 = liquid::io::resolve_model(Path::new("drop-4d"))
-        .unwrap()
-        .join("psi0.npz");
+    let psi0 = liquid::io::resolve_model(Path::new("drop-4d")).join("psi0.npz");
     let e = ok_json(&run_tool(
         "eval-metrics",
         &d,

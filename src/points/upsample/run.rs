@@ -1166,11 +1166,16 @@ fn run_dim<const D: usize>(
     }
     let up_spacing = up.spacing;
     up.settings = run_settings(model, seq, o);
-    // the radius used and the model's scale to this sequence (its spacing over the training's)
+    // the radius used and the model's scale to this sequence (its spacing over the training's),
+    // to 10 digits: serde_json reads those back exactly (a part's meta.json is compared with
+    // the one the first part wrote; 17-digit numbers can come back a bit off)
+    let short = |x: f64| -> f64 { format!("{x:.9e}").parse().unwrap_or(x) };
+    up.settings.insert(
+        "radius".into(),
+        serde_json::json!(short(f64::from(ps.radius))),
+    );
     up.settings
-        .insert("radius".into(), serde_json::json!(ps.radius));
-    up.settings
-        .insert("model_scale".into(), serde_json::json!(ps.scale));
+        .insert("model_scale".into(), serde_json::json!(short(ps.scale)));
     // which input frame each output frame was made from (the whole run's, for every part)
     let input_frames: Vec<usize> = match &read {
         Some(rp) => rp.meta.frames.clone(),
