@@ -40,6 +40,7 @@ const EXAMPLES: &str = "Examples:
   defo-train eval --model model/ test-sdfs/ --json
   # the interactive page: open the printed URL in a browser
   defo-train serve --model model/ --port 8470
+  defo-train serve --model drop-4d                # the shipped 4D drop model
   # also β fitted per grid: the parameter network's ceiling
   defo-train eval --model model/ sdfs/ --fit-beta 40
   # the same model at a quarter of the size (int16 grids, compressed)

@@ -37,6 +37,7 @@ const EXAMPLES: &str = "Examples:
   pc-upsample fit pairs.npz -o model-pw/ --variant previous-work     # Table 1's baseline
   pc-upsample eval --model model/ test.npz                            # Table 1's terms
   pc-upsample run --model model/ runs/lo -o runs/up --vtk             # then open runs/up/frames.pvd
+  pc-upsample run --model liquid-3d runs/lo -o runs/up --vtk          # the shipped 3D model
   # fig. 7's latent codes of 100 patch-centre trajectories, and their temporal frequency
   pc-upsample latent --model model/ runs/lo --frames 0:50 -o latent.npy
   eval-metrics latent latent.npy
