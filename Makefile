@@ -14,7 +14,7 @@ all: build
 
 help:
 	@echo "make build      release build of the seven tools ($(BIN)/)"
-	@echo "make install    the seven tools into PREFIX/bin (default ~/.local/bin; PREFIX=/usr/local for all users)"
+	@echo "make install    the seven tools into PREFIX/bin (default ~/.local/bin; PREFIX=/usr/local for all users), the shipped models into PREFIX/share/liquid-dl/models"
 	@echo "make lint       cargo fmt --check and cargo clippy -D warnings (CI runs it)"
 	@echo "make previews   PNGs of every demo stage rendered by ParaView, and a ParaView state file (after make demo: 15 s)"
 	@echo "make video      MP4s (ParaView + ffmpeg) of the demo's dam break (low-res | upsampled | high-res), patch hand-overs switched vs seamless + steady, and the models without | with temporal loss (after make demo: about 2.5 minutes, table2's runs included)"
