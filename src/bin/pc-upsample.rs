@@ -456,8 +456,17 @@ fn run(args: Args) -> anyhow::Result<()> {
                 steady_step,
             };
             let s = up::run(&model, &seq, &output, &o).map_err(usage)?;
+            // a model applied at another spacing says so, with the radius it used
+            let scaled = if (s.model_scale - 1.0).abs() > 1e-6 {
+                format!(
+                    "; the model scaled {:.2}x to this spacing, patch radius {:.4}",
+                    s.model_scale, s.radius
+                )
+            } else {
+                String::new()
+            };
             log::info!(
-                "{} frames: {} → {} points ({:.1} patches per frame, {} passed through, {} projected back into the tank, {} moved apart), {:.2} s ({:.2} s network, {:.0} points/s) -> {}",
+                "{} frames: {} → {} points ({:.1} patches per frame{scaled}, {} passed through, {} projected back into the tank, {} moved apart), {:.2} s ({:.2} s network, {:.0} points/s) -> {}",
                 s.frames,
                 s.input_points,
                 s.output_points,

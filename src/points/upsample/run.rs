@@ -774,6 +774,10 @@ pub struct RunSummary {
     /// output spacings (summed over frames).
     pub relaxed: usize,
     pub truncated_patches: usize,
+    /// The patch radius used (world units) and the model's scale to the sequence (its spacing
+    /// over the training data's; 1 for a model that does not record it).
+    pub radius: f32,
+    pub model_scale: f64,
     /// Output points (summed over frames) that stayed where the liquid carried them, within
     /// `steady` output spacings of the network's answer.
     pub held: usize,
@@ -822,8 +826,10 @@ pub fn patch_scale(
             dt: m.dt,
         });
     };
-    let lambda = spacing / f64::from(sm);
-    let cells = f64::from(m.radius) / f64::from(sm);
+    // the f32s as the decimals model.json holds (0.005715, not 0.0057149999...)
+    let wide = |x: f32| -> f64 { x.to_string().parse().unwrap_or(f64::from(x)) };
+    let lambda = spacing / wide(sm);
+    let cells = wide(m.radius) / wide(sm);
     if radius.is_none() && !(SCALE_RANGE.0..=SCALE_RANGE.1).contains(&lambda) {
         return Err(RunError::Usage(format!(
             "{}: particle spacing {} is {lambda:.3} times the model's training spacing {sm}, \
@@ -850,7 +856,7 @@ pub fn patch_scale(
     }
     Ok(PatchScale {
         scale: lambda,
-        radius: radius.unwrap_or((f64::from(m.radius) * lambda) as f32),
+        radius: radius.unwrap_or((wide(m.radius) * lambda) as f32),
         dt: (f64::from(m.dt) * lambda.sqrt()) as f32,
     })
 }
@@ -1398,6 +1404,8 @@ fn run_dim<const D: usize>(
         projected,
         relaxed,
         truncated_patches: truncated,
+        radius: ps.radius,
+        model_scale: ps.scale,
         held,
         seconds: clock.elapsed().as_secs_f64(),
         network_seconds: net_time,
