@@ -29,6 +29,23 @@ pub fn workdir(name: &str) -> PathBuf {
     d
 }
 
+/// Runs `run` (a command under xvfb-run) again while it fails with Xvfb's "bad X server
+/// connection" (the virtual display came up too late, not our files), up to five times in all,
+/// waiting longer each time (on a loaded machine three tries within seconds all failed).
+pub fn retry_xvfb(run: impl Fn() -> Output) -> Output {
+    let mut r = run();
+    for wait in [2, 4, 8, 16] {
+        let err =
+            String::from_utf8_lossy(&r.stderr).to_string() + &String::from_utf8_lossy(&r.stdout);
+        if r.status.success() || !err.contains("bad X server connection") {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_secs(wait));
+        r = run();
+    }
+    r
+}
+
 /// Path of a built binary of this package.
 pub fn bin(tool: &str) -> PathBuf {
     let exe = match tool {

@@ -324,17 +324,7 @@ fn paraview_opens(out: &Path, png: &Path) {
         }
         cmd.output().unwrap()
     };
-    // Xvfb sometimes fails to come up ("bad X server connection", pvpython aborts): that is the
-    // virtual display, not our files; try it up to five times, waiting longer each time (on a
-    // loaded machine three tries within seconds all failed)
-    let mut r = run();
-    for wait in [2, 4, 8, 16] {
-        if r.status.success() || !text(&r).contains("bad X server connection") {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_secs(wait));
-        r = run();
-    }
+    let r = super::retry_xvfb(run);
     let t = text(&r);
     assert!(r.status.success(), "ParaView check failed:\n{t}");
     assert_eq!(t.matches("FILE ").count(), entries, "{t}");

@@ -225,7 +225,7 @@ fn video_renders_generated_surfaces_over_time() {
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/video.py");
     let mp4 = d.join("v.mp4");
     // its own X server numbers (from 240: the demo test's make video starts xvfb-run at 99 at
-    // the same time) and one more try, as make video does: Xvfb can come up too late
+    // the same time), and tries again while Xvfb comes up too late
     let render = || {
         let mut cmd = if std::env::var_os("DISPLAY").is_some() {
             Command::new("pvpython")
@@ -241,11 +241,7 @@ fn video_renders_generated_surfaces_over_time() {
             .output()
             .unwrap()
     };
-    let mut out = render();
-    if !out.status.success() {
-        std::thread::sleep(std::time::Duration::from_secs(3));
-        out = render();
-    }
+    let out = super::retry_xvfb(render);
     assert!(
         out.status.success(),
         "video.py: {}{}",
