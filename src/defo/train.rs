@@ -317,37 +317,38 @@ impl<const D: usize> Model<D> {
 
     /// Writes the model directory (weights atomically through a temporary name).
     pub fn save(&self, dir: &Path) -> Result<(), RunError> {
-        io::create_dir_all(dir)?;
-        io::save_weights(&self.varmap, &dir.join(MODEL_WEIGHTS))?;
-        write_grid(&dir.join(&self.json.psi0), self.deformer.psi0(), None)?;
-        for (f, u) in self.json.aligned.iter().zip(self.deformer.aligned()) {
-            write_grid(&dir.join(f), u, None)?;
-        }
-        io::write_json(&dir.join(MODEL_JSON), &self.json)?;
-        Ok(())
+        self.save_with(dir, |path, g, _| write_grid(path, g, None).map(|_| 0.0))
+            .map(|_| ())
     }
 
     /// [`Model::save`] with ψ0 and the aligned deformations as packed grids (int16 in a
     /// compressed archive, docs/FORMATS.md); `st` marks ψ0 as 2D+t. The largest quantisation
     /// error of each grid file (world units), in the order ψ0, u*_1, ….
     pub fn save_packed(&self, dir: &Path, st: bool) -> Result<Vec<(String, f64)>, RunError> {
+        self.save_with(dir, |path, g, is_psi0| {
+            io::grid::write_grid_packed(path, g, None, st && is_psi0, None)
+        })
+    }
+
+    /// The model directory with each grid written by `write` (its path, the grid, whether it
+    /// is ψ0), which returns the grid's storage error; the errors by file name.
+    fn save_with(
+        &self,
+        dir: &Path,
+        write: impl Fn(&Path, &Grid<D>, bool) -> io::Result<f64>,
+    ) -> Result<Vec<(String, f64)>, RunError> {
         io::create_dir_all(dir)?;
         io::save_weights(&self.varmap, &dir.join(MODEL_WEIGHTS))?;
-        let mut errs = vec![(
-            self.json.psi0.clone(),
-            io::grid::write_grid_packed(
-                &dir.join(&self.json.psi0),
-                self.deformer.psi0(),
-                None,
-                st,
-                None,
-            )?,
-        )];
-        for (f, u) in self.json.aligned.iter().zip(self.deformer.aligned()) {
-            errs.push((
-                f.clone(),
-                io::grid::write_grid_packed(&dir.join(f), u, None, false, None)?,
-            ));
+        let grids = std::iter::once((&self.json.psi0, self.deformer.psi0(), true)).chain(
+            self.json
+                .aligned
+                .iter()
+                .zip(self.deformer.aligned())
+                .map(|(f, u)| (f, u, false)),
+        );
+        let mut errs = Vec::new();
+        for (f, g, is_psi0) in grids {
+            errs.push((f.clone(), write(&dir.join(f), g, is_psi0)?));
         }
         io::write_json(&dir.join(MODEL_JSON), &self.json)?;
         Ok(errs)

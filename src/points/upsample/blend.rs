@@ -210,10 +210,15 @@ impl<const D: usize> Steady<D> {
         let motion = crate::points::motion::local_motion(&h.x, x, &next, self.radius);
         let (tau, leash) = (self.tau, self.leash);
         let grid = (leash > 0.0).then(|| crate::spatial::CellGrid::build(leash, x));
-        // how far beyond the leash a point is from every input point (0: in the liquid; looked
-        // for up to 4 leashes out)
+        // how far beyond the leash a point is from every input point (0: in the liquid, the
+        // common case, found within one leash; beyond, looked for up to 4 leashes out)
         let gap = |c: [f32; D]| -> f32 {
             grid.as_ref().map_or(0.0, |g| {
+                let mut inside = false;
+                g.for_each_neighbor(x, c, leash, |_, _, _| inside = true);
+                if inside {
+                    return 0.0;
+                }
                 let mut best = (4.0 * leash) * (4.0 * leash);
                 g.for_each_neighbor(x, c, 4.0 * leash, |_, _, d2| best = best.min(d2));
                 (best.sqrt() - leash).max(0.0)
@@ -246,13 +251,13 @@ impl<const D: usize> Steady<D> {
                         // to the leash's distance at least (it drifted there a little each
                         // frame, faster than the step could bring it back)
                         let g = gap(c);
-                        let (zone, rate, step) = if g == 0.0 {
-                            (tau, self.rate, self.step)
+                        let (zone, step) = if g == 0.0 {
+                            (tau, self.step)
                         } else {
-                            (0.0, self.rate, self.step.max(g))
+                            (0.0, self.step.max(g))
                         };
                         let pull = if n > zone {
-                            (rate * (1.0 - zone / n)).min(step / n)
+                            (self.rate * (1.0 - zone / n)).min(step / n)
                         } else {
                             0.0
                         };
