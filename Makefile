@@ -190,7 +190,7 @@ demo: demo-data
 	@echo "  $(OUT)/dam3d-high-sdf.vti, dam3d-high-surface.vtp   (the high-res dam break's last frame: SDF, surface mesh)"
 	@echo "  $(OUT)/pairs3d_sample.vtp   (training pairs: role 0 input, 1 target)"
 	@echo "  $(OUT)/patches3d/points.pvd, centres.pvd   (the low-res run coloured by patch)"
-	@echo "  $(OUT)/up3d/frames.pvd   (the low-res run upsampled by pc-upsample, r = 8; 'source' per point)"
+	@echo "  $(OUT)/up3d/frames.pvd   (the low-res run upsampled by pc-upsample, r = 8; colour by velocity)"
 	@echo "  $(OUT)/up3d-curves.png   (the upsampler's training curves: L, validation L_S, L_EV, L_EA, L_M per epoch)"
 	@echo
 	@echo "make demo: dam break (high res) per frame: front x/a against Martin & Moyce's measured front at T = t sqrt(2g/a)"
@@ -379,7 +379,7 @@ VIDEO := $(OUT)/video
 PV_VIDEO = $(if $(DISPLAY),,xvfb-run -a) pvpython scripts/video.py
 $(VIDEO)/dam.mp4: $(OUT)/dam3d-low/frames.pvd $(OUT)/up3d/frames.pvd $(OUT)/dam3d-high/frames.pvd
 	@mkdir -p $(@D)
-	set -- $@ --fps 5 "low-res input=$(OUT)/dam3d-low" "upsampled (colour: source point)=$(OUT)/up3d" \
+	set -- $@ --fps 5 --color velocity "low-res input=$(OUT)/dam3d-low" "upsampled=$(OUT)/up3d" \
 	  "high-res simulation=$(OUT)/dam3d-high@4"; $(PV_VIDEO) "$$@" || { sleep 3; $(PV_VIDEO) "$$@"; }
 $(VIDEO)/seams.mp4: $(T2)/with-switch/frames.pvd $(T2)/with/frames.pvd
 	@mkdir -p $(@D)

@@ -155,8 +155,9 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
-    /// Upsample a whole sequence: frames of the generated points with `pos`, `vel` (that of the
-    /// input point) and `source` (the index of the input point each was generated from).
+    /// Upsample a whole sequence: frames of the generated points with `pos`, `vel` (`rho`, `p`:
+    /// the input's fields averaged at each point; colour by these) and `source`, `branch` (the
+    /// input point each was generated from and which of its r outputs: its identity over time).
     Run {
         /// The model directory, or a shipped model's name (liquid-3d).
         #[arg(long, value_name = "DIR|NAME", value_parser = cli::model_dir)]

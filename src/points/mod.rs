@@ -7,5 +7,6 @@ pub mod confine;
 pub mod emd;
 pub mod motion;
 pub mod patch;
+pub mod sample;
 pub mod surface;
 pub mod upsample;

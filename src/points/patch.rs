@@ -29,6 +29,10 @@ pub struct Tracked<const D: usize> {
     pub pos: Vec<[f32; D]>,
     pub vel: Vec<[f32; D]>,
     pub ids: Vec<i64>,
+    /// Density and pressure where the frame had them (kept for sampling the input's fields at
+    /// generated points; [`Tracked::new`] and [`Tracked::select`] leave them out).
+    pub rho: Option<Vec<f32>>,
+    pub p: Option<Vec<f32>>,
     index: HashMap<i64, usize>,
 }
 
@@ -60,6 +64,8 @@ impl<const D: usize> Tracked<D> {
             pos,
             vel,
             ids,
+            rho: None,
+            p: None,
             index,
         })
     }

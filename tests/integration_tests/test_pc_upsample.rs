@@ -900,6 +900,9 @@ fn the_shipped_model_upsamples_a_ball_it_was_not_trained_on() {
     let mut inside = (0, 0);
     let mut covered = (0, 0);
     let mut nn = (0.0f64, 0);
+    // the output's velocity against the ball's rigid motion at the point (ω = 1 about z), and
+    // what its source's velocity would be off by
+    let mut vel_err = (0.0f64, 0.0f64, 0usize);
     for f in 0..3 {
         let liquid::Cloud::D3(p) =
             liquid::io::frame::read_frame(&d.join(format!("up/frame_{f:05}.npz"))).unwrap()
@@ -919,6 +922,19 @@ fn the_shipped_model_upsamples_a_ball_it_was_not_trained_on() {
         let t = f as f32 * 0.02;
         let c: [f32; 3] = std::array::from_fn(|a| c0[a] + v[a] * t);
         let dist = |x: &[f32; 3]| (0..3).map(|a| (x[a] - c[a]).powi(2)).sum::<f32>().sqrt();
+        let rigid = |x: &[f32; 3]| [v[0] - (x[1] - c[1]), v[1] + (x[0] - c[0]), v[2]];
+        let err2 =
+            |a: [f32; 3], b: [f32; 3]| (0..3).map(|k| (a[k] - b[k]).powi(2) as f64).sum::<f64>();
+        let src = p.source.as_ref().unwrap();
+        for (i, x) in p.pos.iter().enumerate() {
+            vel_err.0 += err2(p.vel[i], rigid(x));
+            vel_err.1 += err2(lo.vel[src[i] as usize], rigid(x));
+            vel_err.2 += 1;
+        }
+        assert!(
+            p.rho.is_none() && p.p.is_none(),
+            "the input has no density or pressure"
+        );
         // the ball's surface is half an input spacing beyond its outer particles: every output
         // point within half an output spacing of it (the network spreads its points a little)
         inside.0 += p.pos.iter().filter(|x| dist(x) <= r + 0.75 * s).count();
@@ -950,8 +966,15 @@ fn the_shipped_model_upsamples_a_ball_it_was_not_trained_on() {
     let inside = inside.0 as f64 / inside.1 as f64;
     let covered = covered.0 as f64 / covered.1 as f64;
     let nn = nn.0 / nn.1 as f64 / h as f64;
+    let rms = |e: f64| (e / vel_err.2 as f64).sqrt();
+    let (ve, vs) = (rms(vel_err.0), rms(vel_err.1));
     eprintln!(
-        "shipped model on a ball: inside {inside:.4}, covered {covered:.4}, nn {nn:.3} h; {out}"
+        "shipped model on a ball: inside {inside:.4}, covered {covered:.4}, nn {nn:.3} h, \
+         rms velocity error {ve:.5} m/s (the source's {vs:.5}); {out}"
+    );
+    assert!(
+        ve < 0.7 * vs,
+        "velocity error {ve} against the source's {vs}"
     );
     assert!(inside > 0.99, "{inside}");
     assert!(covered > 0.9, "{covered}");

@@ -84,7 +84,9 @@ pub struct PairSummary {
 pub const MOTION_WARN: f64 = 0.1;
 
 fn tracked<const D: usize>(p: Particles<D>) -> Result<Tracked<D>, PatchError> {
-    Tracked::new(p.pos, p.vel, p.id)
+    let mut t = Tracked::new(p.pos, p.vel, p.id)?;
+    (t.rho, t.p) = (p.rho, p.p);
+    Ok(t)
 }
 
 /// Frame `i` of a sequence, followed by id.

@@ -15,7 +15,7 @@ use crate::points::patch::run::{
     frame_range, read_tracked, DecomposeOptions, PatchesMeta, RunError as PatchRunError,
     PATCHES_META,
 };
-use crate::points::patch::{Decomposer, Decomposition, PAD};
+use crate::points::patch::{Decomposer, Decomposition, Tracked, PAD};
 use crate::spatial::shuffled;
 use crate::vecn;
 use candle_core::{Device, Tensor};
@@ -1336,7 +1336,6 @@ fn run_dim<const D: usize>(
             }
         }
         let mut pos = Vec::with_capacity(n * r);
-        let mut vel = Vec::with_capacity(n * r);
         let mut source = Vec::with_capacity(n * r);
         let mut branch = Vec::with_capacity(n * r);
         let mut patch = Vec::with_capacity(n * r);
@@ -1356,7 +1355,6 @@ fn run_dim<const D: usize>(
                 pos.extend(cells);
             }
             let added = pos.len() - before;
-            vel.extend(std::iter::repeat_n(fr.vel[j], added));
             source.extend(std::iter::repeat_n(j as i64, added));
             branch.extend(0..added as i64);
         }
@@ -1381,11 +1379,12 @@ fn run_dim<const D: usize>(
         }
         n_in += fr.pos.len();
         n_out += pos.len();
+        let (vel, rho, p) = input_fields(&fr, &source, &pos, (FIELD_RADIUS * meta.spacing) as f32);
         let parts = Particles {
             pos,
             vel,
-            rho: None,
-            p: None,
+            rho,
+            p,
             id: None,
             source: Some(source),
             branch: Some(branch),
@@ -1411,6 +1410,44 @@ fn run_dim<const D: usize>(
         network_seconds: net_time,
         points_per_second: generated as f64 / net_time.max(1e-9),
     })
+}
+
+/// The radius (input spacings) over which the input's fields are averaged at a generated point.
+pub const FIELD_RADIUS: f64 = 2.0;
+
+/// The input frame's velocity, density and pressure (the last two where it has them) at the
+/// generated points `pos` ([`crate::points::sample::kernel_average`] over `h`; `source` the
+/// input row each point came from, its value where no input point is near).
+#[allow(clippy::type_complexity)]
+fn input_fields<const D: usize>(
+    fr: &Tracked<D>,
+    source: &[i64],
+    pos: &[[f32; D]],
+    h: f32,
+) -> (Vec<[f32; D]>, Option<Vec<f32>>, Option<Vec<f32>>) {
+    let scalars: Vec<&Vec<f32>> = [&fr.rho, &fr.p].into_iter().flatten().collect();
+    let c = D + scalars.len();
+    let mut vals = Vec::with_capacity(fr.pos.len() * c);
+    for (j, v) in fr.vel.iter().enumerate() {
+        vals.extend_from_slice(v);
+        vals.extend(scalars.iter().map(|s| s[j]));
+    }
+    let fallback: Vec<usize> = source.iter().map(|&j| j as usize).collect();
+    let out = crate::points::sample::kernel_average(&fr.pos, &vals, c, h, pos, &fallback);
+    let vel = out
+        .chunks(c)
+        .map(|o| std::array::from_fn(|a| o[a]))
+        .collect();
+    let mut k = D;
+    let mut channel = |present: bool| {
+        present.then(|| {
+            k += 1;
+            out.chunks(c).map(|o| o[k - 1]).collect()
+        })
+    };
+    let rho = channel(fr.rho.is_some());
+    let p = channel(fr.p.is_some());
+    (vel, rho, p)
 }
 
 /// Settings of `latent`.
