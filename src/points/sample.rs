@@ -1,7 +1,8 @@
 //! A particle frame's fields at other points: the normalised (Shepard) kernel average of the
 //! particles around each point,
 //!
-//!   f(q) = Σ_j w(|q − x_j| / h) f_j / Σ_j w(|q − x_j| / h),   w(u) = (1 − u²)³ for u < 1,
+//!   f(q) = Σ_j w(|q − x_j| / h) f_j / Σ_j w(|q − x_j| / h),   w(u) = (1 − u²)³ for u < 1
+//!   (Zhu & Bridson's kernel, as the level set uses),
 //!
 //! exact for a constant field and, inside the liquid where the neighbourhood is balanced, to
 //! second order for a linear one. A point with no particle within h takes its nearest
@@ -12,18 +13,9 @@
 //! value, what it wrote before, is the value up to several input spacings away once the liquid
 //! has stretched the pattern the steady filter carries (docs/pc-upsample.md).
 
+use crate::sdf::zb_kernel as weight;
 use crate::spatial::CellGrid;
 use rayon::prelude::*;
-
-/// The kernel's weight at u = distance / h.
-fn weight(u2: f32) -> f32 {
-    let v = 1.0 - u2;
-    if v > 0.0 {
-        v * v * v
-    } else {
-        0.0
-    }
-}
 
 /// The kernel averages at `q` of the `c`-channel values `vals` (`vals[j * c..(j + 1) * c]` for
 /// particle `j` at `x[j]`), over the particles within `h`; `fallback[i]` is the particle whose

@@ -103,7 +103,7 @@ impl LevelSetParams {
 
 /// k(s) = max(0, 1 − s²)³, Zhu & Bridson's kernel on s = |x − x_i|/R.
 #[inline(always)]
-fn zb_kernel(d2_over_r2: f32) -> f32 {
+pub(crate) fn zb_kernel(d2_over_r2: f32) -> f32 {
     let t = 1.0 - d2_over_r2;
     if t > 0.0 {
         t * t * t
