@@ -84,27 +84,14 @@ pub enum SolverError {
     Escaped { time: f64, id: i64, pos: Vec<f32> },
 }
 
-/// Neighbour pairs in rows with room to spare: the neighbours of particle i are
-/// `start[i]..start[i] + len[i]`, and row i may hold up to `start[i + 1] − start[i]`.
-///
-/// A build sizes the rows from the last build's counts plus a margin (the neighbours of a
-/// particle change little in a step the CFL bound allows), so the pairs are found in one walk
-/// of the grid; only when a row overflows (or the particles were reordered) are the rows counted
-/// exactly first, which walks the grid twice. Either way each row holds the same pairs in the
-/// same order.
+/// Neighbour pairs in compressed rows: the neighbours of particle i are `start[i]..start[i+1]`.
 #[derive(Debug, Clone, Default)]
 struct Pairs<const D: usize> {
     start: Vec<u32>,
-    len: Vec<u32>,
     j: Vec<u32>,
     w: Vec<f32>,
     grad: Vec<[f32; D]>,
-    /// row sizes for the next build (counts or last counts plus a margin)
-    cap: Vec<u32>,
-    /// whether `len` belongs to the current particle order (and may size the next build)
-    reuse: bool,
-    /// builds that had to count exactly (diagnostics)
-    recounts: usize,
+    count: Vec<u32>,
 }
 
 const BLOCK: usize = 256;
@@ -122,131 +109,81 @@ const ACCEL_CFL: f32 = 0.08;
 
 impl<const D: usize> Pairs<D> {
     fn range(&self, i: usize) -> std::ops::Range<usize> {
-        let s = self.start[i] as usize;
-        s..s + self.len[i] as usize
-    }
-
-    /// The particles were reordered: the next build counts exactly.
-    fn invalidate(&mut self) {
-        self.reuse = false;
+        self.start[i] as usize..self.start[i + 1] as usize
     }
 
     /// Rebuilds the pairs of every query point with the points binned in `grid` (`skip_self`:
-    /// the queries are those points, and a point is not its own neighbour); a row gets room
-    /// for its last count, an eighth more and `slack`.
+    /// the queries are those points, and a point is not its own neighbour).
     fn build(
         &mut self,
         queries: &[[f32; D]],
         grid: &CellGrid<D>,
         k: &CubicSpline<D>,
         skip_self: bool,
-        slack: u32,
     ) {
         let n = queries.len();
         let h = k.support();
-        self.cap.resize(n, 0);
-        if self.reuse && self.len.len() == n {
-            // last counts and a margin: one walk of the grid when no row overflows
-            self.cap
-                .par_iter_mut()
-                .zip(self.len.par_iter())
-                .for_each(|(c, &l)| *c = l + l / 8 + slack);
-            if self.fill(queries, grid, k, skip_self) {
-                return;
-            }
-        }
-        self.recounts += 1;
-        self.cap.par_iter_mut().enumerate().for_each(|(i, c)| {
+        self.count.resize(n, 0);
+        self.count.par_iter_mut().enumerate().for_each(|(i, c)| {
             // a query that is a binned point finds itself (distance 0)
             *c = (grid.count_neighbors(queries[i], h) - skip_self as usize) as u32;
         });
-        let fits = self.fill(queries, grid, k, skip_self);
-        debug_assert!(fits, "exact counts hold every row");
-        self.reuse = true;
-    }
-
-    /// Lays out rows of `cap` and fills them; false when a row had more pairs than its room
-    /// (that row then holds its first ones only).
-    fn fill(
-        &mut self,
-        queries: &[[f32; D]],
-        grid: &CellGrid<D>,
-        k: &CubicSpline<D>,
-        skip_self: bool,
-    ) -> bool {
-        let n = queries.len();
-        let h = k.support();
         self.start.resize(n + 1, 0);
         self.start[0] = 0;
         for i in 0..n {
-            self.start[i + 1] = self.start[i] + self.cap[i];
+            self.start[i + 1] = self.start[i] + self.count[i];
         }
         let total = self.start[n] as usize;
         self.j.resize(total, 0);
         self.w.resize(total, 0.0);
         self.grad.resize(total, [0.0; D]);
-        self.len.resize(n, 0);
         // split the pair arrays into one slice per block of particles, then fill in parallel
         let mut blocks = Vec::with_capacity(n.div_ceil(BLOCK));
         let (mut js, mut ws, mut gs) = (&mut self.j[..], &mut self.w[..], &mut self.grad[..]);
-        let mut ls = &mut self.len[..];
         for b in 0..n.div_ceil(BLOCK) {
             let (i0, i1) = (b * BLOCK, ((b + 1) * BLOCK).min(n));
             let len = (self.start[i1] - self.start[i0]) as usize;
             let (j0, j1) = std::mem::take(&mut js).split_at_mut(len);
             let (w0, w1) = std::mem::take(&mut ws).split_at_mut(len);
             let (g0, g1) = std::mem::take(&mut gs).split_at_mut(len);
-            let (l0, l1) = std::mem::take(&mut ls).split_at_mut(i1 - i0);
-            blocks.push((i0, i1, j0, w0, g0, l0));
-            (js, ws, gs, ls) = (j1, w1, g1, l1);
+            blocks.push((i0, i1, j0, w0, g0));
+            (js, ws, gs) = (j1, w1, g1);
         }
         let (coords, index) = (grid.binned_coords(), grid.binned_index());
         let nb = index.len();
         let r2 = h * h;
-        let start = &self.start;
-        blocks
-            .into_par_iter()
-            .map(|(i0, i1, js, ws, gs, ls)| {
-                let base = start[i0] as usize;
-                let mut fits = true;
-                for i in i0..i1 {
-                    let x = queries[i];
-                    let me = if skip_self { i as u32 } else { u32::MAX };
-                    let (row, end) = (start[i] as usize - base, start[i + 1] as usize - base);
-                    let mut m = row;
-                    grid.for_each_run(x, h, |s, e| {
-                        let mut put = |j: u32, w: f32, g: [f32; D]| {
-                            if j != me {
-                                if m < end {
-                                    js[m] = j;
-                                    ws[m] = w;
-                                    gs[m] = g;
-                                }
-                                m += 1;
-                            }
-                        };
-                        let mut p = s;
-                        #[cfg(target_arch = "x86_64")]
-                        if e - s >= 8 && crate::simd::avx2_fma() {
-                            // SAFETY: the CPU has AVX2 (checked just above); chunks lie in
-                            // s..e ≤ nb
-                            p = unsafe { pairs_avx2(coords, index, nb, s, e, x, r2, k, &mut put) };
+        blocks.into_par_iter().for_each(|(i0, i1, js, ws, gs)| {
+            let mut m = 0;
+            for i in i0..i1 {
+                let x = queries[i];
+                let me = if skip_self { i as u32 } else { u32::MAX };
+                grid.for_each_run(x, h, |s, e| {
+                    let mut put = |j: u32, w: f32, g: [f32; D]| {
+                        if j != me {
+                            js[m] = j;
+                            ws[m] = w;
+                            gs[m] = g;
+                            m += 1;
                         }
-                        while p < e {
-                            let (d, d2) = crate::spatial::offset(coords, nb, p, x);
-                            if d2 < r2 {
-                                let r = d2.sqrt();
-                                put(index[p], k.w(r), k.grad(d, r));
-                            }
-                            p += 1;
+                    };
+                    let mut p = s;
+                    #[cfg(target_arch = "x86_64")]
+                    if e - s >= 8 && crate::simd::avx2_fma() {
+                        // SAFETY: the CPU has AVX2 (checked just above); chunks lie in s..e ≤ nb
+                        p = unsafe { pairs_avx2(coords, index, nb, s, e, x, r2, k, &mut put) };
+                    }
+                    while p < e {
+                        let (d, d2) = crate::spatial::offset(coords, nb, p, x);
+                        if d2 < r2 {
+                            let r = d2.sqrt();
+                            put(index[p], k.w(r), k.grad(d, r));
                         }
-                    });
-                    fits &= m <= end;
-                    ls[i - i0] = (m.min(end) - row) as u32;
-                }
-                fits
-            })
-            .reduce(|| true, |a, b| a && b)
+                        p += 1;
+                    }
+                });
+            }
+            debug_assert_eq!(m, js.len());
+        });
     }
 }
 
@@ -462,8 +399,6 @@ impl<const D: usize> Iisph<D> {
     /// sinks).
     fn fit_scratch(&mut self) {
         let n = self.pos.len();
-        self.ff.invalidate();
-        self.fb.invalidate();
         self.rho.resize(n, self.prm.rho0);
         self.vadv.resize(n, [0.0; D]);
         self.dii.resize(n, [0.0; D]);
@@ -503,23 +438,12 @@ impl<const D: usize> Iisph<D> {
         apply(&mut self.vel, &perm);
         apply(&mut self.id, &perm);
         apply(&mut self.press, &perm);
-        // the rows' sizes follow their particles (the next build sizes its rows from them)
-        for pairs in [&mut self.ff, &mut self.fb] {
-            if pairs.len.len() == perm.len() {
-                apply(&mut pairs.len, &perm);
-            } else {
-                pairs.invalidate();
-            }
-        }
     }
 
     fn neighbours(&mut self) {
         self.grid.rebuild(&self.pos);
-        // room for 4 more fluid neighbours, and 24 boundary ones: a particle that nears a wall
-        // gains up to ~15 samples in a step (a 0.8r move into a plane of samples 1.3r apart)
-        self.ff.build(&self.pos, &self.grid, &self.kernel, true, 4);
-        self.fb
-            .build(&self.pos, &self.bgrid, &self.kernel, false, 24);
+        self.ff.build(&self.pos, &self.grid, &self.kernel, true);
+        self.fb.build(&self.pos, &self.bgrid, &self.kernel, false);
     }
 
     fn density(&mut self) {
@@ -1187,7 +1111,10 @@ mod tests {
         let other: Vec<[f32; 3]> = (0..1500)
             .map(|_| std::array::from_fn(|_| rng.next_f32() * 0.3))
             .collect();
-        let check = |pairs: &Pairs<3>, pts: &[[f32; 3]], targets: &[[f32; 3]], skip_self: bool| {
+        for (targets, skip_self) in [(&pts, true), (&other, false)] {
+            let grid = CellGrid::build(h, targets);
+            let mut pairs = Pairs::<3>::default();
+            pairs.build(&pts, &grid, &k, skip_self);
             for (i, x) in pts.iter().enumerate() {
                 let mut got: Vec<(u32, u32, [u32; 3])> = pairs
                     .range(i)
@@ -1213,39 +1140,6 @@ mod tests {
                     .collect();
                 assert_eq!(got, want, "particle {i} (self skipped: {skip_self})");
             }
-        };
-        for skip_self in [true, false] {
-            let mut pts = pts.clone();
-            let targets = |pts: &[[f32; 3]]| {
-                if skip_self {
-                    pts.to_vec()
-                } else {
-                    other.clone()
-                }
-            };
-            let mut pairs = Pairs::<3>::default();
-            let t = targets(&pts);
-            pairs.build(&pts, &CellGrid::build(h, &t), &k, skip_self, 4);
-            check(&pairs, &pts, &t, skip_self);
-            assert_eq!(pairs.recounts, 1, "the first build counts");
-            // small moves: the last counts and the margin hold every row, one walk
-            for x in &mut pts {
-                for c in x.iter_mut() {
-                    *c += (rng.next_f32() - 0.5) * 0.002;
-                }
-            }
-            let t = targets(&pts);
-            pairs.build(&pts, &CellGrid::build(h, &t), &k, skip_self, 4);
-            check(&pairs, &pts, &t, skip_self);
-            assert_eq!(pairs.recounts, 1, "no row overflowed");
-            // a hundred points gathered into one spot: their rows overflow, the build counts
-            for x in pts.iter_mut().take(100) {
-                *x = [0.15, 0.15, 0.15];
-            }
-            let t = targets(&pts);
-            pairs.build(&pts, &CellGrid::build(h, &t), &k, skip_self, 4);
-            check(&pairs, &pts, &t, skip_self);
-            assert_eq!(pairs.recounts, 2, "an overflow recounts");
         }
     }
 
