@@ -4,8 +4,9 @@
 //!   f(q) = Σ_j w(|q − x_j| / h) f_j / Σ_j w(|q − x_j| / h),   w(u) = (1 − u²)³ for u < 1
 //!   (Zhu & Bridson's kernel, as the level set uses),
 //!
-//! exact for a constant field and, inside the liquid where the neighbourhood is balanced, to
-//! second order for a linear one. A point with no particle within h takes its nearest
+//! exact for a constant field, and for a linear one up to the gradient times how far the
+//! neighbours' weighted centroid lies from the point (small inside the liquid, where the
+//! neighbourhood is balanced; toward the interior at a free surface). A point with no particle within h takes its nearest
 //! particle's value (looked for up to 4h), and failing that its `fallback`'s.
 //!
 //! `pc-upsample run` gives its generated points the input's velocity (and density and pressure

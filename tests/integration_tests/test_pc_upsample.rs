@@ -922,7 +922,15 @@ fn the_shipped_model_upsamples_a_ball_it_was_not_trained_on() {
         let t = f as f32 * 0.02;
         let c: [f32; 3] = std::array::from_fn(|a| c0[a] + v[a] * t);
         let dist = |x: &[f32; 3]| (0..3).map(|a| (x[a] - c[a]).powi(2)).sum::<f32>().sqrt();
-        let rigid = |x: &[f32; 3]| [v[0] - (x[1] - c[1]), v[1] + (x[0] - c[0]), v[2]];
+        // write_moving_ball turns the ball at ω = 1 rad/s about z
+        let omega = 1.0f32;
+        let rigid = |x: &[f32; 3]| {
+            [
+                v[0] - omega * (x[1] - c[1]),
+                v[1] + omega * (x[0] - c[0]),
+                v[2],
+            ]
+        };
         let err2 =
             |a: [f32; 3], b: [f32; 3]| (0..3).map(|k| (a[k] - b[k]).powi(2) as f64).sum::<f64>();
         let src = p.source.as_ref().unwrap();

@@ -1419,7 +1419,7 @@ pub const FIELD_RADIUS: f64 = 2.0;
 /// generated points `pos` ([`crate::points::sample::kernel_average`] over `h`; `source` the
 /// input row each point came from, its value where no input point is near).
 #[allow(clippy::type_complexity)]
-fn input_fields<const D: usize>(
+pub(crate) fn input_fields<const D: usize>(
     fr: &Tracked<D>,
     source: &[i64],
     pos: &[[f32; D]],
@@ -1438,15 +1438,12 @@ fn input_fields<const D: usize>(
         .chunks(c)
         .map(|o| std::array::from_fn(|a| o[a]))
         .collect();
-    let mut k = D;
-    let mut channel = |present: bool| {
-        present.then(|| {
-            k += 1;
-            out.chunks(c).map(|o| o[k - 1]).collect()
-        })
-    };
-    let rho = channel(fr.rho.is_some());
-    let p = channel(fr.p.is_some());
+    // the scalars follow the velocity in the order rho, p (those present)
+    let column = |k: usize| -> Vec<f32> { out.chunks(c).map(|o| o[k]).collect() };
+    let rho = fr.rho.as_ref().map(|_| column(D));
+    let p =
+        fr.p.as_ref()
+            .map(|_| column(D + usize::from(fr.rho.is_some())));
     (vel, rho, p)
 }
 

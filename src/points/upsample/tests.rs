@@ -423,3 +423,45 @@ fn a_model_scales_its_patches_to_the_sequence_spacing() {
         "{e}"
     );
 }
+
+/// `run`'s fields at generated points: velocity, density and pressure each from its own input
+/// column (rho before p), with p absent when the input has none.
+#[test]
+fn generated_points_take_the_input_fields_in_their_own_columns() {
+    use crate::points::patch::Tracked;
+    let s = 0.1f32;
+    let pos: Vec<[f32; 3]> = (0..1000)
+        .map(|i| {
+            [
+                (i % 10) as f32 * s,
+                ((i / 10) % 10) as f32 * s,
+                (i / 100) as f32 * s,
+            ]
+        })
+        .collect();
+    let vel: Vec<[f32; 3]> = pos.iter().map(|x| [1.0, -2.0, 0.5 + x[2]]).collect();
+    let mut fr = Tracked::new(pos.clone(), vel, None).unwrap();
+    fr.rho = Some(vec![1000.0; pos.len()]);
+    fr.p = Some(vec![7.0; pos.len()]);
+    // inside the lattice, where the z-linear velocity component is averaged symmetrically
+    let q = vec![[0.45, 0.45, 0.45], [0.5, 0.42, 0.4]];
+    let (v, rho, p) = super::run::input_fields(&fr, &[0, 0], &q, 2.0 * s);
+    for (i, x) in q.iter().enumerate() {
+        assert!(
+            (v[i][0] - 1.0).abs() < 1e-5 && (v[i][1] + 2.0).abs() < 1e-5,
+            "{:?}",
+            v[i]
+        );
+        assert!((v[i][2] - (0.5 + x[2])).abs() < 0.01, "{:?} at {x:?}", v[i]);
+    }
+    assert_eq!(rho.unwrap(), vec![1000.0; 2]);
+    assert_eq!(p.unwrap(), vec![7.0; 2]);
+    fr.rho = None;
+    let (_, rho, p) = super::run::input_fields(&fr, &[0, 0], &q, 2.0 * s);
+    assert!(rho.is_none());
+    assert_eq!(
+        p.unwrap(),
+        vec![7.0; 2],
+        "p in the first scalar column when rho is absent"
+    );
+}
