@@ -21,12 +21,44 @@ mod test_serve;
 mod test_sph_sim;
 mod test_vdb;
 
-/// A fresh, empty directory for one test.
-pub fn workdir(name: &str) -> PathBuf {
+/// A test's own directory under the system's temp dir: removed when the test passes (the demo
+/// test alone writes 1.4 GB, and left behind, runs filled CI's disk), kept when it fails so
+/// its files can be looked at.
+pub struct WorkDir(PathBuf);
+
+impl std::ops::Deref for WorkDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for WorkDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for WorkDir {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.0.as_os_str()
+    }
+}
+
+impl Drop for WorkDir {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// A fresh, empty directory for one test (see [`WorkDir`]).
+pub fn workdir(name: &str) -> WorkDir {
     let d = std::env::temp_dir().join(format!("liquid-it-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    d
+    WorkDir(d)
 }
 
 /// Runs `run` (a command under xvfb-run) again while it fails with Xvfb's "bad X server
