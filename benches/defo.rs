@@ -6,7 +6,8 @@
 //!     cargo bench --bench defo
 //!
 //! `DEFO_BENCH_APPLY_ONLY=1` skips the flow;
-//! `DEFO_BENCH_PROFILE=align|set|vfin|advect|refine|refine-smooth` only loops that phase 300
+//! `DEFO_BENCH_PROFILE=align|set|vfin|advect|refine|refine-smooth|two-pass|two-pass-smooth|fused|fused-smooth`
+//! only loops that phase 300
 //! times and prints its time (for `perf record` and A/B runs of two builds); with
 //! `DEFO_BENCH_MODEL=DIR` on a `defo-train fit` model's ψ0 and aligned deformations (real
 //! flows, e.g. `demo-out/paper-a-4d/model` from `make paper-a-4d`), whose `refine` phases then
@@ -14,7 +15,7 @@
 //! `DEFO_BENCH_W_AMP` ψ0 cells (default 1).
 
 use liquid::defo::flow::{optical_flow, scaled_dims, FlowParams};
-use liquid::defo::{advect_sdf, align, align_into, refine_into, Deformer, Refinement};
+use liquid::defo::{advect_sdf, align, align_into, fused_into, refine_into, Deformer, Refinement};
 use liquid::io::grid::read_grid;
 use liquid::metrics::sdf_l2;
 use liquid::Grid;
@@ -141,7 +142,7 @@ fn main() {
         .collect();
     let beta = [0.5f32, 0.8, 0.3];
 
-    // DEFO_BENCH_PROFILE=align|set|vfin|advect|refine|refine-smooth: only that phase, 300 times (for `perf record`)
+    // DEFO_BENCH_PROFILE=align|...|fused-smooth: only that phase, 300 times (for `perf record`)
     if let Ok(phase) = std::env::var("DEFO_BENCH_PROFILE") {
         // DEFO_BENCH_MODEL=DIR: a defo-train model's ψ0 and aligned deformations instead
         let (psi0, us, ustar) = match std::env::var_os("DEFO_BENCH_MODEL") {
@@ -164,6 +165,7 @@ fn main() {
         let mut d = Deformer::new(psi0.clone(), ustar).unwrap();
         let (mut al, mut scratch) = (Vec::new(), Vec::new());
         let mut out = psi0.zeros_like(1);
+        let mut out2 = psi0.zeros_like(1);
         d.set_beta(beta).unwrap();
         // the refinement field: 10^4 over [0, 1]^4, or the model's grid over its ψ0 (model.json's
         // cell sizes) with displacements up to one ψ0 cell
@@ -188,9 +190,24 @@ fn main() {
                 .unwrap()
             }
         };
+        let vgrid = d.vfin_grid();
         let t = Instant::now();
         for _ in 0..300 {
             match phase.as_str() {
+                "two-pass" => {
+                    d.advect(out.data_mut());
+                    refine_into(&psi0, &w, &mut out2, Refinement::Constant).unwrap()
+                }
+                "two-pass-smooth" => {
+                    d.advect(out.data_mut());
+                    refine_into(&psi0, &w, &mut out2, Refinement::Smooth).unwrap()
+                }
+                "fused" => {
+                    fused_into(&psi0, d.vfin(), &vgrid, &w, Refinement::Constant, &mut out).unwrap()
+                }
+                "fused-smooth" => {
+                    fused_into(&psi0, d.vfin(), &vgrid, &w, Refinement::Smooth, &mut out).unwrap()
+                }
                 "align" => align_into(&us, &mut al, &mut scratch).unwrap(),
                 "set" => d.set_beta(beta).unwrap(),
                 "vfin" => d.set_vfin(beta).unwrap(),
@@ -199,7 +216,7 @@ fn main() {
                 "refine-smooth" => refine_into(&psi0, &w, &mut out, Refinement::Smooth).unwrap(),
                 other => {
                     panic!(
-                        "DEFO_BENCH_PROFILE is align, set, vfin, advect, refine or refine-smooth, not {other:?}"
+                        "DEFO_BENCH_PROFILE is align, set, vfin, advect, refine, refine-smooth, two-pass, two-pass-smooth, fused or fused-smooth, not {other:?}"
                     )
                 }
             }

@@ -5,7 +5,7 @@ use liquid::cli::{self, CommonArgs, VtkArgs};
 use liquid::defo::learn::BetaGradient;
 use liquid::defo::run::RunError;
 use liquid::defo::train::{self, FitOptions};
-use liquid::defo::Refinement;
+use liquid::defo::{Advection, Refinement};
 use std::path::PathBuf;
 
 const TOOL: &str = "defo-train";
@@ -110,6 +110,12 @@ enum Cmd {
         /// the resumed model's
         #[arg(long, value_enum, value_name = "MODE")]
         refinement: Option<Refinement>,
+        /// How the advection by v_fin and the refinement compose: fused (ψ0 sampled once at
+        /// x − w − v_fin(x − w); the faster generation) or two-pass (ψ̃ = ψ0(x − v_fin) on ψ0's
+        /// nodes, then ψ̃(x − w)). Training and generation use the model's. Default: fused, or
+        /// the resumed model's
+        #[arg(long, value_enum, value_name = "FORM")]
+        advection: Option<Advection>,
         /// Fraction of DATA_DIR held out for validation (by α, seeded).
         #[arg(long, value_name = "F", default_value_t = 0.1)]
         val_fraction: f64,
@@ -158,6 +164,10 @@ enum Cmd {
         /// in .vdb writes only that.
         #[arg(long, value_name = "FILE.vdb", conflicts_with = "alphas")]
         vdb: Option<PathBuf>,
+        /// Generate in this form instead of the model's (fused or two-pass; for comparisons:
+        /// a model generates best in the form it was trained in).
+        #[arg(long, value_enum, value_name = "FORM")]
+        advection: Option<Advection>,
         // only generate writes files ParaView opens: --vtk is not a flag of the others
         #[command(flatten)]
         vtk: VtkArgs,
@@ -263,6 +273,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             channels,
             gradient,
             refinement,
+            advection,
             val_fraction,
             val_every,
             checkpoint_every,
@@ -293,6 +304,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 channels,
                 gradient,
                 refinement,
+                advection,
                 val_fraction,
                 val_every,
                 checkpoint_every,
@@ -323,6 +335,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             output,
             mesh,
             vdb,
+            advection,
         } => {
             let mut inputs = vec![model.as_path()];
             inputs.extend(alphas.as_deref());
@@ -353,8 +366,17 @@ fn run(args: Args) -> anyhow::Result<()> {
                 }
                 None => (vec![alpha], vec![output.clone()], None),
             };
-            let secs = train::generate(&model, &list, &outs, dir, vtk.vtk, mesh, vdb.as_deref())
-                .map_err(usage)?;
+            let secs = train::generate(
+                &model,
+                &list,
+                &outs,
+                dir,
+                vtk.vtk,
+                mesh,
+                vdb.as_deref(),
+                advection,
+            )
+            .map_err(usage)?;
             log::info!(
                 "{} SDF(s), {:.1} ms each (networks + deformation) -> {}",
                 list.len(),

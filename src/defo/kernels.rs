@@ -528,6 +528,17 @@ pub(crate) fn sample_vec_at<const D: usize>(
             // SAFETY: the CPU has AVX2 and FMA, D = 4, x has two nodes or more, and the lengths
             // are asserted above (see `vec4_avx2`).
             done = unsafe { vec4_avx2(st, data, q, out) };
+            if done < n && n >= 8 {
+                // the last eight positions again (overlapping those done) instead of a scalar
+                // tail: a 67-node row otherwise spends a third of its time on three nodes
+                let mut tq = [0f32; 32];
+                for a in 0..4 {
+                    tq[a * 8..a * 8 + 8].copy_from_slice(&q[a * n + n - 8..a * n + n]);
+                }
+                // SAFETY: as above, for eight positions and their 32 outputs.
+                unsafe { vec4_avx2(st, data, &tq, &mut out[(n - 8) * 4..]) };
+                done = n;
+            }
         }
     }
     for j in done..n {
@@ -1223,7 +1234,7 @@ mod tests {
     }
 
     /// The 4D vector sampler against [`Stencil::sample_vec`] at positions inside and outside
-    /// the grid, with a scalar tail; 2D and 3D take the scalar path.
+    /// the grid, with a partial last eight (an overlapping chunk); 2D and 3D take the scalar path.
     fn vec_agrees<const D: usize>(dims: [usize; D]) {
         let g = Grid::<D>::from_fn_comps(dims, [0.0; D], [0.1; D], D, |p, o| {
             for (k, v) in o.iter_mut().enumerate() {

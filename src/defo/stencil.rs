@@ -265,6 +265,36 @@ impl<const D: usize> Stencil<D> {
         acc
     }
 
+    /// [`Self::sample_vec`] and its Jacobian per unit of index: `jac[a][b]` = ∂v_a/∂q_b, zero
+    /// along an axis where `q` lies outside the grid (the field is held constant there) or
+    /// that has one node.
+    #[inline(always)]
+    pub fn sample_vec_jac(&self, data: &[f32], q: &[f32; D]) -> ([f32; D], [[f32; D]; D]) {
+        let (base, frac) = self.locate(q);
+        let w = Self::weights(&frac);
+        let mut v = [0f32; D];
+        for c in 0..(1 << D) {
+            let o = (base + self.offsets[c]) * D;
+            for k in 0..D {
+                v[k] += w[c] * data[o + k];
+            }
+        }
+        let mut jac = [[0f32; D]; D];
+        for b in 0..D {
+            if self.dims[b] == 1 || q[b] < 0.0 || q[b] > self.hi[b] {
+                continue;
+            }
+            let dw = Self::dweights(&frac, b);
+            for c in 0..(1 << D) {
+                let o = (base + self.offsets[c]) * D;
+                for (k, row) in jac.iter_mut().enumerate() {
+                    row[b] += dw[c] * data[o + k];
+                }
+            }
+        }
+        (v, jac)
+    }
+
     /// The index of the node at linear position `lin`.
     #[inline]
     pub fn unlinear(&self, mut lin: usize) -> [usize; D] {

@@ -8,7 +8,8 @@
 use super::learn::{grid_loss, refine_loss_and_grad, BetaGradient};
 use super::nets::{DefoInference, DefoNet, NetConfig, ParamNet};
 use super::run::{read_aligned, read_dim, RunError};
-use super::{refine_into, Deformer, Refinement};
+use super::{fused_into, fused_loss_and_grad, fused_planes_into, refine_into};
+use super::{Advection, Deformer, Refinement};
 use crate::grid::{AnyGrid, Grid};
 use crate::io::grid::{read_grid, write_grid, write_grid_vtk_st};
 use crate::io::outputs::StagedDir;
@@ -86,6 +87,9 @@ pub struct ModelJson {
     /// How the refinement field is read between its nodes (models before it: constant).
     #[serde(default)]
     pub refinement: Refinement,
+    /// How the advection by v_fin and the refinement compose (models before it: two-pass).
+    #[serde(default = "Advection::legacy")]
+    pub advection: Advection,
     /// The tank ψ0's liquid is in (its SDF file's `domain_min`/`domain_max`): generated liquid
     /// is kept inside it. None for SDFs that do not record it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -132,6 +136,9 @@ pub struct FitOptions {
     pub gradient: BetaGradient,
     /// The refinement's interpolation (None: a resumed model's, else smooth).
     pub refinement: Option<Refinement>,
+    /// The advection's form (None: a resumed model's, else fused for a smooth refinement and
+    /// two-pass for a constant one).
+    pub advection: Option<Advection>,
     pub val_fraction: f64,
     pub val_every: usize,
     pub checkpoint_every: usize,
@@ -407,6 +414,22 @@ impl<const D: usize> Model<D> {
             self.deformer
                 .deform_into(&beta, &mut out)
                 .map_err(deformation)?;
+        } else if self.json.advection == Advection::Fused {
+            if self.defo_inf.is_none() {
+                self.prepare_inference()?;
+            }
+            let inf = self
+                .defo_inf
+                .as_ref()
+                .expect("the inference network, made above");
+            let deformer = &mut self.deformer;
+            let (done, w) = rayon::join(|| deformer.set_vfin(&beta), || inf.forward(alpha));
+            done.map_err(deformation)?;
+            let w = self.w_grid_like(w);
+            let d = &self.deformer;
+            let v = &d.aligned()[0];
+            fused_into(d.psi0(), d.vfin(), v, &w, self.json.refinement, &mut out)
+                .map_err(|e| RunError::Defo("refinement".into(), e))?;
         } else {
             if self.defo_inf.is_none() {
                 self.prepare_inference()?;
@@ -537,7 +560,12 @@ impl<const D: usize> Model<D> {
         done.map_err(|e| RunError::Defo("deformation".into(), e))?;
         let w = w.map(|w| self.w_grid_like(w));
         let t = self.time_nodes(timed);
-        for buf in [&mut self.psi_t, &mut self.out] {
+        // ψ̃ is a grid of its own only in the two-pass form with a refinement
+        let two_pass = w.is_some() && self.json.advection == Advection::TwoPass;
+        for buf in [&mut self.out]
+            .into_iter()
+            .chain(two_pass.then_some(&mut self.psi_t))
+        {
             if buf.is_none() {
                 *buf = Some(self.deformer.psi0().zeros_like(1));
             }
@@ -570,6 +598,18 @@ impl<const D: usize> Model<D> {
                     self.deformer.advect_planes(out.data_mut(), planes(r));
                 }
                 Ok(())
+            }
+            Some(w) if self.json.advection == Advection::Fused => {
+                let d = &self.deformer;
+                let mut res = Ok(());
+                for r in runs_of((0..t).map(|k| (a..b).contains(&k) && !st.out_done[k])) {
+                    let (v, mode) = (&d.aligned()[0], self.json.refinement);
+                    res = res.and(
+                        fused_planes_into(d.psi0(), d.vfin(), v, w, mode, &mut out, planes(r))
+                            .map_err(|e| RunError::Defo("refinement".into(), e)),
+                    );
+                }
+                res
             }
             Some(w) => {
                 let mut psi_t = self.psi_t.take().expect("made by prepare");
@@ -698,6 +738,14 @@ fn fit_dim<const D: usize>(
                 r.name()
             )));
         }
+        if let Some(a) = o.advection.filter(|&a| a != m.json.advection) {
+            return Err(RunError::Usage(format!(
+                "{}: the model to resume was trained with --advection {}, not {}",
+                out.display(),
+                m.json.advection.name(),
+                a.name()
+            )));
+        }
         m
     } else {
         let width = o.tanh_width.unwrap_or(3.0 * psi0.spacing()[0]);
@@ -724,6 +772,7 @@ fn fit_dim<const D: usize>(
         let mut train: Vec<String> = train_idx.iter().map(|&i| all.names[i].clone()).collect();
         validation.sort();
         train.sort();
+        let refinement = o.refinement.unwrap_or(Refinement::Smooth);
         let json = ModelJson {
             tool: "defo-train".into(),
             version: env!("CARGO_PKG_VERSION").into(),
@@ -739,7 +788,13 @@ fn fit_dim<const D: usize>(
             },
             tanh_width: width,
             gradient: o.gradient,
-            refinement: o.refinement.unwrap_or(Refinement::Smooth),
+            refinement,
+            // the faster form for the refinement: fused for smooth, two-pass for constant
+            // (whose regions' shared weights make its second pass the cheaper)
+            advection: o.advection.unwrap_or(match refinement {
+                Refinement::Smooth => Advection::Fused,
+                Refinement::Constant => Advection::TwoPass,
+            }),
             // ψ0's spatial axes: all D, or D − 1 of a space-time grid
             tank: tank
                 .filter(|(lo, _)| lo.len() == D || lo.len() + 1 == D)
@@ -842,9 +897,22 @@ fn fit_dim<const D: usize>(
     // stage 2: the deformation network on the surfaces the parameter network gives (Eq. 22)
     if model.json.steps_defo < o.steps_defo {
         let betas = model.betas(&train.alphas)?;
+        // per training sample what its refinement reads: ψ̃ (two-pass) or v_fin (fused: ψ0 is
+        // advected inside the loss, as generation does it)
+        let fused = model.json.advection == Advection::Fused;
         let cache: Vec<Grid<D>> = betas
             .iter()
-            .map(|b| model.deform(b))
+            .map(|b| {
+                if fused {
+                    model
+                        .deformer
+                        .set_vfin(b)
+                        .map_err(|e| RunError::Defo("deformation".into(), e))?;
+                    Ok(model.deformer.vfin_grid())
+                } else {
+                    model.deform(b)
+                }
+            })
             .collect::<Result<_, RunError>>()?;
         let mut opt = AdamW::new(
             model.defo.vars(),
@@ -869,16 +937,25 @@ fn fit_dim<const D: usize>(
             let mut l = 0.0;
             for (k, &i) in idx.iter().enumerate() {
                 let w = DefoNet::grid_data(&w_t, k).map_err(&e)?;
-                l += refine_loss_and_grad(
-                    &cache[i],
-                    &w,
-                    wd,
-                    train.grids[i].data(),
-                    width,
-                    &mut scratch,
-                    &mut gw,
-                    model.json.refinement,
-                ) / batch as f64;
+                let (phi, mode) = (train.grids[i].data(), model.json.refinement);
+                l += if fused {
+                    let (psi0, v) = (model.deformer.psi0(), &cache[i]);
+                    let vd = v.data();
+                    fused_loss_and_grad(
+                        psi0,
+                        vd,
+                        v,
+                        &w,
+                        wd,
+                        phi,
+                        width,
+                        &mut scratch,
+                        &mut gw,
+                        mode,
+                    )
+                } else {
+                    refine_loss_and_grad(&cache[i], &w, wd, phi, width, &mut scratch, &mut gw, mode)
+                } / batch as f64;
                 // nodes × D → D × nodes, the network's layout
                 for a in 0..D {
                     grads.extend((0..nw).map(|j| gw[j * D + a] / batch as f32));
@@ -1063,6 +1140,9 @@ fn full_loss<const D: usize>(
 
 /// `generate --model M --alpha …` for one or many α: the grids, in order. `out_dir` (the batch
 /// form's directory) is created once the model has loaded and every α has been checked.
+/// `advection`: generate in that form instead of the model's (for comparisons; a model
+/// generates best in the form it was trained in).
+#[allow(clippy::too_many_arguments)]
 pub fn generate(
     model: &Path,
     alphas: &[Vec<f64>],
@@ -1071,14 +1151,25 @@ pub fn generate(
     vtk: bool,
     mesh: bool,
     vdb: Option<&Path>,
+    advection: Option<Advection>,
 ) -> Result<f64, RunError> {
     let json: ModelJson = io::read_model_json(&model.join(MODEL_JSON), "defo-train")?;
+    let a = (outs, out_dir, vtk, mesh, vdb, advection);
     match json.dim {
-        2 => generate_dim::<2>(model, alphas, outs, out_dir, vtk, mesh, vdb),
-        3 => generate_dim::<3>(model, alphas, outs, out_dir, vtk, mesh, vdb),
-        _ => generate_dim::<4>(model, alphas, outs, out_dir, vtk, mesh, vdb),
+        2 => generate_dim::<2>(model, alphas, a),
+        3 => generate_dim::<3>(model, alphas, a),
+        _ => generate_dim::<4>(model, alphas, a),
     }
 }
+
+type GenerateArgs<'a> = (
+    &'a [PathBuf],
+    Option<&'a Path>,
+    bool,
+    bool,
+    Option<&'a Path>,
+    Option<Advection>,
+);
 
 /// One grid file of a packed model.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -1150,13 +1241,12 @@ const VDB_CREATOR: &str = concat!("liquid-dl defo-train ", env!("CARGO_PKG_VERSI
 fn generate_dim<const D: usize>(
     dir: &Path,
     alphas: &[Vec<f64>],
-    outs: &[PathBuf],
-    out_dir: Option<&Path>,
-    vtk: bool,
-    mesh: bool,
-    vdb: Option<&Path>,
+    (outs, out_dir, vtk, mesh, vdb, advection): GenerateArgs,
 ) -> Result<f64, RunError> {
     let mut m = Model::<D>::load(dir)?;
+    if let Some(a) = advection {
+        m.json.advection = a;
+    }
     // a 2D+t model generates 2D+t grids (as its ψ0 is)
     let st = read_grid(&dir.join(&m.json.psi0))?.time_axis;
     for a in alphas {
