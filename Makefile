@@ -23,7 +23,7 @@ help:
 	@echo "make fuzz       every reader on mutated inputs from testdata/fuzz/ (FUZZ_ITERATIONS=10000 per file, a fresh FUZZ_SEED; about 4 minutes)"
 	@echo "make demo       the main job on a small embedded default (outputs in $(OUT)/)"
 	@echo "make demo-data  the demo's files only (no tables printed; make -q demo-data: up to date?)"
-	@echo "make paper-a-2d paper A's fig. 4 ablation on a 20 x 20 drop-2d sweep (about 2 minutes alone, 3.5 beside a build)"
+	@echo "make paper-a-2d paper A's fig. 4 ablation on a 20 x 20 drop-2d sweep (about 2 minutes alone, 3.5 beside a build; PA_ADVECTION=two-pass trains paper A's models in that form)"
 	@echo "make paper-a-4d the same on a 3 x 3 x 3 drop-3d sweep as 40^4 space-time SDFs (about 35 minutes)"
 	@echo "make paper-a-stairs the same on a 5 x 5 x 5 stairs-3d sweep (wall, two steps) as 50^4-node space-time SDFs (about 90 minutes)"
 	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break at 200 fps, r = 9, both variants (about 25 minutes)"
@@ -441,6 +441,10 @@ seams-3d: $(SEAMS)/table.txt
 # paper A, 2D: a 20 x 20 sweep of drop-2d (drop x and size), the SDF of frame 10 of every run
 # (64^2), end-point deformations on 33^2, both networks, and fig. 4's ablation on the held-out
 # tenth of the sweep, next to the paper's numbers
+# PA_ADVECTION=two-pass (or fused) trains paper A's models of paper-a-2d, -4d and -stairs in that
+# form (default: fit's, fused with the smooth refinement); use another OUT to keep both
+PA_ADVECTION ?=
+PA_FIT     = $(if $(PA_ADVECTION),--advection $(PA_ADVECTION))
 PA2       := $(OUT)/paper-a-2d
 PA2_SWEEP := testdata/paper_a_drop2d_sweep.json
 $(PA2)/runs.stamp: $(PA2_SWEEP) | $(BIN)/sph-sim
@@ -454,7 +458,7 @@ $(PA2)/aligned/deformations.json: $(PA2)/sdfs.stamp | $(BIN)/optical-flow-defo
 	$(BIN)/optical-flow-defo align $(PA2)/defos -o $(PA2)/aligned --vtk --quiet
 $(PA2)/model/model.json: $(PA2)/aligned/deformations.json | $(BIN)/defo-train
 	$(BIN)/defo-train fit $(PA2)/sdfs --psi0 $(PA2)/sdfs/run_00000/sdf_00010.npz --aligned $(PA2)/aligned \
-	  -o $(PA2)/model --steps-param 4000 --steps-defo 2000 --batch 8 --quiet
+	  -o $(PA2)/model --steps-param 4000 --steps-defo 2000 --batch 8 --quiet $(PA_FIT)
 $(PA2)/eval.txt: $(PA2)/model/model.json
 	$(BIN)/defo-train eval --model $(PA2)/model $(PA2)/sdfs > $@
 paper-a-2d: $(PA2)/eval.txt
@@ -480,7 +484,7 @@ $(PA4)/aligned/deformations.json: $(PA4)/sdfs.stamp | $(BIN)/optical-flow-defo
 	$(BIN)/optical-flow-defo align $(PA4)/defos -o $(PA4)/aligned --vtk --quiet
 $(PA4)/model/model.json: $(PA4)/aligned/deformations.json | $(BIN)/defo-train
 	$(BIN)/defo-train fit $(PA4)/sdfs --psi0 $(PA4)/sdfs/run_00000.npz --aligned $(PA4)/aligned \
-	  -o $(PA4)/model --steps-param $(PA4_STEPS_PARAM) --steps-defo $(PA4_STEPS_DEFO) --batch 2 --defo-res 10 --val-fraction 0.2 --quiet
+	  -o $(PA4)/model --steps-param $(PA4_STEPS_PARAM) --steps-defo $(PA4_STEPS_DEFO) --batch 2 --defo-res 10 --val-fraction 0.2 --quiet $(PA_FIT)
 $(PA4)/eval.txt: $(PA4)/model/model.json
 	$(BIN)/defo-train eval --model $(PA4)/model $(PA4)/sdfs > $@
 paper-a-4d: $(PA4)/eval.txt
@@ -518,7 +522,7 @@ $(PAS)/aligned/deformations.json: $(PAS)/sdfs.stamp | $(BIN)/optical-flow-defo
 	$(BIN)/optical-flow-defo align $(PAS)/defos -o $(PAS)/aligned --quiet
 $(PAS)/model/model.json: $(PAS)/aligned/deformations.json | $(BIN)/defo-train
 	$(BIN)/defo-train fit $(PAS)/sdfs --psi0 $(PAS)/sdfs/run_00000.npz --aligned $(PAS)/aligned \
-	  -o $(PAS)/model --steps-param $(PAS_STEPS_PARAM) --steps-defo $(PAS_STEPS_DEFO) --batch 2 --defo-res 15 --val-fraction 0.2 --quiet
+	  -o $(PAS)/model --steps-param $(PAS_STEPS_PARAM) --steps-defo $(PAS_STEPS_DEFO) --batch 2 --defo-res 15 --val-fraction 0.2 --quiet $(PA_FIT)
 $(PAS)/eval.txt: $(PAS)/model/model.json
 	$(BIN)/defo-train eval --model $(PAS)/model $(PAS)/sdfs > $@
 # generated against simulated zero contours of the held-out run farthest from psi0 (largest α sum),

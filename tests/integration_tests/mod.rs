@@ -45,6 +45,15 @@ impl AsRef<std::ffi::OsStr> for WorkDir {
     }
 }
 
+impl WorkDir {
+    /// The directory, kept after this value is gone (a fixture that tests share).
+    pub fn keep(self) -> PathBuf {
+        let p = self.0.clone();
+        std::mem::forget(self);
+        p
+    }
+}
+
 impl Drop for WorkDir {
     fn drop(&mut self) {
         if !std::thread::panicking() {

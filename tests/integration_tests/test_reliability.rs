@@ -176,13 +176,23 @@ fn a_command_that_fails_part_way_leaves_none_of_its_new_files() {
 }
 
 /// Whether this process may mount a small tmpfs (root, outside a restricted container).
-fn small_disk(dir: &Path, bytes: usize) -> bool {
+fn small_disk(dir: &Path, bytes: usize) -> Option<Unmount> {
     std::fs::create_dir_all(dir).unwrap();
     std::process::Command::new("mount")
         .args(["-t", "tmpfs", "-o", &format!("size={bytes}"), "tmpfs"])
         .arg(dir)
         .output()
         .is_ok_and(|o| o.status.success())
+        .then(|| Unmount(dir.to_path_buf()))
+}
+
+/// Unmounts a [`small_disk`] when dropped (before its test's directory is removed).
+struct Unmount(std::path::PathBuf);
+
+impl Drop for Unmount {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg(&self.0).output();
+    }
 }
 
 /// On a full disk (a tmpfs too small for the outputs): exit 1, one line naming the real output
@@ -192,10 +202,10 @@ fn small_disk(dir: &Path, bytes: usize) -> bool {
 fn a_full_disk_is_one_line_naming_the_output_and_leaves_nothing() {
     let d = workdir("rel-full");
     let disk = d.join("disk");
-    if !small_disk(&disk, 96 << 10) {
+    let Some(_mounted) = small_disk(&disk, 96 << 10) else {
         eprintln!("skipped: cannot mount a tmpfs here (needs root)");
         return;
-    }
+    };
     write_cube(&d.join("f.npz"));
     write_moving_ball(&d.join("seq"), 4, 0.04, 0.02);
     let cases: Vec<(&str, Vec<&str>, &str)> = vec![

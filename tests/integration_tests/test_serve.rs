@@ -30,7 +30,8 @@ fn sample(a: [f64; 2]) -> Grid4 {
 pub(super) fn model() -> &'static Path {
     static MODEL: OnceLock<PathBuf> = OnceLock::new();
     MODEL.get_or_init(|| {
-        let d = workdir("serve-model");
+        // shared by the tests of this file and others: kept (.ci/run clears old ones)
+        let d = workdir("serve-model").keep();
         let sdfs = d.join("sdfs");
         std::fs::create_dir_all(&sdfs).unwrap();
         for i in 0..3 {
