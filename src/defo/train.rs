@@ -1612,6 +1612,65 @@ fn corner_interpolation<const D: usize>(
 mod tests {
     use super::*;
 
+    /// A 4D model with untrained networks on a moving sphere (the deformation network's random
+    /// weights give a nonzero w), for each refinement and advection.
+    fn toy_model(refinement: Refinement, advection: Advection) -> Model<4> {
+        let n = 11;
+        let h = 1.0 / (n - 1) as f64;
+        let psi0 = Grid::<4>::from_fn([n; 4], [0.0; 4], [h; 4], |p| {
+            let c = [0.45 + 0.1 * p[3], 0.5, 0.5];
+            let d: f64 = (0..3).map(|a| (p[a] - c[a]).powi(2)).sum();
+            (d.sqrt() - 0.25) as f32
+        })
+        .unwrap();
+        let u = Grid::<4>::from_fn_comps([6; 4], [0.0; 4], [0.2; 4], 4, |p, o| {
+            for a in 0..4 {
+                o[a] = (0.05 * (3.0 * p[(a + 1) % 4] + a as f64).sin()) as f32;
+            }
+        })
+        .unwrap();
+        let cell = 1.0 / 7.0;
+        let json = serde_json::json!({
+            "tool": "defo-train", "version": "test", "dim": 4,
+            "net": {"n": 1, "dim": 4, "hidden_param": 8, "hidden_defo": 8, "base": [2, 2, 2, 2],
+                    "channels": [4, 4, 4], "cell": [cell, cell, cell, cell]},
+            "tanh_width": 0.3, "gradient": "forward", "refinement": refinement,
+            "advection": advection, "lr": 1e-3, "batch": 1, "gamma1": 0.0, "gamma2": 0.0,
+            "steps_param": 1, "steps_defo": 1, "psi0": "psi0.npz", "aligned": ["ustar_1.npz"],
+            "data_dir": "", "train": [], "validation": [], "seed": 3, "history": []
+        });
+        let json: ModelJson = serde_json::from_value(json).unwrap();
+        Model::build(json, Deformer::new(psi0, vec![u]).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn time_node_wise_generation_equals_generate_in_every_form() {
+        // what serve does for a drag (one time node, then the rest) is what generate makes,
+        // for both refinements and both advection forms; and the forms differ only slightly
+        let alpha = [0.3f32];
+        let mut whole = Vec::new();
+        for r in [Refinement::Constant, Refinement::Smooth] {
+            for a in [Advection::Fused, Advection::TwoPass] {
+                let mut m = toy_model(r, a);
+                let g = m.generate(&alpha).unwrap().data().to_vec();
+                m.prepare(&alpha, true).unwrap();
+                m.fill_time(4..5).unwrap();
+                let t = m.fill_time(0..11).unwrap().data().to_vec();
+                assert!(
+                    g == t,
+                    "{r:?} {a:?}: time node by node differs from generate"
+                );
+                assert!(g != m.psi0().data(), "{r:?} {a:?}: nothing deformed ψ0");
+                whole.push(g);
+            }
+        }
+        for (f, t) in [(0, 1), (2, 3)] {
+            let d = whole[f].iter().zip(&whole[t]).map(|(x, y)| (x - y).abs());
+            let d = d.fold(0f32, f32::max);
+            assert!(d > 0.0 && d < 0.02, "fused against two-pass: {d}");
+        }
+    }
+
     /// Hand-computed: all liquid (φ = -1) on [-1, 2]² in a [0, 1]² tank; outside a node is its
     /// distance from the tank (corner: diagonal), inside the depth is capped by the nearest
     /// wall; a 2D+t grid leaves its time axis alone; doing a part twice changes nothing.
