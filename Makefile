@@ -23,7 +23,7 @@ help:
 	@echo "make fuzz       every reader on mutated inputs from testdata/fuzz/ (FUZZ_ITERATIONS=10000 per file, a fresh FUZZ_SEED; about 4 minutes)"
 	@echo "make demo       the main job on a small embedded default (outputs in $(OUT)/)"
 	@echo "make demo-data  the demo's files only (no tables printed; make -q demo-data: up to date?)"
-	@echo "make paper-a-2d paper A's fig. 4 ablation on a 20 x 20 drop-2d sweep (about 2 minutes alone, 3.5 beside a build; PA_ADVECTION=two-pass trains paper A's models in that form)"
+	@echo "make paper-a-2d paper A's fig. 4 ablation on a 20 x 20 drop-2d sweep (about 2 minutes alone, 3.5 beside a build; PA_ADVECTION=fused trains paper A's models in the fused form)"
 	@echo "make paper-a-4d the same on a 3 x 3 x 3 drop-3d sweep as 40^4 space-time SDFs (about 35 minutes)"
 	@echo "make paper-a-stairs the same on a 5 x 5 x 5 stairs-3d sweep (wall, two steps) as 50^4-node space-time SDFs (about 90 minutes)"
 	@echo "make paper-b-2d paper B's Table 1 in 2D: a dam break at 200 fps, r = 9, both variants (about 25 minutes)"
@@ -441,8 +441,8 @@ seams-3d: $(SEAMS)/table.txt
 # paper A, 2D: a 20 x 20 sweep of drop-2d (drop x and size), the SDF of frame 10 of every run
 # (64^2), end-point deformations on 33^2, both networks, and fig. 4's ablation on the held-out
 # tenth of the sweep, next to the paper's numbers
-# PA_ADVECTION=two-pass (or fused) trains paper A's models of paper-a-2d, -4d and -stairs in that
-# form (default: fit's, fused with the smooth refinement); use another OUT to keep both
+# PA_ADVECTION=fused (or two-pass) trains paper A's models of paper-a-2d, -4d and -stairs in that
+# form (default: fit's, two-pass); use another OUT to keep both
 PA_ADVECTION ?=
 PA_FIT     = $(if $(PA_ADVECTION),--advection $(PA_ADVECTION))
 PA2       := $(OUT)/paper-a-2d

@@ -9,6 +9,8 @@
 #   scripts/ab_defo.sh generate N MODEL_DIR ALPHAS A_BIN B_BIN
 #       `defo-train generate --alphas` per-SDF time, N rounds; A_BIN / B_BIN: defo-train builds
 #       (the model and an alpha file: BENCH_DIR=DIR python3 scripts/bench_defo_train.py)
+#   scripts/ab_defo.sh forms N MODEL_DIR ALPHAS BIN
+#       one defo-train build, A = --advection two-pass, B = --advection fused, alternated
 set -euo pipefail
 mode=$1 n=$2
 shift 2
@@ -30,7 +32,16 @@ case $mode in
       ta+=("$(each "$a")")
       tb+=("$(each "$b")")
     done ;;
-  *) echo "ab_defo.sh: mode is phase or generate, not '$mode'" >&2; exit 2 ;;
+  forms)
+    model=$1 alphas=$2 bin=$3
+    out=$(mktemp -d)
+    trap 'rm -rf "$out"' EXIT
+    each() { "$bin" generate --model "$model" --alphas "$alphas" -o "$out/g" --advection "$1" 2>&1 | grep -o '[0-9.]* ms each' | awk '{print $1}'; }
+    for _ in $(seq "$n"); do
+      ta+=("$(each two-pass)")
+      tb+=("$(each fused)")
+    done ;;
+  *) echo "ab_defo.sh: mode is phase, generate or forms, not '$mode'" >&2; exit 2 ;;
 esac
 echo "A $(printf '%s\n' "${ta[@]}" | stats)"
 echo "B $(printf '%s\n' "${tb[@]}" | stats)"

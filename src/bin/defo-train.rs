@@ -110,10 +110,10 @@ enum Cmd {
         /// the resumed model's
         #[arg(long, value_enum, value_name = "MODE")]
         refinement: Option<Refinement>,
-        /// How the advection by v_fin and the refinement compose: fused (ψ0 sampled once at
-        /// x − w − v_fin(x − w); the faster generation) or two-pass (ψ̃ = ψ0(x − v_fin) on ψ0's
-        /// nodes, then ψ̃(x − w)). Training and generation use the model's. Default: fused, or
-        /// the resumed model's
+        /// How the advection by v_fin and the refinement compose: two-pass (ψ̃ = ψ0(x − v_fin)
+        /// on ψ0's nodes, then ψ̃(x − w); the paper's) or fused (ψ0 sampled once at
+        /// x − w − v_fin(x − w); the same held-out loss, no faster here, slower to train).
+        /// Training and generation use the model's. Default: two-pass, or the resumed model's
         #[arg(long, value_enum, value_name = "FORM")]
         advection: Option<Advection>,
         /// Fraction of DATA_DIR held out for validation (by α, seeded).

@@ -25,9 +25,11 @@ use super::*;
 #[serde(rename_all = "kebab-case")]
 pub enum Advection {
     /// One pass: ψ0 sampled once at x − w(x) − v_fin(x − w(x)), v_fin multilinear on its grid.
-    #[default]
     Fused,
     /// ψ̃ = ψ0(x − v_fin(x)) on ψ0's nodes, then ψ(x) = ψ̃(x − w(x)) (Eq. 11, then Eq. 20–21).
+    /// The default: the fused pass measured no faster (reading v_fin's four components at every
+    /// shifted node costs what the second SDF sampling it saves does).
+    #[default]
     TwoPass,
 }
 

@@ -136,8 +136,7 @@ pub struct FitOptions {
     pub gradient: BetaGradient,
     /// The refinement's interpolation (None: a resumed model's, else smooth).
     pub refinement: Option<Refinement>,
-    /// The advection's form (None: a resumed model's, else fused for a smooth refinement and
-    /// two-pass for a constant one).
+    /// The advection's form (None: a resumed model's, else two-pass).
     pub advection: Option<Advection>,
     pub val_fraction: f64,
     pub val_every: usize,
@@ -772,7 +771,6 @@ fn fit_dim<const D: usize>(
         let mut train: Vec<String> = train_idx.iter().map(|&i| all.names[i].clone()).collect();
         validation.sort();
         train.sort();
-        let refinement = o.refinement.unwrap_or(Refinement::Smooth);
         let json = ModelJson {
             tool: "defo-train".into(),
             version: env!("CARGO_PKG_VERSION").into(),
@@ -788,13 +786,10 @@ fn fit_dim<const D: usize>(
             },
             tanh_width: width,
             gradient: o.gradient,
-            refinement,
-            // the faster form for the refinement: fused for smooth, two-pass for constant
-            // (whose regions' shared weights make its second pass the cheaper)
-            advection: o.advection.unwrap_or(match refinement {
-                Refinement::Smooth => Advection::Fused,
-                Refinement::Constant => Advection::TwoPass,
-            }),
+            refinement: o.refinement.unwrap_or(Refinement::Smooth),
+            // two-pass unless asked: the fused form measured no faster (BENCHMARKS.md, "Fused
+            // generation") and trains 1.7× slower
+            advection: o.advection.unwrap_or_default(),
             // ψ0's spatial axes: all D, or D − 1 of a space-time grid
             tank: tank
                 .filter(|(lo, _)| lo.len() == D || lo.len() + 1 == D)
