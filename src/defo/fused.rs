@@ -438,6 +438,46 @@ mod tests {
     }
 
     #[test]
+    fn the_vector_jacobian_is_the_interpolant_s_derivative() {
+        // value as sample_vec, Jacobian against central differences inside cells, zero across
+        // the box where v is held constant
+        let v = smooth_v4(5);
+        let st = Stencil::of(&v);
+        for (k, q) in [
+            [0.3f32, 1.6, 2.2, 3.7],
+            [2.9, 0.1, 3.4, 1.45],
+            [1.5, 2.5, 0.5, 3.5],
+        ]
+        .iter()
+        .enumerate()
+        {
+            let (val, jac) = st.sample_vec_jac(v.data(), q);
+            assert!(
+                max_diff(&val, &st.sample_vec(v.data(), q)) < 1e-6,
+                "point {k}"
+            );
+            for b in 0..4 {
+                let (mut lo, mut hi) = (*q, *q);
+                lo[b] -= 1e-2;
+                hi[b] += 1e-2;
+                let (vl, vh) = (st.sample_vec(v.data(), &lo), st.sample_vec(v.data(), &hi));
+                for a in 0..4 {
+                    let fd = (vh[a] - vl[a]) / 2e-2;
+                    assert!(
+                        (jac[a][b] - fd).abs() < 1e-4,
+                        "point {k} ∂v_{a}/∂q_{b}: {} vs {fd}",
+                        jac[a][b]
+                    );
+                }
+            }
+            assert!(jac.iter().flatten().any(|&x| x.abs() > 1e-3));
+        }
+        let (_, jac) = st.sample_vec_jac(v.data(), &[-0.5, 1.5, 5.2, 2.5]);
+        // v_a varies along axis a + 1 only: v_0 along y, which is inside
+        assert!(jac.iter().all(|r| r[0] == 0.0 && r[2] == 0.0) && jac[0][1] != 0.0);
+    }
+
+    #[test]
     fn without_refinement_it_is_the_advection_by_v_fin() {
         // w = 0: ψ0(x − v(x)), which the two-pass form's advection computes on the nodes
         let psi0 = sphere4(13);

@@ -267,28 +267,48 @@ impl<const D: usize> Stencil<D> {
 
     /// [`Self::sample_vec`] and its Jacobian per unit of index: `jac[a][b]` = ∂v_a/∂q_b, zero
     /// along an axis where `q` lies outside the grid (the field is held constant there) or
-    /// that has one node.
+    /// that has one node. Each x-pair of corners is blended once (value and x-difference), then
+    /// weighted over axes 1..D and by those weights' derivatives.
     #[inline(always)]
     pub fn sample_vec_jac(&self, data: &[f32], q: &[f32; D]) -> ([f32; D], [[f32; D]; D]) {
         let (base, frac) = self.locate(q);
-        let w = Self::weights(&frac);
-        let mut v = [0f32; D];
-        for c in 0..(1 << D) {
-            let o = (base + self.offsets[c]) * D;
+        let inside: [bool; D] =
+            std::array::from_fn(|b| self.dims[b] > 1 && q[b] >= 0.0 && q[b] <= self.hi[b]);
+        let (mut v, mut jac) = ([0f32; D], [[0f32; D]; D]);
+        let f0 = frac[0];
+        for c in 0..(1usize << (D - 1)) {
+            // the pair's weight over axes 1..D and its derivative along each of them
+            let mut wc = 1.0f32;
+            let mut dw = [1.0f32; D];
+            for a in 1..D {
+                let up = (c >> (a - 1)) & 1 == 1;
+                let (w, d) = if up {
+                    (frac[a], 1.0)
+                } else {
+                    (1.0 - frac[a], -1.0)
+                };
+                wc *= w;
+                for (b, x) in dw.iter_mut().enumerate().skip(1) {
+                    *x *= if b == a { d } else { w };
+                }
+            }
+            let lo = (base + self.offsets[c << 1]) * D;
+            let hi = (base + self.offsets[(c << 1) | 1]) * D;
             for k in 0..D {
-                v[k] += w[c] * data[o + k];
+                let (p0, p1) = (data[lo + k], data[hi + k]);
+                let diff = p1 - p0;
+                let blend = p0 + f0 * diff;
+                v[k] += wc * blend;
+                jac[k][0] += wc * diff;
+                for b in 1..D {
+                    jac[k][b] += dw[b] * blend;
+                }
             }
         }
-        let mut jac = [[0f32; D]; D];
-        for b in 0..D {
-            if self.dims[b] == 1 || q[b] < 0.0 || q[b] > self.hi[b] {
-                continue;
-            }
-            let dw = Self::dweights(&frac, b);
-            for c in 0..(1 << D) {
-                let o = (base + self.offsets[c]) * D;
-                for (k, row) in jac.iter_mut().enumerate() {
-                    row[b] += dw[c] * data[o + k];
+        for row in jac.iter_mut() {
+            for (x, &ins) in row.iter_mut().zip(&inside) {
+                if !ins {
+                    *x = 0.0;
                 }
             }
         }
