@@ -788,7 +788,7 @@ fn fit_dim<const D: usize>(
             gradient: o.gradient,
             refinement: o.refinement.unwrap_or(Refinement::Smooth),
             // two-pass unless asked: the fused form measured no faster (BENCHMARKS.md, "Fused
-            // generation") and trains 1.7× slower
+            // generation") and trains slower
             advection: o.advection.unwrap_or_default(),
             // ψ0's spatial axes: all D, or D − 1 of a space-time grid
             tank: tank
