@@ -6,6 +6,8 @@
 //! and interpolates one SDF instead of two. Training uses the same discrete form
 //! ([`fused_loss_and_grad`]) when a model's `advection` is `fused`.
 
+use super::learn::refinement_loss;
+#[cfg(test)]
 use super::learn::tanh_loss;
 use super::*;
 
@@ -298,97 +300,30 @@ pub fn fused_loss_and_grad<const D: usize>(
 ) -> f64 {
     let st = Stencil::of(psi0);
     let vst = Stencil::of(v_grid);
-    let wst = Stencil::new(w_dims, [1.0; D]);
-    let dims = st.dims();
-    let nearest = regions(dims, w_dims);
-    let blend = blend_tables(dims, w_dims);
-    let smooth = mode == Refinement::Smooth;
-    let corners = 1usize << D;
     let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / psi0.spacing()[a] as f32);
-    let ratio = coarse_ratio(dims, v_grid.dims());
+    let ratio = coarse_ratio(st.dims(), v_grid.dims());
     // ∂v_a/∂y_b in world units per world unit: the coarse-index derivative times ratio_b·inv_h_b
     let dscale: [f32; D] = std::array::from_fn(|b| ratio[b] * inv_h[b]);
-    let nx = dims[0];
-    let nw = wst.num_nodes();
     let data = psi0.data();
-    const MAX_BLEND: usize = 16;
-    let parts: Vec<(f64, Vec<f32>)> = psi_out
-        .par_chunks_mut(nx)
-        .zip(target.par_chunks(nx))
-        .enumerate()
-        .fold_chunks(
-            crate::par::part_len(target.len().div_ceil(nx.max(1))),
-            || (0.0f64, vec![0f32; nw * D]),
-            |(mut l, mut g), (row, (out, phi))| {
-                let mut idx = st.unlinear(row * nx);
-                let mut js = [0usize; MAX_BLEND];
-                let mut lam = [0f32; MAX_BLEND];
-                for (k, (o, &ph)) in out.iter_mut().zip(phi).enumerate() {
-                    idx[0] = k;
-                    // w(x) (world units) and the refinement nodes it is made of
-                    let mut wx = [0f32; D];
-                    let n_js = if smooth {
-                        for c in 0..corners {
-                            let (mut j, mut lw) = (0, 1.0f32);
-                            for a in 0..D {
-                                let (n, f) = blend[a][idx[a]][(c >> a) & 1];
-                                j += n * wst.strides()[a];
-                                lw *= f;
-                            }
-                            js[c] = j;
-                            lam[c] = lw;
-                            for a in 0..D {
-                                wx[a] += lw * w[j * D + a];
-                            }
-                        }
-                        corners
-                    } else {
-                        let j: usize = (0..D).map(|a| nearest[a][idx[a]] * wst.strides()[a]).sum();
-                        js[0] = j;
-                        lam[0] = 1.0;
-                        wx.copy_from_slice(&w[j * D..j * D + D]);
-                        1
-                    };
-                    // y = x − w (ψ0's index units), v(y) and its Jacobian, z = y − v(y)
-                    let y: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - wx[a] * inv_h[a]);
-                    let c: [f32; D] = std::array::from_fn(|a| y[a] * ratio[a]);
-                    let (vy, jac) = vst.sample_vec_jac(v, &c);
-                    let z: [f32; D] = std::array::from_fn(|a| y[a] - vy[a] * inv_h[a]);
-                    let (psi, gp) = st.sample_sdf_grad(data, &z);
-                    *o = psi;
-                    let (lk, r) = tanh_loss(psi, ph, width);
-                    l += lk;
-                    if r != 0.0 {
-                        // ∂ψ/∂w_b = −gp_b + Σ_a gp_a ∂v_a/∂y_b
-                        let dpsi: [f32; D] = std::array::from_fn(|b| {
-                            let mut s = -gp[b];
-                            for a in 0..D {
-                                s += gp[a] * jac[a][b] * dscale[b];
-                            }
-                            s
-                        });
-                        for t in 0..n_js {
-                            if lam[t] != 0.0 {
-                                for b in 0..D {
-                                    g[js[t] * D + b] += r * lam[t] * dpsi[b];
-                                }
-                            }
-                        }
-                    }
-                }
-                (l, g)
-            },
-        )
-        .collect();
-    // the parts' losses and gradients added in their order (the same bits for any thread count)
-    let loss = parts.iter().map(|p| p.0).sum();
-    let grads: Vec<Vec<f32>> = parts.into_iter().map(|p| p.1).collect();
-    if grads.is_empty() {
-        grad_w.fill(0.0);
-    } else {
-        grad_w.copy_from_slice(&crate::par::add_vectors(&grads));
-    }
-    loss
+    let at = |idx: &[usize; D], wx: &[f32; D]| {
+        // y = x − w (ψ0's index units), v(y) and its Jacobian, z = y − v(y)
+        let y: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - wx[a] * inv_h[a]);
+        let c: [f32; D] = std::array::from_fn(|a| y[a] * ratio[a]);
+        let (vy, jac) = vst.sample_vec_jac(v, &c);
+        let z: [f32; D] = std::array::from_fn(|a| y[a] - vy[a] * inv_h[a]);
+        let (psi, gp) = st.sample_sdf_grad(data, &z);
+        // ∂ψ/∂w_b = −gp_b + Σ_a gp_a ∂v_a/∂y_b
+        let dpsi: [f32; D] = std::array::from_fn(|b| {
+            let mut s = -gp[b];
+            for a in 0..D {
+                s += gp[a] * jac[a][b] * dscale[b];
+            }
+            s
+        });
+        (psi, dpsi)
+    };
+    let dims = st.dims();
+    refinement_loss(dims, w, w_dims, target, width, psi_out, grad_w, mode, at)
 }
 
 #[cfg(test)]

@@ -155,16 +155,51 @@ pub fn refine_loss_and_grad<const D: usize>(
     mode: super::Refinement,
 ) -> f64 {
     let st = Stencil::of(psi_t);
+    let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / psi_t.spacing()[a] as f32);
+    let data = psi_t.data();
+    let at = |idx: &[usize; D], wx: &[f32; D]| {
+        let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - wx[a] * inv_h[a]);
+        let (psi, gp) = st.sample_sdf_grad(data, &q);
+        (psi, gp.map(|g| -g))
+    };
+    refinement_loss(
+        st.dims(),
+        w,
+        w_dims,
+        target,
+        width,
+        psi_out,
+        grad_w,
+        mode,
+        at,
+    )
+}
+
+/// The loss and dL/dw of a refinement over a grid of `dims` nodes, shared by both advection
+/// forms: at every node x, w(x) (world units) as `mode` reads it, `at(x, w(x))` = (ψ(x),
+/// ∂ψ(x)/∂w(x)), the tanh loss against `target`, and r·∂ψ/∂w scattered to w's nodes by their
+/// blending weights (one node of weight 1 with `Constant`). Rows in parallel, their parts added
+/// in order (the same bits for any thread count).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn refinement_loss<const D: usize>(
+    dims: [usize; D],
+    w: &[f32],
+    w_dims: [usize; D],
+    target: &[f32],
+    width: f32,
+    psi_out: &mut [f32],
+    grad_w: &mut [f32],
+    mode: super::Refinement,
+    at: impl Fn(&[usize; D], &[f32; D]) -> (f32, [f32; D]) + Sync,
+) -> f64 {
+    let st = Stencil::new(dims, [1.0; D]);
     let wst = Stencil::new(w_dims, [1.0; D]);
-    let dims = st.dims();
     let nearest = super::regions(dims, w_dims);
     let blend = super::blend_tables(dims, w_dims);
     let smooth = mode == super::Refinement::Smooth;
     let corners = 1usize << D;
-    let inv_h: [f32; D] = std::array::from_fn(|a| 1.0 / psi_t.spacing()[a] as f32);
     let nx = dims[0];
     let nw = wst.num_nodes();
-    let data = psi_t.data();
     let parts: Vec<(f64, Vec<f32>)> = psi_out
         .par_chunks_mut(nx)
         .zip(target.par_chunks(nx))
@@ -174,13 +209,13 @@ pub fn refine_loss_and_grad<const D: usize>(
             || (0.0f64, vec![0f32; nw * D]),
             |(mut l, mut g), (row, (out, phi))| {
                 let mut idx = st.unlinear(row * nx);
+                let mut js = [0usize; MAX_BLEND];
+                let mut lam = [0f32; MAX_BLEND];
                 for (k, (o, &ph)) in out.iter_mut().zip(phi).enumerate() {
                     idx[0] = k;
-                    if smooth {
-                        // the 2^D refinement nodes around x and their weights
-                        let mut js = [0usize; MAX_BLEND];
-                        let mut lam = [0f32; MAX_BLEND];
-                        let mut wx = [0f32; D];
+                    // w(x) and the refinement nodes it is made of, with their weights
+                    let mut wx = [0f32; D];
+                    let n_js = if smooth {
                         for c in 0..corners {
                             let (mut j, mut lw) = (0, 1.0f32);
                             for a in 0..D {
@@ -194,32 +229,25 @@ pub fn refine_loss_and_grad<const D: usize>(
                                 wx[a] += lw * w[j * D + a];
                             }
                         }
-                        let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - wx[a] * inv_h[a]);
-                        let (psi, gp) = st.sample_sdf_grad(data, &q);
-                        *o = psi;
-                        let (lk, r) = tanh_loss(psi, ph, width);
-                        l += lk;
-                        if r != 0.0 {
-                            for c in 0..corners {
-                                if lam[c] != 0.0 {
-                                    for a in 0..D {
-                                        g[js[c] * D + a] -= r * lam[c] * gp[a];
-                                    }
-                                }
-                            }
-                        }
-                        continue;
-                    }
-                    let j: usize = (0..D).map(|a| nearest[a][idx[a]] * wst.strides()[a]).sum();
-                    let wj = &w[j * D..j * D + D];
-                    let q: [f32; D] = std::array::from_fn(|a| idx[a] as f32 - wj[a] * inv_h[a]);
-                    let (psi, gp) = st.sample_sdf_grad(data, &q);
+                        corners
+                    } else {
+                        let j: usize = (0..D).map(|a| nearest[a][idx[a]] * wst.strides()[a]).sum();
+                        js[0] = j;
+                        lam[0] = 1.0;
+                        wx.copy_from_slice(&w[j * D..j * D + D]);
+                        1
+                    };
+                    let (psi, dpsi) = at(&idx, &wx);
                     *o = psi;
                     let (lk, r) = tanh_loss(psi, ph, width);
                     l += lk;
                     if r != 0.0 {
-                        for a in 0..D {
-                            g[j * D + a] -= r * gp[a];
+                        for t in 0..n_js {
+                            if lam[t] != 0.0 {
+                                for b in 0..D {
+                                    g[js[t] * D + b] += r * lam[t] * dpsi[b];
+                                }
+                            }
                         }
                     }
                 }
@@ -227,7 +255,6 @@ pub fn refine_loss_and_grad<const D: usize>(
             },
         )
         .collect();
-    // the parts' losses and gradients added in their order (the same bits for any thread count)
     let loss = parts.iter().map(|p| p.0).sum();
     let grads: Vec<Vec<f32>> = parts.into_iter().map(|p| p.1).collect();
     if grads.is_empty() {
