@@ -37,54 +37,75 @@ pub fn advect_sdf_planes_into<const D: usize>(
     let st = Stencil::of(psi0);
     let inv_h: [f32; D] = std::array::from_fn(|a| scale / psi0.spacing()[a] as f32);
     let data = psi0.data();
-    let nx = st.dims()[0];
+    let row = |_: &mut (), idx: &[usize; D], disp: &[f32], o: &mut [f32]| {
+        kernels::sample_sdf_row(&st, data, idx, disp, o)
+    };
+    for_each_resampled_row(st.dims(), u, up, &inv_h, out, planes, || (), row);
+}
+
+/// For every x-row of the (x, y)-planes `planes` of a grid of `dims` nodes (`out` its whole
+/// buffer; plane p the nodes p·nx·ny .. (p + 1)·nx·ny), in parallel: `row(scratch, idx, disp, o)`
+/// with `o` the row, `idx` its first node and `disp` the field `u` (D components per node of
+/// `up`'s source grid) resampled onto it, component-major, component a times `scale[a]`; one
+/// `scratch` from `init` per worker. 2D grids have one plane. In 3D and 4D u is resampled along
+/// x once per source row, then per plane blended over the axes beyond y, and per row along y.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn for_each_resampled_row<const D: usize, S>(
+    dims: [usize; D],
+    u: &[f32],
+    up: &mut Resampler<D>,
+    scale: &[f32; D],
+    out: &mut [f32],
+    planes: std::ops::Range<usize>,
+    init: impl Fn() -> S + Sync + Send,
+    row: impl Fn(&mut S, &[usize; D], &[f32], &mut [f32]) + Sync + Send,
+) {
+    let st = Stencil::new(dims, [1.0; D]);
+    let nx = dims[0];
     let fast = kernels::avx2_fma();
-    // u on one target row, as displacements in index units (component-major)
-    let to_disp = |row_u: &[f32], disp: &mut [f32]| {
-        for (i, v) in row_u.chunks_exact(D).enumerate() {
-            for a in 0..D {
-                disp[a * nx + i] = v[a] * inv_h[a];
-            }
-        }
-    };
-    let scratch = || {
-        (
-            vec![0f32; up.from[0] * D],
-            vec![0f32; nx * D],
-            vec![0f32; nx * D],
-        )
-    };
     if D < 3 {
-        out.par_chunks_mut(nx).enumerate().for_each_init(
-            scratch,
-            |(line, row_u, disp), (row, o)| {
-                let idx = st.unlinear(row * nx);
+        // u on one target row, as displacements (component-major)
+        let to_disp = |row_u: &[f32], disp: &mut [f32]| {
+            for (i, v) in row_u.chunks_exact(D).enumerate() {
+                for a in 0..D {
+                    disp[a * nx + i] = v[a] * scale[a];
+                }
+            }
+        };
+        let upr = &*up;
+        let scratch = || {
+            let line = vec![0f32; upr.from[0] * D];
+            (init(), line, vec![0f32; nx * D], vec![0f32; nx * D])
+        };
+        let ny = if D > 1 { dims[1] } else { 1 };
+        out[planes.start * nx * ny..planes.end * nx * ny]
+            .par_chunks_mut(nx)
+            .enumerate()
+            .for_each_init(scratch, |(s, line, row_u, disp), (r, o)| {
+                let idx = st.unlinear(planes.start * nx * ny + r * nx);
                 kernels::maybe_avx2(
                     fast,
                     #[inline(always)]
                     || {
-                        up.row(u, &idx, line, row_u);
+                        upr.row(u, &idx, line, row_u);
                         to_disp(row_u, disp);
                     },
                 );
-                kernels::sample_sdf_row(&st, data, &idx, disp, o);
-            },
-        );
+                row(s, &idx, disp, o);
+            });
         return;
     }
-    // u resampled along x once per source row (component-major, in index units), then per
-    // (x, y) plane blended over the axes beyond y, and per row along y
-    let ny = st.dims()[1];
+    let ny = dims[1];
     let mut rows = std::mem::take(&mut up.scratch[0]);
-    up.x_rows(u, &inv_h, &mut rows);
+    up.x_rows(u, scale, &mut rows);
     let upr = &*up;
     let lx = D * nx;
     out[planes.start * nx * ny..planes.end * nx * ny]
         .par_chunks_mut(nx * ny)
         .enumerate()
         .for_each_init(
-            || (vec![0f32; upr.from[1] * lx], vec![0f32; lx]),
-            |(plane, disp), (p, o)| {
+            || (init(), vec![0f32; upr.from[1] * lx], vec![0f32; lx]),
+            |(s, plane, disp), (p, o)| {
                 let mut idx = st.unlinear((planes.start + p) * nx * ny);
                 kernels::maybe_avx2(
                     fast,
@@ -98,7 +119,7 @@ pub fn advect_sdf_planes_into<const D: usize>(
                         #[inline(always)]
                         || upr.row_of_plane(plane, iy, disp),
                     );
-                    kernels::sample_sdf_row(&st, data, &idx, disp, o);
+                    row(s, &idx, disp, o);
                 }
             },
         );

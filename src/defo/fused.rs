@@ -179,9 +179,9 @@ pub fn fused_planes_into<const D: usize>(
     let nx = dims[0];
     let ny = if D > 1 { dims[1] } else { 1 };
     let fast = kernels::avx2_fma();
-    let o = &mut out.data_mut()[planes.start * nx * ny..planes.end * nx * ny];
     match mode {
         Refinement::Constant => {
+            let o = &mut out.data_mut()[planes.start * nx * ny..planes.end * nx * ny];
             // w_j of each region in index units, and the region of every node along each axis
             let wq: Vec<f32> = w
                 .data()
@@ -211,69 +211,19 @@ pub fn fused_planes_into<const D: usize>(
                 },
             );
         }
-        Refinement::Smooth if D < 3 => {
-            let up = Resampler::new(w.dims(), dims, D);
-            o.par_chunks_mut(nx).enumerate().for_each_init(
-                || {
-                    let line = vec![0f32; up.from[0] * D];
-                    (
-                        RowScratch::new(nx * D),
-                        line,
-                        vec![0f32; nx * D],
-                        vec![0f32; nx * D],
-                    )
-                },
-                |(s, line, row_w, wd), (row, o)| {
-                    let idx = st.unlinear(planes.start * nx * ny + row * nx);
-                    kernels::maybe_avx2(
-                        fast,
-                        #[inline(always)]
-                        || {
-                            up.row(w.data(), &idx, line, row_w);
-                            for (i, v) in row_w.chunks_exact(D).enumerate() {
-                                for a in 0..D {
-                                    wd[a * nx + i] = v[a] * inv_h[a];
-                                }
-                            }
-                            pass.row(&idx, wd, s, o);
-                        },
-                    );
-                },
-            );
-        }
         Refinement::Smooth => {
-            // w resampled along x once per source row (index units, component-major), then per
-            // (x, y)-plane blended over the axes beyond y and per row along y (as the
-            // two-pass advection reads v_fin)
-            let up = Resampler::new(w.dims(), dims, D);
-            let mut rows = Vec::new();
-            up.x_rows(w.data(), &inv_h, &mut rows);
-            let lx = D * nx;
-            o.par_chunks_mut(nx * ny).enumerate().for_each_init(
-                || {
-                    let plane = vec![0f32; up.from[1] * lx];
-                    (RowScratch::new(lx), plane, vec![0f32; lx])
-                },
-                |(s, plane, wd), (p, o)| {
-                    let mut idx = st.unlinear((planes.start + p) * nx * ny);
-                    kernels::maybe_avx2(
-                        fast,
-                        #[inline(always)]
-                        || up.plane_of_rows(&rows, &idx, plane),
-                    );
-                    for (iy, o) in o.chunks_exact_mut(nx).enumerate() {
-                        idx[1] = iy;
-                        kernels::maybe_avx2(
-                            fast,
-                            #[inline(always)]
-                            || {
-                                up.row_of_plane(plane, iy, wd);
-                                pass.row(&idx, wd, s, o);
-                            },
-                        );
-                    }
-                },
-            );
+            // w resampled as the two-pass advection reads v_fin, in index units
+            let mut up = Resampler::new(w.dims(), dims, D);
+            let row = |s: &mut RowScratch, idx: &[usize; D], wd: &[f32], o: &mut [f32]| {
+                kernels::maybe_avx2(
+                    fast,
+                    #[inline(always)]
+                    || pass.row(idx, wd, s, o),
+                )
+            };
+            let init = || RowScratch::new(nx * D);
+            let o = out.data_mut();
+            for_each_resampled_row(dims, w.data(), &mut up, &inv_h, o, planes, init, row);
         }
     }
     Ok(())
